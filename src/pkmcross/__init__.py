@@ -1,0 +1,12 @@
+"""pkmcross — parallel robots tracking trajectories through type 2 and LPJTS singularities.
+
+Implements Six, Briot, Chriette, Martinet, "A Controller Avoiding Dynamic Model Degeneracy
+of Parallel Robots During Singularity Crossing", ASME J. Mechanisms Robotics 9(5), 2017.
+Equation numbers in docstrings are that paper's.
+"""
+
+from .mechanisms import Dynamics, FiveBar, Kinematics, Mechanism, State
+
+__version__ = "0.1.0"
+
+__all__ = ["Mechanism", "State", "Kinematics", "Dynamics", "FiveBar", "__version__"]

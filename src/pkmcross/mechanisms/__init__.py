@@ -1,0 +1,6 @@
+"""Mechanism models: the generic interface and concrete mechanisms."""
+
+from .base import Dynamics, Kinematics, Mechanism, State
+from .five_bar import FiveBar
+
+__all__ = ["Mechanism", "State", "Kinematics", "Dynamics", "FiveBar"]

@@ -1,0 +1,80 @@
+"""Independent computations the tests compare the library against.
+
+Nothing here imports the library's kinematics: the loop closures are written again from
+the geometry, and the KKT forward dynamics is solved from its own constraint Jacobian.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def closures(geom, x, qa, qd):
+    """h (2,) and h_a (2,) of the five-bar, from the geometry dict
+    {A11, A21, l11, l12, l21, l22} — written independently of pkmcross."""
+    out_h, out_ha = [], []
+    for base, l1, l2, q1, q2 in ((geom["A11"], geom["l11"], geom["l12"], qa[0], qd[0]),
+                                 (geom["A21"], geom["l21"], geom["l22"], qa[1], qd[1])):
+        elbow = np.asarray(base) + l1 * np.array([np.cos(q1), np.sin(q1)])
+        r = np.asarray(x) - elbow
+        out_h.append(0.5 * (r @ r - l2**2))
+        th = q1 + q2
+        out_ha.append(r @ np.array([-np.sin(th), np.cos(th)]))
+    return np.array(out_h), np.array(out_ha)
+
+
+def geom_of(robot):
+    return {k: getattr(robot, k) for k in ("A11", "A21", "l11", "l12", "l21", "l22")}
+
+
+def random_regular_configs(robot, rng, n, margin=0.05):
+    """n random (x, qa, qd) in the default working mode, away from type 1 and type 2
+    singularities (|sines| > margin)."""
+    x0, x1, y0, y1 = robot.bounding_box(pad=0.0)
+    out = []
+    while len(out) < n:
+        x = rng.uniform([x0, y0], [x1, y1])
+        if not robot.in_workspace(x, margin=1e-3):
+            continue
+        wm = tuple(rng.choice([-1, 1], size=2))
+        qa = robot.igm(x, wm)
+        if abs(robot.assembly_indicator(x, qa)) < margin or robot.is_type1(x, qa, margin):
+            continue
+        out.append((x, qa, robot.passive(x, qa)))
+    return out
+
+
+def kkt_forward(robot_params, qa, x, qa_dot, x_dot, tau):
+    """Independent forward dynamics of the massless-distal five-bar in (qa, x).
+
+    M = diag(zz11, zz21, m3, m3), constraints g_i = |x − A_i2|² − l_i2² = 0 with Jacobian
+    C = [∂g/∂qa, ∂g/∂x], and  [M Cᵀ; C 0][acc; λ] = [τ − f; −Ċ v]. Friction per eq. (58).
+    Returns (qa_ddot, x_ddot).
+    """
+    p = robot_params
+    Cq = np.zeros((2, 2))
+    Cx = np.zeros((2, 2))
+    gamma = np.zeros(2)
+    for i, (base, l1) in enumerate(((p["A11"], p["l11"]), (p["A21"], p["l21"]))):
+        q, qd_ = qa[i], qa_dot[i]
+        e = np.asarray(base) + l1 * np.array([np.cos(q), np.sin(q)])
+        de = l1 * np.array([-np.sin(q), np.cos(q)]) * qd_
+        r = x - e
+        dr = x_dot - de
+        Cx[i] = 2 * r
+        Cq[i, i] = -2 * r @ (l1 * np.array([-np.sin(q), np.cos(q)]))
+        # d/dt (C v) with zero accelerations = 2|ṙ|² + 2 rᵀ(l1 u q̇²)
+        gamma[i] = 2 * dr @ dr + 2 * r @ (l1 * np.array([np.cos(q), np.sin(q)]) * qd_**2)
+    M = np.diag([p["zz11"], p["zz21"], p["m3"], p["m3"]])
+    C = np.hstack([Cq, Cx])
+    f = np.asarray(p["fs"]) * np.sign(qa_dot) + np.asarray(p["foff"])
+    K = np.block([[M, C.T], [C, np.zeros((2, 2))]])
+    rhs = np.concatenate([np.concatenate([tau - f, np.zeros(2)]), -gamma])
+    sol = np.linalg.solve(K, rhs)
+    return sol[:2], sol[2:4]
+
+
+def params_of(robot):
+    d = geom_of(robot)
+    d.update(zz11=robot.zz11, zz21=robot.zz21, m3=robot.m3, fs=robot.fs, foff=robot.foff)
+    return d
