@@ -88,3 +88,71 @@ def workspace_figure(wmap, robot, path, title=None):
     fig.savefig(path, dpi=130)
     plt.close(fig)
     return path
+
+
+def _mark_crossings(ax, crossings, label=True):
+    for i, c in enumerate(crossings):
+        ax.axvline(c.t_s if hasattr(c, "t_s") else c["t"], color="crimson", ls="--", lw=0.9,
+                   label="type 2 crossing" if (i == 0 and label) else None)
+
+
+def trajectory_path_figure(traj, wmap, robot, path, title=None):
+    """The Cartesian path to scale over the workspace with the type 2 curve (cf. Fig. 4)."""
+    fig, ax = plt.subplots(figsize=(7.5, 7))
+    draw_workspace(ax, wmap, legend=False)
+    draw_base(ax, robot)
+    t = np.linspace(traj.t_start, traj.t_end, 1401)
+    x, _, _ = traj.cartesian(t)
+    ax.plot(x[:, 0] * MM, x[:, 1] * MM, color="k", lw=1.6, label="reference path")
+    for c in traj.crossings:
+        ax.plot(c.point[0] * MM, c.point[1] * MM, "x", color="crimson", ms=10, mew=2.5,
+                label="crossing" if c is traj.crossings[0] else None)
+    # arrows showing the direction of travel on each segment
+    for seg in traj.segments:
+        tm = np.array([0.5 * (seg.t0 + seg.t_si), 0.5 * (seg.t_so + seg.tf)])
+        xm, vm, _ = seg.evaluate(tm)
+        for p, v in zip(xm, vm):
+            if np.linalg.norm(v) > 0:
+                d = v / np.linalg.norm(v) * 6
+                ax.annotate("", xy=(p[0] * MM + d[0], p[1] * MM + d[1]), xytext=(p[0] * MM, p[1] * MM),
+                            arrowprops=dict(arrowstyle="->", color="k", lw=1.5))
+    ax.set_xlim(-110, 110)
+    ax.set_ylim(-40, 180)
+    handles, labels = ax.get_legend_handles_labels()
+    ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=3, fontsize=8)
+    ax.set_title(title or f"Reference '{traj.name}': path to scale over the workspace "
+                 "(aspects shaded)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
+def trajectory_time_figure(traj, path, n=1401):
+    """x, ẋ, ẍ and qa, q̇a, q̈a against time, crossing instants marked."""
+    t = np.linspace(traj.t_start, traj.t_end, n)
+    cart = traj.cartesian(t)
+    joint = traj.joint(t)
+    fig, axes = plt.subplots(3, 2, figsize=(11, 8), sharex=True)
+    cl = [("x [mm]", "ẋ [mm/s]", "ẍ [m/s²]"), ("qa [deg]", "q̇a [deg/s]", "q̈a [rad/s²]")]
+    scale = [(MM, MM, 1.0), (180 / np.pi, 180 / np.pi, 1.0)]
+    names = [("x", "y"), ("q11", "q21")]
+    for col, data in enumerate((cart, joint)):
+        for row in range(3):
+            ax = axes[row, col]
+            for j in range(2):
+                ax.plot(t, data[row][:, j] * scale[col][row], label=names[col][j])
+            _mark_crossings(ax, traj.crossings, label=(row == 0))
+            ax.set_ylabel(cl[col][row])
+            ax.grid(alpha=0.3)
+            if row == 0:
+                ax.legend(fontsize=8, loc="best")
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    axes[0, 0].set_title("Cartesian reference")
+    axes[0, 1].set_title("joint-space image (IGM; eqs. 1, 26 solved with B)")
+    fig.suptitle(f"Reference '{traj.name}' — dashed: type 2 crossings", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -272,6 +272,14 @@ class Mechanism(abc.ABC):
         qd_dot = np.linalg.lstsq(kin.Jd, kin.Jx @ x_dot - kin.Ja @ qa_dot, rcond=None)[0]
         return State(qa, qd, x, qa_dot, qd_dot, x_dot)
 
+    def type1_margin(self, x, qa) -> float:
+        """Dimensionless distance to a type 1 (serial) singularity, 0 on it.
+
+        Default: 1/κ(B) at (x, qa); mechanisms with a sharper measure override it."""
+        s0 = self.state(x, qa)
+        e = np.linalg.svd(self.kinematics(s0).B, compute_uv=False)
+        return float(e[-1] / e[0]) if e[0] > 0 else 0.0
+
     def passive_acceleration(self, kin: Kinematics, x_ddot, qa_ddot) -> np.ndarray:
         """q̈d from eq. (27) (least squares, exact when Jd is invertible)."""
         rhs = kin.Jx @ np.asarray(x_ddot, float) - kin.Ja @ np.asarray(qa_ddot, float) + kin.d

@@ -281,6 +281,10 @@ class FiveBar(Mechanism):
         r = self.distal_vectors(x, qa)
         return _cross(_u(np.asarray(qa, float)), r) / self._l2
 
+    def type1_margin(self, x, qa) -> float:
+        """min over legs of |sin(angle between proximal and distal link)|."""
+        return float(np.min(np.abs(self.type1_indicator(x, qa))))
+
     def distal_angles(self, x, qa) -> np.ndarray:
         """Absolute angles θ_i = q_i1 + q_i2 of the distal links, rad, shape (..., 2)."""
         r = self.distal_vectors(x, qa)
