@@ -78,3 +78,34 @@ def params_of(robot):
     d = geom_of(robot)
     d.update(zz11=robot.zz11, zz21=robot.zz21, m3=robot.m3, fs=robot.fs, foff=robot.foff)
     return d
+
+
+class FixedEstimator:
+    """Estimator returning a given State, to evaluate a controller at any configuration."""
+
+    name = "fixed"
+
+    def __init__(self, state):
+        self.state = state
+
+    def reset(self):
+        pass
+
+    def estimate(self, t, qa, qa_dot):
+        return self.state
+
+
+class ConstantReference:
+    """A reference standing still at (x, qa); enough for controllers' step()."""
+
+    def __init__(self, robot, x, qa):
+        self.robot, self.x, self.qa = robot, np.asarray(x, float), np.asarray(qa, float)
+
+    def joint(self, t):
+        return self.qa.copy(), np.zeros(2), np.zeros(2)
+
+    def cartesian(self, t):
+        return self.x.copy(), np.zeros(2), np.zeros(2)
+
+    def state(self, t):
+        return self.robot.state(self.x, self.qa)

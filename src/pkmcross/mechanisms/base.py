@@ -214,8 +214,10 @@ class Mechanism(abc.ABC):
         """Inverse geometric model: actuated joints ``qa`` (n_dof,) for platform ``x``."""
 
     @abc.abstractmethod
-    def dgm(self, qa, assembly_mode, previous=None) -> np.ndarray:
-        """Direct geometric model: platform ``x`` (n_dof,) for actuated joints ``qa``."""
+    def dgm(self, qa, assembly_mode, previous=None, clip=False) -> np.ndarray:
+        """Direct geometric model: platform ``x`` (n_dof,) for actuated joints ``qa``;
+        ``assembly_mode=None`` picks the branch nearest ``previous``; ``clip`` returns the
+        nearest singular configuration instead of raising when qa cannot be assembled."""
 
     @abc.abstractmethod
     def passive(self, x, qa) -> np.ndarray:

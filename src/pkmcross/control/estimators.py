@@ -1,0 +1,98 @@
+"""Estimation of the platform and passive-joint state from encoder data (paper sec. 3.4).
+
+Two ways the paper names:
+
+* :class:`DesiredEstimator` — from the desired trajectory, "as long as the tracking is
+  reliable" (as in the paper's experiment): x, ẋ, qd, q̇d are the reference's at time t.
+* :class:`DGMEstimator` — from the measured qa through the direct geometric model, the
+  branch kept continuous with a prediction from the previous estimate; ẋ from the
+  first-order equation (1), extended near a type 2 singularity where A cannot be solved:
+  ``[A; ẋ_sᵀ] ẋ = [−B q̇a; ẋ_sᵀ ẋ_prior]`` blended with σ of eq. (39), ẋ_prior being the
+  previous estimate. This uses only encoder data.
+
+An estimator holds explicit state (the previous estimate), cleared by ``reset()``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..mechanisms.base import Mechanism, State, kernel_direction
+from .idm import inv_cond, sigma_blend
+
+__all__ = ["DesiredEstimator", "DGMEstimator", "make_estimator"]
+
+
+class DesiredEstimator:
+    """Platform and passive state taken from the reference at time t."""
+
+    name = "desired"
+
+    def __init__(self, model: Mechanism, reference):
+        self.model = model
+        self.reference = reference
+
+    def reset(self):
+        pass
+
+    def estimate(self, t, qa, qa_dot) -> State:
+        return self.reference.state(t)
+
+
+class DGMEstimator:
+    """Platform state from measured joints through the DGM, continuous branch.
+
+    Parameters
+    ----------
+    model : mechanism with ``dgm(qa, assembly_mode=None, previous=..., clip=True)``.
+    reference : used only once, for the starting assembly mode (its x at the first call).
+    eps : threshold of the σ blend used for the extended first-order equation.
+    """
+
+    name = "dgm"
+
+    def __init__(self, model: Mechanism, reference, eps: float = 0.1):
+        self.model = model
+        self.reference = reference
+        self.eps = float(eps)
+        self.reset()
+
+    def reset(self):
+        self._x = None
+        self._xd = None
+        self._t = None
+
+    def estimate(self, t, qa, qa_dot) -> State:
+        m = self.model
+        if self._x is None:
+            pred = self.reference.cartesian(float(t))[0]
+            xd_prior = np.zeros(m.n_dof)
+        else:
+            pred = self._x + self._xd * (t - self._t)
+            xd_prior = self._xd
+        x = m.dgm(qa, None, previous=pred, clip=True)
+        kin = m.kinematics(m.state(x, qa))
+        ik = inv_cond(np.linalg.svd(kin.A, compute_uv=False))
+        sig = sigma_blend(ik, self.eps)
+        rhs = -kin.B @ qa_dot
+        xd = np.zeros(m.n_dof)
+        if sig > 0:
+            xd += sig * np.linalg.solve(kin.A, rhs)
+        if sig < 1:
+            k = kernel_direction(kin.A)
+            Ae = np.vstack([kin.A, k])
+            xd += (1 - sig) * np.linalg.lstsq(Ae, np.concatenate([rhs, [k @ xd_prior]]),
+                                              rcond=None)[0]
+        self._x, self._xd, self._t = x, xd, float(t)
+        return m.state(x, qa, x_dot=xd, qa_dot=qa_dot)
+
+
+def make_estimator(spec, model, reference):
+    """``"desired"``, ``"dgm"`` or an object with ``reset()`` and ``estimate(t, qa, qa_dot)``."""
+    if spec == "desired":
+        return DesiredEstimator(model, reference)
+    if spec == "dgm":
+        return DGMEstimator(model, reference)
+    if hasattr(spec, "estimate") and hasattr(spec, "reset"):
+        return spec
+    raise ValueError(f"estimator must be 'desired', 'dgm' or an estimator object, got {spec!r}")
