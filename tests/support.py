@@ -45,33 +45,11 @@ def random_regular_configs(robot, rng, n, margin=0.05):
 
 
 def kkt_forward(robot_params, qa, x, qa_dot, x_dot, tau):
-    """Independent forward dynamics of the massless-distal five-bar in (qa, x).
-
-    M = diag(zz11, zz21, m3, m3), constraints g_i = |x − A_i2|² − l_i2² = 0 with Jacobian
-    C = [∂g/∂qa, ∂g/∂x], and  [M Cᵀ; C 0][acc; λ] = [τ − f; −Ċ v]. Friction per eq. (58).
-    Returns (qa_ddot, x_ddot).
-    """
-    p = robot_params
-    Cq = np.zeros((2, 2))
-    Cx = np.zeros((2, 2))
-    gamma = np.zeros(2)
-    for i, (base, l1) in enumerate(((p["A11"], p["l11"]), (p["A21"], p["l21"]))):
-        q, qd_ = qa[i], qa_dot[i]
-        e = np.asarray(base) + l1 * np.array([np.cos(q), np.sin(q)])
-        de = l1 * np.array([-np.sin(q), np.cos(q)]) * qd_
-        r = x - e
-        dr = x_dot - de
-        Cx[i] = 2 * r
-        Cq[i, i] = -2 * r @ (l1 * np.array([-np.sin(q), np.cos(q)]))
-        # d/dt (C v) with zero accelerations = 2|ṙ|² + 2 rᵀ(l1 u q̇²)
-        gamma[i] = 2 * dr @ dr + 2 * r @ (l1 * np.array([np.cos(q), np.sin(q)]) * qd_**2)
-    M = np.diag([p["zz11"], p["zz21"], p["m3"], p["m3"]])
-    C = np.hstack([Cq, Cx])
-    f = np.asarray(p["fs"]) * np.sign(qa_dot) + np.asarray(p["foff"])
-    K = np.block([[M, C.T], [C, np.zeros((2, 2))]])
-    rhs = np.concatenate([np.concatenate([tau - f, np.zeros(2)]), -gamma])
-    sol = np.linalg.solve(K, rhs)
-    return sol[:2], sol[2:4]
+    """Independent forward dynamics of the massless-distal five-bar in (qa, x): the
+    KKT solve of :mod:`pkmcross.plants.kkt` (written from the geometry, sharing no code
+    with the controller's model) with the exact sign of eq. (58)."""
+    from pkmcross.plants.kkt import kkt_forward as f
+    return f(robot_params, qa, x, qa_dot, x_dot, tau, v_c=0.0)
 
 
 def params_of(robot):
@@ -91,7 +69,7 @@ class FixedEstimator:
     def reset(self):
         pass
 
-    def estimate(self, t, qa, qa_dot):
+    def estimate(self, t, qa, qa_dot, desired=None):
         return self.state
 
 
@@ -109,3 +87,6 @@ class ConstantReference:
 
     def state(self, t):
         return self.robot.state(self.x, self.qa)
+
+    def sample(self, t):
+        return self.state(t), np.zeros(2)

@@ -1,5 +1,166 @@
-"""``pkmcross trajectory`` (filled in with the trajectory module)."""
+"""``pkmcross reproduce``: the paper's experiment (Figs. 4–5) on an independent plant."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
 
 
 def add_parser(sub):
-    return None
+    p = sub.add_parser(
+        "reproduce", help="run the paper's crossing experiment on an independent plant",
+        description="Runs the preset paper-table2 (A→B→A through S twice, ε = ε_s = 0.1) with "
+        "the chosen controllers on a Pinocchio closed-chain plant and writes to DIR: "
+        "fig4_path.png (desired and tracked paths to scale), fig5_<controller>.png (torques; "
+        "σ and σ_s; joint errors against time), comparison.md and metrics.json (per controller: "
+        "status, crossings, peak torque, torque steps, errors, drift; and the trials), "
+        "timeseries_<controller>.csv, crossing.gif (the mechanism moving through the "
+        "crossings) and trials.json with --trials. Exit status 0 only if the singular "
+        "controller succeeded at every crossing.")
+    p.add_argument("--out", default="out", metavar="DIR", help="output directory (default: out)")
+    p.add_argument("--case", default="type2", choices=["type2", "lpjts"],
+                   help="type2: the paper's five-bar experiment (lpjts: not implemented yet)")
+    p.add_argument("--controller", default="all", choices=["singular", "classic", "pd", "all"])
+    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="control rate (1000)")
+    p.add_argument("--trials", type=int, default=0, metavar="N",
+                   help="repeated trials of the singular controller with ±10%% parameter errors "
+                   "and encoder noise (default 0)")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of every random draw")
+    p.add_argument("--torque-limit", type=float, default=None, metavar="NM",
+                   help="actuator saturation, N·m (default none)")
+    p.add_argument("--estimator", default="desired", choices=["desired", "dgm"],
+                   help="platform state from the reference (paper) or from the DGM")
+    p.add_argument("--omega", type=float, default=30.0, help="closed-loop natural frequency, rad/s")
+    p.add_argument("--snap", action="store_true", help="snap S to the locus (criterion exact)")
+    p.add_argument("--true-m3-scale", type=float, default=1.0,
+                   help="plant end-effector mass / identified (model mismatch)")
+    p.add_argument("--true-zz-scale", type=float, default=1.0,
+                   help="plant proximal inertias / identified")
+    p.add_argument("--true-distal-mass", type=float, default=0.0, metavar="KG",
+                   help="mass of each distal link in the plant (the model has none)")
+    p.add_argument("--plant", default="pinocchio", choices=["pinocchio", "kkt"])
+    p.add_argument("--no-gif", action="store_true", help="skip crossing.gif")
+    p.set_defaults(func=run)
+    return p
+
+
+class Progress:
+    """A one-line progress bar on stderr."""
+
+    def __init__(self, stream=None, width=30):
+        self.stream = sys.stderr if stream is None else stream
+        self.width = width
+        self.tty = getattr(self.stream, "isatty", lambda: False)()
+        self._last = None
+
+    def __call__(self, label, frac):
+        pct = int(frac * 100)
+        if not self.tty and pct % 25 and pct != 100:
+            return
+        if (label, pct) == self._last:
+            return
+        self._last = (label, pct)
+        fill = int(frac * self.width)
+        end = "\n" if frac >= 1 or not self.tty else "\r"
+        self.stream.write(f"  {label:<12s} [{'#' * fill}{'.' * (self.width - fill)}] {pct:3d}%{end}")
+        self.stream.flush()
+
+
+def comparison_md(metrics, cfg):
+    rows = ["| controller | status | crossings ok | peak abs tau [N·m] | max step near crossing [N·m] "
+            "| peak error [deg] | RMS error [deg] | final pos. error [mm] | loop drift [m] |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    for name, m in metrics["controllers"].items():
+        ok = sum(c["success"] for c in m["crossings"])
+        rows.append(
+            f"| {name} | {m['status']} | {ok}/{len(m['crossings'])} | "
+            f"{m['peak_abs_torque_nm'][0]:.3g}, {m['peak_abs_torque_nm'][1]:.3g} | "
+            f"{m['max_torque_step_near_crossing_nm']:.3g} | "
+            f"{np.degrees(m['peak_error_rad'][0]):.3g}, {np.degrees(m['peak_error_rad'][1]):.3g} | "
+            f"{np.degrees(m['rms_error_rad'][0]):.3g}, {np.degrees(m['rms_error_rad'][1]):.3g} | "
+            f"{m['final_position_error_m'] * 1e3:.3g} | {m['max_loop_drift_m']:.1e} |")
+    head = (f"# Reproduction of Six et al. 2017, Figs. 4–5: `{metrics['case']}`\n\n"
+            f"Control rate {metrics['control_rate_hz']:g} Hz, ε = ε_s = {cfg.eps:g}, gains "
+            f"kp = {cfg.omega**2:g} s⁻², kd = {2 * cfg.zeta * cfg.omega:g} s⁻¹, estimator "
+            f"`{cfg.estimator}`, plant `{cfg.plant}` (RK4, {cfg.plant_dt:g} s), torque limit "
+            f"{cfg.torque_limit if cfg.torque_limit else 'none'}, seed {cfg.seed}.\n"
+            f"Plant vs model: m3 × {cfg.true_m3_scale:g}, zz × {cfg.true_zz_scale:g}, distal "
+            f"links {cfg.true_distal_mass * 1e3:g} g each.\n\n")
+    out = head + "\n".join(rows) + "\n"
+    tr = metrics.get("trials")
+    if tr:
+        s = tr["spread"]
+        out += (f"\n## Repeated trials ({tr['controller']})\n\n{tr['successes']}/{tr['n']} trials crossed "
+                f"both singularities. Parameter errors: {tr['distributions']['parameter_errors']}; "
+                f"sensor: {tr['distributions']['sensor']}.\n\n"
+                "| metric | median | min | max |\n|---|---|---|---|\n")
+        for key, unit in (("peak_abs_torque_nm", "N·m"), ("peak_error_rad", "rad")):
+            for j in range(2):
+                v = s[key][j]
+                out += f"| {key} joint {j+1} [{unit}] | {v['median']:.3g} | {v['min']:.3g} | {v['max']:.3g} |\n"
+        for key in ("max_torque_step_near_crossing_nm", "final_position_error_m"):
+            v = s[key]
+            out += f"| {key} | {v['median']:.3g} | {v['min']:.3g} | {v['max']:.3g} |\n"
+    return out
+
+
+def run(args) -> int:
+    from . import io, plotting
+    from .experiments import CONTROLLERS, ExperimentConfig, run_case, run_trials
+    from .workspace import workspace_map
+
+    if args.case == "lpjts":
+        raise ValueError("--case lpjts is not implemented yet (issue 6); use --case type2")
+    if args.trials < 0:
+        raise ValueError(f"--trials must be >= 0, got {args.trials}")
+    cfg = ExperimentConfig(rate_hz=args.rate, omega=args.omega, estimator=args.estimator,
+                           snap=args.snap, torque_limit=args.torque_limit, plant=args.plant,
+                           true_m3_scale=args.true_m3_scale, true_zz_scale=args.true_zz_scale,
+                           true_distal_mass=args.true_distal_mass, seed=args.seed)
+    names = CONTROLLERS if args.controller == "all" else (args.controller,)
+    out = io.ensure_dir(args.out)
+    bar = Progress()
+    t_start = time.perf_counter()
+    model, ref, results = run_case(cfg, names, progress=bar)
+    metrics = {"case": ref.name, "control_rate_hz": cfg.rate_hz, "config": cfg.to_json(),
+               "reference_crossings": [c.to_json() for c in ref.crossings],
+               "controllers": {n: r.metrics for n, r in results.items()}, "trials": {}}
+    # results are written as soon as they exist, so an error later loses none of them
+    for n, r in results.items():
+        io.write_csv(out / f"timeseries_{n}.csv", r.columns())
+        plotting.fig5(r, out / f"fig5_{n}.png")
+    io.write_json(out / "metrics.json", metrics)
+    wmap = workspace_map(model, ref.working_mode, n=300)
+    S = ref.crossings[0].point
+    zoom = workspace_map(model, ref.working_mode, n=300,
+                         bounds=(S[0] - 0.013, S[0] + 0.013, S[1] - 0.013, S[1] + 0.013))
+    plotting.fig4_path(results, ref, wmap, model, out / "fig4_path.png", zoom_map=zoom)
+    if args.trials:
+        tr = run_trials(cfg, args.trials, progress=lambda f: bar("trials", f))
+        metrics["trials"] = tr
+        io.write_json(out / "trials.json", tr)
+        io.write_json(out / "metrics.json", metrics)
+    (out / "comparison.md").write_text(comparison_md(metrics, cfg))
+    if not args.no_gif:
+        key = "singular" if "singular" in results else names[0]
+        plotting.crossing_animation(results[key], model, wmap, out / "crossing.gif")
+    # one-screen summary
+    print(f"pkmcross reproduce — {ref.name}, {cfg.rate_hz:g} Hz, written to {out}/ "
+          f"in {time.perf_counter() - t_start:.0f} s")
+    for n, m in metrics["controllers"].items():
+        ok = sum(c["success"] for c in m["crossings"])
+        print(f"  {n:<9s} {m['status']:<9s} crossings {ok}/{len(m['crossings'])}  "
+              f"peak|τ| {max(m['peak_abs_torque_nm']):8.3g} N·m  step@crossing "
+              f"{m['max_torque_step_near_crossing_nm']:8.3g} N·m  peak err "
+              f"{np.degrees(max(m['peak_error_rad'])):6.3f}°  final {m['final_position_error_m']*1e3:.3f} mm")
+    if metrics["trials"]:
+        tr = metrics["trials"]
+        print(f"  trials    {tr['successes']}/{tr['n']} crossed both singularities (seed {cfg.seed})")
+    if "singular" not in results:
+        return 0
+    ok = results["singular"].metrics["all_crossings_succeeded"]
+    if metrics["trials"]:
+        ok = ok and metrics["trials"]["successes"] == metrics["trials"]["n"]
+    return 0 if ok else 1

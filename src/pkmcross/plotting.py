@@ -21,8 +21,9 @@ __all__ = ["draw_workspace", "workspace_figure"]
 def draw_workspace(ax, wmap, label_points=True, legend=True):
     """Shade the two aspects, draw type 1 and type 2 curves and the named points."""
     cmap = ListedColormap([ASPECT_COLORS[-1], "white", ASPECT_COLORS[1]])
-    ax.pcolormesh(wmap.X * MM, wmap.Y * MM, wmap.aspect, cmap=cmap, vmin=-1.5, vmax=1.5,
-                  shading="auto", rasterized=True)
+    ext = (wmap.X[0, 0] * MM, wmap.X[0, -1] * MM, wmap.Y[0, 0] * MM, wmap.Y[-1, 0] * MM)
+    ax.imshow(wmap.aspect, origin="lower", extent=ext, cmap=cmap, vmin=-1.5, vmax=1.5,
+              interpolation="nearest", aspect="equal", zorder=0)
     for i, c in enumerate(wmap.type1):
         ax.plot(c[:, 0] * MM, c[:, 1] * MM, color="0.25", lw=1.0,
                 label="type 1 singularity (workspace boundary)" if i == 0 else None)
@@ -154,5 +155,148 @@ def trajectory_time_figure(traj, path, n=1401):
     fig.suptitle(f"Reference '{traj.name}' — dashed: type 2 crossings", fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+CTRL_STYLE = {"singular": ("tab:green", "singularity-robust CTC (eqs. 18, 38, 52)"),
+              "classic": ("tab:red", "classical CTC (eq. 12)"),
+              "pd": ("tab:purple", "PD + friction compensation")}
+
+
+def fig4_path(results, reference, wmap, robot, path, zoom_map=None):
+    """Desired and tracked paths to scale with the type 2 curve, A, B, S (cf. Fig. 4)."""
+    fig, axes = plt.subplots(1, 2, figsize=(13, 6.4), gridspec_kw={"width_ratios": [1.1, 1]})
+    t = np.linspace(reference.t_start, reference.t_end, 1401)
+    xd, _, _ = reference.cartesian(t)
+    for k, ax in enumerate(axes):
+        draw_workspace(ax, wmap, legend=False, label_points=(k == 0))
+        ax.plot(xd[:, 0] * MM, xd[:, 1] * MM, color="k", lw=2.2, label="desired path")
+        for name, res in results.items():
+            col, lab = CTRL_STYLE.get(name, ("tab:gray", name))
+            n = res.n_valid
+            ax.plot(res.x[:n, 0] * MM, res.x[:n, 1] * MM, color=col, lw=1.2, ls="--",
+                    label=f"tracked: {lab} [{res.status}]")
+        for c in reference.crossings:
+            ax.plot(c.point[0] * MM, c.point[1] * MM, "x", color="crimson", ms=10, mew=2)
+    draw_base(axes[0], robot)
+    axes[0].set_xlim(-110, 110)
+    axes[0].set_ylim(-40, 180)
+    axes[0].set_title("Paths to scale over the workspace (aspects shaded)", fontsize=10)
+    S = reference.crossings[0].point * MM
+    if zoom_map is not None:   # a finer map for the zoom, so the aspect boundary is smooth
+        axes[1].images[0].remove()
+        cmap = ListedColormap([ASPECT_COLORS[-1], "white", ASPECT_COLORS[1]])
+        ext = (zoom_map.X[0, 0] * MM, zoom_map.X[0, -1] * MM, zoom_map.Y[0, 0] * MM,
+               zoom_map.Y[-1, 0] * MM)
+        axes[1].imshow(zoom_map.aspect, origin="lower", extent=ext, cmap=cmap, vmin=-1.5,
+                       vmax=1.5, interpolation="nearest", aspect="equal", zorder=0)
+    axes[1].set_xlim(S[0] - 12, S[0] + 12)
+    axes[1].set_ylim(S[1] - 12, S[1] + 12)
+    axes[1].set_title("Zoom on the crossing point S (±12 mm)", fontsize=10)
+    h, lab = axes[0].get_legend_handles_labels()
+    fig.legend(h, lab, loc="lower center", ncol=2, fontsize=8.5, frameon=True)
+    fig.suptitle(f"Fig. 4 — '{reference.name}': desired and tracked end-effector paths; red "
+                 "curve = type 2 singularity, × = crossing", fontsize=11)
+    fig.tight_layout(rect=(0, 0.1, 1, 0.95))
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def fig5(res, path, title=None):
+    """Input torques; σ and σ_s; joint tracking errors — against time (cf. Fig. 5)."""
+    n = res.n_valid
+    t = res.t[:n]
+    col, lab = CTRL_STYLE.get(res.controller, ("tab:gray", res.controller))
+    fig, axes = plt.subplots(3, 1, figsize=(10, 9), sharex=True,
+                             gridspec_kw={"height_ratios": [1.4, 0.8, 1.2]})
+    ax = axes[0]
+    peak = np.nanmax(np.abs(res.tau_cmd[:n])) if n else 0
+    for j, c in enumerate(("tab:blue", "tab:orange")):
+        ax.plot(t, res.tau_cmd[:n, j], color=c, lw=1.2, label=f"τ{j+1}1 (controller output)")
+    if res.config.get("torque_limit_nm"):
+        lim = res.config["torque_limit_nm"][0]
+        ax.axhline(lim, color="k", ls=":", lw=1)
+        ax.axhline(-lim, color="k", ls=":", lw=1, label=f"torque limit ±{lim:g} N·m")
+    if peak > 20:
+        ax.set_yscale("symlog", linthresh=1.0)
+        ax.set_ylabel("torque [N·m]\n(symlog: linear within ±1)")
+    else:
+        ax.set_ylabel("torque [N·m]")
+    ax.set_title(f"peak |τ| = {np.nanmax(np.abs(res.tau_cmd[:n, 0])):.3g}, "
+                 f"{np.nanmax(np.abs(res.tau_cmd[:n, 1])):.3g} N·m; largest step within ±50 ms "
+                 f"of a crossing {res.metrics['max_torque_step_near_crossing_nm']:.3g} N·m",
+                 fontsize=9)
+    ax = axes[1]
+    ax.plot(t, res.sigma[:n], color="tab:green", lw=1.5, label="σ (eq. 39)")
+    ax.plot(t, res.sigma_s[:n], color="k", lw=1.0, ls="--", label="σ_s (eq. 52)")
+    ax.plot(t, res.inv_kappa_A[:n], color="0.5", lw=0.9, label="1/κ(A) (estimate)")
+    ax.set_ylim(-0.05, 1.1)
+    ax.set_ylabel("blend / proximity")
+    if res.controller != "singular":
+        ax.text(0.01, 0.5, "σ, σ_s not used by this controller", transform=ax.transAxes,
+                fontsize=8, color="0.3")
+    ax = axes[2]
+    for j, c in enumerate(("tab:blue", "tab:orange")):
+        ax.plot(t, np.degrees(res.error[:n, j]), color=c, lw=1.2, label=f"e{j+1}1 = q_t − q")
+    ax.set_ylabel("joint tracking error [deg]")
+    ax.set_xlabel("t [s]")
+    for a in axes:
+        for i, c in enumerate(res.planned_crossings):
+            a.axvline(c["t"], color="crimson", ls="--", lw=0.9,
+                      label="planned type 2 crossing" if i == 0 else None)
+        for i, e in enumerate(res.crossings):
+            a.axvline(e.t, color="crimson", ls="-", lw=2.5, alpha=0.25,
+                      label="actual crossing (plant)" if i == 0 else None)
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8, loc="upper right", ncol=2)
+    status = "all crossings succeeded" if res.metrics["all_crossings_succeeded"] else "crossing FAILED"
+    fig.suptitle(title or f"Fig. 5 — {lab}, {res.config['control_rate_hz']:g} Hz control: "
+                 f"status {res.status}, {status}", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def crossing_animation(res, robot, wmap, path, fps=20, t_window=None):
+    """GIF of the mechanism (links to scale) moving through the crossings, aspects shaded,
+    the current assembly mode and σ written on each frame."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    n = res.n_valid
+    t = res.t[:n]
+    t0, t1 = (t[0], t[-1]) if t_window is None else t_window
+    frames = np.flatnonzero((t >= t0) & (t <= t1))
+    step = max(1, int(round(len(frames) / ((t1 - t0) * fps * 2.5))))  # 2.5× slow motion
+    frames = frames[::step]
+    fig, ax = plt.subplots(figsize=(6, 6))
+    draw_workspace(ax, wmap, legend=False, label_points=False)
+    draw_base(ax, robot)
+    ax.plot(res.x_des[:n, 0] * MM, res.x_des[:n, 1] * MM, color="k", lw=0.8, alpha=0.6)
+    ax.set_xlim(-110, 110)
+    ax.set_ylim(-40, 180)
+    lines = [ax.plot([], [], "-o", color="k", lw=2.5, ms=5)[0] for _ in range(2)]
+    trail, = ax.plot([], [], color="tab:green", lw=1.5)
+    txt = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top", fontsize=9,
+                  bbox=dict(fc="white", ec="0.6", alpha=0.9))
+    ax.set_title("Five-bar crossing its type 2 singularity (red curve), to scale\n"
+                 "blue/orange: the two aspects (assembly modes)", fontsize=9)
+
+    def draw(k):
+        qa, x = res.qa[k], res.x[k]
+        P = robot.elbows(qa)
+        for i in range(2):
+            pts = np.array([robot._base[i], P[i], x]) * MM
+            lines[i].set_data(pts[:, 0], pts[:, 1])
+        trail.set_data(res.x[:k + 1, 0] * MM, res.x[:k + 1, 1] * MM)
+        txt.set_text(f"t = {t[k]:.3f} s   assembly mode {res.assembly_mode[k]:+d}\n"
+                     f"σ = {res.sigma[k]:.2f}, σ_s = {res.sigma_s[k]:.2f}   "
+                     f"|e| = {np.degrees(np.max(np.abs(res.error[k]))):.2f}°")
+        return lines + [trail, txt]
+
+    anim = FuncAnimation(fig, draw, frames=frames, blit=False)
+    anim.save(path, writer=PillowWriter(fps=fps), dpi=80)
     plt.close(fig)
     return path

@@ -289,13 +289,22 @@ class CrossingTrajectory:
             kin = mech.kinematics(s)
             qd[i] = s.qa_dot
             qdd[i] = -np.linalg.solve(kin.B, kin.A @ a[i] + kin.b)
+        # (kept in one loop: joint(t) over arrays is for plots and files, not control)
         return (q[0], qd[0], qdd[0]) if scalar else (q, qd, qdd)
 
     def state(self, t) -> State:
         """The complete desired :class:`State` at scalar time t (passive joints included)."""
-        x, v, _ = self.cartesian(float(t))
-        q = self.mechanism.igm(x, self.working_mode)
-        return self.mechanism.state(x, q, x_dot=v)
+        return self.sample(t)[0]
+
+    def sample(self, t):
+        """(desired State, q̈a) at scalar time t — what a controller step needs, computed
+        with one evaluation of the second-order model."""
+        x, v, a = self.cartesian(float(t))
+        mech = self.mechanism
+        q = mech.igm(x, self.working_mode)
+        s = mech.state(x, q, x_dot=v)
+        kin = mech.kinematics(s)
+        return s, -np.linalg.solve(kin.B, kin.A @ a + kin.b)
 
     def assembly_mode(self, t) -> np.ndarray:
         """Planned assembly mode at times t (N,) → (N,) int."""

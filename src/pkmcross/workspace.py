@@ -52,15 +52,20 @@ class WorkspaceMap:
         return float((self.X[0, 1] - self.X[0, 0]) * (self.Y[1, 0] - self.Y[0, 0]))
 
 
-def workspace_map(robot: FiveBar, working_mode=None, points=None, n: int = 400) -> WorkspaceMap:
+def workspace_map(robot: FiveBar, working_mode=None, points=None, n: int = 400,
+                  bounds=None) -> WorkspaceMap:
     """Reachable workspace of ``working_mode`` with its two aspects and singularity curves.
 
     ``points`` maps names to (2,) m positions to locate (default: A, B, S of the paper);
-    each must be reachable.
+    each must be reachable. ``bounds`` (xmin, xmax, ymin, ymax) m restricts the shading
+    grid (the curves always cover the whole workspace).
     """
     wm = tuple(robot.working_mode_default if working_mode is None else working_mode)
     pts = PAPER_POINTS if points is None else points
-    X, Y = robot.grid(n)
+    if bounds is None:
+        X, Y = robot.grid(n)
+    else:
+        X, Y = np.meshgrid(np.linspace(bounds[0], bounds[1], n), np.linspace(bounds[2], bounds[3], n))
     s = robot.singularity_indicator(np.stack([X, Y], -1), wm)
     aspect = np.where(np.isfinite(s), np.where(s >= 0, 1, -1), 0)
     located = {}

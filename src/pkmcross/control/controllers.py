@@ -141,8 +141,12 @@ class _JointController:
                 raise ValueError("; ".join(problems))
             self.last = Diagnostics(t=t, held=True, branch="hold")
             return self._last_tau.copy()
-        qt, qt_dot, qt_ddot = self.reference.joint(t)
-        tau, diag = self._torque(t, qa, qa_dot, qt, qt_dot, qt_ddot)
+        if hasattr(self.reference, "sample"):
+            desired, qt_ddot = self.reference.sample(t)
+        else:
+            desired = self.reference.state(t)
+            qt_ddot = self.reference.joint(t)[2]
+        tau, diag = self._torque(t, qa, qa_dot, desired, qt_ddot)
         if not np.all(np.isfinite(tau)):        # cannot happen by construction; guard anyway
             diag.held = True
             tau = self._last_tau.copy()
@@ -151,7 +155,7 @@ class _JointController:
         self._last_tau = tau
         return tau.copy()
 
-    def _torque(self, t, qa, qa_dot, qt, qt_dot, qt_ddot):  # pragma: no cover - abstract
+    def _torque(self, t, qa, qa_dot, desired, qt_ddot):  # pragma: no cover - abstract
         raise NotImplementedError
 
 
@@ -223,9 +227,9 @@ class SingularityCTC(_JointController):
             h = h + (np.eye(n) - pinv @ JTt) @ self.v
         return M, h, d
 
-    def _torque(self, t, qa, qa_dot, qt, qt_dot, qt_ddot):
-        u = qt_ddot + self.Kd @ (qt_dot - qa_dot) + self.Kp @ (qt - qa)
-        s = self.estimator.estimate(t, qa, qa_dot)
+    def _torque(self, t, qa, qa_dot, desired, qt_ddot):
+        u = qt_ddot + self.Kd @ (desired.qa_dot - qa_dot) + self.Kp @ (desired.qa - qa)
+        s = self.estimator.estimate(t, qa, qa_dot, desired)
         M, h, d = self.model_terms(s)
         if d.branch == "type2":
             W, w0, vn = d.__dict__.pop("_wparts")
@@ -256,9 +260,9 @@ class ClassicalCTC(_JointController):
         self.rcond = float(rcond)
         super().__init__(model, reference, estimator, on_bad_input)
 
-    def _torque(self, t, qa, qa_dot, qt, qt_dot, qt_ddot):
-        u = qt_ddot + self.Kd @ (qt_dot - qa_dot) + self.Kp @ (qt - qa)
-        s = self.estimator.estimate(t, qa, qa_dot)
+    def _torque(self, t, qa, qa_dot, desired, qt_ddot):
+        u = qt_ddot + self.Kd @ (desired.qa_dot - qa_dot) + self.Kp @ (desired.qa - qa)
+        s = self.estimator.estimate(t, qa, qa_dot, desired)
         kin, dyn = self.model.kinematics(s), self.model.dynamics(s)
         M, h = joint_space_classical(kin, dyn, self.n, self.rcond)
         ikA = inv_cond(np.linalg.svd(kin.A, compute_uv=False))
@@ -285,8 +289,7 @@ class PDFriction(_JointController):
         self.Kd = gain_matrix("kd", kd, n)
         super().__init__(model, reference, "desired", on_bad_input)
 
-    def _torque(self, t, qa, qa_dot, qt, qt_dot, qt_ddot):
-        s = self.estimator.estimate(t, qa, qa_dot)
-        dyn = self.model.dynamics(s)
-        d = Diagnostics(x_est=s.x, x_dot_est=s.x_dot, u=np.zeros(self.n), branch="pd")
-        return self.Kp @ (qt - qa) + self.Kd @ (qt_dot - qa_dot) + dyn.ca, d
+    def _torque(self, t, qa, qa_dot, desired, qt_ddot):
+        dyn = self.model.dynamics(desired)
+        d = Diagnostics(x_est=desired.x, x_dot_est=desired.x_dot, u=np.zeros(self.n), branch="pd")
+        return (self.Kp @ (desired.qa - qa) + self.Kd @ (desired.qa_dot - qa_dot) + dyn.ca, d)

@@ -35,8 +35,9 @@ class DesiredEstimator:
     def reset(self):
         pass
 
-    def estimate(self, t, qa, qa_dot) -> State:
-        return self.reference.state(t)
+    def estimate(self, t, qa, qa_dot, desired=None) -> State:
+        """The desired state at t (``desired`` when the caller already sampled it)."""
+        return self.reference.state(t) if desired is None else desired
 
 
 class DGMEstimator:
@@ -62,7 +63,7 @@ class DGMEstimator:
         self._xd = None
         self._t = None
 
-    def estimate(self, t, qa, qa_dot) -> State:
+    def estimate(self, t, qa, qa_dot, desired=None) -> State:
         m = self.model
         if self._x is None:
             pred = self.reference.cartesian(float(t))[0]
@@ -71,16 +72,16 @@ class DGMEstimator:
             pred = self._x + self._xd * (t - self._t)
             xd_prior = self._xd
         x = m.dgm(qa, None, previous=pred, clip=True)
-        kin = m.kinematics(m.state(x, qa))
-        ik = inv_cond(np.linalg.svd(kin.A, compute_uv=False))
+        A, B, _, _, _ = m.first_order(x, qa, m.passive(x, qa))
+        ik = inv_cond(np.linalg.svd(A, compute_uv=False))
         sig = sigma_blend(ik, self.eps)
-        rhs = -kin.B @ qa_dot
+        rhs = -B @ qa_dot
         xd = np.zeros(m.n_dof)
         if sig > 0:
-            xd += sig * np.linalg.solve(kin.A, rhs)
+            xd += sig * np.linalg.solve(A, rhs)
         if sig < 1:
-            k = kernel_direction(kin.A)
-            Ae = np.vstack([kin.A, k])
+            k = kernel_direction(A)
+            Ae = np.vstack([A, k])
             xd += (1 - sig) * np.linalg.lstsq(Ae, np.concatenate([rhs, [k @ xd_prior]]),
                                               rcond=None)[0]
         self._x, self._xd, self._t = x, xd, float(t)

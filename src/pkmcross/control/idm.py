@@ -35,7 +35,7 @@ def sigma_blend(inv_kappa: float, eps: float) -> float:
     1 if 1/κ > 2ε; (1 − κε)/(κε) = 1/(κε) − 1 if ε ≤ 1/κ ≤ 2ε; 0 if 1/κ < ε.
     Continuous, monotone, 1 far from the singularity and 0 near it.
 
-    >>> sigma_blend(0.5, 0.1), sigma_blend(0.15, 0.1), sigma_blend(0.05, 0.1)
+    >>> sigma_blend(0.5, 0.1), round(sigma_blend(0.15, 0.1), 12), sigma_blend(0.05, 0.1)
     (1.0, 0.5, 0.0)
     """
     if inv_kappa >= 2 * eps:

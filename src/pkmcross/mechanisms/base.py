@@ -246,6 +246,13 @@ class Mechanism(abc.ABC):
         """Ma, ca, Md, cd, Mx, cx at ``s`` (eqs. 9–11)."""
 
     # ---- derived, generic ---------------------------------------------------------------
+    def first_order(self, x, qa, qd):
+        """(A, B, Jx, Ja, Jd) at a configuration (eqs. 1, 2). Default: from
+        :meth:`kinematics` at zero velocity; mechanisms may provide a cheaper one."""
+        z = np.zeros(self.n_dof)
+        kin = self.kinematics(State(qa, qd, x, z, np.zeros(self.n_d), z))
+        return kin.A, kin.B, kin.Jx, kin.Ja, kin.Jd
+
     def state(self, x, qa, x_dot=None, qa_dot=None) -> State:
         """Complete ``(x, qa, ẋ, q̇a)`` with the passive joints and velocities.
 
@@ -257,21 +264,24 @@ class Mechanism(abc.ABC):
         x = check_finite("x", x, (self.n_dof,))
         qa = check_finite("qa", qa, (self.n_dof,))
         qd = self.passive(x, qa)
-        zero = np.zeros(self.n_dof)
-        s0 = State(qa, qd, x, zero, np.zeros(self.n_d), zero)
-        kin = self.kinematics(s0)
         if x_dot is None and qa_dot is None:
-            return s0
+            zero = np.zeros(self.n_dof)
+            return State(qa, qd, x, zero, np.zeros(self.n_d), zero)
+        A, B, Jx, Ja, Jd = self.first_order(x, qa, qd)
         if qa_dot is None:
             x_dot = check_finite("x_dot", x_dot, (self.n_dof,))
-            qa_dot = -np.linalg.solve(kin.B, kin.A @ x_dot)
+            qa_dot = -np.linalg.solve(B, A @ x_dot)
         elif x_dot is None:
             qa_dot = check_finite("qa_dot", qa_dot, (self.n_dof,))
-            x_dot = -np.linalg.solve(kin.A, kin.B @ qa_dot)
+            x_dot = -np.linalg.solve(A, B @ qa_dot)
         else:
             x_dot = check_finite("x_dot", x_dot, (self.n_dof,))
             qa_dot = check_finite("qa_dot", qa_dot, (self.n_dof,))
-        qd_dot = np.linalg.lstsq(kin.Jd, kin.Jx @ x_dot - kin.Ja @ qa_dot, rcond=None)[0]
+        rhs = Jx @ x_dot - Ja @ qa_dot
+        try:
+            qd_dot = np.linalg.solve(Jd, rhs)
+        except np.linalg.LinAlgError:
+            qd_dot = np.linalg.lstsq(Jd, rhs, rcond=None)[0]
         return State(qa, qd, x, qa_dot, qd_dot, x_dot)
 
     def type1_margin(self, x, qa) -> float:

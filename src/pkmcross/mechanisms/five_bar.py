@@ -392,6 +392,19 @@ class FiveBar(Mechanism):
         return xs, float(np.linalg.norm(xs - p))
 
     # ------------------------------------------------------------------ kinematics
+    def first_order(self, x, qa, qd):
+        """(A, B, Jx, Ja, Jd) — the velocity-independent part of :meth:`kinematics`."""
+        l1 = self._l1
+        c, s_ = np.cos(qa), np.sin(qa)
+        r = x - (self._base + l1[:, None] * np.stack([c, s_], -1))
+        th = qa + qd
+        ct, st = np.cos(th), np.sin(th)
+        r_ut = r[:, 0] * ct + r[:, 1] * st
+        B = np.diag(-l1 * (-r[:, 0] * s_ + r[:, 1] * c))
+        Jx = np.stack([-st, ct], -1)
+        Ja = np.diag(l1 * (s_ * st + c * ct) + r_ut)
+        return r, B, Jx, Ja, np.diag(r_ut)
+
     def kinematics(self, s: State) -> Kinematics:
         """A, B, Jx, Ja, Jd, b, d of the closures in the module docstring."""
         qa, qd, x = s.qa, s.qd, s.x

@@ -1,0 +1,110 @@
+"""Second, cheap five-bar plant: the KKT system in coordinates (qa, x).
+
+With massless distal links the five-bar's Lagrangian is ½ q̇aᵀ Z q̇a + ½ m3 |ẋ|², and the
+legs impose g_i(qa, x) = |x − A_i2(q_i1)|² − l_i2² = 0. The forward dynamics is
+
+    [ M   Cᵀ ] [ q̈ ]   [ Q     ]
+    [ C   0  ] [ λ ] = [ −γ    ],    M = diag(Z, m3 I),  C = [∂g/∂qa  ∂g/∂x],  γ = Ċ q̇,
+
+which stays non-singular at type 2 singularities (only the x-block of C loses rank) and
+at type 1 ones taken alone. Written from the geometry here, independently of
+``pkmcross.mechanisms``; tests use it as the reference for the controller's model.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..mechanisms.five_bar import FiveBar
+from .base import Plant, coulomb
+
+__all__ = ["KKTFiveBar", "kkt_forward"]
+
+
+def kkt_forward(p: dict, qa, x, qa_dot, x_dot, tau, v_c: float = 0.0):
+    """(q̈a, ẍ) of the massless-distal five-bar in (qa, x) for torques tau.
+
+    p : dict with A11, A21, l11, l12, l21, l22 (m), zz11, zz21 (kg·m²), m3 (kg), fs, foff
+    (N·m) and optionally fv (N·m·s/rad). v_c : Coulomb regularisation (0 = sign).
+    """
+    qa, x, qa_dot, x_dot = (np.asarray(a, float) for a in (qa, x, qa_dot, x_dot))
+    Cq = np.zeros((2, 2))
+    Cx = np.zeros((2, 2))
+    gamma = np.zeros(2)
+    for i, (base, l1) in enumerate(((p["A11"], p["l11"]), (p["A21"], p["l21"]))):
+        c, s = np.cos(qa[i]), np.sin(qa[i])
+        e = np.asarray(base, float) + l1 * np.array([c, s])
+        de_dq = l1 * np.array([-s, c])
+        r = x - e
+        dr = x_dot - de_dq * qa_dot[i]
+        Cx[i] = 2 * r
+        Cq[i, i] = -2 * r @ de_dq
+        gamma[i] = 2 * dr @ dr + 2 * qa_dot[i] ** 2 * (r @ (l1 * np.array([c, s])))
+    M = np.diag([p["zz11"], p["zz21"], p["m3"], p["m3"]])
+    C = np.hstack([Cq, Cx])
+    f = (np.asarray(p["fs"]) * coulomb(qa_dot, v_c) + np.asarray(p["foff"])
+         + np.asarray(p.get("fv", (0.0, 0.0))) * qa_dot)
+    K = np.block([[M, C.T], [C, np.zeros((2, 2))]])
+    rhs = np.concatenate([np.asarray(tau, float) - f, np.zeros(2), -gamma])
+    sol = np.linalg.solve(K, rhs)
+    return sol[:2], sol[2:4]
+
+
+class KKTFiveBar(Plant):
+    """Five-bar plant integrating the KKT system of :func:`kkt_forward` with RK4.
+
+    State z = (qa, x, q̇a, ẋ). Refuses parameters with distal-link inertia (this model has
+    none); use :class:`~pkmcross.plants.PinocchioFiveBar` for those.
+    """
+
+    def __init__(self, params: FiveBar, dt: float = 1e-4, coulomb_velocity: float = 0.01):
+        if params.m12 or params.m22 or params.I12 or params.I22:
+            raise ValueError("KKTFiveBar models massless distal links; got m12="
+                             f"{params.m12}, m22={params.m22}, I12={params.I12}, I22={params.I22}")
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be > 0 s, got {dt!r}")
+        self.dt = float(dt)
+        self.v_c = float(coulomb_velocity)
+        self.p = {k: getattr(params, k) for k in ("A11", "A21", "l11", "l12", "l21", "l22",
+                                                  "zz11", "zz21", "m3", "fs", "foff", "fv")}
+
+    def describe(self) -> dict:
+        return {"plant": "KKTFiveBar", "dt": self.dt, "coulomb_velocity": self.v_c,
+                **{k: self.p[k] for k in ("zz11", "zz21", "m3", "fs", "foff", "fv")}}
+
+    def initial_state(self, x, qa, x_dot=None, qa_dot=None):
+        z = np.zeros(8)
+        z[:2], z[2:4] = qa, x
+        if x_dot is not None:
+            z[4:6], z[6:8] = qa_dot, x_dot
+        return z
+
+    def derivative(self, z, tau):
+        qdd, xdd = kkt_forward(self.p, z[:2], z[2:4], z[4:6], z[6:8], tau, self.v_c)
+        return np.concatenate([z[4:8], qdd, xdd])
+
+    def joints(self, z):
+        return z[:2].copy(), z[4:6].copy()
+
+    def platform(self, z):
+        return z[2:4].copy(), z[6:8].copy()
+
+    def _r(self, z):
+        p = self.p
+        out = []
+        for i, (base, l1) in enumerate(((p["A11"], p["l11"]), (p["A21"], p["l21"]))):
+            e = np.asarray(base) + l1 * np.array([np.cos(z[i]), np.sin(z[i])])
+            out.append(z[2:4] - e)
+        return out
+
+    def loop_drift(self, z) -> float:
+        r1, r2 = self._r(z)
+        return float(max(abs(np.linalg.norm(r1) - self.p["l12"]),
+                         abs(np.linalg.norm(r2) - self.p["l22"])))
+
+    def assembly_indicator(self, z) -> float:
+        r1, r2 = self._r(z)
+        return float((r1[0] * r2[1] - r1[1] * r2[0]) / (np.linalg.norm(r1) * np.linalg.norm(r2)))
+
+    def joint_acceleration(self, z, tau):
+        return kkt_forward(self.p, z[:2], z[2:4], z[4:6], z[6:8], tau, self.v_c)
