@@ -90,3 +90,50 @@ class ConstantReference:
 
     def sample(self, t):
         return self.state(t), np.zeros(2)
+
+
+def kkt_forward_dyad(mech, qa, x, qd, qa_dot, x_dot, qd_dot, tau):
+    """Independent forward dynamics of the five-bar + dyad in (qa, x, qd).
+
+    M = blockdiag(Z, m3 I, M_dyad(q32)) with the dyad's 2R inertia written here; Coriolis
+    of the dyad; constraints: the five-bar's g_i = |x − A_i2|² − l_i2² and the dyad closure
+    x − C − l31 u(q31) − l32 u(q31 + q32) = 0. Exact sign friction (eq. 58)."""
+    fb = mech.five_bar
+    l1, l2 = mech.l31, mech.l32
+    c1, c2 = l1 / 2, l2 / 2
+    m1, m2, I1, I2 = mech.m31, mech.m32, mech.I31, mech.I32
+    q1, q2 = qd
+    w1, w2 = qd_dot
+    cq, sq = np.cos(q2), np.sin(q2)
+    Md = np.array([[I1 + m1 * c1**2 + I2 + m2 * (l1**2 + c2**2 + 2 * l1 * c2 * cq),
+                    I2 + m2 * (c2**2 + l1 * c2 * cq)],
+                   [I2 + m2 * (c2**2 + l1 * c2 * cq), I2 + m2 * c2**2]])
+    h = m2 * l1 * c2 * sq
+    cor = np.array([-h * (2 * w1 * w2 + w2**2), h * w1**2])
+    M = np.zeros((6, 6))
+    M[0, 0], M[1, 1] = fb.zz11, fb.zz21
+    M[2:4, 2:4] = fb.m3 * np.eye(2)
+    M[4:, 4:] = Md
+    C = np.zeros((4, 6))
+    gamma = np.zeros(4)
+    for i, (base, la) in enumerate(((fb.A11, fb.l11), (fb.A21, fb.l21))):
+        c, s = np.cos(qa[i]), np.sin(qa[i])
+        e = np.asarray(base) + la * np.array([c, s])
+        de = la * np.array([-s, c])
+        r = x - e
+        dr = x_dot - de * qa_dot[i]
+        C[i, 2:4] = 2 * r
+        C[i, i] = -2 * r @ de
+        gamma[i] = 2 * dr @ dr + 2 * qa_dot[i] ** 2 * (r @ (la * np.array([c, s])))
+    th, wt = q1 + q2, w1 + w2
+    u = lambda a: np.array([np.cos(a), np.sin(a)])  # noqa: E731
+    up = lambda a: np.array([-np.sin(a), np.cos(a)])  # noqa: E731
+    C[2:4, 2:4] = np.eye(2)
+    C[2:4, 4] = -(l1 * up(q1) + l2 * up(th))
+    C[2:4, 5] = -l2 * up(th)
+    gamma[2:4] = l1 * u(q1) * w1**2 + l2 * u(th) * wt**2
+    f = np.asarray(fb.fs) * np.sign(qa_dot) + np.asarray(fb.foff)
+    Q = np.concatenate([np.asarray(tau) - f, np.zeros(2), -cor])
+    K = np.block([[M, C.T], [C, np.zeros((4, 4))]])
+    sol = np.linalg.solve(K, np.concatenate([Q, -gamma]))
+    return sol[:2], sol[2:4], sol[4:6]

@@ -21,8 +21,19 @@ def add_parser(sub):
         "controller succeeded at every crossing.")
     p.add_argument("--out", default="out", metavar="DIR", help="output directory (default: out)")
     p.add_argument("--case", default="type2", choices=["type2", "lpjts"],
-                   help="type2: the paper's five-bar experiment (lpjts: not implemented yet)")
-    p.add_argument("--controller", default="all", choices=["singular", "classic", "pd", "all"])
+                   help="type2: the paper's five-bar experiment (preset paper-table2); lpjts: "
+                   "the five-bar with a passive dyad crossing the dyad's LPJTS singularity "
+                   "twice (preset lpjts-demo)")
+    p.add_argument("--controller", default="all",
+                   choices=["singular", "singular-eq24", "classic", "pd", "all"],
+                   help="singular-eq24 (the paper's LPJTS form) is run with --case lpjts only")
+    p.add_argument("--eps-p", type=float, default=0.1,
+                   help="LPJTS threshold ε_p of eq. (42), also used for its projection (0.1)")
+    p.add_argument("--row-scale", default="paper", choices=["paper", "matched"],
+                   help="weight of the criterion row of eqs. (35)/(40)")
+    p.add_argument("--study", action="store_true",
+                   help="with --case lpjts: also sweep ε_p ∈ {0.1, 0.05, 0.02} for the singular "
+                   "(both forms) and classical controllers, writing eps_p_study.json")
     p.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="control rate (1000)")
     p.add_argument("--trials", type=int, default=0, metavar="N",
                    help="repeated trials of the singular controller with ±10%% parameter errors "
@@ -68,27 +79,47 @@ class Progress:
         self.stream.flush()
 
 
-def comparison_md(metrics, cfg):
-    rows = ["| controller | status | crossings ok | peak abs tau [N·m] | max step near crossing [N·m] "
-            "| peak error [deg] | RMS error [deg] | final pos. error [mm] | loop drift [m] |",
-            "|---|---|---|---|---|---|---|---|---|"]
-    for name, m in metrics["controllers"].items():
+def _table(controllers: dict) -> list:
+    rows = ["| controller | status | crossings ok (modes after) | peak abs tau [N·m] | max step near "
+            "crossing [N·m] | peak error [deg] | RMS error [deg] | final pos. error [mm] | "
+            "loop drift per loop [m] | time σ or σ_p < 1 [s] |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
+    for name, m in controllers.items():
         ok = sum(c["success"] for c in m["crossings"])
+        modes = ", ".join(f"{c['mode_after']:+d}" for c in m["crossings"])
+        drift = ", ".join(f"{v:.1e}" for v in (m.get("max_loop_drift_per_loop_m") or [m["max_loop_drift_m"]]))
+        tz = max(m.get("time_sigma_below_1_s", 0), m.get("time_sigma_p_below_1_s", 0))
         rows.append(
-            f"| {name} | {m['status']} | {ok}/{len(m['crossings'])} | "
+            f"| {name} | {m['status']} | {ok}/{len(m['crossings'])} ({modes}) | "
             f"{m['peak_abs_torque_nm'][0]:.3g}, {m['peak_abs_torque_nm'][1]:.3g} | "
             f"{m['max_torque_step_near_crossing_nm']:.3g} | "
             f"{np.degrees(m['peak_error_rad'][0]):.3g}, {np.degrees(m['peak_error_rad'][1]):.3g} | "
             f"{np.degrees(m['rms_error_rad'][0]):.3g}, {np.degrees(m['rms_error_rad'][1]):.3g} | "
-            f"{m['final_position_error_m'] * 1e3:.3g} | {m['max_loop_drift_m']:.1e} |")
+            f"{m['final_position_error_m'] * 1e3:.3g} | {drift} | {tz:.3g} |")
+    return rows
+
+
+def comparison_md(metrics, cfg):
+    rows = _table(metrics["controllers"])
+    lp = (f", ε_p = {cfg.eps_p:g} (criterion row: {cfg.row_scale})"
+          if cfg.case == "lpjts-demo" else "")
     head = (f"# Reproduction of Six et al. 2017, Figs. 4–5: `{metrics['case']}`\n\n"
-            f"Control rate {metrics['control_rate_hz']:g} Hz, ε = ε_s = {cfg.eps:g}, gains "
+            f"Control rate {metrics['control_rate_hz']:g} Hz, ε = ε_s = {cfg.eps:g}{lp}, gains "
             f"kp = {cfg.omega**2:g} s⁻², kd = {2 * cfg.zeta * cfg.omega:g} s⁻¹, estimator "
             f"`{cfg.estimator}`, plant `{cfg.plant}` (RK4, {cfg.plant_dt:g} s), torque limit "
             f"{cfg.torque_limit if cfg.torque_limit else 'none'}, seed {cfg.seed}.\n"
             f"Plant vs model: m3 × {cfg.true_m3_scale:g}, zz × {cfg.true_zz_scale:g}, distal "
             f"links {cfg.true_distal_mass * 1e3:g} g each.\n\n")
     out = head + "\n".join(rows) + "\n"
+    if cfg.case == "lpjts-demo":
+        out += ("\nModes are the dyad's elbow modes (planned: -1 then +1). `singular` uses the "
+                "LPJTS model in the form of eqs. 20–21 (projection on τ_d), `singular-eq24` the "
+                "paper's eqs. 24, 46–48.\n")
+    study = metrics.get("eps_p_study")
+    if study:
+        out += "\n## ε_p study\n"
+        for ep, ctrls in study.items():
+            out += f"\n### ε_p = {ep}\n\n" + "\n".join(_table(ctrls)) + "\n"
     tr = metrics.get("trials")
     if tr:
         s = tr["spread"]
@@ -108,18 +139,23 @@ def comparison_md(metrics, cfg):
 
 def run(args) -> int:
     from . import io, plotting
-    from .experiments import CONTROLLERS, ExperimentConfig, run_case, run_trials
+    from .experiments import ExperimentConfig, run_case, run_trials
     from .workspace import workspace_map
 
-    if args.case == "lpjts":
-        raise ValueError("--case lpjts is not implemented yet (issue 6); use --case type2")
+    from .experiments import CASES
     if args.trials < 0:
         raise ValueError(f"--trials must be >= 0, got {args.trials}")
-    cfg = ExperimentConfig(rate_hz=args.rate, omega=args.omega, estimator=args.estimator,
-                           snap=args.snap, torque_limit=args.torque_limit, plant=args.plant,
+    case = "lpjts-demo" if args.case == "lpjts" else "paper-table2"
+    if args.controller not in ("all", *CASES[case]):
+        raise ValueError(f"--controller {args.controller} is not run in case {case}; choose "
+                         f"one of {', '.join(CASES[case])} or all")
+    cfg = ExperimentConfig(case=case, rate_hz=args.rate, omega=args.omega,
+                           estimator=args.estimator, snap=args.snap,
+                           torque_limit=args.torque_limit, plant=args.plant,
                            true_m3_scale=args.true_m3_scale, true_zz_scale=args.true_zz_scale,
-                           true_distal_mass=args.true_distal_mass, seed=args.seed)
-    names = CONTROLLERS if args.controller == "all" else (args.controller,)
+                           true_distal_mass=args.true_distal_mass, seed=args.seed,
+                           eps_p=args.eps_p, row_scale=args.row_scale)
+    names = CASES[case] if args.controller == "all" else (args.controller,)
     out = io.ensure_dir(args.out)
     bar = Progress()
     t_start = time.perf_counter()
@@ -132,11 +168,27 @@ def run(args) -> int:
         io.write_csv(out / f"timeseries_{n}.csv", r.columns())
         plotting.fig5(r, out / f"fig5_{n}.png")
     io.write_json(out / "metrics.json", metrics)
-    wmap = workspace_map(model, ref.working_mode, n=300)
+    five = getattr(model, "five_bar", model)
+    pts = None if case == "paper-table2" else {}
+    wmap = workspace_map(five, ref.working_mode, n=300, points=pts)
     S = ref.crossings[0].point
-    zoom = workspace_map(model, ref.working_mode, n=300,
-                         bounds=(S[0] - 0.013, S[0] + 0.013, S[1] - 0.013, S[1] + 0.013))
+    zh = 0.013 if case == "paper-table2" else 0.032
+    zoom = workspace_map(five, ref.working_mode, n=300, points=pts,
+                         bounds=(S[0] - zh, S[0] + zh, S[1] - zh, S[1] + 2 * zh))
     plotting.fig4_path(results, ref, wmap, model, out / "fig4_path.png", zoom_map=zoom)
+    if args.study:
+        if case != "lpjts-demo":
+            raise ValueError("--study sweeps ε_p of the LPJTS case; use it with --case lpjts")
+        import dataclasses
+        study = {}
+        for ep in (0.1, 0.05, 0.02):
+            c2 = dataclasses.replace(cfg, eps_p=ep)
+            _, _, rr = run_case(c2, ("singular", "singular-eq24", "classic"),
+                                progress=lambda n, f, ep=ep: bar(f"{n} ε_p={ep}"[:12], f))
+            study[str(ep)] = {n: r.metrics for n, r in rr.items()}
+        metrics["eps_p_study"] = study
+        io.write_json(out / "eps_p_study.json", study)
+        io.write_json(out / "metrics.json", metrics)
     if args.trials:
         tr = run_trials(cfg, args.trials, progress=lambda f: bar("trials", f))
         metrics["trials"] = tr
@@ -151,7 +203,7 @@ def run(args) -> int:
           f"in {time.perf_counter() - t_start:.0f} s")
     for n, m in metrics["controllers"].items():
         ok = sum(c["success"] for c in m["crossings"])
-        print(f"  {n:<9s} {m['status']:<9s} crossings {ok}/{len(m['crossings'])}  "
+        print(f"  {n:<13s} {m['status']:<13s} crossings {ok}/{len(m['crossings'])}  "
               f"peak|τ| {max(m['peak_abs_torque_nm']):8.3g} N·m  step@crossing "
               f"{m['max_torque_step_near_crossing_nm']:8.3g} N·m  peak err "
               f"{np.degrees(max(m['peak_error_rad'])):6.3f}°  final {m['final_position_error_m']*1e3:.3f} mm")

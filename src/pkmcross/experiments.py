@@ -10,15 +10,20 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from .control import ClassicalCTC, PDFriction, SingularityCTC
+from .lpjts import lpjts_demo
 from .mechanisms.five_bar import FiveBar
-from .plants import KKTFiveBar, PinocchioFiveBar
+from .mechanisms.five_bar_dyad import FiveBarDyad
+from .plants import KKTFiveBar, PinocchioFiveBar, PinocchioFiveBarDyad
 from .simulation import SensorModel, simulate
 from .trajectory import paper_table2
 
 __all__ = ["ExperimentConfig", "make_controller", "run_case", "run_trials", "CONTROLLERS",
-           "perturbed_plant_params"]
+           "CASES", "perturbed_plant_params", "case_model_and_reference"]
 
-CONTROLLERS = ("singular", "classic", "pd")
+#: controllers each case compares, in order
+CASES = {"paper-table2": ("singular", "classic", "pd"),
+         "lpjts-demo": ("singular", "singular-eq24", "classic", "pd")}
+CONTROLLERS = CASES["paper-table2"]
 
 
 @dataclass(frozen=True)
@@ -29,12 +34,14 @@ class ExperimentConfig:
     baseline uses the same ω and ζ scaled by the proximal inertias (N·m/rad).
     """
 
-    case: str = "paper-table2"
+    case: str = "paper-table2"    # or "lpjts-demo"
     rate_hz: float = 1000.0
     omega: float = 30.0            # closed-loop natural frequency, rad/s
     zeta: float = 1.0
     eps: float = 0.1               # eq. (39)
     eps_s: float = 0.1             # eq. (52)
+    eps_p: float = 0.1             # eq. (42); the LPJTS projection uses the same threshold
+    row_scale: str = "paper"
     estimator: str = "desired"
     snap: bool = False
     torque_limit: float | None = None
@@ -47,8 +54,11 @@ class ExperimentConfig:
     seed: int = 0
 
     def __post_init__(self):
-        if self.case != "paper-table2":
-            raise ValueError(f"case must be 'paper-table2' (LPJTS case not implemented yet), got {self.case!r}")
+        if self.case not in CASES:
+            raise ValueError(f"case must be one of {sorted(CASES)}, got {self.case!r}")
+        if self.case == "lpjts-demo" and (self.plant != "pinocchio" or self.true_distal_mass):
+            raise ValueError("the lpjts-demo case runs on the Pinocchio plant with massless "
+                             "five-bar distal links (the dyad carries the passive dynamics)")
         for n in ("rate_hz", "omega", "zeta", "plant_dt", "true_m3_scale", "true_zz_scale"):
             v = getattr(self, n)
             if not (np.isfinite(v) and v > 0):
@@ -89,34 +99,66 @@ def perturbed_plant_params(model: FiveBar, rng, rel: float = 0.1):
     return p, {k: float(v) for k, v in d.items()}
 
 
-def make_controller(name: str, model: FiveBar, reference, cfg: ExperimentConfig):
+def make_controller(name: str, model, reference, cfg: ExperimentConfig):
+    """``singular`` (eq. 18 for type 2; eqs. 20–21 form for LPJTS), ``singular-eq24`` (the
+    paper's LPJTS form), ``classic`` (eq. 12) or ``pd``; its ``name`` is set to ``name``."""
+    ctrl = _make_controller(name, model, reference, cfg)
+    ctrl.name = name
+    return ctrl
+
+
+def _make_controller(name, model, reference, cfg):
     kp, kd = cfg.omega**2, 2 * cfg.zeta * cfg.omega
-    if name == "singular":
+    if name in ("singular", "singular-eq24"):
         return SingularityCTC(model, reference, kp, kd, eps=cfg.eps, eps_s=cfg.eps_s,
-                              estimator=cfg.estimator)
+                              eps_p=cfg.eps_p, eps_sp=cfg.eps_p, estimator=cfg.estimator,
+                              row_scale=cfg.row_scale,
+                              lpjts_form="eq24" if name == "singular-eq24" else "eq20")
     if name == "classic":
         return ClassicalCTC(model, reference, kp, kd, estimator=cfg.estimator)
     if name == "pd":
-        Z = np.array([model.zz11, model.zz21])
+        fb = getattr(model, "five_bar", model)
+        Z = np.array([fb.zz11, fb.zz21])
         return PDFriction(model, reference, Z * kp, Z * kd)
-    raise ValueError(f"controller must be one of {CONTROLLERS}, got {name!r}")
+    raise ValueError(f"controller must be one of {CASES[cfg.case]}, got {name!r}")
 
 
-def make_plant(params: FiveBar, cfg: ExperimentConfig):
+def make_plant(params, cfg: ExperimentConfig):
+    if isinstance(params, FiveBarDyad):
+        return PinocchioFiveBarDyad(params, dt=cfg.plant_dt)
     if cfg.plant == "kkt":
         return KKTFiveBar(params, dt=cfg.plant_dt)
     return PinocchioFiveBar(params, dt=cfg.plant_dt)
 
 
-def run_case(cfg: ExperimentConfig, controllers=CONTROLLERS, progress=None):
+def case_model_and_reference(cfg: ExperimentConfig):
+    """(controller model, reference) of the case."""
+    if cfg.case == "lpjts-demo":
+        model = FiveBarDyad.lpjts_demo()
+        return model, lpjts_demo(model)
+    model = FiveBar.ls2n()
+    return model, paper_table2(model, snap=cfg.snap)
+
+
+def plant_params(model, cfg: ExperimentConfig, base=None):
+    """True parameters for the plant of the case (see :func:`true_params`)."""
+    if isinstance(model, FiveBarDyad):
+        fb = true_params(model.five_bar if base is None else base, cfg)
+        return FiveBarDyad(five_bar=fb, C=model.C, l31=model.l31, l32=model.l32, m31=model.m31,
+                           m32=model.m32, I31=model.I31, I32=model.I32,
+                           leg_mode_default=model.leg_mode_default)
+    return true_params(model if base is None else base, cfg)
+
+
+def run_case(cfg: ExperimentConfig, controllers=None, progress=None):
     """Run the preset with each controller on the same plant.
 
-    Returns (model, reference, {name: Result}). ``progress(name, fraction)`` is called
-    as each run advances.
+    Returns (model, reference, {name: Result}). ``controllers`` defaults to the case's
+    list in :data:`CASES`; ``progress(name, fraction)`` is called as each run advances.
     """
-    model = FiveBar.ls2n()
-    ref = paper_table2(model, snap=cfg.snap)
-    params = true_params(model, cfg)
+    controllers = CASES[cfg.case] if controllers is None else controllers
+    model, ref = case_model_and_reference(cfg)
+    params = plant_params(model, cfg)
     results = {}
     for name in controllers:
         ctrl = make_controller(name, model, ref, cfg)
@@ -140,14 +182,14 @@ def run_trials(cfg: ExperimentConfig, n: int, rel: float = 0.1, sensor: SensorMo
     if int(n) != n or n < 1:
         raise ValueError(f"number of trials must be a positive integer, got {n!r}")
     sensor = sensor or SensorModel(counts_per_rev=2**17, noise_std=2e-5, velocity="difference")
-    model = FiveBar.ls2n()
-    ref = paper_table2(model, snap=cfg.snap)
+    model, ref = case_model_and_reference(cfg)
+    five = getattr(model, "five_bar", model)
     children = np.random.SeedSequence(cfg.seed).spawn(int(n))
     trials = []
     for i, ss in enumerate(children):
         rng = np.random.default_rng(ss)
-        params, deltas = perturbed_plant_params(model, rng, rel)
-        params = true_params(params, cfg)
+        perturbed, deltas = perturbed_plant_params(five, rng, rel)
+        params = plant_params(model, cfg, base=perturbed)
         ctrl = make_controller(controller, model, ref, cfg)
         res = simulate(make_plant(params, cfg), ctrl, ref, rate_hz=cfg.rate_hz, sensor=sensor,
                        torque_limit=cfg.torque_limit, rng=rng)

@@ -160,30 +160,50 @@ def trajectory_time_figure(traj, path, n=1401):
 
 
 CTRL_STYLE = {"singular": ("tab:green", "singularity-robust CTC (eqs. 18, 38, 52)"),
+              "singular-eq24": ("tab:olive", "singularity-robust CTC, paper's LPJTS form (eqs. 24, 41, 46–48)"),
               "classic": ("tab:red", "classical CTC (eq. 12)"),
               "pd": ("tab:purple", "PD + friction compensation")}
+LPJTS_STYLE = dict(CTRL_STYLE, singular=("tab:green", "singularity-robust CTC, eqs. 20–21 form (41, projection on τ_d)"))
+
+
+def _style(name, kind):
+    return (LPJTS_STYLE if kind == "lpjts" else CTRL_STYLE).get(name, ("tab:gray", name))
+
+
+def draw_dyad_circle(ax, mech):
+    """The dyad's stretched circle |x − C| = l31 + l32 (LPJTS locus of the platform) and C."""
+    phi = np.linspace(0, 2 * np.pi, 721)
+    c = np.asarray(mech.C)
+    ax.plot((c[0] + mech.L * np.cos(phi)) * MM, (c[1] + mech.L * np.sin(phi)) * MM,
+            color="darkorange", lw=2.0, label="LPJTS: dyad stretched (|x − C| = l31 + l32)")
+    ax.plot(c[0] * MM, c[1] * MM, "^", color="darkorange", ms=8, mec="k", zorder=5)
+    ax.annotate("C", (c[0] * MM, c[1] * MM), textcoords="offset points", xytext=(6, 4), fontsize=8)
 
 
 def fig4_path(results, reference, wmap, robot, path, zoom_map=None):
     """Desired and tracked paths to scale with the type 2 curve, A, B, S (cf. Fig. 4)."""
+    kind = getattr(reference, "kind", "type2")
     fig, axes = plt.subplots(1, 2, figsize=(13, 6.4), gridspec_kw={"width_ratios": [1.1, 1]})
     t = np.linspace(reference.t_start, reference.t_end, 1401)
     xd, _, _ = reference.cartesian(t)
     for k, ax in enumerate(axes):
-        draw_workspace(ax, wmap, legend=False, label_points=(k == 0))
+        draw_workspace(ax, wmap, legend=False, label_points=(k == 0 and kind == "type2"))
+        if kind == "lpjts":
+            draw_dyad_circle(ax, robot)
         ax.plot(xd[:, 0] * MM, xd[:, 1] * MM, color="k", lw=2.2, label="desired path")
         for name, res in results.items():
-            col, lab = CTRL_STYLE.get(name, ("tab:gray", name))
+            col, lab = _style(name, kind)
             n = res.n_valid
             ax.plot(res.x[:n, 0] * MM, res.x[:n, 1] * MM, color=col, lw=1.2, ls="--",
                     label=f"tracked: {lab} [{res.status}]")
         for c in reference.crossings:
             ax.plot(c.point[0] * MM, c.point[1] * MM, "x", color="crimson", ms=10, mew=2)
-    draw_base(axes[0], robot)
+    draw_base(axes[0], getattr(robot, "five_bar", robot))
     axes[0].set_xlim(-110, 110)
-    axes[0].set_ylim(-40, 180)
+    axes[0].set_ylim(-40, 180 if kind == "type2" else 240)
     axes[0].set_title("Paths to scale over the workspace (aspects shaded)", fontsize=10)
     S = reference.crossings[0].point * MM
+    zoom_half = 12 if kind == "type2" else 30
     if zoom_map is not None:   # a finer map for the zoom, so the aspect boundary is smooth
         axes[1].images[0].remove()
         cmap = ListedColormap([ASPECT_COLORS[-1], "white", ASPECT_COLORS[1]])
@@ -191,14 +211,16 @@ def fig4_path(results, reference, wmap, robot, path, zoom_map=None):
                zoom_map.Y[-1, 0] * MM)
         axes[1].imshow(zoom_map.aspect, origin="lower", extent=ext, cmap=cmap, vmin=-1.5,
                        vmax=1.5, interpolation="nearest", aspect="equal", zorder=0)
-    axes[1].set_xlim(S[0] - 12, S[0] + 12)
-    axes[1].set_ylim(S[1] - 12, S[1] + 12)
-    axes[1].set_title("Zoom on the crossing point S (±12 mm)", fontsize=10)
+    axes[1].set_xlim(S[0] - zoom_half, S[0] + zoom_half)
+    axes[1].set_ylim(S[1] - zoom_half / 3, S[1] + zoom_half * 5 / 3)
+    axes[1].set_title(f"Zoom on the crossing point (±{zoom_half} mm)", fontsize=10)
     h, lab = axes[0].get_legend_handles_labels()
     fig.legend(h, lab, loc="lower center", ncol=2, fontsize=8.5, frameon=True)
-    fig.suptitle(f"Fig. 4 — '{reference.name}': desired and tracked end-effector paths; red "
-                 "curve = type 2 singularity, × = crossing", fontsize=11)
-    fig.tight_layout(rect=(0, 0.1, 1, 0.95))
+    what = ("red curve = type 2 singularity" if kind == "type2" else
+            "orange circle = LPJTS singularity of the dyad, red = the five-bar's type 2")
+    fig.suptitle(f"Fig. 4 — '{reference.name}': desired and tracked end-effector paths; "
+                 f"{what}, × = crossing", fontsize=11)
+    fig.tight_layout(rect=(0, 0.14, 1, 0.95))
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
@@ -208,7 +230,8 @@ def fig5(res, path, title=None):
     """Input torques; σ and σ_s; joint tracking errors — against time (cf. Fig. 5)."""
     n = res.n_valid
     t = res.t[:n]
-    col, lab = CTRL_STYLE.get(res.controller, ("tab:gray", res.controller))
+    kind = res.config.get("kind", "type2")
+    col, lab = _style(res.controller, kind)
     fig, axes = plt.subplots(3, 1, figsize=(10, 9), sharex=True,
                              gridspec_kw={"height_ratios": [1.4, 0.8, 1.2]})
     ax = axes[0]
@@ -229,12 +252,17 @@ def fig5(res, path, title=None):
                  f"of a crossing {res.metrics['max_torque_step_near_crossing_nm']:.3g} N·m",
                  fontsize=9)
     ax = axes[1]
-    ax.plot(t, res.sigma[:n], color="tab:green", lw=1.5, label="σ (eq. 39)")
-    ax.plot(t, res.sigma_s[:n], color="k", lw=1.0, ls="--", label="σ_s (eq. 52)")
-    ax.plot(t, res.inv_kappa_A[:n], color="0.5", lw=0.9, label="1/κ(A) (estimate)")
+    if kind == "lpjts":
+        ax.plot(t, res.sigma_p[:n], color="tab:green", lw=1.5, label="σ_p (eq. 42)")
+        ax.plot(t, res.sigma_sp[:n], color="k", lw=1.0, ls="--", label="σ_sp (LPJTS projection)")
+        ax.plot(t, res.inv_kappa_Jd[:n], color="0.5", lw=0.9, label="1/κ(J_d) (estimate)")
+    else:
+        ax.plot(t, res.sigma[:n], color="tab:green", lw=1.5, label="σ (eq. 39)")
+        ax.plot(t, res.sigma_s[:n], color="k", lw=1.0, ls="--", label="σ_s (eq. 52)")
+        ax.plot(t, res.inv_kappa_A[:n], color="0.5", lw=0.9, label="1/κ(A) (estimate)")
     ax.set_ylim(-0.05, 1.1)
     ax.set_ylabel("blend / proximity")
-    if res.controller != "singular":
+    if not res.controller.startswith("singular"):
         ax.text(0.01, 0.5, "σ, σ_s not used by this controller", transform=ax.transAxes,
                 fontsize=8, color="0.3")
     ax = axes[2]
@@ -245,13 +273,16 @@ def fig5(res, path, title=None):
     for a in axes:
         for i, c in enumerate(res.planned_crossings):
             a.axvline(c["t"], color="crimson", ls="--", lw=0.9,
-                      label="planned type 2 crossing" if i == 0 else None)
+                      label=f"planned {'type 2' if kind == 'type2' else 'LPJTS'} crossing"
+                      if i == 0 else None)
         for i, e in enumerate(res.crossings):
             a.axvline(e.t, color="crimson", ls="-", lw=2.5, alpha=0.25,
                       label="actual crossing (plant)" if i == 0 else None)
         a.grid(alpha=0.3)
         a.legend(fontsize=8, loc="upper right", ncol=2)
     status = "all crossings succeeded" if res.metrics["all_crossings_succeeded"] else "crossing FAILED"
+    if n and res.status == "plant_failure":
+        status += f" (plant state non-finite after t = {t[-1]:.3f} s)"
     fig.suptitle(title or f"Fig. 5 — {lab}, {res.config['control_rate_hz']:g} Hz control: "
                  f"status {res.status}, {status}", fontsize=11)
     fig.tight_layout()
@@ -271,29 +302,54 @@ def crossing_animation(res, robot, wmap, path, fps=20, t_window=None):
     frames = np.flatnonzero((t >= t0) & (t <= t1))
     step = max(1, int(round(len(frames) / ((t1 - t0) * fps * 2.5))))  # 2.5× slow motion
     frames = frames[::step]
+    kind = res.config.get("kind", "type2")
+    five = getattr(robot, "five_bar", robot)
     fig, ax = plt.subplots(figsize=(6, 6))
     draw_workspace(ax, wmap, legend=False, label_points=False)
-    draw_base(ax, robot)
+    draw_base(ax, five)
     ax.plot(res.x_des[:n, 0] * MM, res.x_des[:n, 1] * MM, color="k", lw=0.8, alpha=0.6)
     ax.set_xlim(-110, 110)
     ax.set_ylim(-40, 180)
     lines = [ax.plot([], [], "-o", color="k", lw=2.5, ms=5)[0] for _ in range(2)]
-    trail, = ax.plot([], [], color="tab:green", lw=1.5)
     txt = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top", fontsize=9,
-                  bbox=dict(fc="white", ec="0.6", alpha=0.9))
-    ax.set_title("Five-bar crossing its type 2 singularity (red curve), to scale\n"
-                 "blue/orange: the two aspects (assembly modes)", fontsize=9)
+                  bbox=dict(fc="white", ec="0.6", alpha=0.9), zorder=10)
+    dyad = None
+    if kind == "lpjts" and res.qd is not None:
+        draw_dyad_circle(ax, robot)
+        dyad, = ax.plot([], [], "-o", color="darkorange", lw=2.5, ms=5)
+        ax.set_xlim(-80, 80)
+        ax.set_ylim(20, 250)
+        txt.set_position((0.02, 0.03))
+        txt.set_va("bottom")
+    trail, = ax.plot([], [], color="tab:green", lw=1.5)
+    if kind == "lpjts":
+        ax.set_title("Five-bar with a passive dyad (orange) crossing the dyad's LPJTS\n"
+                     "singularity (stretched circle), to scale; the dyad elbow flips", fontsize=9)
+    else:
+        ax.set_title("Five-bar crossing its type 2 singularity (red curve), to scale\n"
+                     "blue/orange: the two aspects (assembly modes)", fontsize=9)
 
     def draw(k):
         qa, x = res.qa[k], res.x[k]
-        P = robot.elbows(qa)
+        P = five.elbows(qa)
         for i in range(2):
-            pts = np.array([robot._base[i], P[i], x]) * MM
+            pts = np.array([five._base[i], P[i], x]) * MM
             lines[i].set_data(pts[:, 0], pts[:, 1])
         trail.set_data(res.x[:k + 1, 0] * MM, res.x[:k + 1, 1] * MM)
-        txt.set_text(f"t = {t[k]:.3f} s   assembly mode {res.assembly_mode[k]:+d}\n"
-                     f"σ = {res.sigma[k]:.2f}, σ_s = {res.sigma_s[k]:.2f}   "
-                     f"|e| = {np.degrees(np.max(np.abs(res.error[k]))):.2f}°")
+        if dyad is not None:
+            q31, q32 = res.qd[k]
+            c = np.asarray(robot.C)
+            e = c + robot.l31 * np.array([np.cos(q31), np.sin(q31)])
+            tip = e + robot.l32 * np.array([np.cos(q31 + q32), np.sin(q31 + q32)])
+            pts = np.array([c, e, tip]) * MM
+            dyad.set_data(pts[:, 0], pts[:, 1])
+            txt.set_text(f"t = {t[k]:.3f} s   dyad elbow mode {res.assembly_mode[k]:+d}\n"
+                         f"σ_p = {res.sigma_p[k]:.2f}   "
+                         f"|e| = {np.degrees(np.max(np.abs(res.error[k]))):.2f}°")
+        else:
+            txt.set_text(f"t = {t[k]:.3f} s   assembly mode {res.assembly_mode[k]:+d}\n"
+                         f"σ = {res.sigma[k]:.2f}, σ_s = {res.sigma_s[k]:.2f}   "
+                         f"|e| = {np.degrees(np.max(np.abs(res.error[k]))):.2f}°")
         return lines + [trail, txt]
 
     anim = FuncAnimation(fig, draw, frames=frames, blit=False)

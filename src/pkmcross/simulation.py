@@ -68,8 +68,11 @@ class Result:
 
     Arrays (N samples, n joints): t (N,) s; qa, qa_dot, qa_des, qa_dot_des (N, n) rad, rad/s;
     x, x_des, x_est (N, 2) m; tau_cmd (controller output) and tau (applied, after the
-    limit) (N, n) N·m; sigma, sigma_s, sigma_p, inv_kappa_A (N,) from the controller;
-    assembly_indicator, loop_drift (N,) from the plant; assembly_mode (N,) int;
+    limit) (N, n) N·m; sigma, sigma_s, sigma_p, sigma_sp, inv_kappa_A, inv_kappa_Jd (N,)
+    from the controller; qd (N, n_d) the plant's passive joints where it reports them;
+    assembly_indicator, loop_drift (N,) from the plant (the indicator of the mode the
+    reference changes: the five-bar's assembly mode for a type 2 reference, the dyad's
+    elbow for an LPJTS one); loop_drifts (N, n_loops); assembly_mode (N,) int;
     planned_mode (N,) int. Samples after an early stop are NaN (modes 0); ``n_valid``
     counts the filled ones.
     """
@@ -90,11 +93,15 @@ class Result:
     sigma: np.ndarray
     sigma_s: np.ndarray
     sigma_p: np.ndarray
+    sigma_sp: np.ndarray
     inv_kappa_A: np.ndarray
+    inv_kappa_Jd: np.ndarray
     assembly_indicator: np.ndarray
     assembly_mode: np.ndarray
     planned_mode: np.ndarray
     loop_drift: np.ndarray
+    loop_drifts: np.ndarray | None = None
+    qd: np.ndarray | None = None
     crossings: list = field(default_factory=list)
     planned_crossings: list = field(default_factory=list)
     limit_hits: list = field(default_factory=list)
@@ -124,9 +131,15 @@ class Result:
         for name in ("x", "x_des", "x_est"):
             arr = getattr(self, name)
             cols[f"{name}_x"], cols[f"{name}_y"] = arr[:, 0], arr[:, 1]
-        for name in ("sigma", "sigma_s", "sigma_p", "inv_kappa_A", "assembly_indicator",
-                     "assembly_mode", "planned_mode", "loop_drift"):
+        for name in ("sigma", "sigma_s", "sigma_p", "sigma_sp", "inv_kappa_A", "inv_kappa_Jd",
+                     "assembly_indicator", "assembly_mode", "planned_mode", "loop_drift"):
             cols[name] = getattr(self, name)
+        if self.loop_drifts is not None and self.loop_drifts.shape[1] > 1:
+            for j in range(self.loop_drifts.shape[1]):
+                cols[f"loop_drift_{j+1}"] = self.loop_drifts[:, j]
+        if self.qd is not None:
+            for j in range(self.qd.shape[1]):
+                cols[f"qd_{j+1}"] = self.qd[:, j]
         return cols
 
 
@@ -195,8 +208,11 @@ def _metrics(res: Result, near: float):
         "final_mode": int(res.assembly_mode[fin]) if n else 0,
         "start_mode": int(res.assembly_mode[0]) if n else 0,
         "max_loop_drift_m": float(np.max(res.loop_drift[:n])) if n else None,
+        "max_loop_drift_per_loop_m": (np.max(res.loop_drifts[:n], axis=0).tolist()
+                                      if n and res.loop_drifts is not None else None),
+        "time_sigma_p_below_1_s": float(np.sum(res.sigma_p[:n] < 1) / res.config["control_rate_hz"]),
         "torque_limit_hits": len(res.limit_hits),
-        "time_near_singularity_s": float(np.sum(res.sigma[:n] < 1) / res.config["control_rate_hz"]),
+        "time_sigma_below_1_s": float(np.sum(res.sigma[:n] < 1) / res.config["control_rate_hz"]),
         "n_samples": n,
     }
     return m
@@ -252,9 +268,13 @@ def simulate(plant, controller, reference, *, rate_hz: float = 1000.0, t_end=Non
     def nan(*shape):
         return np.full(shape, np.nan)
 
+    indicator = getattr(plant, "crossing_indicator", plant.assembly_indicator)
+    drifts = getattr(plant, "loop_drifts", lambda z: (plant.loop_drift(z),))
     rec = dict(qa=nan(N, n), qa_dot=nan(N, n), x=nan(N, 2), x_est=nan(N, 2), tau_cmd=nan(N, n),
-               tau=nan(N, n), sigma=nan(N), sigma_s=nan(N), sigma_p=nan(N), inv_kappa_A=nan(N),
-               assembly_indicator=nan(N), loop_drift=nan(N))
+               tau=nan(N, n), sigma=nan(N), sigma_s=nan(N), sigma_p=nan(N), sigma_sp=nan(N),
+               inv_kappa_A=nan(N), inv_kappa_Jd=nan(N), assembly_indicator=nan(N),
+               loop_drift=nan(N))
+    passive_of = getattr(plant, "passive_joints", None)
     qa_des, qa_dot_des, _ = reference.joint(t)
     x_des, _, _ = reference.cartesian(t)
     planned_mode = reference.assembly_mode(t)
@@ -278,8 +298,16 @@ def simulate(plant, controller, reference, *, rate_hz: float = 1000.0, t_end=Non
             status = "plant_failure"
             break
         rec["qa"][k], rec["qa_dot"][k], rec["x"][k] = qa, qa_dot, x
-        rec["assembly_indicator"][k] = plant.assembly_indicator(z)
-        rec["loop_drift"][k] = plant.loop_drift(z)
+        rec["assembly_indicator"][k] = indicator(z)
+        dr = drifts(z)
+        if k == 0:
+            rec["loop_drifts"] = nan(N, len(dr))
+            if passive_of is not None:
+                rec["qd"] = nan(N, len(passive_of(z)[0]))
+        rec["loop_drifts"][k] = dr
+        if passive_of is not None:
+            rec["qd"][k] = passive_of(z)[0]
+        rec["loop_drift"][k] = max(dr)
         # sensor
         q_m = sensor.quantise(qa + (rng.normal(size=n) * sensor.noise_std if sensor.noise_std else 0))
         if sensor.velocity == "difference":
@@ -295,7 +323,8 @@ def simulate(plant, controller, reference, *, rate_hz: float = 1000.0, t_end=Non
         d = controller.last
         rec["tau_cmd"][k] = tau_cmd
         rec["sigma"][k], rec["sigma_s"][k], rec["sigma_p"][k] = d.sigma, d.sigma_s, d.sigma_p
-        rec["inv_kappa_A"][k] = d.inv_kappa_A
+        rec["sigma_sp"][k] = d.sigma_sp
+        rec["inv_kappa_A"][k], rec["inv_kappa_Jd"][k] = d.inv_kappa_A, d.inv_kappa_Jd
         rec["x_est"][k] = d.x_est if np.size(d.x_est) == 2 else np.nan
         tau = tau_cmd
         if lim is not None and np.any(np.abs(tau_cmd) > lim):
@@ -325,6 +354,7 @@ def simulate(plant, controller, reference, *, rate_hz: float = 1000.0, t_end=Non
     res.config = {"control_rate_hz": rate_hz, "t_end": t_end, "sensor": asdict(sensor),
                   "torque_limit_nm": None if lim is None else lim.tolist(), "seed": seed_info,
                   "divergence_bound_rad": divergence_bound, "plant": plant.describe(),
-                  "reference": getattr(reference, "name", "custom")}
+                  "reference": getattr(reference, "name", "custom"),
+                  "kind": getattr(reference, "kind", "type2")}
     res.metrics = _metrics(res, near_crossing_s)
     return res

@@ -252,6 +252,7 @@ class CrossingTrajectory:
     crossings: tuple
     name: str = "custom"
     config: dict = field(default_factory=dict)
+    kind: str = "type2"
 
     @property
     def t_start(self) -> float:

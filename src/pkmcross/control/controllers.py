@@ -19,8 +19,8 @@ import numpy as np
 
 from ..mechanisms.base import Mechanism, State
 from .estimators import DesiredEstimator, DGMEstimator, make_estimator
-from .idm import (inv_cond, joint_space_classical, joint_space_lpjts, joint_space_type2,
-                  sigma_blend)
+from .idm import (inv_cond, joint_space_classical, joint_space_lpjts, joint_space_lpjts_lambda,
+                  joint_space_type2, sigma_blend)
 
 __all__ = ["Diagnostics", "SingularityCTC", "ClassicalCTC", "PDFriction", "gain_matrix",
            "DesiredEstimator", "DGMEstimator"]
@@ -180,6 +180,12 @@ class SingularityCTC(_JointController):
         paper's experiment), ``"dgm"`` (from the encoders through the DGM with the branch
         kept continuous), or an estimator object.
     overconstraint : v of eqs. (19)/(25) (n,) N·m, default 0 (minimum-norm torque).
+    row_scale : weight of the criterion row in the extended equations (35)/(40):
+        ``"paper"`` (as printed) or ``"matched"`` (rescaled to the norm of A, resp. J_d).
+    lpjts_form : ``"eq20"`` (default: eqs. 20–21 with the projection on τ_d, minimum-norm
+        λ2; see :func:`~pkmcross.control.idm.joint_space_lpjts_lambda`) or ``"eq24"`` (the
+        paper's eqs. 24, 46–48: projection on the passive efforts, minimum-norm τ). On the
+        LPJTS demo the paper's form tracks to 0.056 rad at ε_p = 0.1, this one to 5e-4 rad.
     on_bad_input : ``"raise"`` or ``"hold"`` (see :meth:`step`).
 
     Raises
@@ -190,8 +196,15 @@ class SingularityCTC(_JointController):
     name = "singular"
 
     def __init__(self, model, reference, kp, kd, eps=0.1, eps_s=0.1, eps_p=0.1, eps_sp=None,
-                 estimator="desired", overconstraint=None, on_bad_input="raise"):
+                 estimator="desired", overconstraint=None, on_bad_input="raise",
+                 row_scale="paper", lpjts_form="eq20"):
         n = model.n_dof
+        if lpjts_form not in ("eq24", "eq20"):
+            raise ValueError(f"lpjts_form must be 'eq24' or 'eq20', got {lpjts_form!r}")
+        self.lpjts_form = lpjts_form
+        if row_scale not in ("paper", "matched"):
+            raise ValueError(f"row_scale must be 'paper' or 'matched', got {row_scale!r}")
+        self.row_scale = row_scale
         self.Kp = gain_matrix("kp", kp, n)
         self.Kd = gain_matrix("kd", kd, n)
         self.eps = _threshold("eps", eps)
@@ -214,12 +227,19 @@ class SingularityCTC(_JointController):
                         sigma_p=sigma_blend(ikJ, self.eps_p),
                         sigma_sp=sigma_blend(ikJ, self.eps_sp),
                         inv_kappa_A=ikA, inv_kappa_Jd=ikJ, x_est=s.x, x_dot_est=s.x_dot)
-        if d.sigma_p < 1.0:
-            M, h, info = joint_space_lpjts(kin, dyn, n, d.sigma_p, d.sigma_sp)
+        if d.sigma_p < 1.0 and self.lpjts_form == "eq20":
+            M, h, info = joint_space_lpjts_lambda(kin, dyn, n, d.sigma_p, d.sigma_sp,
+                                                  row_scale=self.row_scale)
+            d.branch = "lpjts"
+            pinv, JTt = np.eye(n), np.eye(n)      # no τ kernel: v has no effect here
+        elif d.sigma_p < 1.0:
+            M, h, info = joint_space_lpjts(kin, dyn, n, d.sigma_p, d.sigma_sp,
+                                           row_scale=self.row_scale)
             d.branch = "lpjts"
             pinv, JTt = info["Jpt_pinv"], info["Jpt"]
         else:
-            M, h, info = joint_space_type2(kin, dyn, n, d.sigma, d.sigma_s)
+            M, h, info = joint_space_type2(kin, dyn, n, d.sigma, d.sigma_s,
+                                           row_scale=self.row_scale)
             d.branch = "type2"
             pinv, JTt = info["JT2t_pinv"], info["JT2t"]
             d._wparts = (info["W"], info["w0"], info["vn"])

@@ -8,7 +8,10 @@ Two ways the paper names:
   branch kept continuous with a prediction from the previous estimate; ẋ from the
   first-order equation (1), extended near a type 2 singularity where A cannot be solved:
   ``[A; ẋ_sᵀ] ẋ = [−B q̇a; ẋ_sᵀ ẋ_prior]`` blended with σ of eq. (39), ẋ_prior being the
-  previous estimate. This uses only encoder data.
+  previous estimate. Passive joints likewise: the leg branch nearest the previous qd
+  (when the mechanism offers ``passive_nearest``), q̇d from eq. (2) extended near an LPJTS
+  singularity with ``[J_d; q̇_dsᵀ] q̇d = [J_x ẋ − J_a q̇a; q̇_dsᵀ q̇d_prior]``. This uses
+  only encoder data.
 
 An estimator holds explicit state (the previous estimate), cleared by ``reset()``.
 """
@@ -62,6 +65,8 @@ class DGMEstimator:
         self._x = None
         self._xd = None
         self._t = None
+        self._qd = None
+        self._qdd = None
 
     def estimate(self, t, qa, qa_dot, desired=None) -> State:
         m = self.model
@@ -84,8 +89,30 @@ class DGMEstimator:
             Ae = np.vstack([A, k])
             xd += (1 - sig) * np.linalg.lstsq(Ae, np.concatenate([rhs, [k @ xd_prior]]),
                                               rcond=None)[0]
+        # passive joints: continuous branch, extended first-order equation near LPJTS
+        if self._qd is None:
+            qd = self.reference.state(float(t)).qd
+            qdd_prior = np.zeros(m.n_d)
+        else:
+            dt = t - self._t
+            pred = self._qd + self._qdd * dt
+            qd = m.passive_nearest(x, qa, pred) if hasattr(m, "passive_nearest") else m.passive(x, qa)
+            qdd_prior = self._qdd
+        _, _, Jx, Ja, Jd = m.first_order(x, qa, qd)
+        ikd = inv_cond(np.linalg.svd(Jd, compute_uv=False))
+        sp = sigma_blend(ikd, self.eps)
+        rhs_d = Jx @ xd - Ja @ qa_dot
+        qdd = np.zeros(m.n_d)
+        if sp > 0:
+            qdd += sp * np.linalg.solve(Jd, rhs_d)
+        if sp < 1:
+            kd = kernel_direction(Jd)
+            qdd += (1 - sp) * np.linalg.lstsq(np.vstack([Jd, kd]),
+                                              np.concatenate([rhs_d, [kd @ qdd_prior]]),
+                                              rcond=None)[0]
         self._x, self._xd, self._t = x, xd, float(t)
-        return m.state(x, qa, x_dot=xd, qa_dot=qa_dot)
+        self._qd, self._qdd = qd, qdd
+        return m.state(x, qa, x_dot=xd, qa_dot=qa_dot, qd=qd, qd_dot=qdd)
 
 
 def make_estimator(spec, model, reference):

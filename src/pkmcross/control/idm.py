@@ -23,6 +23,7 @@ __all__ = [
     "passive_acceleration_map",
     "joint_space_type2",
     "joint_space_lpjts",
+    "joint_space_lpjts_lambda",
     "joint_space_classical",
     "torque_type2",
     "torque_classical",
@@ -56,7 +57,22 @@ def _pinv_from_svd(U, e, Vt, rcond):
     return (Vt.T * inv) @ U.T
 
 
-def platform_acceleration_map(kin: Kinematics, dyn: Dynamics, n_dof: int, sigma: float):
+def _row_weight(rows: np.ndarray, extra: np.ndarray, row_scale: str) -> float:
+    """Weight of the criterion row appended to ``rows`` (eqs. 35, 40).
+
+    ``"paper"``: 1, as printed — the row carries the units of an inertia and, in a
+    least-squares solve, counts for as much as its magnitude says. ``"matched"``: the row
+    is rescaled to the 2-norm of ``rows`` so it weighs as much as the kinematic equations."""
+    if row_scale == "paper":
+        return 1.0
+    if row_scale == "matched":
+        ne = np.linalg.norm(extra)
+        return float(np.linalg.norm(rows, 2) / ne) if ne > 0 else 1.0
+    raise ValueError(f"row_scale must be 'paper' or 'matched', got {row_scale!r}")
+
+
+def platform_acceleration_map(kin: Kinematics, dyn: Dynamics, n_dof: int, sigma: float,
+                              row_scale: str = "paper"):
     """(Φ, φ) with ẍ = −Φ q̈a − φ, the blend of eq. (38).
 
     Φ = σ A⁻¹B + (1−σ) A_e⁺B_e, φ = σ A⁻¹b + (1−σ) A_e⁺b_e, where (eq. 35)
@@ -72,16 +88,18 @@ def platform_acceleration_map(kin: Kinematics, dyn: Dynamics, n_dof: int, sigma:
     if sigma < 1.0:
         M_ax, N_ax, c_ax = platform_dynamics(kin, dyn, n_dof)
         k = kernel_direction(kin.A)
-        Ae = np.vstack([kin.A, k @ M_ax])
-        Be = np.vstack([kin.B, k @ N_ax])
-        be = np.concatenate([kin.b, [k @ c_ax]])
+        w = _row_weight(kin.A, k @ M_ax, row_scale)
+        Ae = np.vstack([kin.A, w * (k @ M_ax)])
+        Be = np.vstack([kin.B, w * (k @ N_ax)])
+        be = np.concatenate([kin.b, [w * (k @ c_ax)]])
         Ae_pinv = np.linalg.pinv(Ae)
         Phi += (1.0 - sigma) * Ae_pinv @ Be
         phi += (1.0 - sigma) * Ae_pinv @ be
     return Phi, phi
 
 
-def passive_acceleration_map(kin: Kinematics, dyn: Dynamics, n_dof: int, sigma_p: float):
+def passive_acceleration_map(kin: Kinematics, dyn: Dynamics, n_dof: int, sigma_p: float,
+                             row_scale: str = "paper"):
     """(Ψ, ψ) with q̈d = −Ψ q̈a − ψ, the blend of eq. (41) (A invertible).
 
     Ψ = σ_p J_d⁻¹J_da + (1−σ_p) J_d,e⁺ J_da,e, ψ = σ_p J_d⁻¹n + (1−σ_p) J_d,e⁺ n_e with
@@ -103,9 +121,10 @@ def passive_acceleration_map(kin: Kinematics, dyn: Dynamics, n_dof: int, sigma_p
         q_ds = kernel_direction(kin.Jd)
         M_de = dyn.Md @ np.vstack([-np.linalg.solve(Jda, kin.Jd), np.eye(n_d)])
         c_de = dyn.cd + dyn.Md @ np.concatenate([-np.linalg.solve(Jda, n), np.zeros(n_d)])
-        Jde = np.vstack([kin.Jd, q_ds @ M_de])
+        w = _row_weight(kin.Jd, q_ds @ M_de, row_scale)
+        Jde = np.vstack([kin.Jd, w * (q_ds @ M_de)])
         Jdae = np.vstack([Jda, np.zeros((1, n_dof))])
-        ne = np.concatenate([n, [q_ds @ c_de]])
+        ne = np.concatenate([n, [w * (q_ds @ c_de)]])
         Jde_pinv = np.linalg.pinv(Jde)
         Psi += (1.0 - sigma_p) * Jde_pinv @ Jdae
         psi += (1.0 - sigma_p) * Jde_pinv @ ne
@@ -113,7 +132,7 @@ def passive_acceleration_map(kin: Kinematics, dyn: Dynamics, n_dof: int, sigma_p
 
 
 def joint_space_type2(kin: Kinematics, dyn: Dynamics, n_dof: int, sigma: float,
-                      sigma_s: float, rcond: float = 1e-13):
+                      sigma_s: float, rcond: float = 1e-13, row_scale: str = "paper"):
     """(M_T2, h_T2) of eqs. (43)–(45) with the wrench projection of eqs. (49)–(52).
 
     q̈ = J_σ q̈a + n_σ with J_σ = [I; −J_d⁻¹(J_x Φ + J_a)], n_σ = [0; −J_d⁻¹(J_x φ − d)],
@@ -129,7 +148,7 @@ def joint_space_type2(kin: Kinematics, dyn: Dynamics, n_dof: int, sigma: float,
 
     Returns ``(M, h, info)`` with info = dict(JT2t_pinv, P, w_T2 parts) for diagnostics.
     """
-    Phi, phi = platform_acceleration_map(kin, dyn, n_dof, sigma)
+    Phi, phi = platform_acceleration_map(kin, dyn, n_dof, sigma, row_scale)
     n_d = kin.Jd.shape[0]
     Jd_inv_Jx = np.linalg.solve(kin.Jd, kin.Jx)
     Jsig = np.vstack([np.eye(n_dof), -(Jd_inv_Jx @ Phi + np.linalg.solve(kin.Jd, kin.Ja))])
@@ -149,7 +168,7 @@ def joint_space_type2(kin: Kinematics, dyn: Dynamics, n_dof: int, sigma: float,
 
 
 def joint_space_lpjts(kin: Kinematics, dyn: Dynamics, n_dof: int, sigma_p: float,
-                      sigma_sp: float, rcond: float = 1e-13):
+                      sigma_sp: float, rcond: float = 1e-13, row_scale: str = "paper"):
     """(M_p, h_p) of eqs. (46)–(48), with the LPJTS counterpart of the projection.
 
     q̈ = J_σp q̈a + n_σp, J_σp = [I; −Ψ], n_σp = [0; −ψ] (eq. 41); ẍ = −A⁻¹(B q̈a + b).
@@ -162,7 +181,7 @@ def joint_space_lpjts(kin: Kinematics, dyn: Dynamics, n_dof: int, sigma_p: float
     vector of J_d, as Vᵀ in eq. 51 for J_pᵀ = J_dᵀ J_da⁻ᵀ). Then (eq. 24)
     M = (J_pᵀ)⁺ P_p W_p, h = (J_pᵀ)⁺ P_p w_p0.
     """
-    Psi, psi = passive_acceleration_map(kin, dyn, n_dof, sigma_p)
+    Psi, psi = passive_acceleration_map(kin, dyn, n_dof, sigma_p, row_scale)
     n_d = kin.Jd.shape[0]
     Jsp = np.vstack([np.eye(n_dof), -Psi])
     nsp = np.concatenate([np.zeros(n_dof), -psi])
@@ -181,6 +200,40 @@ def joint_space_lpjts(kin: Kinematics, dyn: Dynamics, n_dof: int, sigma_p: float
     U, e, Vt = np.linalg.svd(Jpt)
     pinv = _pinv_from_svd(U, e, Vt, rcond)
     return pinv @ P @ Wp, pinv @ P @ wp0, {"Jpt": Jpt, "Jpt_pinv": pinv, "P": P}
+
+
+def joint_space_lpjts_lambda(kin: Kinematics, dyn: Dynamics, n_dof: int, sigma_p: float,
+                             sigma_sp: float, rcond: float = 1e-13, row_scale: str = "paper"):
+    """(M, h) of the LPJTS model in the form of eqs. (20)–(21), projection on τ_d.
+
+    τ = τ_a − Bᵀ A⁻ᵀ w_x − J_daᵀ λ2,  λ2 = (J_dᵀ)⁺ P_d τ_d,  P_d = I − (1 − σ_sp) q̇_ds q̇_dsᵀ,
+
+    with q̈ from eq. (41). Same solution set as eq. (24) where the criterion holds, but a
+    different choice of the overconstraint at the singularity: eq. (24) takes the τ of least
+    norm (the actuators may push against the stretched leg), this form the λ2 of least
+    norm (no internal force along the leg). Its projection only rescales the passive effort
+    along ker J_d — the criterion residual — instead of the weak direction of J_pᵀ, which
+    also carries actuator torque; near an LPJTS singularity that keeps the model error of
+    the σ_sp zone as small as the residual itself.
+    """
+    Psi, psi = passive_acceleration_map(kin, dyn, n_dof, sigma_p, row_scale)
+    n_d = kin.Jd.shape[0]
+    Jsp = np.vstack([np.eye(n_dof), -Psi])
+    nsp = np.concatenate([np.zeros(n_dof), -psi])
+    AinvB = np.linalg.solve(kin.A, kin.B)
+    Ainvb = np.linalg.solve(kin.A, kin.b)
+    Jda = kin.Jx @ AinvB + kin.Ja
+    U, e, Vt = np.linalg.svd(kin.Jd.T)
+    G = _pinv_from_svd(U, e, Vt, rcond)                   # (J_dᵀ)⁺
+    _, _, VtJ = np.linalg.svd(kin.Jd)
+    vn = VtJ[-1]
+    P = np.eye(n_d) - (1.0 - sigma_sp) * np.outer(vn, vn)
+    K = Jda.T @ G @ P
+    BtAinvT = AinvB.T
+    M = dyn.Ma @ Jsp + BtAinvT @ dyn.Mx @ AinvB - K @ dyn.Md @ Jsp
+    h = (dyn.Ma @ nsp + dyn.ca + BtAinvT @ (dyn.Mx @ Ainvb - dyn.cx)
+         - K @ (dyn.Md @ nsp + dyn.cd))
+    return M, h, {"P": P}
 
 
 def _floored_inverse(M, rcond):

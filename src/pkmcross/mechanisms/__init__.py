@@ -2,5 +2,6 @@
 
 from .base import Dynamics, Kinematics, Mechanism, State
 from .five_bar import FiveBar
+from .five_bar_dyad import FiveBarDyad
 
-__all__ = ["Mechanism", "State", "Kinematics", "Dynamics", "FiveBar"]
+__all__ = ["Mechanism", "State", "Kinematics", "Dynamics", "FiveBar", "FiveBarDyad"]

@@ -182,14 +182,17 @@ def criterion_residual_type2(kin: Kinematics, dyn: Dynamics, n_dof: int, x_ddot)
     return float(abs(kernel_direction(kin.A) @ w_d) / nw)
 
 
-def criterion_residual_lpjts(kin: Kinematics, dyn: Dynamics, qa_ddot, qd_ddot) -> float:
+def criterion_residual_lpjts(kin: Kinematics, dyn: Dynamics, qa_ddot, qd_ddot,
+                             scale: float | None = None) -> float:
     """Normalised residual of the LPJTS criterion q̇_dsᵀ τ_d = 0 (Table 1).
 
-    ``|q̇_dsᵀ τ_d| / |τ_d|`` with q̇_ds the kernel direction of Jd; 0 when τ_d = 0.
+    ``|q̇_dsᵀ τ_d| / scale`` with q̇_ds the kernel direction of Jd; ``scale`` defaults to
+    |τ_d|. Where τ_d itself vanishes (a dyad passing its stretched configuration with zero
+    acceleration does) pass a scale typical of the motion, e.g. max |τ_d| along the path.
     """
     qdd = np.concatenate([np.asarray(qa_ddot, float), np.asarray(qd_ddot, float)])
     tau_d = dyn.Md @ qdd + dyn.cd
-    nt = np.linalg.norm(tau_d)
+    nt = np.linalg.norm(tau_d) if scale is None else float(scale)
     if nt == 0.0:
         return 0.0
     return float(abs(kernel_direction(kin.Jd) @ tau_d) / nt)
@@ -253,20 +256,20 @@ class Mechanism(abc.ABC):
         kin = self.kinematics(State(qa, qd, x, z, np.zeros(self.n_d), z))
         return kin.A, kin.B, kin.Jx, kin.Ja, kin.Jd
 
-    def state(self, x, qa, x_dot=None, qa_dot=None) -> State:
+    def state(self, x, qa, x_dot=None, qa_dot=None, qd=None, qd_dot=None) -> State:
         """Complete ``(x, qa, ẋ, q̇a)`` with the passive joints and velocities.
 
-        ``qd`` from :meth:`passive`; ``q̇d`` from eq. (2) by least squares (the exact
-        solution when Jd is invertible, the minimum-norm one at an LPJTS singularity).
-        When only ``q̇a`` is given, ``ẋ`` comes from eq. (1) solved with A (so not at a
-        type 2 singularity); when only ``ẋ`` is given, ``q̇a = −B⁻¹ A ẋ``.
+        ``qd`` from :meth:`passive` unless given; ``q̇d`` unless given from eq. (2) (by
+        least squares where Jd is singular, i.e. the minimum-norm solution at an LPJTS
+        singularity). When only ``q̇a`` is given, ``ẋ`` comes from eq. (1) solved with A (so
+        not at a type 2 singularity); when only ``ẋ`` is given, ``q̇a = −B⁻¹ A ẋ``.
         """
         x = check_finite("x", x, (self.n_dof,))
         qa = check_finite("qa", qa, (self.n_dof,))
-        qd = self.passive(x, qa)
+        qd = self.passive(x, qa) if qd is None else check_finite("qd", qd, (self.n_d,))
         if x_dot is None and qa_dot is None:
             zero = np.zeros(self.n_dof)
-            return State(qa, qd, x, zero, np.zeros(self.n_d), zero)
+            return State(qa, qd, x, zero, np.zeros(self.n_d) if qd_dot is None else qd_dot, zero)
         A, B, Jx, Ja, Jd = self.first_order(x, qa, qd)
         if qa_dot is None:
             x_dot = check_finite("x_dot", x_dot, (self.n_dof,))
@@ -277,12 +280,13 @@ class Mechanism(abc.ABC):
         else:
             x_dot = check_finite("x_dot", x_dot, (self.n_dof,))
             qa_dot = check_finite("qa_dot", qa_dot, (self.n_dof,))
-        rhs = Jx @ x_dot - Ja @ qa_dot
-        try:
-            qd_dot = np.linalg.solve(Jd, rhs)
-        except np.linalg.LinAlgError:
-            qd_dot = np.linalg.lstsq(Jd, rhs, rcond=None)[0]
-        return State(qa, qd, x, qa_dot, qd_dot, x_dot)
+        if qd_dot is None:
+            rhs = Jx @ x_dot - Ja @ qa_dot
+            try:
+                qd_dot = np.linalg.solve(Jd, rhs)
+            except np.linalg.LinAlgError:
+                qd_dot = np.linalg.lstsq(Jd, rhs, rcond=None)[0]
+        return State(qa, qd, x, qa_dot, np.asarray(qd_dot, float), x_dot)
 
     def type1_margin(self, x, qa) -> float:
         """Dimensionless distance to a type 1 (serial) singularity, 0 on it.

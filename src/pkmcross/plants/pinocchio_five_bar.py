@@ -100,20 +100,29 @@ class PinocchioFiveBar(Plant):
         # chain has a zero-energy mode and the solve returns NaN).
         anchor = pin.Inertia(self.anchor_mass, np.array([p.l21, 0.0, 0.0]), np.zeros((3, 3)))
         m.appendBodyToJoint(j4, rot_inertia(p.zz21) + anchor, pin.SE3.Identity())
+        self.j_ee, self.j_last = j3, j4
+        # point constraints (joint1, placement1, joint2, placement2); built once the tree is complete
+        specs = [(j4, np.array([p.l21, 0, 0]), 0, A21)] + self._extra_chains(m, j3)
+        cms = [pin.RigidConstraintModel(pin.ContactType.CONTACT_3D, m, ja, pin.SE3(np.eye(3), pa),
+                                        jb, pin.SE3(np.eye(3), pb), pin.ReferenceFrame.LOCAL)
+               for ja, pa, jb, pb in specs]
         self.model = m
         self.data = m.createData()
-        self.j_ee, self.j_last = j3, j4
-        cm = pin.RigidConstraintModel(pin.ContactType.CONTACT_3D, m, j4,
-                                      pin.SE3(np.eye(3), np.array([p.l21, 0, 0])), 0,
-                                      pin.SE3(np.eye(3), A21), pin.ReferenceFrame.LOCAL)
-        cm.setBaumgarteCorrectorParameters(pin.BaumgarteCorrectorParameters(*self.baumgarte))
         self.cmodels = pin.StdVec_RigidConstraintModel()
-        self.cmodels.append(cm)
         self.cdatas = pin.StdVec_RigidConstraintData()
-        self.cdatas.append(cm.createData())
+        for c in cms:
+            c.setBaumgarteCorrectorParameters(pin.BaumgarteCorrectorParameters(*self.baumgarte))
+            self.cmodels.append(c)
+            self.cdatas.append(c.createData())
         pin.initConstraintDynamics(m, self.data, self.cmodels, self.cdatas)
+        self.nq = m.nq
         self.settings = pin.ProximalSettings(1e-14, self.mu, self.iterations)
         self._A11, self._A21 = A11[:2], A21[:2]
+
+    def _extra_chains(self, model, j_ee):
+        """Hook for subclasses: add bodies to ``model`` and return their point constraints
+        as (joint1, point1 in joint1, joint2, point2 in joint2) tuples."""
+        return []
 
     # --------------------------------------------------------------- state helpers
     def initial_state(self, x, qa, x_dot=None, qa_dot=None) -> np.ndarray:
@@ -144,11 +153,12 @@ class PinocchioFiveBar(Plant):
         return np.concatenate([q, v])
 
     def _qv(self, z):
-        return z[:4], z[4:]
+        n = self.nq
+        return z[:n], z[n:]
 
     def joints(self, z):
         q, v = self._qv(z)
-        return np.array([q[0], np.sum(q) - np.pi]), np.array([v[0], np.sum(v)])
+        return np.array([q[0], np.sum(q[:4]) - np.pi]), np.array([v[0], np.sum(v[:4])])
 
     def platform(self, z):
         p = self.p
@@ -160,11 +170,15 @@ class PinocchioFiveBar(Plant):
               + p.l12 * np.array([-np.sin(a2), np.cos(a2)]) * (v[0] + v[1]))
         return x, xd
 
-    def loop_drift(self, z) -> float:
+    def loop_drifts(self, z) -> tuple:
+        """Violation of each loop closure, m (here the five-bar loop only)."""
         q, _ = self._qv(z)
         pin.forwardKinematics(self.model, self.data, q)
         tip = self.data.oMi[self.j_last].act(np.array([self.p.l21, 0.0, 0.0]))
-        return float(np.linalg.norm(tip[:2] - self._A21))
+        return (float(np.linalg.norm(tip[:2] - self._A21)),)
+
+    def loop_drift(self, z) -> float:
+        return max(self.loop_drifts(z))
 
     def assembly_indicator(self, z) -> float:
         p = self.p
@@ -182,7 +196,8 @@ class PinocchioFiveBar(Plant):
         fric = (np.asarray(p.fs) * coulomb(qa_dot, self.v_c) + np.asarray(p.foff)
                 + np.asarray(p.fv) * qa_dot)
         net = np.asarray(tau, float) - fric
-        Q = np.full(4, net[1])
+        Q = np.zeros(self.nq)
+        Q[:4] = net[1]
         Q[0] += net[0]
         return Q
 
@@ -206,4 +221,4 @@ class PinocchioFiveBar(Plant):
         u = lambda t: np.array([np.cos(t), np.sin(t)])  # noqa: E731
         up = lambda t: np.array([-np.sin(t), np.cos(t)])  # noqa: E731
         xdd = p.l11 * (up(a1) * al1 - u(a1) * w1**2) + p.l12 * (up(a2) * al2 - u(a2) * w2**2)
-        return np.array([a[0], np.sum(a)]), xdd
+        return np.array([a[0], np.sum(a[:4])]), xdd

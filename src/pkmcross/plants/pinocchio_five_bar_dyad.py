@@ -1,0 +1,70 @@
+"""Pinocchio plant of the five-bar with a passive dyad: both loops closed by point
+constraints (the five-bar loop at A21, the dyad loop at A13)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from ..mechanisms.five_bar_dyad import FiveBarDyad
+from .pinocchio_five_bar import PinocchioFiveBar
+
+__all__ = ["PinocchioFiveBarDyad"]
+
+
+class PinocchioFiveBarDyad(PinocchioFiveBar):
+    """Closed-chain dynamics of :class:`~pkmcross.mechanisms.FiveBarDyad`.
+
+    Tree: the five-bar chain of :class:`PinocchioFiveBar` plus the dyad C → elbow 3 → tip,
+    joints q31 (absolute) and q32 (relative); the dyad tip is pinned to A13 (the origin of
+    the five-bar's A13 joint). State z = (q11, q12, q13, q22', q31, q32, velocities).
+    ``crossing_indicator`` is sin q32 (the dyad elbow the LPJTS reference flips).
+    Parameters as :class:`PinocchioFiveBar`; ``mech`` gives the true dyad too.
+    """
+
+    def __init__(self, mech: FiveBarDyad, **kw):
+        self.mech = mech
+        super().__init__(mech.five_bar, **kw)
+
+    def describe(self) -> dict:
+        d = super().describe()
+        d.update(plant="PinocchioFiveBarDyad", C=list(self.mech.C), l31=self.mech.l31,
+                 l32=self.mech.l32, m31=self.mech.m31, m32=self.mech.m32)
+        return d
+
+    def _extra_chains(self, m, j_ee):
+        d = self.mech
+        tiny = 1e-12
+        C = np.array([d.C[0], d.C[1], 0.0])
+        j5 = m.addJoint(0, pin.JointModelRZ(), pin.SE3(np.eye(3), C), "q31")
+        m.appendBodyToJoint(j5, pin.Inertia(d.m31, np.array([d.l31 / 2, 0, 0]),
+                                            np.diag([tiny, tiny, d.I31])), pin.SE3.Identity())
+        j6 = m.addJoint(j5, pin.JointModelRZ(), pin.SE3(np.eye(3), np.array([d.l31, 0, 0])), "q32")
+        m.appendBodyToJoint(j6, pin.Inertia(d.m32, np.array([d.l32 / 2, 0, 0]),
+                                            np.diag([tiny, tiny, d.I32])), pin.SE3.Identity())
+        self.j_dyad_tip = j6
+        return [(j6, np.array([d.l32, 0, 0]), j_ee, np.zeros(3))]
+
+    def initial_state(self, x, qa, x_dot=None, qa_dot=None, qd=None, qd_dot=None):
+        """At x, qa with dyad joints qd (default: the dyad's default elbow mode)."""
+        z5 = super().initial_state(x, qa, x_dot, qa_dot)
+        qd = self.mech.passive(x, qa) if qd is None else np.asarray(qd, float)
+        if qd_dot is None:
+            qd_dot = np.zeros(2) if x_dot is None else np.linalg.solve(self.mech._Jd(qd), x_dot)
+        return np.concatenate([z5[:4], qd, z5[4:], qd_dot])
+
+    def passive_joints(self, z):
+        """(qd, q̇d) of the dyad."""
+        return z[4:6].copy(), z[10:12].copy()
+
+    def crossing_indicator(self, z) -> float:
+        return float(np.sin(z[5]))
+
+    def loop_drifts(self, z) -> tuple:
+        q, _ = self._qv(z)
+        pin.forwardKinematics(self.model, self.data, q)
+        five = np.linalg.norm(self.data.oMi[self.j_last].act(np.array([self.p.l21, 0, 0]))[:2]
+                              - self._A21)
+        tip = self.data.oMi[self.j_dyad_tip].act(np.array([self.mech.l32, 0, 0]))
+        dyad = np.linalg.norm(tip[:2] - self.data.oMi[self.j_ee].translation[:2])
+        return float(five), float(dyad)

@@ -1,0 +1,246 @@
+"""LPJTS case study (issue 6): the dyad's model, the contact trajectory, the plant."""
+
+import numpy as np
+import pytest
+
+from pkmcross import State
+from pkmcross.control.idm import joint_space_classical, joint_space_lpjts
+from pkmcross.lpjts import lpjts_demo, passive_effort, plan_contact, required_phi_ddot
+from pkmcross.mechanisms.base import kernel_direction
+from pkmcross.mechanisms.five_bar_dyad import FiveBarDyad
+from pkmcross.plants import PinocchioFiveBarDyad
+from pkmcross.trajectory import TrajectoryError
+from support import kkt_forward_dyad
+
+MECH = FiveBarDyad.lpjts_demo()
+WM = MECH.working_mode_default
+
+
+def dyad_closure(q, C=MECH.C, l1=MECH.l31, l2=MECH.l32):
+    return np.asarray(C) + l1 * np.array([np.cos(q[0]), np.sin(q[0])]) + l2 * np.array(
+        [np.cos(q[0] + q[1]), np.sin(q[0] + q[1])])
+
+
+def random_states(rng, n):
+    out = []
+    while len(out) < n:
+        x = rng.uniform([-0.04, 0.133], [0.04, 0.165])
+        if not MECH.in_workspace(x, margin=1e-3):
+            continue
+        qa = MECH.igm(x, WM)
+        lam = int(rng.choice([-1, 1]))
+        qd = MECH.passive(x, qa, lam)
+        if abs(np.sin(qd[1])) < 0.2:
+            continue
+        out.append(MECH.state(x, qa, x_dot=rng.normal(size=2) * 0.2, qd=qd))
+    return out
+
+
+def test_dyad_jacobian_kernel_and_d_against_finite_differences():
+    rng = np.random.default_rng(4)
+    h = 1e-6
+    for s in random_states(rng, 30):
+        kin = MECH.kinematics(s)
+        Jd_fd = np.column_stack([(dyad_closure(s.qd + h * e) - dyad_closure(s.qd - h * e)) / (2 * h)
+                                 for e in np.eye(2)])
+        np.testing.assert_allclose(kin.Jd, Jd_fd, rtol=0, atol=1e-8)   # h_a = x − closure
+        np.testing.assert_allclose(kin.Jx, np.eye(2))
+        np.testing.assert_allclose(kin.Ja, 0.0)
+        np.testing.assert_allclose(kin.Jd @ s.qd_dot, s.x_dot, atol=1e-12)  # eq. (2)
+        H = 1e-4
+        f = lambda t: dyad_closure(s.qd + s.qd_dot * t)  # noqa: E731
+        D = lambda hh: (f(hh) - 2 * f(0) + f(-hh)) / hh**2  # noqa: E731
+        second = (4 * D(H / 2) - D(H)) / 3                 # Richardson, O(h⁴)
+        np.testing.assert_allclose(kin.d, -second, rtol=0, atol=1e-6)  # h_a = x − closure: d = −closure″
+    # kernel at the stretched configuration: the elbow swings, the tip stays
+    qd = np.array([-np.pi / 2, 0.0])
+    k = kernel_direction(MECH._Jd(qd))
+    np.testing.assert_allclose(MECH._Jd(qd) @ k, 0, atol=1e-15)
+    np.testing.assert_allclose(abs(k @ np.array([MECH.l32, -MECH.L])) / np.hypot(MECH.l32, MECH.L), 1.0)
+
+
+def test_dyad_effort_against_lagrangian_finite_differences():
+    """τ_d = M_d q̈ + c_d equals d/dt ∂T/∂q̇d − ∂T/∂qd of the dyad's kinetic energy
+    (two uniform bars), evaluated by finite differences along a motion."""
+    def T(q, w):
+        l1, l2, m1, m2 = MECH.l31, MECH.l32, MECH.m31, MECH.m32
+        p1 = np.array([-np.sin(q[0]), np.cos(q[0])]) * w[0] * l1 / 2
+        e = np.array([-np.sin(q[0]), np.cos(q[0])]) * w[0] * l1
+        p2 = e + np.array([-np.sin(q[0] + q[1]), np.cos(q[0] + q[1])]) * (w[0] + w[1]) * l2 / 2
+        return 0.5 * (m1 * p1 @ p1 + MECH.I31 * w[0] ** 2 + m2 * p2 @ p2 + MECH.I32 * (w[0] + w[1]) ** 2)
+
+    rng = np.random.default_rng(8)
+    h = 1e-5
+    for s in random_states(rng, 20):
+        qdd = rng.normal(size=2) * 10
+        dyn = MECH.dynamics(s)
+        tau_d = dyn.Md @ np.concatenate([np.zeros(2), qdd]) + dyn.cd
+
+        def dTdw(q, w):
+            return np.array([(T(q, w + h * e) - T(q, w - h * e)) / (2 * h) for e in np.eye(2)])
+
+        dt = 1e-5
+        q_p, w_p = s.qd + s.qd_dot * dt + 0.5 * qdd * dt**2, s.qd_dot + qdd * dt
+        q_m, w_m = s.qd - s.qd_dot * dt + 0.5 * qdd * dt**2, s.qd_dot - qdd * dt
+        ddt = (dTdw(q_p, w_p) - dTdw(q_m, w_m)) / (2 * dt)
+        dTdq = np.array([(T(s.qd + h * e, s.qd_dot) - T(s.qd - h * e, s.qd_dot)) / (2 * h) for e in np.eye(2)])
+        np.testing.assert_allclose(tau_d, ddt - dTdq, rtol=1e-5, atol=1e-9)
+
+
+def test_lpjts_idm_equals_classical_away_from_singularity():
+    """Eq. (24) and the eq. (20)–(21) form equal eq. (12) with σ_p = σ_sp = 1 (1e-10)."""
+    from pkmcross.control.idm import joint_space_lpjts_lambda
+    rng = np.random.default_rng(12)
+    for s in random_states(rng, 30):
+        kin, dyn = MECH.kinematics(s), MECH.dynamics(s)
+        M12, h12 = joint_space_classical(kin, dyn, 2)
+        for fn in (joint_space_lpjts, joint_space_lpjts_lambda):
+            Mp, hp, _ = fn(kin, dyn, 2, 1.0, 1.0)
+            np.testing.assert_allclose(Mp, M12, rtol=0, atol=1e-10 * max(1, np.abs(M12).max()))
+            np.testing.assert_allclose(hp, h12, rtol=0, atol=1e-10 * max(1, np.abs(h12).max()))
+
+
+@pytest.fixture(scope="module")
+def demo():
+    return lpjts_demo(MECH)
+
+
+def test_demo_contacts_meet_the_criterion_and_flip_the_elbow(demo):
+    assert [round(c.t_s, 6) for c in demo.crossings] == [0.3, 0.9]
+    for c in demo.crossings:
+        np.testing.assert_allclose(c.point, [0.0, 0.13], atol=1e-12)
+        assert c.criterion_residual < 1e-9
+        assert c.assembly_mode_after == -c.assembly_mode_before
+        s = demo.state(c.t_s)
+        assert abs(np.sin(s.qd[1])) < 1e-12          # exactly stretched
+        assert np.linalg.norm(s.qd_dot) > 1.0         # and moving through it
+    lam = demo.leg_mode(np.array([0.0, 0.5, 1.2]))
+    assert lam.tolist() == [1, -1, 1]
+
+
+def test_five_bar_stays_away_from_its_own_singularities(demo):
+    """The issue's placement claim: 1/κ(A) > 0.5 along the path."""
+    from pkmcross.control.idm import inv_cond
+    x, _, _ = demo.cartesian(np.linspace(0, 1.2, 400))
+    ik = [inv_cond(np.linalg.svd(MECH.first_order(xi, MECH.igm(xi, WM), np.zeros(2))[0],
+                                 compute_uv=False)) for xi in x]
+    print(f"\nmin 1/kappa(A) along lpjts-demo: {min(ik):.3f}")
+    assert min(ik) > 0.5
+
+
+def test_joint_and_passive_derivatives_match_finite_differences(demo):
+    t = np.linspace(0.05, 1.15, 45)
+    h = 1e-5
+    q, qd, _ = demo.joint(t)
+    qp, qm = demo.joint(t + h)[0], demo.joint(t - h)[0]
+    np.testing.assert_allclose(qd, (qp - qm) / (2 * h), rtol=0, atol=1e-6)
+    p, pd, pdd = demo.passive(t)
+    pp, pm = demo.passive(t + h)[0], demo.passive(t - h)[0]
+    np.testing.assert_allclose(pd, (pp - pm) / (2 * h), rtol=0, atol=1e-5)
+    np.testing.assert_allclose(pdd, (pp - 2 * p + pm) / h**2, rtol=0, atol=2e-2)
+    x, _, _ = demo.cartesian(t)
+    for pi, xi in zip(p, x):
+        np.testing.assert_allclose(dyad_closure(pi), xi, atol=1e-14)
+
+
+def test_required_phi_ddot_matches_numerical_criterion():
+    """The closed-form condition: a contact with φ̈(t_c) from required_phi_ddot meets the
+    criterion; symmetric radial profiles need φ̈ = 0, and a bump violates it."""
+    assert required_phi_ddot(MECH, -1.6, 0.0) == 0.0
+    assert abs(required_phi_ddot(MECH, -1.6, 30.0)) > 0
+    with pytest.raises(TrajectoryError, match="LPJTS criterion .* violated"):
+        plan_contact(MECH, [dict(t0=0, tf=0.6, phi0=-np.pi / 2 - 0.25, phi1=-np.pi / 2 + 0.25,
+                                 depth=0.015, phi_bump=0.05)])
+
+
+@pytest.mark.parametrize("spec, match", [
+    (dict(t0=0.5, tf=0.2, phi0=-1.8, phi1=-1.3, depth=0.015), "times must be ordered"),
+    (dict(t0=0, tf=0.6, phi0=-1.8, phi1=-1.3, depth=0.0), "depth=0.0"),
+    (dict(t0=0, tf=0.6, phi0=-2.6, phi1=-0.5, depth=0.015), "leaves the five-bar workspace|type 1"),
+    (dict(t0=0, tf=0.6, phi0=np.nan, phi1=-1.3, depth=0.015), "phi0 must be finite"),
+])
+def test_refusals(spec, match):
+    with pytest.raises(TrajectoryError, match=match):
+        plan_contact(MECH, [spec])
+
+
+def test_plant_agrees_with_independent_kkt_including_the_contact(demo):
+    rng = np.random.default_rng(3)
+    P = PinocchioFiveBarDyad(MECH, coulomb_velocity=0.0)
+    states = random_states(rng, 25) + [demo.state(c.t_s) for c in demo.crossings]
+    for s in states:
+        z = P.initial_state(s.x, s.qa, s.x_dot, s.qa_dot, s.qd, s.qd_dot)
+        tau = rng.normal(size=2)
+        a = P.acceleration(z, tau)
+        qa_dd, x_dd = P.joint_acceleration(z, tau)
+        k_qa, k_x, k_qd = kkt_forward_dyad(MECH, s.qa, s.x, s.qd, s.qa_dot, s.x_dot, s.qd_dot, tau)
+        np.testing.assert_allclose(qa_dd, k_qa, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(x_dd, k_x, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(a[4:6], k_qd, rtol=1e-9, atol=1e-7)
+        assert max(P.loop_drifts(z)) < 1e-12
+
+
+def test_at_contact_the_kkt_plant_realises_the_commanded_acceleration(demo):
+    """At the contact, with the criterion met, τ from the LPJTS model (σ_p = 0, eq. 24)
+    makes the independent KKT dynamics produce q̈a = the reference's q̈a."""
+    from pkmcross.control import SingularityCTC
+    from support import FixedEstimator
+    for c in demo.crossings:
+        s, qdd = demo.sample(c.t_s)
+        for form in ("eq24", "eq20"):
+            ctrl = SingularityCTC(MECH, demo, 100, 20, estimator=FixedEstimator(s), lpjts_form=form)
+            M, h, d = ctrl.model_terms(s)
+            assert d.branch == "lpjts" and d.sigma_p == 0.0
+            tau = M @ qdd + h
+            k_qa, _, _ = kkt_forward_dyad(MECH, s.qa, s.x, s.qd, s.qa_dot, s.x_dot, s.qd_dot, tau)
+            np.testing.assert_allclose(k_qa, qdd, rtol=1e-6, atol=1e-6 * np.abs(qdd).max())
+        # and the effort along the kernel is (numerically) zero there
+        assert abs(passive_effort(demo, c.t_s)[0]) < 1e-10
+
+
+@pytest.fixture(scope="module")
+def lpjts_run():
+    from pkmcross.experiments import ExperimentConfig, run_case
+    _, _, res = run_case(ExperimentConfig(case="lpjts-demo"))
+    for n, r in res.items():
+        m = r.metrics
+        print(f"\n{n}: {m['status']}, crossings {[c['success'] for c in m['crossings']]}, peak err "
+              f"{m['peak_error_rad']}, peak tau {m['peak_abs_torque_nm']}, step near "
+              f"{m['max_torque_step_near_crossing_nm']:.3g}, drifts {m['max_loop_drift_per_loop_m']}")
+    return res
+
+
+def test_lpjts_crossing_goal_met_by_the_singular_controller(lpjts_run):
+    """Issue 6 goal: both dyad flips, peak tracking error < 0.01 rad, bounded continuous τ."""
+    m = lpjts_run["singular"].metrics
+    assert m["all_crossings_succeeded"] and m["status"] == "ok"
+    assert [c["mode_after"] for c in m["crossings"]] == [-1, 1]
+    assert max(m["peak_error_rad"]) < 0.01
+    assert max(m["peak_abs_torque_nm"]) < 1.0
+    assert m["max_torque_step_near_crossing_nm"] < 0.1
+    assert max(m["max_loop_drift_per_loop_m"]) < 1e-9
+    assert m["time_sigma_p_below_1_s"] > 0.3     # the σ_p zone was really used
+
+
+def test_lpjts_paper_form_and_classical_baseline(lpjts_run):
+    """The paper's eq. (24) form crosses but tracks 100× worse at ε_p = 0.1; the classical
+    model (which inverts J_d) blows up at the contact."""
+    s, p, c = (lpjts_run[k].metrics for k in ("singular", "singular-eq24", "classic"))
+    assert p["all_crossings_succeeded"]
+    assert max(p["peak_error_rad"]) > 10 * max(s["peak_error_rad"])
+    assert c["status"] in ("plant_failure", "diverged") or max(c["peak_abs_torque_nm"]) > 1e3
+    assert not c["all_crossings_succeeded"]
+
+
+def test_reproduce_cli_lpjts(tmp_path):
+    import json
+    from pkmcross.cli import main
+    rc = main(["reproduce", "--case", "lpjts", "--controller", "singular", "--out", str(tmp_path)])
+    assert rc == 0
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["case"] == "lpjts-demo"
+    assert m["controllers"]["singular"]["all_crossings_succeeded"]
+    for f in ("fig4_path.png", "fig5_singular.png", "crossing.gif", "comparison.md"):
+        assert (tmp_path / f).stat().st_size > 300, f
+    assert main(["reproduce", "--case", "type2", "--controller", "singular-eq24",
+                 "--out", str(tmp_path / "no")]) == 2
