@@ -156,7 +156,7 @@ def test_required_phi_ddot_matches_numerical_criterion():
 @pytest.mark.parametrize("spec, match", [
     (dict(t0=0.5, tf=0.2, phi0=-1.8, phi1=-1.3, depth=0.015), "times must be ordered"),
     (dict(t0=0, tf=0.6, phi0=-1.8, phi1=-1.3, depth=0.0), "depth=0.0"),
-    (dict(t0=0, tf=0.6, phi0=-2.6, phi1=-0.5, depth=0.015), "leaves the five-bar workspace|type 1"),
+    (dict(t0=0, tf=0.6, phi0=-2.6, phi1=-0.5, depth=0.015), "leaves the workspace|type 1"),
     (dict(t0=0, tf=0.6, phi0=np.nan, phi1=-1.3, depth=0.015), "phi0 must be finite"),
 ])
 def test_refusals(spec, match):

@@ -30,7 +30,7 @@ import numpy as np
 
 from .mechanisms.base import State, criterion_residual_lpjts
 from .mechanisms.five_bar_dyad import FiveBarDyad
-from .trajectory import Crossing, TrajectoryError
+from .trajectory import Crossing, TrajectoryError, check_path
 
 __all__ = ["ContactSegment", "LPJTSTrajectory", "plan_contact", "lpjts_demo", "required_phi_ddot",
            "passive_effort"]
@@ -291,18 +291,7 @@ def plan_contact(mech: FiveBarDyad, segments, working_mode=None, *, criterion_to
     traj = LPJTSTrajectory(mech, tuple(segs), wm, (), name)
     from .control.idm import inv_cond
     for k, seg in enumerate(segs):
-        t = np.linspace(seg.t0, seg.tf, 401)
-        x, _, _ = seg.cartesian(t)
-        for ti, xi in zip(t, x):
-            try:
-                q = mech.igm(xi, wm)
-            except ValueError:
-                raise TrajectoryError(f"segment {k}: the path leaves the five-bar workspace at "
-                                      f"t={ti:.4f} s, x={xi.tolist()} m") from None
-            m = mech.type1_margin(xi, q)
-            if m < type1_tol:
-                raise TrajectoryError(f"segment {k}: type 1 singularity on the path at t={ti:.4f} s, "
-                                      f"x={xi.tolist()} m (margin {m:.3g} < {type1_tol:g})")
+        def away_from_type2(ti, xi, q, k=k):
             A, _, _, _, _ = mech.first_order(xi, q, np.zeros(2))
             ik = inv_cond(np.linalg.svd(A, compute_uv=False))
             if ik < type2_margin:
@@ -310,6 +299,9 @@ def plan_contact(mech: FiveBarDyad, segments, working_mode=None, *, criterion_to
                                       f"singularity at t={ti:.4f} s, x={xi.tolist()} m "
                                       f"(1/κ(A) = {ik:.3g} < {type2_margin:g}); an LPJTS case "
                                       "must not coincide with a type 2 one")
+
+        t = np.linspace(seg.t0, seg.tf, 401)
+        check_path(mech, t, seg.cartesian(t)[0], wm, f"segment {k}", type1_tol, away_from_type2)
     crossings = []
     for k, seg in enumerate(segs):
         # τ_d vanishes at a criterion-respecting contact: normalise by the segment's largest |τ_d|

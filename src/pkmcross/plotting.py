@@ -263,7 +263,8 @@ def fig5(res, path, title=None):
     ax.set_ylim(-0.05, 1.1)
     ax.set_ylabel("blend / proximity")
     if not res.controller.startswith("singular"):
-        ax.text(0.01, 0.5, "σ, σ_s not used by this controller", transform=ax.transAxes,
+        ax.text(0.01, 0.5, ("σ_p, σ_sp" if kind == "lpjts" else "σ, σ_s") +
+                " not used by this controller", transform=ax.transAxes,
                 fontsize=8, color="0.3")
     ax = axes[2]
     for j, c in enumerate(("tab:blue", "tab:orange")):

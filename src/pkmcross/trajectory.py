@@ -322,6 +322,23 @@ class CrossingTrajectory:
                 "crossings": [c.to_json() for c in self.crossings], "config": self.config}
 
 
+def check_path(mech, t, x, working_mode, label, type1_tol, each=None):
+    """Refuse a sampled path (t (N,), x (N, n)) that leaves the workspace or meets a type 1
+    singularity; ``each(t, x, qa)`` may add a check of its own per sample."""
+    for ti, xi in zip(t, x):
+        try:
+            q = mech.igm(xi, working_mode)
+        except ValueError:
+            raise TrajectoryError(f"{label}: the path leaves the workspace at t={ti:.4f} s, "
+                                  f"x={xi.tolist()} m") from None
+        m = mech.type1_margin(xi, q)
+        if m < type1_tol:
+            raise TrajectoryError(f"{label}: type 1 singularity on the path at t={ti:.4f} s, "
+                                  f"x={xi.tolist()} m (margin {m:.3g} < {type1_tol:g})")
+        if each is not None:
+            each(ti, xi, q)
+
+
 def _check_segment(mech, seg, working_mode, k, criterion_tol, type1_tol, tangent_tol):
     label = f"segment {k}"
     for name in ("x_start", "x_end", "x_s"):
@@ -344,19 +361,8 @@ def _check_segment(mech, seg, working_mode, k, criterion_tol, type1_tol, tangent
             raise TrajectoryError(
                 f"{label}: crossing velocity xd_s={seg.xd_s.tolist()} m/s is tangent to the type 2 "
                 f"locus at x_s (|cos| to its normal = {c:.3g} < {tangent_tol:g})")
-    # every sampled point reachable and away from type 1
     t = np.linspace(seg.t0, seg.tf, 701)
-    x, _, _ = seg.evaluate(t)
-    for ti, xi in zip(t, x):
-        try:
-            q = mech.igm(xi, working_mode)
-        except ValueError:
-            raise TrajectoryError(f"{label}: the path leaves the workspace at t={ti:.4f} s, "
-                                  f"x={xi.tolist()} m") from None
-        m = mech.type1_margin(xi, q)
-        if m < type1_tol:
-            raise TrajectoryError(f"{label}: type 1 singularity on the path at t={ti:.4f} s, "
-                                  f"x={xi.tolist()} m (margin {m:.3g} < {type1_tol:g})")
+    check_path(mech, t, seg.evaluate(t)[0], working_mode, label, type1_tol)
     crossings, _, _, s = _locate_crossings(mech, seg, working_mode, k)
     if np.sign(s[0]) == np.sign(s[-1]) or len(crossings) != 1:
         raise TrajectoryError(

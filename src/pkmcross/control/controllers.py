@@ -221,7 +221,8 @@ class SingularityCTC(_JointController):
         kin = self.model.kinematics(s)
         dyn = self.model.dynamics(s)
         n = self.n
-        ikA = inv_cond(np.linalg.svd(kin.A, compute_uv=False))
+        svd_A = np.linalg.svd(kin.A)
+        ikA = inv_cond(svd_A[1])
         ikJ = inv_cond(np.linalg.svd(kin.Jd, compute_uv=False)) if kin.Jd.size else 1.0
         d = Diagnostics(sigma=sigma_blend(ikA, self.eps), sigma_s=sigma_blend(ikA, self.eps_s),
                         sigma_p=sigma_blend(ikJ, self.eps_p),
@@ -239,7 +240,7 @@ class SingularityCTC(_JointController):
             pinv, JTt = info["Jpt_pinv"], info["Jpt"]
         else:
             M, h, info = joint_space_type2(kin, dyn, n, d.sigma, d.sigma_s,
-                                           row_scale=self.row_scale)
+                                           row_scale=self.row_scale, svd_A=svd_A)
             d.branch = "type2"
             pinv, JTt = info["JT2t_pinv"], info["JT2t"]
             d._wparts = (info["W"], info["w0"], info["vn"])

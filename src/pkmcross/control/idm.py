@@ -72,13 +72,13 @@ def _row_weight(rows: np.ndarray, extra: np.ndarray, row_scale: str) -> float:
 
 
 def platform_acceleration_map(kin: Kinematics, dyn: Dynamics, n_dof: int, sigma: float,
-                              row_scale: str = "paper"):
+                              row_scale: str = "paper", x_s=None):
     """(Φ, φ) with ẍ = −Φ q̈a − φ, the blend of eq. (38).
 
     Φ = σ A⁻¹B + (1−σ) A_e⁺B_e, φ = σ A⁻¹b + (1−σ) A_e⁺b_e, where (eq. 35)
     A_e = [A; ẋ_sᵀM_ax], B_e = [B; ẋ_sᵀN_ax], b_e = [b; ẋ_sᵀc_ax] (eq. 33 generalised:
     N_ax = 0 for massless legs, the paper's case). A⁻¹ is not formed when σ = 0, nor
-    A_e⁺ when σ = 1.
+    A_e⁺ when σ = 1. ``x_s``: ẋ_s when the caller already has A's SVD.
     """
     Phi = np.zeros((n_dof, n_dof))
     phi = np.zeros(n_dof)
@@ -87,7 +87,7 @@ def platform_acceleration_map(kin: Kinematics, dyn: Dynamics, n_dof: int, sigma:
         phi += sigma * np.linalg.solve(kin.A, kin.b)
     if sigma < 1.0:
         M_ax, N_ax, c_ax = platform_dynamics(kin, dyn, n_dof)
-        k = kernel_direction(kin.A)
+        k = kernel_direction(kin.A) if x_s is None else x_s
         w = _row_weight(kin.A, k @ M_ax, row_scale)
         Ae = np.vstack([kin.A, w * (k @ M_ax)])
         Be = np.vstack([kin.B, w * (k @ N_ax)])
@@ -132,7 +132,8 @@ def passive_acceleration_map(kin: Kinematics, dyn: Dynamics, n_dof: int, sigma_p
 
 
 def joint_space_type2(kin: Kinematics, dyn: Dynamics, n_dof: int, sigma: float,
-                      sigma_s: float, rcond: float = 1e-13, row_scale: str = "paper"):
+                      sigma_s: float, rcond: float = 1e-13, row_scale: str = "paper",
+                      svd_A=None):
     """(M_T2, h_T2) of eqs. (43)–(45) with the wrench projection of eqs. (49)–(52).
 
     q̈ = J_σ q̈a + n_σ with J_σ = [I; −J_d⁻¹(J_x Φ + J_a)], n_σ = [0; −J_d⁻¹(J_x φ − d)],
@@ -146,9 +147,12 @@ def joint_space_type2(kin: Kinematics, dyn: Dynamics, n_dof: int, sigma: float,
     (eq. 51: the last component of Vᵀw_T2 multiplied by σ_s). Finally (eq. 18)
     M = (J_T2ᵀ)⁺ P W, h = (J_T2ᵀ)⁺ P w0.
 
+    ``svd_A``: (U, e, Vt) of A when the caller already computed it (the step does).
     Returns ``(M, h, info)`` with info = dict(JT2t_pinv, P, w_T2 parts) for diagnostics.
     """
-    Phi, phi = platform_acceleration_map(kin, dyn, n_dof, sigma, row_scale)
+    _, _, VtA = np.linalg.svd(kin.A) if svd_A is None else svd_A
+    vn = VtA[-1]
+    Phi, phi = platform_acceleration_map(kin, dyn, n_dof, sigma, row_scale, x_s=vn)
     n_d = kin.Jd.shape[0]
     Jd_inv_Jx = np.linalg.solve(kin.Jd, kin.Jx)
     Jsig = np.vstack([np.eye(n_dof), -(Jd_inv_Jx @ Phi + np.linalg.solve(kin.Jd, kin.Ja))])
@@ -158,8 +162,6 @@ def joint_space_type2(kin: Kinematics, dyn: Dynamics, n_dof: int, sigma: float,
     K = (kin.Jx.T + JT2t @ kin.Ja.T) @ np.linalg.inv(kin.Jd).T if n_d else np.zeros((n_dof, 0))
     W = JT2t @ dyn.Ma @ Jsig + dyn.Mx @ Phi - K @ dyn.Md @ Jsig
     w0 = JT2t @ (dyn.Ma @ nsig + dyn.ca) + dyn.Mx @ phi - dyn.cx - K @ (dyn.Md @ nsig + dyn.cd)
-    _, _, VtA = np.linalg.svd(kin.A)
-    vn = VtA[-1]
     P = np.eye(n_dof) - (1.0 - sigma_s) * np.outer(vn, vn)
     U, e, Vt = np.linalg.svd(JT2t)
     pinv = _pinv_from_svd(U, e, Vt, rcond)
