@@ -244,3 +244,13 @@ def test_reproduce_cli_lpjts(tmp_path):
         assert (tmp_path / f).stat().st_size > 300, f
     assert main(["reproduce", "--case", "type2", "--controller", "singular-eq24",
                  "--out", str(tmp_path / "no")]) == 2
+
+
+def test_trajectory_cli_lpjts_preset(tmp_path):
+    import json
+    from pkmcross.cli import main
+    assert main(["trajectory", "--preset", "lpjts-demo", "--out", str(tmp_path), "--samples", "121"]) == 0
+    data = json.loads((tmp_path / "trajectory.json").read_text())
+    assert data["kind"] == "lpjts" and len(data["crossings"]) == 2
+    assert [c["assembly_mode_after"] for c in data["crossings"]] == [-1, 1]
+    np.testing.assert_allclose(MECH.dyad_tip(MECH.passive([0.0, 0.13], None, 1)), [0.0, 0.13], atol=1e-12)

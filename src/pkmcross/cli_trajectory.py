@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-PRESETS = ("paper-table2",)
+PRESETS = ("paper-table2", "lpjts-demo")
 
 
 def add_parser(sub):
@@ -54,6 +54,9 @@ def build(args, robot):
         spec = dict(x_start=args.start, x_end=args.end, x_s=args.cross, xd_s=args.velocity,
                     xdd_s=args.acceleration, t0=t0, t_si=tsi, t_s=ts, t_so=tso, tf=tf)
         return plan_crossing(robot, [spec], snap=args.snap, design=args.design or args.snap)
+    if args.preset == "lpjts-demo":
+        from .lpjts import lpjts_demo
+        return lpjts_demo()
     return paper_table2(robot, snap=args.snap)
 
 
@@ -65,12 +68,16 @@ def run(args) -> int:
     robot = FiveBar.ls2n()
     traj = build(args, robot)          # refuses before any file is written
     out = io.ensure_dir(args.out)
-    pts = {"A": traj.segments[0].x_start, "B": traj.segments[0].x_end}
-    for i, s in enumerate(traj.segments):
-        if not any(np.allclose(s.x_s, p, atol=1e-6) for p in pts.values()):
-            pts["S" if "S" not in pts else f"S{i+1}"] = s.x_s
-    wmap = workspace_map(robot, traj.working_mode, points=pts, n=300)
-    plotting.trajectory_path_figure(traj, wmap, robot, out / "trajectory.png")
+    if getattr(traj, "kind", "type2") == "lpjts":
+        wmap = workspace_map(traj.mechanism.five_bar, traj.working_mode, points={}, n=300)
+        plotting.trajectory_path_figure(traj, wmap, traj.mechanism, out / "trajectory.png")
+    else:
+        pts = {"A": traj.segments[0].x_start, "B": traj.segments[0].x_end}
+        for i, s in enumerate(traj.segments):
+            if not any(np.allclose(s.x_s, p, atol=1e-6) for p in pts.values()):
+                pts["S" if "S" not in pts else f"S{i+1}"] = s.x_s
+        wmap = workspace_map(robot, traj.working_mode, points=pts, n=300)
+        plotting.trajectory_path_figure(traj, wmap, robot, out / "trajectory.png")
     plotting.trajectory_time_figure(traj, out / "trajectory_time.png")
     t = np.linspace(traj.t_start, traj.t_end, args.samples)
     x, v, a = traj.cartesian(t)
@@ -80,7 +87,8 @@ def run(args) -> int:
         cols[f"{nm}_0"], cols[f"{nm}_1"] = arr[:, 0], arr[:, 1]
     for nm, arr in (("qa", q), ("qa_dot", qd), ("qa_ddot", qdd)):
         cols[f"{nm}_11"], cols[f"{nm}_21"] = arr[:, 0], arr[:, 1]
-    cols["assembly_mode"] = traj.assembly_mode(t)
+    cols["assembly_mode" if getattr(traj, "kind", "type2") == "type2" else "dyad_elbow_mode"] = \
+        traj.assembly_mode(t)
     io.write_csv(out / "trajectory.csv", cols)
     data = traj.to_json()
     data["units"] = "SI: m, m/s, m/s², rad, s"

@@ -91,17 +91,20 @@ def workspace_figure(wmap, robot, path, title=None):
     return path
 
 
-def _mark_crossings(ax, crossings, label=True):
+def _mark_crossings(ax, crossings, label=True, what="type 2 crossing"):
     for i, c in enumerate(crossings):
         ax.axvline(c.t_s if hasattr(c, "t_s") else c["t"], color="crimson", ls="--", lw=0.9,
-                   label="type 2 crossing" if (i == 0 and label) else None)
+                   label=what if (i == 0 and label) else None)
 
 
 def trajectory_path_figure(traj, wmap, robot, path, title=None):
     """The Cartesian path to scale over the workspace with the type 2 curve (cf. Fig. 4)."""
     fig, ax = plt.subplots(figsize=(7.5, 7))
     draw_workspace(ax, wmap, legend=False)
-    draw_base(ax, robot)
+    lpjts = getattr(traj, "kind", "type2") == "lpjts"
+    if lpjts:
+        draw_dyad_circle(ax, robot)
+    draw_base(ax, getattr(robot, "five_bar", robot))
     t = np.linspace(traj.t_start, traj.t_end, 1401)
     x, _, _ = traj.cartesian(t)
     ax.plot(x[:, 0] * MM, x[:, 1] * MM, color="k", lw=1.6, label="reference path")
@@ -110,17 +113,18 @@ def trajectory_path_figure(traj, wmap, robot, path, title=None):
                 label="crossing" if c is traj.crossings[0] else None)
     # arrows showing the direction of travel on each segment
     for seg in traj.segments:
-        tm = np.array([0.5 * (seg.t0 + seg.t_si), 0.5 * (seg.t_so + seg.tf)])
-        xm, vm, _ = seg.evaluate(tm)
+        a, b = getattr(seg, "t_si", 0.5 * (seg.t0 + seg.tf)), getattr(seg, "t_so", 0.5 * (seg.t0 + seg.tf))
+        tm = np.array([0.5 * (seg.t0 + a), 0.5 * (b + seg.tf)])
+        xm, vm, _ = traj.cartesian(tm)
         for p, v in zip(xm, vm):
             if np.linalg.norm(v) > 0:
                 d = v / np.linalg.norm(v) * 6
                 ax.annotate("", xy=(p[0] * MM + d[0], p[1] * MM + d[1]), xytext=(p[0] * MM, p[1] * MM),
                             arrowprops=dict(arrowstyle="->", color="k", lw=1.5))
     ax.set_xlim(-110, 110)
-    ax.set_ylim(-40, 180)
+    ax.set_ylim(-40, 240 if lpjts else 180)
     handles, labels = ax.get_legend_handles_labels()
-    ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=3, fontsize=8)
+    ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=2, fontsize=8)
     ax.set_title(title or f"Reference '{traj.name}': path to scale over the workspace "
                  "(aspects shaded)", fontsize=10)
     fig.tight_layout()
@@ -143,7 +147,9 @@ def trajectory_time_figure(traj, path, n=1401):
             ax = axes[row, col]
             for j in range(2):
                 ax.plot(t, data[row][:, j] * scale[col][row], label=names[col][j])
-            _mark_crossings(ax, traj.crossings, label=(row == 0))
+            _mark_crossings(ax, traj.crossings, label=(row == 0),
+                            what="LPJTS contact" if getattr(traj, "kind", "") == "lpjts"
+                            else "type 2 crossing")
             ax.set_ylabel(cl[col][row])
             ax.grid(alpha=0.3)
             if row == 0:
@@ -152,7 +158,8 @@ def trajectory_time_figure(traj, path, n=1401):
         ax.set_xlabel("t [s]")
     axes[0, 0].set_title("Cartesian reference")
     axes[0, 1].set_title("joint-space image (IGM; eqs. 1, 26 solved with B)")
-    fig.suptitle(f"Reference '{traj.name}' — dashed: type 2 crossings", fontsize=11)
+    what = "LPJTS contacts (dyad elbow flips)" if getattr(traj, "kind", "") == "lpjts" else "type 2 crossings"
+    fig.suptitle(f"Reference '{traj.name}' — dashed: {what}", fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -152,6 +152,11 @@ class FiveBarDyad(Mechanism):
         q31 = np.arctan2(v[1], v[0]) - np.arctan2(self.l32 * np.sin(q32), self.l31 + self.l32 * np.cos(q32))
         return np.array([q31, q32])
 
+    def dyad_tip(self, qd) -> np.ndarray:
+        """The dyad's direct geometric model: its tip C + l31 u(q31) + l32 u(q31 + q32), m."""
+        qd = check_finite("qd", qd, (2,))
+        return self._C + self.l31 * _u(qd[0]) + self.l32 * _u(qd[0] + qd[1])
+
     def passive_nearest(self, x, qa, previous) -> np.ndarray:
         """The dyad branch nearest to ``previous`` (continuity through a flip)."""
         a, b = self.passive(x, qa, 1), self.passive(x, qa, -1)
