@@ -254,3 +254,35 @@ def test_trajectory_cli_lpjts_preset(tmp_path):
     assert data["kind"] == "lpjts" and len(data["crossings"]) == 2
     assert [c["assembly_mode_after"] for c in data["crossings"]] == [-1, 1]
     np.testing.assert_allclose(MECH.dyad_tip(MECH.passive([0.0, 0.13], None, 1)), [0.0, 0.13], atol=1e-12)
+
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(phi=st.floats(-np.pi / 2 - 0.3, -np.pi / 2 + 0.3), gap=st.sampled_from([0.0, 1e-12, 1e-6, 1e-3]),
+       lam=st.sampled_from([-1, 1]), vel=st.sampled_from([0.0, 0.1, 10.0]),
+       w=st.floats(-20, 20), err=st.floats(-0.3, 0.3))
+def test_property_torque_finite_near_and_at_lpjts(phi, gap, lam, vel, w, err):
+    """τ finite for every controller at exactly stretched dyads (gap 0) and near them, any
+    elbow rate, zero and large platform velocities."""
+    from pkmcross.control import ClassicalCTC, PDFriction, SingularityCTC
+    from support import ConstantReference, FixedEstimator
+    x = np.asarray(MECH.C) + (MECH.L - gap) * np.array([np.cos(phi), np.sin(phi)])
+    if not MECH.five_bar.in_workspace(x, margin=1e-4):
+        return
+    qa = MECH.igm(x, WM)
+    qd = MECH.passive(x, qa, lam)
+    xd = vel * np.array([-np.sin(phi), np.cos(phi)])
+    Jd = MECH._Jd(qd)
+    qd_dot = np.linalg.lstsq(Jd, xd, rcond=None)[0] + w * kernel_direction(Jd)
+    s = MECH.state(x, qa, x_dot=xd, qd=qd, qd_dot=qd_dot)
+    ref = ConstantReference(MECH, x, qa)
+    ref.state = lambda t: s
+    for c in (SingularityCTC(MECH, ref, 400, 40, estimator=FixedEstimator(s)),
+              SingularityCTC(MECH, ref, 400, 40, estimator=FixedEstimator(s), lpjts_form="eq24"),
+              ClassicalCTC(MECH, ref, 400, 40, estimator=FixedEstimator(s)),
+              PDFriction(MECH, ref, 5.0, 0.3)):
+        tau = c.step(0.1, qa + err, s.qa_dot + err)
+        assert np.all(np.isfinite(tau)), (type(c).__name__, tau)

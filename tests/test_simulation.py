@@ -176,3 +176,11 @@ def test_reproduce_cli_gif_and_bad_input(tmp_path, capsys):
     assert "rate_hz must be > 0" in capsys.readouterr().err
     assert main(["reproduce", "--out", str(tmp_path / "y"), "--torque-limit", "0"]) == 2
     assert not (tmp_path / "y").exists()
+
+
+def test_encoder_only_estimator_crosses_both():
+    """The DGM estimator (encoders only) on the nominal plant crosses both singularities."""
+    _, _, res = run_case(ExperimentConfig(estimator="dgm"), ("singular",))
+    m = res["singular"].metrics
+    print(f"\ndgm estimator: {m['status']}, peak err {m['peak_error_rad']}, final {m['final_position_error_m']:.2e}")
+    assert m["all_crossings_succeeded"] and m["final_mode"] == 1
