@@ -286,3 +286,30 @@ def test_property_torque_finite_near_and_at_lpjts(phi, gap, lam, vel, w, err):
               PDFriction(MECH, ref, 5.0, 0.3)):
         tau = c.step(0.1, qa + err, s.qa_dot + err)
         assert np.all(np.isfinite(tau)), (type(c).__name__, tau)
+
+
+@pytest.mark.parametrize("r2, r3", [(-1.6, 0.0), (-1.6, 25.0), (-0.8, -40.0)])
+def test_required_phi_ddot_against_a_numerical_contact(r2, r3):
+    """Independent check of the derived contact condition: a polar path with r̈, r⃛ at the
+    contact and φ̈ from required_phi_ddot gives q̇_dsᵀ τ_d = 0 there (dyad angles from the
+    exact closure, derivatives by finite differences); another φ̈ does not."""
+    L, l1, l2 = MECH.L, MECH.l31, MECH.l32
+
+    def qd_of(tau, phi2):
+        gap_over_tau2 = -(r2 / 2 + r3 * tau / 6)             # L − r = τ²·(this)
+        r = L - tau**2 * gap_over_tau2
+        phi = -np.pi / 2 + 2.0 * tau + phi2 * tau**2 / 2
+        half = tau * np.sqrt(gap_over_tau2 * (L + r) / (4 * l1 * l2))   # signed: the elbow flips
+        q32 = 2 * np.arcsin(half)
+        q31 = phi - np.arctan2(l2 * np.sin(q32), l1 + l2 * np.cos(q32))
+        return np.array([q31, q32])
+
+    h = 1e-3
+    M = MECH.dyad_inertia(0.0)
+    k = kernel_direction(MECH._Jd(qd_of(0.0, 0.0)))
+    need = required_phi_ddot(MECH, r2, r3)
+    for phi2, should_vanish in ((need, True), (need + 3.0, False)):
+        f = [qd_of(d * h, phi2) for d in (-2, -1, 0, 1, 2)]
+        qdd = (-f[4] + 16 * f[3] - 30 * f[2] + 16 * f[1] - f[0]) / (12 * h**2)
+        resid = abs(k @ (M @ qdd)) / np.linalg.norm(M @ np.array([3.0, 0.0]))
+        assert (resid < 1e-6) == should_vanish, (phi2, resid)

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .mechanisms.base import State, criterion_residual_lpjts
+from .mechanisms.base import State, kernel_direction
 from .mechanisms.five_bar_dyad import FiveBarDyad
 from .trajectory import Crossing, TrajectoryError, check_path
 
@@ -237,16 +237,12 @@ def passive_effort(traj: LPJTSTrajectory, t):
     _, _, qdd_d = (arr[0] for arr in traj.passive(t))
     kin, dyn = mech.kinematics(s), mech.dynamics(s)
     tau_d = dyn.Md @ np.concatenate([qdd_a, qdd_d]) + dyn.cd
-    from .mechanisms.base import kernel_direction
     return float(kernel_direction(kin.Jd) @ tau_d), float(np.linalg.norm(tau_d))
 
 
 def _contact_residual(traj: LPJTSTrajectory, t, scale):
-    mech = traj.mechanism
-    s, qdd_a = traj.sample(t)
-    _, _, qdd_d = (arr[0] for arr in traj.passive(t))
-    kin, dyn = mech.kinematics(s), mech.dynamics(s)
-    return criterion_residual_lpjts(kin, dyn, qdd_a, qdd_d, scale=scale)
+    """|q̇_dsᵀ τ_d| / scale at t (the normalisation of criterion_residual_lpjts)."""
+    return abs(passive_effort(traj, t)[0]) / scale if scale > 0 else 0.0
 
 
 def plan_contact(mech: FiveBarDyad, segments, working_mode=None, *, criterion_tol=1e-4,

@@ -290,7 +290,6 @@ class CrossingTrajectory:
             kin = mech.kinematics(s)
             qd[i] = s.qa_dot
             qdd[i] = -np.linalg.solve(kin.B, kin.A @ a[i] + kin.b)
-        # (kept in one loop: joint(t) over arrays is for plots and files, not control)
         return (q[0], qd[0], qdd[0]) if scalar else (q, qd, qdd)
 
     def state(self, t) -> State:
