@@ -18,7 +18,8 @@ def add_parser(sub):
         "status, crossings, peak torque, torque steps, errors, drift; and the trials), "
         "timeseries_<controller>.csv, crossing.gif (the mechanism moving through the "
         "crossings) and trials.json with --trials. Exit status 0 only if the singular "
-        "controller succeeded at every crossing.")
+        "controller succeeded at every crossing (and in every trial); a run without the singular "
+        "controller exits 0.")
     p.add_argument("--out", default="out", metavar="DIR", help="output directory (default: out)")
     p.add_argument("--case", default="type2", choices=["type2", "lpjts"],
                    help="type2: the paper's five-bar experiment (preset paper-table2); lpjts: "
