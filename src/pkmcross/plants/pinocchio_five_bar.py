@@ -26,10 +26,6 @@ from .base import Plant, coulomb
 __all__ = ["PinocchioFiveBar"]
 
 
-def _wrap(a):
-    return (a + np.pi) % (2 * np.pi) - np.pi
-
-
 class PinocchioFiveBar(Plant):
     """Closed-chain five-bar dynamics from *true* physical parameters.
 
