@@ -99,6 +99,9 @@ REFUSED = [
     ("reproduce", ["--eps-p", "nan"], ["--eps-p must be a finite number"]),
     # reproduce: combinations
     ("reproduce", ["--study"], ["--study", "use it with --case lpjts"]),
+    ("reproduce", ["--on-failed-crossing", "stop", "--no-observer"],
+     ["--on-failed-crossing stop needs the observer"]),
+    ("reproduce", ["--on-failed-crossing", "halt"], ["--on-failed-crossing: invalid choice"]),
     ("reproduce", ["--controller", "singular-eq24"],
      ["--controller singular-eq24 is not run with --case type2"]),
     ("reproduce", ["--case", "x"], ["--case: invalid choice: 'x'"]),

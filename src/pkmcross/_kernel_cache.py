@@ -19,7 +19,7 @@ _ROOT = Path(__file__).resolve().parent
 KERNEL_SOURCES = ("mechanisms/kernels/linalg.py", "mechanisms/kernels/__init__.py",
                   "mechanisms/kernels/five_bar.py", "mechanisms/kernels/five_bar_dyad.py",
                   "mechanisms/kernels/three_rpr.py", "control/kernels.py", "plants/kernels.py",
-                  "simulation/kernels.py")
+                  "simulation/kernels.py", "control/observer_kernels.py")
 
 
 def _cache_dirs():

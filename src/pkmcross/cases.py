@@ -170,6 +170,46 @@ def perturbed_plant_params(model, rng, rel: float = 0.1, names=None):
     return model.scaled({k: 1 + v for k, v in d.items()}), {k: float(v) for k, v in d.items()}
 
 
+#: tracking error (rad or m) that ends a run with ``on_failed_crossing="stop"``: large, so
+#: that a failed crossing goes on until the observer has seen it and the robot is stopped
+STOP_DIVERGENCE_BOUND = float(np.pi)
+#: the observer's default settings (ModeObserver keyword arguments); per case, see
+#: :func:`make_observer`
+OBSERVER_SETTINGS = dict(rel=0.1, threshold=10.0)
+#: observer window of each case, s: the five-bar's two assembly modes differ strongly
+#: (0.15 s is plenty), the dyad's elbow modes barely (its LLR grows by about 10 per 0.1 s)
+CASE_WINDOW_S = {"paper-table2": 0.15, "lpjts-demo": 0.25, "rpr-crossing": 0.15}
+#: the observer's encoder-noise floor for an ideal sensor, joint units: the observer
+#: integrates the predicted accelerations linearly over each sample, which leaves errors of
+#: order T³·jerk (≈ 1e-7 rad at 1 kHz on the paper's path), so a noise-free reading is not
+#: explained to the nano-radian; a 17-bit encoder's step is 4.8e-5 rad
+OBSERVER_NOISE_FLOOR = 1e-6
+
+
+def make_observer(model, ref, cfg: "ExperimentConfig", sensor: SensorModel | None = None,
+                  settings: dict | None = None):
+    """The assembly-mode observer of a case (:class:`~pkmcross.control.observer.ModeObserver`):
+    the model, the encoder noise of ``sensor`` (default the case's trial sensor; at least
+    :data:`OBSERVER_NOISE_FLOOR`), the case's identified parameters trusted to ±10 %, and the
+    case's window and regularity settings (``settings`` overrides them)."""
+    from .control.observer import ModeObserver, position_noise
+    sensor = trial_sensor(cfg.case) if sensor is None else sensor
+    kw = dict(OBSERVER_SETTINGS if settings is None else settings)
+    kw.setdefault("window_s", CASE_WINDOW_S.get(cfg.case, 0.25))
+    if cfg.case == "lpjts-demo":
+        # the elbow modes' evidence peaks inside the σ_p zone (1/κ(J_d) < 0.2) and the dyad
+        # stays near it: decide from 1/κ(J_d) = ε_p = 0.1
+        kw.setdefault("regular_inv_kappa", 0.1)
+    if cfg.case == "rpr-crossing":
+        # the 3-RPR's DGM is a polynomial solve (≈ 2 ms): continue the branches in between;
+        # 1/κ(A) ≤ 0.17 along its path (the case's ε is 0.05): regular from 2ε = 0.1
+        kw.setdefault("dgm_every", 10)
+        kw.setdefault("regular_inv_kappa", 0.1)
+    noise = max(position_noise(sensor), OBSERVER_NOISE_FLOOR)
+    return ModeObserver(model, cfg.rate_hz, kind=getattr(ref, "kind", "type2"),
+                        noise_std=noise, parameters=CASES[cfg.case].trial_parameters, **kw)
+
+
 def make_controller(name: str, model, reference, cfg: ExperimentConfig):
     """``singular`` (eq. 18 for type 2; eqs. 20–21 form for LPJTS), ``singular-eq24`` (the
     paper's LPJTS form), ``classic`` (eq. 12), ``pd`` or ``lqr`` (the singularity-robust LQR
@@ -240,12 +280,25 @@ def case_model_and_reference(cfg: ExperimentConfig):
     return model, c.reference(model, cfg)
 
 
-def run_case(cfg: ExperimentConfig, controllers=None, progress=None):
+def run_case(cfg: ExperimentConfig, controllers=None, progress=None, observe=False,
+             on_failed_crossing="continue"):
     """Run the case's reference with each controller on the same plant.
 
     Returns (model, reference, {name: Result}). ``controllers`` defaults to the case's
-    list; ``progress(name, fraction)`` is called as each run advances.
+    list; ``progress(name, fraction)`` is called as each run advances. ``observe``: each run
+    has the case's assembly-mode observer (:func:`make_observer`, fed the run's sensor) and
+    records its decisions; with ``cfg.estimator == "dgm"`` the controller follows the
+    observer's branch (its numpy backend: the compiled one cannot).
+    ``on_failed_crossing="stop"`` (needs ``observe``) stops a run whose crossing the
+    observer sees fail (see :func:`pkmcross.simulation.simulate`).
     """
+    import dataclasses
+    if on_failed_crossing not in ("continue", "stop"):
+        raise ValueError(f"on_failed_crossing must be 'continue' or 'stop', got "
+                         f"{on_failed_crossing!r}")
+    if on_failed_crossing == "stop" and not observe:
+        raise ValueError("on_failed_crossing='stop' needs observe=True (the observer tells "
+                         "that a crossing failed)")
     controllers = CASES[cfg.case].controllers if controllers is None else controllers
     model, ref = case_model_and_reference(cfg)
     params = plant_params(model, cfg)
@@ -253,11 +306,20 @@ def run_case(cfg: ExperimentConfig, controllers=None, progress=None):
     results = {}
     for name in controllers:
         ctrl = make_controller(name, model, ref, cfg)
+        obs = make_observer(model, ref, cfg, cfg.sensor) if observe else None
+        if obs is not None and getattr(getattr(ctrl, "estimator", None), "name", None) == "dgm" \
+                and getattr(ctrl, "_fast", None) is not None:
+            ctrl = make_controller(name, model, ref, dataclasses.replace(cfg, backend="numpy"))
         cb = (lambda f, n=name: progress(n, f)) if progress else None
         res = simulate(make_plant(params, cfg), ctrl, ref, rate_hz=cfg.rate_hz,
                        sensor=cfg.sensor, torque_limit=cfg.torque_limit,
                        rng=np.random.default_rng(np.random.SeedSequence(cfg.seed)),
-                       progress=cb, table=table)
+                       progress=cb, table=table, observer=obs,
+                       on_failed_crossing=on_failed_crossing,
+                       # with a stop the observer is the safety net: a failed crossing runs
+                       # on until it is seen and stopped, not cut at the default 0.5 rad
+                       **({"divergence_bound": STOP_DIVERGENCE_BOUND}
+                          if on_failed_crossing == "stop" else {}))
         res.config["experiment"] = cfg.to_json()
         results[name] = res
     return model, ref, results

@@ -24,7 +24,7 @@ JOINT_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:brown", "tab:pink", 
 
 __all__ = ["draw_workspace", "workspace_figure", "draw_base", "draw_robot",
            "trajectory_path_figure", "trajectory_time_figure", "fig4_path", "fig5",
-           "crossing_animation", "crossing_zoom_half"]
+           "crossing_animation", "crossing_zoom_half", "observed_mode_strip"]
 
 
 # --- names and units --------------------------------------------------------------------
@@ -570,8 +570,11 @@ def fig5(res, path, title=None):
     escale, eunit = _error_scale(units[0])
     prismatic = units[0] == "m"
     outside = True            # legends beside the axes: a corner legend hid torque peaks
-    fig, axes = plt.subplots(3, 1, figsize=(12.5 if outside else 10, 9), sharex=True,
-                             gridspec_kw={"height_ratios": [1.4, 0.8, 1.2]})
+    observed = res.observed_mode is not None      # a run with a ModeObserver: its strip
+    fig, axes = plt.subplots(4 if observed else 3, 1,
+                             figsize=(12.5 if outside else 10, 10.6 if observed else 9),
+                             sharex=True, gridspec_kw={"height_ratios": [1.4, 0.8, 1.2, 0.5]
+                                                       [: 4 if observed else 3]})
     ax = axes[0]
     peak = np.nanmax(np.abs(res.tau_cmd[:n])) if n else 0
     for j in range(nj):
@@ -618,8 +621,13 @@ def fig5(res, path, title=None):
         ax.plot(t, res.error[:n, j] * escale, color=JOINT_COLORS[j % 6], lw=1.2,
                 label=f"e{_suffix(names[j])} = {q}_t − {q}")
     ax.set_ylabel(f"{'leg-length' if prismatic else 'joint'} tracking error [{eunit}]")
-    ax.set_xlabel("t [s]")
-    for a in axes:
+    if observed:
+        observed_mode_strip(axes[3], res)
+        w = res.metrics.get("observer", {}).get("confident_wrong_samples")
+        axes[3].set_title("assembly-mode observer (encoders and drive torques only): "
+                          f"{w} confident wrong samples", fontsize=9)
+    axes[-1].set_xlabel("t [s]")
+    for a in axes[:3]:
         for i, c in enumerate(res.planned_crossings):
             a.axvline(c["t"], color="crimson", ls="--", lw=0.9,
                       label=f"planned {'type 2' if kind == 'type2' else 'LPJTS'} crossing"
@@ -627,6 +635,9 @@ def fig5(res, path, title=None):
         for i, e in enumerate(res.crossings):
             a.axvline(e.t, color="crimson", ls="-", lw=2.5, alpha=0.25,
                       label="actual crossing (plant)" if i == 0 else None)
+        if res.stop is not None:
+            a.axvline(res.stop["t"], color="tab:red", lw=1.6,
+                      label="stop: the observer saw the crossing fail; braking at rest")
         a.grid(alpha=0.3)
         if outside:
             a.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), ncol=1)
@@ -643,6 +654,65 @@ def fig5(res, path, title=None):
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+MODE_COLORS = {1: "tab:blue", -1: "tab:orange", 0: "0.85"}
+
+
+def observed_mode_strip(ax, result, label=True):
+    """Draw the observer's strip of a run on ``ax``: the plant's mode (top band), the
+    observer's confident mode (bottom band; grey = undecided), the σ < 1 zones as a black
+    band between them and the planned crossings dashed; a stop is drawn as a red line.
+    Needs a Result of a run with an observer."""
+    from matplotlib.patches import Patch
+    if result.observed_mode is None:
+        raise ValueError("observed_mode_strip needs a Result of a run with an observer "
+                         "(simulate(..., observer=ModeObserver(...)))")
+    n = result.n_valid
+    t = result.t[:n]
+    dt = float(t[1] - t[0]) if n > 1 else 1.0
+    edges = np.concatenate([t - dt / 2, [t[-1] + dt / 2]]) if n else np.zeros(1)
+    for y, series in ((1.0, result.assembly_mode[:n]), (0.0, result.observed_mode[:n])):
+        k = 0
+        while k < n:
+            j = k
+            while j + 1 < n and series[j + 1] == series[k]:
+                j += 1
+            ax.fill_between([edges[k], edges[j + 1]], y - 0.4, y + 0.4,
+                            color=MODE_COLORS.get(int(series[k]), "0.85"), lw=0)
+            k = j + 1
+    kind = result.config.get("kind", "type2")
+    sig = (result.sigma_p if kind == "lpjts" else result.sigma)[:n]
+    below = np.isfinite(sig) & (sig < 1)
+    k = 0
+    while k < n:
+        if below[k]:
+            j = k
+            while j + 1 < n and below[j + 1]:
+                j += 1
+            ax.fill_between([edges[k], edges[j + 1]], 0.45, 0.55, color="k", lw=0)
+            k = j + 1
+        else:
+            k += 1
+    for c in result.planned_crossings:
+        ax.axvline(c["t"], color="k", lw=0.8, ls="--")
+    if result.stop is not None:
+        ax.axvline(result.stop["t"], color="tab:red", lw=1.6)
+    ax.set_yticks([0, 1])
+    what = "elbow" if kind == "lpjts" else "assembly"
+    ax.set_yticklabels(["observed", f"plant {what}"])
+    ax.set_ylim(-0.6, 1.6)
+    if label:
+        handles = [Patch(color=MODE_COLORS[1], label="mode +1"),
+                   Patch(color=MODE_COLORS[-1], label="mode −1"),
+                   Patch(color=MODE_COLORS[0], label="undecided"),
+                   Patch(color="k", label="σ < 1 zone (band)")]
+        if result.stop is not None:
+            from matplotlib.lines import Line2D
+            handles.append(Line2D([], [], color="tab:red", lw=1.6, label="stop"))
+        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8,
+                  frameon=False)
+    return ax
 
 
 def _square_limits(points, margin=0.08, pad=0.008, top=0.0, bottom=0.0):

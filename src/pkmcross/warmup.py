@@ -54,6 +54,12 @@ def _runs():
     q, qd, _ = ref.joint(0.3)
     yield lambda: (c.step(0.3, q, qd), c.step_diag(0.3001, q, qd),
                    c.step(0.3, q, qd, ref.sample(0.3)))
+    # the assembly-mode observer's kernels: replayed on short compiled runs
+    from .control.observer import ModeObserver
+    for mech, r, kind in ((fb, ref, "type2"), (dy, dref, "lpjts")):
+        yield lambda mech=mech, r=r, kind=kind: simulate(
+            KKTPlant(mech), SingularityCTC(mech, r, 900, 60), r, sensor=sensor, t_end=0.06,
+            rng=0, observer=ModeObserver(mech, 1000.0, kind=kind, noise_std=3e-5))
     three = _three_rpr_runs()
     if three is not None:
         yield from three

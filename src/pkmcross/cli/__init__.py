@@ -6,6 +6,7 @@
 ``pkmcross plan``        plan a crossing automatically between two poses (and check it)
 ``pkmcross tune-eps``    a formal choice of the thresholds ε, ε_s (ε_p, ε_sp) along a reference
 ``pkmcross campaign``    robustness campaigns (TOML → Dask → Parquet), their reports and replays
+``pkmcross observer-study``  score the assembly-mode observer on crossings that succeed and fail
 
 Every flag and the output directory are checked before any work or file; a refused input
 prints one line, ``pkmcross <command>: error: ...``, and exits 2. Each command writes its
@@ -26,7 +27,8 @@ from .common import ParseError, Parser
 
 __all__ = ["main", "build_parser"]
 
-COMMANDS = ("workspace", "trajectory", "plan", "reproduce", "campaign", "tune-eps")
+COMMANDS = ("workspace", "trajectory", "plan", "reproduce", "campaign", "tune-eps",
+            "observer-study")
 
 
 class _Terminated(KeyboardInterrupt):
@@ -37,13 +39,14 @@ def build_parser() -> Parser:
     p = Parser(prog="pkmcross", description=__doc__,
                formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    from . import campaign, plan, reproduce, trajectory, tune_eps, workspace
+    from . import campaign, observer_study, plan, reproduce, trajectory, tune_eps, workspace
     workspace.add_parser(sub)
     trajectory.add_parser(sub)
     plan.add_parser(sub)
     reproduce.add_parser(sub)
     campaign.add_parser(sub)
     tune_eps.add_parser(sub)
+    observer_study.add_parser(sub)
     return p
 
 

@@ -111,6 +111,15 @@ def add_parser(sub):
     p.add_argument("--plant", default="kkt", choices=["kkt", "pinocchio"],
                    help="kkt: the KKT closed-chain plant (compiled; agrees with Pinocchio to "
                    "1e-10 per step), pinocchio: the independent Pinocchio plant (default kkt)")
+    p.add_argument("--no-observer", action="store_true",
+                   help="do not run the assembly-mode observer (by default every run records "
+                   "the mode a ModeObserver infers from the encoders and drive torques alone: "
+                   "the observed_mode column, metrics 'observer', the strip under Fig. 5)")
+    p.add_argument("--on-failed-crossing", default="continue", choices=["continue", "stop"],
+                   help="'stop': when the observer sees a crossing fail (the robot in another "
+                   "mode than planned), switch to that mode's model and bring the robot to "
+                   "rest within the torque limit, and report it (metrics 'stop', status "
+                   "'stopped'); 'continue' (default) goes on with the planned model")
     p.add_argument("--no-gif", action="store_true", help="skip crossing.gif")
     p.set_defaults(func=run)
     return p
@@ -283,6 +292,9 @@ def check(args):
                            eps_p=DEFAULT_EPS_P if args.eps_p is None else args.eps_p,
                            row_scale=args.row_scale)
     names = CASES[case].controllers if args.controller == "all" else (args.controller,)
+    if args.on_failed_crossing == "stop" and args.no_observer:
+        raise UsageError("--on-failed-crossing stop needs the observer (it tells that a "
+                         "crossing failed); leave out --no-observer")
     return cfg, names
 
 
@@ -351,7 +363,8 @@ def run(args) -> int:
     t_start = time.perf_counter()
     with rd.open():
         rd.stage("simulating")
-        model, ref, results = run_case(cfg, names, progress=bar)
+        model, ref, results = run_case(cfg, names, progress=bar, observe=not args.no_observer,
+                                       on_failed_crossing=args.on_failed_crossing)
         pending = ((["eps_p_study"] if args.study else []) + (["trials"] if args.trials else [])
                    + ["comparison.md"] + ([] if args.no_gif else ["crossing.gif"]))
         metrics = {"case": ref.name, "complete": False, "pending": pending,
@@ -442,6 +455,20 @@ def run(args) -> int:
               f"peak{sym} {max(m['peak_abs_torque_nm']):8.3g} {u['effort']}  step@crossing "
               f"{m['max_torque_step_near_crossing_nm']:8.3g} {u['effort']}  peak err "
               f"{err:6.3f}{'°' if deg else ' mm'}  {final}")
+        om = m.get("observer")
+        if om:
+            seen = ", ".join(
+                f"mode {c['observed_mode_after']:+d} (planned {c['planned_mode_after']:+d}) "
+                f"{c['decision_delay_s'] * 1e3:.0f} ms after the zone"
+                if c["observed_mode_after"] else "undecided" for c in om["crossings"])
+            print(f"  {'':<13s} observer after each crossing: {seen}; "
+                  f"{om['confident_wrong_samples']} confident wrong samples")
+        if m.get("stop"):
+            st = m["stop"]
+            print(f"  {'':<13s} stopped at t = {st['t']:.3f} s in observed mode "
+                  f"{st['observed_mode']:+d} (planned {st['planned_mode']:+d}): at rest "
+                  f"{st['at_rest']}, in the observed mode {st['in_observed_mode']}, within "
+                  f"the limit {st['within_torque_limit']}")
     if metrics["trials"]:
         tr = metrics["trials"]
         print(f"  trials    {tr['successes']}/{tr['n']} crossed both singularities (seed {cfg.seed})")

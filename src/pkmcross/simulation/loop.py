@@ -93,6 +93,64 @@ def _empty_record(N, n, n_d, n_loops):
     return rec
 
 
+def _observer_record(rec, N, n):
+    """Add the observer's series to a record (observed mode per sample, 0 = undecided)."""
+    rec["observed_mode"] = np.zeros(N, dtype=int)
+    rec["observer_llr"] = np.full(N, np.nan)
+    rec["observed_x"] = np.full((N, n), np.nan)
+
+
+def _observer_store(rec, k, d):
+    rec["observed_mode"][k] = d.mode
+    rec["observer_llr"][k] = d.llr
+    if d.decided:
+        rec["observed_x"][k] = d.x
+
+
+def measured_stream(qa, qa_dot, tau, run, filled):
+    """The encoder readings the controller saw, re-created from the plant's true joints
+    ``qa``, ``qa_dot`` (N, n) of a record and the run's pre-drawn sensor draws, step for
+    step as :func:`_simulate_python` (and the compiled loop) make them; and the torque
+    applied over the period before each sample (from the record's applied ``tau``).
+    Returns (qa_meas, qa_dot_meas, tau_prev), each (filled, n)."""
+    sensor, n = run["sensor"], qa.shape[1]
+    T = 1.0 / run["rate_hz"]
+    f = filled
+    qm = np.empty((f, n))
+    vm = np.empty((f, n))
+    for k in range(f):
+        qm[k] = sensor.quantise(qa[k] + run["offset"] + run["nq"][k])
+        if sensor.velocity == "difference":
+            vm[k] = np.zeros(n) if k == 0 else (qm[k] - qm[k - 1]) / T
+        else:
+            vm[k] = qa_dot[k] + run["nv"][k]
+    if sensor.delay and f > 1:
+        qm = np.vstack([qm[:1], qm[:-1]])
+        vm = np.vstack([vm[:1], vm[:-1]])
+    tau_prev = np.vstack([np.zeros((1, n)), tau[: max(f - 1, 0)]])
+    return qm, vm, tau_prev
+
+
+def _replay_observer(observer, res, run, reference, near_crossing_s, zone_eps):
+    """Run a watching observer over a finished run's recorded stream (the compiled loop
+    cannot host it; it is causal, so the replay makes the decisions it would have made in
+    the loop) and add its series, config and metrics to the Result."""
+    N, n = res.qa.shape
+    rec = {}
+    _observer_record(rec, N, n)
+    f = res.n_valid
+    qm, vm, tau_prev = measured_stream(res.qa, res.qa_dot, res.tau, run, f)
+    observer.reset()
+    t = run["t"]
+    for k in range(f):
+        _observer_store(rec, k, observer.update(t[k], qm[k], vm[k], tau_prev[k]))
+    res.observed_mode, res.observer_llr = rec["observed_mode"], rec["observer_llr"]
+    res.observed_x = rec["observed_x"]
+    res.config["observer"] = _describe(observer, False, False, "replayed on the record", zone_eps)
+    res.metrics = compute_metrics(res, near_crossing_s, reference.mechanism, res.config["kind"])
+    return res
+
+
 def finish_result(name, status, filled, rec, hits, run, plant, reference, near_crossing_s,
                   extra_config=None) -> Result:
     """Build the Result of a run from its record and compute events and metrics."""
@@ -100,10 +158,12 @@ def finish_result(name, status, filled, rec, hits, run, plant, reference, near_c
     ind = rec["crossing_indicator"]
     mode = np.where(np.isnan(ind), 0, np.where(ind >= 0, 1, -1)).astype(int)
     m = reference.mechanism
+    obs = {k: rec.pop(k) for k in ("observed_mode", "observer_llr", "observed_x", "stop")
+           if k in rec}
     res = Result(controller=name, status=status, n_valid=filled, t=run["t"], qa_des=tab.qa,
                  qa_dot_des=tab.qa_dot, x_des=tab.x, assembly_mode=mode,
                  planned_mode=tab.planned_mode,
-                 qd_des=tab.qd if rec["qd"] is not None else None, **rec)
+                 qd_des=tab.qd if rec["qd"] is not None else None, **rec, **obs)
     res.crossings = locate_crossings(run["t"], ind, filled)
     res.planned_crossings = [{"t": c.t_s, "mode_before": c.assembly_mode_before,
                               "mode_after": c.assembly_mode_after} for c in reference.crossings]
@@ -129,7 +189,8 @@ def simulate(plant, controller, reference, *, rate_hz: float = 1000.0, t_end=Non
              sensor: SensorModel | None = None, torque_limit=None, rng=None,
              divergence_bound: float = 0.5, near_crossing_s: float = 0.05,
              initial_state=None, progress=None, table=None, loop: str = "auto",
-             max_samples: int = MAX_SAMPLES) -> Result:
+             max_samples: int = MAX_SAMPLES, observer=None,
+             on_failed_crossing: str = "continue") -> Result:
     """Run ``controller`` on ``plant`` along ``reference``.
 
     Parameters
@@ -154,11 +215,23 @@ def simulate(plant, controller, reference, *, rate_hz: float = 1000.0, t_end=Non
     loop : ``"auto"`` (compiled when plant and controller both are), ``"python"`` or
         ``"compiled"``.
     max_samples : refuse runs with more control samples than this.
+    observer : a :class:`~pkmcross.control.observer.ModeObserver` fed (t, measured qa,
+        q̇a, applied τ) at every sample; its decisions are recorded (``observed_mode``,
+        ``observer_llr``, ``observed_x``) and scored in ``metrics["observer"]``. When it
+        only watches, the run may use the compiled loop and the observer is replayed on
+        the recorded stream afterwards (it is causal). With a controller whose estimator
+        is ``"dgm"`` the controller follows the observer's branch (Python loop; the
+        controller needs ``backend="numpy"``).
+    on_failed_crossing : ``"continue"`` (default) or ``"stop"``: when the observer
+        confidently contradicts the planned mode outside the planned singular zone, switch
+        to the observed branch's model and bring the robot to rest within the torque limit
+        (:func:`~pkmcross.control.observer.brake_torque`); ``Result.stop`` reports it and
+        the status becomes ``stopped``. Needs an observer (Python loop).
 
     Returns
     -------
     Result — ``status`` is ``ok``, ``saturated`` (torque limit hit at least once),
-    ``diverged`` or ``plant_failure`` (non-finite plant state).
+    ``diverged``, ``plant_failure`` (non-finite plant state) or ``stopped``.
     """
     if loop not in ("auto", "python", "compiled"):
         raise ValueError(f"loop must be 'auto', 'python' or 'compiled', got {loop!r}")
@@ -166,19 +239,64 @@ def simulate(plant, controller, reference, *, rate_hz: float = 1000.0, t_end=Non
         if not callable(getattr(controller, name, None)):
             raise ValueError(f"controller must have reset() and step(t, qa, qa_dot); "
                              f"{type(controller).__name__} has no {name}()")
+    follow, feedback = _check_observer(observer, on_failed_crossing, controller, loop)
     run = prepare_run(plant, reference, rate_hz=rate_hz, t_end=t_end, sensor=sensor,
                       torque_limit=torque_limit, rng=rng, divergence_bound=divergence_bound,
                       table=table, max_samples=max_samples)
     from . import compiled
     use = compiled.can_run(plant, controller) if loop == "auto" else loop == "compiled"
-    if use:
-        return compiled.simulate_compiled(plant, controller, reference, run, near_crossing_s,
-                                          initial_state, progress)
-    return _simulate_python(plant, controller, reference, run, near_crossing_s, initial_state,
-                            progress)
+    if use and not feedback:
+        res = compiled.simulate_compiled(plant, controller, reference, run, near_crossing_s,
+                                         initial_state, progress)
+        if observer is None:
+            return res
+        return _replay_observer(observer, res, run, reference, near_crossing_s,
+                                _zone_eps(controller, getattr(reference, "kind", "type2")))
+    if not follow:
+        return _simulate_python(plant, controller, reference, run, near_crossing_s,
+                                initial_state, progress, observer=observer,
+                                stop=on_failed_crossing == "stop", follow=False)
+    from ..control.observer import ObserverDGMEstimator
+    saved = controller.estimator        # the run's dgm estimator follows the observer
+    controller.estimator = ObserverDGMEstimator(saved.model, saved.eps)
+    try:
+        return _simulate_python(plant, controller, reference, run, near_crossing_s,
+                                initial_state, progress, observer=observer,
+                                stop=on_failed_crossing == "stop", follow=True)
+    finally:
+        controller.estimator = saved
 
 
-def _simulate_python(plant, controller, reference, run, near_crossing_s, initial_state, progress):
+def _check_observer(observer, on_failed_crossing, controller, loop):
+    """(follow, feedback) of a run's observer options; ValueError naming a bad one."""
+    if on_failed_crossing not in ("continue", "stop"):
+        raise ValueError(f"on_failed_crossing must be 'continue' or 'stop', got "
+                         f"{on_failed_crossing!r}")
+    if observer is None:
+        if on_failed_crossing == "stop":
+            raise ValueError("on_failed_crossing='stop' needs an observer (a ModeObserver) to "
+                             "tell that a crossing failed; got observer=None")
+        return False, False
+    for name in ("reset", "update"):
+        if not callable(getattr(observer, name, None)):
+            raise ValueError(f"observer must have reset() and update(t, qa, qa_dot, tau) (a "
+                             f"ModeObserver); {type(observer).__name__} has no {name}()")
+    est = getattr(controller, "estimator", None)
+    follow = getattr(est, "name", None) == "dgm"
+    if follow and getattr(controller, "_fast", None) is not None:
+        raise ValueError("with an observer, a controller with estimator='dgm' follows the "
+                         "observer's branch, which its compiled backend cannot; build the "
+                         "controller with backend='numpy' (or use estimator='desired')")
+    feedback = follow or on_failed_crossing == "stop"
+    if feedback and loop == "compiled":
+        raise ValueError(f"loop='compiled' cannot host an observer that acts on the run "
+                         f"(on_failed_crossing={on_failed_crossing!r}, follow the dgm branch: "
+                         f"{follow}); use loop='auto' or 'python'")
+    return follow, feedback
+
+
+def _simulate_python(plant, controller, reference, run, near_crossing_s, initial_state, progress,
+                     observer=None, stop=False, follow=False):
     t, tab, sensor, lim = run["t"], run["table"], run["sensor"], run["lim"]
     N, n = t.size, plant.n_dof
     T = 1.0 / run["rate_hz"]
@@ -194,9 +312,14 @@ def _simulate_python(plant, controller, reference, run, near_crossing_s, initial
     fast = getattr(controller, "_fast", None)
     if fast is not None:       # a compiled controller reads its samples from the same table
         fast.tabulate(tab, run["rate_hz"])
+    watch = None
+    if observer is not None:
+        _observer_record(rec, N, n)
+        watch = _Watch(observer, controller, reference, tab, lim, kind, stop, follow)
     controller.reset()
     status, hits, filled = "ok", [], 0
     prev_meas, prev_q_meas = None, None
+    tau_prev = np.zeros(n)
     nq, nv, off, bound = run["nq"], run["nv"], run["offset"], run["divergence_bound"]
     for k in range(N):
         if not np.all(np.isfinite(z)):
@@ -221,7 +344,12 @@ def _simulate_python(plant, controller, reference, run, near_crossing_s, initial
         meas = (q_m, v_m)
         if sensor.delay:
             meas, prev_meas = (prev_meas if prev_meas is not None else meas), meas
-        if step_diag is not None:
+        braking = False
+        if watch is not None:
+            braking = watch.observe(k, t[k], meas[0], meas[1], tau_prev, rec)
+        if braking:
+            tau_cmd = watch.brake(meas[0], meas[1])
+        elif step_diag is not None:
             tau_cmd, d = step_diag(t[k], meas[0], meas[1], None if fast else tab.sample(k))
             rec["sigma"][k], rec["sigma_s"][k] = d.sigma, d.sigma_s
             rec["sigma_p"][k], rec["sigma_sp"][k] = d.sigma_p, d.sigma_sp
@@ -230,6 +358,8 @@ def _simulate_python(plant, controller, reference, run, near_crossing_s, initial
             rec["ctrl_flags"][k] = d.flags
             if np.size(d.x_est) == n:
                 rec["x_est"][k] = d.x_est
+            if watch is not None:
+                watch.sigma = d.sigma_p if watch.kind == "lpjts" else d.sigma
         else:
             tau_cmd = np.asarray(controller.step(t[k], meas[0], meas[1]), float)
         rec["tau_cmd"][k] = tau_cmd
@@ -238,8 +368,9 @@ def _simulate_python(plant, controller, reference, run, near_crossing_s, initial
             tau = np.clip(tau_cmd, -lim, lim)
             hits.append({"t": float(t[k]), "joints": np.flatnonzero(np.abs(tau_cmd) > lim).tolist()})
         rec["tau"][k] = tau
+        tau_prev = tau
         filled = k + 1
-        if np.max(np.abs(tab.qa[k] - qa)) > bound:
+        if not braking and np.max(np.abs(tab.qa[k] - qa)) > bound:
             status = "diverged"
             break
         if k < N - 1:
@@ -250,8 +381,90 @@ def _simulate_python(plant, controller, reference, run, near_crossing_s, initial
                     z = np.full_like(z, np.nan)   # the plant cannot go on: plant_failure
         if progress is not None and (k % max(1, N // 50) == 0 or k == N - 1):
             progress((k + 1) / N)
+    extra = {"loop": "python", "backend": getattr(controller, "backend", "python")}
+    if watch is not None:
+        extra["observer"] = _describe(observer, stop, follow, "inline", watch.eps)
+        if watch.stop is not None:
+            rec["stop"] = watch.report(rec, filled, reference.mechanism, lim)
+            status = "stopped"
     if status == "ok" and hits:
         status = "saturated"
     name = getattr(controller, "name", type(controller).__name__)
     return finish_result(name, status, filled, rec, hits, run, plant, reference, near_crossing_s,
-                         {"loop": "python", "backend": getattr(controller, "backend", "python")})
+                         extra)
+
+
+def _zone_eps(controller, kind) -> float:
+    """The controller's threshold of the singular zone (ε of eq. 39, ε_p of eq. 42 for an
+    LPJTS reference; 0.1 for controllers without one)."""
+    return float(getattr(controller, "eps_p" if kind == "lpjts" else "eps", 0.1))
+
+
+def _describe(observer, stop, follow, how, zone_eps):
+    d = observer.describe() if callable(getattr(observer, "describe", None)) else {}
+    return {**d, "on_failed_crossing": "stop" if stop else "continue",
+            "controller_follows_observer": bool(follow), "run": how, "zone_eps": zone_eps}
+
+
+class _Watch:
+    """The observer's part of the interpreted loop: feed it, record it, let the dgm
+    estimator follow it, and, with ``stop``, brake in the observed branch (within the torque
+    limit — the run's, or without one the largest torque applied so far) once it confidently
+    contradicts the plan outside the planned singular zone (the controller's σ = 1) and the
+    robot is clear of the singularity itself (σ = 1 at the observed branch) or has not left
+    its neighbourhood for ``STOP_GRACE_S`` after the zone (braking a robot still next to
+    the locus could carry it through; a late one may yet cross)."""
+
+    def __init__(self, observer, controller, reference, tab, lim, kind, stop, follow):
+        self.obs, self.ctrl, self.tab, self.lim = observer, controller, tab, lim
+        self.kind, self.stop_on, self.follow = kind, stop, follow
+        self.model = observer.model if hasattr(observer, "model") else reference.mechanism
+        self.sigma = 1.0
+        self.eps = _zone_eps(controller, kind)
+        self.zone_end = None
+        self.stop = None
+        self.peak = None
+        observer.reset()
+
+    def observe(self, k, tk, q, v, tau_prev, rec):
+        """Feed sample k; True when the robot is (now) being stopped."""
+        d = self.obs.update(tk, q, v, tau_prev)
+        _observer_store(rec, k, d)
+        if self.stop is None:
+            a = np.abs(tau_prev)
+            self.peak = a if self.peak is None else np.maximum(self.peak, a)
+        if self.follow:
+            self.ctrl.estimator.follow(d)
+        if self.sigma < 1.0:
+            self.zone_end = float(tk)
+        if self.stop is None and self.stop_on and d.decided and not (self.sigma < 1.0):
+            from ..control.observer import STOP_GRACE_S, branch_sigma
+            ke = max(0, k - self.obs.D)
+            late = self.zone_end is None or tk - self.zone_end >= STOP_GRACE_S - 1e-12
+            if self.obs.contradicts(d, self.tab.x[ke],
+                                    self.tab.qd[ke] if self.tab.qd.size else None) and (
+                    late or branch_sigma(self.model, d.x, q, d.qd, self.kind, self.eps) >= 1.0):
+                brake_lim = (self.lim if self.lim is not None else
+                             np.maximum(self.peak, 1e-3))
+                self.stop = {"t": float(tk), "sample": int(k), "observed_mode": int(d.mode),
+                             "planned_mode": int(self.tab.planned_mode[ke]),
+                             "llr": float(d.llr), "held": bool(d.held), "x": d.x.copy(),
+                             "qd": d.qd.copy(), "brake_limit_nm": np.asarray(brake_lim).tolist()}
+                self.brake_lim = brake_lim
+                self._x, self._qd = d.x.copy(), d.qd.copy()
+        return self.stop is not None
+
+    def brake(self, q, v):
+        from ..control.observer import branch_at, brake_torque
+        self._x, self._qd = branch_at(self.model, q, self._x, self._qd)
+        from ..control.observer import BRAKE_GAIN
+        gain = self.stop.setdefault("gain_per_s", BRAKE_GAIN)
+        return brake_torque(self.model, self._x, self._qd, q, v, gain, self.brake_lim)
+
+    def report(self, rec, filled, model, lim):
+        """The stop's outcome: at rest, in the observed mode, within the limit."""
+        from ..control.observer import stop_outcome
+        return {**{k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                   for k, v in self.stop.items()},
+                **stop_outcome(rec, filled, self.stop["sample"], self.kind, self.model,
+                               self.brake_lim, self._x, self._qd, self.obs.T)}

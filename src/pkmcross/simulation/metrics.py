@@ -15,7 +15,11 @@ import numpy as np
 
 from .result import CrossingEvent, Result
 
-__all__ = ["locate_crossings", "crossing_success", "compute_metrics"]
+__all__ = ["locate_crossings", "crossing_success", "compute_metrics", "observer_metrics",
+           "singular_zones", "OBSERVER_DEADLINE_S"]
+
+#: the observer's decision must come within this time after the σ < 1 zone ends (issue 12)
+OBSERVER_DEADLINE_S = 0.05
 
 
 def locate_crossings(t, ind, n):
@@ -129,4 +133,186 @@ def compute_metrics(res: Result, near: float, model=None, kind="type2", window: 
                              "estimate_projected": int(np.sum(flags & 2 > 0)),
                              "torque_clipped": int(np.sum(flags & 4 > 0))},
         "n_samples": n,
+        **({"observer": observer_metrics(res, model, kind)} if res.observed_mode is not None
+           else {}),
+        **({"stop": res.stop} if res.stop is not None else {}),
     }
+
+
+def _zone_sigma(res: Result, model, kind, eps: float = 0.1):
+    """σ (N,) of the singular zone: the controller's (σ of eq. 39, or σ_p of eq. 42 for an
+    LPJTS reference) or, when it recorded none, the blend of 1/κ at the desired state."""
+    n = res.n_valid
+    sig = (res.sigma_p if kind == "lpjts" else res.sigma)[:n]
+    # a controller that blends records σ < 1 somewhere; one that does not (classic, PD, or
+    # a σ always 1) gets the zone of the desired state
+    if model is None or (np.any(np.isfinite(sig)) and np.nanmin(sig) < 1.0):
+        return np.where(np.isfinite(sig), sig, 1.0)
+    from ..mechanisms.base import inv_cond
+    out = np.ones(n)
+    for k in range(n):
+        qd = res.qd_des[k] if res.qd_des is not None else model.passive(res.x_des[k], res.qa_des[k])
+        A, _, _, _, Jd = model.first_order(res.x_des[k], res.qa_des[k], qd)
+        ik = inv_cond(Jd) if kind == "lpjts" else inv_cond(A / model.x_weights)
+        out[k] = min(1.0, max(0.0, ik / eps - 1.0))
+    return out
+
+
+def robot_sigma(res: Result, model, kind="type2", eps: float = 0.1):
+    """σ (N,) at the plant's own pose — the record's ``x`` (and ``qd``): where the *robot*
+    is near the singularity, which is where the hypotheses of an observer coincide. The blend
+    of eq. (39) (type 2, 1/κ of the weighted A) or eq. (42) (LPJTS, 1/κ(J_d)) with ``eps``;
+    1 where the pose is not finite."""
+    from ..mechanisms.base import inv_cond
+    n = res.n_valid
+    out = np.ones(n)
+    for k in range(n):
+        x, qa = res.x[k], res.qa[k]
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(qa))):
+            continue
+        try:
+            qd = res.qd[k] if res.qd is not None else model.passive(x, qa)
+            A, _, _, _, Jd = model.first_order(x, qa, qd)
+        except (ValueError, np.linalg.LinAlgError):
+            out[k] = 0.0              # the pose cannot be assembled: at the singularity
+            continue
+        ik = inv_cond(Jd) if kind == "lpjts" else inv_cond(A / model.x_weights)
+        out[k] = min(1.0, max(0.0, ik / eps - 1.0))
+    return out
+
+
+def singular_zones(res: Result, model=None, kind="type2", sig=None):
+    """(start, end) sample indices of the σ < 1 zone around each planned crossing (end: the
+    first sample with σ = 1 again; (k, k) when the run has no σ < 1 sample near it). σ is the
+    controller's (or ``sig``)."""
+    n = res.n_valid
+    if sig is None:
+        eps = float(res.config.get("observer", {}).get("zone_eps") or 0.1)
+        sig = _zone_sigma(res, model, kind, eps)
+    below = sig < 1.0
+    runs, k = [], 0
+    while k < n:
+        if below[k]:
+            j = k
+            while j + 1 < n and below[j + 1]:
+                j += 1
+            runs.append((k, min(j + 1, n - 1)))
+            k = j + 1
+        else:
+            k += 1
+    out = []
+    t = res.t
+    for c in res.planned_crossings:
+        kc = int(np.clip(np.searchsorted(t[:n], c["t"]), 0, max(n - 1, 0)))
+        inside = [r for r in runs if r[0] <= kc <= r[1]]
+        if inside:
+            out.append(inside[0])
+        elif runs:
+            out.append(min(runs, key=lambda r: min(abs(r[0] - kc), abs(r[1] - kc))))
+        else:
+            out.append((kc, kc))
+    return out
+
+
+def _plant_branch_matches(res, model, k_obs, k_plant, kind):
+    """Whether the observer's decided pose at sample k_obs names the branch the plant is in
+    at sample k_plant (None when the model admits no branch there)."""
+    if model is None or not np.all(np.isfinite(res.observed_x[k_obs])):
+        return None
+    qa = res.qa[k_plant]
+    try:
+        cands = model.dgm_branches(qa)
+    except ValueError:
+        return None
+    if len(cands) == 0:
+        return None
+    i_plant = int(np.argmin([model.branch_distance(c, res.x[k_plant]) for c in cands]))
+    i_obs = int(np.argmin([model.branch_distance(c, res.observed_x[k_obs]) for c in cands]))
+    return i_plant == i_obs
+
+
+def observer_metrics(res: Result, model=None, kind="type2", deadline=OBSERVER_DEADLINE_S,
+                     eps=None):
+    """The observer's scores (plain data).
+
+    Per planned crossing: the σ < 1 zone (start, end) and, from its end, the first sample at
+    which the observer is confident (``decision_delay_s``, None when it never is before the
+    next zone or the run's end), the mode it then names (``observed_mode_after``, 0 when
+    undecided), the plant's mode at the sample that decision is about
+    (``true_mode_after``; the observer lags by its velocity half-width), ``correct`` (the
+    same branch, decided within ``deadline`` s) and ``confident_wrong_samples`` in between.
+
+    The planned zone is the controller's σ < 1 (the reference's). A robot that fails may
+    linger near the singularity after it, where no observer can tell the branches apart; so
+    the same scores are also given from the *robot's* exit — the first sample at or after
+    the planned zone's end at which σ at the plant's own pose (:func:`robot_sigma`, with
+    ``eps``, default the observer config's ``zone_eps`` or 0.1) is 1: ``robot_zone_end_t``,
+    ``decision_delay_after_robot_zone_s`` and ``correct_after_robot_zone`` (equal to the
+    planned ones when the robot has left with the plan). Without a model they are the same.
+    Over the run: ``confident_wrong_samples`` — samples at which the observer is confident
+    and names another mode (or branch, for mechanisms with more than two) than the plant's.
+    """
+    n = res.n_valid
+    cfg = res.config.get("observer", {})
+    lag = int(cfg.get("velocity_halfwidth", 0))
+    rate = res.config["control_rate_hz"]
+    obs = res.observed_mode[:n]
+    truth = res.assembly_mode[:n]
+    lagged = np.concatenate([truth[:1].repeat(min(lag, n)), truth[: max(n - lag, 0)]])[:n]
+    wrong = (obs != 0) & (obs != lagged)
+    multi = False
+    if model is not None and kind != "lpjts" and n:
+        try:
+            multi = len(model.dgm_branches(res.qa[0])) > 2
+        except ValueError:
+            multi = False
+    if multi:           # several branches per label: check the branch itself, every 10 ms
+        step = max(1, int(round(0.01 * rate)))
+        for k in range(lag, n, step):
+            if obs[k] != 0 and not wrong[k]:
+                ok = _plant_branch_matches(res, model, k, k - lag, kind)
+                if ok is False:
+                    wrong[k] = True
+    zones = singular_zones(res, model, kind)
+    if eps is None:
+        eps = float(cfg.get("zone_eps") or 0.1)
+    rsig = robot_sigma(res, model, kind, eps) if model is not None else None
+
+    def verdict(z, hi):
+        """(decision sample, mode named, truth, delay, correct) counted from sample z."""
+        dec = np.flatnonzero(obs[z:hi + 1] != 0)
+        kd = int(z + dec[0]) if dec.size else None
+        after = int(obs[kd]) if kd is not None else 0
+        kt = max(0, (kd if kd is not None else min(z + int(round(deadline * rate)), n - 1)) - lag)
+        true_after = int(truth[kt]) if n else 0
+        delay = None if kd is None else float((kd - z) / rate)
+        correct = bool(kd is not None and delay <= deadline + 1e-12 and after == true_after)
+        if correct and multi:
+            correct = bool(_plant_branch_matches(res, model, kd, kt, kind))
+        return kd, after, true_after, delay, correct
+
+    out = []
+    plan = res.planned_crossings
+    for j, (c, (z0, z1)) in enumerate(zip(plan, zones)):
+        hi = zones[j + 1][0] - 1 if j + 1 < len(zones) else n - 1
+        hi = max(hi, z1)
+        kd, after, true_after, delay, correct = verdict(z1, hi)
+        zr = z1                       # the robot's own exit from its σ < 1 zone
+        if rsig is not None:
+            clear = np.flatnonzero(rsig[z1:hi + 1] >= 1.0)
+            zr = int(z1 + clear[0]) if clear.size else hi
+        _, _, _, delay_r, correct_r = verdict(zr, hi) if zr != z1 else (
+            kd, after, true_after, delay, correct)
+        out.append({"t_planned": c["t"], "planned_mode_after": c["mode_after"],
+                    "zone_start_t": float(res.t[z0]), "zone_end_t": float(res.t[z1]),
+                    "decision_delay_s": delay, "observed_mode_after": after,
+                    "true_mode_after": true_after, "correct": correct,
+                    "robot_zone_end_t": float(res.t[zr]),
+                    "decision_delay_after_robot_zone_s": delay_r,
+                    "correct_after_robot_zone": correct_r,
+                    "crossed": true_after == c["mode_after"],
+                    "observed_crossed": None if after == 0 else after == c["mode_after"],
+                    "confident_wrong_samples": int(np.sum(wrong[z1:hi + 1]))})
+    return {"crossings": out, "confident_wrong_samples": int(np.sum(wrong)),
+            "decided_fraction": float(np.mean(obs != 0)) if n else 0.0,
+            "deadline_s": deadline, "lag_samples": lag}

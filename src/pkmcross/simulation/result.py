@@ -42,6 +42,12 @@ class Result:
     loop_drift (N,) and loop_drifts (N, n_loops) m; qd, qd_des (N, n_d) when the plant
     reports passive joints. Samples after an early stop are NaN (modes 0); ``n_valid``
     counts the filled ones.
+
+    With an observer (``simulate(..., observer=...)``): observed_mode (N,) int, the
+    observer's confident mode label per sample (0 = undecided), observer_llr (N,) its
+    log-likelihood ratio, observed_x (N, n) the pose of the branch it decided (NaN when
+    undecided); ``stop`` reports a stop after a failed crossing (``on_failed_crossing=
+    "stop"``), None otherwise. All None without an observer.
     """
 
     controller: str
@@ -72,6 +78,10 @@ class Result:
     loop_drifts: np.ndarray
     qd: np.ndarray | None = None
     qd_des: np.ndarray | None = None
+    observed_mode: np.ndarray | None = None
+    observer_llr: np.ndarray | None = None
+    observed_x: np.ndarray | None = None
+    stop: dict | None = None
     crossings: list = field(default_factory=list)
     planned_crossings: list = field(default_factory=list)
     limit_hits: list = field(default_factory=list)
@@ -114,4 +124,7 @@ class Result:
         if self.qd is not None:
             for j in range(self.qd.shape[1]):
                 cols[f"qd_{j+1}"] = self.qd[:, j]
+        if self.observed_mode is not None:
+            cols["observed_mode"] = self.observed_mode
+            cols["observer_llr"] = self.observer_llr
         return cols

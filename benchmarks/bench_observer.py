@@ -1,0 +1,102 @@
+"""Per-sample cost of the assembly-mode observer (issue 12): the numpy path and the compiled
+one on the same recorded stream, measured in the same run (medians of repeated timings and
+their ratio), for the paper's round trip (two DGM branches) and the LPJTS demo (four
+hypotheses: two DGM branches × two dyad elbows).
+
+Run: python benchmarks/bench_observer.py [--repeat N] [--samples N] [--json FILE]
+
+A stream is recorded once per case (compiled closed loop, ±10 % plant error, 17-bit
+encoders with 2e-5 rad noise, velocity by differencing); the observer (study settings:
+window 0.25 s) is then fed ``--samples`` samples of it from the start of the first crossing's
+approach, where its windows are full. The time per sample includes the Python bookkeeping
+(branches, continuity) and the window fits. The compiled kernels are compiled (or loaded
+from the cache) before any timing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import time
+
+import numpy as np
+
+from pkmcross.cases import (CASES, TRIAL_SENSOR, ExperimentConfig, case_model_and_reference,
+                            make_controller, make_plant, perturbed_plant_params, plant_params)
+from pkmcross.control.observer import ModeObserver
+from pkmcross.simulation import simulate
+from pkmcross.simulation.loop import measured_stream, prepare_run
+
+
+def stream(case, seed=0):
+    cfg = ExperimentConfig(case=case)
+    model, ref = case_model_and_reference(cfg)
+    names = CASES[case].trial_parameters
+    rng = np.random.default_rng(seed)
+    pert, _ = perturbed_plant_params(model, rng, 0.1, names)
+    params = plant_params(model, cfg, base=pert)
+    res = simulate(make_plant(params, cfg), make_controller("singular", model, ref, cfg), ref,
+                   sensor=TRIAL_SENSOR, rng=rng)
+    rng = np.random.default_rng(seed)
+    perturbed_plant_params(model, rng, 0.1, names)
+    run = prepare_run(make_plant(params, cfg), ref, rate_hz=cfg.rate_hz, t_end=None,
+                      sensor=TRIAL_SENSOR, torque_limit=None, rng=rng, divergence_bound=0.5,
+                      table=None)
+    qm, vm, tp = measured_stream(res.qa, res.qa_dot, res.tau, run, res.n_valid)
+    return model, ref, names, res.t, qm, vm, tp
+
+
+def per_sample(obs, t, qm, vm, tp, k0, n):
+    """Seconds per sample over samples k0 … k0+n (the observer fed from 0, untimed, first)."""
+    obs.reset()
+    for k in range(k0):
+        obs.update(t[k], qm[k], vm[k], tp[k])
+    t_start = time.perf_counter()
+    for k in range(k0, k0 + n):
+        obs.update(t[k], qm[k], vm[k], tp[k])
+    return (time.perf_counter() - t_start) / n
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--samples", type=int, default=200)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    out = {"machine": platform.processor() or platform.machine(), "python":
+           platform.python_version(), "repeat": args.repeat, "samples": args.samples,
+           "cases": {}}
+    for case, k0 in (("paper-table2", 250), ("lpjts-demo", 250)):
+        model, ref, names, t, qm, vm, tp = stream(case)
+        kind = getattr(ref, "kind", "type2")
+        row = {}
+        for backend in ("numpy", "compiled"):
+            obs = ModeObserver(model, 1000.0, kind=kind, sensor=TRIAL_SENSOR, parameters=names,
+                               backend=backend)
+            if backend == "compiled":          # compile / load the kernels
+                per_sample(obs, t, qm, vm, tp, 5, 5)
+            reps = [per_sample(obs, t, qm, vm, tp, k0, args.samples)
+                    for _ in range(args.repeat)]
+            row[backend] = {"median_us_per_sample": statistics.median(reps) * 1e6,
+                            "runs_us": [r * 1e6 for r in reps]}
+        row["ratio_numpy_over_compiled"] = (row["numpy"]["median_us_per_sample"]
+                                            / row["compiled"]["median_us_per_sample"])
+        row["hypotheses"] = int(ModeObserver(model, 1000.0, kind=kind, noise_std=2e-5,
+                                             parameters=names, backend="numpy")
+                                .hypotheses(qm[k0]).__len__())
+        out["cases"][case] = row
+        print(f"{case}: {row['hypotheses']} hypotheses, window 0.25 s — numpy "
+              f"{row['numpy']['median_us_per_sample']:.0f} µs/sample, compiled "
+              f"{row['compiled']['median_us_per_sample']:.0f} µs/sample "
+              f"(×{row['ratio_numpy_over_compiled']:.1f}); medians of {args.repeat} × "
+              f"{args.samples} samples")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=2)
+    return out
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,656 @@
+"""The assembly-mode observer study (issue 12): crossings that succeed and crossings that
+honestly fail, the observer's verdict on each, and what ``on_failed_crossing="stop"`` does.
+
+A *trial* is a pure function of its spec (family, settings, seeds) → one plain-data row:
+the case's model and a reference of the family, plant parameters drawn with a model error
+(uniform ±rel on the case's identified parameters), the case's trial sensor (17-bit encoders
+with 2e-5 rad noise; the 3-RPR's legs a 1 µm linear scale; velocity by differencing), the case's singularity-crossing controller and a
+:class:`~pkmcross.control.observer.ModeObserver` that knows only the model, the encoder
+noise and the ±10 % the identification is trusted to. The run watches (compiled loop, the
+observer replayed on its record); when one of its crossings fails, the same trial (same
+seeds) is run again with ``on_failed_crossing="stop"`` (interpreted loop).
+
+Families (weights of the default mix, :data:`FAMILIES`; every one with ±10 % plant error
+but the last probe):
+
+* ``paper-nominal`` — the paper's round trip (Table 2), ±10 %: crossings that succeed;
+* ``paper-torque-limit`` — the same with the torques limited to U(0.5, 0.8) N·m (below
+  ≈ 0.6 N·m neither crossing happens, up to ≈ 0.8 N·m the second fails, from ≈ 0.85 N·m
+  both succeed);
+* ``paper-slow`` — the crossing speed ẏ_s scaled by U(0.15, 0.35): too little speed at the
+  first crossing (the robot arrives late or turns back);
+* ``paper-criterion`` — ẍ_s turned U(30°, 60°) off the criterion direction (eq. 59) and the
+  crossing speed halved;
+* ``paper-strong-error`` — ±30 % plant error, the observer still assuming ±10 % (the
+  controller still crosses: it makes no failures; a probe of the observer outside what it
+  is tuned to, out of the default mix — weight 0 — and asked for with ``families``);
+* ``lpjts-contacts`` — the LPJTS demo under ±10 % (contacts fail about half the time);
+* ``rpr-crossing`` — the 3-RPR's round trip, ±10 % (four DGM branches at most samples).
+
+The study returns plain data; writing files is the CLI's job. :func:`study_figure` draws the
+summary (with :func:`pkmcross.plotting.observed_mode_strip`, the strip Fig. 5 shows too).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from .cases import CASE_WINDOW_S, OBSERVER_SETTINGS, make_observer
+from .checks import positive_int
+
+__all__ = ["FAMILIES", "StudyConfig", "plan_trials", "run_trial", "run_study", "summarise",
+           "study_figure", "example_result", "simulate_trial",
+           "DIVERGENCE_BOUND", "OBSERVER_SETTINGS"]
+
+#: tracking error (rad) above which a study run ends: large, so that failed crossings run on
+#: and the observer can be scored after them (the default 0.5 rad would end most of them)
+DIVERGENCE_BOUND = math.pi
+#: the runs go on this long after the reference ends (at rest at its end point), so that a
+#: robot stopped late can come to rest — type 2 cases only: the LPJTS contact reference does
+#: not hold its passive joints after its end (its planned elbow mode flips again at 1.5 s)
+SETTLE_S = 0.25
+
+
+@dataclass(frozen=True)
+class Family:
+    """A way to build crossings: the case, the weight in the default mix, and a draw of the
+    trial's settings from its generator."""
+
+    name: str
+    case: str
+    weight: float
+    description: str
+
+
+FAMILIES = {f.name: f for f in (
+    Family("paper-nominal", "paper-table2", 0.05,
+           "paper round trip (Table 2), plant error ±10 %"),
+    Family("paper-torque-limit", "paper-table2", 0.52,
+           "paper round trip, torques limited to U(0.5, 0.8) N·m, plant error ±10 %"),
+    Family("paper-slow", "paper-table2", 0.13,
+           "crossing speed scaled by U(0.15, 0.35) (too little speed), plant error ±10 %"),
+    Family("paper-criterion", "paper-table2", 0.10,
+           "crossing acceleration U(30°, 60°) off the criterion, speed × 0.5, plant error ±10 %"),
+    Family("paper-strong-error", "paper-table2", 0.0,
+           "paper round trip, plant error ±30 % (the observer still assumes ±10 %; not in the "
+           "default mix: ask for it with --families)"),
+    Family("lpjts-contacts", "lpjts-demo", 0.16, "LPJTS demo contacts, plant error ±10 %"),
+    Family("rpr-crossing", "rpr-crossing", 0.04, "3-RPR round trip, plant error ±10 %"),
+)}
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """What defines a study (recorded with its results).
+
+    trials : number of runs (each has two planned crossings). seed : root of every draw.
+    families : names of :data:`FAMILIES` to mix (weights renormalised). stop : re-run the
+    trials with a failed crossing with ``on_failed_crossing="stop"``. workers : processes
+    (None: one per core).
+    """
+
+    trials: int = 220
+    seed: int = 0
+    families: tuple = tuple(f for f in FAMILIES if FAMILIES[f].weight > 0)
+    stop: bool = True
+    workers: int | None = None
+    observer: dict = field(default_factory=lambda: dict(OBSERVER_SETTINGS))
+
+    def __post_init__(self):
+        positive_int("trials", self.trials)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) \
+                or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        bad = [f for f in self.families if f not in FAMILIES]
+        if bad or not self.families:
+            raise ValueError(f"families must be some of {list(FAMILIES)}, got "
+                             f"{list(self.families)!r}")
+        if self.workers is not None:
+            positive_int("workers", self.workers)
+
+    def to_json(self):
+        return asdict(self)
+
+
+# ---- trials ----------------------------------------------------------------------------------
+
+def plan_trials(cfg: StudyConfig) -> list:
+    """The trial specs (plain dicts) of a study: family counts by largest remainder of the
+    weights, each trial's seeds a child of ``SeedSequence(cfg.seed)`` and its settings drawn
+    from it. The same config gives the same specs."""
+    fams = list(cfg.families)
+    # a family out of the default mix (weight 0) asked for by name weighs 0.1
+    w = np.array([FAMILIES[f].weight or 0.1 for f in fams], float)
+    w = w / w.sum() * cfg.trials
+    counts = np.floor(w).astype(int)
+    for i in np.argsort(-(w - counts))[: cfg.trials - counts.sum()]:
+        counts[i] += 1
+    children = np.random.SeedSequence(cfg.seed).spawn(cfg.trials)
+    specs, i = [], 0
+    for fam, c in zip(fams, counts):
+        for _ in range(int(c)):
+            ss = children[i]
+            rng = np.random.default_rng(ss.spawn(1)[0])
+            specs.append({"index": i, "family": fam, "case": FAMILIES[fam].case,
+                          "seed_entropy": ss.entropy, "spawn_key": list(ss.spawn_key),
+                          "settings": _draw_settings(fam, rng)})
+            i += 1
+    return specs
+
+
+def _draw_settings(fam, rng) -> dict:
+    if fam == "paper-torque-limit":
+        return {"torque_limit": round(float(rng.uniform(0.5, 0.8)), 4), "rel": 0.1}
+    if fam == "paper-slow":
+        return {"speed": round(float(rng.uniform(0.15, 0.35)), 4), "rel": 0.1}
+    if fam == "paper-criterion":
+        return {"speed": 0.5, "rotation_deg": round(float(rng.uniform(30.0, 60.0)), 3),
+                "rel": 0.1}
+    if fam == "paper-strong-error":
+        return {"rel": 0.3}
+    return {"rel": 0.1}
+
+
+_REFS = {}
+
+
+def _reference(case, settings):
+    """The case's model and the family's reference (built once per process and setting)."""
+    from .cases import ExperimentConfig, case_model_and_reference
+    key = (case, settings.get("speed"), settings.get("rotation_deg"))
+    if key not in _REFS:
+        model, ref = case_model_and_reference(ExperimentConfig(case=case))
+        if key[1] is not None or key[2] is not None:
+            ref = _paper_variant(model, settings.get("speed", 1.0),
+                                 math.radians(settings.get("rotation_deg", 0.0)))
+        if len(_REFS) > 64:
+            _REFS.clear()
+        _REFS[key] = (model, ref)
+    return _REFS[key]
+
+
+def _paper_variant(model, speed, rotation):
+    """Table 2's round trip with the crossing speed scaled and the crossing acceleration
+    turned by ``rotation`` rad off the criterion direction (the criterion check relaxed)."""
+    from .trajectory import plan_crossing
+    from .trajectory.presets import TABLE2
+    A, B, S = (0.0, 0.15), (0.0, 0.02), (-0.048, 0.067)
+    c, s = math.cos(rotation), math.sin(rotation)
+    specs = []
+    for k, row in enumerate(TABLE2):
+        sp = dict(row)
+        sp.update(x_start=A if k == 0 else B, x_end=B if k == 0 else A, x_s=S)
+        sp["xd_s"] = tuple(float(v) * speed for v in row["xd_s"])
+        a = row["xdd_s"]
+        sp["xdd_s"] = (c * a[0] - s * a[1], s * a[0] + c * a[1])
+        specs.append(sp)
+    return plan_crossing(model, specs, criterion_tol=1.0, tangent_tol=0.01,
+                         name=f"paper-variant(speed×{speed:g}, ẍ_s {math.degrees(rotation):g}°)")
+
+
+def _trial_parts(spec):
+    """(cfg, model, ref, plant params, parameter errors, sim seed) of a trial spec."""
+    from .cases import CASES, ExperimentConfig, perturbed_plant_params, plant_params
+    ss = np.random.SeedSequence(spec["seed_entropy"], spawn_key=tuple(spec["spawn_key"]))
+    s_set, s_par, s_sim = ss.spawn(3)
+    st = spec["settings"]
+    cfg = ExperimentConfig(case=spec["case"], torque_limit=st.get("torque_limit"))
+    model, ref = _reference(spec["case"], st)
+    names = CASES[spec["case"]].trial_parameters
+    pert, deltas = perturbed_plant_params(model, np.random.default_rng(s_par), st["rel"], names)
+    return cfg, model, ref, plant_params(model, cfg, base=pert), deltas, s_sim
+
+
+def simulate_trial(spec, on_failed_crossing="continue", observer_settings=None):
+    """The Result of one trial (see the module docstring)."""
+    from .cases import make_controller, make_plant, trial_sensor
+    from .simulation import simulate
+    cfg, model, ref, params, deltas, s_sim = _trial_parts(spec)
+    sensor = trial_sensor(spec["case"])
+    obs = make_observer(model, ref, cfg, sensor, observer_settings)
+    ctrl = make_controller("singular", model, ref, cfg)
+    res = simulate(make_plant(params, cfg), ctrl, ref, rate_hz=cfg.rate_hz, sensor=sensor,
+                   t_end=ref.t_end + (0.0 if getattr(ref, "kind", "type2") == "lpjts"
+                                      else SETTLE_S),
+                   torque_limit=cfg.torque_limit, rng=np.random.default_rng(s_sim),
+                   divergence_bound=DIVERGENCE_BOUND, observer=obs,
+                   on_failed_crossing=on_failed_crossing)
+    res.config["trial"] = {**spec, "parameter_errors": deltas}
+    return res
+
+
+#: the controller's ε (eq. 39) of each case (its σ decides the planned zone)
+CASES_EPS = {"paper-table2": 0.1, "lpjts-demo": 0.1, "rpr-crossing": 0.05}
+
+
+def _model_of(spec):
+    return _reference(spec["case"], spec["settings"])[0]
+
+
+def _would_stop(res, model, eps=0.1):
+    """First time the observer confidently contradicts the planned mode in a watching run
+    where a stop would act on it (the rule of ``simulate(on_failed_crossing="stop")``: outside
+    the planned σ < 1 zone, the robot clear of the singularity or the grace time past), None
+    if never. ``eps``: the controller's threshold."""
+    from .control.observer import STOP_GRACE_S, branch_sigma
+    n = res.n_valid
+    lag = int(res.config.get("observer", {}).get("velocity_halfwidth", 0))
+    kind = res.config.get("kind", "type2")
+    sig = res.sigma_p if kind == "lpjts" else res.sigma
+    obs = res.observed_mode[:n]
+    zone_end = None
+    for k in range(1, n):
+        if sig[k - 1] < 1:
+            zone_end = float(res.t[k - 1])
+        if obs[k] != 0 and obs[k] != res.planned_mode[max(0, k - lag)] and not sig[k - 1] < 1:
+            if zone_end is None or res.t[k] - zone_end >= STOP_GRACE_S - 1e-12:
+                return float(res.t[k])
+            qd = (res.qd[max(0, k - lag)] if res.qd is not None and kind == "lpjts"
+                  else model.passive(res.observed_x[k], res.qa[k]))
+            try:
+                if branch_sigma(model, res.observed_x[k], res.qa[k], qd, kind, eps) >= 1.0:
+                    return float(res.t[k])
+            except ValueError:
+                continue
+    return None
+
+
+def run_trial(spec, stop=True, observer_settings=None) -> dict:
+    """One study row (plain data): the crossings with their outcome and the observer's
+    verdict, and, when a crossing failed and ``stop``, the stop run's outcome."""
+    t0 = time.perf_counter()
+    res = simulate_trial(spec, "continue", observer_settings)
+    m = res.metrics
+    om = m["observer"]
+    crossings = []
+    n = res.n_valid
+    oc = om["crossings"]
+    for j, (c, o) in enumerate(zip(m["crossings"], oc)):
+        # the plant's mode where this crossing's segment ends (the next planned zone, or the
+        # run's end): a failure that persists, as opposed to a crossing late or early
+        t_hi = oc[j + 1]["zone_start_t"] if j + 1 < len(oc) else float(res.t[n - 1])
+        k_hi = int(np.clip(np.searchsorted(res.t[:n], t_hi) - 1, 0, n - 1))
+        crossings.append({"t_planned": c["t_planned"], "success": bool(c["success"]),
+                          **{k: o[k] for k in ("zone_end_t", "decision_delay_s",
+                                               "observed_mode_after", "true_mode_after",
+                                               "planned_mode_after", "correct", "crossed",
+                                               "observed_crossed", "confident_wrong_samples",
+                                               "robot_zone_end_t",
+                                               "decision_delay_after_robot_zone_s",
+                                               "correct_after_robot_zone")},
+                          "mode_at_segment_end": int(res.assembly_mode[k_hi])})
+    row = {"index": spec["index"], "family": spec["family"], "case": spec["case"],
+           "settings": spec["settings"], "seed_entropy": spec["seed_entropy"],
+           "spawn_key": spec["spawn_key"],
+           "parameter_errors": res.config["trial"]["parameter_errors"],
+           "status": res.status, "n_valid": res.n_valid, "crossings": crossings,
+           "confident_wrong_samples": om["confident_wrong_samples"],
+           "decided_fraction": om["decided_fraction"],
+           "would_stop_t": _would_stop(res, _model_of(spec),
+                                       CASES_EPS.get(spec["case"], 0.1)),
+           "stop": None}
+    if stop and any(not c["success"] for c in crossings):
+        rs = simulate_trial(spec, "stop", observer_settings)
+        first_fail = next(c["t_planned"] for c in crossings if not c["success"])
+        row["stop"] = {"status": rs.status, "triggered": rs.stop is not None,
+                       "first_failed_crossing_t": first_fail, "torque_limit_nm": res.config[
+                           "torque_limit_nm"], **({} if rs.stop is None else {
+                           k: rs.stop[k] for k in ("t", "observed_mode", "planned_mode", "held",
+                                                   "at_rest", "in_observed_mode",
+                                                   "within_torque_limit", "brake_limit_nm",
+                                                   "final_speed",
+                                                   "peak_abs_torque_after_stop_nm",
+                                                   "time_to_rest_s")})}
+        if rs.stop is None:     # not stopped: how did it end?
+            n = rs.n_valid
+            row["stop"]["final_speed"] = np.abs(rs.qa_dot[n - 1]).tolist()
+    row["seconds"] = time.perf_counter() - t0
+    return row
+
+
+def _row_worker(args):
+    spec, stop, settings = args
+    return run_trial(spec, stop, settings)
+
+
+def run_study(cfg: StudyConfig, progress=None) -> dict:
+    """Run every trial of the study (processes; the same config gives the same rows on any
+    number of workers) and return :func:`summarise` of the rows plus the rows."""
+    specs = plan_trials(cfg)
+    workers = cfg.workers or _cores()
+    args = [(s, cfg.stop, cfg.observer) for s in specs]
+    rows = [None] * len(specs)
+    t0 = time.perf_counter()
+    if workers == 1:
+        for i, a in enumerate(args):
+            rows[i] = _row_worker(a)
+            if progress:
+                progress((i + 1) / len(args))
+    else:
+        # the slow families first, so that the workers finish together
+        order = sorted(range(len(args)), key=lambda i: specs[i]["case"] != "rpr-crossing")
+        pool = ProcessPoolExecutor(max_workers=workers)
+        try:
+            futs = {pool.submit(_row_worker, args[i]): i for i in order}
+            from concurrent.futures import as_completed
+            for done, f in enumerate(as_completed(futs), 1):
+                rows[futs[f]] = f.result()
+                if progress:
+                    progress(done / len(args))
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown()
+    out = summarise(rows, cfg)
+    out["wall_time_s"] = time.perf_counter() - t0
+    out["workers"] = workers
+    return out
+
+
+def _cores():
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+# ---- summary ------------------------------------------------------------------------------------
+
+def _stats(v):
+    v = np.asarray([x for x in v if x is not None], float)
+    if v.size == 0:
+        return {"n": 0, "median": None, "p95": None, "max": None}
+    return {"n": int(v.size), "median": float(np.median(v)), "p95": float(np.percentile(v, 95)),
+            "max": float(v.max())}
+
+
+def summarise(rows, cfg: StudyConfig | None = None) -> dict:
+    """The study's figures (plain data) from its rows: counts, confusion matrix, accuracy,
+    decision delays, confident wrong decisions, stop outcomes, targets met."""
+    from .cases import OBSERVER_NOISE_FLOOR, trial_sensor
+    from .simulation.metrics import OBSERVER_DEADLINE_S
+    cr = [dict(c, family=r["family"], trial=r["index"]) for r in rows for c in r["crossings"]]
+    succ = [c for c in cr if c["success"]]
+    fail = [c for c in cr if not c["success"]]
+    labels_obs = ("crossed", "not crossed", "undecided")
+    conf = {t: {o: 0 for o in labels_obs} for t in ("crossed", "not crossed")}
+    for c in cr:
+        t = "crossed" if c["crossed"] else "not crossed"
+        o = ("undecided" if c["observed_crossed"] is None else
+             "crossed" if c["observed_crossed"] else "not crossed")
+        conf[t][o] += 1
+    n = len(cr)
+    correct = sum(c["correct"] for c in cr)
+    delays = [c["decision_delay_s"] for c in cr]
+    late = [c for c in cr if c["decision_delay_s"] is None
+            or c["decision_delay_s"] > OBSERVER_DEADLINE_S + 1e-12]
+    wrong_cr = [c for c in cr if c["confident_wrong_samples"] > 0]
+    wrong_decision = [c for c in cr if c["observed_mode_after"] != 0
+                      and c["observed_mode_after"] != c["true_mode_after"]]
+    by_fam = {}
+    for f in dict.fromkeys(r["family"] for r in rows):
+        fc = [c for c in cr if c["family"] == f]
+        by_fam[f] = {"trials": sum(r["family"] == f for r in rows), "crossings": len(fc),
+                     "succeeded": sum(c["success"] for c in fc),
+                     "failed": sum(not c["success"] for c in fc),
+                     "correct_within_deadline": sum(c["correct"] for c in fc),
+                     "correct_within_deadline_after_robot_zone": sum(
+                         c["correct_after_robot_zone"] for c in fc),
+                     "undecided_at_deadline": sum(
+                         c["decision_delay_s"] is None
+                         or c["decision_delay_s"] > OBSERVER_DEADLINE_S + 1e-12 for c in fc),
+                     "confident_wrong_decisions": sum(
+                         c["observed_mode_after"] != 0
+                         and c["observed_mode_after"] != c["true_mode_after"] for c in fc),
+                     "decision_delay_s": _stats([c["decision_delay_s"] for c in fc]),
+                     "description": FAMILIES[f].description}
+    stops = [r for r in rows if r["stop"] is not None]
+    # a failed crossing that left the robot in another mode than planned needs the stop;
+    # one that failed only by its timing (the robot crossed early or late) does not
+    left = [r for r in stops if any(not c["success"] and c["mode_at_segment_end"]
+                                    != c["planned_mode_after"] for c in r["crossings"])]
+    timing = [r for r in stops if r not in left]
+    trig = [r for r in left if r["stop"]["triggered"]]
+    ok_all = [r for r in trig if r["stop"]["at_rest"] and r["stop"]["in_observed_mode"]
+              and r["stop"]["within_torque_limit"]]
+    runs_wrong = [r for r in rows if r["confident_wrong_samples"] > 0]
+    false_stop = [r for r in rows if all(c["success"] for c in r["crossings"])
+                  and r["would_stop_t"] is not None]
+    acc = correct / n if n else 0.0
+    correct_r = sum(c["correct_after_robot_zone"] for c in cr)
+    acc_r = correct_r / n if n else 0.0
+    case_of = {r["index"]: r["case"] for r in rows}
+    by_kind = {}
+    for c in cr:
+        k = "lpjts" if case_of[c["trial"]] == "lpjts-demo" else "type2"
+        by_kind.setdefault(k, []).append(c)
+    summary = {
+        "seed": None if cfg is None else cfg.seed,
+        "config": None if cfg is None else {
+            **cfg.to_json(), "observer_settings": dict(cfg.observer),
+            "observer": {**cfg.observer, "parameters": "the case's identified "
+                                          "parameters (cases.CASES[...].trial_parameters)",
+                                          "sensor_by_case": {
+                                              c: asdict(trial_sensor(c)) for c in CASE_WINDOW_S},
+                                          "noise_floor": OBSERVER_NOISE_FLOOR},
+            "families": {f: FAMILIES[f].description for f in cfg.families},
+            "observer_window_s_by_case": dict(CASE_WINDOW_S),
+            "observer_per_case": "3-RPR: dgm_every 10, regular_inv_kappa 0.1; LPJTS demo: "
+                                 "regular_inv_kappa 0.1 (see make_observer)",
+            "settle_s_after_reference": SETTLE_S,
+            "divergence_bound_rad": DIVERGENCE_BOUND, "deadline_s": OBSERVER_DEADLINE_S,
+            "controller": "singular (the case's SingularityCTC, estimator 'desired')",
+            "truth": "the plant's assembly mode (type 2) or dyad elbow mode (LPJTS) at the "
+                     "sample the decision is about; 'succeeded' is the project's crossing "
+                     "metric (metrics.crossing_success)"},
+        "counts": {"trials": len(rows), "crossings": n, "succeeded": len(succ),
+                   "failed": len(fail), "by_family": by_fam},
+        "confusion_matrix": {"rows_true": ["crossed", "not crossed"],
+                             "columns_observed": list(labels_obs),
+                             "counts": [[conf[t][o] for o in labels_obs]
+                                        for t in ("crossed", "not crossed")],
+                             "note": "truth and verdict at the observer's first confident "
+                                     "decision after the σ < 1 zone (undecided: none before "
+                                     "the next zone or the run's end)"},
+        "accuracy": {"correct_within_deadline": acc, "correct": correct, "of": n,
+                     "after_robot_zone": {
+                         "correct_within_deadline": acc_r, "correct": correct_r, "of": n,
+                         "note": "the deadline counted from the robot's own exit from σ < 1 "
+                                 "(σ at the plant's pose), where that is later than the "
+                                 "planned zone's end: a failing robot may linger near the "
+                                 "singularity, where no observer can tell the branches apart"},
+                     "by_kind": {k: {"correct": sum(c["correct"] for c in v),
+                                     "correct_after_robot_zone": sum(
+                                         c["correct_after_robot_zone"] for c in v),
+                                     "of": len(v)} for k, v in by_kind.items()},
+                     "succeeded_crossings": (sum(c["correct"] for c in succ) / len(succ)
+                                             if succ else None),
+                     "failed_crossings": (sum(c["correct"] for c in fail) / len(fail)
+                                          if fail else None)},
+        "decision_delays_s": {**_stats(delays), "over_deadline_or_never": len(late),
+                              "never": sum(d is None for d in delays)},
+        "confident_wrong_decisions": {"at_decision": len(wrong_decision),
+                                      "crossings_with_any_wrong_sample": len(wrong_cr),
+                                      "runs_with_any_wrong_sample": len(runs_wrong),
+                                      "wrong_samples": int(sum(r["confident_wrong_samples"]
+                                                               for r in rows)),
+                                      "successful_runs_that_would_stop": len(false_stop)},
+        "stop": {"runs_with_a_failed_crossing": len(stops),
+                 "runs_left_in_another_mode": len(left),
+                 "runs_failed_by_timing_only": len(timing),
+                 "timing_only_runs_stopped": sum(bool(r["stop"]["triggered"]) for r in timing),
+                 "stopped": len(trig),
+                 "at_rest": sum(bool(r["stop"].get("at_rest")) for r in trig),
+                 "in_observed_mode": sum(bool(r["stop"].get("in_observed_mode")) for r in trig),
+                 "within_torque_limit": sum(bool(r["stop"].get("within_torque_limit"))
+                                            for r in trig),
+                 "all_three": len(ok_all),
+                 "not_stopped": [{"trial": r["index"], "family": r["family"],
+                                  "status": r["stop"]["status"]}
+                                 for r in left if not r["stop"]["triggered"]],
+                 "note": "runs with a failed crossing (metrics.crossing_success) that left the "
+                         "robot in another mode than planned are the ones to stop; those that "
+                         "failed only by their timing (the robot crossed early or late, "
+                         "within the observer's view, and ended in the planned mode) are "
+                         "counted apart",
+                 "time_to_rest_s": _stats([r["stop"].get("time_to_rest_s") for r in trig])},
+    }
+    summary["targets"] = {
+        "at_least_200_succeeded_and_200_failed": len(succ) >= 200 and len(fail) >= 200,
+        "accuracy_at_least_99_percent_within_50_ms": acc >= 0.99,
+        "accuracy_at_least_99_percent_within_50_ms_of_the_robot_leaving": acc_r >= 0.99,
+        "no_confident_wrong_decision": len(wrong_decision) == 0 and len(runs_wrong) == 0,
+        "every_failed_run_stopped_at_rest_in_mode_within_limit":
+            bool(left) and len(ok_all) == len(left)}
+    summary["trials"] = rows
+    return summary
+
+
+def example_result(summary):
+    """The Result of one of the study's trials for its figure's strip: a paper round trip
+    whose crossing failed and was stopped (else any stopped trial, else the first), run
+    again from its spec (same seeds, same run)."""
+    rows = summary["trials"]
+    if not rows:
+        return None
+    pick = [r for r in rows if r["stop"] and r["stop"].get("triggered")
+            and r["case"] == "paper-table2"] or [r for r in rows if r["stop"]
+                                                 and r["stop"].get("triggered")]
+    r = (pick or rows)[0]
+    spec = {k: r[k] for k in ("index", "family", "case", "settings", "seed_entropy",
+                              "spawn_key")}
+    cfg = summary.get("config") or {}
+    return simulate_trial(spec, "stop" if r["stop"] else "continue", cfg.get("observer_settings"))
+
+
+# ---- figures ------------------------------------------------------------------------------------
+
+def study_figure(summary, path, example=None):
+    """The study's figure: verdicts per family, decision delays, confusion matrix, stop
+    outcomes, and (``example``, a Result) one run's observed-mode strip."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from .simulation.metrics import OBSERVER_DEADLINE_S
+    rows = summary["trials"]
+    cr = [dict(c, family=r["family"]) for r in rows for c in r["crossings"]]
+    fams = list(summary["counts"]["by_family"])
+    ex = example is not None
+    fig = plt.figure(figsize=(14, 11 if ex else 8.5))
+    gs = fig.add_gridspec(3 if ex else 2, 3, height_ratios=[1.2, 1.0, 0.6][: 3 if ex else 2],
+                          hspace=0.62, wspace=0.35)
+    # (a) verdicts per family, succeeded and failed crossings side by side
+    ax = fig.add_subplot(gs[0, :2])
+    cats = [("correct within the deadline", "tab:green"), ("undecided or late", "0.72"),
+            ("wrong", "tab:red")]
+    top = 1
+    for i, f in enumerate(fams):
+        for j, ok in enumerate((True, False)):
+            fc = [c for c in cr if c["family"] == f and c["success"] == ok]
+            wrong = [c for c in fc if c["observed_mode_after"] != 0
+                     and c["observed_mode_after"] != c["true_mode_after"]]
+            good = sum(c["correct"] for c in fc)
+            vals = [good, len(fc) - good - len(wrong), len(wrong)]
+            x = i * 3 + j
+            bottom = 0
+            for (name, col), v in zip(cats, vals):
+                ax.bar(x, v, bottom=bottom, color=col, width=0.85,
+                       label=name if (i == 0 and j == 0) else None,
+                       hatch=None if ok else "//", edgecolor="k", lw=0.4)
+                bottom += v
+            ax.text(x, bottom, f"{len(fc)}", ha="center", va="bottom", fontsize=7)
+            top = max(top, bottom)
+    ax.set_ylim(0, top * 1.32)
+    ax.set_xticks([i * 3 + j for i in range(len(fams)) for j in (0, 1)])
+    ax.set_xticklabels(["ok", "failed"] * len(fams), fontsize=7)
+    for i, f in enumerate(fams):
+        ax.text(i * 3 + 0.5, -0.13, f.replace("-", "-\n", 1), ha="center", va="top",
+                fontsize=8, transform=ax.get_xaxis_transform())
+    ax.set_ylabel("crossings")
+    a = summary["accuracy"]
+    ax.set_title(f"(a) verdict per crossing (hatched: crossings that failed): {a['correct']}/"
+                 f"{a['of']} correct within {OBSERVER_DEADLINE_S * 1e3:.0f} ms after the "
+                 f"σ < 1 zone ({100 * a['correct_within_deadline']:.1f} %)", fontsize=10)
+    ax.legend(fontsize=8, loc="upper left", ncol=3, framealpha=0.9)
+    # (b) confusion matrix
+    ax = fig.add_subplot(gs[0, 2])
+    cm = np.asarray(summary["confusion_matrix"]["counts"], float)
+    ax.imshow(cm, cmap="Blues", vmin=0, vmax=max(1.0, cm.max()))
+    for i in range(cm.shape[0]):
+        for j in range(cm.shape[1]):
+            ax.text(j, i, f"{int(cm[i, j])}", ha="center", va="center", fontsize=12,
+                    color="w" if cm[i, j] > 0.6 * cm.max() else "k")
+    ax.set_xticks(range(3))
+    ax.set_xticklabels(["crossed", "not\ncrossed", "undecided"], fontsize=8)
+    ax.set_yticks(range(2))
+    ax.set_yticklabels(["crossed", "not\ncrossed"], fontsize=8)
+    ax.set_xlabel("observer (first confident decision after the zone)", fontsize=8)
+    ax.set_ylabel("plant", fontsize=8)
+    ax.set_title("(b) confusion matrix (crossings)", fontsize=10)
+    # (c) decision delays: distribution function
+    ax = fig.add_subplot(gs[1, :2])
+    d = np.sort([c["decision_delay_s"] for c in cr if c["decision_delay_s"] is not None]) * 1e3
+    n = len(cr)
+    never = sum(c["decision_delay_s"] is None for c in cr)
+    if d.size:
+        hi = max(2 * OBSERVER_DEADLINE_S * 1e3, float(d.max()) * 1.05)
+        xs = np.concatenate([[0.0], d, [hi]])
+        ys = np.concatenate([[0.0], np.arange(1, d.size + 1), [d.size]]) / max(n, 1) * 100
+        ax.step(xs, ys, where="post", color="tab:blue", lw=1.8,
+                label="decided within the delay")
+        ax.set_xlim(-1, hi)
+    ax.axvline(OBSERVER_DEADLINE_S * 1e3, color="tab:red", ls="--", lw=1.2,
+               label=f"target {OBSERVER_DEADLINE_S * 1e3:.0f} ms")
+    ax.axhline(100.0, color="0.5", lw=0.8, ls=":")
+    ax.set_ylim(0, 104)
+    ax.set_xlabel("decision delay after the σ < 1 zone ends [ms] (0: decided by then)")
+    ax.set_ylabel("crossings decided [%]")
+    dd = summary["decision_delays_s"]
+    med = "–" if dd["median"] is None else f"{dd['median'] * 1e3:.1f}"
+    p95 = "–" if dd["p95"] is None else f"{dd['p95'] * 1e3:.1f}"
+    ax.set_title(f"(c) decision delays: median {med} ms, 95th percentile {p95} ms; "
+                 f"{dd['over_deadline_or_never']} of {n} over the target ({never} never "
+                 "decided before the next zone)", fontsize=10)
+    ax.legend(fontsize=8, loc="lower right")
+    # (d) stop outcomes
+    ax = fig.add_subplot(gs[1, 2])
+    st = summary["stop"]
+    names = ["runs left in\nanother mode", "stopped", "at rest", "in observed\nmode",
+             "within torque\nlimit"]
+    vals = [st["runs_left_in_another_mode"], st["stopped"], st["at_rest"],
+            st["in_observed_mode"], st["within_torque_limit"]]
+    ax.barh(range(len(vals))[::-1], vals, color=["0.6", "tab:blue", "tab:green", "tab:green",
+                                                 "tab:green"])
+    for i, v in enumerate(vals):
+        ax.text(v, len(vals) - 1 - i, f" {v}", va="center", fontsize=9)
+    ax.set_yticks(range(len(vals))[::-1])
+    ax.set_yticklabels(names, fontsize=8)
+    ax.set_xlim(0, max(vals + [1]) * 1.25)
+    ax.set_xlabel("runs", fontsize=8)
+    ax.set_title(f'(d) on_failed_crossing="stop" ({st["runs_failed_by_timing_only"]} more '
+                 "runs failed\nby timing only, ended in the planned mode)", fontsize=9)
+    cw = summary["confident_wrong_decisions"]
+    fig.text(0.01, 0.005,
+             f"confident wrong decisions: {cw['at_decision']} at a crossing's decision, "
+             f"{cw['wrong_samples']} samples in {cw['runs_with_any_wrong_sample']} runs.  "
+             f"{summary['counts']['succeeded']} crossings succeeded, "
+             f"{summary['counts']['failed']} failed ({summary['counts']['trials']} runs, seed "
+             f"{summary['seed']}).", fontsize=9)
+    if ex:
+        ax = fig.add_subplot(gs[2, :2])
+        from .plotting import observed_mode_strip
+        observed_mode_strip(ax, example)
+        ax.set_xlabel("t [s]")
+        tr = example.config.get("trial", {})
+        st_ = ", ".join(f"{k} {v:g}" for k, v in tr.get("settings", {}).items())
+        ax.set_title(f"(e) one run: {tr.get('family', '')} ({st_}); plant and observed mode, "
+                     "planned crossings dashed", fontsize=10)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path

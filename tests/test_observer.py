@@ -1,0 +1,695 @@
+"""The assembly-mode observer (issue 12): its predictions against independent forward
+dynamics, its window fit against an independent plant, the numpy and compiled paths, the
+replay of a compiled run against the interpreted loop, decisions on a crossing that
+succeeds and one that fails, the stop, the dgm estimator following it, the study's summary,
+refusals."""
+
+import numpy as np
+import pytest
+
+from support import kkt_forward, kkt_forward_dyad, params_of
+
+from pkmcross.cases import (CASES, TRIAL_SENSOR, ExperimentConfig, case_model_and_reference,
+                            make_controller, make_plant, perturbed_plant_params, plant_params)
+from pkmcross.control import SingularityCTC
+from pkmcross.control.observer import (ModeObserver, brake_torque, hypothesis_terms,
+                                       window_fit)
+from pkmcross.mechanisms import FiveBar, FiveBarDyad
+from pkmcross.plants import KKTFiveBar
+from pkmcross.simulation import SensorModel, simulate
+from pkmcross.trajectory import paper_table2
+
+ROBOT = FiveBar.ls2n()
+NAMES = CASES["paper-table2"].trial_parameters
+#: relative agreement of two exact formulations of the same dynamics (rounding of 4×4 solves)
+RTOL_EXACT = 1e-9
+#: absolute floor for accelerations that are zero (rad/s²)
+ATOL_ACC = 1e-9
+#: central differences of a linear-in-parameter quantity: exact but for rounding
+RTOL_FD = 1e-6
+#: numpy and compiled paths of the observer: same arithmetic, another order of operations
+RTOL_TWIN = 1e-7
+
+
+def _copies(model, names=NAMES):
+    return [model] + [model.scaled({k: 2.0}) for k in names]
+
+
+def _regular_states(rng, n):
+    """(qa, x branch, qa_dot) away from type 1/2 singularities and from zero rates."""
+    out = []
+    while len(out) < n:
+        x = rng.uniform([-0.06, 0.05], [0.06, 0.16])
+        if not ROBOT.in_workspace(x, margin=2e-3):
+            continue
+        qa = ROBOT.igm(x, ROBOT.working_mode_default)
+        for b in ROBOT.dgm_branches(qa):
+            if abs(ROBOT.assembly_indicator(b, qa)) < 0.1 or ROBOT.is_type1(b, qa, 0.1):
+                break
+        else:
+            v = rng.uniform(0.3, 3.0, 2) * rng.choice([-1, 1], 2)
+            out.append((qa, v))
+    return out
+
+
+def test_hypothesis_predictions_are_the_kkt_forward_dynamics_in_each_branch():
+    """q̈a = M⁻¹(τ − h − F) of every DGM branch equals the independent KKT solve of
+    tests/support in that branch (x from the branch, ẋ from eq. 1)."""
+    rng = np.random.default_rng(3)
+    copies = _copies(ROBOT)
+    p = params_of(ROBOT)
+    checked = 0
+    for qa, v in _regular_states(rng, 12):
+        tau = rng.uniform(-1.5, 1.5, 2)
+        for x in ROBOT.dgm_branches(qa):
+            M0, h0, F0, *_ = hypothesis_terms(copies, x, qa, v, ROBOT.passive(x, qa), 1e-12)
+            qdd = np.linalg.solve(M0, tau - h0 - F0)
+            s = ROBOT.state(x, qa, qa_dot=v)
+            ref, _ = kkt_forward(p, qa, x, v, s.x_dot, tau)
+            np.testing.assert_allclose(qdd, ref, rtol=RTOL_EXACT, atol=ATOL_ACC)
+            checked += 1
+    assert checked == 24
+
+
+def test_parameter_sensitivities_match_finite_differences_of_the_kkt_plant():
+    """∂q̈a/∂δ_k = −M⁻¹(M_k q̈a + h_k + F_k) (δ_k: relative error of parameter k) against
+    central differences of the independent KKT forward dynamics."""
+    rng = np.random.default_rng(5)
+    copies = _copies(ROBOT)
+    keys = {"zz11": ("zz11", None), "zz21": ("zz21", None), "m3": ("m3", None),
+            "fs11": ("fs", 0), "fs21": ("fs", 1), "foff11": ("foff", 0)}
+    eps = 1e-4
+    for qa, v in _regular_states(rng, 4):
+        tau = rng.uniform(-1.0, 1.0, 2)
+        x = ROBOT.dgm_branches(qa)[1]
+        M0, h0, F0, Mk, hk, Fk = hypothesis_terms(copies, x, qa, v, ROBOT.passive(x, qa), 1e-12)
+        qdd = np.linalg.solve(M0, tau - h0 - F0)
+        xd = ROBOT.state(x, qa, qa_dot=v).x_dot
+        for k, name in enumerate(NAMES):
+            key, j = keys[name]
+            acc = []
+            for sgn in (1, -1):
+                p = params_of(ROBOT)
+                if j is None:
+                    p[key] = p[key] * (1 + sgn * eps)
+                else:
+                    arr = list(p[key])
+                    arr[j] *= 1 + sgn * eps
+                    p[key] = tuple(arr)
+                acc.append(kkt_forward(p, qa, x, v, xd, tau)[0])
+            fd = (acc[0] - acc[1]) / (2 * eps)
+            sens = -np.linalg.solve(M0, Mk[k] @ qdd + hk[k] + Fk[k])
+            np.testing.assert_allclose(sens, fd, rtol=RTOL_FD, atol=1e-6)
+
+
+def test_dyad_elbow_hypotheses_match_the_independent_dyad_dynamics():
+    """The LPJTS case: both elbow branches of the dyad predict the independent KKT solve in
+    (qa, x, qd) of tests/support."""
+    mech = FiveBarDyad.lpjts_demo()
+    copies = _copies(mech, CASES["lpjts-demo"].trial_parameters)
+    rng = np.random.default_rng(8)
+    n = 0
+    for _ in range(20):
+        x = np.array([rng.uniform(-0.03, 0.03), rng.uniform(0.14, 0.16)])
+        if not mech.in_workspace(x, margin=1e-3):
+            continue
+        qa = mech.igm(x, mech.working_mode_default)
+        v = rng.uniform(0.5, 2.0, 2) * rng.choice([-1, 1], 2)
+        tau = rng.uniform(-1, 1, 2)
+        for qd in mech.passive_branches(x, qa):
+            if abs(np.sin(qd[1])) < 0.2:
+                continue
+            M0, h0, F0, *_ = hypothesis_terms(copies, x, qa, v, qd, 1e-12)
+            s = mech.state(x, qa, qa_dot=v, qd=qd)
+            ref = kkt_forward_dyad(mech, qa, x, qd, v, s.x_dot, s.qd_dot, tau)[0]
+            np.testing.assert_allclose(np.linalg.solve(M0, tau - h0 - F0), ref,
+                                       rtol=RTOL_EXACT, atol=ATOL_ACC)
+            n += 1
+    assert n >= 10
+
+
+def test_integration_matrices_integrate_piecewise_linear_accelerations_exactly():
+    """q = Ps a_s + Pe a_e from rest at 0 against the acceleration integrated in closed form
+    over each interval, a(τ) = a_s + (a_e − a_s) τ/T: v(τ) = v₀ + a_s τ + (a_e − a_s) τ²/2T,
+    q(τ) = q₀ + v₀ τ + a_s τ²/2 + (a_e − a_s) τ³/6T."""
+    from pkmcross.control.observer import integration_matrices
+    rng = np.random.default_rng(0)
+    L, T = 9, 1e-3
+    a_s, a_e = rng.normal(size=L), rng.normal(size=L)
+    Ps, Pe = integration_matrices(L, T)
+    q, v, out = 0.0, 0.0, [0.0]
+    for l in range(L):
+        da = a_e[l] - a_s[l]
+        q, v = q + v * T + a_s[l] * T**2 / 2 + da * T**2 / 6, v + a_s[l] * T + da * T / 2
+        out.append(q)
+    np.testing.assert_allclose(Ps @ a_s + Pe @ a_e, out, rtol=1e-12, atol=1e-20)
+    # a constant acceleration gives ½ a t²
+    np.testing.assert_allclose((Ps + Pe) @ np.ones(L), 0.5 * (np.arange(L + 1) * T) ** 2,
+                               rtol=1e-12, atol=1e-20)
+
+
+def _open_loop_stream(plant, z0, T, N, sensor, rng):
+    """Encoder readings of the plant driven open loop (ZOH) by torques above the friction,
+    of the sign of its initial rates (no reversal), the torque applied before each sample,
+    and the plant's mode (sign of its own det A)."""
+    t = np.arange(N) * T
+    qd0 = plant.joints(np.asarray(z0, float))[1]
+    taus = np.column_stack([np.sign(qd0[0]) * (0.75 + 0.25 * np.sin(2 * np.pi * 6 * t)),
+                            np.sign(qd0[1]) * (0.8 + 0.25 * np.cos(2 * np.pi * 5 * t))])
+    z = np.array(z0, float)
+    nq = rng.normal(size=(N, 2)) * sensor.noise_std
+    q, tau_prev, mode = np.zeros((N, 2)), np.zeros((N, 2)), np.zeros(N, int)
+    for k in range(N):
+        q[k] = sensor.quantise(plant.joints(z)[0] + nq[k])
+        mode[k] = 1 if plant.type2_indicator(z) >= 0 else -1
+        if k:
+            tau_prev[k] = taus[k - 1]
+        z = plant.step(z, taus[k], T)
+    return t, q, tau_prev, mode
+
+
+def test_window_fit_explains_an_independent_plant_to_the_encoder_noise():
+    """Open loop on the KKT plant with ±10 % parameter errors and 17-bit encoders: the true
+    branch's fit reaches the noise level (cost/dof ≈ 1) with the parameter errors recovered,
+    the other branch's does not; the observer decides the true branch."""
+    true = ROBOT.scaled({"zz11": 0.93, "zz21": 1.06, "m3": 1.08, "fs11": 0.95, "fs21": 1.04,
+                         "foff11": 0.97})
+    plant = KKTFiveBar(true, dt=1e-4, backend="numpy")
+    x0, xd0 = np.array([-0.01, 0.12]), np.array([0.2, -0.1])
+    qa0 = ROBOT.igm(x0, ROBOT.working_mode_default)
+    A, B = ROBOT.first_order(x0, qa0, ROBOT.passive(x0, qa0))[:2]
+    z0 = plant.initial_state(x0, qa0, x_dot=xd0, qa_dot=-np.linalg.solve(B, A @ xd0))
+    T, N = 1e-3, 130
+    t, q, tau_prev, mode = _open_loop_stream(plant, z0, T, N, TRIAL_SENSOR,
+                                             np.random.default_rng(1))
+    obs = ModeObserver(ROBOT, 1000.0, sensor=TRIAL_SENSOR, parameters=NAMES,
+                       backend="numpy", window_s=0.12)
+    for k in range(N):
+        d = obs.update(t[k], q[k], np.zeros(2), tau_prev[k])
+    L = int(min(obs._chain_lengths()))
+    assert L >= 100
+    s = obs._rec % obs._R
+    i_true = int(np.flatnonzero(obs.LAB[s, :2] == mode[N - 1 - obs.D])[0])
+    res = {}
+    for a in range(2):
+        cost, delta, nn = window_fit(*obs._gather(a, L), obs.T, obs.sigma, obs.s_prior)
+        res[a] = (cost / (2 * (L + 1) - nn - len(NAMES)), delta)
+    fit_true, delta = res[i_true]
+    assert 0.6 < fit_true < 1.5                                   # the noise level
+    np.testing.assert_allclose(delta[:3], [-0.07, 0.06, 0.08], atol=0.04)   # inertias
+    assert res[1 - i_true][0] > 5 * fit_true
+    assert d.decided and d.mode == mode[-4]
+
+
+def test_a_model_worse_than_trusted_is_not_decided():
+    """Plant errors of ±30 % against an observer trusting ±10 %: no branch explains the data
+    with errors it believes, so it decides nothing; trusting ±30 % it decides the true one
+    (its Gauss–Newton iterations run to convergence: two steps would not get there)."""
+    true = ROBOT.scaled({"zz11": 0.72, "zz21": 1.28, "m3": 0.75, "fs11": 1.25, "fs21": 0.7,
+                         "foff11": 1.2})
+    plant = KKTFiveBar(true, dt=1e-4, backend="numpy")
+    x0, xd0 = np.array([-0.01, 0.12]), np.array([0.2, -0.1])
+    qa0 = ROBOT.igm(x0, ROBOT.working_mode_default)
+    A, B = ROBOT.first_order(x0, qa0, ROBOT.passive(x0, qa0))[:2]
+    z0 = plant.initial_state(x0, qa0, x_dot=xd0, qa_dot=-np.linalg.solve(B, A @ xd0))
+    t, q, tau_prev, mode = _open_loop_stream(plant, z0, 1e-3, 120, TRIAL_SENSOR,
+                                             np.random.default_rng(1))
+    out = {}
+    for rel in (0.1, 0.3):
+        obs = ModeObserver(ROBOT, 1000.0, sensor=TRIAL_SENSOR, parameters=NAMES,
+                           backend="numpy", window_s=0.12, rel=rel)
+        out[rel] = [obs.update(t[k], q[k], np.zeros(2), tau_prev[k]) for k in range(120)]
+    assert not any(d.decided for d in out[0.1])
+    assert out[0.3][-1].decided and out[0.3][-1].mode == mode[-1 - 3]
+    assert all(d.mode in (0, mode[-1]) for d in out[0.3])
+
+
+def _fixture_run(seed, torque_limit, **kw):
+    cfg = ExperimentConfig(torque_limit=torque_limit)
+    model, ref = case_model_and_reference(cfg)
+    rng = np.random.default_rng(seed)
+    pert, _ = perturbed_plant_params(model, rng, 0.1, NAMES)
+    obs = ModeObserver(model, cfg.rate_hz, sensor=TRIAL_SENSOR, parameters=NAMES)
+    res = simulate(make_plant(plant_params(model, cfg, base=pert), cfg),
+                   make_controller("singular", model, ref, cfg), ref, sensor=TRIAL_SENSOR,
+                   torque_limit=torque_limit, rng=rng, divergence_bound=np.pi, observer=obs,
+                   **kw)
+    return res
+
+
+@pytest.fixture(scope="module")
+def limited_run(kernels):
+    """Paper round trip, ±10 % plant error, trial sensor, torques limited to 0.7 N·m: the
+    first crossing succeeds, the second fails (the robot stays in mode −1)."""
+    return _fixture_run(5, 0.7)
+
+
+def test_observer_decides_a_success_and_a_failure_within_50_ms(limited_run):
+    res = limited_run
+    assert [c["success"] for c in res.metrics["crossings"]] == [True, False]
+    om = res.metrics["observer"]
+    assert [c["true_mode_after"] for c in om["crossings"]] == [-1, -1]
+    for c in om["crossings"]:
+        assert c["correct"] and c["decision_delay_s"] <= 0.05
+    assert [c["observed_crossed"] for c in om["crossings"]] == [True, False]
+    assert om["confident_wrong_samples"] == 0
+    assert res.config["loop"] == "compiled" and res.config["observer"]["run"].startswith("replay")
+
+
+def test_undecided_where_the_branches_coincide(limited_run):
+    """Around the plant's actual crossing (the branches meet) the observer names no mode
+    (its decisions are about the sample its velocity half-width D earlier)."""
+    res = limited_run
+    c = res.crossings[0]
+    D = res.config["observer"]["velocity_halfwidth"]
+    k = int(np.searchsorted(res.t, c.t)) + D
+    assert np.all(res.observed_mode[k - 1:k + 5] == 0)
+    assert np.all(res.observed_mode[k - 60:k - 40] == 1)      # before: decided, mode +1
+
+
+def test_lpjts_elbow_flips_are_seen_and_nothing_is_held_across_them(kernels):
+    """The LPJTS demo's two contacts (±10 % plant error, trial sensor): the observer is
+    undecided where the two elbows coincide, names the flipped mode after each, never holds
+    a decision across a contact and is never confidently wrong."""
+    cfg = ExperimentConfig(case="lpjts-demo")
+    model, ref = case_model_and_reference(cfg)
+    names = CASES["lpjts-demo"].trial_parameters
+    rng = np.random.default_rng(4)
+    pert, _ = perturbed_plant_params(model, rng, 0.1, names)
+    obs = ModeObserver(model, 1000.0, kind="lpjts", sensor=TRIAL_SENSOR, parameters=names,
+                       regular_inv_kappa=0.1)
+    res = simulate(make_plant(plant_params(model, cfg, base=pert), cfg),
+                   make_controller("singular", model, ref, cfg), ref, sensor=TRIAL_SENSOR,
+                   rng=rng, observer=obs, t_end=1.0)
+    assert [(c.mode_before, c.mode_after) for c in res.crossings] == [(1, -1), (-1, 1)]
+    ks = [int(np.searchsorted(res.t, c.t)) + obs.D for c in res.crossings]
+    for k in ks:
+        assert np.all(res.observed_mode[k - 1:k + 3] == 0)
+    assert np.all(res.observed_mode[ks[1] - 60:ks[1] - 20] == -1)   # decided before the 2nd
+    assert res.observed_mode[res.n_valid - 1] == 1
+    assert res.metrics["observer"]["confident_wrong_samples"] == 0
+
+
+def test_stop_brings_the_robot_to_rest_in_the_observed_mode_within_the_limit(kernels):
+    res = _fixture_run(5, 0.7, on_failed_crossing="stop")
+    assert res.status == "stopped" and res.config["loop"] == "python"
+    st = res.stop
+    assert st["observed_mode"] == -1 and st["planned_mode"] == 1
+    assert 1.2 <= st["t"] <= 1.26                        # after the second crossing's zone
+    assert st["at_rest"] and st["in_observed_mode"] and st["within_torque_limit"]
+    k = st["sample"]
+    assert np.all(np.abs(res.tau[k:res.n_valid]) <= 0.7 + 1e-12)
+    assert res.assembly_mode[res.n_valid - 1] == -1
+    assert np.max(np.abs(res.qa_dot[res.n_valid - 50:res.n_valid])) < 0.01
+    assert res.metrics["stop"]["at_rest"]
+    # at rest the window holds no information: the decision is held (the branch has met no
+    # other since it was decided)
+    assert np.all(res.observed_mode[res.n_valid - 50:res.n_valid] == -1)
+
+
+def test_brake_torque_decelerates_within_the_limit():
+    """τ = M(−g q̇a) + c scaled to the limit: opposes the rates (power < 0) and never
+    exceeds the limit; without a limit it is the computed torque itself."""
+    x = np.array([-0.02, 0.12])
+    qa = ROBOT.igm(x, ROBOT.working_mode_default)
+    qd = ROBOT.passive(x, qa)
+    v = np.array([2.0, -1.0])
+    free = brake_torque(ROBOT, x, qd, qa, v, 20.0)
+    s = ROBOT.state(x, qa, qa_dot=v)
+    from pkmcross.control.idm import joint_space_classical
+    M, h = joint_space_classical(ROBOT.kinematics(s), ROBOT.dynamics(s), 2)
+    np.testing.assert_allclose(free, M @ (-20.0 * v) + h - ROBOT.friction(v), rtol=1e-12)
+    lim = brake_torque(ROBOT, x, qd, qa, v, 20.0, limit=0.3)
+    assert np.max(np.abs(lim)) == pytest.approx(0.3, rel=1e-12)
+    np.testing.assert_allclose(lim / np.linalg.norm(lim), free / np.linalg.norm(free),
+                               rtol=1e-12)
+    assert lim @ v < 0
+
+
+def test_replay_of_a_compiled_run_equals_the_observer_inside_the_python_loop(kernels):
+    """Same seed, t ≤ 0.5 s (first crossing): the compiled loop + replay and the interpreted
+    loop with the observer inside make the same decisions."""
+    cfg = ExperimentConfig()
+    model, ref = case_model_and_reference(cfg)
+    out = {}
+    for loop in ("auto", "python"):
+        rng = np.random.default_rng(11)
+        pert, _ = perturbed_plant_params(model, rng, 0.1, NAMES)
+        obs = ModeObserver(model, 1000.0, sensor=TRIAL_SENSOR, parameters=NAMES)
+        out[loop] = simulate(make_plant(plant_params(model, cfg, base=pert), cfg),
+                             make_controller("singular", model, ref, cfg), ref,
+                             sensor=TRIAL_SENSOR, rng=rng, t_end=0.5, observer=obs, loop=loop)
+    a, b = out["auto"], out["python"]
+    assert a.config["loop"] == "compiled" and b.config["loop"] == "python"
+    assert np.count_nonzero(a.observed_mode) > 300                  # something was decided
+    np.testing.assert_array_equal(a.observed_mode, b.observed_mode)
+    np.testing.assert_allclose(a.observer_llr, b.observer_llr, rtol=1e-6, atol=1e-6)
+
+
+def test_numpy_and_compiled_observers_agree(kernels):
+    """The two backends on one stream (a short stretch through the first crossing)."""
+    cfg = ExperimentConfig()
+    model, ref = case_model_and_reference(cfg)
+    rng = np.random.default_rng(2)
+    res = simulate(make_plant(model, cfg), make_controller("singular", model, ref, cfg), ref,
+                   sensor=TRIAL_SENSOR, rng=rng, t_end=0.45)
+    from pkmcross.simulation.loop import measured_stream, prepare_run
+    run = prepare_run(make_plant(model, cfg), ref, rate_hz=1000.0, t_end=0.45,
+                      sensor=TRIAL_SENSOR, torque_limit=None, rng=np.random.default_rng(2),
+                      divergence_bound=0.5, table=None)
+    qm, vm, tp = measured_stream(res.qa, res.qa_dot, res.tau, run, res.n_valid)
+    dec = {}
+    for backend in ("numpy", "compiled"):
+        obs = ModeObserver(model, 1000.0, sensor=TRIAL_SENSOR, parameters=NAMES,
+                           backend=backend, window_s=0.06)
+        dec[backend] = [obs.update(res.t[k], qm[k], vm[k], tp[k]) for k in range(250, 420)]
+    for a, b in zip(dec["numpy"], dec["compiled"]):
+        assert (a.decided, a.mode, a.held) == (b.decided, b.mode, b.held)
+        np.testing.assert_allclose(a.llr, b.llr, rtol=RTOL_TWIN, atol=1e-6)
+    assert any(d.decided for d in dec["numpy"]) and not all(d.decided for d in dec["numpy"])
+
+
+def test_compiled_terms_and_fit_match_numpy(kernels):
+    from pkmcross.control import observer_kernels as OK
+    from pkmcross.mechanisms import kernels as mk
+    copies = _copies(ROBOT)
+    P = np.array([mk.spec(c)[1] for c in copies])
+    rng = np.random.default_rng(4)
+    for qa, v in _regular_states(rng, 5):
+        for x in ROBOT.dgm_branches(qa):
+            qd = ROBOT.passive(x, qa)
+            a = hypothesis_terms(copies, x, qa, v, qd, 0.01)
+            b = OK.hypothesis_terms(mk.MID_FIVE_BAR, P, x, qa, qd, v, 0.01)
+            for u, w in zip(a, b):
+                np.testing.assert_allclose(w, u, rtol=1e-10, atol=1e-12)
+    # one window of random but consistent terms, with ambiguous intervals
+    L, n, p = 40, 2, len(NAMES)
+    M0 = np.array([np.eye(2) * 0.02 + 0.004 * np.sin(0.1 * i) for i in range(L + 1)])
+    h0, F0 = rng.normal(size=(L + 1, n)) * 0.05, rng.normal(size=(L + 1, n)) * 0.3
+    Mk = rng.normal(size=(L + 1, p, n, n)) * 1e-3
+    Mk = Mk + Mk.transpose(0, 1, 3, 2)
+    hk, Fk = rng.normal(size=(L + 1, p, n)) * 1e-2, rng.normal(size=(L + 1, p, n)) * 1e-2
+    q = np.cumsum(rng.normal(size=(L + 1, n)) * 1e-3, axis=0)
+    tau = rng.normal(size=(L, n)) * 0.3
+    amb = np.zeros((L, n), bool)
+    amb[7, 0] = amb[8, 1] = amb[30, 0] = True
+    from pkmcross.control.observer import GN_TOL
+    assert OK.GN_TOL == GN_TOL
+    c_np, _, nn_np = window_fit(q, tau, M0, h0, F0, Mk, hk, Fk, amb, 1e-3, 2e-5, 0.06)
+    c_nb, nn_nb = OK.fit_window(q, tau, M0, h0, F0, Mk, hk, Fk, amb, 1e-3, 2e-5, 0.06)
+    assert nn_np == nn_nb == 4 + 3
+    np.testing.assert_allclose(c_nb, c_np, rtol=RTOL_TWIN)
+
+
+def test_dgm_estimator_follows_the_observer(kernels):
+    """The plant starts in the other assembly mode than the plan (−1 at A). A dgm estimator
+    keeps the planned branch by continuity; with an observer it switches to the observed
+    one once the observer decides — and is restored after the run."""
+    ref = paper_table2(ROBOT)
+    x0 = ROBOT.dgm_branches(ref.joint(0.0)[0])[1]          # mode −1 at A's joints
+    qa0 = ref.joint(0.0)[0]
+    out = {}
+    for with_obs in (False, True):
+        ctrl = SingularityCTC(ROBOT, ref, 900.0, 60.0, estimator="dgm", backend="numpy")
+        est = ctrl.estimator
+        plant = KKTFiveBar(ROBOT)
+        obs = ModeObserver(ROBOT, 1000.0, sensor=TRIAL_SENSOR, parameters=NAMES) \
+            if with_obs else None
+        res = simulate(plant, ctrl, ref, sensor=TRIAL_SENSOR, rng=3, t_end=0.2,
+                       initial_state=plant.initial_state(x0, qa0), observer=obs)
+        assert ctrl.estimator is est
+        out[with_obs] = res
+    k = out[True].n_valid - 1
+    plain, follow = out[False], out[True]
+    assert follow.config["observer"]["controller_follows_observer"]
+    assert np.any(follow.observed_mode == -1)
+    first = int(np.argmax(follow.observed_mode == -1))
+    # after the decision the estimate is the plant's branch; without, the planned one
+    assert np.linalg.norm(follow.x_est[k] - follow.x[k]) < 2e-3
+    assert np.linalg.norm(plain.x_est[k] - plain.x[k]) > 0.05
+    assert np.all(np.linalg.norm(follow.x_est[first + 2:k] - follow.x[first + 2:k],
+                                 axis=1) < 2e-3)
+
+
+def test_summary_counts_and_confusion_matrix():
+    """summarise() on hand-made rows: two successes (one decided late), one failure stopped
+    well, one failure with a wrong decision."""
+    from pkmcross.observer_study import StudyConfig, summarise
+
+    def c(success, delay, obs_after, true_after, planned=-1, wrong=0, robot_delay=None,
+          end_mode=None):
+        ok = delay is not None and delay <= 0.05 and obs_after == true_after
+        rd = delay if robot_delay is None else robot_delay
+        return {"t_planned": 0.35, "success": success, "zone_end_t": 0.4,
+                "decision_delay_s": delay, "observed_mode_after": obs_after,
+                "true_mode_after": true_after, "planned_mode_after": planned,
+                "correct": ok, "robot_zone_end_t": 0.4,
+                "decision_delay_after_robot_zone_s": rd,
+                "correct_after_robot_zone": rd is not None and rd <= 0.05
+                and obs_after == true_after,
+                "mode_at_segment_end": true_after if end_mode is None else end_mode,
+                "crossed": true_after == planned,
+                "observed_crossed": None if obs_after == 0 else obs_after == planned,
+                "confident_wrong_samples": wrong}
+    stop_ok = {"triggered": True, "at_rest": True, "in_observed_mode": True,
+               "within_torque_limit": True, "status": "stopped", "time_to_rest_s": 0.04}
+    rows = [{"index": 0, "family": "paper-nominal", "case": "paper-table2",
+             "crossings": [c(True, 0.0, -1, -1), c(True, 0.08, 1, 1, 1, robot_delay=0.01)],
+             "confident_wrong_samples": 0, "stop": None, "would_stop_t": None},
+            {"index": 1, "family": "paper-torque-limit", "case": "paper-table2",
+             "crossings": [c(False, 0.01, 1, 1), c(False, 0.0, 1, -1, 1, wrong=5)],
+             "confident_wrong_samples": 5, "stop": stop_ok, "would_stop_t": 0.4},
+            # failed by its timing only: not crossed at the zone's end, but by the segment's
+            {"index": 2, "family": "paper-torque-limit", "case": "paper-table2",
+             "crossings": [c(True, 0.0, -1, -1), c(False, 0.0, -1, -1, 1, end_mode=1)],
+             "confident_wrong_samples": 0, "stop": dict(stop_ok, triggered=False),
+             "would_stop_t": None}]
+    s = summarise(rows, StudyConfig(trials=3, families=("paper-nominal",
+                                                        "paper-torque-limit")))
+    assert s["counts"]["crossings"] == 6 and s["counts"]["succeeded"] == 3
+    # rows: plant crossed / not; columns: observed crossed / not / undecided
+    assert s["confusion_matrix"]["counts"] == [[3, 0, 0], [1, 2, 0]]
+    assert s["accuracy"]["correct"] == 4 and s["accuracy"]["correct_within_deadline"] == 4 / 6
+    # the late decision is in time counted from the robot's own exit
+    assert s["accuracy"]["after_robot_zone"]["correct"] == 5
+    assert s["accuracy"]["by_kind"]["type2"]["of"] == 6
+    assert s["confident_wrong_decisions"]["at_decision"] == 1
+    assert s["stop"]["all_three"] == 1 and s["stop"]["runs_with_a_failed_crossing"] == 2
+    assert s["stop"]["runs_left_in_another_mode"] == 1        # the second crossing: 1 ≠ −1
+    assert s["stop"]["runs_failed_by_timing_only"] == 1
+    assert not s["targets"]["no_confident_wrong_decision"]
+
+
+def test_observed_mode_strip_and_study_figure(tmp_path, limited_run):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from pkmcross.plotting import observed_mode_strip
+    fig, ax = plt.subplots()
+    res = limited_run
+    observed_mode_strip(ax, res)
+
+    def runs(a):
+        return 1 + int(np.count_nonzero(np.diff(a[:res.n_valid])))
+    below = (res.sigma[:res.n_valid] < 1).astype(int)
+    zones = int(np.count_nonzero(np.diff(below) == 1)) + int(below[0])
+    assert zones == 2
+    # one band per constant stretch of the plant's and of the observed mode, one per zone
+    assert len(ax.collections) == runs(res.assembly_mode) + runs(res.observed_mode) + zones
+    assert [t.get_text() for t in ax.get_yticklabels()] == ["observed", "plant assembly"]
+    plain = simulate(KKTFiveBar(ROBOT), SingularityCTC(ROBOT, paper_table2(ROBOT), 900, 60),
+                     paper_table2(ROBOT), t_end=0.01)
+    with pytest.raises(ValueError, match="observer"):
+        observed_mode_strip(ax, plain)
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(kind="both"), "kind must be 'type2' or 'lpjts'"),
+    (dict(rate_hz=0.0), "rate_hz"),
+    (dict(window_s=0.005, min_window_s=0.01), "min_window_s"),
+    (dict(parameters=("zz99",)), r"\['zz99'\]"),
+    (dict(rel=1.5), "rel"),
+    (dict(threshold=-1.0), "threshold"),
+    (dict(backend="gpu"), "backend"),
+    (dict(sensor=TRIAL_SENSOR, noise_std=1e-5), "sensor or noise_std"),
+])
+def test_bad_observer_settings_are_refused(kw, match):
+    with pytest.raises(ValueError, match=match):
+        ModeObserver(ROBOT, kw.pop("rate_hz", 1000.0), **kw)
+
+
+def test_bad_stream_and_simulate_options_are_refused():
+    obs = ModeObserver(ROBOT, 1000.0, noise_std=2e-5, backend="numpy")
+    qa = ROBOT.igm([0.0, 0.15], ROBOT.working_mode_default)
+    with pytest.raises(ValueError, match=r"qa must be a finite \(2,\)"):
+        obs.update(0.0, [0.1, 0.2, 0.3], [0, 0], [0, 0])
+    with pytest.raises(ValueError, match="tau must be a finite"):
+        obs.update(0.0, qa, [0, 0], [np.nan, 0])
+    obs.update(0.0, qa, [0, 0], [0, 0])
+    with pytest.raises(ValueError, match="1/rate_hz"):
+        obs.update(0.0025, qa, [0, 0], [0, 0])
+    ref = paper_table2(ROBOT)
+    ctrl = SingularityCTC(ROBOT, ref, 900, 60)
+    with pytest.raises(ValueError, match="on_failed_crossing must be 'continue' or 'stop', "
+                                         "got 'halt'"):
+        simulate(KKTFiveBar(ROBOT), ctrl, ref, observer=obs, on_failed_crossing="halt")
+    with pytest.raises(ValueError, match="needs an observer"):
+        simulate(KKTFiveBar(ROBOT), ctrl, ref, on_failed_crossing="stop")
+    with pytest.raises(ValueError, match="observer must have reset"):
+        simulate(KKTFiveBar(ROBOT), ctrl, ref, observer=object())
+    with pytest.raises(ValueError, match="loop='compiled' cannot host"):
+        simulate(KKTFiveBar(ROBOT), ctrl, ref, observer=obs, on_failed_crossing="stop",
+                 loop="compiled")
+    dgm = SingularityCTC(ROBOT, ref, 900, 60, estimator="dgm")
+    if dgm.backend == "compiled":
+        with pytest.raises(ValueError, match="backend='numpy'"):
+            simulate(KKTFiveBar(ROBOT), dgm, ref, observer=obs)
+    assert SensorModel is not None
+
+
+def _cli(argv):
+    from pkmcross.cli import observer_study as cli
+    from pkmcross.cli.common import Parser
+    p = Parser(prog="pkmcross")
+    cli.add_parser(p.add_subparsers(dest="command"))
+    args = p.parse_args(argv)
+    args._argv = argv
+    return cli, args
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--trials", "0"], r"--trials must be an integer in \[1, 5000\]"),
+    (["--seed", "-1"], "--seed must be a non-negative integer"),
+    (["--families", "paper-nominal,nope"], "--families must be a comma-separated list"),
+    (["--workers", "0"], "--workers"),
+])
+def test_cli_refuses_bad_flags_before_any_work(tmp_path, argv, match):
+    from pkmcross.cli.common import UsageError
+    cli, args = _cli(["observer-study", "--out", str(tmp_path / "o"), *argv])
+    with pytest.raises(UsageError, match=match):
+        cli.run(args)
+    assert not (tmp_path / "o").exists()
+
+
+def test_cli_writes_the_study_and_marks_it_complete(tmp_path, kernels, capsys):
+    import json
+    out = tmp_path / "study"
+    cli, args = _cli(["observer-study", "--out", str(out), "--trials", "1", "--families",
+                      "paper-nominal", "--workers", "1", "--no-stop", "--seed", "3"])
+    assert cli.run(args) == 0
+    data = json.loads((out / "observer_study.json").read_text())
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["complete"] and set(man["files"]) == {"observer_study.json", "observer_study.png"}
+    assert data["seed"] == 3 and data["counts"]["crossings"] == 2
+    assert data["confusion_matrix"]["counts"] == [[2, 0, 0], [0, 0, 0]]
+    assert data["accuracy"]["correct"] == 2 and data["trials"][0]["family"] == "paper-nominal"
+    assert "correct within 50 ms" in capsys.readouterr().out
+
+
+def test_trial_plan_is_reproducible_and_follows_the_weights():
+    from pkmcross.observer_study import FAMILIES, StudyConfig, plan_trials
+    a = plan_trials(StudyConfig(trials=50, seed=4))
+    b = plan_trials(StudyConfig(trials=50, seed=4))
+    assert a == b and len(a) == 50
+    counts = {f: sum(s["family"] == f for s in a) for f in FAMILIES}
+    assert counts["paper-strong-error"] == 0               # weight 0: out of the default mix
+    w = np.array([FAMILIES[f].weight for f in FAMILIES])
+    np.testing.assert_allclose(list(counts.values()), 50 * w / w.sum(), atol=1.0)
+    lims = [s["settings"]["torque_limit"] for s in a if s["family"] == "paper-torque-limit"]
+    assert all(0.5 <= x <= 0.8 for x in lims) and len(set(lims)) == len(lims)
+    assert plan_trials(StudyConfig(trials=50, seed=5)) != a
+
+
+def test_observer_metrics_on_a_hand_made_record():
+    """observer_metrics on arrays made by hand: the plant crosses at sample 100 inside a σ < 1
+    zone [90, 110); the observer lags by 3 samples, is undecided from 101 and names the new
+    mode from 118 — a delay of 8 ms after the zone, no wrong sample (the lag is accounted
+    for) — and the second planned crossing is never decided."""
+    from pkmcross.simulation.metrics import observer_metrics
+    from pkmcross.simulation.result import Result
+    N = 300
+    t = np.arange(N) * 1e-3
+    z = np.zeros((N, 2))
+    truth = np.where(np.arange(N) < 100, 1, -1)
+    obs = np.zeros(N, int)
+    obs[20:103] = 1                                   # about sample k − 3: still mode +1
+    obs[118:200] = -1
+    sigma = np.ones(N)
+    sigma[90:110] = 0.5
+    sigma[240:260] = 0.5
+    res = Result(controller="x", status="ok", n_valid=N, t=t, qa=z, qa_dot=z, qa_des=z,
+                 qa_dot_des=z, x=z, x_des=z, x_est=z, tau_cmd=z, tau=z, sigma=sigma,
+                 sigma_s=sigma, sigma_p=np.ones(N), sigma_sp=np.ones(N),
+                 inv_kappa_A=np.ones(N), inv_kappa_Jd=np.ones(N),
+                 criterion_residual=np.zeros(N), ctrl_flags=np.zeros(N),
+                 crossing_indicator=truth.astype(float), assembly_mode=truth,
+                 planned_mode=truth, loop_drift=np.zeros(N), loop_drifts=np.zeros((N, 1)),
+                 observed_mode=obs, observer_llr=np.zeros(N), observed_x=np.full((N, 2), 0.1),
+                 planned_crossings=[{"t": 0.1, "mode_before": 1, "mode_after": -1},
+                                    {"t": 0.25, "mode_before": -1, "mode_after": 1}],
+                 config={"control_rate_hz": 1000.0, "observer": {"velocity_halfwidth": 3}})
+    m = observer_metrics(res)
+    c1, c2 = m["crossings"]
+    assert (c1["zone_start_t"], c1["zone_end_t"]) == (0.09, 0.11)
+    assert c1["decision_delay_s"] == pytest.approx(0.008, abs=1e-12)
+    assert (c1["observed_mode_after"], c1["true_mode_after"], c1["correct"]) == (-1, -1, True)
+    assert c2["decision_delay_s"] is None and not c2["correct"]
+    assert m["confident_wrong_samples"] == 0
+    obs[103] = 1                                      # one sample too long: now wrong
+    assert observer_metrics(res)["confident_wrong_samples"] == 1
+
+
+def test_reproduce_stops_a_torque_limited_round_trip_and_says_so(tmp_path, kernels, capsys):
+    """The issue's case: the paper's round trip with the torques limited to 0.5 N·m does not
+    cross. ``pkmcross reproduce --on-failed-crossing stop`` sees it (observer), stops the
+    robot at rest in the observed (unplanned) mode within the limit, reports it in
+    metrics.json and Fig. 5, and exits 1 (the singular controller failed); without the
+    flag the run is not stopped and the observer's strip is still recorded."""
+    import json
+    from pkmcross.cli import main
+    d = tmp_path / "stop"
+    rc = main(["reproduce", "--controller", "singular", "--no-gif", "--torque-limit", "0.5",
+               "--on-failed-crossing", "stop", "--out", str(d)])
+    out = capsys.readouterr().out
+    assert rc == 1 and "stopped at t =" in out
+    m = json.loads((d / "metrics.json").read_text())["controllers"]["singular"]
+    st = m["stop"]
+    assert m["status"] == "stopped"
+    assert st["observed_mode"] == 1 and st["planned_mode"] == -1     # it never crossed
+    assert st["at_rest"] and st["in_observed_mode"] and st["within_torque_limit"]
+    assert m["observer"]["crossings"][0]["observed_mode_after"] == 1
+    header = (d / "timeseries_singular.csv").read_text().splitlines()[0].split(",")
+    assert "observed_mode" in header and "observer_llr" in header
+    d2 = tmp_path / "go-on"
+    assert main(["reproduce", "--controller", "singular", "--no-gif", "--torque-limit", "0.5",
+                 "--out", str(d2)]) == 1
+    m2 = json.loads((d2 / "metrics.json").read_text())["controllers"]["singular"]
+    assert "stop" not in m2 and m2["status"] != "stopped" and "observer" in m2
+
+
+def test_robot_sigma_is_zero_on_the_locus_and_one_far_from_it():
+    """robot_sigma (σ at the plant's own pose) against the closed-form type 2 locus of the
+    five-bar: σ = 0 at the paper's crossing point S (det A = 0 there, to the 1e-12 the
+    preset is built to) and 1 at a regular pose (x = 0, y = 0.14 m)."""
+    from pkmcross.mechanisms import FiveBar
+    from pkmcross.simulation.metrics import robot_sigma
+    from pkmcross.simulation.result import Result
+    from pkmcross.trajectory import paper_table2
+    fb = FiveBar.ls2n()
+    ref = paper_table2(fb)
+    S = np.asarray(ref.crossings[0].point, float)
+    far = np.array([0.0, 0.14])
+    xs = np.array([far, S])
+    qas = np.array([fb.igm(x, ref.working_mode) for x in xs])
+    z = np.zeros((2, 2))
+    res = Result(controller="x", status="ok", n_valid=2, t=np.array([0.0, 1.0]), qa=qas,
+                 qa_dot=z, qa_des=qas, qa_dot_des=z, x=xs, x_des=xs, x_est=xs, tau_cmd=z,
+                 tau=z, sigma=np.ones(2), sigma_s=np.ones(2), sigma_p=np.ones(2),
+                 sigma_sp=np.ones(2), inv_kappa_A=np.ones(2), inv_kappa_Jd=np.ones(2),
+                 criterion_residual=np.zeros(2), ctrl_flags=np.zeros(2),
+                 crossing_indicator=np.ones(2), assembly_mode=np.ones(2, int),
+                 planned_mode=np.ones(2, int), loop_drift=np.zeros(2),
+                 loop_drifts=np.zeros((2, 1)))
+    sig = robot_sigma(res, fb, "type2", 0.1)
+    assert sig[0] == 1.0
+    assert sig[1] == pytest.approx(0.0, abs=1e-9)
