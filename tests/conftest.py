@@ -11,18 +11,35 @@ matplotlib.use("Agg")
 sys.path.insert(0, str(Path(__file__).parent))
 
 # The numba kernels are compiled once and cached on disk. On a cold cache (a fresh clone)
-# the compilation runs in a background process on the second core while the tests that
-# use only the numpy path run; tests that need the kernels ask for the ``kernels`` fixture,
-# run last, and wait for it.
+# the compilation runs in one background process while the tests that use only the numpy
+# path run; tests that need the kernels ask for the ``kernels`` fixture, run last, and wait
+# for it. With pytest-xdist (``-n``) the controlling process starts that one compilation
+# and the workers wait for the exit status it writes to ``.pytest_warmup.rc``.
 _WARMUP = {}
+_WORKER = os.environ.get("PYTEST_XDIST_WORKER")
+_WARMUP_SCRIPT = (
+    "import sys, pathlib\n"
+    "from pkmcross.warmup import compile_all\n"
+    "rc = 1\n"
+    "try:\n"
+    "    print(f'compiled in {compile_all():.1f} s', flush=True)\n"
+    "    rc = 0\n"
+    "finally:\n"
+    "    pathlib.Path(sys.argv[1]).write_text(str(rc))\n")
+
+
+def _rc_file(config) -> Path:
+    return Path(config.rootpath) / ".pytest_warmup.rc"
 
 
 def pytest_sessionstart(session):
-    if os.environ.get("PKMCROSS_NO_WARMUP"):
+    if os.environ.get("PKMCROSS_NO_WARMUP") or _WORKER:
         return
+    rc = _rc_file(session.config)
+    rc.unlink(missing_ok=True)
     log = open(Path(session.config.rootpath) / ".pytest_warmup.log", "w")
-    _WARMUP["proc"] = subprocess.Popen([sys.executable, "-m", "pkmcross.warmup"], stdout=log,
-                                       stderr=subprocess.STDOUT)
+    _WARMUP["proc"] = subprocess.Popen([sys.executable, "-c", _WARMUP_SCRIPT, str(rc)],
+                                       stdout=log, stderr=subprocess.STDOUT)
     _WARMUP["log"] = log
     _WARMUP["t0"] = time.perf_counter()
 
@@ -42,14 +59,24 @@ def pytest_collection_modifyitems(session, config, items):
 
 
 @pytest.fixture(scope="session")
-def kernels():
+def kernels(request):
     """Wait for the background compilation of the kernels (see module comment)."""
     proc = _WARMUP.get("proc")
     if proc is not None:
         rc = proc.wait(timeout=600)
-        if rc != 0:
-            _WARMUP["log"].flush()
-            raise RuntimeError("compiling the kernels failed: see .pytest_warmup.log")
+    elif _WORKER and not os.environ.get("PKMCROSS_NO_WARMUP"):
+        path, t0 = _rc_file(request.config), time.perf_counter()
+        while not path.exists():
+            if time.perf_counter() - t0 > 600:
+                raise RuntimeError("the kernels' background compilation did not finish in "
+                                   "600 s: see .pytest_warmup.log")
+            time.sleep(0.2)
+        time.sleep(0.05)                      # the status is written in one small write
+        rc = int(path.read_text() or 1)
+    else:
+        return True
+    if rc != 0:
+        raise RuntimeError("compiling the kernels failed: see .pytest_warmup.log")
     return True
 
 

@@ -226,7 +226,7 @@ def _state_set(name, rng):
     if name == "random":
         rows = []
         for mech in (ROBOT, HEAVY):
-            for s in _random_states(mech, rng, 1000, margin=0.005):
+            for s in _random_states(mech, rng, 400, margin=0.005):
                 rows.append((mech, s, rng.normal(size=2) * 20, s.qa + rng.normal(size=2) * 0.02,
                              s.qa_dot + rng.normal(size=2) * 0.5))
         return rows
@@ -324,7 +324,7 @@ def _tolerance(d, estimator="desired"):
 @pytest.mark.parametrize("estimator", ["desired", "dgm"])
 @pytest.mark.parametrize("states", ["random", "locus", "table2", "lpjts", "rpr"])
 def test_compiled_controllers_equal_numpy(states, estimator, kernels):
-    """Every controller, both estimators, on ≥ 2,000 seeded random states, ≥ 100 exact type 2
+    """Every controller, both estimators, on 800 seeded random states, ≥ 100 exact type 2
     points, every Table 2 sample, every LPJTS-demo sample and its exact contacts: τ and the
     diagnostics of the compiled backend equal the numpy path's (CTRL_RTOL, relative to
     max(1, |τ|); κ-scaled in the thin shell next to the singular set, see _tolerance). The

@@ -343,12 +343,14 @@ def test_matched_row_scale_removes_the_paper_forms_torque_steps(lpjts_run, kerne
 def test_reproduce_cli_lpjts(tmp_path, kernels):
     import json
     from pkmcross.cli import main
-    rc = main(["reproduce", "--case", "lpjts", "--controller", "singular", "--out", str(tmp_path)])
+    rc = main(["reproduce", "--case", "lpjts", "--controller", "singular", "--no-observer",
+               "--no-gif", "--out", str(tmp_path)])
     assert rc == 0
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["case"] == "lpjts-demo"
     assert m["controllers"]["singular"]["all_crossings_succeeded"]
-    for f in ("fig4_path.png", "fig5_singular.png", "crossing.gif", "comparison.md"):
+    # (the dyad's animation is checked by test_cli.test_crossing_animation_holds_every_link)
+    for f in ("fig4_path.png", "fig5_singular.png", "comparison.md"):
         assert (tmp_path / f).stat().st_size > 300, f
     assert main(["reproduce", "--case", "type2", "--controller", "singular-eq24",
                  "--out", str(tmp_path / "no")]) == 2

@@ -693,3 +693,30 @@ def test_robot_sigma_is_zero_on_the_locus_and_one_far_from_it():
     sig = robot_sigma(res, fb, "type2", 0.1)
     assert sig[0] == 1.0
     assert sig[1] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_three_rpr_observer_names_the_branch_among_more_than_two(kernels):
+    """The 3-RPR (up to six DGM branches, several per sign of det A): on its first crossing
+    under the trial sensor (1 µm scale) and ±10 % plant error the observer decides the
+    plant's own branch after the zone — checked branch by branch, not only by the sign
+    label — with no confident wrong sample on the way. The run ends before the second
+    planned crossing: that one must not cut the first one's scoring short."""
+    from pkmcross.cases import (CASES, ExperimentConfig, case_model_and_reference,
+                                make_controller, make_observer, make_plant,
+                                perturbed_plant_params, plant_params, trial_sensor)
+    from pkmcross.simulation import simulate
+    cfg = ExperimentConfig(case="rpr-crossing")
+    model, ref = case_model_and_reference(cfg)
+    rng = np.random.default_rng(7)
+    pert, _ = perturbed_plant_params(model, rng, 0.1, CASES[cfg.case].trial_parameters)
+    sensor = trial_sensor(cfg.case)
+    t_end = ref.crossings[0].t_s + 0.25
+    res = simulate(make_plant(plant_params(model, cfg, base=pert), cfg),
+                   make_controller("singular", model, ref, cfg), ref, sensor=sensor,
+                   t_end=t_end, rng=rng, observer=make_observer(model, ref, cfg, sensor))
+    assert len(model.dgm_branches(res.qa[0])) > 2
+    om = res.metrics["observer"]
+    c = om["crossings"][0]
+    assert c["correct"] and c["observed_mode_after"] == c["true_mode_after"] == 1
+    assert c["decision_delay_s"] <= 0.05
+    assert om["confident_wrong_samples"] == 0

@@ -52,7 +52,7 @@ def rpr_run(tmp_path_factory, kernels):
     d = tmp_path_factory.mktemp("rpr") / "run"
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = main(["reproduce", "--case", "3rpr", "--no-gif", "--out", str(d)])
+        rc = main(["reproduce", "--case", "3rpr", "--no-gif", "--no-observer", "--out", str(d)])
     return rc, out.getvalue(), d
 
 

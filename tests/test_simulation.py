@@ -232,11 +232,20 @@ def test_reproduce_cli_writes_everything(tmp_path, capsys):
     assert "singular" in out and "crossings 2/2" in out
     rows = np.loadtxt(tmp_path / "timeseries_singular.csv", delimiter=",", skiprows=1)
     assert rows.shape[0] == 1401
+    # the observer watched every run: its verdict per crossing, its column in the CSV
+    header = (tmp_path / "timeseries_singular.csv").read_text().splitlines()[0].split(",")
+    obs = rows[:, header.index("observed_mode")]
+    assert set(np.unique(obs)) == {-1.0, 0.0, 1.0}
+    for name in ("singular", "classic", "pd"):
+        om = m["controllers"][name]["observer"]
+        assert [c["observed_mode_after"] for c in om["crossings"]] == [-1, 1], name
+        assert om["confident_wrong_samples"] == 0, name
 
 
 def test_reproduce_cli_gif_and_bad_input(tmp_path, capsys):
     from pkmcross.cli import main
-    assert main(["reproduce", "--out", str(tmp_path), "--controller", "singular", "--rate", "500"]) == 0
+    assert main(["reproduce", "--out", str(tmp_path), "--controller", "singular", "--rate", "500",
+                 "--no-observer"]) == 0
     assert (tmp_path / "crossing.gif").stat().st_size > 10_000
     assert main(["reproduce", "--out", str(tmp_path / "x"), "--rate", "-5"]) == 2
     assert "--rate must lie in [10, 100000] Hz" in capsys.readouterr().err

@@ -203,6 +203,9 @@ def singular_zones(res: Result, model=None, kind="type2", sig=None):
     out = []
     t = res.t
     for c in res.planned_crossings:
+        if n and c["t"] > t[n - 1]:        # the run ended before it: an empty zone at its end
+            out.append((n - 1, n - 1))
+            continue
         kc = int(np.clip(np.searchsorted(t[:n], c["t"]), 0, max(n - 1, 0)))
         inside = [r for r in runs if r[0] <= kc <= r[1]]
         if inside:
@@ -294,7 +297,9 @@ def observer_metrics(res: Result, model=None, kind="type2", deadline=OBSERVER_DE
     out = []
     plan = res.planned_crossings
     for j, (c, (z0, z1)) in enumerate(zip(plan, zones)):
-        hi = zones[j + 1][0] - 1 if j + 1 < len(zones) else n - 1
+        # up to the next planned crossing's zone (the run's end when it ends before that one)
+        hi = zones[j + 1][0] - 1 if j + 1 < len(zones) and plan[j + 1]["t"] <= res.t[n - 1] \
+            else n - 1
         hi = max(hi, z1)
         kd, after, true_after, delay, correct = verdict(z1, hi)
         zr = z1                       # the robot's own exit from its σ < 1 zone
