@@ -1,7 +1,7 @@
 """Per-sample cost of the assembly-mode observer (issue 12): the numpy path and the compiled
 one on the same recorded stream, measured in the same run (medians of repeated timings and
-their ratio), for the paper's round trip (two DGM branches) and the LPJTS demo (four
-hypotheses: two DGM branches × two dyad elbows).
+their ratio), for the paper's round trip (two DGM branches) and the LPJTS demo (the dyad's two elbow
+modes on the five-bar's branch; the hypotheses counted at the timed samples are printed).
 
 Run: python benchmarks/bench_observer.py [--repeat N] [--samples N] [--json FILE]
 

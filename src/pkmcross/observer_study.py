@@ -574,9 +574,13 @@ def study_figure(summary, path, example=None):
                 fontsize=8, transform=ax.get_xaxis_transform())
     ax.set_ylabel("crossings")
     a = summary["accuracy"]
+    ar = a["after_robot_zone"]
+    kinds = "; ".join(f"{k} {v['correct']}/{v['of']}" for k, v in a.get("by_kind", {}).items())
     ax.set_title(f"(a) verdict per crossing (hatched: crossings that failed): {a['correct']}/"
                  f"{a['of']} correct within {OBSERVER_DEADLINE_S * 1e3:.0f} ms after the "
-                 f"σ < 1 zone ({100 * a['correct_within_deadline']:.1f} %)", fontsize=10)
+                 f"planned σ < 1 zone ({100 * a['correct_within_deadline']:.1f} %; {kinds});\n"
+                 f"{ar['correct']}/{ar['of']} counted from the robot's own exit from σ < 1",
+                 fontsize=10)
     ax.legend(fontsize=8, loc="upper left", ncol=3, framealpha=0.9)
     # (b) confusion matrix
     ax = fig.add_subplot(gs[0, 2])
@@ -595,16 +599,21 @@ def study_figure(summary, path, example=None):
     ax.set_title("(b) confusion matrix (crossings)", fontsize=10)
     # (c) decision delays: distribution function
     ax = fig.add_subplot(gs[1, :2])
-    d = np.sort([c["decision_delay_s"] for c in cr if c["decision_delay_s"] is not None]) * 1e3
     n = len(cr)
     never = sum(c["decision_delay_s"] is None for c in cr)
-    if d.size:
-        hi = max(2 * OBSERVER_DEADLINE_S * 1e3, float(d.max()) * 1.05)
+    curves = (("decision_delay_s", "tab:blue", "after the planned σ < 1 zone (the reference's)"),
+              ("decision_delay_after_robot_zone_s", "tab:purple",
+               "after the robot's own σ < 1 zone (σ at the plant's pose)"))
+    hi = 2 * OBSERVER_DEADLINE_S * 1e3
+    for key, color, label in curves:
+        d = np.sort([c[key] for c in cr if c.get(key) is not None]) * 1e3
+        if not d.size:
+            continue
+        hi = max(hi, float(d.max()) * 1.05)
         xs = np.concatenate([[0.0], d, [hi]])
         ys = np.concatenate([[0.0], np.arange(1, d.size + 1), [d.size]]) / max(n, 1) * 100
-        ax.step(xs, ys, where="post", color="tab:blue", lw=1.8,
-                label="decided within the delay")
-        ax.set_xlim(-1, hi)
+        ax.step(xs, ys, where="post", color=color, lw=1.8, label=f"decided, counted {label}")
+    ax.set_xlim(-1, hi)
     ax.axvline(OBSERVER_DEADLINE_S * 1e3, color="tab:red", ls="--", lw=1.2,
                label=f"target {OBSERVER_DEADLINE_S * 1e3:.0f} ms")
     ax.axhline(100.0, color="0.5", lw=0.8, ls=":")
@@ -649,8 +658,16 @@ def study_figure(summary, path, example=None):
         ax.set_xlabel("t [s]")
         tr = example.config.get("trial", {})
         st_ = ", ".join(f"{k} {v:g}" for k, v in tr.get("settings", {}).items())
-        ax.set_title(f"(e) one run: {tr.get('family', '')} ({st_}); plant and observed mode, "
-                     "planned crossings dashed", fontsize=10)
+        m = example.metrics
+        what = ("every crossing succeeded" if m.get("all_crossings_succeeded") else
+                "a crossing failed")
+        if example.stop is not None:
+            s = example.stop
+            what += (f"; the observer saw mode {s['observed_mode']:+d} where {s['planned_mode']:+d}"
+                     f" was planned: stopped at t = {s['t']:.2f} s (red), "
+                     f"{'at rest' if s.get('at_rest') else 'NOT at rest'}")
+        ax.set_title(f"(e) one run: {tr.get('family', '')} ({st_}) — {what}\nplant and "
+                     "observed mode, planned crossings dashed", fontsize=10)
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path
