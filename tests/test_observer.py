@@ -668,9 +668,11 @@ def test_reproduce_stops_a_torque_limited_round_trip_and_says_so(tmp_path, kerne
 
 
 def test_robot_sigma_is_zero_on_the_locus_and_one_far_from_it():
-    """robot_sigma (σ at the plant's own pose) against the closed-form type 2 locus of the
-    five-bar: σ = 0 at the paper's crossing point S (det A = 0 there, to the 1e-12 the
-    preset is built to) and 1 at a regular pose (x = 0, y = 0.14 m)."""
+    """robot_sigma (σ at the plant's own pose, eq. 39's blend of 1/κ(A)) against independent
+    values: 0 at the paper's crossing point S (det A = 0 there, to the 1e-12 the preset is
+    built to), 1 at a regular pose (x = 0, y = 0.14 m), and in between on the way to S,
+    where 1/κ(A) is recomputed from a central finite difference of the loop closures
+    (A = ∂closure/∂x, rows |r_i| − l_i) and numpy's SVD."""
     from pkmcross.mechanisms import FiveBar
     from pkmcross.simulation.metrics import robot_sigma
     from pkmcross.simulation.result import Result
@@ -679,20 +681,31 @@ def test_robot_sigma_is_zero_on_the_locus_and_one_far_from_it():
     ref = paper_table2(fb)
     S = np.asarray(ref.crossings[0].point, float)
     far = np.array([0.0, 0.14])
-    xs = np.array([far, S])
+    mid = np.asarray(ref.cartesian(0.3)[0], float)      # 48 ms before the crossing
+    xs = np.array([far, S, mid])
     qas = np.array([fb.igm(x, ref.working_mode) for x in xs])
-    z = np.zeros((2, 2))
-    res = Result(controller="x", status="ok", n_valid=2, t=np.array([0.0, 1.0]), qa=qas,
+    N = len(xs)
+    z, one = np.zeros((N, 2)), np.ones(N)
+    res = Result(controller="x", status="ok", n_valid=N, t=np.arange(N, dtype=float), qa=qas,
                  qa_dot=z, qa_des=qas, qa_dot_des=z, x=xs, x_des=xs, x_est=xs, tau_cmd=z,
-                 tau=z, sigma=np.ones(2), sigma_s=np.ones(2), sigma_p=np.ones(2),
-                 sigma_sp=np.ones(2), inv_kappa_A=np.ones(2), inv_kappa_Jd=np.ones(2),
-                 criterion_residual=np.zeros(2), ctrl_flags=np.zeros(2),
-                 crossing_indicator=np.ones(2), assembly_mode=np.ones(2, int),
-                 planned_mode=np.ones(2, int), loop_drift=np.zeros(2),
-                 loop_drifts=np.zeros((2, 1)))
-    sig = robot_sigma(res, fb, "type2", 0.1)
+                 tau=z, sigma=one, sigma_s=one, sigma_p=one, sigma_sp=one, inv_kappa_A=one,
+                 inv_kappa_Jd=one, criterion_residual=np.zeros(N), ctrl_flags=np.zeros(N),
+                 crossing_indicator=one, assembly_mode=np.ones(N, int),
+                 planned_mode=np.ones(N, int), loop_drift=np.zeros(N),
+                 loop_drifts=np.zeros((N, 1)))
+    eps = 0.1
+    sig = robot_sigma(res, fb, "type2", eps)
     assert sig[0] == 1.0
     assert sig[1] == pytest.approx(0.0, abs=1e-9)
+    qd = fb.passive(mid, qas[2])
+    h = 1e-7
+    A = np.column_stack([(fb.closures(mid + h * e, qas[2], qd)[0]
+                          - fb.closures(mid - h * e, qas[2], qd)[0]) / (2 * h)
+                         for e in np.eye(2)])
+    s = np.linalg.svd(A, compute_uv=False)
+    expected = min(1.0, max(0.0, s[-1] / s[0] / eps - 1.0))
+    assert 0.05 < expected < 0.95                          # a point inside the blend
+    assert sig[2] == pytest.approx(expected, abs=1e-6)
 
 
 def test_three_rpr_observer_names_the_branch_among_more_than_two(kernels):
