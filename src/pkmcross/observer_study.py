@@ -506,8 +506,9 @@ def summarise(rows, cfg: StudyConfig | None = None) -> dict:
         "accuracy_at_least_99_percent_within_50_ms": acc >= 0.99,
         "accuracy_at_least_99_percent_within_50_ms_of_the_robot_leaving": acc_r >= 0.99,
         "no_confident_wrong_decision": len(wrong_decision) == 0 and len(runs_wrong) == 0,
+        # None: no run was left in another mode, so there was nothing to stop
         "every_failed_run_stopped_at_rest_in_mode_within_limit":
-            bool(left) and len(ok_all) == len(left)}
+            (len(ok_all) == len(left)) if left else None}
     summary["trials"] = rows
     return summary
 

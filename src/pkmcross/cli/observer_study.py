@@ -112,5 +112,6 @@ def run(args) -> int:
           f"limit ({s['runs_failed_by_timing_only']} more failed by timing only, "
           f"{s['timing_only_runs_stopped']} of them stopped)")
     for k, v in summary["targets"].items():
-        print(f"  target {k.replace('_', ' ')}: {'met' if v else 'NOT met'}")
+        verdict = "not applicable (no such run)" if v is None else "met" if v else "NOT met"
+        print(f"  target {k.replace('_', ' ')}: {verdict}")
     return 0
