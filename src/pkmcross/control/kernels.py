@@ -137,21 +137,8 @@ def _pinv_rcond(M, rcond, out):
 def evaluate(mid, p, n, nd, W, weighted, x, qa, qd, xd, qad, qdd, v_c):
     """(JointController._terms) the model's kinematics and dynamics at a state, in
     weighted platform coordinates (idm.weighted_terms) when ``weighted``."""
-    A = np.empty((n, n))
-    B = np.empty((n, n))
-    Jx = np.empty((nd, n))
-    Ja = np.empty((nd, n))
-    Jd = np.empty((nd, nd))
-    b = np.empty(n)
-    d = np.empty(nd)
-    Ma = np.empty((n, n + nd))
-    ca = np.empty(n)
-    Md = np.empty((nd, n + nd))
-    cd = np.empty(nd)
-    Mx = np.empty((n, n))
-    cx = np.empty(n)
-    mk.kin(mid, p, x, qa, qd, xd, qad, qdd, A, B, Jx, Ja, Jd, b, d)
-    mk.dyn(mid, p, x, qa, qd, xd, qad, qdd, v_c, Ma, ca, Md, cd, Mx, cx)
+    A, B, Jx, Ja, Jd, b, d = mk.kin_new(mid, p, x, qa, qd, xd, qad, qdd)
+    Ma, ca, Md, cd, Mx, cx = mk.dyn_new(mid, p, x, qa, qd, xd, qad, qdd, v_c)
     if weighted:
         for j in range(n):
             for i in range(n):
@@ -721,14 +708,7 @@ def dgm_estimate(mid, p, n, nd, W, eps, t, qa_meas, qad, des, est, x, q, qd, xd,
             flag = 1
     zero_n = np.zeros(n)
     zero_d = np.zeros(nd)
-    A = np.empty((n, n))
-    B = np.empty((n, n))
-    Jx = np.empty((nd, n))
-    Ja = np.empty((nd, n))
-    Jd = np.empty((nd, nd))
-    b = np.empty(n)
-    d = np.empty(nd)
-    mk.kin(mid, p, x, q, qd, zero_n, zero_n, zero_d, A, B, Jx, Ja, Jd, b, d)
+    A, B, Jx, Ja, Jd, b, d = mk.kin_new(mid, p, x, q, qd, zero_n, zero_n, zero_d)
     Aw = A.copy()
     for i in range(n):
         for j in range(n):
@@ -1234,16 +1214,9 @@ def joint_sample(mid, p, n, nd, wm, x, v, a, des, qd_ddot):
     qd = np.empty(nd)
     if not mk.passive_default(mid, p, x, q, qd):
         return False
-    A = np.empty((n, n))
-    B = np.empty((n, n))
-    Jx = np.empty((nd, n))
-    Ja = np.empty((nd, n))
-    Jd = np.empty((nd, nd))
-    b = np.empty(n)
-    d = np.empty(nd)
     zn = np.zeros(n)
     zd = np.zeros(nd)
-    mk.kin(mid, p, x, q, qd, zn, zn, zd, A, B, Jx, Ja, Jd, b, d)
+    A, B, Jx, Ja, Jd, b, d = mk.kin_new(mid, p, x, q, qd, zn, zn, zd)
     LU = B.copy()
     piv = np.empty(n, np.int64)
     lu_factor(LU, piv)

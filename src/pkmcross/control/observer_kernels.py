@@ -33,16 +33,9 @@ __all__ = ["hypothesis_terms", "record_terms", "record_intervals", "fit_window",
 def _terms(mid, P, n, nd, x, qa, qd, qad, v_c, M0, h0, F0, Mk, hk, Fk):
     """Fill the outputs for one branch; False where the branch is singular for the rates."""
     nc = P.shape[0]
-    A = np.empty((n, n))
-    B = np.empty((n, n))
-    Jx = np.empty((nd, n))
-    Ja = np.empty((nd, n))
-    Jd = np.empty((nd, nd))
-    b = np.empty(n)
-    d = np.empty(nd)
     zn = np.zeros(n)
     zd = np.zeros(nd)
-    mk.kin(mid, P[0], x, qa, qd, zn, zn, zd, A, B, Jx, Ja, Jd, b, d)
+    A, B, Jx, Ja, Jd, b, d = mk.kin_new(mid, P[0], x, qa, qd, zn, zn, zd)
     # ẋ = −A⁻¹ B q̇a (Mechanism.state), q̇d from eq. (2)
     xd = np.empty(n)
     for i in range(n):
@@ -83,17 +76,13 @@ def _terms(mid, P, n, nd, x, qa, qd, qad, v_c, M0, h0, F0, Mk, hk, Fk):
                     acc += pinv[r, c] * rhs[c]
                 qdd[r] = acc
     mk.kin(mid, P[0], x, qa, qd, xd, qad, qdd, A, B, Jx, Ja, Jd, b, d)
-    Ma = np.empty((n, n + nd))
-    ca = np.empty(n)
-    Md = np.empty((nd, n + nd))
-    cd = np.empty(nd)
-    Mx = np.empty((n, n))
-    cx = np.empty(n)
+    Ma, ca, Md, cd, Mx, cx = mk.dyn_new(mid, P[0], x, qa, qd, xd, qad, qdd, v_c)
     M = np.empty((n, n))
     h = np.empty(n)
     F = np.empty(n)
     for c in range(nc):
-        mk.dyn(mid, P[c], x, qa, qd, xd, qad, qdd, v_c, Ma, ca, Md, cd, Mx, cx)
+        if c:                          # the copies' dynamics into the same arrays
+            mk.dyn(mid, P[c], x, qa, qd, xd, qad, qdd, v_c, Ma, ca, Md, cd, Mx, cx)
         CK.joint_space_classical(n, nd, A, B, Jx, Ja, Jd, b, d, Ma, ca, Md, cd, Mx, cx, 1e-12,
                                  M, h)
         mk.friction(mid, P[c], qad, v_c, F)
@@ -137,16 +126,9 @@ def _spread(mid, p, W, x, qa, qd, lpjts, out):
     :func:`pkmcross.control.observer.branch_spread` and ``branch_inv_kappa``."""
     n = qa.shape[0]
     nd = qd.shape[0]
-    A = np.empty((n, n))
-    B = np.empty((n, n))
-    Jx = np.empty((nd, n))
-    Ja = np.empty((nd, n))
-    Jd = np.empty((nd, nd))
-    b = np.empty(n)
-    d = np.empty(nd)
     zn = np.zeros(n)
     zd = np.zeros(nd)
-    mk.kin(mid, p, x, qa, qd, zn, zn, zd, A, B, Jx, Ja, Jd, b, d)
+    A, B, Jx, Ja, Jd, b, d = mk.kin_new(mid, p, x, qa, qd, zn, zn, zd)
     if lpjts:
         M = Jd.copy()
     else:

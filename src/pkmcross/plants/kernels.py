@@ -88,21 +88,8 @@ def generic_derivative(pp, z, tau, dz):
     wa = z[m:m + n]
     wd = z[m + n:m + n + nd]
     xd = z[m + n + nd:2 * m]
-    A = np.empty((n, n))
-    B = np.empty((n, n))
-    Jx = np.empty((nd, n))
-    Ja = np.empty((nd, n))
-    Jd = np.empty((nd, nd))
-    b = np.empty(n)
-    d = np.empty(nd)
-    Ma = np.empty((n, n + nd))
-    ca = np.empty(n)
-    Md = np.empty((nd, n + nd))
-    cd = np.empty(nd)
-    Mx = np.empty((n, n))
-    cx = np.empty(n)
-    mk.kin(mid, p, x, qa, qd, xd, wa, wd, A, B, Jx, Ja, Jd, b, d)
-    mk.dyn(mid, p, x, qa, qd, xd, wa, wd, v_c, Ma, ca, Md, cd, Mx, cx)
+    A, B, Jx, Ja, Jd, b, d = mk.kin_new(mid, p, x, qa, qd, xd, wa, wd)
+    Ma, ca, Md, cd, Mx, cx = mk.dyn_new(mid, p, x, qa, qd, xd, wa, wd, v_c)
     nc = n + nd
     S = m + nc
     K = np.zeros((S, S))

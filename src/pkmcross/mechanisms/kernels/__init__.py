@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from . import five_bar as _fb
 from . import five_bar_dyad as _dy
 from . import three_rpr as _tr
@@ -56,6 +58,37 @@ def dyn(mid, p, x, qa, qd, xd, qad, qdd, v_c, Ma, ca, Md, cd, Mx, cx):
         _dy.dyn(p, qa, qd, xd, qad, qdd, v_c, Ma, ca, Md, cd, Mx, cx)
     else:
         _tr.dyn(p, x, qa, qd, xd, qad, qdd, v_c, Ma, ca, Md, cd, Mx, cx)
+
+
+@kernel
+def kin_new(mid, p, x, qa, qd, xd, qad, qdd):
+    """:func:`kin` into fresh arrays: (A, B, Jx, Ja, Jd, b, d), sized from qa and qd."""
+    n = qa.shape[0]
+    nd = qd.shape[0]
+    A = np.empty((n, n))
+    B = np.empty((n, n))
+    Jx = np.empty((nd, n))
+    Ja = np.empty((nd, n))
+    Jd = np.empty((nd, nd))
+    b = np.empty(n)
+    d = np.empty(nd)
+    kin(mid, p, x, qa, qd, xd, qad, qdd, A, B, Jx, Ja, Jd, b, d)
+    return A, B, Jx, Ja, Jd, b, d
+
+
+@kernel
+def dyn_new(mid, p, x, qa, qd, xd, qad, qdd, v_c):
+    """:func:`dyn` into fresh arrays: (Ma, ca, Md, cd, Mx, cx), sized from qa and qd."""
+    n = qa.shape[0]
+    nd = qd.shape[0]
+    Ma = np.empty((n, n + nd))
+    ca = np.empty(n)
+    Md = np.empty((nd, n + nd))
+    cd = np.empty(nd)
+    Mx = np.empty((n, n))
+    cx = np.empty(n)
+    dyn(mid, p, x, qa, qd, xd, qad, qdd, v_c, Ma, ca, Md, cd, Mx, cx)
+    return Ma, ca, Md, cd, Mx, cx
 
 
 @kernel
