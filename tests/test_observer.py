@@ -16,7 +16,7 @@ from pkmcross.control.observer import (ModeObserver, brake_torque, hypothesis_te
                                        window_fit)
 from pkmcross.mechanisms import FiveBar, FiveBarDyad
 from pkmcross.plants import KKTFiveBar
-from pkmcross.simulation import SensorModel, simulate
+from pkmcross.simulation import simulate
 from pkmcross.trajectory import paper_table2
 
 ROBOT = FiveBar.ls2n()
@@ -544,7 +544,12 @@ def test_bad_stream_and_simulate_options_are_refused():
     if dgm.backend == "compiled":
         with pytest.raises(ValueError, match="backend='numpy'"):
             simulate(KKTFiveBar(ROBOT), dgm, ref, observer=obs)
-    assert SensorModel is not None
+    with pytest.raises(ValueError, match="built for 1000 Hz but the run's rate_hz is 500"):
+        simulate(KKTFiveBar(ROBOT), ctrl, ref, observer=obs, rate_hz=500.0)
+    from pkmcross.mechanisms import FiveBarDyad
+    with pytest.raises(ValueError, match="observer's model is a FiveBarDyad"):
+        simulate(KKTFiveBar(ROBOT), ctrl, ref,
+                 observer=ModeObserver(FiveBarDyad.lpjts_demo(), 1000.0, noise_std=2e-5))
 
 
 def _cli(argv):

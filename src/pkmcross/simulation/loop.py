@@ -239,7 +239,8 @@ def simulate(plant, controller, reference, *, rate_hz: float = 1000.0, t_end=Non
         if not callable(getattr(controller, name, None)):
             raise ValueError(f"controller must have reset() and step(t, qa, qa_dot); "
                              f"{type(controller).__name__} has no {name}()")
-    follow, feedback = _check_observer(observer, on_failed_crossing, controller, loop)
+    follow, feedback = _check_observer(observer, on_failed_crossing, controller, loop,
+                                       reference, rate_hz)
     run = prepare_run(plant, reference, rate_hz=rate_hz, t_end=t_end, sensor=sensor,
                       torque_limit=torque_limit, rng=rng, divergence_bound=divergence_bound,
                       table=table, max_samples=max_samples)
@@ -267,8 +268,10 @@ def simulate(plant, controller, reference, *, rate_hz: float = 1000.0, t_end=Non
         controller.estimator = saved
 
 
-def _check_observer(observer, on_failed_crossing, controller, loop):
-    """(follow, feedback) of a run's observer options; ValueError naming a bad one."""
+def _check_observer(observer, on_failed_crossing, controller, loop, reference=None,
+                    rate_hz=None):
+    """(follow, feedback) of a run's observer options; ValueError naming a bad one (before
+    any work: an observer built for another rate or mechanism would fail mid-run)."""
     if on_failed_crossing not in ("continue", "stop"):
         raise ValueError(f"on_failed_crossing must be 'continue' or 'stop', got "
                          f"{on_failed_crossing!r}")
@@ -281,6 +284,17 @@ def _check_observer(observer, on_failed_crossing, controller, loop):
         if not callable(getattr(observer, name, None)):
             raise ValueError(f"observer must have reset() and update(t, qa, qa_dot, tau) (a "
                              f"ModeObserver); {type(observer).__name__} has no {name}()")
+    o_rate = getattr(observer, "rate_hz", None)
+    if o_rate is not None and rate_hz is not None and abs(o_rate - rate_hz) > 1e-9 * rate_hz:
+        raise ValueError(f"the observer was built for {o_rate:g} Hz but the run's rate_hz is "
+                         f"{rate_hz:g}; build it with ModeObserver(model, {rate_hz:g}, ...)")
+    o_model = getattr(observer, "model", None)
+    mech = getattr(reference, "mechanism", None)
+    if o_model is not None and mech is not None and (
+            type(o_model) is not type(mech) or o_model.n_dof != mech.n_dof):
+        raise ValueError(f"the observer's model is a {type(o_model).__name__} but the "
+                         f"reference's mechanism is a {type(mech).__name__}; give the observer "
+                         "the controller's model")
     est = getattr(controller, "estimator", None)
     follow = getattr(est, "name", None) == "dgm"
     if follow and getattr(controller, "_fast", None) is not None:
