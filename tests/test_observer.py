@@ -665,6 +665,16 @@ def test_reproduce_stops_a_torque_limited_round_trip_and_says_so(tmp_path, kerne
     assert m["observer"]["crossings"][0]["observed_mode_after"] == 1
     header = (d / "timeseries_singular.csv").read_text().splitlines()[0].split(",")
     assert "observed_mode" in header and "observer_llr" in header
+    # the encoder-only estimator follows the observer; with 39° of tracking error the branch
+    # nearest the planned pose is not the robot's, but the mode is as planned until the
+    # crossing: no stop before it, a stop in the unplanned mode after it
+    d3 = tmp_path / "dgm"
+    assert main(["reproduce", "--controller", "singular", "--no-gif", "--torque-limit", "0.5",
+                 "--estimator", "dgm", "--on-failed-crossing", "stop", "--out", str(d3)]) == 1
+    m3 = json.loads((d3 / "metrics.json").read_text())
+    st3 = m3["controllers"]["singular"]["stop"]
+    assert st3["t"] > m3["reference_crossings"][0]["t_s"]
+    assert (st3["observed_mode"], st3["planned_mode"]) == (1, -1) and st3["at_rest"]
     d2 = tmp_path / "go-on"
     assert main(["reproduce", "--controller", "singular", "--no-gif", "--torque-limit", "0.5",
                  "--out", str(d2)]) == 1

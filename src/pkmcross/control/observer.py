@@ -880,12 +880,18 @@ class ModeObserver:
                             qd=self.QD[s, best].copy(), llr=lb, posterior=post,
                             n_hypotheses=H, window=window, best_label=lab, held=held)
 
-    def contradicts(self, decision, x_planned, qd_planned=None) -> bool:
-        """Whether a confident ``decision`` names another branch than the one nearest the
-        planned pose (x_planned (n,), qd_planned (n_d,) or None) among the hypotheses of the
-        sample it was made on."""
+    def contradicts(self, decision, x_planned, qd_planned=None, planned_mode=None) -> bool:
+        """Whether a confident ``decision`` contradicts the plan: with ``planned_mode`` (the
+        planned label, sign of det A or of det J_d) whether it names the other mode — what
+        a failed crossing does, whatever the tracking error; without it, whether it names
+        another branch than the one nearest the planned pose (x_planned (n,), qd_planned
+        (n_d,) or None) among the hypotheses of the sample it was made on (with a large
+        tracking error the nearest branch to the planned pose can be another one than the
+        robot's although the mode is as planned: the stop uses the labels)."""
         if not decision.decided or self._rec < 0:
             return False
+        if planned_mode is not None:
+            return int(decision.mode) != int(planned_mode)
         s = self._rec % self._R
         H = int(self.NH[s])
         if H < 2:

@@ -456,7 +456,8 @@ class _Watch:
             ke = max(0, k - self.obs.D)
             late = self.zone_end is None or tk - self.zone_end >= STOP_GRACE_S - 1e-12
             if self.obs.contradicts(d, self.tab.x[ke],
-                                    self.tab.qd[ke] if self.tab.qd.size else None) and (
+                                    self.tab.qd[ke] if self.tab.qd.size else None,
+                                    planned_mode=self.tab.planned_mode[ke]) and (
                     late or branch_sigma(self.model, d.x, q, d.qd, self.kind, self.eps) >= 1.0):
                 brake_lim = (self.lim if self.lim is not None else
                              np.maximum(self.peak, 1e-3))
