@@ -748,3 +748,48 @@ def test_three_rpr_observer_names_the_branch_among_more_than_two(kernels):
     assert c["correct"] and c["observed_mode_after"] == c["true_mode_after"] == 1
     assert c["decision_delay_s"] <= 0.05
     assert om["confident_wrong_samples"] == 0
+
+
+def test_cli_interrupt_ends_the_workers_at_once_and_marks_the_study(tmp_path, kernels):
+    """Ctrl-C (SIGINT to the process group, as a terminal sends it) during the trials: exit
+    130 with one line and no worker traceback, the worker processes gone at once (not after
+    their current trials), the directory marked incomplete."""
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    d = tmp_path / "study"
+    p = subprocess.Popen([sys.executable, "-m", "pkmcross.cli", "observer-study", "--out",
+                          str(d), "--trials", "40", "--workers", "2"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, start_new_session=True,
+                         env={**os.environ, "MPLBACKEND": "Agg"})
+    try:
+        deadline = time.monotonic() + 60
+        stage = None
+        while time.monotonic() < deadline and p.poll() is None:
+            try:
+                stage = json.loads((d / "manifest.json").read_text()).get("stage")
+            except (OSError, ValueError):
+                stage = None
+            if stage == "simulating":
+                break
+            time.sleep(0.02)
+        assert p.poll() is None and stage == "simulating", "the study did not start"
+        time.sleep(1.0)                                  # the workers are in their trials
+        t0 = time.monotonic()
+        os.killpg(p.pid, signal.SIGINT)
+        out, err = p.communicate(timeout=60)
+        took = time.monotonic() - t0
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+        p.communicate()
+    assert p.returncode == 130, err
+    assert "Traceback" not in err
+    assert err.strip().splitlines()[-1].startswith("pkmcross observer-study: interrupted;")
+    assert took < 2.0, took           # a trial with its stop run takes 1–3 s
+    m = json.loads((d / "manifest.json").read_text())
+    assert m["complete"] is False and m["status"] == "interrupted"
+    assert not (d / "observer_study.json").exists()

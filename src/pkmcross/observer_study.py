@@ -36,7 +36,8 @@ from __future__ import annotations
 import math
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
+import multiprocessing
+import signal
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -319,6 +320,18 @@ def _row_worker(args):
     return run_trial(spec, stop, settings)
 
 
+def _indexed_row_worker(item):
+    i, args = item
+    return i, _row_worker(args)
+
+
+def _ignore_sigint():
+    """Workers leave Ctrl-C to the parent, which ends them with SIGTERM: that ends a worker
+    quietly (not the CLI's handler, inherited by the fork, which would print a traceback)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 def run_study(cfg: StudyConfig, progress=None) -> dict:
     """Run every trial of the study (processes; the same config gives the same rows on any
     number of workers) and return :func:`summarise` of the rows plus the rows."""
@@ -335,18 +348,13 @@ def run_study(cfg: StudyConfig, progress=None) -> dict:
     else:
         # the slow families first, so that the workers finish together
         order = sorted(range(len(args)), key=lambda i: specs[i]["case"] != "rpr-crossing")
-        pool = ProcessPoolExecutor(max_workers=workers)
-        try:
-            futs = {pool.submit(_row_worker, args[i]): i for i in order}
-            from concurrent.futures import as_completed
-            for done, f in enumerate(as_completed(futs), 1):
-                rows[futs[f]] = f.result()
+        # leaving the block terminates the workers at once, also on an interrupt or an error
+        with multiprocessing.Pool(workers, initializer=_ignore_sigint) as pool:
+            items = [(i, args[i]) for i in order]
+            for done, (i, row) in enumerate(pool.imap_unordered(_indexed_row_worker, items), 1):
+                rows[i] = row
                 if progress:
                     progress(done / len(args))
-        except BaseException:
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
-        pool.shutdown()
     out = summarise(rows, cfg)
     out["wall_time_s"] = time.perf_counter() - t0
     out["workers"] = workers
