@@ -742,7 +742,7 @@ def crossing_animation(res, robot, wmap, path, fps=20, t_window=None, progress=N
     slice at the crossing's φ (``wmap``; the title says so) and the leg lines are drawn
     through the frame (concurrent at a type 2 singularity). ``progress(fraction)`` is
     called as frames are rendered."""
-    from matplotlib.animation import FuncAnimation, PillowWriter
+    from PIL import Image
 
     n = res.n_valid
     if n < 1:
@@ -845,8 +845,17 @@ def crossing_animation(res, robot, wmap, path, fps=20, t_window=None, progress=N
                          f"|e| = {e:.2f}{emax}")
         return lines + legs + [trail, txt]
 
-    cb = (lambda i, total: progress((i + 1) / total)) if progress is not None else None
-    anim = FuncAnimation(fig, draw, frames=frames, blit=False)
-    anim.save(path, writer=PillowWriter(fps=fps), dpi=80, progress_callback=cb)
+    # each frame drawn once and grabbed from the canvas (matplotlib's FuncAnimation.save
+    # draws every frame twice: half the time of the GIF); the same 480 × 480 frames at 80 dpi
+    fig.set_dpi(80)
+    images = []
+    for i, k in enumerate(frames):
+        draw(k)
+        fig.canvas.draw()
+        images.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())).convert("RGB"))
+        if progress is not None:
+            progress((i + 1) / len(frames))
     plt.close(fig)
+    images[0].save(path, format="GIF", save_all=True, append_images=images[1:],
+                   duration=int(1000 / fps), loop=0)
     return path
