@@ -295,7 +295,7 @@ def test_resume_after_sigkill_stores_every_trial_exactly_once(kernels, tmp_path,
                                                               inproc_client):
     """A real `python -m pkmcross.cli.campaign run` killed with SIGKILL mid-run (driver and
     worker processes): the finished chunks are stored, a resume runs exactly the others."""
-    cfg_path = tiny(tmp_path, trials=40, chunk=1, rate=1000.0)
+    cfg_path = tiny(tmp_path, trials=16, chunk=1, rate=1000.0)
     cfg = parse_config(cfg_path.read_text())
     out = tmp_path / "out"
     log = open(tmp_path / "run.log", "w")

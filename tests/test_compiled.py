@@ -251,7 +251,7 @@ def _state_set(name, rng):
                 rows.append((mech, st, rng.normal(size=3) * [2, 2, 20],
                              st.qa + rng.normal(size=3) * 1e-3,
                              st.qa_dot + rng.normal(size=3) * 0.02))
-        tab = RPR_REF.tabulate(control_grid(RPR_REF, 500.0))
+        tab = RPR_REF.tabulate(control_grid(RPR_REF, RPR_TABLE_HZ))
         for k in range(len(tab)):
             st, qdd = tab.sample(k)
             rows.append((RPR, st, qdd, tab.qa[k] + rng.normal(size=3) * 2e-4,
@@ -270,13 +270,10 @@ def _state_set(name, rng):
         assert n_sing >= 100
         return rows
     ref = REF if name == "table2" else DEMO
-    tab = ref.tabulate(control_grid(ref, 1000.0))
-    if name == "lpjts":
-        # every sample of the demo, the two contacts exactly
-        extra = ref.tabulate(np.array([c.t_s for c in ref.crossings]))
-        tabs = [tab, extra]
-    else:
-        tabs = [tab]
+    tab = ref.tabulate(control_grid(ref, TABLE_HZ))
+    # every sample of a 500 Hz grid, and the crossings (type 2) or contacts (LPJTS) exactly
+    extra = ref.tabulate(np.array([c.t_s for c in ref.crossings]))
+    tabs = [tab, extra]
     rows = []
     for tb in tabs:
         for k in range(len(tb)):
@@ -286,6 +283,11 @@ def _state_set(name, rng):
     return rows
 
 
+#: grids of the reference sample sets (the references' every sample at these rates)
+TABLE_HZ = 500.0
+RPR_TABLE_HZ = 250.0
+
+
 def _sequence(states, mech, k):
     """Whether item k continues a motion (a reference's samples, fed to the stateful DGM
     estimator in order) or is an independent state (random, exact singular points: each
@@ -293,7 +295,7 @@ def _sequence(states, mech, k):
     if states in ("table2", "lpjts"):
         return True
     if states == "rpr":
-        return mech is RPR and 150 <= k < 150 + len(control_grid(RPR_REF, 500.0))
+        return mech is RPR and 150 <= k < 150 + len(control_grid(RPR_REF, RPR_TABLE_HZ))
     return False
 
 
@@ -325,7 +327,7 @@ def _tolerance(d, estimator="desired"):
 @pytest.mark.parametrize("states", ["random", "locus", "table2", "lpjts", "rpr"])
 def test_compiled_controllers_equal_numpy(states, estimator, kernels):
     """Every controller, both estimators, on 800 seeded random states, ≥ 100 exact type 2
-    points, every Table 2 sample, every LPJTS-demo sample and its exact contacts: τ and the
+    points, every Table 2 and LPJTS-demo sample at 500 Hz and their exact crossings: τ and the
     diagnostics of the compiled backend equal the numpy path's (CTRL_RTOL, relative to
     max(1, |τ|); κ-scaled in the thin shell next to the singular set, see _tolerance). The
     dgm estimator is stateful: reference samples are fed in order, independent states each

@@ -254,6 +254,8 @@ def test_observer_decides_a_success_and_a_failure_within_50_ms(limited_run):
     assert [c["observed_crossed"] for c in om["crossings"]] == [True, False]
     assert om["confident_wrong_samples"] == 0
     assert res.config["loop"] == "compiled" and res.config["observer"]["run"].startswith("replay")
+    # on_failed_crossing="continue" (the default): the failed crossing is seen, not acted on
+    assert res.stop is None and res.status != "stopped" and "stop" not in res.metrics
 
 
 def test_undecided_where_the_branches_coincide(limited_run):
@@ -648,8 +650,8 @@ def test_reproduce_stops_a_torque_limited_round_trip_and_says_so(tmp_path, kerne
     """The issue's case: the paper's round trip with the torques limited to 0.5 N·m does not
     cross. ``pkmcross reproduce --on-failed-crossing stop`` sees it (observer), stops the
     robot at rest in the observed (unplanned) mode within the limit, reports it in
-    metrics.json and Fig. 5, and exits 1 (the singular controller failed); without the
-    flag the run is not stopped and the observer's strip is still recorded."""
+    metrics.json and Fig. 5, and exits 1 (the singular controller failed). (Without the
+    flag nothing is stopped: test_observer_decides_a_success_and_a_failure_within_50_ms.)"""
     import json
     from pkmcross.cli import main
     d = tmp_path / "stop"
@@ -675,11 +677,6 @@ def test_reproduce_stops_a_torque_limited_round_trip_and_says_so(tmp_path, kerne
     st3 = m3["controllers"]["singular"]["stop"]
     assert st3["t"] > m3["reference_crossings"][0]["t_s"]
     assert (st3["observed_mode"], st3["planned_mode"]) == (1, -1) and st3["at_rest"]
-    d2 = tmp_path / "go-on"
-    assert main(["reproduce", "--controller", "singular", "--no-gif", "--torque-limit", "0.5",
-                 "--out", str(d2)]) == 1
-    m2 = json.loads((d2 / "metrics.json").read_text())["controllers"]["singular"]
-    assert "stop" not in m2 and m2["status"] != "stopped" and "observer" in m2
 
 
 def test_robot_sigma_is_zero_on_the_locus_and_one_far_from_it():

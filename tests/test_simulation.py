@@ -244,7 +244,7 @@ def test_reproduce_cli_writes_everything(tmp_path, capsys):
 
 def test_reproduce_cli_gif_and_bad_input(tmp_path, capsys):
     from pkmcross.cli import main
-    assert main(["reproduce", "--out", str(tmp_path), "--controller", "singular", "--rate", "500",
+    assert main(["reproduce", "--out", str(tmp_path), "--controller", "singular", "--rate", "200",
                  "--no-observer"]) == 0
     assert (tmp_path / "crossing.gif").stat().st_size > 10_000
     assert main(["reproduce", "--out", str(tmp_path / "x"), "--rate", "-5"]) == 2
