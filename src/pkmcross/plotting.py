@@ -624,7 +624,8 @@ def fig5(res, path, title=None):
     if observed:
         observed_mode_strip(axes[3], res)
         w = res.metrics.get("observer", {}).get("confident_wrong_samples")
-        axes[3].set_title("assembly-mode observer (encoders and drive torques only): "
+        what = "dyad elbow" if kind == "lpjts" else "assembly"
+        axes[3].set_title(f"{what}-mode observer (encoders and drive torques only): "
                           f"{w} confident wrong samples", fontsize=9)
     axes[-1].set_xlabel("t [s]")
     for a in axes[:3]:
