@@ -137,3 +137,23 @@ def kkt_forward_dyad(mech, qa, x, qd, qa_dot, x_dot, qd_dot, tau):
     K = np.block([[M, C.T], [C, np.zeros((4, 4))]])
     sol = np.linalg.solve(K, np.concatenate([Q, -gamma]))
     return sol[:2], sol[2:4], sol[4:6]
+
+
+def wait_for_stage(proc, directory, stage, timeout):
+    """Poll ``directory``'s manifest.json until a running ``pkmcross`` process ``proc``
+    reports ``stage`` (or ``proc`` ends, or ``timeout`` s pass); returns the last stage seen
+    (None if none)."""
+    import json
+    import time
+    from pathlib import Path
+    deadline = time.monotonic() + timeout
+    seen = None
+    while time.monotonic() < deadline and proc.poll() is None:
+        try:
+            seen = json.loads((Path(directory) / "manifest.json").read_text()).get("stage")
+        except (OSError, ValueError):
+            seen = None
+        if seen == stage:
+            break
+        time.sleep(0.02)
+    return seen

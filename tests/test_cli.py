@@ -18,7 +18,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -27,6 +26,7 @@ import pytest
 
 from pkmcross.cli import main
 from pkmcross.io import is_partial
+from support import wait_for_stage
 
 FAST = ["--controller", "singular", "--no-gif", "--rate", "10"]
 ENV = {**os.environ, "MPLBACKEND": "Agg"}
@@ -391,12 +391,6 @@ def test_ownership_applies_to_trajectory_and_workspace(tmp_path, capsys):
     assert m["requested"] == {"command": "workspace", "grid": 10, "out": str(d)}
 
 
-def _json_or_none(p: Path):
-    try:
-        return json.loads(p.read_text())
-    except (OSError, ValueError):
-        return None
-
 
 def test_sigkill_during_trials_leaves_a_run_marked_incomplete(tmp_path, kernels):
     d = tmp_path / "D"
@@ -404,14 +398,7 @@ def test_sigkill_during_trials_leaves_a_run_marked_incomplete(tmp_path, kernels)
                           "--out", str(d), "--no-gif", "--controller", "singular"],
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=ENV)
     try:
-        deadline = time.monotonic() + 120
-        stage = None
-        while time.monotonic() < deadline and p.poll() is None:
-            m = _json_or_none(d / "manifest.json")
-            stage = m and m.get("stage")
-            if stage == "trials":
-                break
-            time.sleep(0.02)
+        stage = wait_for_stage(p, d, "trials", 120)
         assert p.poll() is None, "the run ended before it could be killed"
         assert stage == "trials", "the trials did not start within 120 s"
         os.kill(p.pid, signal.SIGKILL)
@@ -451,14 +438,7 @@ def test_sigint_is_one_line_exit_130_and_marks_the_run(tmp_path, kernels):
                           "--no-gif", "--controller", "singular"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
     try:
-        deadline = time.monotonic() + 60
-        stage = None
-        while time.monotonic() < deadline and p.poll() is None:
-            m = _json_or_none(d / "manifest.json")
-            stage = m and m.get("stage")
-            if stage == "simulating":
-                break
-            time.sleep(0.02)
+        stage = wait_for_stage(p, d, "simulating", 60)
         assert p.poll() is None and stage == "simulating", "the run did not start simulating"
         p.send_signal(signal.SIGINT)
         out, err = p.communicate(timeout=60)

@@ -17,6 +17,7 @@ from pkmcross.control.observer import (ModeObserver, brake_torque, hypothesis_te
 from pkmcross.mechanisms import FiveBar, FiveBarDyad
 from pkmcross.plants import KKTFiveBar
 from pkmcross.simulation import simulate
+from support import wait_for_stage
 from pkmcross.trajectory import paper_table2
 
 ROBOT = FiveBar.ls2n()
@@ -763,16 +764,7 @@ def test_cli_interrupt_ends_the_workers_at_once_and_marks_the_study(tmp_path, ke
                          stderr=subprocess.PIPE, text=True, start_new_session=True,
                          env={**os.environ, "MPLBACKEND": "Agg"})
     try:
-        deadline = time.monotonic() + 60
-        stage = None
-        while time.monotonic() < deadline and p.poll() is None:
-            try:
-                stage = json.loads((d / "manifest.json").read_text()).get("stage")
-            except (OSError, ValueError):
-                stage = None
-            if stage == "simulating":
-                break
-            time.sleep(0.02)
+        stage = wait_for_stage(p, d, "simulating", 60)
         assert p.poll() is None and stage == "simulating", "the study did not start"
         time.sleep(1.0)                                  # the workers are in their trials
         t0 = time.monotonic()

@@ -96,6 +96,16 @@ def finite_pair(flag, value, unit):
     return list(value)
 
 
+def preset_robot(mechanism: str):
+    """The commands' robot for ``--mechanism``: ``"3rpr"`` the IPC 3-RPR
+    (``ThreeRPR.ipc()``), otherwise the LS2N five-bar (``FiveBar.ls2n()``)."""
+    if mechanism == "3rpr":
+        from ..mechanisms.three_rpr import ThreeRPR
+        return ThreeRPR.ipc()
+    from ..mechanisms.five_bar import FiveBar
+    return FiveBar.ls2n()
+
+
 def requested(args) -> dict:
     """Every option of the parsed command line as plain data (recorded with the run)."""
     return {k: v for k, v in sorted(vars(args).items()) if not k.startswith("_") and k != "func"}

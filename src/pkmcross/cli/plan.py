@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from .common import OUT_HELP, UsageError, integer, real, run_directory
+from .common import OUT_HELP, UsageError, integer, preset_robot, real, run_directory
 
 MECHANISMS = ("five-bar", "3rpr")
 OBJECTIVES = {"peak-torque": "peak_torque", "duration": "duration"}
@@ -155,12 +155,7 @@ def plan(args):
     from ..trajectory.planner import plan_crossing_search
 
     spec = _MECH[args.mechanism]
-    if args.mechanism == "3rpr":
-        from ..mechanisms.three_rpr import ThreeRPR
-        robot = ThreeRPR.ipc()
-    else:
-        from ..mechanisms.five_bar import FiveBar
-        robot = FiveBar.ls2n()
+    robot = preset_robot(args.mechanism)
     verify = None if args.no_verify else closed_loop_verifier(
         robot, eps=spec["eps"], torque_limit=args.torque_limit)
     try:

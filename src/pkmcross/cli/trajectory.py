@@ -7,7 +7,7 @@ import re
 
 import numpy as np
 
-from .common import OUT_HELP, UsageError, integer, real, run_directory
+from .common import OUT_HELP, UsageError, integer, preset_robot, real, run_directory
 
 PRESETS = ("paper-table2", "lpjts-demo", "rpr-crossing")
 #: the mechanism each preset is planned on
@@ -223,12 +223,7 @@ def run(args) -> int:
     from ..workspace import workspace_map
 
     rpr = args._mechanism == "3rpr"
-    if rpr:
-        from ..mechanisms.three_rpr import ThreeRPR
-        robot = ThreeRPR.ipc()
-    else:
-        from ..mechanisms.five_bar import FiveBar
-        robot = FiveBar.ls2n()
+    robot = preset_robot(args._mechanism)
     traj = build(args, robot)          # refuses before any file is written
     kind = getattr(traj, "kind", "type2")
     with rd.open():

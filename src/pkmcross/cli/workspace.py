@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from .common import OUT_HELP, UsageError, integer, real, run_directory
+from .common import OUT_HELP, UsageError, integer, preset_robot, real, run_directory
 
 #: grid points per axis: below 10 the curves cannot be traced, above 2000 the map holds
 #: 4 million points (memory, and minutes of contouring)
@@ -79,12 +79,7 @@ def run(args) -> int:
     from ..workspace import workspace_map
 
     rpr = args._mechanism == "3rpr"
-    if rpr:
-        from ..mechanisms.three_rpr import ThreeRPR
-        robot = ThreeRPR.ipc()
-    else:
-        from ..mechanisms.five_bar import FiveBar
-        robot = FiveBar.ls2n()
+    robot = preset_robot(args._mechanism)
     with rd.open():
         rd.stage("computing")
         wmap = (workspace_map(robot, n=args.grid, phi=args._phi) if rpr

@@ -207,7 +207,9 @@ def record_terms(mid, P, X, QD, H, qa, qad, v_c, lpjts, W, M0, h0, F0, Mk, hk, F
 def record_intervals(s, ps, NH, LINK, M0, H0, F0, MK, HK, FK, TAU, AMB, AS, AE, DAS, DAE):
     """Accelerations at δ = 0 over the interval ending at record slot s, for every
     hypothesis linked to the previous slot ps, and their δ-sensitivities (cached: every
-    window that contains the interval integrates them)."""
+    window that contains the interval integrates them). The same arithmetic as
+    :func:`_predict`'s at any δ, written out in both: a shared helper kernel was measured
+    26 % slower per observer sample (478 vs 379 µs, benchmarks/bench_observer.py)."""
     n = TAU.shape[1]
     p = MK.shape[2]
     Mi_p = np.empty((n, n))
