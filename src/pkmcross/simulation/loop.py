@@ -470,9 +470,8 @@ class _Watch:
         return self.stop is not None
 
     def brake(self, q, v):
-        from ..control.observer import branch_at, brake_torque
+        from ..control.observer import BRAKE_GAIN, branch_at, brake_torque
         self._x, self._qd = branch_at(self.model, q, self._x, self._qd)
-        from ..control.observer import BRAKE_GAIN
         gain = self.stop.setdefault("gain_per_s", BRAKE_GAIN)
         return brake_torque(self.model, self._x, self._qd, q, v, gain, self.brake_lim)
 
