@@ -22,6 +22,7 @@ from dataclasses import asdict
 import numpy as np
 
 from ..checks import real, real_array
+from ..signs import side_labels
 from .metrics import compute_metrics, locate_crossings
 from .result import Result
 from .sensors import SensorModel
@@ -156,7 +157,8 @@ def finish_result(name, status, filled, rec, hits, run, plant, reference, near_c
     """Build the Result of a run from its record and compute events and metrics."""
     tab = run["table"]
     ind = rec["crossing_indicator"]
-    mode = np.where(np.isnan(ind), 0, np.where(ind >= 0, 1, -1)).astype(int)
+    # the side of the locus; a sample exactly on it keeps the side before (pkmcross.signs)
+    mode = side_labels(ind)
     m = reference.mechanism
     obs = {k: rec.pop(k) for k in ("observed_mode", "observer_llr", "observed_x", "stop")
            if k in rec}

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..signs import crossing_times
 from .result import CrossingEvent, Result
 
 __all__ = ["locate_crossings", "crossing_success", "compute_metrics", "observer_metrics",
@@ -23,15 +24,14 @@ OBSERVER_DEADLINE_S = 0.05
 
 
 def locate_crossings(t, ind, n):
-    """Sign changes of ``ind`` among the first ``n`` samples → list of CrossingEvent."""
-    a, b = ind[: max(n - 1, 0)], ind[1:n]
-    sa, sb = np.sign(a), np.sign(b)
-    idx = np.flatnonzero((sa != sb) & (sa != 0) & (sb != 0) & np.isfinite(a) & np.isfinite(b))
-    out = []
-    for k in idx:
-        tc = t[k] + (t[k + 1] - t[k]) * a[k] / (a[k] - b[k])
-        out.append(CrossingEvent(float(tc), int(sa[k]), int(sb[k])))
-    return out
+    """Sign changes of ``ind`` among the first ``n`` samples → list of CrossingEvent.
+
+    Counted across exact zeros (a sample exactly on the locus: the crossing is at that
+    sample) and across NaN gaps (the side changed while the indicator could not be
+    evaluated: placed by linear interpolation between the signed samples around the gap),
+    by :func:`pkmcross.signs.crossing_times`."""
+    n = max(int(n), 0)
+    return [CrossingEvent(tc, c.before, c.after) for tc, c, _ in crossing_times(t[:n], ind[:n])]
 
 
 def _branch_ok(res: Result, model, kind, k):

@@ -28,6 +28,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from ..mechanisms.base import Mechanism, check_finite, kernel_direction, platform_dynamics
+from ..signs import end_sides, side_labels, sign_changes
 from .base import Crossing, Reference, TrajectoryError, check_path
 
 __all__ = [
@@ -194,14 +195,19 @@ def _locate_crossings(mech, seg: CrossingSegment, working_mode, k_seg, n=2001):
     x, _, _ = seg.evaluate(t)
     s = mech.singularity_indicator(x, working_mode)
     out = []
-    idx = np.flatnonzero(np.sign(s[:-1]) * np.sign(s[1:]) < 0)
-    for i in idx:
+    # sign changes across exact zeros: a crossing time on a sample of this grid makes the
+    # indicator exactly 0.0 there on some machines (issue 20)
+    for ch in sign_changes(s):
         def f(tt):
             return float(mech.singularity_indicator(seg.evaluate(np.array([tt]))[0][0], working_mode))
-        tc = brentq(f, t[i], t[i + 1], xtol=1e-14)
+        zeros = np.flatnonzero(s[ch.i + 1:ch.j] == 0.0)
+        if zeros.size:                       # the sample itself is the root
+            tc = float(t[ch.i + 1 + zeros[zeros.size // 2]])
+        else:
+            tc = brentq(f, t[ch.i], t[ch.j], xtol=1e-14)
         xc, vc, ac = (arr[0] for arr in seg.evaluate(np.array([tc])))
         res = criterion_at(mech, xc, vc, ac, working_mode)
-        out.append(Crossing(float(tc), xc, res, int(np.sign(s[i])), int(np.sign(s[i + 1])), k_seg))
+        out.append(Crossing(float(tc), xc, res, ch.before, ch.after, k_seg))
     return out, t, x, s
 
 
@@ -248,7 +254,7 @@ class CrossingTrajectory(Reference):
         """Planned assembly mode (side of the type 2 locus) at times t (N,) → (N,) int."""
         x, _, _ = self.cartesian(np.atleast_1d(t))
         s = self.mechanism.singularity_indicator(x, self.working_mode)
-        return np.where(s >= 0, 1, -1)
+        return side_labels(s)
 
     def tabulate(self, t):
         """Sample everything a run needs at times t (N,), once — through the compiled
@@ -343,11 +349,12 @@ def _check_segment(mech, seg, working_mode, k, criterion_tol, type1_tol, tangent
     t = np.linspace(seg.t0, seg.tf, 701)
     check_path(mech, t, seg.evaluate(t)[0], working_mode, label, type1_tol)
     crossings, _, _, s = _locate_crossings(mech, seg, working_mode, k)
-    if np.sign(s[0]) == np.sign(s[-1]) or len(crossings) != 1:
+    first, last = end_sides(s)
+    if first == last or len(crossings) != 1:
         raise TrajectoryError(
             f"{label}: a crossing was requested but the path from {seg.x_start.tolist()} to "
             f"{seg.x_end.tolist()}{pu} changes assembly mode {len(crossings)} times "
-            f"(mode {int(np.sign(s[0])):+d} at start, {int(np.sign(s[-1])):+d} at end); "
+            f"(mode {first:+d} at start, {last:+d} at end); "
             "it must cross the type 2 locus exactly once")
     c = crossings[0]
     if not (seg.t_si <= c.t_s <= seg.t_so):

@@ -89,6 +89,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..mechanisms.base import Mechanism, check_finite
+from ..signs import sign_changes
 from .base import TrajectoryError, check_path
 from .crossing import CrossingSegment, CrossingTrajectory, design_acceleration, plan_crossing
 
@@ -678,19 +679,18 @@ class _Planner:
         if not np.all(np.isfinite(s)):
             i = int(np.argmax(~np.isfinite(s)))
             return "workspace", f"the path leaves the workspace at x={np.round(x[i], 5).tolist()}"
-        sg = np.where(s >= 0, 1, -1)
-        changes = np.flatnonzero(sg[1:] != sg[:-1])
+        changes = sign_changes(s)              # across exact zeros (pkmcross.signs)
         if crossing:
-            if changes.size != 1:
-                return "mode change", (f"the path changes assembly mode {changes.size} times; it "
+            if len(changes) != 1:
+                return "mode change", (f"the path changes assembly mode {len(changes)} times; it "
                                        "must cross the type 2 locus exactly once")
-            if not (seg.t_si - (t[1] - t[0]) <= t[changes[0]] <= seg.t_so):
+            if not (seg.t_si - (t[1] - t[0]) <= t[changes[0].i] <= seg.t_so):
                 return "mode change", ("the path meets the locus outside the constant-"
                                        "acceleration arc")
-        elif changes.size:
-            i = int(changes[0])
+        elif changes or np.any(s == 0.0):
+            i = int(changes[0].i if changes else np.flatnonzero(s == 0.0)[0])
             return "mode change", (f"it meets the type 2 locus near x={np.round(x[i], 5).tolist()} "
-                                   f"({changes.size} changes of assembly mode)")
+                                   f"({len(changes)} changes of assembly mode)")
         for i in range(0, t.size, 8):
             mg = m.type1_margin(x[i], m.igm(x[i], wm))
             if mg < self.type1_tol:
@@ -1324,8 +1324,9 @@ def _assemble(mech, wm, legs, chosen, specs, type1_tol, tangent_tol, criterion_t
         x = seg.evaluate(t)[0]
         check_path(mech, t, x, wm, f"segment {k}", type1_tol)
         s = mech.singularity_indicator(x, wm)
-        if np.any(np.sign(s) != np.sign(s[0])):
-            raise TrajectoryError(f"segment {k}: the straight path changes assembly mode")
+        if sign_changes(s) or np.any(s == 0.0):
+            raise TrajectoryError(f"segment {k}: the straight path meets the type 2 locus "
+                                  "(it changes assembly mode or touches the singularity)")
     config = {"snap": False, "design": False, "criterion_tol": criterion_tol,
               "type1_tol": type1_tol, "tangent_tol": tangent_tol}
     return CrossingTrajectory(mech, tuple(segs), wm, tuple(crossings), "planned", config)
