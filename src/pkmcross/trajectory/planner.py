@@ -74,9 +74,12 @@ is passed in.
 Refusals raise :class:`~pkmcross.trajectory.TrajectoryError` naming the reason: an
 unreachable pose, a pose at a type 1 singularity or on the type 2 locus, a same-aspect leg
 whose straight path cannot be used, no candidate passing the checks (with the count per
-reason), limits no candidate meets (with the smallest torque limit or duration the search
-found that would work). A path along which a revolute actuated joint passes the IGM's ±π
-cut (on the five-bar: crossing y = 0 left of A21) is planned like any other: references
+reason), limits no candidate meets (with the smallest torque limit that works — checked by
+planning with it, closed-loop check included, see :func:`_limit_refusal` — or the smallest
+duration the predictions allow). A torque limit below :func:`friction_floor` (the friction
+the actuators must overcome moving at all) is refused at once, before any search. A path
+along which a revolute actuated joint passes the IGM's ±π cut (on the five-bar: crossing
+y = 0 left of A21) is planned like any other: references
 are continuous in time (:meth:`~pkmcross.trajectory.Reference.unwrap_joints`); the plan
 records it (``config["planner"]["joint_wrap"]``).
 """
@@ -93,7 +96,7 @@ from ..signs import sign_changes
 from .base import TrajectoryError, check_path
 from .crossing import CrossingSegment, CrossingTrajectory, design_acceleration, plan_crossing
 
-__all__ = ["plan_crossing_auto", "plan_crossing_search", "predicted_torque",
+__all__ = ["plan_crossing_auto", "plan_crossing_search", "predicted_torque", "friction_floor",
            "PlanResult", "Candidate", "OBJECTIVES", "REASONS"]
 
 #: what :func:`plan_crossing_auto` can minimise
@@ -357,6 +360,48 @@ def _friction(mech, qa_dot):
     return np.array([mech.friction(q) for q in qa_dot]).reshape(qa_dot.shape)
 
 
+def friction_floor(mech, poses, working_mode=None):
+    """A lower bound on the peak actuator effort of any rest-to-rest motion through
+    ``poses`` (consecutive legs), from the actuators' friction alone — cheap, before any
+    search. Returns (bound, joint index) or (0.0, None) when it does not apply.
+
+    Energy: rest to rest with no potential forces (every mechanism here moves in a
+    horizontal plane; where the model has a static load the bound is not used), the work
+    of the efforts equals what the friction takes, ∫τᵀq̇ dt = KE_end + Σ_j ∫ (fs_j |q̇_j| +
+    f_off,j q̇_j) dt ≥ Σ_j (fs_j − |f_off,j|) ∫|q̇_j| dt, while ∫τᵀq̇ ≤ max|τ| Σ_j ∫|q̇_j|.
+    So max|τ| ≥ min_j (fs_j − |f_off,j|) over the joints that move (those whose value
+    differs between consecutive poses). It holds for the plant in closed loop (its smoothed
+    Coulomb sign takes less only below its regularising velocity) and for the model's
+    torque outside the singular zone; it is a floor, far below what a crossing needs."""
+    n = mech.n_dof
+    wm = tuple(mech.working_mode_default if working_mode is None else working_mode)
+    z = np.zeros(n)
+    fs, off = np.empty(n), np.empty(n)
+    for j in range(n):
+        e = np.zeros(n)
+        e[j] = 1e-12
+        fp, fm = np.asarray(mech.friction(e))[j], np.asarray(mech.friction(-e))[j]
+        fs[j], off[j] = 0.5 * (fp - fm), 0.5 * (fp + fm)
+    qs = [np.asarray(mech.igm(np.asarray(x, float), wm), float) for x in poses]
+    from ..control.idm import joint_space_classical
+    for x, q in zip(poses, qs):                  # a static load (gravity): no bound
+        st = mech.state(np.asarray(x, float), q)
+        h = joint_space_classical(mech.kinematics(st), mech.dynamics(st), n)[1]
+        if np.max(np.abs(h - np.asarray(mech.friction(z)))) > 1e-9 * (1.0 + np.max(fs)):
+            return 0.0, None
+    moving = np.zeros(n, bool)
+    for q0, q1 in zip(qs, qs[1:]):
+        d = q1 - q0
+        rev = np.array([u != "m" for u in mech.joint_units])
+        d[rev] = np.angle(np.exp(1j * d[rev]))
+        moving |= np.abs(d) > 1e-9
+    if not np.any(moving):
+        return 0.0, None
+    net = np.where(moving, fs - np.abs(off), np.inf)
+    j = int(np.argmin(net))
+    return (float(net[j]), j) if net[j] > 0 else (0.0, None)
+
+
 def _resample(c, step):
     """Points every ``step`` of arc length along the polyline c (k, d)."""
     c = np.asarray(c, float)
@@ -554,6 +599,7 @@ class _Planner:
             self.torque_limit * (1.0 - self.torque_margin)
         self._adm = {}
         self._T_grid = None
+        self.verify_cache = {}
 
     # ---- poses
     def mode(self, x):
@@ -856,17 +902,36 @@ def _lowest_level(envs, cap):
     return float(levels[lo])
 
 
+def _ceil_text(v, digits=4) -> str:
+    """``v`` written with ``digits`` significant digits, rounded up: the value read back
+    from the text is ≥ v (a limit or duration suggested as "the smallest that would work"
+    must not be rounded below what works)."""
+    v = float(v)
+    if not np.isfinite(v) or v <= 0:
+        return f"{v:.{digits}g}"
+    e = int(np.floor(np.log10(v))) - digits + 1
+    text = f"{np.ceil(v / 10.0**e - 1e-9) * 10.0**e:.{digits}g}"
+    while float(text) < v:                      # the ulp below v after the decimal round trip
+        e_up = 10.0 ** (int(np.floor(np.log10(float(text)))) - digits + 1)
+        text = f"{float(text) + e_up:.{digits}g}"
+    return text
+
+
+class _LimitError(TrajectoryError):
+    """A plan refused by its torque limit: ``need`` is the smallest limit the predictions
+    (with the closed-loop excess learned so far) say would work; the message reads
+    ``head + need (rounded up) + unit + tail`` (:func:`plan_crossing_search` replaces
+    ``need`` by a limit it has checked)."""
+
+    def __init__(self, head, need, unit, tail=""):
+        self.head, self.need, self.unit, self.tail = head, float(need), unit, tail
+        super().__init__(f"{head}{_ceil_text(need)} {unit}{tail}")
+
+
 def _combine(P, legs):
     """(shape index, duration) per leg for the objective (module docstring, item 6);
-    TrajectoryError naming the smallest limit that would work when none meets them."""
-    if getattr(P, "_T_grid", None) is None:
-        T_all = []
-        for leg in legs:
-            for sh in leg.shapes:
-                if sh.ok and sh.parts is not None:
-                    T_all += [1e-2 * sh.T_ref, sh.kmax * sh.T_ref]
-        P._T_grid = np.geomspace(max(min(T_all), 1e-3), max(T_all), 800)
-    T_grid = P._T_grid
+    :class:`_LimitError` naming the smallest limit that would work when none meets them."""
+    T_grid = _grid(P, legs)
     envs = [_Envelope(leg, T_grid) for leg in legs]
     cap, u, margin = P.duration, _unit(P.mech), P.torque_margin
     if P.objective == "duration":
@@ -876,17 +941,17 @@ def _combine(P, legs):
         if not np.isfinite(total):
             lowest = _lowest_level(envs, cap)
             within = "" if cap is None else f" within {cap:g} s"
-            raise TrajectoryError(
+            raise _LimitError(
                 f"no crossing found keeps the predicted peak torque within the torque limit "
                 f"{P.torque_limit:g} {u} (planned for {level:.4g} {u}, the rest is the "
                 f"{margin:.0%} tracking margin): the smallest torque limit that would work"
-                f"{within} is {lowest / (1 - margin):.4g} {u}")
+                f"{within} is ", lowest / (1 - margin), u)
         if cap is not None and total > cap * (1 + 1e-9):
             lowest = _lowest_level(envs, cap)
-            raise TrajectoryError(
+            raise _LimitError(
                 f"no plan keeps the predicted peak torque within {P.torque_limit:g} {u} in "
-                f"{cap:g} s: the smallest duration that would work is {total:.4g} s (or, in "
-                f"{cap:g} s, a torque limit of {lowest / (1 - margin):.4g} {u})")
+                f"{cap:g} s: the smallest duration that would work is {_ceil_text(total)} s "
+                f"(or, in {cap:g} s, a torque limit of ", lowest / (1 - margin), u, ")")
     else:
         level = _lowest_level(envs, cap)
         if not np.isfinite(level):
@@ -895,13 +960,13 @@ def _combine(P, legs):
                                   f"the smallest duration that would work is {shortest:.4g} s")
         if P.target is not None and level > P.target * (1 + 1e-9):
             need = sum(e.shortest(P.target)[0] for e in envs)
-            alt = (f", or a total duration of {need:.4g} s under this limit"
+            alt = (f", or (predicted) a total duration of {_ceil_text(need)} s under this limit"
                    if np.isfinite(need) else "")
-            raise TrajectoryError(
+            raise _LimitError(
                 f"no plan within {cap:g} s keeps the predicted peak torque within the torque "
                 f"limit {P.torque_limit:g} {u} (planned for {P.target:.4g} {u}, the rest is "
                 f"the {margin:.0%} tracking margin): the smallest torque limit that would work "
-                f"is {level / (1 - margin):.4g} {u}{alt}")
+                f"is ", level / (1 - margin), u, alt)
         picks = [e.shortest(level) for e in envs]
     return [(i, T) for T, i in picks]
 
@@ -947,7 +1012,11 @@ def plan_crossing_search(mechanism: Mechanism, start, end, *, working_mode=None,
     verify : optional closed-loop check of each chosen leg, ``verify(reference) -> (ok,
         peak, detail)`` on the leg alone (e.g. a simulation on the controller's model:
         :func:`pkmcross.cli.plan.closed_loop_verifier`); a leg it refuses (``ok`` false,
-        ``detail`` saying why) is dropped and the next best combination checked.
+        ``detail`` saying why) is dropped and the next best combination checked. The
+        planner judges the closed-loop ``peak`` against ``torque_limit`` itself (a
+        refusal of ``verify`` only about torque says "above the limit" in ``detail``):
+        each leg is run once per plan, and the limit a refusal names is judged on the
+        same runs.
     max_verify : most calls of ``verify`` per plan.
 
     Raises
@@ -990,34 +1059,32 @@ def plan_crossing_search(mechanism: Mechanism, start, end, *, working_mode=None,
         raise TrajectoryError(f"start and end are the same pose {p_start.tolist()}: there is "
                               "nothing to plan")
     asked = [p_start, p_end] + ([p_start] if round_trip else [])
+    if torque_limit is not None:            # refused at once below the friction floor
+        floor, j = friction_floor(mech, asked, wm)
+        if torque_limit < floor:
+            u = _unit(mech)
+            raise TrajectoryError(
+                f"the torque limit {torque_limit:g} {u} is below what any motion from start "
+                f"to end needs: moving rest to rest the actuators must overcome their "
+                f"Coulomb friction, so the peak effort is at least {_ceil_text(floor)} {u} "
+                f"(joint {mech.joint_names[j]}: static friction less its offset; an energy "
+                f"bound). A crossing needs more still: give a limit of at least "
+                f"{_ceil_text(floor)} {u} and the refusal, if any, names the smallest that "
+                "works")
     if objective == "peak_torque" and P.duration is None:
         P.duration = 0.7 * (len(asked) - 1)
-    chords = np.array([float(np.linalg.norm(P.W * (b - a))) for a, b in zip(asked, asked[1:])])
-    budgets = (P.duration * chords / chords.sum() if P.duration is not None
-               else np.full(chords.size, np.inf))
-    legs, vias = [], []
-    for j, (a, b) in enumerate(zip(asked, asked[1:])):
-        rng = np.random.default_rng(np.random.SeedSequence([int(seed), j]))
-        legs += _plan_legs(P, a, b, rng, budgets[j], vias)
-    for i, leg in enumerate(legs):
-        leg.index = i
-        for sh in leg.shapes:
-            sh.leg = i
+    legs, vias = _search_legs(P, asked, seed)
     poses = [legs[0].p0] + [leg.p1 for leg in legs]
     modes = tuple(P.mode(p) for p in poses)
     tols = (type1_tol, tangent_tol, criterion_tol)
-    for _ in range(20):
-        chosen, specs, loops = _choose(P, legs, tols, verify, int(max_verify))
-        try:
-            traj = _assemble(mech, wm, legs, chosen, specs, *tols)
-            break
-        except TrajectoryError as e:        # a finer check than the search's: drop, redo
-            k = int(str(e).split(":")[0].split()[-1]) if str(e).startswith("segment") else 0
-            sh = chosen[k][1]
-            sh.status, sh.reason = "plan_crossing", str(e)
-            _refuse_leg(chosen[k][0])
-    else:                                                 # pragma: no cover - defensive
-        raise TrajectoryError("plan_crossing refused every combination of the best candidates")
+    snap = _snapshot(legs)
+    try:
+        chosen, specs, loops, traj = _settle(P, legs, tols, verify, int(max_verify))
+    except TrajectoryError as e:
+        if torque_limit is None:
+            raise
+        raise _limit_refusal(P, legs, snap, asked, seed, tols, verify, int(max_verify),
+                             e) from None
     _, tau = predicted_torque(traj, rate_hz=rate_hz, eps=eps, eps_s=eps_s)
     used = {id(sh): k for _, sh, k in chosen}
     cands = []
@@ -1052,6 +1119,190 @@ def plan_crossing_search(mechanism: Mechanism, start, end, *, working_mode=None,
                      int(seed), time.perf_counter() - clock, settings)
     traj = replace(traj, config={**traj.config, "planner": res.summary()})
     return replace(res, trajectory=traj)
+
+
+def _search_legs(P, asked, seed):
+    """The searched legs through the poses ``asked`` (and the via poses used)."""
+    chords = np.array([float(np.linalg.norm(P.W * (b - a))) for a, b in zip(asked, asked[1:])])
+    budgets = (P.duration * chords / chords.sum() if P.duration is not None
+               else np.full(chords.size, np.inf))
+    legs, vias = [], []
+    for j, (a, b) in enumerate(zip(asked, asked[1:])):
+        rng = np.random.default_rng(np.random.SeedSequence([int(seed), j]))
+        legs += _plan_legs(P, a, b, rng, budgets[j], vias)
+    for i, leg in enumerate(legs):
+        leg.index = i
+        for sh in leg.shapes:
+            sh.leg = i
+    return legs, vias
+
+
+def _settle(P, legs, tols, verify, max_verify):
+    """(chosen, specs, closed-loop results, trajectory): the choice (:func:`_choose`)
+    assembled and checked by plan_crossing; a finer check than the search's refuses a
+    choice: that candidate is dropped and the choice redone."""
+    for _ in range(20):
+        chosen, specs, loops = _choose(P, legs, tols, verify, max_verify)
+        try:
+            return chosen, specs, loops, _assemble(P.mech, P.wm, legs, chosen, specs, *tols)
+        except TrajectoryError as e:        # a finer check than the search's: drop, redo
+            k = int(str(e).split(":")[0].split()[-1]) if str(e).startswith("segment") else 0
+            sh = chosen[k][1]
+            sh.status, sh.reason = "plan_crossing", str(e)
+            _refuse_leg(chosen[k][0])
+    raise TrajectoryError("plan_crossing refused every combination of the best "
+                          "candidates")                   # pragma: no cover - defensive
+
+
+def _snapshot(legs):
+    """What choosing changes in the searched candidates (refusals, learned excess), to
+    choose again from the search's state."""
+    return [(sh, sh.status, sh.reason, sh.excess) for leg in legs for sh in leg.shapes]
+
+
+def _restore(snap):
+    for sh, status, reason, excess in snap:
+        sh.status, sh.reason, sh.excess = status, reason, excess
+
+
+#: most plans tried when looking for the smallest torque limit that works
+_LIMIT_TRIES = 8
+
+
+def _limit_refusal(P, legs, snap, asked, seed, tols, verify, max_verify, err):
+    """The refusal of a plan under its torque limit, naming the smallest limit that works
+    — checked: a plan asked with that limit (the value as printed) passes every check a
+    plan asked with it would pass (the same search; with ``verify`` the same closed-loop
+    runs, judged against that limit).
+
+    Why a check: the limit a plan needs is what the predictions need (the planner keeps
+    them within (1 − torque_margin) of it) *and* what the closed loop needs, which is
+    learned only by running the candidates; a value read off the predictions alone (with
+    the excess learned so far) is refused again when passed back. Here: a lower bound
+    (the predictions with nothing learned: no smaller limit can pass), a value that
+    passes (from a plan without a limit: its closed-loop peak, its predictions over
+    1 − margin), raised until a plan with it passes, then bisected down between the
+    largest limit seen to fail and the smallest seen to pass, to within 1 %.
+    Returns the TrajectoryError to raise (``err`` itself when no limit helps)."""
+    import copy
+    lim0, margin = P.torque_limit, P.torque_margin
+    u = _unit(P.mech)
+
+    def attempt(limit):
+        """(ok, closed-loop peak or nan, the planner's need when refused by the limit)."""
+        if P.objective == "duration":        # the search depends on the limit: search again
+            Q = copy.copy(P)
+            Q.torque_limit, Q.target, Q._T_grid = limit, limit * (1.0 - margin), None
+            try:
+                qlegs = _search_legs(Q, asked, seed)[0]
+            except TrajectoryError:
+                return False, np.nan, np.nan
+        else:                                # the same search: choose again from its state
+            _restore(snap)
+            Q, qlegs = P, legs
+            P.torque_limit, P.target = limit, limit * (1.0 - margin)
+        try:
+            _, _, loops, _ = _settle(Q, qlegs, tols, verify, max_verify)
+        except _LimitError as e:
+            return False, np.nan, e.need
+        except TrajectoryError:
+            return False, np.nan, np.nan
+        return True, (max(l[1] for l in loops) if loops else np.nan), np.nan
+
+    try:
+        # a lower bound: the predictions alone, nothing learned (no smaller limit passes)
+        _restore(snap)
+        P.torque_limit, P.target = None, None
+        obj, P.objective = P.objective, "peak_torque"
+        try:
+            floor = _lowest_level([_Envelope(leg, _grid(P, legs)) for leg in legs],
+                                  P.duration) / (1.0 - margin)
+            # a limit that should pass: the plan without a limit, checked in closed loop
+            _restore(snap)
+            _, _, loops, traj = _settle(P, legs, tols, verify, max_verify)
+        finally:
+            P.objective = obj
+        pk = float(np.max(np.abs(predicted_torque(traj, rate_hz=P.rate_hz, eps=P.eps,
+                                                  eps_s=P.eps_s)[1])))
+        guess = max(pk / (1.0 - margin), floor,
+                    max((l[1] for l in loops or ()), default=0.0) * (1.0 + 1e-9))
+    except TrajectoryError:
+        guess = floor = np.nan
+    if not np.isfinite(guess):
+        _restore(snap)
+        P.torque_limit, P.target = lim0, None if lim0 is None else lim0 * (1.0 - margin)
+        return err
+    # fail: the largest limit a plan was refused with; bound: below it no limit passes —
+    # the floor (one search for every limit: nothing learned, the predictions alone), or,
+    # where each limit has its own search (objective "duration", a search per try), as
+    # far as the refused runs' own needs tell
+    fresh = P.objective == "duration"
+    fail = lim0
+    bound = max(lim0, (err.need if isinstance(err, _LimitError) else 0.0) if fresh else
+                floor * (1.0 - 1e-9))
+    passed, tries = None, 0
+
+    def refused(limit, need):
+        nonlocal fail, bound
+        fail = max(fail, limit)
+        bound = max(bound, limit, need if fresh and np.isfinite(need) else 0.0)
+
+    hi = float(_ceil_text(max(guess, bound, lim0 * (1.0 + 1e-3))))
+    while tries < _LIMIT_TRIES and passed is None:              # up until one passes
+        tries += 1
+        ok, peak, need = attempt(hi)
+        if ok:
+            passed = (hi, peak)
+        else:
+            refused(hi, need)
+            hi = float(_ceil_text(max(hi * 1.02, bound)))
+    if passed is not None and floor > bound and tries < _LIMIT_TRIES:   # the floor may pass
+        f = float(_ceil_text(floor))
+        if f < passed[0]:
+            tries += 1
+            ok, peak, need = attempt(f)
+            if ok:
+                passed = (f, peak)
+            else:
+                refused(f, need)
+    while passed is not None and tries < _LIMIT_TRIES and passed[0] > bound * 1.01:
+        mid = float(_ceil_text(np.sqrt(bound * passed[0])))      # down to within 1 %
+        if not bound < mid < passed[0]:
+            break
+        tries += 1
+        ok, peak, need = attempt(mid)
+        if ok:
+            passed = (mid, peak)
+        else:
+            refused(mid, need)
+    _restore(snap)
+    P.torque_limit, P.target = lim0, lim0 * (1.0 - margin)
+    head = err.head if isinstance(err, _LimitError) else (
+        f"no plan keeps within the torque limit {lim0:g} {u} ({err}): the smallest torque "
+        "limit that would work is ")
+    tail = err.tail if isinstance(err, _LimitError) else ""
+    if passed is None:
+        return TrajectoryError(
+            f"{head}more than {_ceil_text(fail)} {u} (a plan with that limit was still "
+            f"refused; the predictions alone need at least {_ceil_text(floor)} {u}){tail}")
+    best, peak = passed
+    cl = (f", closed-loop peak {peak:.4g} {u}" if np.isfinite(peak) else "")
+    below = (f"; {_ceil_text(fail)} {u} does not" if fail > lim0 else "")
+    return TrajectoryError(
+        f"{head}{_ceil_text(best)} {u} (checked: a plan with that limit passes, keeping the "
+        f"predicted peak within {1 - margin:.0%} of it{cl}{below}){tail}")
+
+
+def _grid(P, legs):
+    """The duration grid of the plan's envelopes (fixed per plan, see :func:`_combine`)."""
+    if getattr(P, "_T_grid", None) is None:
+        T_all = []
+        for leg in legs:
+            for sh in leg.shapes:
+                if sh.ok and sh.parts is not None:
+                    T_all += [1e-2 * sh.T_ref, sh.kmax * sh.T_ref]
+        P._T_grid = np.geomspace(max(min(T_all), 1e-3), max(T_all), 800)
+    return P._T_grid
 
 
 def _plan_legs(P, a, b, rng, budget, vias):
@@ -1234,7 +1485,7 @@ def _choose(P, legs, tols, verify, max_verify):
                         raise TrajectoryError(
                             f"no plan passed the closed-loop check in {max_verify} tries (the "
                             f"last: {done[list(done)[-1]][2]})")
-                    ok, peak, detail = verify(ref)
+                    ok, peak, detail = _judge(P, verify, ref)
                     done[key] = (bool(ok), float(peak), str(detail), _crossed(ok, detail))
                 ok, peak, detail, crossed = done[key]
                 if not crossed:
@@ -1295,6 +1546,35 @@ def _crossed(ok, detail):
     """Whether the plant crossed as planned in a closed-loop check (a refusal only about
     torque says "above the limit")."""
     return bool(ok) or "above the limit" in detail
+
+
+def _leg_key(ref) -> bytes:
+    """What identifies a leg reference for the closed-loop check (its segments)."""
+    return b"".join(np.concatenate([[s.t0, s.t_si, s.t_s, s.t_so, s.tf], s.x_start, s.x_end,
+                                    s.x_s, s.xd_s, s.xdd_s]).tobytes()
+                    for s in ref.segments)
+
+
+def _judge(P, verify, ref):
+    """``verify(ref)`` judged against the plan's own torque limit: (ok, peak, detail).
+
+    The check of a leg is run once per plan (cached on its segments: the search for the
+    smallest limit that works re-judges the same runs against other limits); a run that
+    crossed as planned passes when its closed-loop peak is within ``P.torque_limit``,
+    whatever limit ``verify`` itself was built with — so a limit the planner suggests is
+    judged exactly as a plan asked with that limit would be."""
+    cache = P.verify_cache
+    key = _leg_key(ref)
+    if key not in cache:
+        ok, peak, detail = verify(ref)
+        cache[key] = (bool(ok), float(peak), str(detail))
+    ok, peak, detail = cache[key]
+    if not _crossed(ok, detail):
+        return ok, peak, detail
+    if P.torque_limit is not None and peak > P.torque_limit:
+        return False, peak, (f"closed loop: peak |τ| {peak:.4g} above the limit "
+                             f"{P.torque_limit:g}")
+    return True, peak, detail if ok else f"closed loop: peak |τ| {peak:.4g}"
 
 
 def _spec(seg):

@@ -1,0 +1,83 @@
+"""Probe findings of issue 20 (a hostile user's runs): each test names the finding it covers.
+
+Kept fast: low rates, short references, the planner's quick search settings; tests that
+need compiled kernels take the ``kernels`` fixture.
+"""
+
+import re
+
+import numpy as np
+import pytest
+
+from pkmcross import FiveBar
+from pkmcross.cli import plan as cli_plan
+from pkmcross.trajectory import TrajectoryError
+from pkmcross.trajectory import planner
+
+ROBOT = FiveBar.ls2n()
+A, B = (0.0, 0.15), (0.0, 0.02)
+#: the planner's quick search (as tests/test_planner.py's QUICK)
+QUICK = dict(n_seeds=6, maxfev=10)
+
+
+# ---- plan --torque-limit: the smallest limit named must work ------------------------------
+
+def _plan(limit, **kw):
+    return planner.plan_crossing_search(
+        ROBOT, A, B, torque_limit=limit, eps=0.1,
+        verify=cli_plan.closed_loop_verifier(ROBOT, eps=0.1, torque_limit=limit), **QUICK, **kw)
+
+
+def test_plan_refusal_names_a_torque_limit_that_works(kernels):
+    """Issue 20, probe 7: `plan --torque-limit L` named a "smallest torque limit that would
+    work" that was refused again when passed back (it came from the predictions, while the
+    closed-loop check needs more; and it was rounded down). The limit named is now checked:
+    passed back it plans, and the smaller limit the refusal says fails does fail."""
+    with pytest.raises(TrajectoryError, match="smallest torque limit that would work") as e:
+        _plan(0.3)
+    text = str(e.value)
+    need = float(re.search(r"would work is ([0-9.]+) N·m", text).group(1))
+    res = _plan(need)                                     # refused here before the fix
+    peak = max(l["peak_torque"] for l in res.summary()["closed_loop"])
+    assert peak <= need
+    assert float(np.max(res.peak_torque)) <= 0.95 * need * (1 + 1e-9)
+    m = re.search(r"; ([0-9.]+) N·m does not", text)
+    assert m, text
+    assert float(m.group(1)) < need
+    with pytest.raises(TrajectoryError, match="smallest torque limit that would work"):
+        _plan(float(m.group(1)))
+
+
+def test_plan_refuses_a_limit_below_the_friction_floor_before_any_search(monkeypatch):
+    """Issue 20, weak probe: `plan --torque-limit 1e-6` took 13 s to refuse (the whole
+    search). Below the friction the actuators must overcome to move at all it is refused
+    before any candidate is built, naming that floor."""
+    def searched(self):
+        raise AssertionError("the candidate search ran")
+    monkeypatch.setattr(planner._Leg, "search", searched)
+    with pytest.raises(TrajectoryError, match=r"at least 0\.2595 N·m"):
+        planner.plan_crossing_search(ROBOT, A, B, torque_limit=1e-6)
+
+
+def test_friction_floor_is_the_weakest_moving_joint_friction():
+    """min over the joints that move of (static friction − |offset|): q11 has fs 0.345 and
+    an offset of 0.0855 N·m; the 3-RPR's legs 0.5 N (no offset)."""
+    from pkmcross import ThreeRPR
+    floor, j = planner.friction_floor(ROBOT, [A, B])
+    assert j == 0 and floor == pytest.approx(0.345 - 0.0855, rel=1e-9)
+    rpr = ThreeRPR.ipc()
+    from pkmcross.trajectory import rpr_crossing
+    seg = rpr_crossing(rpr).segments[0]
+    assert planner.friction_floor(rpr, [seg.x_start, seg.x_end])[0] == pytest.approx(0.5, rel=1e-9)
+    assert planner.friction_floor(ROBOT, [A, A]) == (0.0, None)     # nothing moves
+
+
+def test_suggested_values_are_rounded_up():
+    """A value printed as "the smallest that would work" reads back ≥ the value (0.7152 for
+    0.71516 was refused when passed back: printed with :.4g it rounded down)."""
+    assert planner._ceil_text(0.715155) == "0.7152"
+    assert planner._ceil_text(0.7152) == "0.7152"
+    rng = np.random.default_rng(0)
+    for v in 10.0 ** rng.uniform(-6, 4, 2000):
+        t = planner._ceil_text(v)
+        assert v <= float(t) <= v * (1 + 1.01e-3), (v, t)
