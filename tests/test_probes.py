@@ -81,3 +81,60 @@ def test_suggested_values_are_rounded_up():
     for v in 10.0 ** rng.uniform(-6, 4, 2000):
         t = planner._ceil_text(v)
         assert v <= float(t) <= v * (1 + 1.01e-3), (v, t)
+
+
+# ---- simulate: plant, controller and reference of one mechanism ---------------------------
+
+def _case_parts(case, rate=200.0):
+    from pkmcross.cases import (ExperimentConfig, case_model_and_reference, make_controller,
+                                make_plant, plant_params)
+    cfg = ExperimentConfig(case=case, rate_hz=rate)
+    model, ref = case_model_and_reference(cfg)
+    return (make_plant(plant_params(model, cfg), cfg), make_controller("classic", model, ref, cfg),
+            ref)
+
+
+def test_simulate_refuses_a_controller_of_another_mechanism(kernels):
+    """Issue 20, weak probe: a five-bar plant with a 3-RPR controller failed with numpy's
+    "cannot reshape array of size 22 into shape (11,3)"; now a named error before any
+    work, naming both mechanisms."""
+    from pkmcross.simulation import simulate
+    plant5, ctrl5, ref5 = _case_parts("paper-table2")
+    plant3, ctrl3, ref3 = _case_parts("rpr-crossing")
+    with pytest.raises(ValueError, match=r"controller \(ClassicalCTC\) was built for a ThreeRPR "
+                                         r"\(3 actuators\).*FiveBar \(2 actuators\)"):
+        simulate(plant5, ctrl3, ref5, rate_hz=200.0, t_end=ref5.t_start + 0.02)
+    with pytest.raises(ValueError, match=r"plant \(KKTFiveBar, a FiveBar\) has 2 actuators.*"
+                                         r"ThreeRPR \(3 actuators\)"):
+        simulate(plant5, ctrl3, ref3, rate_hz=200.0, t_end=ref3.t_start + 0.02)
+    with pytest.raises(ValueError, match=r"plant \(KKTPlant, a ThreeRPR\).*FiveBar"):
+        simulate(plant3, ctrl5, ref5, rate_hz=200.0, t_end=ref5.t_start + 0.02)
+
+
+def test_simulate_refuses_an_lpjts_reference_on_a_plant_without_the_dyad(kernels):
+    """An LPJTS reference crosses the dyad's singularity: a plant of the bare five-bar
+    (no dyad, its LPJTS indicator constant) cannot run it."""
+    from pkmcross.plants import KKTFiveBar
+    from pkmcross.simulation import simulate
+    _, ctrl, ref = _case_parts("lpjts-demo")
+    with pytest.raises(ValueError, match=r"plant \(KKTFiveBar, a FiveBar\) does not model the "
+                                         r"reference's mechanism, a FiveBarDyad .*passive dyad"):
+        simulate(KKTFiveBar(ref.mechanism.five_bar), ctrl, ref, rate_hz=200.0,
+                 t_end=ref.t_start + 0.02)
+
+
+# ---- ModeObserver(kind="lpjts") needs passive branches ------------------------------------
+
+def test_lpjts_observer_needs_a_mechanism_with_passive_branches():
+    """Issue 20, weak probe: ModeObserver(kind="lpjts") was accepted on a five-bar without
+    a dyad (its passive joints have one branch: nothing to decide)."""
+    from pkmcross import ThreeRPR
+    from pkmcross.control.observer import ModeObserver
+    from pkmcross.mechanisms.five_bar_dyad import FiveBarDyad
+    for m in (ROBOT, ThreeRPR.ipc()):
+        with pytest.raises(ValueError, match=rf"kind='lpjts'.*a {type(m).__name__} has one "
+                                             "passive branch"):
+            ModeObserver(m, 1000.0, kind="lpjts", backend="numpy")
+    obs = ModeObserver(FiveBarDyad.lpjts_demo(), 1000.0, kind="lpjts", backend="numpy")
+    assert obs.kind == "lpjts"
+    assert ModeObserver(ROBOT, 1000.0, backend="numpy").kind == "type2"

@@ -76,7 +76,7 @@ from .idm import joint_space_classical
 __all__ = ["ModeObserver", "ModeDecision", "hypothesis_terms", "window_fit", "replay",
            "brake_torque", "branch_at", "branch_sigma", "branch_spread", "branch_inv_kappa",
            "stop_outcome",
-           "ObserverDGMEstimator",
+           "ObserverDGMEstimator", "has_passive_branches",
            "position_noise", "BACKENDS", "BRAKE_GAIN", "STOP_GRACE_S", "GN_TOL"]
 
 BACKENDS = ("numpy", "compiled")
@@ -116,6 +116,14 @@ class ModeDecision:
     window: int
     best_label: int = 0
     held: bool = False
+
+
+def has_passive_branches(model) -> bool:
+    """Whether the passive joints of ``model`` have branches of their own (more than one
+    ``qd`` closing the loops at a pose: the dyad's elbow), i.e. an LPJTS mode to observe;
+    mechanisms whose passive joints the pose fixes keep the default
+    :meth:`~pkmcross.mechanisms.Mechanism.passive_branches`."""
+    return type(model).passive_branches is not Mechanism.passive_branches
 
 
 def position_noise(sensor=None, noise_std=None, step=None) -> float:
@@ -337,6 +345,12 @@ class ModeObserver:
                              f"{type(model).__name__}")
         if kind not in ("type2", "lpjts"):
             raise ValueError(f"kind must be 'type2' or 'lpjts', got {kind!r}")
+        if kind == "lpjts" and not has_passive_branches(model):
+            raise ValueError(
+                f"kind='lpjts' decides the passive legs' branch (the sign of det J_d, e.g. the "
+                f"elbow of FiveBarDyad's dyad), but a {type(model).__name__} has one passive "
+                "branch at every pose (no LPJTS mode to tell apart): use kind='type2' or a "
+                "mechanism with a passive dyad (FiveBarDyad)")
         self.model, self.kind = model, kind
         self.rate_hz = real("rate_hz", rate_hz, lo=0.0, lo_open=True, what=" > 0 Hz")
         self.T = 1.0 / self.rate_hz

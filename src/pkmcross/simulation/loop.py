@@ -241,6 +241,7 @@ def simulate(plant, controller, reference, *, rate_hz: float = 1000.0, t_end=Non
         if not callable(getattr(controller, name, None)):
             raise ValueError(f"controller must have reset() and step(t, qa, qa_dot); "
                              f"{type(controller).__name__} has no {name}()")
+    _check_mechanisms(plant, controller, reference)
     follow, feedback = _check_observer(observer, on_failed_crossing, controller, loop,
                                        reference, rate_hz)
     run = prepare_run(plant, reference, rate_hz=rate_hz, t_end=t_end, sensor=sensor,
@@ -268,6 +269,66 @@ def simulate(plant, controller, reference, *, rate_hz: float = 1000.0, t_end=Non
                                 stop=on_failed_crossing == "stop", follow=True)
     finally:
         controller.estimator = saved
+
+
+#: plants that keep their parameters in another form than a Mechanism: what they model
+_PLANT_MECHANISM = {"KKTFiveBar": "FiveBar"}
+
+
+def _mechanism_of(obj):
+    """The Mechanism a plant or a controller was built on, when it keeps it."""
+    from ..mechanisms.base import Mechanism
+    for attr in ("model", "mech", "p"):
+        m = getattr(obj, attr, None)
+        if isinstance(m, Mechanism):
+            return m
+    return None
+
+
+def _check_mechanisms(plant, controller, reference):
+    """ValueError naming both when the plant, the controller and the reference do not
+    belong to one mechanism (before any work: a 3-RPR controller on a five-bar plant failed
+    mid-run with numpy's "cannot reshape"). The controller's model must be of the
+    reference's mechanism class with its actuators; the plant must have as many actuators
+    and, where it says what it models, be that mechanism — or the same five-bar with or
+    without the passive dyad, except for an LPJTS reference (its crossing is the dyad's)."""
+    mech = getattr(reference, "mechanism", None)
+    n_ref = getattr(mech, "n_dof", None)
+    if mech is None or n_ref is None:
+        return
+    ref_name = f"{type(mech).__name__} ({n_ref} actuators)"
+    model = _mechanism_of(controller)
+    if model is not None and (type(model) is not type(mech) or model.n_dof != n_ref):
+        raise ValueError(
+            f"the controller ({type(controller).__name__}) was built for a "
+            f"{type(model).__name__} ({model.n_dof} actuators) but the reference is planned on "
+            f"a {ref_name}: plant, controller and reference must belong to one mechanism "
+            "(build the controller with the reference's mechanism)")
+    n_plant = getattr(plant, "n_dof", None)
+    pm = _mechanism_of(plant)
+    p_name = type(pm).__name__ if pm is not None else _PLANT_MECHANISM.get(type(plant).__name__)
+    what = f"{type(plant).__name__}" + (f", a {p_name}" if p_name and p_name != type(plant).__name__
+                                        else "")
+    if n_plant is not None and n_plant != n_ref:
+        raise ValueError(
+            f"the plant ({what}) has {n_plant} actuators but the reference is planned on a "
+            f"{ref_name}: plant, controller and reference must belong to one mechanism")
+    if p_name is None:
+        return
+
+    def family(name, m=None):          # the five-bar with or without its passive dyad
+        base = getattr(m, "five_bar", None)
+        return type(base).__name__ if base is not None else name
+
+    same = p_name == type(mech).__name__ or (
+        getattr(reference, "kind", "type2") != "lpjts"
+        and family(p_name, pm) == family(type(mech).__name__, mech))
+    if not same:
+        raise ValueError(
+            f"the plant ({what}) does not model the reference's mechanism, a {ref_name}"
+            + (" with the passive dyad whose LPJTS singularity it crosses"
+               if getattr(reference, "kind", "type2") == "lpjts" else "")
+            + ": plant, controller and reference must belong to one mechanism")
 
 
 def _check_observer(observer, on_failed_crossing, controller, loop, reference=None,
