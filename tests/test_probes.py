@@ -138,3 +138,38 @@ def test_lpjts_observer_needs_a_mechanism_with_passive_branches():
     obs = ModeObserver(FiveBarDyad.lpjts_demo(), 1000.0, kind="lpjts", backend="numpy")
     assert obs.kind == "lpjts"
     assert ModeObserver(ROBOT, 1000.0, backend="numpy").kind == "type2"
+
+
+# ---- tune-eps --model-error: only where the rule's bounds mean something --------------------
+
+@pytest.mark.parametrize("rho", [0.5, 0.7, 0.99])
+def test_tune_eps_refuses_a_model_error_the_rule_cannot_bound(rho, tmp_path, capsys):
+    """Issue 20, weak probe: `tune-eps --model-error 0.99` exited 0 with a 765° error bound.
+    From ρ = 0.5 on the model's inverse inertia may be off by ρ/(1 − ρ) ≥ 100 % (T8) and
+    computed-torque control is no longer robust (‖M⁻¹M̂ − I‖ < 1): refused, exit 2, no
+    file, no traceback, before any work."""
+    from pkmcross import cli
+    out = tmp_path / "o"
+    rc = cli.main(["tune-eps", "--model-error", str(rho), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err
+    assert re.search(rf"--model-error {rho:g} is beyond what the rule can predict.*"
+                     r"--model-error < 0\.5", err), err
+    assert not out.exists()
+
+
+def test_threshold_rule_refuses_a_model_error_from_one_half():
+    """The library refuses it too (ValueError naming the value and the bound); 0.49 and the
+    [0, 1) range check stay as they were."""
+    from pkmcross.control.thresholds import MAX_MODEL_ERROR, _check_common
+    from pkmcross.trajectory import paper_table2
+    ref = paper_table2(ROBOT)
+    common = dict(tracking_error=None, velocity_error=None, parameters=None, torque_budget=None,
+                  rate_hz=1000.0, sensor=None, kp=900.0, kd=60.0, safety=2.0,
+                  samples_per_blend=4, lpjts_form="eq20", row_scale="paper")
+    assert MAX_MODEL_ERROR == 0.5
+    with pytest.raises(ValueError, match=r"model_error 0\.5 is beyond .* ρ/\(1 − ρ\) = 100%"):
+        _check_common(ROBOT, ref, model_error=0.5, **common)
+    with pytest.raises(ValueError, match=r"model_error must be in \[0, 1\)"):
+        _check_common(ROBOT, ref, model_error=1.0, **common)
+    assert _check_common(ROBOT, ref, model_error=0.49, **common).model_error == 0.49

@@ -50,8 +50,10 @@ def add_parser(sub):
                    help="actuator limit, > 0: N·m (five-bar) or N (3-RPR) (default: none — "
                    "then ε is the smallest the control rate resolves)")
     p.add_argument("--model-error", type=float, default=0.1, metavar="R",
-                   help="relative error bound of each dynamic parameter of the model, in [0, 1) "
-                   "(default 0.1, the ±10 %% of the project's trials)")
+                   help="relative error bound of each dynamic parameter of the model, in "
+                   "[0, 0.5) (default 0.1, the ±10 %% of the project's trials; from 0.5 on the "
+                   "model's inverse inertia may be off by 100 %% or more and computed-torque "
+                   "control is no longer robust: refused)")
     p.add_argument("--tracking-error", type=float, default=None, metavar="E",
                    help="bound on the tracking error apart from the thresholds, deg (mm for "
                    "prismatic joints), > 0 (default: predicted from --model-error)")
@@ -166,6 +168,9 @@ def check(args):
     real("--zeta", args.zeta, lo=0.0, hi=100.0, lo_open=True)
     real("--model-error", args.model_error, lo=0.0, hi=1.0, hi_open=True,
          why="a relative error of the dynamic parameters")
+    from ..control.thresholds import MAX_MODEL_ERROR, model_error_refusal
+    if args.model_error >= MAX_MODEL_ERROR:
+        raise UsageError(model_error_refusal("--model-error", args.model_error))
     real("--torque-budget", args.torque_budget, lo=0.0, lo_open=True, unit="N·m or N")
     real("--tracking-error", args.tracking_error, lo=0.0, lo_open=True, unit="deg or mm")
     real("--velocity-error", args.velocity_error, lo=0.0, lo_open=True, unit="deg/s or mm/s")

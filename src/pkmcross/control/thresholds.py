@@ -57,7 +57,8 @@ from .idm import (inv_cond_sv, joint_space_lpjts, joint_space_lpjts_lambda, join
 
 __all__ = ["ThresholdPrediction", "ThresholdChoice", "predict_thresholds", "choose_thresholds",
            "forward_dynamics", "exact_torque", "error_kernels", "DEFAULT_CANDIDATES",
-           "MAX_SAMPLES", "ASSUMPTIONS", "NOISE_RISK"]
+           "MAX_SAMPLES", "ASSUMPTIONS", "NOISE_RISK", "MAX_MODEL_ERROR",
+           "model_error_refusal"]
 
 #: candidate values of ε (and ε_p) the rule tries, smallest first
 DEFAULT_CANDIDATES = tuple(float(v) for v in np.round(np.geomspace(0.005, 0.45, 25), 5))
@@ -72,6 +73,30 @@ _DIVERGED = 10.0
 _H = 1e-4
 #: probability that the largest sensor-noise sample of a run exceeds the level used
 NOISE_RISK = 0.01
+#: largest relative parameter error the predictions accept (exclusive). With every
+#: parameter of the plant within ±ρ of the model's, the model's inverse inertia is off by
+#: up to ρ' = ρ/(1 − ρ) (T8), so the computed torque leaves an acceleration error
+#: η = E u + …, ‖E‖ = ‖M⁻¹M̂ − I‖ ≤ ρ'. Computed-torque control is robust — its outer
+#: loop can bound η by a fraction of the command, the premise of the linear error dynamics
+#: (T7) and of the first-order bounds (T8–T10) — only while ‖E‖ ≤ α < 1 (the classical
+#: condition of robust inverse dynamics, e.g. Spong, Hutchinson & Vidyasagar, Robot
+#: Modeling and Control, sec. 8.4): ρ' < 1, i.e. ρ < 0.5. Beyond it the model error can be
+#: as large as the command itself and the predicted bounds are meaningless (765° of
+#: "error bound" at ρ = 0.99 on paper-table2; 7.4° at 0.49).
+MAX_MODEL_ERROR = 0.5
+
+
+def model_error_refusal(name, rho) -> str:
+    """Why a relative parameter error ρ ≥ :data:`MAX_MODEL_ERROR` is refused (``name``: the
+    argument or flag)."""
+    return (f"{name} {rho:g} is beyond what the rule can predict: with every dynamic "
+            f"parameter off by up to ±{rho:.0%} the model's inverse inertia may be off by "
+            f"ρ/(1 − ρ) = {rho / (1 - rho):.0%} (docs/thresholds.md, T8), and computed-torque "
+            f"control is robust only while that is below 100 % (‖M⁻¹M̂ − I‖ < 1, the classical "
+            f"condition of robust inverse dynamics), i.e. {name} < {MAX_MODEL_ERROR:g}; "
+            "beyond it the model error can cancel the feedback and the first-order bounds "
+            "mean nothing. Identify the parameters better: the rule needs them within "
+            f"±{MAX_MODEL_ERROR:.0%}")
 
 
 # ----------------------------------------------------------------------------- dynamics
@@ -414,6 +439,8 @@ def _check_common(mechanism, reference, *, tracking_error, velocity_error, model
                          "from model_error)")
     rho = real("model_error", model_error, lo=0.0, hi=1.0, hi_open=True,
                what=" in [0, 1) (relative error of the dynamic parameters)")
+    if rho >= MAX_MODEL_ERROR:
+        raise ValueError(model_error_refusal("model_error", rho))
     names = _sensitive_parameters(mechanism, parameters) if te is None and rho > 0 else ()
     tb = _positive_vector("torque_budget", torque_budget, n, "N·m (N for a prismatic joint)")
     safety = real("safety", safety, lo=1.0, what=" >= 1 (factor on the random feedback)")
@@ -674,7 +701,9 @@ def predict_thresholds(mechanism, reference, eps=0.1, eps_s=None, eps_p=0.1, eps
         ``model_error`` through the parameter sensitivities (T8).
     velocity_error : the same for |q̇_t − q̇a|, joint units/s; None: √k_p × tracking_error
         when that is given, else from the sensitivities.
-    model_error : ρ ∈ [0, 1), relative error bound of each dynamic parameter.
+    model_error : ρ ∈ [0, 0.5), relative error bound of each dynamic parameter (refused
+        from :data:`MAX_MODEL_ERROR` = 0.5 on: the computed torque is no longer robust,
+        ρ/(1 − ρ) ≥ 1, and the first-order bounds lose their meaning).
     parameters : names of the dynamic parameters that err (default: all nonzero ones).
     torque_budget : actuator limit, N·m (N), scalar or (n,) (used by the rule only).
     rate_hz : control rate, Hz.
