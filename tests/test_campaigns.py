@@ -201,7 +201,7 @@ def test_wilson_interval():
 def inproc_client():
     from distributed import Client, LocalCluster
     cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
-                           dashboard_address=None)
+                           dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"})
     client = Client(cluster)
     yield client
     client.close()

@@ -502,10 +502,13 @@ class CampaignConfig:
 
     def hashed_dict(self) -> dict:
         """What the rows depend on: the normalised form without the execution setting
-        ``chunk_size`` (rows do not depend on how trials are grouped into tasks) and
-        without ``given`` (a default written out gives the same rows)."""
+        ``chunk_size`` (rows do not depend on how trials are grouped into tasks), without
+        ``description`` (documentation: editing it must not block a resume; hashed as the
+        empty text, so that a campaign without one keeps the hash earlier versions gave it)
+        and without ``given`` (a default written out gives the same rows)."""
         d = self.to_dict()
         del d["campaign"]["chunk_size"]
+        d["campaign"]["description"] = ""
         del d["given"]
         return d
 

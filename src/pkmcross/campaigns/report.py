@@ -79,15 +79,43 @@ class Data:
         return k in self.cols
 
 
-def load(path):
-    """(config, description, Data or None) of the campaign directory ``path``."""
+def load(path, warnings=None):
+    """(config, description, Data or None, store) of the campaign directory ``path``.
+
+    Chunks that cannot be read are left out, each named in ``warnings`` (a list, appended
+    to) with what to do; runs that ``campaign.json`` says are running while no process
+    holds the directory's lock (killed) are recorded as interrupted, with the stored count
+    (see :func:`pkmcross.campaigns.run.reconcile_runs`)."""
     store = CampaignStore(path)
     meta = store.meta() if store.path.is_dir() else None
     if meta is None:
         raise StoreError(f"{path} is not a campaign directory (no campaign.json)")
     cfg = CampaignConfig.from_dict(meta["config"])
-    table = store.read()
-    return cfg, meta, (None if table is None else Data(table)), store
+    warnings = [] if warnings is None else warnings
+    table, bad = store.read(skip_unreadable=True)
+    data = None if table is None else Data(table)
+    if bad:
+        warnings.append(f"{len(bad)} chunk(s) are unreadable and left out of this report: "
+                        f"{', '.join(str(f) for f in bad)}; delete each and run the same "
+                        "`pkmcross campaign run` again (or with --resume): the trials they "
+                        "held are run again")
+    n = 0 if data is None else data.n
+    running = [r for r in meta.get("runs", []) if r.get("status") == "running"]
+    if running:
+        if store.try_lock():                      # no live run: the run was killed
+            try:
+                from .run import reconcile_runs
+                reconcile_runs(store, meta, n)
+            finally:
+                store.unlock()
+            r = running[-1]
+            warnings.append(f"the run started {r.get('started')} was interrupted: it ended "
+                            f"without recording its end (killed?); {n}/{cfg.n_trials} trials "
+                            "stored (run the same command again to continue)")
+        else:
+            warnings.append(f"a run is in progress in {store.path} (it holds the lock): this "
+                            f"report shows the {n}/{cfg.n_trials} trials stored so far")
+    return cfg, meta, data, store
 
 
 def _units(data_or_names):
@@ -580,7 +608,8 @@ def write_report(path, heatmap=None, command_dir=None) -> dict:
     ``heatmap``: two column names (default: the first two gridded factors);
     ``command_dir``: how the replay commands name the directory (default ``path``).
     Returns {"summary": path of summary.md, "figures": [...], "headline": one line}."""
-    cfg, meta, data, store = load(path)
+    warnings = []
+    cfg, meta, data, store = load(path, warnings)
     out = store.path
     cdir = str(command_dir if command_dir is not None else path)
     title = cfg.name
@@ -593,10 +622,11 @@ def write_report(path, heatmap=None, command_dir=None) -> dict:
               f"{cfg.n_trials} planned; seed {cfg.seed}; configuration hash "
               f"`{cfg.config_hash[:16]}…` (in `campaign.json`); "
               f"{len(runs)} run(s), {wall:.1f} s of wall time in total.", ""]
+    lines += [f"**Warning:** {w}." for w in warnings] + ([""] if warnings else [])
     if data is None or data.n == 0:
         lines += ["No trial is stored yet."]
         summ = write_text(out / "summary.md", "\n".join(lines) + "\n")
-        return {"summary": summ, "figures": [],
+        return {"summary": summ, "figures": [], "warnings": warnings,
                 "headline": f"{cfg.campaign_id}: no trial stored yet"}
     check_heatmap(list(data.cols), cfg, heatmap) if heatmap else None
     J, E = _units(data)
@@ -766,7 +796,8 @@ def write_report(path, heatmap=None, command_dir=None) -> dict:
               "`time_sigma_p_below_1_s`, `flags.*` (controller flags: samples held, estimate "
               "projected, torque clipped).", ""]
     summ = write_text(out / "summary.md", "\n".join(lines) + "\n")
-    return {"summary": summ, "figures": [out / f for f in figs], "headline": headline}
+    return {"summary": summ, "figures": [out / f for f in figs], "headline": headline,
+            "warnings": warnings}
 
 
 def _param_value(model, name):

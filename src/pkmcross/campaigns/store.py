@@ -99,6 +99,16 @@ class CampaignStore:
                                      "directory)")
             return None
         if meta.get("config_hash") != cfg.config_hash:
+            try:
+                from .config import CampaignConfig
+                legacy = CampaignConfig.from_dict(meta["config"]).config_hash == cfg.config_hash
+            except Exception:
+                legacy = False
+            if legacy:
+                raise StoreError(f"--out {p} holds campaign {meta.get('campaign_id')}, written "
+                                 "by an earlier pkmcross whose configuration hash also covered "
+                                 "the description: its rows carry that hash, so it cannot be "
+                                 "resumed by this version; choose another --out")
             raise StoreError(f"--out {p} holds campaign {meta.get('campaign_id')} with another "
                              f"configuration; changed: {_changes(meta['config'], cfg.to_dict())}"
                              ". A changed campaign cannot be resumed into the same directory: "
@@ -124,6 +134,19 @@ class CampaignStore:
         if self._fd is not None:
             os.close(self._fd)
             self._fd = None
+
+    @property
+    def locked(self) -> bool:
+        """Whether this object holds the directory's lock."""
+        return self._fd is not None
+
+    def try_lock(self) -> bool:
+        """Take the lock if no other run holds it (True), else False; never waits."""
+        try:
+            self.lock()
+        except StoreError:
+            return False
+        return True
 
     # ---- description -----------------------------------------------------------------
     def write_meta(self, meta: dict):
@@ -152,14 +175,16 @@ class CampaignStore:
                         f.unlink(missing_ok=True)
 
     def stored_ids(self) -> list:
-        """Trial ids of every stored row (with repetitions, if any)."""
+        """Trial ids of every stored row (with repetitions, if any); StoreError naming a
+        chunk that cannot be read, and what to do about it."""
         import pyarrow.parquet as pq
         ids = []
         for f in self.part_files():
             try:
                 ids += pq.read_table(f, columns=["trial_id"]).column(0).to_pylist()
             except Exception as e:
-                raise StoreError(f"{f} is not a readable Parquet chunk ({e})") from None
+                raise StoreError(f"{f} is not a readable Parquet chunk ({_first_line(e)}): "
+                                 f"{_CORRUPT_ADVICE}") from None
         return ids
 
     def write_chunk(self, rows: list, schema) -> Path:
@@ -173,14 +198,31 @@ class CampaignStore:
             pq.write_table(table, tmp)
         return self.trials / name
 
-    def read(self):
-        """Every stored row as one pyarrow Table (None when nothing is stored)."""
+    def read(self, skip_unreadable: bool = False):
+        """Every stored row as one pyarrow Table (None when nothing is stored). A chunk that
+        cannot be read raises StoreError naming it, or with ``skip_unreadable`` is left out:
+        then ``(table, [unreadable paths])`` is returned."""
         import pyarrow as pa
         import pyarrow.parquet as pq
-        files = self.part_files()
-        if not files:
-            return None
-        return pa.concat_tables([pq.read_table(f) for f in files])
+        tables, bad = [], []
+        for f in self.part_files():
+            try:
+                tables.append(pq.read_table(f))
+            except Exception as e:
+                if not skip_unreadable:
+                    raise StoreError(f"{f} is not a readable Parquet chunk "
+                                     f"({_first_line(e)}): {_CORRUPT_ADVICE}") from None
+                bad.append(f)
+        table = pa.concat_tables(tables) if tables else None
+        return (table, bad) if skip_unreadable else table
+
+
+_CORRUPT_ADVICE = ("delete it and run the same `pkmcross campaign run` again (or with "
+                   "--resume): the trials it held are run again")
+
+
+def _first_line(e) -> str:
+    return " ".join(str(e).split())[:200] or type(e).__name__
 
 
 def _flat(d, prefix=""):
@@ -196,7 +238,7 @@ def _flat(d, prefix=""):
 def _changes(old: dict, new: dict) -> str:
     """What differs between two normalised configs (the hashed part), in words."""
     o, n = _flat(old), _flat(new)
-    skip = ("campaign.chunk_size", "given")
+    skip = ("campaign.chunk_size", "campaign.description", "given")
     diffs = []
     for k in sorted(set(o) | set(n)):
         if k.startswith(skip):
@@ -222,11 +264,11 @@ def _short(cfg: dict, flat_key: str) -> str:
         key = ".".join(parts[1:])
         for k, v in cfg.get("factors", {}).items():
             if key.startswith(k + ".") or key == k:
-                return json.dumps(v)
+                return json.dumps(v, ensure_ascii=False)
         return "default"
     v = cfg
     for p in parts:
         if not isinstance(v, dict) or p not in v:
             return "absent"
         v = v[p]
-    return json.dumps(v)
+    return json.dumps(v, ensure_ascii=False)

@@ -47,11 +47,17 @@ def add_parser(sub):
                    "the stored trials are skipped)")
     g = r.add_mutually_exclusive_group()
     g.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="worker processes of the embedded LocalCluster, >= 1 (default: one "
-                   "per core)")
+                   help="worker processes of the embedded LocalCluster, from 1 to 2 per core "
+                   "(default: one per core)")
     g.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="run on the Dask cluster at ADDRESS (tcp://HOST:PORT); its workers "
                    "need pkmcross installed")
+    r.add_argument("--connect-timeout", type=float, default=None, metavar="S",
+                   help="seconds for reaching the --scheduler and reading its handshake, "
+                   "in (0, 3600] (default 10)")
+    r.add_argument("--no-worker-timeout", type=float, default=None, metavar="S",
+                   help="fail the run when its cluster has had no worker for S seconds, in "
+                   "(0, 86400] (default 60); the stored chunks are kept")
     r.add_argument("--resume", action="store_true",
                    help="require DIR to hold this campaign already (the same command without "
                    "--resume also resumes)")
@@ -123,13 +129,23 @@ class CampaignProgress:
 # --------------------------------------------------------------------------- commands
 
 def _check_run_flags(args):
-    from ..campaigns.run import check_scheduler
-    if args.workers is not None and args.workers < 1:
-        raise UsageError(f"--workers must be an integer >= 1, got {args.workers}")
+    from ..campaigns.run import check_scheduler, check_workers
+    from .common import real
+    if args.workers is not None:
+        try:
+            check_workers(args.workers)
+        except ValueError as e:
+            raise UsageError(str(e)) from None
     if args.limit is not None and args.limit < 1:
         raise UsageError(f"--limit must be an integer >= 1, got {args.limit}")
     if args.scheduler is not None:
         check_scheduler(args.scheduler)
+    if args.connect_timeout is not None:
+        real("--connect-timeout", args.connect_timeout, lo=0, hi=3600, lo_open=True,
+             unit="s")
+    if args.no_worker_timeout is not None:
+        real("--no-worker-timeout", args.no_worker_timeout, lo=0, hi=86400, lo_open=True,
+             unit="s")
 
 
 def cmd_run(args) -> int:
@@ -146,18 +162,27 @@ def cmd_run(args) -> int:
     where = (f"scheduler {args.scheduler}" if args.scheduler else
              f"a LocalCluster of {args.workers or _cores()} worker process(es)")
     err = sys.stderr
-    print(f"campaign {cfg.campaign_id}: {cfg.n_trials} trials ({cfg.n_cells} cell(s) × "
-          f"{cfg.trials_per_cell}), case {cfg.case}; {len(p.stored)} stored, running "
-          f"{len(p.pending)} in {len(p.chunks)} chunk(s) on {where}", file=err)
-    if p.n_duplicates:
-        print(f"  note: {p.n_duplicates} trial id(s) are stored more than once", file=err)
+
+    def on_start(p, n_dead):           # under the directory's lock, before any cluster
+        print(f"campaign {cfg.campaign_id}: {cfg.n_trials} trials ({cfg.n_cells} cell(s) × "
+              f"{cfg.trials_per_cell}), case {cfg.case}; {len(p.stored)} stored, running "
+              f"{len(p.pending)} in {len(p.chunks)} chunk(s) on {where}", file=err)
+        if n_dead:
+            print(f"  note: the previous run was interrupted (it ended without recording its "
+                  f"end, e.g. killed); {len(p.stored)}/{cfg.n_trials} trials stored",
+                  file=err)
+        if p.n_duplicates:
+            print(f"  note: {p.n_duplicates} trial id(s) are stored more than once", file=err)
     try:
         summary = execute(p, workers=args.workers, scheduler=args.scheduler,
-                          progress=CampaignProgress(), where=where)
+                          progress=CampaignProgress(), where=where, on_start=on_start,
+                          connect_timeout=args.connect_timeout,
+                          no_worker_timeout=args.no_worker_timeout)
     except CampaignError as e:
         print(f"pkmcross campaign run: error: {' '.join(str(e).split())}", file=err)
         return 1
     rep = report.write_report(args.out, heatmap=args.heatmap, command_dir=args.out)
+    _print_warnings(rep)
     left = summary["trials_total"] - summary["trials_stored"]
     print(f"{summary['trials_run']} trial(s) run in {summary['wall_s']:.1f} s; "
           f"{summary['trials_stored']}/{summary['trials_total']} stored"
@@ -165,6 +190,11 @@ def cmd_run(args) -> int:
     print(rep["headline"])
     print(f"report: {rep['summary']}")
     return 0
+
+
+def _print_warnings(rep):
+    for w in rep.get("warnings", ()):
+        print(f"warning: {w}", file=sys.stderr)
 
 
 def _cores():
@@ -176,6 +206,7 @@ def cmd_report(args) -> int:
     """``pkmcross campaign report``."""
     from ..campaigns import report
     rep = report.write_report(args.dir, heatmap=args.heatmap, command_dir=args.dir)
+    _print_warnings(rep)
     print(rep["headline"])
     print(f"report: {rep['summary']}")
     return 0
@@ -193,6 +224,20 @@ def _show(v) -> str:
     return str(v)
 
 
+def _nearest_stored(table, cell, trial, per_cell):
+    """The stored trial id nearest to (cell, trial) in run order, or None."""
+    if table is None or table.num_rows == 0:
+        return None
+    ids = table["trial_id"].to_pylist()
+    from ..campaigns.trial import parse_trial_id
+    want = cell * per_cell + trial
+
+    def dist(t):
+        c, k = parse_trial_id(t)
+        return abs(c * per_cell + k - want), t
+    return min(ids, key=dist)
+
+
 def cmd_replay(args) -> int:
     """``pkmcross campaign replay``."""
     from pathlib import Path
@@ -201,7 +246,8 @@ def cmd_replay(args) -> int:
 
     from ..campaigns.config import CampaignConfig
     from ..campaigns.store import CampaignStore, StoreError
-    from ..campaigns.trial import TrialContext, metric_columns, parse_trial_id, simulate_trial
+    from ..campaigns.trial import (TrialContext, metric_columns, parse_trial_id,
+                                   simulate_trial, trial_id)
     from ..io import atomic_path, ensure_dir, write_csv
     store = CampaignStore(args.dir)
     meta = store.meta() if store.path.is_dir() else None
@@ -218,12 +264,14 @@ def cmd_replay(args) -> int:
     if not (0 <= cell < cfg.n_cells and 0 <= trial < cfg.trials_per_cell):
         raise UsageError(f"TRIAL_ID {args.trial_id} is not a trial of {cfg.campaign_id} "
                          f"(cells 0–{cfg.n_cells - 1}, trials 0–{cfg.trials_per_cell - 1})")
+    args.trial_id = tid = trial_id(cell, trial)       # c0-t17 is c000-t0017
     table = store.read()
-    rows = [] if table is None else table.filter(
-        pc.equal(table["trial_id"], args.trial_id)).to_pylist()
+    rows = [] if table is None else table.filter(pc.equal(table["trial_id"], tid)).to_pylist()
     if not rows:
-        raise UsageError(f"trial {args.trial_id} is not stored in {args.dir} yet (run the "
-                         "campaign to store it)")
+        near = _nearest_stored(table, cell, trial, cfg.trials_per_cell)
+        raise UsageError(f"trial {tid} is not stored in {args.dir} yet (run the campaign to "
+                         "store it)" + (f"; the nearest stored trial is {near}" if near else
+                                        "; no trial is stored yet"))
     out = Path(args.out) if args.out else store.path / "replay"
     ensure_dir(out)
     stored = rows[0]
