@@ -173,3 +173,31 @@ def test_threshold_rule_refuses_a_model_error_from_one_half():
     with pytest.raises(ValueError, match=r"model_error must be in \[0, 1\)"):
         _check_common(ROBOT, ref, model_error=1.0, **common)
     assert _check_common(ROBOT, ref, model_error=0.49, **common).model_error == 0.49
+
+
+# ---- reproduce: the stop summary names the applied peak beside the limit --------------------
+
+def test_reproduce_summary_prints_the_applied_peak_beside_the_limit(kernels, tmp_path, capsys):
+    """Issue 20, weak probe: the stop summary of `reproduce --on-failed-crossing stop
+    --torque-limit 0.5` printed the commanded peak (19 N·m) beside "within the limit True";
+    the applied peak was only in metrics.json. Now the applied peak stands beside the limit,
+    the commanded one is labelled, and the stop's check says it is about the efforts after
+    the stop (250 Hz, the PD controller: a short run)."""
+    import json
+
+    from pkmcross import cli
+    out = tmp_path / "o"
+    rc = cli.main(["reproduce", "--controller", "pd", "--rate", "250", "--no-gif",
+                   "--on-failed-crossing", "stop", "--torque-limit", "0.5", "--out", str(out)])
+    text = capsys.readouterr().out
+    m = json.loads((out / "metrics.json").read_text())["controllers"]["pd"]
+    assert rc == 0 and m["status"] == "stopped"
+    applied, cmd = max(m["peak_abs_applied_torque_nm"]), max(m["peak_abs_torque_nm"])
+    assert applied <= 0.5 + 1e-12 < cmd
+    line = next(l for l in text.splitlines() if l.lstrip().startswith("pd "))
+    assert re.search(rf"peak\|τ\| applied +{applied:.3g} N·m \(limit 0\.5; commanded {cmd:.3g}\)",
+                     line), line
+    stop = next(l for l in text.splitlines() if "stopped at t =" in l)
+    after = max(m["stop"]["peak_abs_torque_after_stop_nm"])
+    assert re.search(rf"within the limit after the stop True \(applied peak {after:.3g}, "
+                     r"commanded [0-9.e+-]+; limit 0\.5 N·m\)", stop), stop

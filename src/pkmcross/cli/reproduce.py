@@ -338,6 +338,33 @@ def planned_files(args, names) -> list:
     return files
 
 
+def _peak_text(m, sym, unit, limit) -> str:
+    """A run's peak effort for the summary: with a torque limit the applied (saturated) peak
+    beside the limit, the commanded one labelled as such; without one they are equal."""
+    cmd = max(m["peak_abs_torque_nm"])
+    if limit is None or m.get("peak_abs_applied_torque_nm") is None:
+        return f"peak{sym} {cmd:8.3g} {unit}"
+    applied = max(m["peak_abs_applied_torque_nm"])
+    return (f"peak{sym} applied {applied:8.3g} {unit} (limit {limit:g}; commanded "
+            f"{cmd:.3g})")
+
+
+def _stop_limit_text(st, unit) -> str:
+    """What a stop's ``within_torque_limit`` is about: the efforts after the stop."""
+    lim = st.get("brake_limit_nm")
+    applied = st.get("peak_abs_torque_after_stop_nm")
+    cmd = st.get("peak_abs_commanded_torque_after_stop_nm")
+    if not applied or lim is None:
+        return f"within the limit {st['within_torque_limit']}"
+    lim = np.broadcast_to(np.asarray(lim, float), (len(applied),))
+    limit = (f"{lim[0]:g}" if np.all(lim == lim[0]) else
+             "(" + ", ".join(f"{v:g}" for v in lim) + ")")
+    what = f"applied peak {max(applied):.3g}" + (
+        f", commanded {max(cmd):.3g}" if cmd else "")
+    return (f"within the limit after the stop {st['within_torque_limit']} ({what}; limit "
+            f"{limit} {unit})")
+
+
 def _units_block(model) -> dict:
     prismatic = list(model.joint_units)[0] == "m"
     return {"coordinates": {"names": list(model.coordinate_names),
@@ -452,7 +479,7 @@ def run(args) -> int:
         final = (f"final B1 {np.hypot(fe['x'], fe['y']) * 1e3:.3f} mm, φ {fe['phi'] * 1e3:.3f} mrad"
                  if fe and "phi" in fe else f"final {m['final_position_error_m']*1e3:.3f} mm")
         print(f"  {n:<13s} {m['status']:<13s} crossings {ok}/{len(m['crossings'])}  "
-              f"peak{sym} {max(m['peak_abs_torque_nm']):8.3g} {u['effort']}  step@crossing "
+              f"{_peak_text(m, sym, u['effort'], cfg.torque_limit)}  step@crossing "
               f"{m['max_torque_step_near_crossing_nm']:8.3g} {u['effort']}  peak err "
               f"{err:6.3f}{'°' if deg else ' mm'}  {final}")
         om = m.get("observer")
@@ -467,8 +494,8 @@ def run(args) -> int:
             st = m["stop"]
             print(f"  {'':<13s} stopped at t = {st['t']:.3f} s in observed mode "
                   f"{st['observed_mode']:+d} (planned {st['planned_mode']:+d}): at rest "
-                  f"{st['at_rest']}, in the observed mode {st['in_observed_mode']}, within "
-                  f"the limit {st['within_torque_limit']}")
+                  f"{st['at_rest']}, in the observed mode {st['in_observed_mode']}, "
+                  f"{_stop_limit_text(st, u['effort'])}")
     if metrics["trials"]:
         tr = metrics["trials"]
         print(f"  trials    {tr['successes']}/{tr['n']} crossed both singularities (seed {cfg.seed})")

@@ -1064,7 +1064,8 @@ def stop_outcome(rec, filled, k_stop, kind, model, limit, x_branch, qd_branch, T
     branch the stop braked in: the DGM/passive branch nearest the plant's own pose at its
     final joints is the one nearest (x_branch, qd_branch)), ``within_torque_limit`` (the
     applied and the commanded torques after the stop never above the limit),
-    ``final_speed`` and ``peak_abs_torque_after_stop_nm``."""
+    ``final_speed``, ``peak_abs_torque_after_stop_nm`` (applied) and
+    ``peak_abs_commanded_torque_after_stop_nm``."""
     f = filled
     qa_dot = rec["qa_dot"][:f]
     nrest = max(1, int(round(rest_time / T)))
@@ -1095,6 +1096,7 @@ def stop_outcome(rec, filled, k_stop, kind, model, limit, x_branch, qd_branch, T
     return {"at_rest": at_rest, "in_observed_mode": in_mode, "within_torque_limit": within,
             "final_speed": np.abs(qa_dot[f - 1]).tolist(),
             "peak_abs_torque_after_stop_nm": peak.tolist(),
+            "peak_abs_commanded_torque_after_stop_nm": peak_cmd.tolist(),
             "time_to_rest_s": _time_to_rest(qa_dot, k_stop, rest_speed, T)}
 
 
