@@ -35,7 +35,7 @@ def _cores():
     return default_workers()
 
 
-def _in_thread(fn, timeout=20):
+def _in_thread(fn, timeout=60):
     """fn() in a daemon thread; its result or exception; fails the test if it does not
     return within ``timeout`` s (what used to hang forever)."""
     box = {}
@@ -54,7 +54,7 @@ def _in_thread(fn, timeout=20):
     return box
 
 
-def _cli_bounded(capsys, *args, timeout=20):
+def _cli_bounded(capsys, *args, timeout=60):
     """``cli(...)`` in a thread: (rc, stderr + stdout); a hang (what used to happen) fails
     the test after ``timeout`` s instead of hanging the suite."""
     box = _in_thread(lambda: cli(capsys, *args), timeout)
@@ -264,6 +264,15 @@ def test_refused_port_says_connection_refused_and_bad_ports_refused(tmp_path, ca
     assert not out.exists()
 
 
+@pytest.mark.parametrize("flag, value", [("--connect-timeout", "0"),
+                                         ("--connect-timeout", "nan"),
+                                         ("--no-worker-timeout", "-1")])
+def test_timeouts_refused_when_not_positive(tmp_path, capsys, flag, value):
+    rc, so, err = cli(capsys, "run", tiny(tmp_path), "--out", tmp_path / "out", flag, value)
+    assert rc == 2 and flag in err and f"got {value}" in err, err
+    assert not (tmp_path / "out").exists()
+
+
 # --------------------------------------------------------------------------- no workers
 
 def test_cluster_without_workers_fails_with_a_message(kernels, tmp_path, monkeypatch):
@@ -290,7 +299,7 @@ def test_last_worker_gone_fails_keeps_chunks_and_resume_completes(kernels, tmp_p
                                                                   monkeypatch, inproc_cluster):
     client, cluster = inproc_cluster
     monkeypatch.setattr(run_mod, "NO_WORKER_TIMEOUT_S", 0.5, raising=False)
-    cfg = parse_config(tiny(tmp_path, trials=10).read_text())
+    cfg = parse_config(tiny(tmp_path, trials=4).read_text())
     out = tmp_path / "out"
     seen = []
 

@@ -336,7 +336,8 @@ def execute(p: Plan, *, client=None, workers: int | None = None, scheduler: str 
     an embedded ``LocalCluster`` of ``workers`` processes). In order: a ``scheduler`` is
     probed (:func:`probe_scheduler`, ``connect_timeout`` s), the directory is locked
     (a second run is refused here, before any cluster starts), ``p`` is planned again from
-    what is stored now, ``on_start(plan)`` is called, the cluster is started. A run whose
+    what is stored now, ``on_start(plan, n)`` is called (``n``: runs found killed, see
+    :func:`reconcile_runs`), the cluster is started. A run whose
     cluster has no worker for ``no_worker_timeout`` s (default :data:`NO_WORKER_TIMEOUT_S`)
     fails with :class:`CampaignError`. ``progress(done, total, elapsed_s)`` after each
     chunk. Returns a summary dict (trials run, stored, wall time). KeyboardInterrupt cancels
@@ -350,7 +351,9 @@ def execute(p: Plan, *, client=None, workers: int | None = None, scheduler: str 
     if p.chunks and client is None and scheduler:   # a refused address writes nothing
         probe_scheduler(scheduler, connect_timeout)
     created = not store.path.exists()
-    store.lock()
+    took_lock = not store.locked
+    if took_lock:
+        store.lock()
     own = None
     try:
         p = _replan(p)
@@ -362,15 +365,19 @@ def execute(p: Plan, *, client=None, workers: int | None = None, scheduler: str 
             client = own[0]
         run = _execute(p, client, progress, where, t0, no_worker_timeout)
     except BaseException:
-        if created and not any(store.path.iterdir()):
-            store.path.rmdir()                      # nothing was stored: leave no trace
+        try:
+            if created and not any(store.path.iterdir()):
+                store.path.rmdir()                  # nothing was stored: leave no trace
+        except OSError:
+            pass
         raise
     finally:
         try:
             if own is not None:
                 _close(*own)
         finally:
-            store.unlock()
+            if took_lock:
+                store.unlock()
     n_stored = len(store.stored_ids())
     return {"campaign_id": cfg.campaign_id, "trials_run": run["trials_run"],
             "trials_stored": n_stored, "trials_total": cfg.n_trials,

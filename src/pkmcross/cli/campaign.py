@@ -28,10 +28,15 @@ _RUN_HELP = (
     "embedded Dask LocalCluster (one single-threaded worker process per core, or --workers N) "
     "or on a running cluster (--scheduler tcp://HOST:PORT). The same command again, or "
     "--resume, runs only the trials not stored yet; a changed configuration is refused in the "
-    "same DIR. Progress (trials done, rate, ETA) goes to stderr, the summary to stdout. Exit "
-    "status 0 when the run ends (whatever the success rate), 1 if a worker or the cluster "
-    "failed, 2 if an input is refused (nothing is written), 130 if interrupted (finished "
-    "chunks are kept).")
+    "same DIR (its description is not part of it). DIR is locked before its stored trials "
+    "are read, so a second run into it is refused at once; --scheduler is checked before "
+    "anything is written (connection and Dask handshake within --connect-timeout). "
+    "Progress (trials done, rate, ETA) goes to stderr, the summary to stdout. Exit status "
+    "0 when the run ends (whatever the success rate), 1 if a worker or the cluster failed "
+    "(or the cluster had no worker for --no-worker-timeout s), 2 if an input is refused "
+    "(nothing is written), 130 if interrupted, 143 on SIGTERM (finished chunks are kept; "
+    "Ctrl-C is ignored during the few seconds the LocalCluster's workers start, SIGTERM "
+    "is not).")
 
 
 def add_parser(sub):
