@@ -201,3 +201,98 @@ def test_reproduce_summary_prints_the_applied_peak_beside_the_limit(kernels, tmp
     after = max(m["stop"]["peak_abs_torque_after_stop_nm"])
     assert re.search(rf"within the limit after the stop True \(applied peak {after:.3g}, "
                      r"commanded [0-9.e+-]+; limit 0\.5 N·m\)", stop), stop
+
+
+# ---- reproduce: the observer counted in the budget, its progress shown ----------------------
+
+def _reproduce_args(argv):
+    from pkmcross import cli
+    return cli.build_parser().parse_args(["reproduce", *argv])
+
+
+def test_reproduce_counts_the_observer_in_its_budget(monkeypatch, tmp_path, capsys):
+    """Issue 20, probe 6: `reproduce --rate 100000 --controller singular --no-gif` simulated
+    in 1 s, then the observer ran for over 300 s with nothing on screen (its work is
+    samples × window samples, the square of the rate). It is now counted before any work:
+    beyond MAX_OBSERVER_WORK the run is refused (exit 2, nothing written) naming the rate,
+    the limit, --no-observer and the highest rate that fits. Tested with a small limit at
+    200 Hz (the 100 kHz case is not run)."""
+    from pkmcross import cli
+    from pkmcross.cli import reproduce
+    # 281 samples × a 30-sample window (0.15 s at 200 Hz) = 8,430 per run
+    monkeypatch.setattr(reproduce, "MAX_OBSERVER_WORK", 5_000, raising=False)
+    out = tmp_path / "o"
+    rc = cli.main(["reproduce", "--controller", "pd", "--rate", "200", "--no-gif",
+                   "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err and not out.exists()
+    assert re.search(r"--rate 200: the assembly-mode observer .*30-sample window .*281 "
+                     r"samples of 1 run = 8,430 sample-windows of work; the limit is 5,000 .*"
+                     r"add --no-observer, or lower --rate to at most 15[0-9] Hz", err), err
+    top = int(re.search(r"at most ([0-9,]+) Hz", err).group(1).replace(",", ""))
+    args = _reproduce_args(["--controller", "pd", "--rate", str(top)])
+    cfg, names = reproduce.check(args)
+    assert reproduce.check_size(args, cfg, names) > 0          # the rate named fits
+    args = _reproduce_args(["--controller", "pd", "--rate", "200", "--no-observer"])
+    cfg, names = reproduce.check(args)
+    assert reproduce.check_size(args, cfg, names) == 281       # without the observer: fits
+
+
+def test_observer_budget_of_the_issue_cases():
+    """The default limit (100 M sample-windows): 100 kHz with the observer is refused
+    (2.1 G), four controllers at 10 kHz (84 M) fit; the highest single-controller rate that
+    fits is named, and it fits while 1 % more does not."""
+    from pkmcross.cli import reproduce
+    from pkmcross.cli.common import UsageError
+    args = _reproduce_args(["--controller", "singular", "--rate", "100000", "--no-gif"])
+    cfg, names = reproduce.check(args)
+    with pytest.raises(UsageError, match=r"--rate 100000: .*15,000-sample window .*140,001 "
+                                         r"samples of 1 run = 2,100,015,000 sample-windows"):
+        reproduce.check_size(args, cfg, names)
+    assert reproduce.observer_budget(args, cfg, names, 1.4)[0] == 140_001 * 15_000
+    top = reproduce.observer_top_rate(args, cfg, names, 1.4)
+    import dataclasses
+    fits = reproduce.observer_budget(args, dataclasses.replace(cfg, rate_hz=float(top)),
+                                     names, 1.4)[0]
+    over = reproduce.observer_budget(args, dataclasses.replace(cfg, rate_hz=top * 1.01),
+                                     names, 1.4)[0]
+    assert fits <= reproduce.MAX_OBSERVER_WORK < over
+    args = _reproduce_args(["--rate", "10000"])
+    cfg, names = reproduce.check(args)
+    assert reproduce.observer_budget(args, cfg, names, 1.4)[0] == 4 * 14_001 * 1_500
+    assert reproduce.check_size(args, cfg, names) == 14_001
+
+
+def test_reproduce_says_the_observer_will_take_long_and_shows_its_progress(
+        kernels, monkeypatch, tmp_path, capsys):
+    """Before the work: a note when the observer's work is large (here made small); during
+    it: the observer's own progress bar after the simulation's."""
+    from pkmcross import cli
+    from pkmcross.cli import reproduce
+    monkeypatch.setattr(reproduce, "OBSERVER_NOTE_WORK", 1, raising=False)
+    rc = cli.main(["reproduce", "--controller", "pd", "--rate", "200", "--no-gif",
+                   "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 0
+    assert re.search(r"the assembly-mode observer refits a 30-sample window at every sample", err)
+    assert re.search(r"pd observer +\[#+\] 100%", err), err
+
+
+def test_simulate_refuses_observer_work_beyond_its_limit_and_reports_its_progress(kernels):
+    """The library: simulate(observer=, max_observer_work=) refuses before any work;
+    observer_progress follows the replay after a compiled run, up to 1."""
+    from pkmcross.cases import ExperimentConfig, make_observer
+    from pkmcross.simulation import simulate
+    plant, ctrl, ref = _case_parts("paper-table2")
+    cfg = ExperimentConfig(case="paper-table2", rate_hz=200.0)
+    obs = make_observer(ref.mechanism, ref, cfg)
+    t_end = ref.t_start + 0.3                                   # 61 samples, window 30
+    with pytest.raises(ValueError, match=r"observer at rate_hz=200 asks for 61 samples × a "
+                                         r"30-sample window = 1,830 .* limit is 1,000"):
+        simulate(plant, ctrl, ref, rate_hz=200.0, t_end=t_end, observer=obs,
+                 max_observer_work=1_000, progress=lambda f: pytest.fail("work started"))
+    seen = []
+    res = simulate(plant, ctrl, ref, rate_hz=200.0, t_end=t_end, observer=obs,
+                   observer_progress=seen.append)
+    assert res.observed_mode.shape == (61,)
+    assert seen and seen[-1] == 1.0 and np.all(np.diff(seen) > 0)

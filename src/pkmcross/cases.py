@@ -22,7 +22,7 @@ from .trajectory import lpjts_demo, paper_table2, rpr_crossing
 
 __all__ = ["ExperimentConfig", "Case", "CASES", "make_controller", "make_plant", "run_case",
            "run_trials", "case_model_and_reference", "plant_params", "TRIAL_PARAMETERS",
-           "TRIAL_SENSOR", "LINEAR_TRIAL_SENSOR", "trial_sensor"]
+           "TRIAL_SENSOR", "LINEAR_TRIAL_SENSOR", "trial_sensor", "observer_window"]
 
 
 @dataclass(frozen=True)
@@ -186,6 +186,15 @@ CASE_WINDOW_S = {"paper-table2": 0.15, "lpjts-demo": 0.25, "rpr-crossing": 0.15}
 OBSERVER_NOISE_FLOOR = 1e-6
 
 
+def observer_window(cfg: "ExperimentConfig", settings: dict | None = None) -> int:
+    """Samples in the window of the case's observer at the config's rate (what
+    :func:`make_observer` builds, without building it): the unit of its work per sample
+    (:data:`pkmcross.simulation.loop.MAX_OBSERVER_WORK`)."""
+    kw = dict(OBSERVER_SETTINGS if settings is None else settings)
+    window_s = kw.get("window_s", CASE_WINDOW_S.get(cfg.case, 0.25))
+    return max(2, int(round(float(window_s) * cfg.rate_hz)))
+
+
 def make_observer(model, ref, cfg: "ExperimentConfig", sensor: SensorModel | None = None,
                   settings: dict | None = None):
     """The assembly-mode observer of a case (:class:`~pkmcross.control.observer.ModeObserver`):
@@ -311,11 +320,13 @@ def run_case(cfg: ExperimentConfig, controllers=None, progress=None, observe=Fal
                 and getattr(ctrl, "_fast", None) is not None:
             ctrl = make_controller(name, model, ref, dataclasses.replace(cfg, backend="numpy"))
         cb = (lambda f, n=name: progress(n, f)) if progress else None
+        # the observer replayed after a compiled run: its own bar (it can take longer)
+        ocb = (lambda f, n=name: progress(f"{n} observer", f)) if progress and obs else None
         res = simulate(make_plant(params, cfg), ctrl, ref, rate_hz=cfg.rate_hz,
                        sensor=cfg.sensor, torque_limit=cfg.torque_limit,
                        rng=np.random.default_rng(np.random.SeedSequence(cfg.seed)),
                        progress=cb, table=table, observer=obs,
-                       on_failed_crossing=on_failed_crossing,
+                       on_failed_crossing=on_failed_crossing, observer_progress=ocb,
                        # with a stop the observer is the safety net: a failed crossing runs
                        # on until it is seen and stopped, not cut at the default 0.5 rad
                        **({"divergence_bound": STOP_DIVERGENCE_BOUND}

@@ -7,10 +7,11 @@ import time
 
 import numpy as np
 
+from ..simulation.loop import MAX_OBSERVER_WORK
 from .common import OUT_HELP, Progress, UsageError, integer, real, run_directory
 
 __all__ = ["add_parser", "run", "Progress", "comparison_md", "RATE_RANGE", "MAX_TRIALS",
-           "MAX_CONTROL_SAMPLES"]
+           "MAX_CONTROL_SAMPLES", "MAX_OBSERVER_WORK"]
 
 #: control rate, Hz: a run takes rate × duration control steps (1401 for the 1.4 s preset at
 #: 1 kHz); below 10 Hz the loop cannot follow the crossing arcs (0.2 s long), above
@@ -84,7 +85,10 @@ def add_parser(sub):
     p.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
                    help=f"control rate, in [{RATE_RANGE[0]:g}, {RATE_RANGE[1]:g}] Hz (default "
                    f"1000); the whole run may take at most {MAX_CONTROL_SAMPLES:,} control "
-                   "samples (controllers, study and trials together)")
+                   "samples (controllers, study and trials together) and, with the observer, "
+                   f"{MAX_OBSERVER_WORK:,} observer sample-windows (samples × its 0.15–0.25 s "
+                   "window in samples: the observer's work grows with the square of the "
+                   "rate; 1 kHz with four controllers is 0.84 M, 10 kHz 84 M)")
     p.add_argument("--trials", type=int, default=0, metavar="N",
                    help="repeated trials of the singular controller with ±10%% parameter errors "
                    f"and encoder noise, in [0, {MAX_TRIALS}] (default 0)")
@@ -321,7 +325,62 @@ def check_size(args, cfg, names) -> int:
             f"samples ({duration:g} s at {rate:g} Hz) = {runs * n:,} samples; the limit is "
             f"{MAX_CONTROL_SAMPLES:,} (each sample is a control and a plant step and about "
             f"0.3 kB of record in memory): lower --rate or --trials")
+    work, window = observer_budget(args, cfg, names, duration)
+    if work > MAX_OBSERVER_WORK:
+        k = len(names)
+        raise UsageError(
+            f"--rate {rate:g}: the assembly-mode observer (on by default) would refit a "
+            f"{window:,}-sample window ({window / rate:g} s) at each of the {n:,} samples of "
+            f"{k} run{'s' * (k > 1)} = {work:,} sample-windows of work; the limit is "
+            f"{MAX_OBSERVER_WORK:,} ({_observer_time(MAX_OBSERVER_WORK)}; the work grows with "
+            f"the square of the rate, the simulation alone takes a fraction of it): add "
+            f"--no-observer, or lower --rate to at most "
+            f"{observer_top_rate(args, cfg, names, duration):,} Hz"
+            + (" (or run fewer controllers)" if k > 1 else ""))
     return n
+
+
+#: observer work from which reproduce says, before it starts, that the observer will take
+#: long (sample-windows; the default 1 kHz run with four controllers is 0.84 M)
+OBSERVER_NOTE_WORK = 10_000_000
+
+
+def _samples(duration, rate) -> int:
+    return int(math.floor(duration * rate + 1e-9)) + 1
+
+
+def observer_budget(args, cfg, names, duration) -> tuple:
+    """(work, window): the observer's work over the run's controllers (samples × window
+    samples, the unit of :data:`MAX_OBSERVER_WORK`) for a reference of ``duration`` s, and
+    its window; (0, 0) without it. The ε_p study and the trials run without the observer."""
+    if args.no_observer:
+        return 0, 0
+    from ..cases import observer_window
+    w = observer_window(cfg)
+    return len(names) * _samples(duration, cfg.rate_hz) * w, w
+
+
+def observer_top_rate(args, cfg, names, duration) -> int:
+    """The largest whole rate (3 significant digits) whose observer work fits
+    :data:`MAX_OBSERVER_WORK`."""
+    import dataclasses
+    work, _ = observer_budget(args, cfg, names, duration)
+    r = cfg.rate_hz * math.sqrt(MAX_OBSERVER_WORK / work) if work else cfg.rate_hz
+    while r > RATE_RANGE[0]:
+        e = 10 ** max(0, int(math.floor(math.log10(r))) - 2)
+        top = int(r // e * e)
+        if observer_budget(args, dataclasses.replace(cfg, rate_hz=float(top)), names,
+                           duration)[0] <= MAX_OBSERVER_WORK:
+            return top
+        r = top * 0.99
+    return int(RATE_RANGE[0])
+
+
+def _observer_time(work) -> str:
+    """What ``work`` sample-windows take: about 1–2 µs each on a 2-core machine."""
+    lo, hi = work * 1e-6, work * 2e-6
+    return (f"about {lo / 60:.2g}–{hi / 60:.2g} min" if lo >= 60 else
+            f"about {lo:.0f}–{hi:.0f} s")
 
 
 def planned_files(args, names) -> list:
@@ -379,7 +438,7 @@ def _units_block(model) -> dict:
 def run(args) -> int:
     cfg, names = check(args)                              # refuses before any work,
     rd = run_directory(args, planned_files(args, names))  # before any file,
-    check_size(args, cfg, names)                          # and before the directory exists
+    n = check_size(args, cfg, names)                      # and before the directory exists
     from .. import plotting
     from ..cases import run_case, run_trials
     from ..workspace import workspace_map
@@ -388,6 +447,11 @@ def run(args) -> int:
     rpr = case == "rpr-crossing"
     bar = Progress()
     t_start = time.perf_counter()
+    work, window = observer_budget(args, cfg, names, (n - 1) / cfg.rate_hz)
+    if work >= OBSERVER_NOTE_WORK:
+        bar.note(f"the assembly-mode observer refits a {window:,}-sample window at every "
+                 f"sample: {work / 1e6:.0f} M sample-windows, {_observer_time(work)} after the "
+                 "simulation (its own progress bar; --no-observer skips it)")
     with rd.open():
         rd.stage("simulating")
         model, ref, results = run_case(cfg, names, progress=bar, observe=not args.no_observer,

@@ -27,10 +27,20 @@ from .metrics import compute_metrics, locate_crossings
 from .result import Result
 from .sensors import SensorModel
 
-__all__ = ["simulate", "prepare_run", "finish_result", "control_grid", "MAX_SAMPLES"]
+__all__ = ["simulate", "prepare_run", "finish_result", "control_grid", "MAX_SAMPLES",
+           "MAX_OBSERVER_WORK", "observer_work"]
 
 #: largest number of control samples a run may ask for (memory: ~0.3 kB per sample)
 MAX_SAMPLES = 2_000_000
+#: largest work an assembly-mode observer may be given in a run, in observed samples ×
+#: window samples: each sample refits regressions over the last ``window`` samples (a
+#: ModeObserver's ``window_s`` × rate), so the work grows with the square of the rate —
+#: measured here 0.6–0.8 ms per sample up to a 900-sample window, 1.7 ms with 1,500 (the
+#: paper case at 10 kHz: 14,001 × 1,500 = 21 M, 24 s), while the simulation takes about
+#: 0.1 ms per sample: about 1–2 µs per sample-window on a 2-core machine. 100 M is about
+#: 2–3 minutes (the simulation's own limit, MAX_SAMPLES, is a few minutes too); 100 kHz
+#: would be 2.1 G (an hour or more).
+MAX_OBSERVER_WORK = 100_000_000
 
 
 def control_grid(reference, rate_hz, t_end=None, max_samples=MAX_SAMPLES) -> np.ndarray:
@@ -132,10 +142,30 @@ def measured_stream(qa, qa_dot, tau, run, filled):
     return qm, vm, tau_prev
 
 
-def _replay_observer(observer, res, run, reference, near_crossing_s, zone_eps):
+def observer_work(observer, n_samples) -> int:
+    """The work of an observer over ``n_samples`` samples: samples × its window (samples),
+    the unit of :data:`MAX_OBSERVER_WORK`; 0 for an observer without a ``window``."""
+    w = getattr(observer, "window", None)
+    return int(n_samples) * int(w) if isinstance(w, (int, np.integer)) and w > 0 else 0
+
+
+def _check_observer_work(observer, n_samples, rate_hz, max_work):
+    work = observer_work(observer, n_samples)
+    if work > max_work:
+        w = observer.window
+        top = rate_hz * math.sqrt(max_work / work)
+        raise ValueError(
+            f"the observer at rate_hz={rate_hz:g} asks for {n_samples:,} samples × a "
+            f"{w:,}-sample window = {work:,} sample-windows of work; the limit is "
+            f"{max_work:,} (max_observer_work; the work grows with the square of the rate): "
+            f"run without the observer, or at most about {top:,.0f} Hz")
+
+
+def _replay_observer(observer, res, run, reference, near_crossing_s, zone_eps, progress=None):
     """Run a watching observer over a finished run's recorded stream (the compiled loop
     cannot host it; it is causal, so the replay makes the decisions it would have made in
-    the loop) and add its series, config and metrics to the Result."""
+    the loop) and add its series, config and metrics to the Result; ``progress(fraction)``
+    is called as the replay advances."""
     N, n = res.qa.shape
     rec = {}
     _observer_record(rec, N, n)
@@ -143,8 +173,11 @@ def _replay_observer(observer, res, run, reference, near_crossing_s, zone_eps):
     qm, vm, tau_prev = measured_stream(res.qa, res.qa_dot, res.tau, run, f)
     observer.reset()
     t = run["t"]
+    every = max(1, f // 100)
     for k in range(f):
         _observer_store(rec, k, observer.update(t[k], qm[k], vm[k], tau_prev[k]))
+        if progress is not None and (k % every == 0 or k == f - 1):
+            progress((k + 1) / f)
     res.observed_mode, res.observer_llr = rec["observed_mode"], rec["observer_llr"]
     res.observed_x = rec["observed_x"]
     res.config["observer"] = _describe(observer, False, False, "replayed on the record", zone_eps)
@@ -192,7 +225,8 @@ def simulate(plant, controller, reference, *, rate_hz: float = 1000.0, t_end=Non
              divergence_bound: float = 0.5, near_crossing_s: float = 0.05,
              initial_state=None, progress=None, table=None, loop: str = "auto",
              max_samples: int = MAX_SAMPLES, observer=None,
-             on_failed_crossing: str = "continue") -> Result:
+             on_failed_crossing: str = "continue", observer_progress=None,
+             max_observer_work: int = MAX_OBSERVER_WORK) -> Result:
     """Run ``controller`` on ``plant`` along ``reference``.
 
     Parameters
@@ -217,6 +251,11 @@ def simulate(plant, controller, reference, *, rate_hz: float = 1000.0, t_end=Non
     loop : ``"auto"`` (compiled when plant and controller both are), ``"python"`` or
         ``"compiled"``.
     max_samples : refuse runs with more control samples than this.
+    max_observer_work : refuse runs whose observer would have more than this much work
+        (samples × its window samples, see :data:`MAX_OBSERVER_WORK`), before any work.
+    observer_progress : optional callable(fraction) called as the observer is replayed on
+        the record after a compiled run (an observer in the interpreted loop runs with it,
+        under ``progress``).
     observer : a :class:`~pkmcross.control.observer.ModeObserver` fed (t, measured qa,
         q̇a, applied τ) at every sample; its decisions are recorded (``observed_mode``,
         ``observer_llr``, ``observed_x``) and scored in ``metrics["observer"]``. When it
@@ -247,6 +286,8 @@ def simulate(plant, controller, reference, *, rate_hz: float = 1000.0, t_end=Non
     run = prepare_run(plant, reference, rate_hz=rate_hz, t_end=t_end, sensor=sensor,
                       torque_limit=torque_limit, rng=rng, divergence_bound=divergence_bound,
                       table=table, max_samples=max_samples)
+    if observer is not None:
+        _check_observer_work(observer, run["t"].size, run["rate_hz"], max_observer_work)
     from . import compiled
     use = compiled.can_run(plant, controller) if loop == "auto" else loop == "compiled"
     if use and not feedback:
@@ -255,7 +296,8 @@ def simulate(plant, controller, reference, *, rate_hz: float = 1000.0, t_end=Non
         if observer is None:
             return res
         return _replay_observer(observer, res, run, reference, near_crossing_s,
-                                _zone_eps(controller, getattr(reference, "kind", "type2")))
+                                _zone_eps(controller, getattr(reference, "kind", "type2")),
+                                progress=observer_progress)
     if not follow:
         return _simulate_python(plant, controller, reference, run, near_crossing_s,
                                 initial_state, progress, observer=observer,
