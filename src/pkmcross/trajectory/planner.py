@@ -377,11 +377,13 @@ def friction_floor(mech, poses, working_mode=None):
     wm = tuple(mech.working_mode_default if working_mode is None else working_mode)
     z = np.zeros(n)
     fs, off = np.empty(n), np.empty(n)
-    for j in range(n):
+    for j in range(n):                          # ±e and ±2e: the viscous part cancels
         e = np.zeros(n)
-        e[j] = 1e-12
-        fp, fm = np.asarray(mech.friction(e))[j], np.asarray(mech.friction(-e))[j]
-        fs[j], off[j] = 0.5 * (fp - fm), 0.5 * (fp + fm)
+        e[j] = 1e-9
+        f1 = np.asarray(mech.friction(e))[j] - np.asarray(mech.friction(-e))[j]
+        f2 = np.asarray(mech.friction(2 * e))[j] - np.asarray(mech.friction(-2 * e))[j]
+        fs[j] = f1 - 0.5 * f2
+        off[j] = 0.5 * (np.asarray(mech.friction(e))[j] + np.asarray(mech.friction(-e))[j])
     qs = [np.asarray(mech.igm(np.asarray(x, float), wm), float) for x in poses]
     from ..control.idm import joint_space_classical
     for x, q in zip(poses, qs):                  # a static load (gravity): no bound
@@ -1061,6 +1063,7 @@ def plan_crossing_search(mechanism: Mechanism, start, end, *, working_mode=None,
     asked = [p_start, p_end] + ([p_start] if round_trip else [])
     if torque_limit is not None:            # refused at once below the friction floor
         floor, j = friction_floor(mech, asked, wm)
+        floor *= 1.0 - 1e-9                 # rounding slack: the bound as printed passes
         if torque_limit < floor:
             u = _unit(mech)
             raise TrajectoryError(
