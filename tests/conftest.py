@@ -32,8 +32,14 @@ def _rc_file(config) -> Path:
     return Path(config.rootpath) / ".pytest_warmup.rc"
 
 
+# NUMBA_DISABLE_JIT=1 runs the kernels as plain Python: the tests that need them are then
+# skipped (they would take hours), the others — the numpy oracle — run (issue 20: shaking out
+# what depends on the last bits of a compiled result).
+_NO_JIT = os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0")
+
+
 def pytest_sessionstart(session):
-    if os.environ.get("PKMCROSS_NO_WARMUP") or _WORKER:
+    if os.environ.get("PKMCROSS_NO_WARMUP") or _WORKER or _NO_JIT:
         return
     rc = _rc_file(session.config)
     rc.unlink(missing_ok=True)
@@ -61,6 +67,8 @@ def pytest_collection_modifyitems(session, config, items):
 @pytest.fixture(scope="session")
 def kernels(request):
     """Wait for the background compilation of the kernels (see module comment)."""
+    if _NO_JIT:
+        pytest.skip("NUMBA_DISABLE_JIT=1: the compiled kernels are not compiled")
     proc = _WARMUP.get("proc")
     if proc is not None:
         rc = proc.wait(timeout=600)

@@ -9,6 +9,7 @@ background on the second core while the numpy-only tests run.
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 
@@ -124,6 +125,159 @@ def _three_rpr_runs():
     from .cases import ExperimentConfig, run_case
     return [lambda: run_case(ExperimentConfig(case="rpr-crossing", rate_hz=1000.0),
                              ("singular",))]
+
+
+# ---- the first run of a command: only its kernels, on both cores ------------------------
+#
+# numba compiles a kernel the first time it is called and caches it on disk; a kernel that
+# another kernel calls is looked up in that cache before it is compiled. So a second process
+# can compile some of the callees of the loop's big kernels while this one compiles others:
+# when this process reaches them they are loaded, not compiled again. The split below is by
+# measured compile times (five-bar round trip, the four controllers and the observer; numba
+# compile events, 2 cores): the side process takes the encoder-only estimator and the
+# observer, this one the reference sampling and the model terms, then the step and the loop.
+
+#: what the first run's compilation takes, said on screen before it starts (measured with
+#: ``benchmarks/bench_first_run.py`` on a 2-core machine of the project's kind)
+FIRST_RUN_ESTIMATE = "about a minute on 2 cores"
+
+
+def kernels_ready() -> bool:
+    """Whether the kernels of a five-bar run are in numba's on-disk cache (cheap: looks for
+    their index files; False when that cannot be told)."""
+    from .control import kernels as CK
+    from .simulation import kernels as SK
+    try:
+        for d in (SK.run_loop, CK.tabulate_terms, CK.sample_rows):
+            path = d._cache._cache_file._index_path          # numba's index of the entries
+            if not os.path.exists(path):
+                return False
+        return True
+    except Exception:                        # pragma: no cover - another numba layout
+        return False
+
+
+def _five_bar_state():
+    from .mechanisms import FiveBar
+    from .mechanisms import kernels as mk
+    from .trajectory import paper_table2
+    fb = FiveBar.ls2n()
+    ref = paper_table2(fb)
+    mid, p = mk.spec(fb)
+    return fb, ref, mid, p
+
+
+def _terms(n, nd, seed=0):
+    """Well-conditioned stand-ins for the model terms (A, B, Jx, Ja, Jd, b, d, Ma, ca, Md,
+    cd, Mx, cx): only their types matter here (the compiled signature)."""
+    rng = np.random.default_rng(seed)
+    sq = [np.eye(k) + 0.1 * rng.standard_normal((k, k)) for k in (n, n)]
+    return (sq[0], sq[1], rng.standard_normal((nd, n)), rng.standard_normal((nd, n)),
+            np.eye(nd), rng.standard_normal(n), rng.standard_normal(nd),
+            rng.standard_normal((n, n + nd)), rng.standard_normal(n),
+            rng.standard_normal((nd, n + nd)), rng.standard_normal(nd), np.eye(n),
+            rng.standard_normal(n))
+
+
+def _side_part(stage_done=lambda: None):
+    """In the second process: the LPJTS laws (callees of the model terms), then the DGM
+    estimator and the plant's RK4 (callees of the step and the loop), then the observer."""
+    from .control import kernels as CK
+    from .control.observer import ModeObserver
+    from .plants import KKTFiveBar
+    fb, ref, mid, p = _five_bar_state()
+    n, nd = fb.n_dof, fb.n_d
+    T = _terms(n, nd)
+    for law in (CK.joint_space_lpjts_lambda, CK.joint_space_lpjts):
+        law(n, nd, *T, 0.5, 0.5, 1e-13, 0, np.ones(nd) / np.sqrt(nd), 1.0, np.empty((n, n)),
+            np.empty(n))
+    stage_done()
+    x, xd, _ = ref.cartesian(0.3)
+    q, qv, qa_dd = ref.joint(0.3)
+    des = np.zeros(CK.sample_size(n, nd))
+    des[0:n], des[n:2 * n], des[2 * n:3 * n], des[3 * n:4 * n] = x, xd, q, qv
+    des[5 * n:5 * n + nd] = fb.passive(x, q)
+    W = np.asarray(fb.x_weights, float)
+    out = [np.empty(k) for k in (n, n, nd, n, nd)]
+    CK.dgm_estimate(mid, p, n, nd, W, 0.1, 0.3, q.copy(), qv.copy(), des,
+                    np.zeros(CK.est_size(n, nd)), *out)
+    plant = KKTFiveBar(fb)
+    z = plant.initial_state(x, q)
+    plant.step(z, np.zeros(n), 1e-3)
+    stage_done()
+    obs = ModeObserver(fb, 1000.0, kind="type2", noise_std=3e-5)
+    for k in range(60):
+        qa, qad, _ = ref.joint(k * 1e-3)
+        obs.update(k * 1e-3, qa, qad, np.zeros(n))
+
+
+def _main_first(wait=lambda: None):
+    """In this process, while the side part runs: the reference sampling, the type 2 law,
+    then (once the side has the LPJTS laws) the model terms — the largest callee."""
+    from .control import kernels as CK
+    fb, ref, mid, p = _five_bar_state()
+    n, nd = fb.n_dof, fb.n_d
+    ref.tabulate(np.linspace(0.0, 0.01, 11))
+    CK.joint_space_type2(n, nd, *_terms(n, nd), 0.5, 0.5, 1e-13, 0, np.ones(n) / np.sqrt(n),
+                         1.0, np.empty((n, n)), np.empty(n), np.zeros((n, n)), np.zeros(n))
+    wait()
+    x, xd, _ = ref.cartesian(0.3)
+    q, qv, _ = ref.joint(0.3)
+    qd = fb.passive(x, q)
+    W = np.asarray(fb.x_weights, float)
+    CK.model_terms(mid, p, n, nd, W, 0, 0, 0, 0.1, 0.1, 0.1, 0.1, 1e-13, x.copy(), q.copy(),
+                   qd.copy(), xd.copy(), qv.copy(), np.zeros(nd), np.empty((n, n)),
+                   np.empty(n), np.zeros((n, n)), np.zeros(n), np.zeros(n),
+                   np.zeros(CK.diag_size(n)))
+
+
+def _main_rest():
+    """The step of every controller and the closed loop (their callees now cached)."""
+    from .control import ClassicalCTC, PDFriction, SingularityCTC
+    from .plants import KKTFiveBar
+    from .simulation import simulate
+    fb, ref, _, _ = _five_bar_state()
+    for ctrl in (SingularityCTC(fb, ref, 900, 60), ClassicalCTC(fb, ref, 900, 60),
+                 PDFriction(fb, ref, 12.0, 0.8)):
+        simulate(KKTFiveBar(fb), ctrl, ref, t_end=0.01)
+
+
+def prepare_first_run(report=None, timeout_s: float = 600.0) -> float:
+    """Compile the kernels of a five-bar run on two processes (see above); returns seconds.
+    ``report(text)`` is told what is being prepared. Nothing depends on the second process:
+    if it fails or is slow, this one compiles what it has not."""
+    import subprocess
+    t0 = time.perf_counter()
+    side = None
+    try:
+        side = subprocess.Popen([sys.executable, "-c", "from pkmcross.warmup import _side_main; "
+                                 "_side_main()"], stdout=subprocess.PIPE,
+                                stderr=subprocess.DEVNULL, text=True)
+    except OSError:                          # pragma: no cover - no second process here
+        side = None
+    def wait():                              # the side's next stage (or its end)
+        if side is not None:
+            side.stdout.readline()
+
+    try:
+        _main_first(wait)
+        wait()                               # the estimator, before the step calls it
+        _main_rest()
+        if side is not None:
+            side.wait(timeout=timeout_s)
+    finally:
+        if side is not None:
+            if side.poll() is None:
+                side.kill()
+                side.wait()
+            side.stdout.close()
+    return time.perf_counter() - t0
+
+
+def _side_main():                            # pragma: no cover - runs in the side process
+    np.seterr(all="ignore")
+    _side_part(lambda: print("stage", flush=True))
+    print("done", flush=True)
 
 
 def compile_all(verbose: bool = False) -> float:

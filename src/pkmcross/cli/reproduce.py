@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import time
 
 import numpy as np
@@ -435,6 +436,19 @@ def _units_block(model) -> dict:
                      if prismatic else "SI: N·m, rad, m")}
 
 
+def prepare_kernels(bar, rd=None):
+    """On the first run on a machine, compile the kernels a run needs on both cores, and say
+    so: nothing else is on screen for that minute."""
+    from ..warmup import FIRST_RUN_ESTIMATE, kernels_ready, prepare_first_run
+    if kernels_ready() or os.environ.get("PKMCROSS_NO_PREPARE"):
+        return
+    if rd is not None:
+        rd.stage("compiling")
+    bar.note(f"first run on this machine: compiling the numba kernels on two processes "
+             f"({FIRST_RUN_ESTIMATE}; cached for every later run)")
+    bar.note(f"kernels ready in {prepare_first_run():.0f} s")
+
+
 def run(args) -> int:
     cfg, names = check(args)                              # refuses before any work,
     rd = run_directory(args, planned_files(args, names))  # before any file,
@@ -453,6 +467,7 @@ def run(args) -> int:
                  f"sample: {work / 1e6:.0f} M sample-windows, {_observer_time(work)} after the "
                  "simulation (its own progress bar; --no-observer skips it)")
     with rd.open():
+        prepare_kernels(bar, rd)
         rd.stage("simulating")
         model, ref, results = run_case(cfg, names, progress=bar, observe=not args.no_observer,
                                        on_failed_crossing=args.on_failed_crossing)

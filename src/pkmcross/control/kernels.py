@@ -1153,7 +1153,10 @@ def tabulate_terms(I, F, t, full, w):
         des = full[k, :w]
         qa = des[2 * n:3 * n].copy()
         qad = des[3 * n:4 * n].copy()
-        if control_step(I, F, t[k], qa, qad, des, empty, False, tau, dg, full[k, w:]) != 0:
+        # np.bool_: a literal False would compile a second specialization of control_step
+        # (numba types constants as literals): 19 s more of a first run (issue 20)
+        if control_step(I, F, t[k], qa, qad, des, empty, np.bool_(False), tau, dg,
+                        full[k, w:]) != 0:
             return k
     return -1
 

@@ -489,8 +489,9 @@ def _fit(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, cached, AS, AE, DAS, DAE, 
         if it == 0 and cached:
             _integrate(sl, hy, AS, AE, DAS, DAE, T, pred, predJ)
         else:
-            _predict(delta, sl, hy, TAU, M0, H0, F0, MK, HK, FK, AMB, T, True, pred, predJ,
-                     Minv, hs, Fs)
+            # np.bool_: a literal would compile one specialization per value (numba)
+            _predict(delta, sl, hy, TAU, M0, H0, F0, MK, HK, FK, AMB, T, np.bool_(True), pred,
+                     predJ, Minv, hs, Fs)
         for m in range(L + 1):
             for j in range(n):
                 r[m * n + j] = Q[sl[m], j] - pred[m * n + j]
@@ -523,8 +524,8 @@ def _fit(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, cached, AS, AE, DAS, DAE, 
             big = max(big, abs(step[a]))
         if big < gn_tol:
             break
-    _predict(delta, sl, hy, TAU, M0, H0, F0, MK, HK, FK, AMB, T, False, pred, predJ, Minv, hs,
-             Fs)
+    _predict(delta, sl, hy, TAU, M0, H0, F0, MK, HK, FK, AMB, T, np.bool_(False), pred, predJ,
+             Minv, hs, Fs)
     for m in range(L + 1):
         for j in range(n):
             r[m * n + j] = Q[sl[m], j] - pred[m * n + j]
@@ -560,8 +561,8 @@ def _fit_arrays(q, tau, M0, h0, F0, Mk, hk, Fk, amb, T, sigma, s_prior, steps):
     FKr = Fk.reshape((L + 1, 1, p, n))
     z2 = np.zeros((1, 1, n))
     z3 = np.zeros((1, 1, p, n))
-    return _fit(sl, hy, q, TAU, M0r, H0r, F0r, MKr, HKr, FKr, AMB, False, z2, z2, z3, z3, T,
-                sigma, s_prior, steps)
+    return _fit(sl, hy, q, TAU, M0r, H0r, F0r, MKr, HKr, FKr, AMB, np.bool_(False), z2, z2, z3,
+                z3, T, sigma, s_prior, steps)
 
 
 def fit_window(q, tau, M0, h0, F0, Mk, hk, Fk, amb, T, sigma, s_prior, steps=4):
@@ -621,8 +622,8 @@ def _chain_cost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS, 
     sl = np.empty(L + 1, np.int64)
     hy = np.empty(L + 1, np.int64)
     _chain(rec, R, LINK, a, L, sl, hy)
-    return _fit(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, True, AS, AE, DAS, DAE, T, sigma,
-                s_prior, steps)
+    return _fit(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, np.bool_(True), AS, AE, DAS, DAE, T,
+                sigma, s_prior, steps)
 
 
 @kernel

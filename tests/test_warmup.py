@@ -1,0 +1,67 @@
+"""The first run's compilation (issue 20): one specialization per kernel, the two-process
+preparation compiling exactly what the run itself uses, and the cold-cache test.
+
+The compiled signatures are read from numba's on-disk index of each kernel (one entry per
+signature): a kernel compiled twice — a constant argument typed as a literal, or a direct
+call of the preparation with other argument types than the loop's — shows as two."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from pkmcross.control import kernels as CK
+from pkmcross.control import observer_kernels as OK
+from pkmcross.simulation import kernels as SK
+
+#: the kernels the two-process preparation calls directly or relies on being shared
+SHARED = {"control_step": CK.control_step, "lqr_step": CK.lqr_step,
+          "model_terms": CK.model_terms, "dgm_estimate": CK.dgm_estimate,
+          "joint_space_type2": CK.joint_space_type2,
+          "joint_space_lpjts": CK.joint_space_lpjts,
+          "joint_space_lpjts_lambda": CK.joint_space_lpjts_lambda,
+          "tabulate_terms": CK.tabulate_terms, "run_loop": SK.run_loop,
+          "observer _predict": OK._predict, "observer _fit": OK._fit}
+
+
+def signatures(dispatcher):
+    """The distinct signatures in the kernel's on-disk cache index."""
+    try:
+        index = dispatcher._cache._cache_file._load_index()
+    except Exception as e:               # pragma: no cover - another numba cache layout
+        pytest.skip(f"numba's cache index cannot be read here: {e}")
+    return {key[0] for key in index}
+
+
+def test_each_shared_kernel_is_compiled_once(kernels):
+    """After the suite's warm-up (every mechanism, controller, loop and the observer): one
+    signature each. Before issue 20, ``control_step`` and ``lqr_step`` had two (tabulation
+    passed ``use_tab`` as the constant False, a literal type: 19 s more of a first run), and
+    the observer's ``_predict`` two."""
+    counts = {name: len(signatures(d)) for name, d in SHARED.items()}
+    assert all(c == 1 for c in counts.values()), counts
+
+
+def test_the_preparation_calls_the_kernels_with_the_run_s_own_types(kernels):
+    """The two-process preparation calls some callees directly (so that the other process
+    loads them from the cache instead of compiling them): with the warm cache nothing new is
+    compiled, i.e. those calls have the very signatures the step and the loop use."""
+    from pkmcross.warmup import prepare_first_run
+    before = {name: signatures(d) for name, d in SHARED.items()}
+    prepare_first_run()
+    after = {name: signatures(d) for name, d in SHARED.items()}
+    assert after == before
+
+
+def test_cold_cache_is_told_apart_from_a_warm_one(kernels, tmp_path):
+    from pkmcross.warmup import kernels_ready
+    assert kernels_ready()
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "empty"))
+    out = subprocess.run([sys.executable, "-c", "from pkmcross.warmup import kernels_ready; "
+                          "print(kernels_ready())"], env=env, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "False"
