@@ -846,17 +846,36 @@ def crossing_animation(res, robot, wmap, path, fps=20, t_window=None, progress=N
                          f"|e| = {e:.2f}{emax}")
         return lines + legs + [trail, txt]
 
-    # each frame drawn once and grabbed from the canvas (matplotlib's FuncAnimation.save
-    # draws every frame twice: half the time of the GIF); the same 480 × 480 frames at 80 dpi
+    # the still part (workspace, base, path, titles) is drawn once; each frame restores it and
+    # draws only what moves, in z-order (blitting: the GIF took 4.9 s redrawing everything at
+    # every frame); the same 480 × 480 frames at 80 dpi
     fig.set_dpi(80)
+    moving = [a for a in lines + legs + [trail, txt] + ([platform, b1] if rpr else [])]
+    for a in moving:
+        a.set_animated(True)
+    fig.canvas.draw()
+    still = fig.canvas.copy_from_bbox(fig.bbox)
+    moving.sort(key=lambda a: a.get_zorder())
     images = []
     for i, k in enumerate(frames):
         draw(k)
-        fig.canvas.draw()
+        fig.canvas.restore_region(still)
+        for a in moving:
+            ax.draw_artist(a)
         images.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())).convert("RGB"))
         if progress is not None:
             progress((i + 1) / len(frames))
     plt.close(fig)
-    images[0].save(path, format="GIF", save_all=True, append_images=images[1:],
-                   duration=int(1000 / fps), loop=0)
+    # one palette for every frame, from the first, middle and last ones side by side (Pillow
+    # otherwise builds a palette per frame: 2.2 s of the GIF's 4.6 s), each frame mapped to it
+    # (octree: 0.3 s for the 71 frames, mean error 1.1 levels of 255)
+    picks = [images[0], images[len(images) // 2], images[-1]]
+    board = Image.new("RGB", (sum(im.width for im in picks), picks[0].height))
+    for i, im in enumerate(picks):
+        board.paste(im, (i * picks[0].width, 0))
+    palette = board.quantize(colors=256, method=Image.Quantize.FASTOCTREE,
+                             dither=Image.Dither.NONE)
+    frames_p = [im.quantize(palette=palette, dither=Image.Dither.NONE) for im in images]
+    frames_p[0].save(path, format="GIF", save_all=True, append_images=frames_p[1:],
+                     duration=int(1000 / fps), loop=0)
     return path
