@@ -43,6 +43,10 @@ def pytest_sessionstart(session):
         return
     rc = _rc_file(session.config)
     rc.unlink(missing_ok=True)
+    from pkmcross.warmup import all_compiled
+    if all_compiled():                       # a warm cache: no process to start (~6 s of CPU)
+        rc.write_text("0")
+        return
     log = open(Path(session.config.rootpath) / ".pytest_warmup.log", "w")
     _WARMUP["proc"] = subprocess.Popen([sys.executable, "-c", _WARMUP_SCRIPT, str(rc)],
                                        stdout=log, stderr=subprocess.STDOUT)

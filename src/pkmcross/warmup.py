@@ -280,6 +280,27 @@ def _side_main():                            # pragma: no cover - runs in the si
     print("done", flush=True)
 
 
+def _all_stamp():
+    """(path, value) of the mark that :func:`compile_all` finished for these kernel sources,
+    this numba and this cache location."""
+    import numba
+
+    from ._kernel_cache import _ROOT, sources_hash
+    value = (f"{sources_hash()} numba {numba.__version__} python {sys.version_info[:2]} "
+             f"cache {os.environ.get('NUMBA_CACHE_DIR', '')}")
+    return _ROOT / "mechanisms" / "kernels" / "__pycache__" / "pkmcross-all-compiled", value
+
+
+def all_compiled() -> bool:
+    """Whether :func:`compile_all` has run to the end for the current kernel sources (and
+    the loop's kernels are still in the cache): then there is nothing left to compile."""
+    path, value = _all_stamp()
+    try:
+        return path.read_text() == value and kernels_ready()
+    except OSError:
+        return False
+
+
 def compile_all(verbose: bool = False) -> float:
     """Trigger the compilation (or the cache load) of every kernel; returns seconds."""
     t0 = time.perf_counter()
@@ -287,6 +308,12 @@ def compile_all(verbose: bool = False) -> float:
         run()
         if verbose:
             print(f"  {time.perf_counter() - t0:6.1f} s", file=sys.stderr)
+    path, value = _all_stamp()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(value)
+    except OSError:                          # a read-only install: nothing to remember
+        pass
     return time.perf_counter() - t0
 
 
