@@ -36,6 +36,9 @@ def _rc_file(config) -> Path:
 # skipped (they would take hours), the others — the numpy oracle — run (issue 20: shaking out
 # what depends on the last bits of a compiled result).
 _NO_JIT = os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0")
+# the suite compiles the kernels in its own background process (above): the commands it runs
+# do not also prepare them on two processes (`pkmcross reproduce` does on a cold cache)
+os.environ.setdefault("PKMCROSS_NO_PREPARE", "1")
 
 
 def pytest_sessionstart(session):

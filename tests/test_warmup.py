@@ -65,3 +65,30 @@ def test_cold_cache_is_told_apart_from_a_warm_one(kernels, tmp_path):
                          timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"
+
+
+def test_reproduce_says_it_compiles_on_a_cold_cache(tmp_path, capsys, monkeypatch):
+    """On a cold cache reproduce says what it prepares and how long it takes, before it
+    simulates (the compilation itself replaced by a stand-in here)."""
+    import pkmcross.cases
+    import pkmcross.warmup as W
+    from pkmcross.cli import main
+    calls = []
+    monkeypatch.delenv("PKMCROSS_NO_PREPARE", raising=False)
+    monkeypatch.setattr(W, "kernels_ready", lambda: False)
+    monkeypatch.setattr(W, "prepare_first_run", lambda: calls.append(1) or 61.0)
+
+    def stop(*a, **kw):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(pkmcross.cases, "run_case", stop)
+    d = tmp_path / "run"
+    assert main(["reproduce", "--rate", "100", "--no-gif", "--out", str(d)]) == 130
+    err = capsys.readouterr().err
+    assert calls == [1]
+    assert f"compiling the numba kernels on two processes ({W.FIRST_RUN_ESTIMATE}" in err
+    assert "kernels ready in 61 s" in err
+    assert err.index("kernels ready") < err.index("interrupted")
+    # a warm cache: not a word about it
+    monkeypatch.setattr(W, "kernels_ready", lambda: True)
+    assert main(["reproduce", "--rate", "100", "--no-gif", "--out", str(d)]) == 130
+    assert calls == [1] and "compiling" not in capsys.readouterr().err

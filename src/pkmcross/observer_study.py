@@ -44,6 +44,7 @@ import numpy as np
 
 from .cases import CASE_WINDOW_S, OBSERVER_SETTINGS, make_observer
 from .checks import positive_int
+from .observer_families import FAMILIES, Family  # noqa: F401  (Family: public here too)
 
 __all__ = ["FAMILIES", "StudyConfig", "plan_trials", "run_trial", "run_study", "summarise",
            "study_figure", "example_result", "simulate_trial",
@@ -56,34 +57,6 @@ DIVERGENCE_BOUND = math.pi
 #: robot stopped late can come to rest — type 2 cases only: the LPJTS contact reference does
 #: not hold its passive joints after its end (its planned elbow mode flips again at 1.5 s)
 SETTLE_S = 0.25
-
-
-@dataclass(frozen=True)
-class Family:
-    """A way to build crossings: the case, the weight in the default mix, and a draw of the
-    trial's settings from its generator."""
-
-    name: str
-    case: str
-    weight: float
-    description: str
-
-
-FAMILIES = {f.name: f for f in (
-    Family("paper-nominal", "paper-table2", 0.05,
-           "paper round trip (Table 2), plant error ±10 %"),
-    Family("paper-torque-limit", "paper-table2", 0.52,
-           "paper round trip, torques limited to U(0.5, 0.8) N·m, plant error ±10 %"),
-    Family("paper-slow", "paper-table2", 0.13,
-           "crossing speed scaled by U(0.15, 0.35) (too little speed), plant error ±10 %"),
-    Family("paper-criterion", "paper-table2", 0.10,
-           "crossing acceleration U(30°, 60°) off the criterion, speed × 0.5, plant error ±10 %"),
-    Family("paper-strong-error", "paper-table2", 0.0,
-           "paper round trip, plant error ±30 % (the observer still assumes ±10 %; not in the "
-           "default mix: ask for it with --families)"),
-    Family("lpjts-contacts", "lpjts-demo", 0.16, "LPJTS demo contacts, plant error ±10 %"),
-    Family("rpr-crossing", "rpr-crossing", 0.04, "3-RPR round trip, plant error ±10 %"),
-)}
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ MAX_TRIALS = 5000
 
 
 def add_parser(sub):
-    from ..observer_study import FAMILIES
+    from ..observer_families import FAMILIES
     p = sub.add_parser(
         "observer-study", help="score the assembly-mode observer on crossings that succeed "
         "and crossings that fail",
