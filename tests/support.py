@@ -157,3 +157,18 @@ def wait_for_stage(proc, directory, stage, timeout):
             break
         time.sleep(0.02)
     return seen
+
+
+def assert_close(actual, desired, rtol=1e-7, atol=0.0, err_msg=""):
+    """``np.testing.assert_allclose``'s check, |actual − desired| ≤ atol + rtol·|desired|
+    elementwise (same defaults), for the loops that check every sample: numpy's costs about
+    90 µs a call (7 s of test_compiled.py). Passes only where that check passes; anything
+    else — a failure, NaN, Inf, other shapes — is decided and reported by numpy's own."""
+    a = np.asarray(actual, dtype=float)
+    d = np.asarray(desired, dtype=float)
+    if d.ndim == 0:
+        d = np.broadcast_to(d, a.shape)
+    if a.shape == d.shape and np.all(np.isfinite(a)) and np.all(np.isfinite(d)) \
+            and np.all(np.abs(a - d) <= atol + rtol * np.abs(d)):
+        return
+    np.testing.assert_allclose(actual, desired, rtol=rtol, atol=atol, err_msg=err_msg)

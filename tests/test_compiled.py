@@ -22,7 +22,7 @@ from pkmcross.plants import KKTFiveBar, KKTPlant
 from pkmcross.simulation import SensorModel, simulate
 from pkmcross.simulation.loop import control_grid
 from pkmcross.trajectory import lpjts_demo, paper_table2, rpr_crossing
-from support import random_regular_configs
+from support import assert_close, random_regular_configs
 
 ROBOT = FiveBar.ls2n()
 HEAVY = FiveBar.ls2n(m12=0.02, m22=0.03, c12=0.045, c22=0.04, I12=2e-5, I22=3e-5)
@@ -58,15 +58,15 @@ def test_small_linear_algebra_against_numpy(shape, kernels):
         s_np = np.linalg.svd(M, compute_uv=False)
         scale = max(s_np[0], 1e-300)
         worst_s = max(worst_s, np.max(np.abs(s - s_np)) / scale if s_np[0] else np.max(np.abs(s)))
-        np.testing.assert_allclose(s, s_np, rtol=0, atol=1e-14 * max(1.0, s_np[0]) * m)
-        np.testing.assert_allclose(U @ np.diag(s) @ V.T, M, rtol=0, atol=1e-14 * max(1.0, s_np[0]) * m)
-        np.testing.assert_allclose(V.T @ V, np.eye(n), rtol=0, atol=1e-14)
-        np.testing.assert_allclose(U.T @ U, np.eye(n), rtol=0, atol=1e-12)
+        assert_close(s, s_np, rtol=0, atol=1e-14 * max(1.0, s_np[0]) * m)
+        assert_close(U @ np.diag(s) @ V.T, M, rtol=0, atol=1e-14 * max(1.0, s_np[0]) * m)
+        assert_close(V.T @ V, np.eye(n), rtol=0, atol=1e-14)
+        assert_close(U.T @ U, np.eye(n), rtol=0, atol=1e-12)
         worst_rec = max(worst_rec, np.max(np.abs(U @ np.diag(s) @ V.T - M)))
         P = np.empty((n, m))
         la.pinv_from_svd(U, s, V, max(m, n) * 2.220446049250313e-16 * s[0], P)
         if s_np[0] > 0 and s_np[-1] / s_np[0] > 1e-10:      # well-posed pseudo-inverses only
-            np.testing.assert_allclose(P, np.linalg.pinv(M), rtol=0,
+            assert_close(P, np.linalg.pinv(M), rtol=0,
                                        atol=1e-12 * np.abs(np.linalg.pinv(M)).max())
             worst_pinv = max(worst_pinv, np.max(np.abs(P - np.linalg.pinv(M))))
         if m == n and s_np[0] > 0 and s_np[-1] / s_np[0] > 1e-8:
@@ -76,11 +76,11 @@ def test_small_linear_algebra_against_numpy(shape, kernels):
             x = b.copy()
             la.lu_solve(LU, piv, x)
             kappa = s_np[0] / s_np[-1]
-            np.testing.assert_allclose(x, np.linalg.solve(M, b), rtol=0,
+            assert_close(x, np.linalg.solve(M, b), rtol=0,
                                        atol=1e-14 * kappa * np.abs(np.linalg.solve(M, b)).max())
             Fi = np.empty((n, n))
             la.floored_inverse(U, s, V, 1e-12, Fi)
-            np.testing.assert_allclose(Fi, _floored_inverse(M, 1e-12), rtol=0,
+            assert_close(Fi, _floored_inverse(M, 1e-12), rtol=0,
                                        atol=1e-13 * kappa * np.abs(Fi).max())
     print(f"\n{shape}: max |s − s_numpy|/s_max {worst_s:.1e}, reconstruction {worst_rec:.1e}, "
           f"pinv {worst_pinv:.1e}")
@@ -146,29 +146,29 @@ def test_mechanism_kernels_against_numpy(name, mech, kernels):
         out = [np.empty(a.shape) for a in (kin.A, kin.B, kin.Jx, kin.Ja, kin.Jd, kin.b, kin.d)]
         mk.kin(mid, p, s.x, s.qa, s.qd, s.x_dot, s.qa_dot, qdd, *out)
         for got, want in zip(out, (kin.A, kin.B, kin.Jx, kin.Ja, kin.Jd, kin.b, kin.d)):
-            np.testing.assert_allclose(got, want, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+            assert_close(got, want, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
         outd = [np.empty(a.shape) for a in (dyn.Ma, dyn.ca, dyn.Md, dyn.cd, dyn.Mx, dyn.cx)]
         mk.dyn(mid, p, s.x, s.qa, s.qd, s.x_dot, s.qa_dot, qdd, 0.0, *outd)
         for got, want in zip(outd, (dyn.Ma, dyn.ca, dyn.Md, dyn.cd, dyn.Mx, dyn.cx)):
-            np.testing.assert_allclose(got, want, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+            assert_close(got, want, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
         fr = np.empty(n)
         mk.friction(mid, p, s.qa_dot, 0.01, fr)
-        np.testing.assert_allclose(fr, mech.friction(s.qa_dot, 0.01), rtol=0, atol=KERNEL_ATOL)
+        assert_close(fr, mech.friction(s.qa_dot, 0.01), rtol=0, atol=KERNEL_ATOL)
         q = np.empty(n)
         assert mk.igm(mid, p, s.x, np.asarray(mech.working_mode(s.x, s.qa), float), q)
-        np.testing.assert_allclose(q, s.qa, rtol=0, atol=1e-12)
+        assert_close(q, s.qa, rtol=0, atol=1e-12)
         h, ha = np.empty(n), np.empty(nd)
         mk.closures(mid, p, s.x, s.qa, s.qd, h, ha)
         hn, han = mech.closures(s.x, s.qa, s.qd)
-        np.testing.assert_allclose(h, hn, rtol=0, atol=KERNEL_ATOL)
-        np.testing.assert_allclose(ha, han, rtol=0, atol=KERNEL_ATOL)
+        assert_close(h, hn, rtol=0, atol=KERNEL_ATOL)
+        assert_close(ha, han, rtol=0, atol=KERNEL_ATOL)
         assert mk.type2_indicator(mid, p, s.x, s.qa) == pytest.approx(
             mech.type2_indicator(s.x, s.qa), abs=KERNEL_ATOL)
         assert mk.lpjts_indicator(mid, p, s.x, s.qa, s.qd) == pytest.approx(
             mech.lpjts_indicator(s.x, s.qa, s.qd), abs=KERNEL_ATOL)
         qd = np.empty(nd)
         assert mk.passive_nearest(mid, p, s.x, s.qa, s.qd + 0.01, qd)
-        np.testing.assert_allclose(qd, mech.passive_nearest(s.x, s.qa, s.qd + 0.01), atol=1e-12)
+        assert_close(qd, mech.passive_nearest(s.x, s.qa, s.qd + 0.01), atol=1e-12)
         # consistent DGM: assemblable readings, and readings pushed off the assembly (the
         # 3-RPR follows its branch from a prediction close to the pose, as an estimator)
         prev = s.x + (rng.normal(size=n) * 1e-3 if n == 3 else 0.0)
@@ -181,8 +181,8 @@ def test_mechanism_kernels_against_numpy(name, mech, kernels):
                 continue
             st = mk.dgm_consistent(mid, p, s.qa + dq, prev, xk, qk)
             assert st == (0 if np.array_equal(qn, s.qa + dq) else 1)
-            np.testing.assert_allclose(xk, xn, rtol=0, atol=1e-12)
-            np.testing.assert_allclose(qk, qn, rtol=0, atol=1e-12)
+            assert_close(xk, xn, rtol=0, atol=1e-12)
+            assert_close(qk, qn, rtol=0, atol=1e-12)
 
 
 def test_consistent_dgm_at_coincident_elbows_and_beyond_reach(kernels):
@@ -198,10 +198,10 @@ def test_consistent_dgm_at_coincident_elbows_and_beyond_reach(kernels):
         xn, qn = ROBOT.dgm_consistent(qa, prev)
         xk, qk = np.empty(2), np.empty(2)
         mk.dgm_consistent(mid, p, qa, prev, xk, qk)
-        np.testing.assert_allclose(xk, xn, atol=1e-12)
-        np.testing.assert_allclose(qk, qn, atol=1e-12)
+        assert_close(xk, xn, atol=1e-12)
+        assert_close(qk, qn, atol=1e-12)
         h, _ = ROBOT.closures(xn, qn, ROBOT.passive(xn, qn))
-        np.testing.assert_allclose(h, 0.0, atol=1e-9)       # a configuration of the model
+        assert_close(h, 0.0, atol=1e-9)       # a configuration of the model
 
 
 # ---------------------------------------------------------------- controllers
@@ -361,8 +361,8 @@ def test_compiled_controllers_equal_numpy(states, estimator, kernels):
                     assert abs(getattr(da, f) - getattr(db, f)) <= 1e-10, (name, f, k)
                 # the DGM estimate x(qa) is as ill-conditioned as A: ε κ(A), capped
                 x_tol = min(1e-3, 1e-12 + 20 * 2.220446049250313e-16 / max(da.inv_kappa_A, 1e-300))
-                np.testing.assert_allclose(db.x_est, da.x_est, rtol=0, atol=x_tol)
-                np.testing.assert_allclose(db.u, da.u, rtol=0, atol=1e-9 * max(1, np.abs(da.u).max()))
+                assert_close(db.x_est, da.x_est, rtol=0, atol=x_tol)
+                assert_close(db.u, da.u, rtol=0, atol=1e-9 * max(1, np.abs(da.u).max()))
             worst[name] = max(worst.get(name, 0.0), w)
     print(f"\n{states}/{estimator} ({len(rows)} states): largest relative difference over "
           "its tolerance's multiple of 1e-10 (the κ-scaled factor, 1 almost everywhere): "
@@ -382,7 +382,7 @@ def test_tabulated_grid_path_equals_numpy(kernels):
         q, qd, _ = REF.joint(t)
         qa, qad = q + rng.normal(size=2) * 1e-3, qd + rng.normal(size=2) * 1e-2
         ta, tb = a.step(t, qa, qad), b.step(t, qa, qad)
-        np.testing.assert_allclose(tb, ta, rtol=0, atol=CTRL_RTOL * max(1, np.abs(ta).max()))
+        assert_close(tb, ta, rtol=0, atol=CTRL_RTOL * max(1, np.abs(ta).max()))
 
 
 def test_tabulated_terms_are_shared_only_between_identical_controllers(kernels):
@@ -403,7 +403,7 @@ def test_tabulated_terms_are_shared_only_between_identical_controllers(kernels):
     for k in range(0, grid.size, 50):
         q, qd, _ = REF.joint(grid[k])
         t = float(grid[k])
-        np.testing.assert_allclose(c3.step(t, q + 1e-3, qd), a.step(t, q + 1e-3, qd), rtol=0,
+        assert_close(c3.step(t, q + 1e-3, qd), a.step(t, q + 1e-3, qd), rtol=0,
                                    atol=CTRL_RTOL * max(1, np.abs(a.step(t, q + 1e-3, qd)).max()))
 
 
@@ -414,7 +414,7 @@ def test_reference_tabulation_kernel_equals_generic(kernels):
     fast, slow = REF.tabulate(t), Reference.tabulate(REF, t)
     for f in ("x", "x_dot", "x_ddot", "qa", "qa_dot", "qa_ddot", "qd", "qd_dot", "qd_ddot"):
         a, b = getattr(fast, f), getattr(slow, f)
-        np.testing.assert_allclose(a, b, rtol=0, atol=1e-11 * max(1, np.abs(b).max()), err_msg=f)
+        assert_close(a, b, rtol=0, atol=1e-11 * max(1, np.abs(b).max()), err_msg=f)
     np.testing.assert_array_equal(fast.planned_mode, slow.planned_mode)
 
 
@@ -472,12 +472,12 @@ def test_compiled_plants_against_pinocchio(name, kernels):
         n, nd = mech.n_dof, (0 if name == "kkt-five-bar" else mech.n_d)
         qa_dd, x_dd = acc[:n], acc[n + nd:2 * n + nd]
         qp, xp = ref_plant.joint_acceleration(zp, tau)
-        np.testing.assert_allclose(qa_dd, qp, rtol=1e-10, atol=1e-10 * max(1, np.abs(qp).max()))
-        np.testing.assert_allclose(x_dd, xp, rtol=1e-10, atol=1e-10 * max(1, np.abs(xp).max()))
+        assert_close(qa_dd, qp, rtol=1e-10, atol=1e-10 * max(1, np.abs(qp).max()))
+        assert_close(x_dd, xp, rtol=1e-10, atol=1e-10 * max(1, np.abs(xp).max()))
         n_sing += abs(fast.type2_indicator(z)) < 1e-8
         # the numpy derivative of the same plant (the readable path) agrees too
         dz = fast.derivative(z, tau)
-        np.testing.assert_allclose(acc, dz[len(z) // 2:], rtol=1e-12,
+        assert_close(acc, dz[len(z) // 2:], rtol=1e-12,
                                    atol=1e-12 * max(1, np.abs(dz).max()))
     assert name == "generic-dyad" or n_sing >= (2 if "3rpr" in name else 10)
 
@@ -559,7 +559,7 @@ def test_compiled_loop_equals_python_loop(case, kernels):
             assert b is None
             continue
         n = fast.n_valid
-        np.testing.assert_allclose(a[:n], b[:n], rtol=0, atol=tol * max(1, np.nanmax(np.abs(b[:n]))),
+        assert_close(a[:n], b[:n], rtol=0, atol=tol * max(1, np.nanmax(np.abs(b[:n]))),
                                    err_msg=f)
     np.testing.assert_array_equal(fast.ctrl_flags, slow.ctrl_flags)
     np.testing.assert_array_equal(fast.assembly_mode, slow.assembly_mode)
@@ -583,8 +583,8 @@ def test_compiled_plant_stepping_equals_numpy_plant(kernels):
                  loop="python", **kw)
     b = simulate(KKTFiveBar(ROBOT, backend="compiled"), SingularityCTC(ROBOT, REF, 900, 60),
                  REF, loop="python", **kw)
-    np.testing.assert_allclose(a.qa, b.qa, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(a.tau, b.tau, rtol=0, atol=1e-9)
+    assert_close(a.qa, b.qa, rtol=0, atol=1e-9)
+    assert_close(a.tau, b.tau, rtol=0, atol=1e-9)
 
 
 def test_batches_give_the_same_rows_whatever_the_workers(kernels):

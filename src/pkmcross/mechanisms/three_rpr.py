@@ -42,13 +42,19 @@ from .base import Dynamics, Kinematics, Mechanism, State, check_finite
 __all__ = ["ThreeRPR"]
 
 
+# one pose (a scalar angle) is the common case: np.array of the scalars gives the same
+# values as np.stack at a quarter of its cost (the numpy path is the tests' oracle)
 def _u(q):
     q = np.asarray(q, float)
+    if q.ndim == 0:
+        return np.array([np.cos(q), np.sin(q)])
     return np.stack([np.cos(q), np.sin(q)], axis=-1)
 
 
 def _uperp(q):
     q = np.asarray(q, float)
+    if q.ndim == 0:
+        return np.array([-np.sin(q), np.cos(q)])
     return np.stack([-np.sin(q), np.cos(q)], axis=-1)
 
 
@@ -64,6 +70,8 @@ def _E(v):
 def _rot(phi):
     """R(φ), shape (..., 2, 2)."""
     c, s = np.cos(phi), np.sin(phi)
+    if np.ndim(phi) == 0:
+        return np.array([[c, -s], [s, c]])
     return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
 
 
