@@ -493,10 +493,46 @@ def _close(client, cluster, before=None):
 
 
 def _n_workers(client) -> int | None:
+    """Workers that can still run a chunk: a worker retiring (``closing_gracefully``, e.g.
+    after ``cluster.scale(0)``) takes no new task and may wait there for as long as it holds
+    results, so it does not count."""
     try:
-        return int(client.scheduler_info(n_workers=0)["n_workers"])
+        info = client.scheduler_info(n_workers=-1)
+        workers = info.get("workers")
+        if workers is None:
+            return int(info["n_workers"])
+        return sum(1 for w in workers.values()
+                   if w.get("status", "running") in ("running", "paused"))
     except Exception:
         return None
+
+
+def _no_worker_error(timeout, stored, total) -> CampaignError:
+    return CampaignError(f"the cluster has had no worker for {timeout:g} s ({stored}/{total} "
+                         "trials stored, kept); start workers and run the same command again "
+                         "to continue (or wait longer: --no-worker-timeout)")
+
+
+def _result(client, fut, no_worker_timeout, error):
+    """``fut.result()``, but not forever: a finished chunk whose result was on a worker that
+    left (the last one) is recomputed elsewhere — and with no worker, never. Raises
+    ``error()`` after ``no_worker_timeout`` s without any worker."""
+    idle_since = None
+    while True:
+        try:
+            return fut.result(timeout=min(1.0, no_worker_timeout / 4))
+        except TimeoutError:
+            pass
+        except Exception as e:               # distributed's own TimeoutError on old versions
+            if "Timeout" not in type(e).__name__:
+                raise
+        now = time.monotonic()
+        if _n_workers(client) == 0:
+            idle_since = now if idle_since is None else idle_since
+            if now - idle_since >= no_worker_timeout:
+                raise error()
+        else:
+            idle_since = None
 
 
 def _submit_all(client, p, progress, t0, run, store, meta, no_worker_timeout) -> int:
@@ -522,11 +558,8 @@ def _submit_all(client, p, progress, t0, run, store, meta, no_worker_timeout) ->
                     if n == 0:
                         idle_since = now if idle_since is None else idle_since
                         if now - idle_since >= no_worker_timeout:
-                            raise CampaignError(
-                                f"the cluster has had no worker for {no_worker_timeout:g} s "
-                                f"({n_before + done}/{cfg.n_trials} trials stored, kept); "
-                                "start workers and run the same command again to continue "
-                                "(or wait longer: --no-worker-timeout)")
+                            raise _no_worker_error(no_worker_timeout, n_before + done,
+                                                   cfg.n_trials)
                     else:
                         idle_since = None
                 time.sleep(0.02)
@@ -537,7 +570,9 @@ def _submit_all(client, p, progress, t0, run, store, meta, no_worker_timeout) ->
                     exc = fut.exception()
                     raise CampaignError(f"a chunk failed on a worker: {type(exc).__name__}: "
                                         f"{exc}")
-                rows = fut.result()
+                rows = _result(client, fut, no_worker_timeout,
+                               lambda: _no_worker_error(no_worker_timeout, n_before + done,
+                                                        cfg.n_trials))
                 fut.release()
                 store.write_chunk(rows, p.schema)
                 done += len(rows)
