@@ -20,6 +20,8 @@ KERNEL_SOURCES = ("mechanisms/kernels/linalg.py", "mechanisms/kernels/__init__.p
                   "mechanisms/kernels/five_bar.py", "mechanisms/kernels/five_bar_dyad.py",
                   "mechanisms/kernels/three_rpr.py", "control/kernels.py", "plants/kernels.py",
                   "simulation/kernels.py", "control/observer_kernels.py")
+#: where the stamps of the package's kernel cache live (the sources' hash; compile_all's mark)
+STAMP_DIR = _ROOT / "mechanisms" / "kernels" / "__pycache__"
 
 
 def _cache_dirs():
@@ -44,7 +46,7 @@ def sources_hash() -> str:
 def ensure_consistent() -> None:
     """Drop every cached kernel of this package when a kernel source changed."""
     digest = sources_hash()
-    stamp = _ROOT / "mechanisms" / "kernels" / "__pycache__" / "pkmcross-kernels.stamp"
+    stamp = STAMP_DIR / "pkmcross-kernels.stamp"
     try:
         if stamp.exists() and stamp.read_text() == digest:
             return

@@ -850,7 +850,7 @@ def crossing_animation(res, robot, wmap, path, fps=20, t_window=None, progress=N
     # draws only what moves, in z-order (blitting: the GIF took 4.9 s redrawing everything at
     # every frame); the same 480 × 480 frames at 80 dpi
     fig.set_dpi(80)
-    moving = [a for a in lines + legs + [trail, txt] + ([platform, b1] if rpr else [])]
+    moving = lines + legs + [trail, txt] + ([platform, b1] if rpr else [])
     for a in moving:
         a.set_animated(True)
     fig.canvas.draw()

@@ -134,8 +134,9 @@ def _three_rpr_runs():
 # can compile some of the callees of the loop's big kernels while this one compiles others:
 # when this process reaches them they are loaded, not compiled again. The split below is by
 # measured compile times (five-bar round trip, the four controllers and the observer; numba
-# compile events, 2 cores): the side process takes the encoder-only estimator and the
-# observer, this one the reference sampling and the model terms, then the step and the loop.
+# compile events, 2 cores): the side process takes the LPJTS laws, the encoder-only
+# estimator, the plant's RK4 and the observer; this one the reference sampling, the type 2
+# law and the model terms, then the step and the loop.
 
 #: what the first run's compilation takes, said on screen before it starts (measured with
 #: ``benchmarks/bench_first_run.py`` on a 2-core machine of the project's kind)
@@ -193,7 +194,7 @@ def _side_part(stage_done=lambda: None):
             np.empty(n))
     stage_done()
     x, xd, _ = ref.cartesian(0.3)
-    q, qv, qa_dd = ref.joint(0.3)
+    q, qv, _ = ref.joint(0.3)
     des = np.zeros(CK.sample_size(n, nd))
     des[0:n], des[n:2 * n], des[2 * n:3 * n], des[3 * n:4 * n] = x, xd, q, qv
     des[5 * n:5 * n + nd] = fb.passive(x, q)
@@ -242,10 +243,10 @@ def _main_rest():
         simulate(KKTFiveBar(fb), ctrl, ref, t_end=0.01)
 
 
-def prepare_first_run(report=None, timeout_s: float = 600.0) -> float:
+def prepare_first_run(timeout_s: float = 600.0) -> float:
     """Compile the kernels of a five-bar run on two processes (see above); returns seconds.
-    ``report(text)`` is told what is being prepared. Nothing depends on the second process:
-    if it fails or is slow, this one compiles what it has not."""
+    Nothing depends on the second process: if it fails or is slow, this one compiles what it
+    has not."""
     import subprocess
     t0 = time.perf_counter()
     side = None
@@ -255,6 +256,7 @@ def prepare_first_run(report=None, timeout_s: float = 600.0) -> float:
                                 stderr=subprocess.DEVNULL, text=True)
     except OSError:                          # pragma: no cover - no second process here
         side = None
+
     def wait():                              # the side's next stage (or its end)
         if side is not None:
             side.stdout.readline()
@@ -285,10 +287,10 @@ def _all_stamp():
     this numba and this cache location."""
     import numba
 
-    from ._kernel_cache import _ROOT, sources_hash
+    from ._kernel_cache import STAMP_DIR, sources_hash
     value = (f"{sources_hash()} numba {numba.__version__} python {sys.version_info[:2]} "
              f"cache {os.environ.get('NUMBA_CACHE_DIR', '')}")
-    return _ROOT / "mechanisms" / "kernels" / "__pycache__" / "pkmcross-all-compiled", value
+    return STAMP_DIR / "pkmcross-all-compiled", value
 
 
 def all_compiled() -> bool:

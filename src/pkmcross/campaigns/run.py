@@ -507,32 +507,39 @@ def _n_workers(client) -> int | None:
         return None
 
 
-def _no_worker_error(timeout, stored, total) -> CampaignError:
-    return CampaignError(f"the cluster has had no worker for {timeout:g} s ({stored}/{total} "
-                         "trials stored, kept); start workers and run the same command again "
-                         "to continue (or wait longer: --no-worker-timeout)")
+class _WorkerWatch:
+    """Ends a run whose cluster has had no worker for ``timeout`` s: :meth:`check` raises
+    :class:`CampaignError` (with the count ``stored()`` of trials kept) once that is so."""
+
+    def __init__(self, client, timeout, stored, total):
+        self.client, self.timeout, self.stored, self.total = client, timeout, stored, total
+        self.idle_since = None
+
+    def check(self):
+        now = time.monotonic()
+        if _n_workers(self.client) != 0:
+            self.idle_since = None
+            return
+        self.idle_since = now if self.idle_since is None else self.idle_since
+        if now - self.idle_since >= self.timeout:
+            raise CampaignError(
+                f"the cluster has had no worker for {self.timeout:g} s ({self.stored()}/"
+                f"{self.total} trials stored, kept); start workers and run the same command "
+                "again to continue (or wait longer: --no-worker-timeout)")
 
 
-def _result(client, fut, no_worker_timeout, error):
+def _result(fut, watch):
     """``fut.result()``, but not forever: a finished chunk whose result was on a worker that
-    left (the last one) is recomputed elsewhere — and with no worker, never. Raises
-    ``error()`` after ``no_worker_timeout`` s without any worker."""
-    idle_since = None
+    left (the last one) is recomputed elsewhere — and with no worker, never (``watch``)."""
     while True:
         try:
-            return fut.result(timeout=min(1.0, no_worker_timeout / 4))
+            return fut.result(timeout=min(1.0, watch.timeout / 4))
         except TimeoutError:
             pass
         except Exception as e:               # distributed's own TimeoutError on old versions
             if "Timeout" not in type(e).__name__:
                 raise
-        now = time.monotonic()
-        if _n_workers(client) == 0:
-            idle_since = now if idle_since is None else idle_since
-            if now - idle_since >= no_worker_timeout:
-                raise error()
-        else:
-            idle_since = None
+        watch.check()
 
 
 def _submit_all(client, p, progress, t0, run, store, meta, no_worker_timeout) -> int:
@@ -545,7 +552,8 @@ def _submit_all(client, p, progress, t0, run, store, meta, no_worker_timeout) ->
     total, done, left = len(p.pending), 0, len(futures)
     n_before = run.get("trials_stored_before", 0)
     last_meta = time.perf_counter()
-    next_check, idle_since = 0.0, None
+    next_check = 0.0
+    watch = _WorkerWatch(client, no_worker_timeout, lambda: n_before + done, cfg.n_trials)
     try:
         ac = as_completed(futures)
         while left:
@@ -554,14 +562,7 @@ def _submit_all(client, p, progress, t0, run, store, meta, no_worker_timeout) ->
                 now = time.monotonic()
                 if now >= next_check:
                     next_check = now + min(1.0, no_worker_timeout / 4)
-                    n = _n_workers(client)
-                    if n == 0:
-                        idle_since = now if idle_since is None else idle_since
-                        if now - idle_since >= no_worker_timeout:
-                            raise _no_worker_error(no_worker_timeout, n_before + done,
-                                                   cfg.n_trials)
-                    else:
-                        idle_since = None
+                    watch.check()
                 time.sleep(0.02)
                 continue
             for fut in batch:
@@ -570,9 +571,7 @@ def _submit_all(client, p, progress, t0, run, store, meta, no_worker_timeout) ->
                     exc = fut.exception()
                     raise CampaignError(f"a chunk failed on a worker: {type(exc).__name__}: "
                                         f"{exc}")
-                rows = _result(client, fut, no_worker_timeout,
-                               lambda: _no_worker_error(no_worker_timeout, n_before + done,
-                                                        cfg.n_trials))
+                rows = _result(fut, watch)
                 fut.release()
                 store.write_chunk(rows, p.schema)
                 done += len(rows)

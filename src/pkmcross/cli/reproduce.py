@@ -438,7 +438,8 @@ def _units_block(model) -> dict:
 
 def prepare_kernels(bar, rd=None):
     """On the first run on a machine, compile the kernels a run needs on both cores, and say
-    so: nothing else is on screen for that minute."""
+    so: nothing else is on screen for that minute. ``PKMCROSS_NO_PREPARE=1`` leaves the
+    compilation to the run itself (one process; the test suite compiles in its own)."""
     from ..warmup import FIRST_RUN_ESTIMATE, kernels_ready, prepare_first_run
     if kernels_ready() or os.environ.get("PKMCROSS_NO_PREPARE"):
         return
