@@ -1245,39 +1245,31 @@ def _limit_refusal(P, legs, snap, asked, seed, tols, verify, max_verify, err):
                 floor * (1.0 - 1e-9))
     passed, tries = None, 0
 
-    def refused(limit, need):
-        nonlocal fail, bound
-        fail = max(fail, limit)
-        bound = max(bound, limit, need if fresh and np.isfinite(need) else 0.0)
+    def trial(limit) -> bool:
+        """Plan with ``limit``: the smallest passing one is kept, a refusal raises the bound."""
+        nonlocal fail, bound, passed, tries
+        tries += 1
+        ok, peak, need = attempt(limit)
+        if ok:
+            passed = (limit, peak)
+        else:
+            fail = max(fail, limit)
+            bound = max(bound, limit, need if fresh and np.isfinite(need) else 0.0)
+        return ok
 
     hi = float(_ceil_text(max(guess, bound, lim0 * (1.0 + 1e-3))))
     while tries < _LIMIT_TRIES and passed is None:              # up until one passes
-        tries += 1
-        ok, peak, need = attempt(hi)
-        if ok:
-            passed = (hi, peak)
-        else:
-            refused(hi, need)
+        if not trial(hi):
             hi = float(_ceil_text(max(hi * 1.02, bound)))
     if passed is not None and floor > bound and tries < _LIMIT_TRIES:   # the floor may pass
         f = float(_ceil_text(floor))
         if f < passed[0]:
-            tries += 1
-            ok, peak, need = attempt(f)
-            if ok:
-                passed = (f, peak)
-            else:
-                refused(f, need)
+            trial(f)
     while passed is not None and tries < _LIMIT_TRIES and passed[0] > bound * 1.01:
         mid = float(_ceil_text(np.sqrt(bound * passed[0])))      # down to within 1 %
         if not bound < mid < passed[0]:
             break
-        tries += 1
-        ok, peak, need = attempt(mid)
-        if ok:
-            passed = (mid, peak)
-        else:
-            refused(mid, need)
+        trial(mid)
     _restore(snap)
     P.torque_limit, P.target = lim0, lim0 * (1.0 - margin)
     head = err.head if isinstance(err, _LimitError) else (
