@@ -1,4 +1,5 @@
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -39,6 +40,15 @@ _NO_JIT = os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0")
 # the suite compiles the kernels in its own background process (above): the commands it runs
 # do not also prepare them on two processes (`pkmcross reproduce` does on a cold cache)
 os.environ.setdefault("PKMCROSS_NO_PREPARE", "1")
+
+# The tests that send SIGINT to a command model Ctrl-C at a terminal, to a foreground job. A
+# suite started as a background job (`cmd &` in a script, some CI runners) has SIGINT
+# ignored, and an ignored signal stays ignored across exec: the commands would then — rightly,
+# as any Unix program — ignore the test's SIGINT, and those tests fail (issue 20: both failed
+# in a background run, passed in the foreground). A handled signal is reset to the default at
+# exec, so catching it here gives the commands the foreground job's disposition.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def pytest_sessionstart(session):

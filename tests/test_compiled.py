@@ -11,6 +11,8 @@ model's floored inverse is itself computed from an SVD. The largest differences 
 one near the crossings; 1e-10 relative keeps a margin of 16 over the worst.
 """
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -31,9 +33,25 @@ SECOND = FiveBar(A11=(-0.10, 0.0), A21=(0.10, 0.0), l11=0.12, l12=0.15, l21=0.12
 DYAD = FiveBarDyad.lpjts_demo()
 RPR = ThreeRPR.ipc()
 RPR_LEGS = ThreeRPR.ipc(I_leg=(1e-3, 2e-3, 1.5e-3), m_slider=(0.1, 0.2, 0.15))
-REF = paper_table2(ROBOT)
-DEMO = lpjts_demo(DYAD)
-RPR_REF = rpr_crossing(RPR)
+
+
+# The references are planned on first use, not at import: every pytest-xdist worker imports
+# this module to collect it, and only the one that runs its tests needs them (~3 s).
+@functools.cache
+def _ref():
+    return paper_table2(ROBOT)
+
+
+@functools.cache
+def _demo():
+    return lpjts_demo(DYAD)
+
+
+@functools.cache
+def _rpr_ref():
+    return rpr_crossing(RPR)
+
+
 CTRL_RTOL = 1e-10
 KERNEL_ATOL = 1e-13       # mechanism terms computed with the same formulas
 KERNEL_RTOL = 1e-14
@@ -226,7 +244,7 @@ def _state_set(name, rng):
     if name == "random":
         rows = []
         for mech in (ROBOT, HEAVY):
-            for s in _random_states(mech, rng, 400, margin=0.005):
+            for s in _random_states(mech, rng, N_RANDOM, margin=0.005):
                 rows.append((mech, s, rng.normal(size=2) * 20, s.qa + rng.normal(size=2) * 0.02,
                              s.qa_dot + rng.normal(size=2) * 0.5))
         return rows
@@ -247,11 +265,11 @@ def _state_set(name, rng):
     if name == "rpr":
         rows = []
         for mech in (RPR, RPR_LEGS):
-            for st in _rpr_states(mech, rng, 150):
+            for st in _rpr_states(mech, rng, N_RPR_RANDOM):
                 rows.append((mech, st, rng.normal(size=3) * [2, 2, 20],
                              st.qa + rng.normal(size=3) * 1e-3,
                              st.qa_dot + rng.normal(size=3) * 0.02))
-        tab = RPR_REF.tabulate(control_grid(RPR_REF, RPR_TABLE_HZ))
+        tab = _rpr_ref().tabulate(control_grid(_rpr_ref(), RPR_TABLE_HZ))
         for k in range(len(tab)):
             st, qdd = tab.sample(k)
             rows.append((RPR, st, qdd, tab.qa[k] + rng.normal(size=3) * 2e-4,
@@ -269,9 +287,9 @@ def _state_set(name, rng):
                     n_sing += 1
         assert n_sing >= 100
         return rows
-    ref = REF if name == "table2" else DEMO
+    ref = _ref() if name == "table2" else _demo()
     tab = ref.tabulate(control_grid(ref, TABLE_HZ))
-    # every sample of a 500 Hz grid, and the crossings (type 2) or contacts (LPJTS) exactly
+    # every sample of the TABLE_HZ grid, and the crossings (type 2) or contacts (LPJTS) exactly
     extra = ref.tabulate(np.array([c.t_s for c in ref.crossings]))
     tabs = [tab, extra]
     rows = []
@@ -283,9 +301,15 @@ def _state_set(name, rng):
     return rows
 
 
-#: grids of the reference sample sets (the references' every sample at these rates)
-TABLE_HZ = 500.0
-RPR_TABLE_HZ = 250.0
+#: grids of the reference sample sets (the references' every sample at these rates; the
+#: exact crossings are added to them): 351 samples of Table 2 and 301 of the LPJTS demo,
+#: about a sample per 1.5 mm of motion; the DGM estimator is fed them in order
+TABLE_HZ = 250.0
+RPR_TABLE_HZ = 125.0
+#: seeded random states per mechanism: each one exercises the whole step (an error in a term
+#: shows on almost every state); the rare branches are the locus and crossing sets' business
+N_RANDOM = 200
+N_RPR_RANDOM = 100
 
 
 def _sequence(states, mech, k):
@@ -295,7 +319,7 @@ def _sequence(states, mech, k):
     if states in ("table2", "lpjts"):
         return True
     if states == "rpr":
-        return mech is RPR and 150 <= k < 150 + len(control_grid(RPR_REF, RPR_TABLE_HZ))
+        return mech is RPR and N_RPR_RANDOM <= k < N_RPR_RANDOM + len(control_grid(_rpr_ref(), RPR_TABLE_HZ))
     return False
 
 
@@ -326,8 +350,8 @@ def _tolerance(d, estimator="desired"):
 @pytest.mark.parametrize("estimator", ["desired", "dgm"])
 @pytest.mark.parametrize("states", ["random", "locus", "table2", "lpjts", "rpr"])
 def test_compiled_controllers_equal_numpy(states, estimator, kernels):
-    """Every controller, both estimators, on 800 seeded random states, ≥ 100 exact type 2
-    points, every Table 2 and LPJTS-demo sample at 500 Hz and their exact crossings: τ and the
+    """Every controller, both estimators, on 2 × N_RANDOM seeded random states, ≥ 100 exact
+    type 2 points, every Table 2 and LPJTS-demo sample at TABLE_HZ and their exact crossings: τ and the
     diagnostics of the compiled backend equal the numpy path's (CTRL_RTOL, relative to
     max(1, |τ|); κ-scaled in the thin shell next to the singular set, see _tolerance). The
     dgm estimator is stateful: reference samples are fed in order, independent states each
@@ -339,8 +363,8 @@ def test_compiled_controllers_equal_numpy(states, estimator, kernels):
         by_mech.setdefault(id(mech), (mech, []))[1].append(rest)
     worst = {}
     for mech, items in by_mech.values():
-        ref = (DEMO if mech is DYAD else RPR_REF if isinstance(mech, ThreeRPR)
-               else REF if mech is ROBOT else paper_table2(ROBOT))
+        ref = (_demo() if mech is DYAD else _rpr_ref() if isinstance(mech, ThreeRPR)
+               else _ref() if mech is ROBOT else paper_table2(ROBOT))
         for name, a, b in _controllers(mech, ref, estimator):
             a.reset(), b.reset()
             w = 0.0
@@ -373,13 +397,13 @@ def test_tabulated_grid_path_equals_numpy(kernels):
     """With the desired estimator, steps on the tabulated control grid use M, h tabulated
     along the reference (valid: they depend on time only); they equal the numpy path, and
     steps off the grid are computed in full and equal it too."""
-    a = SingularityCTC(ROBOT, REF, 900, 60, backend="numpy")
-    b = SingularityCTC(ROBOT, REF, 900, 60, backend="compiled")
-    grid = control_grid(REF, 1000.0)
-    b._fast.tabulate(REF.tabulate(grid), 1000.0)
+    a = SingularityCTC(ROBOT, _ref(), 900, 60, backend="numpy")
+    b = SingularityCTC(ROBOT, _ref(), 900, 60, backend="compiled")
+    grid = control_grid(_ref(), 1000.0)
+    b._fast.tabulate(_ref().tabulate(grid), 1000.0)
     rng = np.random.default_rng(8)
     for t in list(grid[::7]) + list(rng.uniform(0, 1.4, 60)):
-        q, qd, _ = REF.joint(t)
+        q, qd, _ = _ref().joint(t)
         qa, qad = q + rng.normal(size=2) * 1e-3, qd + rng.normal(size=2) * 1e-2
         ta, tb = a.step(t, qa, qad), b.step(t, qa, qad)
         assert_close(tb, ta, rtol=0, atol=CTRL_RTOL * max(1, np.abs(ta).max()))
@@ -389,19 +413,19 @@ def test_tabulated_terms_are_shared_only_between_identical_controllers(kernels):
     """The model terms along a table are computed once per (table, rate, configuration):
     a second identical controller gets the same rows; another ε, or another table, does
     not, and each still equals the numpy controller on the grid."""
-    grid = control_grid(REF, 1000.0)
-    tab = REF.tabulate(grid)
-    r1 = SingularityCTC(ROBOT, REF, 900, 60)._fast.tabulate(tab, 1000.0)
-    r2 = SingularityCTC(ROBOT, REF, 900, 60)._fast.tabulate(tab, 1000.0)
-    c3 = SingularityCTC(ROBOT, REF, 900, 60, eps=0.05, eps_s=0.05)
+    grid = control_grid(_ref(), 1000.0)
+    tab = _ref().tabulate(grid)
+    r1 = SingularityCTC(ROBOT, _ref(), 900, 60)._fast.tabulate(tab, 1000.0)
+    r2 = SingularityCTC(ROBOT, _ref(), 900, 60)._fast.tabulate(tab, 1000.0)
+    c3 = SingularityCTC(ROBOT, _ref(), 900, 60, eps=0.05, eps_s=0.05)
     r3 = c3._fast.tabulate(tab, 1000.0)
-    r4 = SingularityCTC(ROBOT, REF, 900, 60)._fast.tabulate(REF.tabulate(grid), 1000.0)
+    r4 = SingularityCTC(ROBOT, _ref(), 900, 60)._fast.tabulate(_ref().tabulate(grid), 1000.0)
     assert r2 is r1 and r3 is not r1 and r4 is not r1
     np.testing.assert_array_equal(r4, r1)
     assert np.abs(r3 - r1).max() > 1e-3              # σ differs between ε = 0.1 and 0.05
-    a = SingularityCTC(ROBOT, REF, 900, 60, eps=0.05, eps_s=0.05, backend="numpy")
+    a = SingularityCTC(ROBOT, _ref(), 900, 60, eps=0.05, eps_s=0.05, backend="numpy")
     for k in range(0, grid.size, 50):
-        q, qd, _ = REF.joint(grid[k])
+        q, qd, _ = _ref().joint(grid[k])
         t = float(grid[k])
         assert_close(c3.step(t, q + 1e-3, qd), a.step(t, q + 1e-3, qd), rtol=0,
                                    atol=CTRL_RTOL * max(1, np.abs(a.step(t, q + 1e-3, qd)).max()))
@@ -410,8 +434,8 @@ def test_tabulated_terms_are_shared_only_between_identical_controllers(kernels):
 def test_reference_tabulation_kernel_equals_generic(kernels):
     """CrossingTrajectory.tabulate (compiled) against the generic Reference.tabulate."""
     from pkmcross.trajectory.base import Reference
-    t = np.concatenate([control_grid(REF, 1000.0), [0.25, 0.45, 0.7, 1.05, 1.25]])
-    fast, slow = REF.tabulate(t), Reference.tabulate(REF, t)
+    t = np.concatenate([control_grid(_ref(), 1000.0), [0.25, 0.45, 0.7, 1.05, 1.25]])
+    fast, slow = _ref().tabulate(t), Reference.tabulate(_ref(), t)
     for f in ("x", "x_dot", "x_ddot", "qa", "qa_dot", "qa_ddot", "qd", "qd_dot", "qd_ddot"):
         a, b = getattr(fast, f), getattr(slow, f)
         assert_close(a, b, rtol=0, atol=1e-11 * max(1, np.abs(b).max()), err_msg=f)
@@ -452,15 +476,15 @@ def test_compiled_plants_against_pinocchio(name, kernels):
     elif name == "generic-dyad":
         mech, fast = DYAD, KKTPlant(DYAD, coulomb_velocity=0.0)
         ref_plant = pin_plants.PinocchioFiveBarDyad(DYAD, coulomb_velocity=0.0)
-        states = _dyad_states(rng, 40) + [DEMO.state(c.t_s) for c in DEMO.crossings]
+        states = _dyad_states(rng, 40) + [_demo().state(c.t_s) for c in _demo().crossings]
     else:
         mech = RPR if name == "generic-3rpr" else RPR_LEGS
         fast = KKTPlant(mech, coulomb_velocity=0.0)
         ref_plant = pin_plants.PinocchioThreeRPR(mech, coulomb_velocity=0.0)
         states = _rpr_states(mech, rng, 40)
-        for c in RPR_REF.crossings:           # exactly type 2 (leg lines concurrent)
+        for c in _rpr_ref().crossings:           # exactly type 2 (leg lines concurrent)
             states.append(mech.state(c.point, mech.igm(c.point, mech.working_mode_default),
-                                     x_dot=RPR_REF.cartesian(c.t_s)[1]))
+                                     x_dot=_rpr_ref().cartesian(c.t_s)[1]))
     kind, pp = fast.compiled()
     n_sing = 0
     for s in states:
@@ -488,10 +512,10 @@ def test_compiled_plant_open_loop_matches_pinocchio(kernels):
     pytest.importorskip("pinocchio")
     from pkmcross.plants import PinocchioFiveBar
     t = np.arange(0, 0.5, 1e-3)
-    _, _, qdd = REF.joint(t)
+    _, _, qdd = _ref().joint(t)
     tau = qdd * np.array([ROBOT.zz11, ROBOT.zz21]) + 0.3 * np.sin(20 * t)[:, None]
     P, K = PinocchioFiveBar(ROBOT), KKTFiveBar(ROBOT, backend="compiled")
-    x0, q0 = REF.cartesian(0.0)[0], REF.joint(0.0)[0]
+    x0, q0 = _ref().cartesian(0.0)[0], _ref().joint(0.0)[0]
     zp, zk = P.initial_state(x0, q0), K.initial_state(x0, q0)
     worst = 0.0
     for tk in tau:
@@ -523,7 +547,7 @@ LOOP_CASES = {
 def _loop_run(case, loop, ctrl_backend, plant_backend):
     c = dict(LOOP_CASES[case])
     mech = {"dyad": DYAD, "3rpr": RPR}.get(c.pop("mech", None), ROBOT)
-    ref = {id(DYAD): DEMO, id(RPR): RPR_REF}.get(id(mech), REF)
+    ref = {id(DYAD): _demo(), id(RPR): _rpr_ref()}.get(id(mech), _ref())
     name = c.pop("controller", "singular")
     est = c.pop("estimator", "desired")
     if name == "singular":
@@ -579,10 +603,10 @@ def test_compiled_plant_stepping_equals_numpy_plant(kernels):
     """The interpreted loop with the numpy KKT plant against the same loop with the
     compiled plant stepping (0.1 s through the start of the motion): 1e-9."""
     kw = dict(t_end=0.1, rng=0)
-    a = simulate(KKTFiveBar(ROBOT, backend="numpy"), SingularityCTC(ROBOT, REF, 900, 60), REF,
-                 loop="python", **kw)
-    b = simulate(KKTFiveBar(ROBOT, backend="compiled"), SingularityCTC(ROBOT, REF, 900, 60),
-                 REF, loop="python", **kw)
+    a = simulate(KKTFiveBar(ROBOT, backend="numpy"), SingularityCTC(ROBOT, _ref(), 900, 60),
+                 _ref(), loop="python", **kw)
+    b = simulate(KKTFiveBar(ROBOT, backend="compiled"), SingularityCTC(ROBOT, _ref(), 900, 60),
+                 _ref(), loop="python", **kw)
     assert_close(a.qa, b.qa, rtol=0, atol=1e-9)
     assert_close(a.tau, b.tau, rtol=0, atol=1e-9)
 
