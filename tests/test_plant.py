@@ -115,3 +115,32 @@ def test_rk4_convergence_order():
 def test_kkt_plant_refuses_massive_distal_links():
     with pytest.raises(ValueError, match="massless distal links"):
         KKTFiveBar(ROBOT.replace(m12=0.02))
+
+
+def test_kkt_plant_chooses_the_model_that_holds_and_a_plan_on_distal_masses_verifies(kernels):
+    """kkt_plant: KKTFiveBar only where its model holds (massless distal links); a five-bar
+    with distal masses gets the generic KKT plant, whose forward dynamics equal Pinocchio's
+    closed chain for that robot. The plan command's closed-loop check on such a robot used
+    to build KKTFiveBar for any FiveBar and raise (issue 21)."""
+    from pkmcross.cli.plan import closed_loop_verifier
+    from pkmcross.plants import KKTPlant, kkt_plant
+    from pkmcross.trajectory import paper_table2
+    heavy = ROBOT.replace(m12=0.02, m22=0.03, c12=0.045, c22=0.04, I12=2e-5, I22=3e-5)
+    assert type(kkt_plant(ROBOT)) is KKTFiveBar
+    plant = kkt_plant(heavy)
+    assert type(plant) is KKTPlant
+    pin = PinocchioFiveBar(heavy)
+    rng = np.random.default_rng(4)
+    for x, qa, _ in random_regular_configs(heavy, rng, 5, margin=0.02):
+        s = heavy.state(x, qa, x_dot=rng.normal(size=2) * 0.4)
+        tau = rng.normal(size=2) * 0.5
+        z = plant.initial_state(s.x, s.qa, x_dot=s.x_dot, qa_dot=s.qa_dot)
+        qdd_kkt = plant.joint_acceleration(z, tau)[0]
+        zp = pin.initial_state(s.x, s.qa, x_dot=s.x_dot, qa_dot=s.qa_dot)
+        qdd_pin = pin.joint_acceleration(zp, tau)[0]
+        np.testing.assert_allclose(qdd_kkt, qdd_pin, rtol=FD_RTOL, atol=FD_ATOL)
+    with pytest.raises(ValueError, match="both x_dot and qa_dot"):
+        pin.initial_state(s.x, s.qa, x_dot=s.x_dot)
+    ok, peak, detail = closed_loop_verifier(heavy)(paper_table2(heavy))
+    assert ok, detail
+    assert 0 < peak < 5.0, peak

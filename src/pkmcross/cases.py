@@ -277,9 +277,7 @@ def make_plant(params, cfg: ExperimentConfig):
         if isinstance(params, ThreeRPR):
             return plants.PinocchioThreeRPR(params, dt=cfg.plant_dt)
         return plants.PinocchioFiveBar(params, dt=cfg.plant_dt)
-    if isinstance(params, FiveBar) and not (params.m12 or params.m22 or params.I12 or params.I22):
-        return plants.KKTFiveBar(params, dt=cfg.plant_dt, backend=kb)
-    return plants.KKTPlant(params, dt=cfg.plant_dt, backend=kb)
+    return plants.kkt_plant(params, dt=cfg.plant_dt, backend=kb)
 
 
 def case_model_and_reference(cfg: ExperimentConfig):

@@ -119,16 +119,15 @@ def closed_loop_verifier(mech, *, eps=0.1, eps_s=None, kp=900.0, kd=60.0, torque
                          rate_hz=1000.0, settle_s=0.2):
     """A ``verify`` for :func:`~pkmcross.trajectory.planner.plan_crossing_search`: track the
     leg with :class:`~pkmcross.control.SingularityCTC` (kp, kd, ε, ε_s) on the KKT plant of
-    the controller's own model (:class:`~pkmcross.plants.KKTFiveBar` for a five-bar, else
-    :class:`~pkmcross.plants.KKTPlant`) at ``rate_hz``, ``settle_s`` past the leg's end.
+    the controller's own model (:func:`~pkmcross.plants.kkt_plant`: KKTFiveBar for a
+    five-bar with massless distal links, else KKTPlant) at ``rate_hz``, ``settle_s`` past the leg's end.
     The leg passes when the run ends ``ok``, every planned crossing succeeds and the peak
     |τ| stays within ``torque_limit`` (when given). Returns (ok, peak, detail)."""
     from ..control import SingularityCTC
-    from ..mechanisms.five_bar import FiveBar
-    from ..plants import KKTFiveBar, KKTPlant
+    from ..plants import kkt_plant
     from ..simulation import simulate
 
-    plant = KKTFiveBar(mech) if type(mech) is FiveBar else KKTPlant(mech)
+    plant = kkt_plant(mech)
     eps_s = eps if eps_s is None else eps_s
 
     def verify(ref):

@@ -6,9 +6,9 @@ controllers and the KKT plants work without it.
 """
 
 from .base import Plant
-from .kkt import KKTFiveBar, KKTPlant
+from .kkt import KKTFiveBar, KKTPlant, kkt_plant
 
-__all__ = ["Plant", "KKTFiveBar", "KKTPlant", "PinocchioFiveBar", "PinocchioFiveBarDyad",
+__all__ = ["Plant", "KKTFiveBar", "KKTPlant", "kkt_plant", "PinocchioFiveBar", "PinocchioFiveBarDyad",
            "PinocchioThreeRPR"]
 
 

@@ -260,3 +260,15 @@ class KKTPlant(_CompiledStep, Plant):
         if sp is None or self.backend != "compiled":
             return None
         return KIND_GENERIC, np.concatenate([[sp[0], self.v_c, self.n_dof, self.n_d], sp[1]])
+
+
+def kkt_plant(mechanism: Mechanism, dt: float = 1e-4, coulomb_velocity: float = 0.01,
+              backend: str | None = None):
+    """The KKT plant of ``mechanism``: :class:`KKTFiveBar` (the smaller (qa, x) system) for a
+    plain five-bar whose distal links carry no mass or inertia, :class:`KKTPlant` for
+    anything else — a five-bar with distal masses included (KKTFiveBar refuses it). The one
+    place that choice is made."""
+    if (type(mechanism) is FiveBar
+            and not (mechanism.m12 or mechanism.m22 or mechanism.I12 or mechanism.I22)):
+        return KKTFiveBar(mechanism, dt=dt, coulomb_velocity=coulomb_velocity, backend=backend)
+    return KKTPlant(mechanism, dt=dt, coulomb_velocity=coulomb_velocity, backend=backend)

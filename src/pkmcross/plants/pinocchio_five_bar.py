@@ -140,6 +140,9 @@ class PinocchioFiveBar(Plant):
         # unwrapped on purpose: the angles telescope, Σq = q21 + π exactly
         q = np.array([qa[0], th1 - qa[0], ph3 - th1, ph4 - ph3])
         v = np.zeros(4)
+        if (x_dot is None) != (qa_dot is None):
+            raise ValueError("initial_state needs both x_dot and qa_dot (consistent with "
+                             f"eq. (1)) or neither; got x_dot={x_dot!r}, qa_dot={qa_dot!r}")
         if x_dot is not None:
             x_dot, qa_dot = np.asarray(x_dot, float), np.asarray(qa_dot, float)
             # absolute angular rates of each body from the link geometry
