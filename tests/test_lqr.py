@@ -21,14 +21,20 @@ from pkmcross.simulation import simulate
 from pkmcross.trajectory import paper_table2, rpr_crossing
 
 ROBOT = FiveBar.ls2n()
-REF = paper_table2(ROBOT)
 RATE = 1000.0
 
 
 @pytest.fixture(scope="module")
-def lqr(kernels):
+def ref():
+    """The paper's Table 2 round trip (a fixture, not built at import: ~0.2 s in every
+    xdist worker at collection)."""
+    return paper_table2(ROBOT)
+
+
+@pytest.fixture(scope="module")
+def lqr(kernels, ref):
     """The LQR on the paper's round trip (desired estimator, the defaults)."""
-    return SingularityLQR(ROBOT, REF, rate_hz=RATE)
+    return SingularityLQR(ROBOT, ref, rate_hz=RATE)
 
 
 @pytest.fixture(scope="module")
@@ -45,11 +51,11 @@ def _k(t):
 
 
 @pytest.mark.parametrize("where", ["regular", "crossing"])
-def test_period_map_linearisation_is_second_order(lqr, where):
+def test_period_map_linearisation_is_second_order(lqr, ref, where):
     """y_{k+1} = A_k y + B_k δu + d_k to second order: the model's one-period map from
     chart_inverse(k, h·y) under u*_k + h·δu differs from the linear prediction by O(h²)
     (halving h divides the error by 4 ± 1), at a regular sample and at the crossing."""
-    k = 150 if where == "regular" else _k(REF.crossings[0].t_s)
+    k = 150 if where == "regular" else _k(ref.crossings[0].t_s)
     rng = np.random.default_rng(3)
     y0 = rng.normal(size=4)
     y0 *= 0.5 / np.linalg.norm(y0)
@@ -65,11 +71,11 @@ def test_period_map_linearisation_is_second_order(lqr, where):
         assert 3.0 < a / b < 5.0, errs
 
 
-def test_tangent_bases_span_the_kernel_and_are_continuous(lqr):
+def test_tangent_bases_span_the_kernel_and_are_continuous(lqr, ref):
     """U_k spans ker F_z(z*_k) (F_z by central differences of F = [closures; C q̇], so an
     independent check of the polarisation for G), is orthonormal in the Bryson-scaled
     coordinates, and moves continuously along the trajectory (Procrustes)."""
-    for k in (0, 200, _k(REF.crossings[0].t_s), 700, _k(REF.crossings[1].t_s)):
+    for k in (0, 200, _k(ref.crossings[0].t_s), 700, _k(ref.crossings[1].t_s)):
         z = lqr._z[k]
         F0 = lqr.constraint(z)
         assert np.max(np.abs(F0)) < 1e-10
@@ -147,22 +153,22 @@ def test_dgm_step_never_non_finite_near_the_crossing(snapped, dq, w):
     assert np.all(np.isfinite(tau))
 
 
-def test_regular_motion_tracks_like_the_ctc(kernels):
+def test_regular_motion_tracks_like_the_ctc(kernels, ref):
     """On the first 0.25 s of Table 2 (one aspect, 1/κ(A) ≥ 0.33 > 2ε) the LQR tracks like the
     paper's CTC (ω = 30 rad/s) on the nominal KKT plant: peak joint errors within 1.25× of
     the CTC's (both ≈ 2e-4 rad) and the two runs' joints within 5e-4 rad."""
-    c = SingularityLQR(ROBOT, REF, horizon=0.25)
+    c = SingularityLQR(ROBOT, ref, horizon=0.25)
     assert c._ikA.min() > 0.3          # σ = 1: the CTC is the classical model here
-    ctc = SingularityCTC(ROBOT, REF, kp=900.0, kd=60.0)
-    r1 = simulate(KKTFiveBar(ROBOT), c, REF, t_end=0.25)
-    r2 = simulate(KKTFiveBar(ROBOT), ctc, REF, t_end=0.25)
+    ctc = SingularityCTC(ROBOT, ref, kp=900.0, kd=60.0)
+    r1 = simulate(KKTFiveBar(ROBOT), c, ref, t_end=0.25)
+    r2 = simulate(KKTFiveBar(ROBOT), ctc, ref, t_end=0.25)
     e1, e2 = np.max(r1.metrics["peak_error_rad"]), np.max(r2.metrics["peak_error_rad"])
     assert r1.status == "ok" and e1 <= 1.25 * e2, (e1, e2)
     assert np.abs(r1.qa - r2.qa).max() < 5e-4
 
 
 @pytest.mark.parametrize("plant", ["kkt", "pinocchio-mismatch"])
-def test_crosses_both_singularities_of_the_round_trip(lqr, plant):
+def test_crosses_both_singularities_of_the_round_trip(lqr, ref, plant):
     """The paper's round trip: both planned crossings happen, status ok, peak torque below
     3 N·m. On the nominal KKT five-bar the peak joint error stays below 3e-3 rad; on
     Pinocchio with the model mismatch of the README (m3 × 1.2, proximal inertias × 0.8,
@@ -173,7 +179,7 @@ def test_crosses_both_singularities_of_the_round_trip(lqr, plant):
         p = plant_params(ROBOT, ExperimentConfig(true_m3_scale=1.2, true_zz_scale=0.8,
                                                  true_distal_mass=0.02))
         pl, bound = PinocchioFiveBar(p, dt=2.5e-4), 0.03
-    r = simulate(pl, lqr, REF)
+    r = simulate(pl, lqr, ref)
     assert r.status == "ok"
     assert r.metrics["all_crossings_succeeded"]
     assert len(r.crossings) == 2
@@ -181,12 +187,12 @@ def test_crosses_both_singularities_of_the_round_trip(lqr, plant):
     assert max(r.metrics["peak_error_rad"]) < bound, r.metrics["peak_error_rad"]
 
 
-def test_online_law_is_the_table_product(lqr):
+def test_online_law_is_the_table_product(lqr, ref):
     """step (lean path), step_diag, the flat tables and the compact encoder law give the
     same τ = ū − K Uᵀ(ẑ − z*); a copy shares the tables and steps the same."""
     rng = np.random.default_rng(1)
     rows, lay = lqr.table_rows(), lqr.row_layout
-    for k in (0, 123, _k(REF.crossings[0].t_s), lqr.N - 1):
+    for k in (0, 123, _k(ref.crossings[0].t_s), lqr.N - 1):
         t = float(lqr.times()[k])
         u, K, U, z = lqr.gains(k)
         qa = z[:2] + rng.normal(size=2) * 1e-3
@@ -207,9 +213,9 @@ def test_online_law_is_the_table_product(lqr):
     np.testing.assert_array_equal(twin.step(t, qa, w), lqr.step(t, qa, w))
 
 
-def test_torque_limit_clips_and_flags(kernels, lqr):
+def test_torque_limit_clips_and_flags(kernels, lqr, ref):
     """With torque_limit the torque is clipped (both paths) and the step is flagged."""
-    c = SingularityLQR(ROBOT, REF, horizon=0.05, torque_limit=0.2, table=None)
+    c = SingularityLQR(ROBOT, ref, horizon=0.05, torque_limit=0.2, table=None)
     k = 10
     t = float(c.times()[k])
     qa = c._z[k][:2] + 0.05                                 # a 3° error: far above 0.2 N·m
@@ -218,16 +224,16 @@ def test_torque_limit_clips_and_flags(kernels, lqr):
     np.testing.assert_array_equal(c.step(t, qa, c._z[k][6:8]), tau)
 
 
-def test_refuses_bad_options_and_off_grid_times(kernels, lqr):
+def test_refuses_bad_options_and_off_grid_times(kernels, lqr, ref):
     with pytest.raises(ValueError, match="feedforward"):
-        SingularityLQR(ROBOT, REF, feedforward="exact")
+        SingularityLQR(ROBOT, ref, feedforward="exact")
     with pytest.raises(ValueError, match="horizon"):
-        SingularityLQR(ROBOT, REF, horizon=5.0)
+        SingularityLQR(ROBOT, ref, horizon=5.0)
     with pytest.raises(ValueError, match="positive definite on the tangent space"):
-        SingularityLQR(ROBOT, REF, horizon=0.02, Q=np.r_[np.ones(6), np.zeros(6)])
+        SingularityLQR(ROBOT, ref, horizon=0.02, Q=np.r_[np.ones(6), np.zeros(6)])
     with pytest.raises(ValueError, match="grid"):
         lqr.step(0.0005, lqr._z[0][:2], lqr._z[0][6:8])
-    tau = SingularityLQR(ROBOT, REF, horizon=0.02, on_bad_input="hold").step(
+    tau = SingularityLQR(ROBOT, ref, horizon=0.02, on_bad_input="hold").step(
         0.0005, lqr._z[0][:2], lqr._z[0][6:8])
     assert np.all(np.isfinite(tau))
 
@@ -245,13 +251,16 @@ def test_three_rpr_crosses(kernels):
     assert max(r.metrics["peak_error_rad"]) < 1e-3
 
 
-def test_compiled_twin_and_loop_match_the_numpy_law(lqr):
+def test_compiled_twin_and_loop_match_the_numpy_law(lqr, ref):
     """backend="compiled" (the default with the desired estimator) reads the same tables as
     the numpy law: steps agree to 1e-12 at random readings; the compiled closed loop on the
     compiled KKT five-bar gives the interpreted loop's record with the numpy controller
-    (same seed, encoder noise) to 1e-9 rad."""
+    (same seed, encoder noise) to 1e-9 rad. Both loops step the compiled plant: what is
+    compared is the law and the loop (the numpy plant's stepping against the compiled one
+    is test_compiled's test_compiled_plant_stepping_equals_numpy_plant; here it cost 90 %
+    of the test, 56 000 interpreted KKT solves)."""
     from pkmcross.simulation import SensorModel
-    slow = SingularityLQR(ROBOT, REF, rate_hz=RATE, backend="numpy", table=lqr.table)
+    slow = SingularityLQR(ROBOT, ref, rate_hz=RATE, backend="numpy", table=lqr.table)
     assert lqr.backend == "compiled" and slow.backend == "numpy"
     rng = np.random.default_rng(5)
     for k in rng.integers(0, lqr.N, 40):
@@ -265,9 +274,8 @@ def test_compiled_twin_and_loop_match_the_numpy_law(lqr):
         np.testing.assert_allclose(da.y, db.y, rtol=0, atol=1e-12)
         assert da.branch == db.branch == "lqr" and da.inv_kappa_A == db.inv_kappa_A
     sensor = SensorModel(counts_per_rev=2**17, noise_std=2e-5, velocity="difference")
-    a = simulate(KKTFiveBar(ROBOT), lqr.copy(), REF, sensor=sensor, rng=7)
-    b = simulate(KKTFiveBar(ROBOT, backend="numpy"), slow, REF, sensor=sensor, rng=7,
-                 loop="python")
+    a = simulate(KKTFiveBar(ROBOT), lqr.copy(), ref, sensor=sensor, rng=7)
+    b = simulate(KKTFiveBar(ROBOT), slow, ref, sensor=sensor, rng=7, loop="python")
     assert a.config["loop"] == "compiled" and b.config["loop"] == "python"
     np.testing.assert_allclose(a.qa, b.qa, rtol=0, atol=1e-9)
     np.testing.assert_allclose(a.tau, b.tau, rtol=0, atol=1e-6)
