@@ -13,9 +13,14 @@ from pkmcross.simulation import SensorModel, simulate
 from pkmcross.trajectory import paper_table2
 
 ROBOT = FiveBar.ls2n()
-REF = paper_table2(ROBOT)
 # closed loops run on the compiled path: wait for the kernels (see conftest)
 pytestmark = pytest.mark.usefixtures("kernels")
+
+
+@pytest.fixture(scope="module")
+def ref():
+    """Table 2's A → B → A (built here, not at import: collection runs in every worker)."""
+    return paper_table2(ROBOT)
 
 
 @pytest.fixture(scope="module")
@@ -99,13 +104,13 @@ def test_twenty_trials_with_noise_and_parameter_errors():
     assert tr["trials"][4]["peak_error_rad"] != t3["peak_error_rad"]
 
 
-def test_result_shapes_and_zero_order_hold():
+def test_result_shapes_and_zero_order_hold(ref):
     """Shapes of the record; and the torque is held over each control period: integrating
     the plant's own numpy dynamics (RK4, the same step) period by period with the recorded
     τ_k held constant reproduces the compiled loop's joint record (to rounding: measured
     1e-17; a torque interpolated between samples would be off by 2e-3 rad)."""
-    ctrl = SingularityCTC(ROBOT, REF, 900, 60)
-    res = simulate(KKTFiveBar(ROBOT), ctrl, REF, rate_hz=500, t_end=0.1)
+    ctrl = SingularityCTC(ROBOT, ref, 900, 60)
+    res = simulate(KKTFiveBar(ROBOT), ctrl, ref, rate_hz=500, t_end=0.1)
     N = 51
     assert res.t.shape == (N,) and res.qa.shape == (N, 2) and res.tau.shape == (N, 2)
     assert res.sigma.shape == res.assembly_mode.shape == (N,)
@@ -121,11 +126,11 @@ def test_result_shapes_and_zero_order_hold():
     assert np.abs(np.diff(res.tau, axis=0)).max() > 0.1      # τ really changes between periods
 
 
-def test_same_seed_same_run_and_noise_changes_it():
+def test_same_seed_same_run_and_noise_changes_it(ref):
     sensor = SensorModel(counts_per_rev=2**14, noise_std=1e-4, velocity="difference")
 
     def go(seed):
-        return simulate(KKTFiveBar(ROBOT), SingularityCTC(ROBOT, REF, 900, 60), REF,
+        return simulate(KKTFiveBar(ROBOT), SingularityCTC(ROBOT, ref, 900, 60), ref,
                         sensor=sensor, rng=seed, t_end=0.2)
 
     a, b, c = go(1), go(1), go(2)
@@ -152,8 +157,8 @@ def test_same_seed_same_run_and_noise_changes_it():
             self.seen.append((np.array(qa, float), np.array(qa_dot, float)))
             return self.inner.step(t, qa, qa_dot)
 
-    spy = Spy(SingularityCTC(ROBOT, REF, 900, 60))
-    r = simulate(KKTFiveBar(ROBOT), spy, REF, sensor=sensor, rng=1, t_end=0.2)
+    spy = Spy(SingularityCTC(ROBOT, ref, 900, 60))
+    r = simulate(KKTFiveBar(ROBOT), spy, ref, sensor=sensor, rng=1, t_end=0.2)
     assert r.config["loop"] == "python" and len(spy.seen) == len(r.t)
     q = np.array([s[0] for s in spy.seen])
     v = np.array([s[1] for s in spy.seen])
@@ -168,7 +173,7 @@ def test_same_seed_same_run_and_noise_changes_it():
     np.testing.assert_array_equal(r.tau, a.tau)
 
 
-def test_divergence_is_detected_and_arrays_keep_their_shape():
+def test_divergence_is_detected_and_arrays_keep_their_shape(ref):
     class Kick:
         name = "kick"
 
@@ -182,7 +187,7 @@ def test_divergence_is_detected_and_arrays_keep_their_shape():
         def step(self, t, qa, qa_dot):
             return np.array([2.0, -2.0])
 
-    res = simulate(KKTFiveBar(ROBOT), Kick(), REF, divergence_bound=0.2)
+    res = simulate(KKTFiveBar(ROBOT), Kick(), ref, divergence_bound=0.2)
     assert res.status == "diverged"
     assert res.n_valid < len(res.t)
     assert np.all(np.isnan(res.qa[res.n_valid:]))
@@ -190,7 +195,7 @@ def test_divergence_is_detected_and_arrays_keep_their_shape():
     assert not res.metrics["all_crossings_succeeded"]
 
 
-def test_one_sample_delay_shifts_measurements():
+def test_one_sample_delay_shifts_measurements(ref):
     seen = []
 
     class Spy:
@@ -207,20 +212,28 @@ def test_one_sample_delay_shifts_measurements():
             seen.append(np.array(qa))
             return np.array([0.5, 0.5])
 
-    res = simulate(KKTFiveBar(ROBOT), Spy(), REF, sensor=SensorModel(delay=True), t_end=0.05)
+    res = simulate(KKTFiveBar(ROBOT), Spy(), ref, sensor=SensorModel(delay=True), t_end=0.05)
     np.testing.assert_allclose(seen[5], res.qa[4], atol=0)
     np.testing.assert_allclose(seen[0], res.qa[0], atol=0)
 
 
 def test_reproduce_cli_writes_everything(tmp_path, capsys):
-    from pkmcross.cli import main
-    rc = main(["reproduce", "--out", str(tmp_path), "--controller", "all", "--no-gif"])
+    """Every file (crossing.gif too), the metrics and the observer's verdicts of one run
+    of all the controllers. At 500 Hz, not the default 1 kHz (checked below without a
+    run): the files and keys do not depend on the rate, the three controllers still cross
+    both singularities and the observer decides both crossings right (it leaves the second
+    undecided from 300 Hz down), and its work, samples × window samples, is a quarter."""
+    from pkmcross.cli import build_parser, main, reproduce
+    cfg, _ = reproduce.check(build_parser().parse_args(["reproduce"]))
+    assert cfg.rate_hz == 1000                                   # the default rate
+    rc = main(["reproduce", "--out", str(tmp_path), "--controller", "all", "--rate", "500"])
     assert rc == 0
     for f in ("fig4_path.png", "fig5_singular.png", "fig5_classic.png", "fig5_pd.png",
               "comparison.md", "metrics.json", "timeseries_singular.csv"):
         assert (tmp_path / f).stat().st_size > 500, f
+    assert (tmp_path / "crossing.gif").stat().st_size > 10_000
     m = json.loads((tmp_path / "metrics.json").read_text())
-    assert m["case"] == "paper-table2" and m["control_rate_hz"] == 1000
+    assert m["case"] == "paper-table2" and m["control_rate_hz"] == 500
     keys = {"status", "crossings", "all_crossings_succeeded", "peak_abs_torque_nm",
             "max_torque_step_nm", "max_torque_step_near_crossing_nm", "rms_error_rad",
             "peak_error_rad", "final_position_error_m", "max_loop_drift_m"}
@@ -231,7 +244,7 @@ def test_reproduce_cli_writes_everything(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "singular" in out and "crossings 2/2" in out
     rows = np.loadtxt(tmp_path / "timeseries_singular.csv", delimiter=",", skiprows=1)
-    assert rows.shape[0] == 1401
+    assert rows.shape[0] == 701                                  # 1.4 s at 500 Hz
     # the observer watched every run: its verdict per crossing, its column in the CSV
     header = (tmp_path / "timeseries_singular.csv").read_text().splitlines()[0].split(",")
     obs = rows[:, header.index("observed_mode")]
@@ -242,11 +255,9 @@ def test_reproduce_cli_writes_everything(tmp_path, capsys):
         assert om["confident_wrong_samples"] == 0, name
 
 
-def test_reproduce_cli_gif_and_bad_input(tmp_path, capsys):
+def test_reproduce_cli_bad_input(tmp_path, capsys):
+    """Refused before any work (the GIF: test_reproduce_cli_writes_everything)."""
     from pkmcross.cli import main
-    assert main(["reproduce", "--out", str(tmp_path), "--controller", "singular", "--rate", "200",
-                 "--no-observer"]) == 0
-    assert (tmp_path / "crossing.gif").stat().st_size > 10_000
     assert main(["reproduce", "--out", str(tmp_path / "x"), "--rate", "-5"]) == 2
     assert "--rate must lie in [10, 100000] Hz" in capsys.readouterr().err
     assert main(["reproduce", "--out", str(tmp_path / "y"), "--torque-limit", "0"]) == 2
