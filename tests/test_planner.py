@@ -6,12 +6,15 @@ IPC 3-RPR preset ``rpr_crossing``. Closed-loop checks use the singularity-robust
 sec. 4.3 and the presets' notes).
 """
 
+import functools
+import importlib.util
 import io
 import json
 import os
 import re
 import time
 from contextlib import redirect_stderr, redirect_stdout
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,16 +22,19 @@ import pytest
 from pkmcross import FiveBar, ThreeRPR
 from pkmcross.cli import plan as cli_plan
 from pkmcross.cli.common import ParseError, Parser
+from pkmcross.trajectory import planner
 from pkmcross.trajectory import TrajectoryError, paper_table2, rpr_crossing
 from pkmcross.trajectory.crossing import CrossingSegment, CrossingTrajectory
 from pkmcross.trajectory.planner import plan_crossing_auto, plan_crossing_search, predicted_torque
 
 ROBOT = FiveBar.ls2n()
 A, B = (0.0, 0.15), (0.0, 0.02)
-#: a quick search where the test is not about how good the optimum is
+#: a quick search where the test is not about how good the optimum is (6 locus seeds and
+#: 2 × 10 Nelder–Mead steps per leg: enough for the limits, the via pose, the IGM cut, the
+#: 3-RPR and the closed-loop check below — each asserts what the plan it returns keeps,
+#: not how near the optimum it is)
 QUICK = dict(n_seeds=6, maxfev=10)
-#: a search still good enough to beat Table 2
-MEDIUM = dict(n_seeds=8, maxfev=16)
+EXAMPLE_03 = Path(__file__).parent.parent / "examples" / "03_planned_crossing.py"
 
 
 def random_pairs(n, seed=2024, robot=ROBOT):
@@ -63,10 +69,46 @@ def closed_loop(ref, plant, eps=0.1, settle=0.2):
 
 
 @pytest.fixture(scope="module")
-def round_trip(kernels):
+def example_03(kernels, tmp_path_factory):
+    """examples/03_planned_crossing.py run as tests/test_examples.py runs the others: (its
+    exit status, its output folder, the PlanResult its plan_crossing_search returned). Its
+    plan is the planned A → B → A (seed 0, the default search, checked in closed loop on
+    the KKT plant) the round-trip tests below check: one search (~4 s) for both."""
+    out = tmp_path_factory.mktemp("example_03")
+    seen = []
+
+    @functools.wraps(plan_crossing_search)
+    def spy(*args, **kwargs):
+        seen.append(plan_crossing_search(*args, **kwargs))
+        return seen[-1]
+
+    spec = importlib.util.spec_from_file_location(EXAMPLE_03.stem, EXAMPLE_03)
+    mod = importlib.util.module_from_spec(spec)
+    with pytest.MonkeyPatch.context() as mp:    # the example imports it from the planner
+        mp.setattr(planner, "plan_crossing_search", spy)
+        spec.loader.exec_module(mod)
+        rc = mod.main(str(out))
+    assert len(seen) == 1
+    return rc, out, seen[0]
+
+
+@pytest.fixture(scope="module")
+def round_trip(example_03):
     """The planned A → B → A (seed 0), checked in closed loop on the KKT plant."""
-    return plan_crossing_search(ROBOT, A, B, round_trip=True, seed=0,
-                                verify=cli_plan.closed_loop_verifier(ROBOT), **MEDIUM)
+    res = example_03[2]
+    assert res.settings["round_trip"] and res.seed == 0
+    assert res.settings["closed_loop"] is not None            # planned with verify
+    np.testing.assert_array_equal(res.poses, [A, B, A])
+    return res
+
+
+def test_example_03_runs(example_03):
+    """The example (headless) succeeds and draws its figures (see tests/test_examples.py:
+    its run is shared with the round-trip tests here)."""
+    rc, out, _ = example_03
+    assert rc == 0
+    assert (out / "03_candidates.png").stat().st_size > 0
+    assert (out / "03_planned_fig5.png").stat().st_size > 0
 
 
 # ------------------------------------------------------------------ the model behind it
@@ -136,7 +178,9 @@ def test_plan_records_its_search(round_trip):
 def test_same_seed_same_plan_and_seed_matters(kernels):
     """Deterministic for a seed (every candidate tried, and the plan, also through
     plan_crossing_auto); another seed draws other candidates."""
-    tiny = dict(n_seeds=4, maxfev=6)
+    # 3 locus seeds (2 shortest paths and 1 seeded draw) and one 4-step Nelder–Mead start
+    # with a seeded simplex: the seed reaches both, which is all this needs
+    tiny = dict(n_seeds=3, maxfev=4, n_refine=1)
     a = plan_crossing_search(ROBOT, A, B, seed=3, **tiny)
     b = plan_crossing_search(ROBOT, A, B, seed=3, **tiny)
     c = plan_crossing_auto(ROBOT, A, B, seed=3, **tiny)
@@ -161,7 +205,7 @@ def test_random_pairs_cross_within_the_limit(index, kernels):
     res = plan_crossing_search(ROBOT, p0, p1, torque_limit=5.0, objective="duration",
                                seed=index,
                                verify=cli_plan.closed_loop_verifier(ROBOT, torque_limit=5.0),
-                               **MEDIUM)
+                               **QUICK)
     assert res.peak_torque <= 0.95 * 5.0 + 1e-9
     sim = closed_loop(res.trajectory, KKTFiveBar(ROBOT))
     assert sim.status == "ok" and sim.metrics["all_crossings_succeeded"]
@@ -204,8 +248,10 @@ def test_closed_loop_check_keeps_the_prediction_honest(kernels):
     from pkmcross.plants import KKTFiveBar
     plant = KKTFiveBar(ROBOT)
     peak = lambda r: max(closed_loop(r.trajectory, plant).metrics["peak_abs_torque_nm"])  # noqa
+    # the model-only plan needs the default search: the symmetric-axis crossing is the
+    # optimum it finds (QUICK's plan needs only 1.3 times its prediction)
     model_only = plan_crossing_search(ROBOT, A, B, seed=0)
-    checked = plan_crossing_search(ROBOT, A, B, seed=0, **MEDIUM,
+    checked = plan_crossing_search(ROBOT, A, B, seed=0, **QUICK,
                                    verify=cli_plan.closed_loop_verifier(ROBOT))
     assert peak(model_only) > 1.5 * model_only.peak_torque
     assert peak(checked) <= 1.05 * checked.peak_torque + 1e-3
@@ -222,7 +268,8 @@ def test_leg_through_a_via_pose(kernels):
     (crossing, then straight) and the KKT plant crosses within 5 N·m."""
     from pkmcross.plants import KKTFiveBar
     p0, p1 = random_pairs(11)[10]
-    res = plan_crossing_search(ROBOT, p0, p1, torque_limit=5.0, objective="duration", seed=10)
+    res = plan_crossing_search(ROBOT, p0, p1, torque_limit=5.0, objective="duration", seed=10,
+                               **QUICK)
     assert len(res.settings["via_poses"]) == 1 and res.crossing_legs == (True, False)
     sim = closed_loop(res.trajectory, KKTFiveBar(ROBOT))
     assert sim.metrics["all_crossings_succeeded"]
@@ -388,7 +435,11 @@ def test_cli_refuses_before_writing(argv, says, tmp_path):
     assert not out.exists()
 
 
-def test_cli_writes_the_plan_and_its_candidates(tmp_path, kernels):
+def test_cli_writes_the_plan_and_its_candidates(tmp_path, kernels, monkeypatch):
+    """What the command writes and prints; its search is the library's (above), here with
+    QUICK's settings (the command imports plan_crossing_search from the planner when run)."""
+    monkeypatch.setattr(planner, "plan_crossing_search",
+                        functools.partial(plan_crossing_search, **QUICK))
     out = tmp_path / "run"
     code, stdout, _ = run_cli(["--start", "0", "0.15", "--end", "0", "0.02", "--seed", "1",
                                "--out", str(out)])
