@@ -289,10 +289,24 @@ def test_at_contact_the_kkt_plant_realises_the_commanded_acceleration(demo):
         assert abs(passive_effort(demo, c.t_s)[0]) < 1e-10
 
 
+def _run_case_on(demo, cfg, controllers):
+    """run_case of the LPJTS case on the module's planned reference: run_case plans the
+    case's reference itself (lpjts_demo, 0.5–1.5 s of CPU each time, as much as the runs);
+    here it takes ``demo`` — the same deterministic plan, checked by the tests above."""
+    import pkmcross.cases as cases
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(cases, "lpjts_demo", lambda mech: demo)
+        model, ref, res = cases.run_case(cfg, controllers)
+    assert ref is demo
+    return res
+
+
 @pytest.fixture(scope="module")
-def lpjts_run(kernels):
-    from pkmcross.cases import ExperimentConfig, run_case
-    _, _, res = run_case(ExperimentConfig(case="lpjts-demo"))
+def lpjts_run(kernels, demo):
+    """The case's controllers that the tests below compare (its fourth, pd, is not)."""
+    from pkmcross.cases import ExperimentConfig
+    res = _run_case_on(demo, ExperimentConfig(case="lpjts-demo"),
+                       ("singular", "singular-eq24", "classic"))
     for n, r in res.items():
         m = r.metrics
         print(f"\n{n}: {m['status']}, crossings {[c['success'] for c in m['crossings']]}, peak err "
@@ -323,13 +337,13 @@ def test_lpjts_paper_form_and_classical_baseline(lpjts_run):
     assert not c["all_crossings_succeeded"]
 
 
-def test_matched_row_scale_removes_the_paper_forms_torque_steps(lpjts_run, kernels):
+def test_matched_row_scale_removes_the_paper_forms_torque_steps(lpjts_run, demo, kernels):
     """README: rescaling the criterion row of eq. (40) to the norm of J_d (row_scale =
     "matched") removes the torque steps of the paper's eq. (24) form near the contacts,
     1.58 → 0.012 N·m at ε_p = 0.1 (measured here: 1.580 and 0.0122 N·m), not its error."""
-    from pkmcross.cases import ExperimentConfig, run_case
-    _, _, res = run_case(ExperimentConfig(case="lpjts-demo", row_scale="matched"),
-                         ("singular-eq24",))
+    from pkmcross.cases import ExperimentConfig
+    res = _run_case_on(demo, ExperimentConfig(case="lpjts-demo", row_scale="matched"),
+                       ("singular-eq24",))
     m = res["singular-eq24"].metrics
     paper = lpjts_run["singular-eq24"].metrics
     print(f"\neq24 torque step near the contacts: paper {paper['max_torque_step_near_crossing_nm']:.4g}"
