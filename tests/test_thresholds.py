@@ -8,6 +8,7 @@ excess bound and the nominal error.
 """
 
 import argparse
+import functools
 import json
 import re
 
@@ -25,15 +26,21 @@ from pkmcross.simulation import SensorModel, simulate
 from pkmcross.trajectory import lpjts_demo, paper_table2, rpr_crossing
 
 ROBOT = FiveBar.ls2n()
-REF = paper_table2(ROBOT)
 RATE = 250.0                 # a coarse grid keeps the tables cheap (351 samples)
 SENSOR = SensorModel(counts_per_rev=2**17, noise_std=2e-5, velocity="difference")
 FEW = ("zz11", "m3", "fs21")      # the parameters whose errors the rule's tests propagate
 
 
+@functools.cache
+def _ref():
+    """The paper's Table 2 round trip, built once on first use (not at import: ~0.2 s in
+    every xdist worker at collection, whichever tests it runs)."""
+    return paper_table2(ROBOT)
+
+
 @pytest.fixture(scope="module")
 def tables():
-    return _tables(ROBOT, REF, RATE, "eq20", "paper", 0.0)
+    return _tables(ROBOT, _ref(), RATE, "eq20", "paper", 0.0)
 
 
 BOUNDS = dict(tracking_error=None, velocity_error=None, model_error=0.0, parameters=None,
@@ -43,12 +50,12 @@ BOUNDS = dict(tracking_error=None, velocity_error=None, model_error=0.0, paramet
 
 def _predict_on(tb, eps, eps_s, **bounds):
     """predict_thresholds on the shared tables (the same computation, tables not rebuilt)."""
-    return _predict(tb, _check_common(ROBOT, REF, **{**BOUNDS, **bounds}), eps, eps_s, 0.1, 0.1)
+    return _predict(tb, _check_common(ROBOT, _ref(), **{**BOUNDS, **bounds}), eps, eps_s, 0.1, 0.1)
 
 
 def test_shared_tables_give_what_predict_thresholds_gives(tables):
     a = _predict_on(tables, 0.1, 0.05, tracking_error=2e-3, sensor=SENSOR)
-    b = predict_thresholds(ROBOT, REF, 0.1, 0.05, tracking_error=2e-3, sensor=SENSOR,
+    b = predict_thresholds(ROBOT, _ref(), 0.1, 0.05, tracking_error=2e-3, sensor=SENSOR,
                            rate_hz=RATE, safety=1.0)
     for name in ("torque_excess", "model_error", "nominal_error", "error_bound", "peak_torque"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
@@ -67,8 +74,8 @@ def _ctrl(eps, eps_s, **kw):
     """The controller under test; ε_s > ε is allowed with its ThresholdWarning."""
     if eps_s > eps:
         with pytest.warns(ThresholdWarning, match="eps_s="):
-            return SingularityCTC(ROBOT, REF, 900.0, 60.0, eps=eps, eps_s=eps_s, **kw)
-    return SingularityCTC(ROBOT, REF, 900.0, 60.0, eps=eps, eps_s=eps_s, **kw)
+            return SingularityCTC(ROBOT, _ref(), 900.0, 60.0, eps=eps, eps_s=eps_s, **kw)
+    return SingularityCTC(ROBOT, _ref(), 900.0, 60.0, eps=eps, eps_s=eps_s, **kw)
 
 
 def _near_crossings(tb, n=12):
@@ -84,7 +91,7 @@ def test_bilinear_tables_are_the_controllers_model(tables, eps, eps_s):
     feedback."""
     M, h, _, _ = _model(tables, eps, eps_s)
     ctrl = _ctrl(eps, eps_s, backend="numpy")
-    tab = REF.tabulate(tables.t)
+    tab = _ref().tabulate(tables.t)
     rng = np.random.default_rng(1)
     for k in _near_crossings(tables):
         e = rng.uniform(-5e-3, 5e-3, 2)
@@ -108,7 +115,7 @@ def test_model_error_is_what_an_independent_plant_does(tables, eps, eps_s):
     just respected)."""
     M, h, D, d0 = _model(tables, eps, eps_s)
     plant = KKTFiveBar(ROBOT, coulomb_velocity=0.0, backend="numpy")
-    tab = REF.tabulate(tables.t)
+    tab = _ref().tabulate(tables.t)
     e_b = np.array([4e-3, 3e-3])
     p = _predict_on(tables, eps, eps_s, tracking_error=e_b, velocity_error=30 * e_b)
     rng = np.random.default_rng(2)
@@ -136,7 +143,7 @@ def test_torque_excess_is_attained_by_the_controller(tables, eps, eps_s):
     the corner of v_nom ± v̄ aligned with a row of M, is τ_ref ± the predicted excess."""
     M, h, _, _ = _model(tables, eps, eps_s)
     ctrl = _ctrl(eps, eps_s, backend="numpy")
-    tab = REF.tabulate(tables.t)
+    tab = _ref().tabulate(tables.t)
     e_b = np.array([2e-3, 3e-3])
     p = _predict_on(tables, eps, eps_s, tracking_error=e_b)
     for k in _near_crossings(tables):
@@ -150,12 +157,19 @@ def test_torque_excess_is_attained_by_the_controller(tables, eps, eps_s):
                                        rtol=1e-7, atol=1e-9)
 
 
+@pytest.fixture(scope="module")
+def lpjts_case():
+    """The LPJTS demo's mechanism and reference, planned once for both forms (planning the
+    contacts is ~0.5 s, as much as the rest of one form's test)."""
+    mech = FiveBarDyad.lpjts_demo()
+    return mech, lpjts_demo(mech)
+
+
 @pytest.mark.parametrize("form", ["eq20", "eq24"])
-def test_lpjts_tables_are_the_controllers_model(form):
+def test_lpjts_tables_are_the_controllers_model(lpjts_case, form):
     """T1 on the LPJTS case: where σ_p < 1 the controller serves the LPJTS model (eqs. 20–21
     or 24, 46–48), bilinear in (σ_p, σ_sp); elsewhere the type 2 one."""
-    mech = FiveBarDyad.lpjts_demo()
-    ref = lpjts_demo(mech)
+    mech, ref = lpjts_case
     tb = _tables(mech, ref, 50.0, form, "paper", 0.1)
     p = predict_thresholds(mech, ref, 0.1, 0.05, 0.06, 0.02, tracking_error=1e-3, rate_hz=50.0,
                            lpjts_form=form)
@@ -206,7 +220,7 @@ def test_model_error_three_rpr_against_pinocchio():
 def test_forward_dynamics_inverts_the_exact_torque(tables):
     """exact_torque (min-norm, eqs. 6–8) followed by forward_dynamics gives back the
     reference's acceleration away from the singularity, and stays finite on it."""
-    tab = REF.tabulate(tables.t)
+    tab = _ref().tabulate(tables.t)
     for k in range(0, len(tab), 25):
         s, qdd = tab.sample(k)
         kin, dyn = ROBOT.kinematics(s), ROBOT.dynamics(s)
@@ -221,8 +235,8 @@ def test_parameter_sensitivities_against_a_perturbed_plant():
     """T8: S_p = ∂q̈a/∂ln p at the reference torque, held to the independent KKT plant with
     one parameter off by 2 %: Δq̈a ≈ 0.02 S_p (first order)."""
     names = ("zz11", "m3", "fs21")
-    tb = _tables(ROBOT, REF, 50.0, "eq20", "paper", 0.0, names)
-    tab = REF.tabulate(tb.t)
+    tb = _tables(ROBOT, _ref(), 50.0, "eq20", "paper", 0.0, names)
+    tab = _ref().tabulate(tb.t)
     for m, name in enumerate(names):
         plant = KKTFiveBar(ROBOT.scaled({name: 1.02}), coulomb_velocity=0.0, backend="numpy")
         for k in range(3, len(tb.t) - 3, 4):
@@ -267,8 +281,8 @@ def test_torque_excess_bounds_a_simulated_run(eps, tables, kernels):
     tracking-error and rate bounds, |τ − τ_ref| stays below the predicted excess at every
     sample, and the bound is not vacuous."""
     plant = KKTFiveBar(ROBOT.scaled({"m3": 1.08, "zz11": 0.93, "fs21": 1.1}))
-    ctrl = SingularityCTC(ROBOT, REF, 900.0, 60.0, eps=eps, eps_s=eps / 2)
-    res = simulate(plant, ctrl, REF, rate_hz=RATE, sensor=SENSOR, rng=3)
+    ctrl = SingularityCTC(ROBOT, _ref(), 900.0, 60.0, eps=eps, eps_s=eps / 2)
+    res = simulate(plant, ctrl, _ref(), rate_hz=RATE, sensor=SENSOR, rng=3)
     assert res.metrics["all_crossings_succeeded"]
     e, ed = np.abs(res.error), np.abs(res.qa_dot_des - res.qa_dot)
     p = _predict_on(tables, eps, eps / 2, tracking_error=e.max(axis=0),
@@ -284,13 +298,13 @@ def test_nominal_error_before_the_blend_is_the_sampled_loop(velocity, tables, ke
     and the differenced velocity's lag, sample by sample against a noise-free run."""
     sensor = SensorModel(velocity=velocity)
     ctrl = _ctrl(0.1, 0.05)
-    res = simulate(KKTFiveBar(ROBOT, coulomb_velocity=0.0), ctrl, REF, rate_hz=RATE,
+    res = simulate(KKTFiveBar(ROBOT, coulomb_velocity=0.0), ctrl, _ref(), rate_hz=RATE,
                    sensor=sensor)
     p = _predict_on(tables, 0.1, 0.05, sensor=sensor, tracking_error=1e-6)
     # before the first blend and well away from the singularity (near it the linearisation
     # about the reference degrades), where the joint moves (Coulomb friction at rest)
     before = (np.arange(len(p.t)) < np.flatnonzero(p.sigma < 1)[0]) & (p.inv_kappa_A > 0.7)
-    sel = before[:, None] & (np.abs(REF.tabulate(p.t).qa_dot) > 0.1)
+    sel = before[:, None] & (np.abs(_ref().tabulate(p.t).qa_dot) > 0.1)
     assert sel.sum() > 40
     np.testing.assert_allclose(p.nominal_error[sel], res.error[sel], rtol=0.1,
                                atol=0.15 * np.abs(res.error[sel]).max())
@@ -303,7 +317,7 @@ def test_noise_part_of_the_excess_bounds_a_noisy_run(tables, kernels):
     p = _predict_on(tables, 0.1, 0.05, tracking_error=1e-9, velocity_error=1e-9, sensor=sensor)
     worst = []
     for seed in (1, 2, 3):
-        res = simulate(KKTFiveBar(ROBOT, coulomb_velocity=0.0), _ctrl(0.1, 0.05), REF,
+        res = simulate(KKTFiveBar(ROBOT, coulomb_velocity=0.0), _ctrl(0.1, 0.05), _ref(),
                        rate_hz=RATE, sensor=sensor, rng=seed)
         worst.append(float((np.abs(res.tau_cmd - p.tau_ref) / p.torque_excess).max()))
     assert max(worst) <= 1.0 and min(worst) >= 0.5, worst
@@ -315,17 +329,17 @@ def test_assumed_error_bounds_a_run_with_parameter_errors(kernels):
     first blend (inside it the response is first order only, see the assumptions)."""
     names = ("zz11", "zz21", "m3", "fs11", "fs21", "foff11")
     sensor = SensorModel(velocity="difference")
-    p = predict_thresholds(ROBOT, REF, 0.1, 0.05, model_error=0.1, parameters=names,
+    p = predict_thresholds(ROBOT, _ref(), 0.1, 0.05, model_error=0.1, parameters=names,
                            rate_hz=RATE, sensor=sensor)
     plant = KKTFiveBar(ROBOT.scaled({k: 0.9 for k in names}), coulomb_velocity=0.0)
-    res = simulate(plant, _ctrl(0.1, 0.05), REF, rate_hz=RATE, sensor=sensor)
+    res = simulate(plant, _ctrl(0.1, 0.05), _ref(), rate_hz=RATE, sensor=sensor)
     before = np.arange(len(p.t)) < np.flatnonzero(p.sigma < 1)[0]
     d = np.abs(res.error - p.nominal_error)[before]
     e_b = p.assumed_error[before]
     assert np.all(d <= e_b + 0.1 * e_b.max())
     assert d.max() >= 0.5 * e_b.max()
     # the torque that error commands (worst case over the parameter box, T10)
-    moving = np.abs(REF.tabulate(p.t).qa_dot[before]) > 0.1      # Coulomb friction at rest
+    moving = np.abs(_ref().tabulate(p.t).qa_dot[before]) > 0.1      # Coulomb friction at rest
     ratio = (np.abs(res.tau_cmd - p.tau_ref) / p.torque_excess)[before][moving]
     assert 0.75 <= ratio.max() <= 1.0, ratio.max()          # attained within 25 %
 
@@ -339,12 +353,12 @@ def test_nominal_error_matches_a_noise_free_run(tables, kernels):
     sensor = SensorModel(velocity="difference")
     for eps, eps_s in ((0.2, 0.1), (0.1, 0.3)):
         ctrl = _ctrl(eps, eps_s)
-        res = simulate(KKTFiveBar(ROBOT, coulomb_velocity=0.0), ctrl, REF, rate_hz=RATE,
+        res = simulate(KKTFiveBar(ROBOT, coulomb_velocity=0.0), ctrl, _ref(), rate_hz=RATE,
                        sensor=sensor)
         p = _predict_on(tables, eps, eps_s, sensor=sensor, tracking_error=1e-6)
         # before the first blend, where the joint moves (Coulomb friction switches at rest)
         before = np.arange(len(p.t)) < np.flatnonzero(p.sigma_s < 1)[0]
-        moving = np.abs(REF.tabulate(p.t).qa_dot) > 0.1
+        moving = np.abs(_ref().tabulate(p.t).qa_dot) > 0.1
         sel = before[:, None] & moving
         # the joints couple through the state error (second order): atol on the window's scale
         np.testing.assert_allclose(p.nominal_error[sel], res.error[sel], rtol=0.1,
@@ -365,7 +379,7 @@ def test_error_kernels_integrate_to_the_static_gain():
 # ----------------------------------------------------------------------------- the rule
 @pytest.fixture(scope="module")
 def paper_choice():
-    return choose_thresholds(ROBOT, REF, model_error=0.1, torque_budget=5.0, rate_hz=RATE,
+    return choose_thresholds(ROBOT, _ref(), model_error=0.1, torque_budget=5.0, rate_hz=RATE,
                              sensor=SENSOR, parameters=FEW)
 
 
@@ -389,15 +403,15 @@ def test_rule_monotone_in_the_budget_and_the_rate(paper_choice):
     """A tighter budget or a slower loop never allows a smaller ε; an impossible budget is
     reported infeasible with the reason."""
     cand = paper_choice.trade_off["eps"]
-    tight = choose_thresholds(ROBOT, REF, model_error=0.1, torque_budget=3.5, rate_hz=RATE,
+    tight = choose_thresholds(ROBOT, _ref(), model_error=0.1, torque_budget=3.5, rate_hz=RATE,
                               sensor=SENSOR, parameters=FEW,
                               candidates=cand[cand >= paper_choice.eps / 2])
     assert tight.eps >= paper_choice.eps
-    slow = choose_thresholds(ROBOT, REF, model_error=0.1, torque_budget=5.0, rate_hz=100.0,
+    slow = choose_thresholds(ROBOT, _ref(), model_error=0.1, torque_budget=5.0, rate_hz=100.0,
                              sensor=SENSOR, parameters=FEW, candidates=cand[::3])
     assert not slow.feasible and "control periods at 100 Hz" in slow.reason
     assert slow.eps == max(slow.trade_off["eps"])
-    bad = choose_thresholds(ROBOT, REF, model_error=0.1, torque_budget=1.0, rate_hz=100.0,
+    bad = choose_thresholds(ROBOT, _ref(), model_error=0.1, torque_budget=1.0, rate_hz=100.0,
                             sensor=SENSOR, parameters=FEW, candidates=cand[::4],
                             samples_per_blend=1)
     assert not bad.feasible and "budget" in bad.reason
@@ -441,7 +455,7 @@ def test_trade_off_torque_falls_and_error_grows_with_eps(paper_choice):
     (dict(kp="a"), r"kp must be an array of real numbers"),
 ])
 def test_bad_inputs_are_named(kwargs, match):
-    args = dict(mechanism=ROBOT, reference=REF, torque_budget=5.0, rate_hz=RATE)
+    args = dict(mechanism=ROBOT, reference=_ref(), torque_budget=5.0, rate_hz=RATE)
     args.update(kwargs)
     mech, ref = args.pop("mechanism"), args.pop("reference")
     with pytest.raises(ValueError, match=match):
@@ -453,12 +467,12 @@ def test_bad_inputs_are_named(kwargs, match):
                                         ("0.1", r"eps must be a real number")])
 def test_predict_refuses_bad_thresholds(eps, match):
     with pytest.raises(ValueError, match=match):
-        predict_thresholds(ROBOT, REF, eps, rate_hz=RATE)
+        predict_thresholds(ROBOT, _ref(), eps, rate_hz=RATE)
 
 
 def test_mechanism_and_reference_must_agree():
     with pytest.raises(ValueError, match=r"the mechanism has 3 actuators but the reference"):
-        choose_thresholds(ThreeRPR.ipc(), REF, rate_hz=RATE)
+        choose_thresholds(ThreeRPR.ipc(), _ref(), rate_hz=RATE)
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -526,13 +540,13 @@ def test_cli_refuses_bad_flags(cli_main, tmp_path, capsys, argv, match):
 def test_reference_file_round_trip_and_geometry_check(tmp_path):
     """A trajectory.json as `pkmcross trajectory` writes it is rebuilt with the same
     crossings; one whose crossings do not match the default geometry is refused."""
-    data = REF.to_json()
+    data = _ref().to_json()
     data["mechanism"] = "FiveBar"
     f = tmp_path / "trajectory.json"
     f.write_text(json.dumps(data))
     mech, ref, case = tune_eps.load_reference(tmp_path)
     assert case == "paper-table2" and isinstance(mech, FiveBar)
-    np.testing.assert_allclose([c.t_s for c in ref.crossings], [c.t_s for c in REF.crossings],
+    np.testing.assert_allclose([c.t_s for c in ref.crossings], [c.t_s for c in _ref().crossings],
                                rtol=0, atol=1e-12)
     data["crossings"][0]["t_s"] += 1e-3
     f.write_text(json.dumps(data))
