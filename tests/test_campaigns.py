@@ -22,7 +22,7 @@ import pytest
 
 from pkmcross.campaigns import (CampaignConfig, ConfigError, CampaignStore, draw_trial,
                                 parse_config, plan, run_campaign, run_trial, trial_id)
-from pkmcross.campaigns.report import wilson, write_report
+from pkmcross.campaigns.report import wilson
 from pkmcross.campaigns.trial import TrialContext
 from pkmcross.cli.campaign import main
 
@@ -197,8 +197,10 @@ def test_wilson_interval():
 
 # --------------------------------------------------------------------------- running
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def inproc_client():
+    """One in-process LocalCluster (one worker thread) for the module: the tests that use it
+    neither stop nor scale it (those that do start their own, see test_campaign_probes)."""
     from distributed import Client, LocalCluster
     cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
                            dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"})
@@ -208,12 +210,24 @@ def inproc_client():
     cluster.close()
 
 
-def test_campaign_on_in_process_local_cluster(kernels, tmp_path, inproc_client):
+@pytest.fixture(scope="module")
+def stored_tiny(kernels, tmp_path_factory, inproc_client):
+    """The tiny campaign (2 cells × 2 trials, chunks of 1) run once on ``inproc_client``:
+    (config, its directory, run_campaign's summary). Tests that change the directory work
+    on a copy."""
+    tmp = tmp_path_factory.mktemp("stored_tiny")
+    cfg = parse_config(tiny(tmp).read_text())
+    out = tmp / "out"
+    return cfg, out, run_campaign(cfg, out, client=inproc_client)
+
+
+def test_campaign_on_in_process_local_cluster(kernels, tmp_path, inproc_client, stored_tiny):
     """Every trial stored once; a row is the same whatever the chunking and equals the
-    trial run directly; the report lists success per cell with its interval."""
-    cfg = parse_config(tiny(tmp_path).read_text())
-    out1, out3 = tmp_path / "chunk1", tmp_path / "chunk3"
-    s = run_campaign(cfg, out1, client=inproc_client)
+    trial run directly. (The report of this campaign, success per cell with its interval,
+    is checked where the command-line run writes it: the end of
+    test_resume_after_sigkill_stores_every_trial_exactly_once.)"""
+    cfg, out1, s = stored_tiny
+    out3 = tmp_path / "chunk3"
     assert s["trials_run"] == s["trials_stored"] == 4
     cfg3 = parse_config(tiny(tmp_path, chunk=3, name="c3.toml").read_text())
     run_campaign(cfg3, out3, client=inproc_client)
@@ -228,17 +242,11 @@ def test_campaign_on_in_process_local_cluster(kernels, tmp_path, inproc_client):
     assert len(set(drawn)) == 4                  # every trial its own draw
     assert all(r["campaign_id"] == cfg.campaign_id and r["status"] != "error"
                for r in r1.values())
-    rep = write_report(out1)
-    text = rep["summary"].read_text()
-    assert "| 0 | 0.1 | 2 |" in text and "Wilson 95 %" in text
-    assert "pkmcross campaign replay" in text
-    for f in rep["figures"]:
-        assert f.stat().st_size > 10_000
 
 
-def _start(args, log):
+def _start(args, log, env=ENV):
     return subprocess.Popen([sys.executable, *args], stdout=log, stderr=subprocess.STDOUT,
-                            start_new_session=True, env=ENV)
+                            start_new_session=True, env=env)
 
 
 def _stop(procs):
@@ -253,20 +261,19 @@ def _stop(procs):
 
 
 def test_campaign_through_scheduler_address(kernels, tmp_path, capsys):
-    """`--scheduler` sends the same campaign to a running cluster (a `dask scheduler` and a
-    `dask worker` started here): the rows come from that worker and equal the in-process
-    trials."""
-    sf = tmp_path / "scheduler.json"
+    """`--scheduler` sends the same campaign to a running cluster (a scheduler started here,
+    listening on TCP, and a `dask worker` process started here): the rows come from that
+    worker and equal the in-process trials. (The scheduler runs in this process, on its own
+    thread: the command reaches it through its TCP address like any other; the trials can
+    only run on the separate worker process.)"""
+    from distributed import Client, LocalCluster
     log = open(tmp_path / "dask.log", "w")
     procs = []
+    scheduler = LocalCluster(n_workers=0, processes=False, protocol="tcp://", host="127.0.0.1",
+                             dashboard_address=None,
+                             scheduler_kwargs={"dashboard_address": ":0"})
     try:
-        procs.append(_start(["-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
-                             "--port", "0", "--no-dashboard", "--scheduler-file", str(sf)], log))
-        t0 = time.time()
-        while not sf.exists() or not sf.read_text().strip():
-            assert time.time() - t0 < 60, "the scheduler did not start"
-            time.sleep(0.1)
-        address = json.loads(sf.read_text())["address"]
+        address = scheduler.scheduler_address
         assert address.startswith("tcp://127.0.0.1:")
         procs.append(_start(["-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
                              "--nworkers", "1", "--no-dashboard", "--no-nanny"], log))
@@ -279,34 +286,67 @@ def test_campaign_through_scheduler_address(kernels, tmp_path, capsys):
         rows = stored_rows(out)
         assert set(rows) == expected_ids(cfg)
         same_row(rows["c000-t0001"], run_trial(cfg, 0, 1))
-        from distributed import Client
         with Client(address, timeout=30) as c:
-            seen = c.run(lambda: sorted(__import__("pkmcross.campaigns.trial",
-                                                   fromlist=["_CONTEXTS"])._CONTEXTS))
-        assert list(seen.values()) == [[cfg.config_hash]]      # the external worker ran it
+            seen = c.run(lambda: (os.getpid(), sorted(__import__(
+                "pkmcross.campaigns.trial", fromlist=["_CONTEXTS"])._CONTEXTS)))
+        # the external worker, the only one, ran it
+        assert list(seen.values()) == [(procs[0].pid, [cfg.config_hash])]
         meta = json.loads((out / "campaign.json").read_text())
         assert meta["runs"][-1]["where"] == f"scheduler {address}"
     finally:
         _stop(procs)
+        scheduler.close()
         log.close()
+
+
+#: a worker preload (imported in each worker process before it runs a task): the first
+#: ``stored`` chunks run, every later one waits (until the run is killed). A chunk is sent by
+#: reference to ``pkmcross.campaigns.run.run_chunk``, so the worker runs this wrapper.
+#: (Dask imports a preload file and then reloads it, so the module runs twice: the
+#: wrapper is installed once.)
+_GATE = """\
+import threading
+
+import pkmcross.campaigns.run as run
+
+if not hasattr(run, "_ungated"):
+    _lock, _started = threading.Lock(), [0]
+
+    def run_chunk(*args):
+        with _lock:
+            _started[0] += 1
+            n = _started[0]
+        if n > {stored}:
+            threading.Event().wait(300)      # held here until the process is killed
+        return run._ungated(*args)
+
+    run._ungated, run.run_chunk = run.run_chunk, run_chunk
+"""
 
 
 def test_resume_after_sigkill_stores_every_trial_exactly_once(kernels, tmp_path, capsys,
                                                               inproc_client):
     """A real `python -m pkmcross.cli.campaign run` killed with SIGKILL mid-run (driver and
-    worker processes): the finished chunks are stored, a resume runs exactly the others."""
-    cfg_path = tiny(tmp_path, trials=16, chunk=1, rate=1000.0)
+    worker processes): the finished chunks are stored, a resume runs exactly the others.
+
+    The run is provably mid-way when killed: its worker runs two chunks and holds the third
+    (a preload, ``_GATE``), so the kill lands with 2 of the 4 trials stored and the others
+    submitted. Four trials in chunks of one are enough: two stored, two left to resume."""
+    cfg_path = tiny(tmp_path)
     cfg = parse_config(cfg_path.read_text())
     out = tmp_path / "out"
+    gate = tmp_path / "gate_after_two_chunks.py"
+    gate.write_text(_GATE.format(stored=2))
+    env = {**ENV, "DASK_DISTRIBUTED__WORKER__PRELOAD": json.dumps([str(gate)])}
     log = open(tmp_path / "run.log", "w")
     p = _start(["-m", "pkmcross.cli.campaign", "run", str(cfg_path), "--out", str(out),
-                "--workers", "1"], log)
+                "--workers", "1"], log, env)
     try:
         t0 = time.time()
         while len(list((out / "trials").glob("part-*.parquet"))) < 2:
             assert p.poll() is None, (tmp_path / "run.log").read_text()
             assert time.time() - t0 < 120, "no chunk was stored"
-            time.sleep(0.01)
+            time.sleep(0.05)
         os.killpg(p.pid, signal.SIGKILL)                  # the driver and its workers
         p.wait(timeout=30)
     finally:
@@ -314,8 +354,10 @@ def test_resume_after_sigkill_stores_every_trial_exactly_once(kernels, tmp_path,
         log.close()
     assert p.returncode == -signal.SIGKILL
     before = CampaignStore(out).stored_ids()
-    assert 2 <= len(before) < cfg.n_trials, "the run was not killed mid-way"
+    assert len(before) == 2, "the run was not killed mid-way"
     assert len(before) == len(set(before))
+    meta = json.loads((out / "campaign.json").read_text())
+    assert meta["runs"][-1]["status"] == "running"        # it never recorded its end
     p = plan(cfg, out, resume=True)
     assert p.stored == set(before) and len(p.pending) == cfg.n_trials - len(before)
     s = run_campaign(cfg, out, client=inproc_client, resume=True)
@@ -327,6 +369,15 @@ def test_resume_after_sigkill_stores_every_trial_exactly_once(kernels, tmp_path,
     rc, so, err = cli(capsys, "run", cfg_path, "--out", out, "--workers", "1")
     assert rc == 0 and "running 0 in 0 chunk(s)" in err
     assert len(CampaignStore(out).stored_ids()) == cfg.n_trials
+    # ... and writes the report of every stored trial (what `pkmcross campaign report`
+    # writes): success per cell with its interval, the replay commands, the figures
+    text = (out / "summary.md").read_text()
+    assert "| 0 | 0.1 | 2 |" in text and "Wilson 95 %" in text
+    assert "pkmcross campaign replay" in text
+    figures = sorted(out.glob("*.png"))
+    assert figures, "no figure written"
+    for f in figures:
+        assert f.stat().st_size > 10_000, f
 
 
 def test_changed_config_refused_on_resume(tmp_path, capsys):
@@ -355,11 +406,10 @@ def test_changed_config_refused_on_resume(tmp_path, capsys):
     assert not (tmp_path / "new").exists()
 
 
-def test_replay_reproduces_the_stored_row(kernels, tmp_path, capsys, inproc_client):
-    cfg_path = tiny(tmp_path, trials=1)
-    cfg = parse_config(cfg_path.read_text())
+def test_replay_reproduces_the_stored_row(kernels, tmp_path, capsys, stored_tiny):
+    import shutil
     out = tmp_path / "out"
-    run_campaign(cfg, out, client=inproc_client)
+    shutil.copytree(stored_tiny[1], out)           # its stored row is changed below
     rc, so, err = cli(capsys, "replay", out, "c001-t0000")
     assert rc == 0, so + err
     assert "replay reproduces all" in so and "DIFFERS" not in so
@@ -383,8 +433,8 @@ def test_replay_reproduces_the_stored_row(kernels, tmp_path, capsys, inproc_clie
 
 def test_numpy_backend_trial_equals_the_compiled_one(kernels, tmp_path):
     """loop.backend = "numpy" runs the readable path (numpy controller, numpy KKT plant,
-    interpreted loop); the same trial's metrics agree with the compiled path's (10 ms plant
-    step to keep the numpy run short)."""
+    interpreted loop); the same trial's metrics agree with the compiled path's (a 1 ms plant
+    step, the largest allowed, to keep the numpy run short)."""
     rows = {}
     for backend in ("compiled", "numpy"):
         p = tiny(tmp_path, trials=1, name=f"{backend}.toml",
