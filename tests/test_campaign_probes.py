@@ -66,11 +66,25 @@ def _cli_bounded(capsys, *args, timeout=60):
 
 @pytest.fixture
 def inproc_cluster():
+    """A cluster of its own, for a test that takes its worker away."""
     from distributed import Client, LocalCluster
     cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
                            dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"})
     client = Client(cluster)
     yield client, cluster
+    client.close()
+    cluster.close()
+
+
+@pytest.fixture(scope="module")
+def shared_client():
+    """One in-process LocalCluster (one worker thread) for the module's tests that only run
+    campaigns on it (none stops or scales it)."""
+    from distributed import Client, LocalCluster
+    cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                           dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"})
+    client = Client(cluster)
+    yield client
     client.close()
     cluster.close()
 
@@ -121,8 +135,9 @@ def _spawned_workers(pid) -> int:
 def test_sigterm_while_the_cluster_starts_ends_the_run_and_its_workers(kernels, tmp_path):
     """SIGTERM to the driver while its LocalCluster's worker processes start (the largest
     --workers allowed): exit 143 within a bounded time, one line and no traceback, no
-    worker process left behind, nothing left in the new --out."""
-    cfg_path = tiny(tmp_path, trials=50, chunk=1)
+    worker process left behind, nothing left in the new --out. (No trial runs: one per cell
+    is enough.)"""
+    cfg_path = tiny(tmp_path, trials=1, chunk=1)
     out = tmp_path / "out"
     log_path = tmp_path / "run.log"
     slow = tmp_path / "slow_start.py"           # workers that take long to start
@@ -138,7 +153,7 @@ def test_sigterm_while_the_cluster_starts_ends_the_run_and_its_workers(kernels, 
         deadline = time.monotonic() + 60
         while _spawned_workers(p.pid) < 1:          # worker processes are being started
             assert p.poll() is None and time.monotonic() < deadline, log_path.read_text()
-            time.sleep(0.01)
+            time.sleep(0.05)                        # each look reads all of /proc
         time.sleep(1.0)                             # ... and in their preload
         p.send_signal(signal.SIGTERM)
         try:
@@ -324,19 +339,19 @@ def test_last_worker_gone_fails_keeps_chunks_and_resume_completes(kernels, tmp_p
 # --------------------------------------------------------------------------- one --out, two runs
 
 def test_a_run_planned_before_another_replans_under_the_lock(kernels, tmp_path,
-                                                             inproc_cluster):
+                                                             shared_client):
     """Run B plans (reads the stored ids) before run A stores its trials; B then runs
-    only what A left: every trial stored once."""
-    client, _ = inproc_cluster
-    cfg = parse_config(tiny(tmp_path, trials=3).read_text())
+    only what A left: every trial stored once. (Four trials: A stores two, two are left.)"""
+    client = shared_client
+    cfg = parse_config(tiny(tmp_path).read_text())
     out = tmp_path / "out"
     p_b = plan(cfg, out)
     assert len(p_b.pending) == cfg.n_trials
-    run_campaign(cfg, out, client=client, limit=4)
+    run_campaign(cfg, out, client=client, limit=2)
     s = execute(p_b, client=client)
     ids = CampaignStore(out).stored_ids()
     assert len(ids) == len(set(ids)) == cfg.n_trials, sorted(ids)
-    assert s["trials_run"] == cfg.n_trials - 4
+    assert s["trials_run"] == cfg.n_trials - 2
 
 
 def test_a_second_run_is_refused_before_starting_a_cluster(tmp_path, capsys, monkeypatch):
@@ -399,8 +414,8 @@ def test_heartbeat_failures_at_shutdown_are_quiet_other_errors_shown():
 # --------------------------------------------------------------------------- replay ids
 
 def test_replay_reads_trial_ids_by_their_numbers_and_names_the_nearest(kernels, tmp_path,
-                                                                       capsys, inproc_cluster):
-    client, _ = inproc_cluster
+                                                                       capsys, shared_client):
+    client = shared_client
     cfg = parse_config(tiny(tmp_path, trials=3).read_text())
     out = tmp_path / "out"
     run_campaign(cfg, out, client=client, limit=2)          # c000-t0000, c000-t0001
@@ -440,8 +455,8 @@ def test_description_is_not_part_of_the_campaign_fingerprint(tmp_path, capsys):
     assert msg == 'sensor.velocity (stored {"value": "ω±"}, now {"value": "ω"})', msg
 
 
-def test_resume_records_the_new_description(kernels, tmp_path, capsys, inproc_cluster):
-    client, _ = inproc_cluster
+def test_resume_records_the_new_description(kernels, tmp_path, capsys, shared_client):
+    client = shared_client
     a = tiny(tmp_path, trials=1, **{'name = "tiny"': 'name = "tiny"\ndescription = "first"'})
     b = tiny(tmp_path, trials=1, name="b.toml",
              **{'name = "tiny"': 'name = "tiny"\ndescription = "second"'})
@@ -466,12 +481,12 @@ def _fake_killed(out, trials_run):
 
 
 def test_a_killed_run_is_shown_as_interrupted_with_the_stored_count(kernels, tmp_path, capsys,
-                                                                   inproc_cluster):
-    client, _ = inproc_cluster
-    cfg_path = tiny(tmp_path, trials=3)
+                                                                   shared_client):
+    client = shared_client
+    cfg_path = tiny(tmp_path)                   # four trials: three stored, then the last
     cfg = parse_config(cfg_path.read_text())
     out = tmp_path / "out"
-    run_campaign(cfg, out, client=client, limit=5)
+    run_campaign(cfg, out, client=client, limit=3)
     _fake_killed(out, trials_run=1)
     holder = CampaignStore(out)                # while a live run holds the lock: untouched
     holder.lock()
@@ -484,16 +499,16 @@ def test_a_killed_run_is_shown_as_interrupted_with_the_stored_count(kernels, tmp
     assert json.loads((out / "campaign.json").read_text())["runs"][-1]["status"] == "running"
     rc, so, err = cli(capsys, "report", out)           # the holder is gone: reconciled
     assert rc == 0, err
-    assert "interrupted" in so + err and "5/6 trials stored" in so + err, so + err
+    assert "interrupted" in so + err and "3/4 trials stored" in so + err, so + err
     run = json.loads((out / "campaign.json").read_text())["runs"][-1]
-    assert run["status"] == "interrupted" and run["trials_run"] == 5
-    assert run["trials_stored"] == 5 and "ended without recording" in run["error"]
+    assert run["status"] == "interrupted" and run["trials_run"] == 3
+    assert run["trials_stored"] == 3 and "ended without recording" in run["error"]
     assert "interrupted" in (out / "summary.md").read_text()
     run_campaign(cfg, out, client=client, resume=True)     # the last trial
     _fake_killed(out, trials_run=0)                    # and a resume says so too
     rc, so, err = cli(capsys, "run", cfg_path, "--out", out, "--resume")
     assert rc == 0, err
-    assert "6 stored, running 0" in err and "interrupted" in err, err
+    assert "4 stored, running 0" in err and "interrupted" in err, err
     runs = json.loads((out / "campaign.json").read_text())["runs"]
     assert runs[-2]["status"] == "interrupted" and runs[-1]["status"] == "complete"
 
@@ -502,8 +517,8 @@ def test_a_killed_run_is_shown_as_interrupted_with_the_stored_count(kernels, tmp
 
 def test_corrupt_chunk_named_with_what_to_do_and_report_shows_the_rest(kernels, tmp_path,
                                                                        capsys,
-                                                                       inproc_cluster):
-    client, _ = inproc_cluster
+                                                                       shared_client):
+    client = shared_client
     cfg_path = tiny(tmp_path, trials=2)
     cfg = parse_config(cfg_path.read_text())
     out = tmp_path / "out"
