@@ -169,13 +169,15 @@ def _open_loop_stream(plant, z0, T, N, sensor, rng):
     return t, q, tau_prev, mode
 
 
-def test_window_fit_explains_an_independent_plant_to_the_encoder_noise():
+def test_window_fit_explains_an_independent_plant_to_the_encoder_noise(kernels):
     """Open loop on the KKT plant with ±10 % parameter errors and 17-bit encoders: the true
     branch's fit reaches the noise level (cost/dof ≈ 1) with the parameter errors recovered,
-    the other branch's does not; the observer decides the true branch."""
+    the other branch's does not; the observer decides the true branch. (The plant steps
+    compiled — the same KKT solve, bitwise the same stream here; its numpy twin took 1 300
+    interpreted RK4 steps, a quarter of the test: test_compiled checks the two agree.)"""
     true = ROBOT.scaled({"zz11": 0.93, "zz21": 1.06, "m3": 1.08, "fs11": 0.95, "fs21": 1.04,
                          "foff11": 0.97})
-    plant = KKTFiveBar(true, dt=1e-4, backend="numpy")
+    plant = KKTFiveBar(true, dt=1e-4, backend="compiled")
     x0, xd0 = np.array([-0.01, 0.12]), np.array([0.2, -0.1])
     qa0 = ROBOT.igm(x0, ROBOT.working_mode_default)
     A, B = ROBOT.first_order(x0, qa0, ROBOT.passive(x0, qa0))[:2]
@@ -202,13 +204,14 @@ def test_window_fit_explains_an_independent_plant_to_the_encoder_noise():
     assert d.decided and d.mode == mode[-4]
 
 
-def test_a_model_worse_than_trusted_is_not_decided():
+def test_a_model_worse_than_trusted_is_not_decided(kernels):
     """Plant errors of ±30 % against an observer trusting ±10 %: no branch explains the data
     with errors it believes, so it decides nothing; trusting ±30 % it decides the true one
-    (its Gauss–Newton iterations run to convergence: two steps would not get there)."""
+    (its Gauss–Newton iterations run to convergence: two steps would not get there). The
+    plant steps compiled, as in the test above."""
     true = ROBOT.scaled({"zz11": 0.72, "zz21": 1.28, "m3": 0.75, "fs11": 1.25, "fs21": 0.7,
                          "foff11": 1.2})
-    plant = KKTFiveBar(true, dt=1e-4, backend="numpy")
+    plant = KKTFiveBar(true, dt=1e-4, backend="compiled")
     x0, xd0 = np.array([-0.01, 0.12]), np.array([0.2, -0.1])
     qa0 = ROBOT.igm(x0, ROBOT.working_mode_default)
     A, B = ROBOT.first_order(x0, qa0, ROBOT.passive(x0, qa0))[:2]
@@ -241,8 +244,16 @@ def _fixture_run(seed, torque_limit, **kw):
 @pytest.fixture(scope="module")
 def limited_run(kernels):
     """Paper round trip, ±10 % plant error, trial sensor, torques limited to 0.7 N·m: the
-    first crossing succeeds, the second fails (the robot stays in mode −1)."""
+    first crossing succeeds, the second fails (the robot stays in mode −1). The compiled
+    loop, the observer replayed on its record."""
     return _fixture_run(5, 0.7)
+
+
+@pytest.fixture(scope="module")
+def stopped_run(kernels):
+    """The same run (same seed) with on_failed_crossing="stop": the interpreted loop with
+    the observer inside, which stops the robot after the second crossing fails."""
+    return _fixture_run(5, 0.7, on_failed_crossing="stop")
 
 
 def test_observer_decides_a_success_and_a_failure_within_50_ms(limited_run):
@@ -293,8 +304,8 @@ def test_lpjts_elbow_flips_are_seen_and_nothing_is_held_across_them(kernels):
     assert res.metrics["observer"]["confident_wrong_samples"] == 0
 
 
-def test_stop_brings_the_robot_to_rest_in_the_observed_mode_within_the_limit(kernels):
-    res = _fixture_run(5, 0.7, on_failed_crossing="stop")
+def test_stop_brings_the_robot_to_rest_in_the_observed_mode_within_the_limit(stopped_run):
+    res = stopped_run
     assert res.status == "stopped" and res.config["loop"] == "python"
     st = res.stop
     assert st["observed_mode"] == -1 and st["planned_mode"] == 1
@@ -329,24 +340,19 @@ def test_brake_torque_decelerates_within_the_limit():
     assert lim @ v < 0
 
 
-def test_replay_of_a_compiled_run_equals_the_observer_inside_the_python_loop(kernels):
-    """Same seed, t ≤ 0.5 s (first crossing): the compiled loop + replay and the interpreted
-    loop with the observer inside make the same decisions."""
-    cfg = ExperimentConfig()
-    model, ref = case_model_and_reference(cfg)
-    out = {}
-    for loop in ("auto", "python"):
-        rng = np.random.default_rng(11)
-        pert, _ = perturbed_plant_params(model, rng, 0.1, NAMES)
-        obs = ModeObserver(model, 1000.0, sensor=TRIAL_SENSOR, parameters=NAMES)
-        out[loop] = simulate(make_plant(plant_params(model, cfg, base=pert), cfg),
-                             make_controller("singular", model, ref, cfg), ref,
-                             sensor=TRIAL_SENSOR, rng=rng, t_end=0.5, observer=obs, loop=loop)
-    a, b = out["auto"], out["python"]
+def test_replay_of_a_compiled_run_equals_the_observer_inside_the_python_loop(limited_run,
+                                                                            stopped_run):
+    """Same seed: the compiled loop + replay (limited_run) and the interpreted loop with the
+    observer inside (stopped_run, which acts on no decision before its stop) make the same
+    decisions up to the stop — 1.2 s through both crossings, the first succeeding, the
+    second failing. (The two runs the other tests need, instead of two runs of their own.)"""
+    a, b = limited_run, stopped_run
     assert a.config["loop"] == "compiled" and b.config["loop"] == "python"
-    assert np.count_nonzero(a.observed_mode) > 300                  # something was decided
-    np.testing.assert_array_equal(a.observed_mode, b.observed_mode)
-    np.testing.assert_allclose(a.observer_llr, b.observer_llr, rtol=1e-6, atol=1e-6)
+    k = b.stop["sample"]
+    assert k > 1000                                     # past both crossings (1401 samples)
+    assert np.count_nonzero(a.observed_mode[:k]) > 300              # something was decided
+    np.testing.assert_array_equal(a.observed_mode[:k], b.observed_mode[:k])
+    np.testing.assert_allclose(a.observer_llr[:k], b.observer_llr[:k], rtol=1e-6, atol=1e-6)
 
 
 def test_numpy_and_compiled_observers_agree(kernels):
@@ -652,12 +658,18 @@ def test_reproduce_stops_a_torque_limited_round_trip_and_says_so(tmp_path, kerne
     cross. ``pkmcross reproduce --on-failed-crossing stop`` sees it (observer), stops the
     robot at rest in the observed (unplanned) mode within the limit, reports it in
     metrics.json and Fig. 5, and exits 1 (the singular controller failed). (Without the
-    flag nothing is stopped: test_observer_decides_a_success_and_a_failure_within_50_ms.)"""
+    flag nothing is stopped: test_observer_decides_a_success_and_a_failure_within_50_ms.)
+
+    At 500 Hz, not the default 1 kHz: what is checked is the command's stop path (flag,
+    observer, brake, report, exit status), which needs a rate at which the loop tracks and
+    the observer decides — at 500 Hz it stops as at 1 kHz (t = 0.400 s against 0.399 s; with
+    the dgm estimator 0.356 against 0.352 s), in a third less time (the observer's work
+    grows with the square of the rate, the interpreted loop's with the rate)."""
     import json
     from pkmcross.cli import main
     d = tmp_path / "stop"
     rc = main(["reproduce", "--controller", "singular", "--no-gif", "--torque-limit", "0.5",
-               "--on-failed-crossing", "stop", "--out", str(d)])
+               "--on-failed-crossing", "stop", "--rate", "500", "--out", str(d)])
     out = capsys.readouterr().out
     assert rc == 1 and "stopped at t =" in out
     m = json.loads((d / "metrics.json").read_text())["controllers"]["singular"]
@@ -673,7 +685,8 @@ def test_reproduce_stops_a_torque_limited_round_trip_and_says_so(tmp_path, kerne
     # crossing: no stop before it, a stop in the unplanned mode after it
     d3 = tmp_path / "dgm"
     assert main(["reproduce", "--controller", "singular", "--no-gif", "--torque-limit", "0.5",
-                 "--estimator", "dgm", "--on-failed-crossing", "stop", "--out", str(d3)]) == 1
+                 "--estimator", "dgm", "--on-failed-crossing", "stop", "--rate", "500",
+                 "--out", str(d3)]) == 1
     m3 = json.loads((d3 / "metrics.json").read_text())
     st3 = m3["controllers"]["singular"]["stop"]
     assert st3["t"] > m3["reference_crossings"][0]["t_s"]
