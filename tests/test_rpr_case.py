@@ -13,33 +13,40 @@ from pkmcross.trajectory import rpr_crossing
 
 RPR = ThreeRPR.ipc()
 LEGS = ThreeRPR.ipc(I_leg=(1e-3, 2e-3, 1.5e-3), m_slider=(0.1, 0.2, 0.15))
-REF = rpr_crossing(RPR)
 WM = RPR.working_mode_default
 
 
-def _states(mech, rng, n):
+@pytest.fixture(scope="module")
+def regular_poses():
+    """60 random (x, qa, ẋ) of the IPC geometry, well away from type 2 singularities. Which
+    poses pass depends on the geometry only (the workspace and 1/κ of the weighted A), which
+    both mechanisms share (LEGS differs in the legs' inertia): drawn once, for both."""
+    rng = np.random.default_rng(1)
     out = []
-    while len(out) < n:
+    while len(out) < 60:
         x = np.array([rng.uniform(-0.2, 0.3), rng.uniform(-0.2, 0.3), rng.uniform(-1.0, 1.4)])
-        if not mech.in_workspace(x, margin=2e-3):
+        if not RPR.in_workspace(x, margin=2e-3):
             continue
-        qa = mech.igm(x, WM)
-        s = mech.state(x, qa, x_dot=rng.normal(size=3) * [0.2, 0.2, 1.0])
-        kin = weighted_terms(mech.kinematics(s), mech.dynamics(s), mech.x_weights)[0]
+        qa = RPR.igm(x, WM)
+        x_dot = rng.normal(size=3) * [0.2, 0.2, 1.0]
+        s = RPR.state(x, qa, x_dot=x_dot)
+        kin = weighted_terms(RPR.kinematics(s), RPR.dynamics(s), RPR.x_weights)[0]
         e = np.linalg.svd(kin.A, compute_uv=False)
         if e[-1] / e[0] < 0.25:            # σ = σ_s = 1 needs 1/κ > 2ε with ε = 0.1
             continue
-        out.append(s)
+        out.append((x, qa, x_dot))
     return out
 
 
 @pytest.mark.parametrize("mech", [RPR, LEGS], ids=["massless-legs", "leg-inertia"])
-def test_degeneracy_free_model_equals_classical_away_from_singularities(mech):
+def test_degeneracy_free_model_equals_classical_away_from_singularities(mech, regular_poses):
     """σ = σ_s = 1: eqs. (43)–(45) give eq. (12)'s M and h to 1e-10 (relative), in the
     weighted coordinates the controller uses (τ does not depend on them)."""
-    rng = np.random.default_rng(1)
-    for s in _states(mech, rng, 60):
+    for x, qa, x_dot in regular_poses:
+        s = mech.state(x, qa, x_dot=x_dot)
         kin, dyn = weighted_terms(mech.kinematics(s), mech.dynamics(s), mech.x_weights)
+        e = np.linalg.svd(kin.A, compute_uv=False)
+        assert e[-1] / e[0] >= 0.25                     # as regular for mech (σ = σ_s = 1)
         M18, h18, _ = joint_space_type2(kin, dyn, 3, 1.0, 1.0)
         M12, h12 = joint_space_classical(kin, dyn, 3)
         scale = max(1.0, np.abs(M12).max(), np.abs(h12).max())
@@ -86,12 +93,21 @@ def test_plants_realise_the_commanded_acceleration_on_the_singular_surface(mech)
         assert np.abs(other - qdd).max() > 1e-3 * max(1.0, np.abs(qdd).max())
 
 
+# The plants here integrate at 5 kHz (5 RK4 steps per 1 kHz control period) rather than the
+# default 10 kHz: the Pinocchio plant is a Python loop, and its 64,000 derivative calls at
+# 10 kHz were most of this file's time. The closed loop is the same to the figures checked
+# (peak forces 15.011, 7.009, 15.423 N and peak leg error 1.971 mm at both rates); the loop
+# drift is 1.6e-11 m (1e-12 at 10 kHz, bound 1e-9) and the KKT plant follows Pinocchio to
+# 5e-13 m in qa, 3e-9 N in f (bounds 1e-9, 1e-6).
+PLANT_DT = 2e-4
+
+
 @pytest.fixture(scope="module")
 def pinocchio_runs(kernels):
     pytest.importorskip("pinocchio")
     from pkmcross.cases import ExperimentConfig, run_case
-    _, _, res = run_case(ExperimentConfig(case="rpr-crossing", plant="pinocchio"),
-                         ("singular", "classic"))
+    _, _, res = run_case(ExperimentConfig(case="rpr-crossing", plant="pinocchio",
+                                          plant_dt=PLANT_DT), ("singular", "classic"))
     for name, r in res.items():
         m = r.metrics
         print(f"\n3-RPR on Pinocchio, {name}: {m['status']}, crossings "
@@ -121,7 +137,7 @@ def test_classical_controller_needs_ten_times_the_force(pinocchio_runs):
 def test_same_run_on_the_kkt_plant(kernels, pinocchio_runs):
     """The compiled generic KKT plant gives the Pinocchio run's record to 1e-9."""
     from pkmcross.cases import ExperimentConfig, run_case
-    _, _, res = run_case(ExperimentConfig(case="rpr-crossing"), ("singular",))
+    _, _, res = run_case(ExperimentConfig(case="rpr-crossing", plant_dt=PLANT_DT), ("singular",))
     a, b = res["singular"], pinocchio_runs["singular"]
     assert a.config["loop"] == "compiled"
     np.testing.assert_allclose(a.qa, b.qa, rtol=0, atol=1e-9)
@@ -143,7 +159,8 @@ def test_trials_use_a_linear_scale(kernels):
     """Prismatic legs are read by a 1 µm linear encoder in trials, not by a 17-bit rotary
     one read as metres (a 48 µm step, which tripled the peak forces)."""
     from pkmcross.cases import ExperimentConfig, run_trials
-    tr = run_trials(ExperimentConfig(case="rpr-crossing", seed=3), 2, workers=1)
+    tr = run_trials(ExperimentConfig(case="rpr-crossing", seed=3, plant_dt=PLANT_DT), 2,
+                    workers=1)            # peaks as at 10 kHz to 1e-3 N
     s = tr["distributions"]["sensor"]
     assert s["resolution"] == 1e-6 and s["counts_per_rev"] is None
     assert tr["successes"] == 2
