@@ -3,7 +3,8 @@ directory, writes every file atomically and never lets a partial run pass for a 
 
 Most tests refuse before any simulation. The few full runs use ``--rate 10`` (a run of 15
 control samples: the singular controller diverges there, which is irrelevant to the files)
-and ``--no-gif``; the SIGKILL and SIGINT tests run a real ``python -m pkmcross.cli``.
+and ``--no-gif``; the SIGINT test runs a real ``python -m pkmcross.cli``, the SIGKILL test
+a forked child of the test process (a separate process, killed for real).
 The tests that simulate ask for the ``kernels`` fixture (compiled kernels ready, see
 conftest).
 """
@@ -18,6 +19,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -349,32 +351,6 @@ def check_manifest(d: Path, complete: bool, extra=()) -> dict:
     return m
 
 
-def test_rerun_with_fewer_controllers_leaves_no_stale_file(tmp_path, capsys, kernels):
-    d = tmp_path / "run"
-    rc, out, err = cli(capsys, "reproduce", "--controller", "all", "--rate", "10", "--no-gif",
-                       "--trials", "2", "--out", d)
-    assert rc == 1, err                  # at 10 Hz the singular controller does not cross
-    first = check_manifest(d, complete=True)
-    assert {"timeseries_classic.csv", "fig5_pd.png", "trials.json"} <= set(first["files"])
-    (d / "notes.txt").write_text("mine")            # a file of the user's: kept
-    rc, out, err = cli(capsys, "reproduce", *FAST, "--out", d)
-    assert rc == 1, err
-    m = check_manifest(d, complete=True, extra={"notes.txt"})
-    assert {p.name for p in d.iterdir()} == {
-        "manifest.json", "metrics.json", "comparison.md", "fig4_path.png", "fig5_singular.png",
-        "timeseries_singular.csv", "notes.txt"}
-    assert (d / "notes.txt").read_text() == "mine"
-    metrics = json.loads((d / "metrics.json").read_text())
-    assert metrics["complete"] is True and metrics["pending"] == []
-    assert metrics["requested"]["controller"] == "singular"
-    assert metrics["requested"]["rate"] == 10 and metrics["requested"]["trials"] == 0
-    assert list(metrics["controllers"]) == ["singular"]
-    assert m["argv"][:2] == ["pkmcross", "reproduce"] and m["started"] and m["finished"]
-    # stdout: the one-screen summary only; progress went to stderr
-    assert out.startswith("pkmcross reproduce — paper-table2, 10 Hz") and "[" not in out
-    assert "singular     [" in err
-
-
 def test_ownership_applies_to_trajectory_and_workspace(tmp_path, capsys):
     d = tmp_path / "run"
     rc, _, err = cli(capsys, "trajectory", "--preset", "paper-table2", "--samples", "5",
@@ -392,11 +368,66 @@ def test_ownership_applies_to_trajectory_and_workspace(tmp_path, capsys):
 
 
 
-def test_sigkill_during_trials_leaves_a_run_marked_incomplete(tmp_path, kernels):
+class _Forked:
+    """``pkmcross argv`` in a forked child of this process, with ``subprocess.Popen``'s
+    ``pid``, ``poll``, ``wait`` and ``returncode``: a separate process that a signal really
+    stops, without the ~2 s of CPU a new interpreter spends importing the package and loading
+    the compiled kernels (forked after a run in this process, the child has them). Its output
+    goes to /dev/null."""
+
+    def __init__(self, argv):
+        self.returncode = None
+        self.pid = os.fork()
+        if self.pid == 0:                     # the child: never returns into pytest
+            code = 70
+            try:
+                null = os.open(os.devnull, os.O_RDWR)
+                for fd in (0, 1, 2):
+                    os.dup2(null, fd)
+                sys.stdout = sys.stderr = open(os.devnull, "w")
+                code = main([str(a) for a in argv])
+            finally:
+                os._exit(code)
+
+    def poll(self):
+        if self.returncode is None:
+            pid, status = os.waitpid(self.pid, os.WNOHANG)
+            if pid:
+                self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def wait(self, timeout):
+        deadline = time.monotonic() + timeout
+        while self.poll() is None:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"pid {self.pid} still running after {timeout} s")
+            time.sleep(0.01)
+        return self.returncode
+
+    def kill(self):
+        os.kill(self.pid, signal.SIGKILL)
+
+
+def test_reruns_take_the_directory_over_and_sigkill_leaves_it_marked_incomplete(
+        tmp_path, capsys, kernels):
+    """One directory through three runs, each with fewer controllers than the one before: a
+    complete run of every controller with trials; a run killed (SIGKILL, a separate process)
+    during its trials, which took the directory over (no stale file of the first run) and
+    leaves every file parsable and the run marked incomplete; a run that takes the killed
+    one's directory over, nothing of it surviving. The user's own file is kept throughout.
+    (The observer, which writes no file of its own, is off in the first two: at 1 kHz it was
+    most of the killed run's time; the last run has it.)"""
     d = tmp_path / "D"
-    p = subprocess.Popen([sys.executable, "-m", "pkmcross.cli", "reproduce", "--trials", "20",
-                          "--out", str(d), "--no-gif", "--controller", "singular"],
-                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=ENV)
+    rc, out, err = cli(capsys, "reproduce", "--controller", "all", "--rate", "10", "--no-gif",
+                       "--no-observer", "--trials", "2", "--out", d)
+    assert rc == 1, err                  # at 10 Hz the singular controller does not cross
+    first = check_manifest(d, complete=True)
+    assert {"timeseries_classic.csv", "fig5_pd.png", "trials.json"} <= set(first["files"])
+    (d / "notes.txt").write_text("mine")            # a file of the user's: kept
+
+    # killed during the trials (forked after this process loaded the kernels: see _Forked)
+    p = _Forked(["reproduce", "--trials", "20", "--out", d, "--no-gif", "--no-observer",
+                 "--controller", "singular"])
     try:
         stage = wait_for_stage(p, d, "trials", 120)
         assert p.poll() is None, "the run ended before it could be killed"
@@ -406,30 +437,44 @@ def test_sigkill_during_trials_leaves_a_run_marked_incomplete(tmp_path, kernels)
     finally:
         if p.poll() is None:
             p.kill()
-        p.communicate()
+            p.wait(30)
     assert p.returncode == -signal.SIGKILL
     for f in d.iterdir():
         if f.suffix == ".json":
             json.loads(f.read_text())                   # every JSON present parses
-        elif not f.name.endswith((".png", ".csv", ".md")):
+        elif f.name != "notes.txt" and not f.name.endswith((".png", ".csv", ".md")):
             assert is_partial(f.name) and f.name.startswith("."), f.name
     for f in d.iterdir():                               # a temporary file is hidden, marked
         if is_partial(f.name):
             assert not f.name.endswith((".json", ".csv", ".md"))
-    m = check_manifest(d, complete=False)
+    m = check_manifest(d, complete=False, extra={"notes.txt"})
     assert m["status"] == "running" and m["stage"] == "trials" and m["finished"] is None
-    assert m["requested"]["trials"] == 20
+    assert m["requested"]["trials"] == 20 and m["requested"]["controller"] == "singular"
+    assert not {"timeseries_classic.csv", "fig5_pd.png"} & {f.name for f in d.iterdir()}
     metrics = json.loads((d / "metrics.json").read_text())
     assert metrics["complete"] is False and "trials" in metrics["pending"]
     assert metrics["requested"]["trials"] == 20 and metrics["trials"] is None
     assert not (d / "trials.json").exists()
 
     # the next run takes the directory over: nothing of the killed run survives
-    rc = main(["reproduce", *FAST, "--out", str(d)])
-    assert rc == 1
-    m = check_manifest(d, complete=True)
+    rc, out, err = cli(capsys, "reproduce", *FAST, "--out", d)
+    assert rc == 1, err
+    m = check_manifest(d, complete=True, extra={"notes.txt"})
     assert not any(is_partial(f.name) for f in d.iterdir())
+    assert {p.name for p in d.iterdir()} == {
+        "manifest.json", "metrics.json", "comparison.md", "fig4_path.png", "fig5_singular.png",
+        "timeseries_singular.csv", "notes.txt"}
+    assert (d / "notes.txt").read_text() == "mine"
     assert m["requested"]["trials"] == 0 and "trials.json" not in m["files"]
+    metrics = json.loads((d / "metrics.json").read_text())
+    assert metrics["complete"] is True and metrics["pending"] == []
+    assert metrics["requested"]["controller"] == "singular"
+    assert metrics["requested"]["rate"] == 10 and metrics["requested"]["trials"] == 0
+    assert list(metrics["controllers"]) == ["singular"]
+    assert m["argv"][:2] == ["pkmcross", "reproduce"] and m["started"] and m["finished"]
+    # stdout: the one-screen summary only; progress went to stderr
+    assert out.startswith("pkmcross reproduce — paper-table2, 10 Hz") and "[" not in out
+    assert "singular     [" in err
 
 
 def test_sigint_is_one_line_exit_130_and_marks_the_run(tmp_path, kernels):
