@@ -124,7 +124,7 @@ def test_reproduce_3rpr_comparison_and_summary_in_the_legs_units(rpr_run, kernel
 def test_reproduce_3rpr_gif_trials_and_exit_status(tmp_path, capsys, kernels):
     d = tmp_path / "run"
     rc, out, err = cli(capsys, "reproduce", "--case", "3rpr", "--controller", "singular",
-                       "--rate", "10", "--trials", "1", "--out", d)
+                       "--rate", "10", "--trials", "1", "--no-observer", "--out", d)
     m = json.loads((d / "metrics.json").read_text())
     ok = m["controllers"]["singular"]["all_crossings_succeeded"] and \
         m["trials"]["successes"] == m["trials"]["n"]
