@@ -8,9 +8,9 @@ Scenarios, per case (1 kHz control, estimator from the reference for every contr
 
 * ``nominal`` — plant = the controller's model (the KKT plant, compiled);
 * ``mismatch`` — Pinocchio plant with m3 × 1.2, proximal inertias × 0.8 and 20 g distal links
-  (five-bar; ``pkmcross.cases.true_params``), platform mass × 1.2 and inertia × 0.8 (3-RPR);
+  (five-bar; ``pkmcross.experiments.cases.true_params``), platform mass × 1.2 and inertia × 0.8 (3-RPR);
 * ``trials`` — N trials with the case's identified parameters off by U(±10 %) and the
-  case's trial sensor (``pkmcross.cases.trial_sensor``: 17-bit encoders with 2e-5 rad noise
+  case's trial sensor (``pkmcross.experiments.cases.trial_sensor``: 17-bit encoders with 2e-5 rad noise
   on the five-bar, a 1 µm linear scale with 1 µm noise on the 3-RPR; velocity by
   differencing), seeds from ``SeedSequence(seed).spawn(N)``, the same draws for every
   controller.
@@ -33,22 +33,23 @@ import time
 import numpy as np
 
 from pkmcross import FiveBar
-from pkmcross.cases import CASES, ExperimentConfig, perturbed_plant_params, plant_params
+from pkmcross.experiments.cases import (CASES, ExperimentConfig, perturbed_plant_params,
+                                        plant_params)
 
 try:                                      # the case's trial sensor (linear scale on the 3-RPR)
-    from pkmcross.cases import trial_sensor
+    from pkmcross.experiments.cases import trial_sensor
 except ImportError:                       # pragma: no cover - before per-case trial sensors
-    from pkmcross.cases import TRIAL_SENSOR
+    from pkmcross.experiments.cases import TRIAL_SENSOR
 
     def trial_sensor(case):
         return TRIAL_SENSOR
 from pkmcross.control import ClassicalCTC, SingularityCTC
 from pkmcross.control.lqr import SingularityLQR
-from pkmcross.mechanisms.three_rpr import ThreeRPR
+from pkmcross.model.robots.three_rpr.model import ThreeRPR
 from pkmcross.plants import KKTFiveBar, KKTPlant, PinocchioFiveBar, PinocchioThreeRPR
+from pkmcross.reference import paper_table2, rpr_crossing
 from pkmcross.simulation import simulate
 from pkmcross.simulation.loop import control_grid
-from pkmcross.trajectory import paper_table2, rpr_crossing
 
 RATE = 1000.0
 OMEGA = 30.0

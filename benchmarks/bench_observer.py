@@ -23,9 +23,10 @@ import time
 
 import numpy as np
 
-from pkmcross.cases import (CASES, TRIAL_SENSOR, ExperimentConfig, case_model_and_reference,
-                            make_controller, make_plant, perturbed_plant_params, plant_params)
-from pkmcross.control.observer import ModeObserver
+from pkmcross.experiments.cases import (CASES, TRIAL_SENSOR, ExperimentConfig,
+                                        case_model_and_reference, make_controller, make_plant,
+                                        perturbed_plant_params, plant_params)
+from pkmcross.observer.observer import ModeObserver
 from pkmcross.simulation import simulate
 from pkmcross.simulation.loop import measured_stream, prepare_run
 

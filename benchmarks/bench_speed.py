@@ -23,13 +23,14 @@ import numba as nb
 import numpy as np
 
 from pkmcross import FiveBar
-from pkmcross.cases import ExperimentConfig, run_trials
 from pkmcross.control import ClassicalCTC, PDFriction, SingularityCTC
-from pkmcross.control import kernels as CK
+from pkmcross.control import controllers_nb as CK
+from pkmcross.experiments.cases import ExperimentConfig, run_trials
 from pkmcross.plants import KKTFiveBar, PinocchioFiveBar
+from pkmcross.reference import crossing_nb as RK
+from pkmcross.reference import paper_table2
 from pkmcross.simulation import SensorModel, simulate
 from pkmcross.simulation.loop import control_grid
-from pkmcross.trajectory import paper_table2
 
 
 def median(fn, repeat):
@@ -107,7 +108,7 @@ def main(argv=None):
     for est in ("desired", "dgm"):
         c = SingularityCTC(robot, ref, 900, 60, estimator=est)
         rows_t = c._fast.tabulate(tab, 1000.0)
-        width = CK.sample_size(2, 2)
+        width = RK.sample_size(2, 2)
         use_tab = rows_t.shape[1] > width
         _steps_in_loop(c._fast.I, c._fast.F, rows_t, width, use_tab, qa, qad, grid, 1)
         sec = median(lambda: _steps_in_loop(c._fast.I, c._fast.F, rows_t, width, use_tab, qa,

@@ -10,7 +10,7 @@ and the torque budget applied as the actuator limit. Then compare with the rule'
 rate, gains and budget): is it inside the set of grid points that achieve ≥ 99 % success,
 and how far are its peak error and peak torque from the best of that set?
 
-Trials are seeded exactly as :func:`pkmcross.cases.run_trials` seeds them (children of
+Trials are seeded exactly as :func:`pkmcross.experiments.cases.run_trials` seeds them (children of
 ``SeedSequence(seed).spawn(N)``, parameter errors drawn first, then the sensor noise), so
 every grid point sees the same plants and noise; the script checks once that its runner
 reproduces ``run_trials`` (which ties ε_sp to ε_p) bit for bit. It runs the controller with
@@ -39,11 +39,12 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from pkmcross.cases import (CASES, ExperimentConfig, case_model_and_reference, make_plant,
-                            perturbed_plant_params, plant_params, run_trials, trial_sensor)
 from pkmcross.control import SingularityCTC, ThresholdWarning
 from pkmcross.control.thresholds import choose_thresholds
-from pkmcross.io import write_json
+from pkmcross.core.io import write_json
+from pkmcross.experiments.cases import (CASES, ExperimentConfig, case_model_and_reference,
+                                        make_plant, perturbed_plant_params, plant_params,
+                                        run_trials, trial_sensor)
 from pkmcross.simulation import simulate
 from pkmcross.simulation.loop import control_grid
 

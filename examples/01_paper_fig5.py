@@ -10,8 +10,9 @@ from pathlib import Path
 from pkmcross import FiveBar
 from pkmcross.control import SingularityCTC
 from pkmcross.plants import PinocchioFiveBar
+from pkmcross.reference import paper_table2
 from pkmcross.simulation import simulate
-from pkmcross.trajectory import paper_table2
+from pkmcross.viz.plotting import fig5
 
 
 def main(out="out/examples"):
@@ -22,7 +23,7 @@ def main(out="out/examples"):
     ctrl = SingularityCTC(robot, ref, kp=900, kd=60, eps=0.1, eps_s=0.1)
     plant = PinocchioFiveBar(robot.replace(m3=1.2 * robot.m3))
     res = simulate(plant, ctrl, ref, rate_hz=1000)
-    res.plot(out / "01_fig5_heavier_payload.png")
+    fig5(res, out / "01_fig5_heavier_payload.png")
     m = res.metrics
     print(f"status {m['status']}, crossings {[c['success'] for c in m['crossings']]}, "
           f"peak |tau| {m['peak_abs_torque_nm']} N·m, peak error {m['peak_error_rad']} rad")

@@ -13,8 +13,9 @@ import numpy as np
 from pkmcross import FiveBar
 from pkmcross.control import SingularityCTC
 from pkmcross.plants import PinocchioFiveBar
+from pkmcross.reference import plan_crossing
 from pkmcross.simulation import simulate
-from pkmcross.trajectory import plan_crossing
+from pkmcross.viz.plotting import fig5
 
 
 def main(out="out/examples"):
@@ -33,7 +34,7 @@ def main(out="out/examples"):
     print(f"crossing at t = {c.t_s:.3f} s, x = {np.round(c.point, 4)} m, criterion residual "
           f"{c.criterion_residual:.1e}, mode {c.assembly_mode_before:+d} -> {c.assembly_mode_after:+d}")
     res = simulate(PinocchioFiveBar(robot), SingularityCTC(robot, ref, 900, 60), ref)
-    res.plot(out / "02_custom_crossing.png")
+    fig5(res, out / "02_custom_crossing.png")
     m = res.metrics
     print(f"status {m['status']}, crossed {m['all_crossings_succeeded']}, "
           f"peak |tau| {np.round(m['peak_abs_torque_nm'], 3)} N·m")

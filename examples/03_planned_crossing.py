@@ -16,11 +16,12 @@ import numpy as np
 from pkmcross import FiveBar
 from pkmcross.cli.plan import candidates_figure, closed_loop_verifier
 from pkmcross.control import SingularityCTC
+from pkmcross.model.workspace import workspace_map
+from pkmcross.planning.planner import plan_crossing_search, predicted_torque
 from pkmcross.plants import PinocchioFiveBar
+from pkmcross.reference import paper_table2
 from pkmcross.simulation import simulate
-from pkmcross.trajectory import paper_table2
-from pkmcross.trajectory.planner import plan_crossing_search, predicted_torque
-from pkmcross.workspace import workspace_map
+from pkmcross.viz.plotting import fig5
 
 
 def main(out="out/examples"):
@@ -36,7 +37,7 @@ def main(out="out/examples"):
     candidates_figure(plan, workspace_map(robot, points=points, n=300),
                       out / "03_candidates.png")
     res = simulate(PinocchioFiveBar(robot), SingularityCTC(robot, ref, 900, 60), ref)
-    res.plot(out / "03_planned_fig5.png")
+    fig5(res, out / "03_planned_fig5.png")
     m = res.metrics
     print(f"planned in {plan.planning_time_s:.1f} s: predicted peak |tau| {plan.peak_torque:.3f} "
           f"N·m (Table 2 preset: {preset:.3f} N·m), {plan.duration_s:.3f} s; on Pinocchio: "

@@ -20,7 +20,7 @@ _WARMUP = {}
 _WORKER = os.environ.get("PYTEST_XDIST_WORKER")
 _WARMUP_SCRIPT = (
     "import sys, pathlib\n"
-    "from pkmcross.warmup import compile_all\n"
+    "from pkmcross.experiments.warmup import compile_all\n"
     "rc = 1\n"
     "try:\n"
     "    print(f'compiled in {compile_all():.1f} s', flush=True)\n"
@@ -56,7 +56,7 @@ def pytest_sessionstart(session):
         return
     rc = _rc_file(session.config)
     rc.unlink(missing_ok=True)
-    from pkmcross.warmup import all_compiled
+    from pkmcross.experiments.warmup import all_compiled
     if all_compiled():                       # a warm cache: no process to start (~6 s of CPU)
         rc.write_text("0")
         return

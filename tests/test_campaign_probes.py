@@ -22,16 +22,17 @@ import threading
 import time
 
 import pytest
-
-from pkmcross.campaigns import CampaignStore, StoreError, parse_config, plan, run_campaign
-from pkmcross.campaigns import run as run_mod
-from pkmcross.campaigns.report import load
-from pkmcross.campaigns.run import CampaignError, execute
 from test_campaigns import ENV, cli, expected_ids, tiny
+
+from pkmcross.experiments.campaigns import (CampaignStore, StoreError, parse_config, plan,
+                                            run_campaign)
+from pkmcross.experiments.campaigns import run as run_mod
+from pkmcross.experiments.campaigns.report import load
+from pkmcross.experiments.campaigns.run import CampaignError, execute
 
 
 def _cores():
-    from pkmcross.simulation.batch import default_workers
+    from pkmcross.experiments.batch import default_workers
     return default_workers()
 
 
@@ -449,7 +450,7 @@ def test_description_is_not_part_of_the_campaign_fingerprint(tmp_path, capsys):
     assert rc == 2, err
     assert 'plant_error_fraction.all (stored {"value": 0.1}, now {"value": 0.2})' in err
     assert "campaign.description" not in err
-    from pkmcross.campaigns.store import _changes
+    from pkmcross.experiments.campaigns.store import _changes
     msg = _changes({"factors": {"sensor.velocity": {"value": "ω±"}}},
                    {"factors": {"sensor.velocity": {"value": "ω"}}})
     assert msg == 'sensor.velocity (stored {"value": "ω±"}, now {"value": "ω"})', msg

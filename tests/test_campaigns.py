@@ -20,11 +20,12 @@ import time
 import numpy as np
 import pytest
 
-from pkmcross.campaigns import (CampaignConfig, ConfigError, CampaignStore, draw_trial,
-                                parse_config, plan, run_campaign, run_trial, trial_id)
-from pkmcross.campaigns.report import wilson
-from pkmcross.campaigns.trial import TrialContext
 from pkmcross.cli.campaign import main
+from pkmcross.experiments.campaigns import (CampaignConfig, CampaignStore, ConfigError,
+                                            draw_trial, parse_config, plan, run_campaign,
+                                            run_trial, trial_id)
+from pkmcross.experiments.campaigns.report import wilson
+from pkmcross.experiments.campaigns.trial import TrialContext
 
 TINY = """\
 [campaign]
@@ -167,7 +168,7 @@ def test_cells_are_the_cartesian_product_in_schema_order():
 def test_trial_draws_follow_the_seed_specification():
     """Each trial's generator is SeedSequence(seed, spawn_key=(cell, trial)); it draws the
     random factors, then one U(-1, 1) per dynamic parameter, per geometric value, per joint
-    offset (module docstring of pkmcross.campaigns.trial)."""
+    offset (module docstring of pkmcross.experiments.campaigns.trial)."""
     cfg = parse_config(TINY.format(trials=3, chunk=1, rate=250.0))
     ctx = TrialContext(cfg)
     m = ctx.model
@@ -288,7 +289,7 @@ def test_campaign_through_scheduler_address(kernels, tmp_path, capsys):
         same_row(rows["c000-t0001"], run_trial(cfg, 0, 1))
         with Client(address, timeout=30) as c:
             seen = c.run(lambda: (os.getpid(), sorted(__import__(
-                "pkmcross.campaigns.trial", fromlist=["_CONTEXTS"])._CONTEXTS)))
+                "pkmcross.experiments.campaigns.trial", fromlist=["_CONTEXTS"])._CONTEXTS)))
         # the external worker, the only one, ran it
         assert list(seen.values()) == [(procs[0].pid, [cfg.config_hash])]
         meta = json.loads((out / "campaign.json").read_text())
@@ -301,13 +302,13 @@ def test_campaign_through_scheduler_address(kernels, tmp_path, capsys):
 
 #: a worker preload (imported in each worker process before it runs a task): the first
 #: ``stored`` chunks run, every later one waits (until the run is killed). A chunk is sent by
-#: reference to ``pkmcross.campaigns.run.run_chunk``, so the worker runs this wrapper.
+#: reference to ``pkmcross.experiments.campaigns.run.run_chunk``, so the worker runs this wrapper.
 #: (Dask imports a preload file and then reloads it, so the module runs twice: the
 #: wrapper is installed once.)
 _GATE = """\
 import threading
 
-import pkmcross.campaigns.run as run
+import pkmcross.experiments.campaigns.run as run
 
 if not hasattr(run, "_ungated"):
     _lock, _started = threading.Lock(), [0]
@@ -452,7 +453,7 @@ def test_numpy_backend_trial_equals_the_compiled_one(kernels, tmp_path):
 def test_lqr_trials_share_one_build_and_match_a_fresh_one(kernels, tmp_path):
     """controller.name = "lqr": the worker builds its tables once and copies them per trial;
     a trial run after another equals the same trial on a fresh worker context."""
-    from pkmcross.campaigns import trial as T
+    from pkmcross.experiments.campaigns import trial as T
     p = tiny(tmp_path, trials=2, **{"[controller]": '[controller]\nname = "lqr"'})
     cfg = parse_config(p.read_text())
     T._CONTEXTS.clear()

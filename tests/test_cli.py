@@ -27,7 +27,8 @@ import numpy as np
 import pytest
 
 from pkmcross.cli import main
-from pkmcross.io import is_partial
+from pkmcross.core.io import is_partial
+
 from support import wait_for_stage
 
 FAST = ["--controller", "singular", "--no-gif", "--rate", "10"]
@@ -303,12 +304,12 @@ def test_out_in_use_by_another_run_is_refused(tmp_path, capsys):
 
 
 def test_interrupt_marks_the_run_incomplete(tmp_path, capsys, monkeypatch):
-    import pkmcross.cases
+    import pkmcross.experiments.cases
 
     def interrupted(*a, **kw):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(pkmcross.cases, "run_case", interrupted)
+    monkeypatch.setattr(pkmcross.experiments.cases, "run_case", interrupted)
     d = tmp_path / "run"
     rc, out, err = cli(capsys, "reproduce", *FAST, "--trials", "3", "--out", d)
     assert rc == 130 and out == ""
@@ -321,12 +322,12 @@ def test_interrupt_marks_the_run_incomplete(tmp_path, capsys, monkeypatch):
 
 def test_write_error_during_a_run_is_one_line_and_marks_it_failed(tmp_path, capsys,
                                                                   monkeypatch):
-    import pkmcross.cases
+    import pkmcross.experiments.cases
 
     def full(*a, **kw):
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(pkmcross.cases, "run_case", full)
+    monkeypatch.setattr(pkmcross.experiments.cases, "run_case", full)
     d = tmp_path / "run"
     rc, _, err = cli(capsys, "reproduce", *FAST, "--out", d)
     assert_refused(rc, err, "reproduce", "No space left on device")
@@ -541,7 +542,7 @@ def test_python_dash_m_runs_the_cli():
 
 def _reference_run(case):
     """A Result-like record of the reference itself (no simulation)."""
-    from pkmcross.cases import ExperimentConfig, case_model_and_reference
+    from pkmcross.experiments.cases import ExperimentConfig, case_model_and_reference
     model, ref = case_model_and_reference(ExperimentConfig(case=case))
     t = np.linspace(ref.t_start, ref.t_end, 141)
     tab = ref.tabulate(t)
@@ -556,8 +557,8 @@ def _reference_run(case):
 
 @pytest.mark.parametrize("case", ["paper-table2", "lpjts-demo"])
 def test_crossing_animation_holds_every_link(tmp_path, monkeypatch, case):
-    from pkmcross import plotting
-    from pkmcross.workspace import workspace_map
+    from pkmcross.model.workspace import workspace_map
+    from pkmcross.viz import plotting
     model, ref, res = _reference_run(case)
     five = getattr(model, "five_bar", model)
     wmap = workspace_map(five, ref.working_mode, n=40, points={})

@@ -18,12 +18,13 @@ import pytest
 
 from pkmcross import FiveBar, State, ThreeRPR
 from pkmcross.control import ClassicalCTC, PDFriction, SingularityCTC
-from pkmcross.control.idm import _floored_inverse
-from pkmcross.mechanisms import FiveBarDyad
+from pkmcross.model import FiveBarDyad
+from pkmcross.model.idm import _floored_inverse
 from pkmcross.plants import KKTFiveBar, KKTPlant
+from pkmcross.reference import lpjts_demo, paper_table2, rpr_crossing
 from pkmcross.simulation import SensorModel, simulate
 from pkmcross.simulation.loop import control_grid
-from pkmcross.trajectory import lpjts_demo, paper_table2, rpr_crossing
+
 from support import assert_close, random_regular_configs
 
 ROBOT = FiveBar.ls2n()
@@ -60,7 +61,7 @@ KERNEL_RTOL = 1e-14
 # ---------------------------------------------------------------- linear algebra
 @pytest.mark.parametrize("shape", [(2, 2), (3, 2), (3, 3), (4, 3)])
 def test_small_linear_algebra_against_numpy(shape, kernels):
-    from pkmcross.mechanisms.kernels import linalg as la
+    from pkmcross.core import linalg_nb as la
     rng = np.random.default_rng(5)
     m, n = shape
     mats = [rng.normal(size=shape) for _ in range(200)]
@@ -105,7 +106,7 @@ def test_small_linear_algebra_against_numpy(shape, kernels):
 
 
 def test_lu_reports_exactly_singular_matrices(kernels):
-    from pkmcross.mechanisms.kernels import linalg as la
+    from pkmcross.core import linalg_nb as la
     piv = np.empty(2, np.int64)
     assert not la.lu_factor(np.array([[1.0, 2.0], [2.0, 4.0]]), piv)
     assert la.lu_factor(np.array([[1.0, 2.0], [2.0, 4.0 + 1e-9]]), piv)
@@ -152,7 +153,7 @@ def _dyad_states(rng, n):
 @pytest.mark.parametrize("name, mech", [("ls2n", ROBOT), ("heavy", HEAVY), ("second", SECOND),
                                         ("dyad", DYAD), ("3rpr", RPR), ("3rpr-legs", RPR_LEGS)])
 def test_mechanism_kernels_against_numpy(name, mech, kernels):
-    from pkmcross.mechanisms import kernels as mk
+    from pkmcross.model import mechanism_nb as mk
     rng = np.random.default_rng(11)
     mid, p = mk.spec(mech)
     states = _dyad_states(rng, 150) if mech is DYAD else _random_states(mech, rng, 150)
@@ -206,7 +207,7 @@ def test_mechanism_kernels_against_numpy(name, mech, kernels):
 def test_consistent_dgm_at_coincident_elbows_and_beyond_reach(kernels):
     """The readings the encoder-only estimator could not use (issue 16): both elbows at
     one point, and elbows too far apart; the kernel and numpy agree."""
-    from pkmcross.mechanisms import kernels as mk
+    from pkmcross.model import mechanism_nb as mk
     mid, p = mk.spec(ROBOT)
     # both elbows at one point: q11, q21 with A11 + l11 u(q11) = A21 + l21 u(q21)
     q = np.array([np.arccos(0.059 / 0.09), np.pi - np.arccos(0.059 / 0.09)])
@@ -433,7 +434,7 @@ def test_tabulated_terms_are_shared_only_between_identical_controllers(kernels):
 
 def test_reference_tabulation_kernel_equals_generic(kernels):
     """CrossingTrajectory.tabulate (compiled) against the generic Reference.tabulate."""
-    from pkmcross.trajectory.base import Reference
+    from pkmcross.reference.base import Reference
     t = np.concatenate([control_grid(_ref(), 1000.0), [0.25, 0.45, 0.7, 1.05, 1.25]])
     fast, slow = _ref().tabulate(t), Reference.tabulate(_ref(), t)
     for f in ("x", "x_dot", "x_ddot", "qa", "qa_dot", "qa_ddot", "qd", "qd_dot", "qd_ddot"):
@@ -463,7 +464,7 @@ def test_compiled_plants_against_pinocchio(name, kernels):
     (1e-10 relative), on random and exactly type 2 (and, for the dyad, LPJTS) states."""
     pytest.importorskip("pinocchio")
     from pkmcross import plants as pin_plants
-    from pkmcross.plants import kernels as PK
+    from pkmcross.model import forward_nb as PK
     rng = np.random.default_rng(31)
     if name == "kkt-five-bar":
         mech, fast = ROBOT, KKTFiveBar(ROBOT, coulomb_velocity=0.0)
@@ -612,7 +613,7 @@ def test_compiled_plant_stepping_equals_numpy_plant(kernels):
 
 
 def test_batches_give_the_same_rows_whatever_the_workers(kernels):
-    from pkmcross.cases import ExperimentConfig, run_trials
+    from pkmcross.experiments.cases import ExperimentConfig, run_trials
     one = run_trials(ExperimentConfig(seed=5), 4, workers=1)
     two = run_trials(ExperimentConfig(seed=5), 4, workers=2)
     assert one["trials"] == two["trials"]

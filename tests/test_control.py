@@ -7,10 +7,11 @@ from hypothesis import strategies as st
 
 from pkmcross import FiveBar, State
 from pkmcross.control import ClassicalCTC, PDFriction, SingularityCTC, sigma_blend
-from pkmcross.control.idm import (joint_space_classical, joint_space_lpjts, joint_space_type2,
-                                  torque_classical, torque_type2)
-from pkmcross.mechanisms.base import kernel_direction, platform_dynamics
-from pkmcross.trajectory import paper_table2
+from pkmcross.model.idm import (joint_space_classical, joint_space_lpjts, joint_space_type2,
+                                torque_classical, torque_type2)
+from pkmcross.model.mechanism import kernel_direction, platform_dynamics
+from pkmcross.reference import paper_table2
+
 from support import (ConstantReference, FixedEstimator, kkt_forward, params_of,
                      random_regular_configs)
 
@@ -91,7 +92,7 @@ def test_extended_lpjts_equation_exact_when_criterion_holds(row_scale):
     model where τ_d ≠ 0 (the criterion-respecting q̈a comes from eq. 30 and τ_d, not from
     M_de, c_de). At an exact LPJTS contact of the dyad c_de vanishes, so this off-contact
     check is the one that sees it."""
-    from pkmcross.control.idm import passive_acceleration_map
+    from pkmcross.model.idm import passive_acceleration_map
     states, rng = random_states(HEAVY, 9, 40)
     for s in states:
         kin, dyn = HEAVY.kinematics(s), HEAVY.dynamics(s)

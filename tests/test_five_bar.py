@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from pkmcross import FiveBar, State
+
 from support import closures, geom_of, random_regular_configs
 
 SECOND = dict(A11=(-0.10, 0.0), A21=(0.10, 0.0), l11=0.12, l12=0.15, l21=0.12, l22=0.15,
@@ -136,7 +137,7 @@ def test_kernel_and_condition_numbers():
     # ẋ_s ⊥ the distal links (paper Fig. 1)
     th = robot.distal_angles(xs, qs)[0]
     assert abs(xs_dot @ [np.cos(th), np.sin(th)]) < 1e-8
-    from pkmcross.mechanisms.base import cond2
+    from pkmcross.model.mechanism import cond2
     assert cond2(kin.A) > 1e6
     assert cond2(kin.Jd) == pytest.approx(1.0)  # Jd = diag(l12, l22): no LPJTS on a five-bar
 
@@ -192,6 +193,7 @@ def test_bad_inputs_raise():
 
 def test_workspace_cli_writes_png_and_json(tmp_path):
     import json
+
     from pkmcross.cli import main
     assert main(["workspace", "--out", str(tmp_path), "--grid", "120"]) == 0
     data = json.loads((tmp_path / "workspace.json").read_text())

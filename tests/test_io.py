@@ -1,4 +1,4 @@
-"""Atomic writes and the run directory of :mod:`pkmcross.io`."""
+"""Atomic writes and the run directory of :mod:`pkmcross.core.io`."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from pkmcross import io
+from pkmcross.core import io
 
 
 def test_failed_write_keeps_the_previous_file_and_leaves_no_temporary(tmp_path):

@@ -4,12 +4,13 @@ import numpy as np
 import pytest
 
 from pkmcross import State
-from pkmcross.control.idm import joint_space_classical, joint_space_lpjts
-from pkmcross.trajectory import lpjts_demo, passive_effort, plan_contact, required_phi_ddot
-from pkmcross.mechanisms.base import kernel_direction
-from pkmcross.mechanisms.five_bar_dyad import FiveBarDyad
+from pkmcross.model.idm import joint_space_classical, joint_space_lpjts
+from pkmcross.model.mechanism import kernel_direction
+from pkmcross.model.robots.five_bar_dyad.model import FiveBarDyad
 from pkmcross.plants import PinocchioFiveBarDyad
-from pkmcross.trajectory import TrajectoryError
+from pkmcross.reference import (TrajectoryError, lpjts_demo, passive_effort, plan_contact,
+                                required_phi_ddot)
+
 from support import kkt_forward_dyad
 
 MECH = FiveBarDyad.lpjts_demo()
@@ -110,7 +111,7 @@ def test_dyad_effort_against_lagrangian_finite_differences():
 
 def test_lpjts_idm_equals_classical_away_from_singularity():
     """Eq. (24) and the eq. (20)–(21) form equal eq. (12) with σ_p = σ_sp = 1 (1e-10)."""
-    from pkmcross.control.idm import joint_space_lpjts_lambda
+    from pkmcross.model.idm import joint_space_lpjts_lambda
     rng = np.random.default_rng(12)
     for s in random_states(rng, 30):
         kin, dyn = MECH.kinematics(s), MECH.dynamics(s)
@@ -141,7 +142,7 @@ def test_demo_contacts_meet_the_criterion_and_flip_the_elbow(demo):
 
 def test_five_bar_stays_away_from_its_own_singularities(demo):
     """The issue's placement claim: 1/κ(A) > 0.5 along the path."""
-    from pkmcross.control.idm import inv_cond_sv
+    from pkmcross.model.idm import inv_cond_sv
     x, _, _ = demo.cartesian(np.linspace(0, 1.2, 400))
     ik = [inv_cond_sv(np.linalg.svd(MECH.first_order(xi, MECH.igm(xi, WM), np.zeros(2))[0],
                                     compute_uv=False)) for xi in x]
@@ -275,6 +276,7 @@ def test_at_contact_the_kkt_plant_realises_the_commanded_acceleration(demo):
     """At the contact, with the criterion met, τ from the LPJTS model (σ_p = 0, eq. 24)
     makes the independent KKT dynamics produce q̈a = the reference's q̈a."""
     from pkmcross.control import SingularityCTC
+
     from support import FixedEstimator
     for c in demo.crossings:
         s, qdd = demo.sample(c.t_s)
@@ -293,7 +295,7 @@ def _run_case_on(demo, cfg, controllers):
     """run_case of the LPJTS case on the module's planned reference: run_case plans the
     case's reference itself (lpjts_demo, 0.5–1.5 s of CPU each time, as much as the runs);
     here it takes ``demo`` — the same deterministic plan, checked by the tests above."""
-    import pkmcross.cases as cases
+    import pkmcross.experiments.cases as cases
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(cases, "lpjts_demo", lambda mech: demo)
         model, ref, res = cases.run_case(cfg, controllers)
@@ -304,7 +306,7 @@ def _run_case_on(demo, cfg, controllers):
 @pytest.fixture(scope="module")
 def lpjts_run(kernels, demo):
     """The case's controllers that the tests below compare (its fourth, pd, is not)."""
-    from pkmcross.cases import ExperimentConfig
+    from pkmcross.experiments.cases import ExperimentConfig
     res = _run_case_on(demo, ExperimentConfig(case="lpjts-demo"),
                        ("singular", "singular-eq24", "classic"))
     for n, r in res.items():
@@ -341,7 +343,7 @@ def test_matched_row_scale_removes_the_paper_forms_torque_steps(lpjts_run, demo,
     """README: rescaling the criterion row of eq. (40) to the norm of J_d (row_scale =
     "matched") removes the torque steps of the paper's eq. (24) form near the contacts,
     1.58 → 0.012 N·m at ε_p = 0.1 (measured here: 1.580 and 0.0122 N·m), not its error."""
-    from pkmcross.cases import ExperimentConfig
+    from pkmcross.experiments.cases import ExperimentConfig
     res = _run_case_on(demo, ExperimentConfig(case="lpjts-demo", row_scale="matched"),
                        ("singular-eq24",))
     m = res["singular-eq24"].metrics
@@ -356,6 +358,7 @@ def test_matched_row_scale_removes_the_paper_forms_torque_steps(lpjts_run, demo,
 
 def test_reproduce_cli_lpjts(tmp_path, kernels):
     import json
+
     from pkmcross.cli import main
     rc = main(["reproduce", "--case", "lpjts", "--controller", "singular", "--no-observer",
                "--no-gif", "--out", str(tmp_path)])
@@ -372,6 +375,7 @@ def test_reproduce_cli_lpjts(tmp_path, kernels):
 
 def test_trajectory_cli_lpjts_preset(tmp_path):
     import json
+
     from pkmcross.cli import main
     assert main(["trajectory", "--preset", "lpjts-demo", "--out", str(tmp_path), "--samples", "121"]) == 0
     data = json.loads((tmp_path / "trajectory.json").read_text())
@@ -395,6 +399,7 @@ def test_property_torque_finite_near_and_at_lpjts(phi, gap, lam, vel, w, err):
     """τ finite for every controller at exactly stretched dyads (gap 0) and near them, any
     elbow rate, zero and large platform velocities."""
     from pkmcross.control import ClassicalCTC, PDFriction, SingularityCTC
+
     from support import ConstantReference, FixedEstimator
     _DRAWS["run"] += 1
     x = np.asarray(MECH.C) + (MECH.L - gap) * np.array([np.cos(phi), np.sin(phi)])

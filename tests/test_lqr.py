@@ -12,13 +12,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from pkmcross import FiveBar
-from pkmcross.cases import ExperimentConfig, plant_params
 from pkmcross.control import FLAG_TORQUE_LIMIT, SingularityCTC
 from pkmcross.control.lqr import SingularityLQR, procrustes
-from pkmcross.mechanisms.three_rpr import ThreeRPR
+from pkmcross.experiments.cases import ExperimentConfig, plant_params
+from pkmcross.model.robots.three_rpr.model import ThreeRPR
 from pkmcross.plants import KKTFiveBar, KKTPlant, PinocchioFiveBar
+from pkmcross.reference import paper_table2, rpr_crossing
 from pkmcross.simulation import simulate
-from pkmcross.trajectory import paper_table2, rpr_crossing
 
 ROBOT = FiveBar.ls2n()
 RATE = 1000.0

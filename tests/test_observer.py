@@ -7,18 +7,17 @@ refusals."""
 import numpy as np
 import pytest
 
-from support import kkt_forward, kkt_forward_dyad, params_of
-
-from pkmcross.cases import (CASES, TRIAL_SENSOR, ExperimentConfig, case_model_and_reference,
-                            make_controller, make_plant, perturbed_plant_params, plant_params)
 from pkmcross.control import SingularityCTC
-from pkmcross.control.observer import (ModeObserver, brake_torque, hypothesis_terms,
-                                       window_fit)
-from pkmcross.mechanisms import FiveBar, FiveBarDyad
+from pkmcross.experiments.cases import (CASES, TRIAL_SENSOR, ExperimentConfig,
+                                        case_model_and_reference, make_controller, make_plant,
+                                        perturbed_plant_params, plant_params)
+from pkmcross.model import FiveBar, FiveBarDyad
+from pkmcross.observer.observer import ModeObserver, brake_torque, hypothesis_terms, window_fit
 from pkmcross.plants import KKTFiveBar
+from pkmcross.reference import paper_table2
 from pkmcross.simulation import simulate
-from support import wait_for_stage
-from pkmcross.trajectory import paper_table2
+
+from support import kkt_forward, kkt_forward_dyad, params_of, wait_for_stage
 
 ROBOT = FiveBar.ls2n()
 NAMES = CASES["paper-table2"].trial_parameters
@@ -133,7 +132,7 @@ def test_integration_matrices_integrate_piecewise_linear_accelerations_exactly()
     """q = Ps a_s + Pe a_e from rest at 0 against the acceleration integrated in closed form
     over each interval, a(τ) = a_s + (a_e − a_s) τ/T: v(τ) = v₀ + a_s τ + (a_e − a_s) τ²/2T,
     q(τ) = q₀ + v₀ τ + a_s τ²/2 + (a_e − a_s) τ³/6T."""
-    from pkmcross.control.observer import integration_matrices
+    from pkmcross.observer.observer import integration_matrices
     rng = np.random.default_rng(0)
     L, T = 9, 1e-3
     a_s, a_e = rng.normal(size=L), rng.normal(size=L)
@@ -330,7 +329,7 @@ def test_brake_torque_decelerates_within_the_limit():
     v = np.array([2.0, -1.0])
     free = brake_torque(ROBOT, x, qd, qa, v, 20.0)
     s = ROBOT.state(x, qa, qa_dot=v)
-    from pkmcross.control.idm import joint_space_classical
+    from pkmcross.model.idm import joint_space_classical
     M, h = joint_space_classical(ROBOT.kinematics(s), ROBOT.dynamics(s), 2)
     np.testing.assert_allclose(free, M @ (-20.0 * v) + h - ROBOT.friction(v), rtol=1e-12)
     lim = brake_torque(ROBOT, x, qd, qa, v, 20.0, limit=0.3)
@@ -379,8 +378,8 @@ def test_numpy_and_compiled_observers_agree(kernels):
 
 
 def test_compiled_terms_and_fit_match_numpy(kernels):
-    from pkmcross.control import observer_kernels as OK
-    from pkmcross.mechanisms import kernels as mk
+    from pkmcross.model import mechanism_nb as mk
+    from pkmcross.observer import observer_nb as OK
     copies = _copies(ROBOT)
     P = np.array([mk.spec(c)[1] for c in copies])
     rng = np.random.default_rng(4)
@@ -402,7 +401,7 @@ def test_compiled_terms_and_fit_match_numpy(kernels):
     tau = rng.normal(size=(L, n)) * 0.3
     amb = np.zeros((L, n), bool)
     amb[7, 0] = amb[8, 1] = amb[30, 0] = True
-    from pkmcross.control.observer import GN_TOL
+    from pkmcross.observer.observer import GN_TOL
     assert OK.GN_TOL == GN_TOL
     c_np, _, nn_np = window_fit(q, tau, M0, h0, F0, Mk, hk, Fk, amb, 1e-3, 2e-5, 0.06)
     c_nb, nn_nb = OK.fit_window(q, tau, M0, h0, F0, Mk, hk, Fk, amb, 1e-3, 2e-5, 0.06)
@@ -443,7 +442,7 @@ def test_dgm_estimator_follows_the_observer(kernels):
 def test_summary_counts_and_confusion_matrix():
     """summarise() on hand-made rows: two successes (one decided late), one failure stopped
     well, one failure with a wrong decision."""
-    from pkmcross.observer_study import StudyConfig, summarise
+    from pkmcross.experiments.observer_study import StudyConfig, summarise
 
     def c(success, delay, obs_after, true_after, planned=-1, wrong=0, robot_delay=None,
           end_mode=None):
@@ -493,7 +492,8 @@ def test_observed_mode_strip_and_study_figure(tmp_path, limited_run):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from pkmcross.plotting import observed_mode_strip
+
+    from pkmcross.viz.plotting import observed_mode_strip
     fig, ax = plt.subplots()
     res = limited_run
     observed_mode_strip(ax, res)
@@ -555,7 +555,7 @@ def test_bad_stream_and_simulate_options_are_refused():
             simulate(KKTFiveBar(ROBOT), dgm, ref, observer=obs)
     with pytest.raises(ValueError, match="built for 1000 Hz but the run's rate_hz is 500"):
         simulate(KKTFiveBar(ROBOT), ctrl, ref, observer=obs, rate_hz=500.0)
-    from pkmcross.mechanisms import FiveBarDyad
+    from pkmcross.model import FiveBarDyad
     with pytest.raises(ValueError, match="observer's model is a FiveBarDyad"):
         simulate(KKTFiveBar(ROBOT), ctrl, ref,
                  observer=ModeObserver(FiveBarDyad.lpjts_demo(), 1000.0, noise_std=2e-5))
@@ -601,7 +601,7 @@ def test_cli_writes_the_study_and_marks_it_complete(tmp_path, kernels, capsys):
 
 
 def test_trial_plan_is_reproducible_and_follows_the_weights():
-    from pkmcross.observer_study import FAMILIES, StudyConfig, plan_trials
+    from pkmcross.experiments.observer_study import FAMILIES, StudyConfig, plan_trials
     a = plan_trials(StudyConfig(trials=50, seed=4))
     b = plan_trials(StudyConfig(trials=50, seed=4))
     assert a == b and len(a) == 50
@@ -666,6 +666,7 @@ def test_reproduce_stops_a_torque_limited_round_trip_and_says_so(tmp_path, kerne
     the dgm estimator 0.356 against 0.352 s), in a third less time (the observer's work
     grows with the square of the rate, the interpreted loop's with the rate)."""
     import json
+
     from pkmcross.cli import main
     d = tmp_path / "stop"
     rc = main(["reproduce", "--controller", "singular", "--no-gif", "--torque-limit", "0.5",
@@ -699,10 +700,10 @@ def test_robot_sigma_is_zero_on_the_locus_and_one_far_from_it():
     built to), 1 at a regular pose (x = 0, y = 0.14 m), and in between on the way to S,
     where 1/κ(A) is recomputed from a central finite difference of the loop closures
     (A = ∂closure/∂x, rows |r_i| − l_i) and numpy's SVD."""
-    from pkmcross.mechanisms import FiveBar
+    from pkmcross.model import FiveBar
+    from pkmcross.reference import paper_table2
     from pkmcross.simulation.metrics import robot_sigma
     from pkmcross.simulation.result import Result
-    from pkmcross.trajectory import paper_table2
     fb = FiveBar.ls2n()
     ref = paper_table2(fb)
     S = np.asarray(ref.crossings[0].point, float)
@@ -740,9 +741,9 @@ def test_three_rpr_observer_names_the_branch_among_more_than_two(kernels):
     plant's own branch after the zone — checked branch by branch, not only by the sign
     label — with no confident wrong sample on the way. The run ends before the second
     planned crossing: that one must not cut the first one's scoring short."""
-    from pkmcross.cases import (CASES, ExperimentConfig, case_model_and_reference,
-                                make_controller, make_observer, make_plant,
-                                perturbed_plant_params, plant_params, trial_sensor)
+    from pkmcross.experiments.cases import (CASES, ExperimentConfig, case_model_and_reference,
+                                            make_controller, make_observer, make_plant,
+                                            perturbed_plant_params, plant_params, trial_sensor)
     from pkmcross.simulation import simulate
     cfg = ExperimentConfig(case="rpr-crossing")
     model, ref = case_model_and_reference(cfg)

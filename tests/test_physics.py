@@ -29,11 +29,12 @@ import pytest
 
 from pkmcross import FiveBar
 from pkmcross.control import SingularityCTC, ThresholdWarning
-from pkmcross.control.idm import (joint_space_type2, passive_acceleration_map,
-                                  platform_acceleration_map)
-from pkmcross.mechanisms.base import inv_cond, kernel_direction
-from pkmcross.mechanisms.five_bar_dyad import FiveBarDyad
+from pkmcross.model.idm import (joint_space_type2, passive_acceleration_map,
+                                platform_acceleration_map)
+from pkmcross.model.mechanism import inv_cond, kernel_direction
+from pkmcross.model.robots.five_bar_dyad.model import FiveBarDyad
 from pkmcross.plants import PinocchioFiveBar, PinocchioFiveBarDyad
+
 from support import ConstantReference, FixedEstimator, random_regular_configs
 
 HEAVY = FiveBar.ls2n(m12=0.02, m22=0.03, c12=0.045, c22=0.04, I12=2e-5, I22=3e-5)

@@ -1,4 +1,4 @@
-"""The automatic crossing planner (pkmcross.trajectory.planner) and ``pkmcross plan``.
+"""The automatic crossing planner (pkmcross.planning.planner) and ``pkmcross plan``.
 
 Reference values: Table 2 of the paper (the A → B → A preset, ``paper_table2``) and the
 IPC 3-RPR preset ``rpr_crossing``. Closed-loop checks use the singularity-robust CTC
@@ -22,10 +22,10 @@ import pytest
 from pkmcross import FiveBar, ThreeRPR
 from pkmcross.cli import plan as cli_plan
 from pkmcross.cli.common import ParseError, Parser
-from pkmcross.trajectory import planner
-from pkmcross.trajectory import TrajectoryError, paper_table2, rpr_crossing
-from pkmcross.trajectory.crossing import CrossingSegment, CrossingTrajectory
-from pkmcross.trajectory.planner import plan_crossing_auto, plan_crossing_search, predicted_torque
+from pkmcross.planning import planner
+from pkmcross.planning.planner import plan_crossing_auto, plan_crossing_search, predicted_torque
+from pkmcross.reference import TrajectoryError, paper_table2, rpr_crossing
+from pkmcross.reference.crossing import CrossingSegment, CrossingTrajectory
 
 ROBOT = FiveBar.ls2n()
 A, B = (0.0, 0.15), (0.0, 0.02)
@@ -124,7 +124,7 @@ def test_time_scaling_of_predicted_torque_is_exact(kernels):
     stepped at k t with q̇a/k, for k = 1, 2, 4) predicts k = 3 as the reference slowed down
     3 times and sampled afresh does — on Table 2's A → B leg with viscous friction added
     so that the 1/k term is not zero."""
-    from pkmcross.trajectory import planner
+    from pkmcross.planning import planner
     robot = FiveBar.ls2n(fv=(0.02, 0.03))
     wm = robot.working_mode_default
     seg = paper_table2(robot).segments[0]
@@ -163,7 +163,7 @@ def test_plan_records_its_search(round_trip):
     """Every candidate is recorded with a status from REASONS, one chosen per leg, the
     chosen legs' objective values match the final plan's predicted peak (coarse samples
     vs the 1 kHz grid, 3 %), and plan_crossing_auto returns the same trajectory."""
-    from pkmcross.trajectory.planner import REASONS
+    from pkmcross.planning.planner import REASONS
     cands = round_trip.candidates
     assert {c.status for c in cands} <= {"ok", *REASONS}
     chosen = [c for c in cands if c.chosen]

@@ -5,6 +5,7 @@ import pytest
 
 from pkmcross import FiveBar
 from pkmcross.plants import KKTFiveBar, PinocchioFiveBar
+
 from support import random_regular_configs
 
 ROBOT = FiveBar.ls2n()
@@ -52,7 +53,7 @@ def test_trajectories_agree_under_the_same_torque():
     """Open-loop: the same ZOH torque sequence through the crossing region; both plants
     integrated with RK4 at 1e-4 s agree to 1e-10 rad / 1e-10 m over 0.5 s (same equations,
     so only rounding separates them)."""
-    from pkmcross.trajectory import paper_table2
+    from pkmcross.reference import paper_table2
     ref = paper_table2(ROBOT)
     t = np.arange(0, 0.5, 1e-3)
     _, _, qdd = ref.joint(t)
@@ -124,7 +125,7 @@ def test_kkt_plant_chooses_the_model_that_holds_and_a_plan_on_distal_masses_veri
     to build KKTFiveBar for any FiveBar and raise (issue 21)."""
     from pkmcross.cli.plan import closed_loop_verifier
     from pkmcross.plants import KKTPlant, kkt_plant
-    from pkmcross.trajectory import paper_table2
+    from pkmcross.reference import paper_table2
     heavy = ROBOT.replace(m12=0.02, m22=0.03, c12=0.045, c22=0.04, I12=2e-5, I22=3e-5)
     assert type(kkt_plant(ROBOT)) is KKTFiveBar
     plant = kkt_plant(heavy)

@@ -22,11 +22,11 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from pkmcross.mechanisms.three_rpr import ThreeRPR
+from pkmcross.model.robots.three_rpr.model import ThreeRPR
 from pkmcross.plants import KKTPlant
 
 pin = pytest.importorskip("pinocchio")
-from pkmcross.plants.pinocchio_three_rpr import PinocchioThreeRPR  # noqa: E402
+from pkmcross.plants.pinocchio_three_rpr import PinocchioThreeRPR
 
 ROBOTS = {"massless_legs": ThreeRPR.ipc(),
           "massive_legs": ThreeRPR.ipc(I_leg=(2e-3, 3e-3, 1e-3), m_slider=(0.2, 0.3, 0.1),

@@ -11,8 +11,8 @@ import pytest
 
 from pkmcross import FiveBar
 from pkmcross.cli import plan as cli_plan
-from pkmcross.trajectory import TrajectoryError
-from pkmcross.trajectory import planner
+from pkmcross.planning import planner
+from pkmcross.reference import TrajectoryError
 
 ROBOT = FiveBar.ls2n()
 A, B = (0.0, 0.15), (0.0, 0.02)
@@ -66,7 +66,7 @@ def test_friction_floor_is_the_weakest_moving_joint_friction():
     floor, j = planner.friction_floor(ROBOT, [A, B])
     assert j == 0 and floor == pytest.approx(0.345 - 0.0855, rel=1e-9)
     rpr = ThreeRPR.ipc()
-    from pkmcross.trajectory import rpr_crossing
+    from pkmcross.reference import rpr_crossing
     seg = rpr_crossing(rpr).segments[0]
     assert planner.friction_floor(rpr, [seg.x_start, seg.x_end])[0] == pytest.approx(0.5, rel=1e-9)
     assert planner.friction_floor(ROBOT, [A, A]) == (0.0, None)     # nothing moves
@@ -86,8 +86,8 @@ def test_suggested_values_are_rounded_up():
 # ---- simulate: plant, controller and reference of one mechanism ---------------------------
 
 def _case_parts(case, rate=200.0):
-    from pkmcross.cases import (ExperimentConfig, case_model_and_reference, make_controller,
-                                make_plant, plant_params)
+    from pkmcross.experiments.cases import (ExperimentConfig, case_model_and_reference,
+                                            make_controller, make_plant, plant_params)
     cfg = ExperimentConfig(case=case, rate_hz=rate)
     model, ref = case_model_and_reference(cfg)
     return (make_plant(plant_params(model, cfg), cfg), make_controller("classic", model, ref, cfg),
@@ -129,8 +129,8 @@ def test_lpjts_observer_needs_a_mechanism_with_passive_branches():
     """Issue 20, weak probe: ModeObserver(kind="lpjts") was accepted on a five-bar without
     a dyad (its passive joints have one branch: nothing to decide)."""
     from pkmcross import ThreeRPR
-    from pkmcross.control.observer import ModeObserver
-    from pkmcross.mechanisms.five_bar_dyad import FiveBarDyad
+    from pkmcross.model.robots.five_bar_dyad.model import FiveBarDyad
+    from pkmcross.observer.observer import ModeObserver
     for m in (ROBOT, ThreeRPR.ipc()):
         with pytest.raises(ValueError, match=rf"kind='lpjts'.*a {type(m).__name__} has one "
                                              "passive branch"):
@@ -162,7 +162,7 @@ def test_threshold_rule_refuses_a_model_error_from_one_half():
     """The library refuses it too (ValueError naming the value and the bound); 0.49 and the
     [0, 1) range check stay as they were."""
     from pkmcross.control.thresholds import MAX_MODEL_ERROR, _check_common
-    from pkmcross.trajectory import paper_table2
+    from pkmcross.reference import paper_table2
     ref = paper_table2(ROBOT)
     common = dict(tracking_error=None, velocity_error=None, parameters=None, torque_budget=None,
                   rate_hz=1000.0, sensor=None, kp=900.0, kd=60.0, safety=2.0,
@@ -281,7 +281,7 @@ def test_reproduce_says_the_observer_will_take_long_and_shows_its_progress(
 def test_simulate_refuses_observer_work_beyond_its_limit_and_reports_its_progress(kernels):
     """The library: simulate(observer=, max_observer_work=) refuses before any work;
     observer_progress follows the replay after a compiled run, up to 1."""
-    from pkmcross.cases import ExperimentConfig, make_observer
+    from pkmcross.experiments.cases import ExperimentConfig, make_observer
     from pkmcross.simulation import simulate
     plant, ctrl, ref = _case_parts("paper-table2")
     cfg = ExperimentConfig(case="paper-table2", rate_hz=200.0)

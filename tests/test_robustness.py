@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from pkmcross import FiveBar
-from pkmcross.control import FLAG_ESTIMATE_PROJECTED, FLAG_TORQUE_LIMIT, SingularityCTC, \
-    ThresholdWarning
+from pkmcross.control import (FLAG_ESTIMATE_PROJECTED, FLAG_TORQUE_LIMIT, SingularityCTC,
+                              ThresholdWarning)
+from pkmcross.reference import paper_table2
 from pkmcross.simulation import SensorModel, simulate
-from pkmcross.trajectory import paper_table2
 
 ROBOT = FiveBar.ls2n()
 REF = paper_table2(ROBOT)
@@ -182,7 +182,7 @@ def test_closed_loop_with_controller_limit_flags_every_clipped_sample(kernels):
 
 def test_importing_the_controller_needs_neither_pinocchio_nor_matplotlib():
     code = ("import sys; import pkmcross, pkmcross.control, pkmcross.simulation, "
-            "pkmcross.trajectory, pkmcross.cases, pkmcross.plants; "
+            "pkmcross.reference, pkmcross.experiments.cases, pkmcross.plants; "
             "bad = [m for m in ('pinocchio', 'matplotlib') if m in sys.modules]; "
             "print(bad); sys.exit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)

@@ -7,9 +7,9 @@ import pytest
 
 from pkmcross import ThreeRPR
 from pkmcross.control import SingularityCTC
-from pkmcross.control.idm import joint_space_classical, joint_space_type2, weighted_terms
+from pkmcross.model.idm import joint_space_classical, joint_space_type2, weighted_terms
 from pkmcross.plants import KKTPlant
-from pkmcross.trajectory import rpr_crossing
+from pkmcross.reference import rpr_crossing
 
 RPR = ThreeRPR.ipc()
 LEGS = ThreeRPR.ipc(I_leg=(1e-3, 2e-3, 1.5e-3), m_slider=(0.1, 0.2, 0.15))
@@ -105,7 +105,7 @@ PLANT_DT = 2e-4
 @pytest.fixture(scope="module")
 def pinocchio_runs(kernels):
     pytest.importorskip("pinocchio")
-    from pkmcross.cases import ExperimentConfig, run_case
+    from pkmcross.experiments.cases import ExperimentConfig, run_case
     _, _, res = run_case(ExperimentConfig(case="rpr-crossing", plant="pinocchio",
                                           plant_dt=PLANT_DT), ("singular", "classic"))
     for name, r in res.items():
@@ -136,7 +136,7 @@ def test_classical_controller_needs_ten_times_the_force(pinocchio_runs):
 
 def test_same_run_on_the_kkt_plant(kernels, pinocchio_runs):
     """The compiled generic KKT plant gives the Pinocchio run's record to 1e-9."""
-    from pkmcross.cases import ExperimentConfig, run_case
+    from pkmcross.experiments.cases import ExperimentConfig, run_case
     _, _, res = run_case(ExperimentConfig(case="rpr-crossing", plant_dt=PLANT_DT), ("singular",))
     a, b = res["singular"], pinocchio_runs["singular"]
     assert a.config["loop"] == "compiled"
@@ -158,7 +158,7 @@ def test_final_errors_in_their_own_units(pinocchio_runs):
 def test_trials_use_a_linear_scale(kernels):
     """Prismatic legs are read by a 1 µm linear encoder in trials, not by a 17-bit rotary
     one read as metres (a 48 µm step, which tripled the peak forces)."""
-    from pkmcross.cases import ExperimentConfig, run_trials
+    from pkmcross.experiments.cases import ExperimentConfig, run_trials
     tr = run_trials(ExperimentConfig(case="rpr-crossing", seed=3, plant_dt=PLANT_DT), 2,
                     workers=1)            # peaks as at 10 kHz to 1e-3 N
     s = tr["distributions"]["sensor"]

@@ -19,7 +19,7 @@ import pytest
 from PIL import Image
 
 from pkmcross.cli import main
-from pkmcross.mechanisms import ThreeRPR
+from pkmcross.model import ThreeRPR
 
 ROBOT = ThreeRPR.ipc()
 CONTROLLERS = ("singular", "classic", "pd", "lqr")
@@ -144,9 +144,9 @@ def test_crossing_animation_holds_the_whole_3rpr(tmp_path, monkeypatch):
     """Every leg and the platform triangle stay inside the frame over the whole run."""
     from types import SimpleNamespace
 
-    from pkmcross import plotting
-    from pkmcross.trajectory import rpr_crossing
-    from pkmcross.workspace import workspace_map
+    from pkmcross.model.workspace import workspace_map
+    from pkmcross.reference import rpr_crossing
+    from pkmcross.viz import plotting
     ref = rpr_crossing(ROBOT)
     t = np.linspace(ref.t_start, ref.t_end, 161)
     tab = ref.tabulate(t)

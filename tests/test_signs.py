@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from pkmcross import FiveBar
-from pkmcross.signs import crossing_times, end_sides, side_labels, sign_changes
+from pkmcross.core.signs import crossing_times, end_sides, side_labels, sign_changes
+from pkmcross.reference import plan_crossing
 from pkmcross.simulation.metrics import locate_crossings
-from pkmcross.trajectory import plan_crossing
 
 NAN = float("nan")
 

@@ -7,10 +7,10 @@ import pytest
 
 from pkmcross import FiveBar
 from pkmcross.control import SingularityCTC
-from pkmcross.cases import ExperimentConfig, run_case, run_trials
+from pkmcross.experiments.cases import ExperimentConfig, run_case, run_trials
 from pkmcross.plants import KKTFiveBar
+from pkmcross.reference import paper_table2
 from pkmcross.simulation import SensorModel, simulate
-from pkmcross.trajectory import paper_table2
 
 ROBOT = FiveBar.ls2n()
 # closed loops run on the compiled path: wait for the kernels (see conftest)
@@ -75,8 +75,9 @@ def test_singular_controller_survives_model_mismatch():
 
 
 def test_twenty_trials_with_noise_and_parameter_errors():
-    from pkmcross.cases import (TRIAL_PARAMETERS, TRIAL_SENSOR, case_model_and_reference,
-                                make_controller, make_plant, perturbed_plant_params, plant_params)
+    from pkmcross.experiments.cases import (TRIAL_PARAMETERS, TRIAL_SENSOR,
+                                            case_model_and_reference, make_controller, make_plant,
+                                            perturbed_plant_params, plant_params)
     cfg = ExperimentConfig(seed=7)
     tr = run_trials(cfg, 20)
     print(f"\ntrials: {tr['successes']}/{tr['n']}, spread {tr['spread']}")

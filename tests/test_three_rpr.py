@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from pkmcross.mechanisms.base import State
-from pkmcross.mechanisms.three_rpr import ThreeRPR
+from pkmcross.model.mechanism import State
+from pkmcross.model.robots.three_rpr.model import ThreeRPR
 
 WM = (1, 1, 1)
 ROBOTS = {

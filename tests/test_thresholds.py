@@ -22,8 +22,8 @@ from pkmcross.control.thresholds import (_bilinear, _blend, _check_common, _pred
                                          choose_thresholds, error_kernels, exact_torque,
                                          forward_dynamics, predict_thresholds)
 from pkmcross.plants import KKTFiveBar, PinocchioThreeRPR
+from pkmcross.reference import lpjts_demo, paper_table2, rpr_crossing
 from pkmcross.simulation import SensorModel, simulate
-from pkmcross.trajectory import lpjts_demo, paper_table2, rpr_crossing
 
 ROBOT = FiveBar.ls2n()
 RATE = 250.0                 # a coarse grid keeps the tables cheap (351 samples)

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from pkmcross import FiveBar
-from pkmcross.trajectory import (TrajectoryError, criterion_at, design_acceleration,
-                                 paper_table2, plan_crossing)
+from pkmcross.reference import (TrajectoryError, criterion_at, design_acceleration, paper_table2,
+                                plan_crossing)
 
 ROBOT = FiveBar.ls2n()
 # continuity across t_si, t_so: both sides are polynomials evaluated at the same instant;

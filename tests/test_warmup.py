@@ -13,16 +13,17 @@ import sys
 
 import pytest
 
-from pkmcross.control import kernels as CK
-from pkmcross.control import observer_kernels as OK
-from pkmcross.simulation import kernels as SK
+from pkmcross.control import controllers_nb as CK
+from pkmcross.model import idm_nb as IK
+from pkmcross.observer import observer_nb as OK
+from pkmcross.simulation import loop_nb as SK
 
 #: the kernels the two-process preparation calls directly or relies on being shared
 SHARED = {"control_step": CK.control_step, "lqr_step": CK.lqr_step,
           "model_terms": CK.model_terms, "dgm_estimate": CK.dgm_estimate,
-          "joint_space_type2": CK.joint_space_type2,
-          "joint_space_lpjts": CK.joint_space_lpjts,
-          "joint_space_lpjts_lambda": CK.joint_space_lpjts_lambda,
+          "joint_space_type2": IK.joint_space_type2,
+          "joint_space_lpjts": IK.joint_space_lpjts,
+          "joint_space_lpjts_lambda": IK.joint_space_lpjts_lambda,
           "tabulate_terms": CK.tabulate_terms, "run_loop": SK.run_loop,
           "observer _predict": OK._predict, "observer _fit": OK._fit}
 
@@ -49,7 +50,7 @@ def test_the_preparation_calls_the_kernels_with_the_run_s_own_types(kernels):
     """The two-process preparation calls some callees directly (so that the other process
     loads them from the cache instead of compiling them): with the warm cache nothing new is
     compiled, i.e. those calls have the very signatures the step and the loop use."""
-    from pkmcross.warmup import prepare_first_run
+    from pkmcross.experiments.warmup import prepare_first_run
     before = {name: signatures(d) for name, d in SHARED.items()}
     prepare_first_run()
     after = {name: signatures(d) for name, d in SHARED.items()}
@@ -57,10 +58,10 @@ def test_the_preparation_calls_the_kernels_with_the_run_s_own_types(kernels):
 
 
 def test_cold_cache_is_told_apart_from_a_warm_one(kernels, tmp_path):
-    from pkmcross.warmup import kernels_ready
+    from pkmcross.experiments.warmup import kernels_ready
     assert kernels_ready()
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "empty"))
-    out = subprocess.run([sys.executable, "-c", "from pkmcross.warmup import kernels_ready; "
+    out = subprocess.run([sys.executable, "-c", "from pkmcross.experiments.warmup import kernels_ready; "
                           "print(kernels_ready())"], env=env, capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 0, out.stderr
@@ -70,8 +71,8 @@ def test_cold_cache_is_told_apart_from_a_warm_one(kernels, tmp_path):
 def test_reproduce_says_it_compiles_on_a_cold_cache(tmp_path, capsys, monkeypatch):
     """On a cold cache reproduce says what it prepares and how long it takes, before it
     simulates (the compilation itself replaced by a stand-in here)."""
-    import pkmcross.cases
-    import pkmcross.warmup as W
+    import pkmcross.experiments.cases
+    import pkmcross.experiments.warmup as W
     from pkmcross.cli import main
     calls = []
     monkeypatch.delenv("PKMCROSS_NO_PREPARE", raising=False)
@@ -80,7 +81,7 @@ def test_reproduce_says_it_compiles_on_a_cold_cache(tmp_path, capsys, monkeypatc
 
     def stop(*a, **kw):
         raise KeyboardInterrupt
-    monkeypatch.setattr(pkmcross.cases, "run_case", stop)
+    monkeypatch.setattr(pkmcross.experiments.cases, "run_case", stop)
     d = tmp_path / "run"
     assert main(["reproduce", "--rate", "100", "--no-gif", "--out", str(d)]) == 130
     err = capsys.readouterr().err

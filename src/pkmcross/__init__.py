@@ -5,7 +5,11 @@ of Parallel Robots During Singularity Crossing", ASME J. Mechanisms Robotics 9(5
 Equation numbers in docstrings are that paper's.
 """
 
-from .mechanisms import Dynamics, FiveBar, FiveBarDyad, Kinematics, Mechanism, State, ThreeRPR
+from pkmcross import _moved
+
+_moved.install()           # the old module names, for one release (pkmcross._moved)
+
+from pkmcross.model import Dynamics, FiveBar, FiveBarDyad, Kinematics, Mechanism, State, ThreeRPR
 
 __version__ = "0.1.0"
 

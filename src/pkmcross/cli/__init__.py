@@ -23,7 +23,7 @@ import signal
 import sys
 import threading
 
-from .common import ParseError, Parser
+from pkmcross.cli.common import ParseError, Parser
 
 __all__ = ["main", "build_parser"]
 
@@ -39,7 +39,8 @@ def build_parser() -> Parser:
     p = Parser(prog="pkmcross", description=__doc__,
                formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    from . import campaign, observer_study, plan, reproduce, trajectory, tune_eps, workspace
+    from pkmcross.cli import (campaign, observer_study, plan, reproduce, trajectory, tune_eps,
+                              workspace)
     workspace.add_parser(sub)
     trajectory.add_parser(sub)
     plan.add_parser(sub)

@@ -2,6 +2,6 @@
 
 import sys
 
-from . import main
+from pkmcross.cli import main
 
 sys.exit(main())

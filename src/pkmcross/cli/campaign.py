@@ -14,13 +14,13 @@ import math
 import sys
 import time
 
-from .common import UsageError
+from pkmcross.cli.common import UsageError
 
 __all__ = ["add_parser", "cmd_run", "cmd_report", "cmd_replay", "main", "CampaignProgress"]
 
 _RUN_HELP = (
     "Runs the trials of the campaign CONFIG.toml (see campaigns/*.toml and "
-    "pkmcross.campaigns.config for the schema) and writes to DIR: campaign.json (the "
+    "pkmcross.experiments.campaigns.config for the schema) and writes to DIR: campaign.json (the "
     "normalised configuration, its hash, the campaign id and a log of the runs), "
     "trials/part-*.parquet (one file per finished chunk of trials, one row per trial: ids, "
     "seed, every factor value, the drawn errors, status and metrics), then the report "
@@ -134,8 +134,8 @@ class CampaignProgress:
 # --------------------------------------------------------------------------- commands
 
 def _check_run_flags(args):
-    from ..campaigns.run import check_scheduler, check_workers
-    from .common import real
+    from pkmcross.cli.common import real
+    from pkmcross.experiments.campaigns.run import check_scheduler, check_workers
     if args.workers is not None:
         try:
             check_workers(args.workers)
@@ -155,9 +155,9 @@ def _check_run_flags(args):
 
 def cmd_run(args) -> int:
     """``pkmcross campaign run``."""
-    from ..campaigns import report
-    from ..campaigns.config import load_config
-    from ..campaigns.run import CampaignError, execute, plan
+    from pkmcross.experiments.campaigns import report
+    from pkmcross.experiments.campaigns.config import load_config
+    from pkmcross.experiments.campaigns.run import CampaignError, execute, plan
     _check_run_flags(args)
     cfg, text = load_config(args.config)
     p = plan(cfg, args.out, resume=args.resume, limit=args.limit, toml_text=text,
@@ -203,13 +203,13 @@ def _print_warnings(rep):
 
 
 def _cores():
-    from ..simulation.batch import default_workers
+    from pkmcross.experiments.batch import default_workers
     return default_workers()
 
 
 def cmd_report(args) -> int:
     """``pkmcross campaign report``."""
-    from ..campaigns import report
+    from pkmcross.experiments.campaigns import report
     rep = report.write_report(args.dir, heatmap=args.heatmap, command_dir=args.dir)
     _print_warnings(rep)
     print(rep["headline"])
@@ -234,7 +234,7 @@ def _nearest_stored(table, cell, trial, per_cell):
     if table is None or table.num_rows == 0:
         return None
     ids = table["trial_id"].to_pylist()
-    from ..campaigns.trial import parse_trial_id
+    from pkmcross.experiments.campaigns.trial import parse_trial_id
     want = cell * per_cell + trial
 
     def dist(t):
@@ -249,11 +249,11 @@ def cmd_replay(args) -> int:
 
     import pyarrow.compute as pc
 
-    from ..campaigns.config import CampaignConfig
-    from ..campaigns.store import CampaignStore, StoreError
-    from ..campaigns.trial import (TrialContext, metric_columns, parse_trial_id,
-                                   simulate_trial, trial_id)
-    from ..io import atomic_path, ensure_dir, write_csv
+    from pkmcross.core.io import atomic_path, ensure_dir, write_csv
+    from pkmcross.experiments.campaigns.config import CampaignConfig
+    from pkmcross.experiments.campaigns.store import CampaignStore, StoreError
+    from pkmcross.experiments.campaigns.trial import (TrialContext, metric_columns,
+                                                      parse_trial_id, simulate_trial, trial_id)
     store = CampaignStore(args.dir)
     meta = store.meta() if store.path.is_dir() else None
     if meta is None:
@@ -297,7 +297,7 @@ def cmd_replay(args) -> int:
     for k in others:
         print(f"{k}: stored {_show(stored[k])}, replayed {_show(row.get(k))}   ≠ DIFFERS")
     if res is not None:
-        from .. import plotting
+        from pkmcross.viz import plotting
         fig = out / f"{args.trial_id}_fig5.png"
         with atomic_path(fig) as tmp:
             plotting.fig5(res, tmp, title=f"{cfg.campaign_id} {args.trial_id}: "
@@ -324,7 +324,7 @@ def main(argv=None) -> int:
     import signal
     import threading
 
-    from .common import ParseError, Parser
+    from pkmcross.cli.common import ParseError, Parser
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = Parser(prog="pkmcross")
     add_parser(parser.add_subparsers(dest="command", required=True))

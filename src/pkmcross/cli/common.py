@@ -100,9 +100,9 @@ def preset_robot(mechanism: str):
     """The commands' robot for ``--mechanism``: ``"3rpr"`` the IPC 3-RPR
     (``ThreeRPR.ipc()``), otherwise the LS2N five-bar (``FiveBar.ls2n()``)."""
     if mechanism == "3rpr":
-        from ..mechanisms.three_rpr import ThreeRPR
+        from pkmcross.model.robots.three_rpr.model import ThreeRPR
         return ThreeRPR.ipc()
-    from ..mechanisms.five_bar import FiveBar
+    from pkmcross.model.robots.five_bar.model import FiveBar
     return FiveBar.ls2n()
 
 
@@ -112,10 +112,10 @@ def requested(args) -> dict:
 
 
 def run_directory(args, planned, argv=None):
-    """The command's :class:`pkmcross.io.RunDirectory` for ``--out``, checked (refused with
+    """The command's :class:`pkmcross.core.io.RunDirectory` for ``--out``, checked (refused with
     a message naming --out before anything is created); ``args._rundir`` is set so that an
     interruption can say where the incomplete files are."""
-    from ..io import RunDirectory
+    from pkmcross.core.io import RunDirectory
     rd = RunDirectory(args.out, command=args.command, requested=requested(args),
                       planned=planned, argv=argv or ["pkmcross", *getattr(args, "_argv", [])],
                       label="--out")

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import time
 
-from .common import OUT_HELP, Progress, UsageError, integer, run_directory
+from pkmcross.cli.common import OUT_HELP, Progress, UsageError, integer, run_directory
 
 __all__ = ["add_parser", "run", "check", "FILES", "MAX_TRIALS"]
 
@@ -15,7 +15,7 @@ MAX_TRIALS = 5000
 
 
 def add_parser(sub):
-    from ..observer_families import FAMILIES
+    from pkmcross.experiments.observer_families import FAMILIES
     p = sub.add_parser(
         "observer-study", help="score the assembly-mode observer on crossings that succeed "
         "and crossings that fail",
@@ -57,7 +57,7 @@ def add_parser(sub):
 def check(args):
     """Refuse bad flags (UsageError naming the flag) before any work; returns the study's
     configuration."""
-    from ..observer_study import FAMILIES, StudyConfig
+    from pkmcross.experiments.observer_study import FAMILIES, StudyConfig
     integer("--trials", args.trials, lo=1, hi=MAX_TRIALS,
             why="each trial is a round trip with two crossings")
     integer("--seed", args.seed, lo=0)
@@ -77,7 +77,8 @@ def check(args):
 def run(args) -> int:
     cfg = check(args)
     rd = run_directory(args, FILES)
-    from ..observer_study import example_result, run_study, study_figure
+    from pkmcross.experiments.observer_study import example_result, run_study
+    from pkmcross.viz.observer_study import study_figure
     bar = Progress()
     t0 = time.perf_counter()
     with rd.open():

@@ -1,6 +1,6 @@
 """``pkmcross plan``: plan a crossing automatically from two poses, check it, write it.
 
-Thin: parse → check every flag → :func:`pkmcross.trajectory.planner.plan_crossing_search`
+Thin: parse → check every flag → :func:`pkmcross.planning.planner.plan_crossing_search`
 (with a closed-loop check of each chosen leg on the controller's own model, unless
 ``--no-verify``) → the files of ``pkmcross trajectory`` plus ``candidates.png`` and
 ``candidates.json``.
@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from .common import OUT_HELP, UsageError, integer, preset_robot, real, run_directory
+from pkmcross.cli.common import OUT_HELP, UsageError, integer, preset_robot, real, run_directory
 
 MECHANISMS = ("five-bar", "3rpr")
 OBJECTIVES = {"peak-torque": "peak_torque", "duration": "duration"}
@@ -117,15 +117,15 @@ def check(args):
 
 def closed_loop_verifier(mech, *, eps=0.1, eps_s=None, kp=900.0, kd=60.0, torque_limit=None,
                          rate_hz=1000.0, settle_s=0.2):
-    """A ``verify`` for :func:`~pkmcross.trajectory.planner.plan_crossing_search`: track the
+    """A ``verify`` for :func:`~pkmcross.planning.planner.plan_crossing_search`: track the
     leg with :class:`~pkmcross.control.SingularityCTC` (kp, kd, ε, ε_s) on the KKT plant of
     the controller's own model (:func:`~pkmcross.plants.kkt_plant`: KKTFiveBar for a
     five-bar with massless distal links, else KKTPlant) at ``rate_hz``, ``settle_s`` past the leg's end.
     The leg passes when the run ends ``ok``, every planned crossing succeeds and the peak
     |τ| stays within ``torque_limit`` (when given). Returns (ok, peak, detail)."""
-    from ..control import SingularityCTC
-    from ..plants import kkt_plant
-    from ..simulation import simulate
+    from pkmcross.control import SingularityCTC
+    from pkmcross.plants import kkt_plant
+    from pkmcross.simulation import simulate
 
     plant = kkt_plant(mech)
     eps_s = eps if eps_s is None else eps_s
@@ -148,10 +148,10 @@ def closed_loop_verifier(mech, *, eps=0.1, eps_s=None, kp=900.0, kd=60.0, torque
 
 
 def plan(args):
-    """The :class:`~pkmcross.trajectory.planner.PlanResult` the flags ask for (after
+    """The :class:`~pkmcross.planning.planner.PlanResult` the flags ask for (after
     :func:`check`); a plan the library refuses raises UsageError with its reason."""
-    from ..trajectory import TrajectoryError
-    from ..trajectory.planner import plan_crossing_search
+    from pkmcross.planning.planner import plan_crossing_search
+    from pkmcross.reference import TrajectoryError
 
     spec = _MECH[args.mechanism]
     robot = preset_robot(args.mechanism)
@@ -180,7 +180,7 @@ def candidates_figure(result, wmap, path, title=None):
     import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
 
-    from .. import plotting
+    from pkmcross.viz import plotting
 
     MM = 1e3
     traj = result.trajectory
@@ -336,9 +336,9 @@ def candidates_figure(result, wmap, path, title=None):
 def run(args) -> int:
     check(args)
     rd = run_directory(args, FILES)
-    from .. import plotting
-    from ..workspace import workspace_map
-    from .trajectory import columns, trajectory_json
+    from pkmcross.cli.trajectory import columns, trajectory_json
+    from pkmcross.model.workspace import workspace_map
+    from pkmcross.viz import plotting
 
     result = plan(args)                  # refuses before any file is written
     traj = result.trajectory

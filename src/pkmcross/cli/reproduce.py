@@ -8,8 +8,8 @@ import time
 
 import numpy as np
 
-from ..simulation.loop import MAX_OBSERVER_WORK
-from .common import OUT_HELP, Progress, UsageError, integer, real, run_directory
+from pkmcross.cli.common import OUT_HELP, Progress, UsageError, integer, real, run_directory
+from pkmcross.simulation.loop import MAX_OBSERVER_WORK
 
 __all__ = ["add_parser", "run", "Progress", "comparison_md", "RATE_RANGE", "MAX_TRIALS",
            "MAX_CONTROL_SAMPLES", "MAX_OBSERVER_WORK"]
@@ -175,7 +175,7 @@ def comparison_md(metrics, cfg):
     rows = _table(metrics["controllers"], u)
     lp = (f", ε_p = {cfg.eps_p:g} (criterion row: {cfg.row_scale})"
           if cfg.case == "lpjts-demo" else "")
-    from ..cases import CASES
+    from pkmcross.experiments.cases import CASES
     case_eps = CASES[cfg.case].eps
     eps = (f"ε = ε_s = {cfg.eps:g}" if cfg.eps == cfg.eps_s else
            f"ε = {cfg.eps:g}, ε_s = {cfg.eps_s:g}")
@@ -245,7 +245,7 @@ def check(args):
     """Refuse bad or contradictory flags before any work or file.
 
     Returns (config, controller names)."""
-    from ..cases import CASES, ExperimentConfig
+    from pkmcross.experiments.cases import CASES, ExperimentConfig
 
     case = CASE_NAMES[args.case]
     rpr = args.case == "3rpr"
@@ -306,7 +306,7 @@ def check(args):
 def check_size(args, cfg, names) -> int:
     """Refuse a run whose control samples (controllers, study and trials together) exceed
     :data:`MAX_CONTROL_SAMPLES`; returns the samples per run."""
-    from ..cases import case_model_and_reference
+    from pkmcross.experiments.cases import case_model_and_reference
     rate = cfg.rate_hz
     _, ref = case_model_and_reference(cfg)
     duration = ref.t_end - ref.t_start
@@ -356,7 +356,7 @@ def observer_budget(args, cfg, names, duration) -> tuple:
     its window; (0, 0) without it. The ε_p study and the trials run without the observer."""
     if args.no_observer:
         return 0, 0
-    from ..cases import observer_window
+    from pkmcross.experiments.cases import observer_window
     w = observer_window(cfg)
     return len(names) * _samples(duration, cfg.rate_hz) * w, w
 
@@ -440,7 +440,7 @@ def prepare_kernels(bar, rd=None):
     """On the first run on a machine, compile the kernels a run needs on both cores, and say
     so: nothing else is on screen for that minute. ``PKMCROSS_NO_PREPARE=1`` leaves the
     compilation to the run itself (one process; the test suite compiles in its own)."""
-    from ..warmup import FIRST_RUN_ESTIMATE, kernels_ready, prepare_first_run
+    from pkmcross.experiments.warmup import FIRST_RUN_ESTIMATE, kernels_ready, prepare_first_run
     if kernels_ready() or os.environ.get("PKMCROSS_NO_PREPARE"):
         return
     if rd is not None:
@@ -454,9 +454,9 @@ def run(args) -> int:
     cfg, names = check(args)                              # refuses before any work,
     rd = run_directory(args, planned_files(args, names))  # before any file,
     n = check_size(args, cfg, names)                      # and before the directory exists
-    from .. import plotting
-    from ..cases import run_case, run_trials
-    from ..workspace import workspace_map
+    from pkmcross.experiments.cases import run_case, run_trials
+    from pkmcross.model.workspace import workspace_map
+    from pkmcross.viz import plotting
 
     case = cfg.case
     rpr = case == "rpr-crossing"

@@ -7,7 +7,7 @@ import re
 
 import numpy as np
 
-from .common import OUT_HELP, UsageError, integer, preset_robot, real, run_directory
+from pkmcross.cli.common import OUT_HELP, UsageError, integer, preset_robot, real, run_directory
 
 PRESETS = ("paper-table2", "lpjts-demo", "rpr-crossing")
 #: the mechanism each preset is planned on
@@ -178,7 +178,7 @@ def _flags_named(message: str) -> str:
 def build(args, robot):
     """The reference the flags ask for (after :func:`check`); a crossing the library refuses
     raises UsageError with the library's reason, naming the flags."""
-    from ..trajectory import TrajectoryError, paper_table2, plan_crossing
+    from pkmcross.reference import TrajectoryError, paper_table2, plan_crossing
 
     if args.start is not None:
         t0, tsi, ts, tso, tf = args.times
@@ -191,10 +191,10 @@ def build(args, robot):
                              f"--acceleration --times cannot be planned: "
                              f"{_flags_named(str(e))}") from None
     if args._preset == "lpjts-demo":
-        from ..trajectory import lpjts_demo
+        from pkmcross.reference import lpjts_demo
         return lpjts_demo()
     if args._preset == "rpr-crossing":
-        from ..trajectory import rpr_crossing
+        from pkmcross.reference import rpr_crossing
         return rpr_crossing(robot)
     return paper_table2(robot, snap=args.snap)
 
@@ -219,8 +219,8 @@ def columns(traj, t, kind) -> dict:
 def run(args) -> int:
     check(args)
     rd = run_directory(args, FILES)
-    from .. import plotting
-    from ..workspace import workspace_map
+    from pkmcross.model.workspace import workspace_map
+    from pkmcross.viz import plotting
 
     rpr = args._mechanism == "3rpr"
     robot = preset_robot(args._mechanism)

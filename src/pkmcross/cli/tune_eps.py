@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import OUT_HELP, UsageError, integer, real, run_directory
+from pkmcross.cli.common import OUT_HELP, UsageError, integer, real, run_directory
 
 __all__ = ["add_parser", "run", "load_reference", "PRESETS", "FILES"]
 
@@ -93,7 +93,7 @@ def add_parser(sub):
 
 # --------------------------------------------------------------------------- reference
 def _mechanism(name):
-    from .. import mechanisms
+    from pkmcross import model as mechanisms
     cls = getattr(mechanisms, name)
     return cls.lpjts_demo() if name == "FiveBarDyad" else cls.ls2n() if name == "FiveBar" \
         else cls.ipc()
@@ -102,7 +102,7 @@ def _mechanism(name):
 def load_reference(path):
     """(mechanism, reference, case) rebuilt from a trajectory.json; UsageError naming
     --reference and what is wrong otherwise."""
-    from ..trajectory import TrajectoryError, plan_contact, plan_crossing
+    from pkmcross.reference import TrajectoryError, plan_contact, plan_crossing
 
     p = Path(path)
     if p.is_dir():
@@ -168,7 +168,7 @@ def check(args):
     real("--zeta", args.zeta, lo=0.0, hi=100.0, lo_open=True)
     real("--model-error", args.model_error, lo=0.0, hi=1.0, hi_open=True,
          why="a relative error of the dynamic parameters")
-    from ..control.thresholds import MAX_MODEL_ERROR, model_error_refusal
+    from pkmcross.control.thresholds import MAX_MODEL_ERROR, model_error_refusal
     if args.model_error >= MAX_MODEL_ERROR:
         raise UsageError(model_error_refusal("--model-error", args.model_error))
     real("--torque-budget", args.torque_budget, lo=0.0, lo_open=True, unit="N·m or N")
@@ -188,8 +188,8 @@ def check(args):
 
 
 def _sensor(args, case, mech):
-    from ..cases import trial_sensor
-    from ..simulation import SensorModel
+    from pkmcross.experiments.cases import trial_sensor
+    from pkmcross.simulation import SensorModel
     base = trial_sensor(case) if args.sensor == "trial" else SensorModel()
     if args.noise is None:
         return base
@@ -262,16 +262,16 @@ def run(args) -> int:
         mech, ref, case = load_reference(args.reference)
         name = f"{ref.name} ({args.reference})"
     else:
-        from ..cases import CASES
+        from pkmcross.experiments.cases import CASES
         preset = args.preset or "paper-table2"
         case = preset
         mech = CASES[case].model()
-        from ..trajectory.presets import PRESETS as BUILD
+        from pkmcross.reference.presets import PRESETS as BUILD
         ref = BUILD[preset](mech)
         name = preset
     rd = run_directory(args, FILES)
-    from ..control.thresholds import choose_thresholds
-    from ..thresholds_plot import trade_off_figure
+    from pkmcross.control.thresholds import choose_thresholds
+    from pkmcross.viz.thresholds import trade_off_figure
     prism = mech.joint_units[0] == "m"
     k = 1e-3 if prism else math.pi / 180
     t0 = time.perf_counter()

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from .common import OUT_HELP, UsageError, integer, preset_robot, real, run_directory
+from pkmcross.cli.common import OUT_HELP, UsageError, integer, preset_robot, real, run_directory
 
 #: grid points per axis: below 10 the curves cannot be traced, above 2000 the map holds
 #: 4 million points (memory, and minutes of contouring)
@@ -64,7 +64,7 @@ def check(args):
     args._phi = args.phi
     real("--phi", args.phi, lo=-math.pi, hi=math.pi, unit="rad",
          why="the slice's platform orientation in radians, not degrees")
-    from ..mechanisms.three_rpr import ThreeRPR
+    from pkmcross.model.robots.three_rpr.model import ThreeRPR
     robot = ThreeRPR.ipc()
     _, _, S = robot.workspace_slice(args.phi, 200)
     if not np.any(np.isfinite(S)):
@@ -75,8 +75,8 @@ def check(args):
 def run(args) -> int:
     check(args)
     rd = run_directory(args, FILES)
-    from .. import plotting
-    from ..workspace import workspace_map
+    from pkmcross.model.workspace import workspace_map
+    from pkmcross.viz import plotting
 
     rpr = args._mechanism == "3rpr"
     robot = preset_robot(args._mechanism)

@@ -1,5 +1,5 @@
 """The ``"compiled"`` backend of the controllers: the same constructor arguments, the same
-``step``/``step_diag``, computed by the numba kernels of :mod:`pkmcross.control.kernels`.
+``step``/``step_diag``, computed by the numba kernels of :mod:`pkmcross.control.controllers_nb`.
 
 A :class:`CompiledController` is built from a configured numpy controller (it reads its
 gains, thresholds, options and model) and packs everything into two flat arrays, so a step
@@ -15,8 +15,10 @@ import threading
 
 import numpy as np
 
-from ..mechanisms import kernels as mk
-from . import kernels as K
+from pkmcross.control import controllers_nb as K
+from pkmcross.control.diagnostics import BRANCHES, FLAG_HELD, Diagnostics, LQRDiagnostics
+from pkmcross.model import mechanism_nb as mk
+from pkmcross.reference import crossing_nb as RK
 
 __all__ = ["choose_backend", "make_impl", "CompiledController", "CompiledLQR", "kernels_available"]
 
@@ -53,7 +55,7 @@ def make_impl(ctrl):
 
 def pack_sample(state, qa_ddot, n, nd, out=None):
     """The kernel layout of a reference sample (x, ẋ, qa, q̇a, q̈a, qd, q̇d)."""
-    out = np.empty(K.sample_size(n, nd)) if out is None else out
+    out = np.empty(RK.sample_size(n, nd)) if out is None else out
     out[0:n], out[n:2 * n] = state.x, state.x_dot
     out[2 * n:3 * n], out[3 * n:4 * n], out[4 * n:5 * n] = state.qa, state.qa_dot, qa_ddot
     out[5 * n:5 * n + nd], out[5 * n + nd:5 * n + 2 * nd] = state.qd, state.qd_dot
@@ -71,14 +73,12 @@ class CompiledController:
     """Compiled twin of a configured :class:`~pkmcross.control.JointController`."""
 
     def __init__(self, owner):
-        from .controllers import ClassicalCTC, PDFriction, SingularityCTC
         self.owner = owner
         m = owner.model
         self.n, self.nd = n, nd = m.n_dof, m.n_d
         mid, mp = mk.spec(m)
-        kind = (K.KIND_SINGULAR if isinstance(owner, SingularityCTC) else
-                K.KIND_CLASSICAL if isinstance(owner, ClassicalCTC) else
-                K.KIND_PD if isinstance(owner, PDFriction) else None)
+        kind = {"singular": K.KIND_SINGULAR, "classical": K.KIND_CLASSICAL,
+                "pd": K.KIND_PD}.get(getattr(owner, "compiled_kind", None))
         if kind is None:
             raise ValueError(f"no compiled backend for {type(owner).__name__}")
         scal = np.zeros(K.F_SCALARS)
@@ -112,12 +112,12 @@ class CompiledController:
         self._est = slice(offs[7], offs[8])
         self._tau = np.zeros(n)
         self._dg = np.zeros(K.diag_size(n))
-        self._des = np.zeros(K.sample_size(n, nd))
-        self._des1 = np.zeros((1, K.sample_size(n, nd)))
+        self._des = np.zeros(RK.sample_size(n, nd))
+        self._des1 = np.zeros((1, RK.sample_size(n, nd)))
         self._t1 = np.zeros(1)
         self._qdd1 = np.zeros((1, nd))
         self._empty = np.zeros(0)
-        self._width = K.sample_size(n, nd)
+        self._width = RK.sample_size(n, nd)
         self._wm = np.asarray(owner.reference.working_mode if hasattr(owner.reference,
                               "working_mode") else np.ones(n), dtype=float)
         pp = getattr(owner.reference, "piecewise_polynomial", None)
@@ -134,7 +134,7 @@ class CompiledController:
             self._rest = np.zeros((1, n + 1))
             self._ref_p = np.zeros(1)
             self._unwrap = False
-        self._tab = np.zeros((0, K.sample_size(n, nd)))
+        self._tab = np.zeros((0, RK.sample_size(n, nd)))
         self._tab_t0, self._tab_rate = 0.0, 1.0
         self._shape = (n,)
         self._last = np.zeros(n)
@@ -195,7 +195,7 @@ class CompiledController:
                 return tab[k, :w], tab[k, w:], tab.shape[1] > w
         if self._coefs.shape[0]:
             self._t1[0] = t
-            if K.sample_rows(self.I[K.I_MID], self._ref_p, n, nd, self._wm, self._breaks,
+            if RK.sample_rows(self.I[K.I_MID], self._ref_p, n, nd, self._wm, self._breaks,
                              self._coefs, self._rest, self._t1, self._des1, self._qdd1) < 0:
                 if self._unwrap:              # the IGM's joints onto the continuous branch
                     q = self._des1[:, 2 * n:3 * n]
@@ -210,7 +210,6 @@ class CompiledController:
                               self._dg, self._empty)
 
     def _hold(self, t, reason):
-        from .controllers import FLAG_HELD, Diagnostics
         return self._last.copy(), Diagnostics(t=t, flags=FLAG_HELD, branch="hold", reason=reason)
 
     def step(self, t, qa, qa_dot, desired=None):
@@ -224,7 +223,6 @@ class CompiledController:
         return self.step_diag(t, qa, qa_dot, desired)[0]
 
     def step_diag(self, t, qa, qa_dot, desired=None):
-        from .controllers import BRANCHES, FLAG_HELD, Diagnostics
         owner = self.owner
         t_, qa_, qad_, problems = owner._check(t, qa, qa_dot)
         if problems:
@@ -257,7 +255,7 @@ class CompiledController:
 class CompiledLQR(CompiledController):
     """Compiled twin of a :class:`~pkmcross.control.lqr.SingularityLQR` with the ``desired``
     estimator: its online law τ = ū_k − K_c,k((qa, q̇a) − z_c,k) read from rows of the
-    offline tables (:func:`pkmcross.control.kernels.lqr_step`), on the controller's grid
+    offline tables (:func:`pkmcross.control.controllers_nb.lqr_step`), on the controller's grid
     only (like the numpy path, a time off the grid is refused)."""
 
     def __init__(self, owner):       # its own layout: not CompiledController's
@@ -275,7 +273,7 @@ class CompiledLQR(CompiledController):
         I[K.I_KIND], I[K.I_N], I[K.I_ND] = K.KIND_LQR, n, nd
         I[K.I_HAS_LIM], I[K.I_OFF_LIM] = lim is not None, K.F_SCALARS
         self.I = I
-        self._width = K.sample_size(n, nd)
+        self._width = RK.sample_size(n, nd)
         self._own = self._rows(owner.table)
         self._tau = np.zeros(n)
         self._dg = np.zeros(K.diag_size(n))
@@ -320,8 +318,6 @@ class CompiledLQR(CompiledController):
                               row[self._width:], True, self._tau, self._dg, self._empty)
 
     def step_diag(self, t, qa, qa_dot, desired=None):
-        from .controllers import FLAG_HELD
-        from .lqr import LQRDiagnostics
         owner = self.owner
         t_, qa_, qad_, problems = owner._check(t, qa, qa_dot)
         reason = "; ".join(problems)

@@ -23,27 +23,22 @@ provide kernels). The default is ``"compiled"`` where available.
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..checks import real, real_array
-from ..mechanisms.base import Mechanism, State
-from .estimators import DesiredEstimator, DGMEstimator, make_estimator
-from .idm import (inv_cond_sv, joint_space_classical, joint_space_lpjts,
-                  joint_space_lpjts_lambda, joint_space_type2, sigma_blend, weighted_terms)
+from pkmcross.control import compiled
+from pkmcross.control.diagnostics import (BRANCHES, FLAG_ESTIMATE_PROJECTED, FLAG_HELD,
+                                          FLAG_TORQUE_LIMIT, Diagnostics)
+from pkmcross.control.estimators import DesiredEstimator, DGMEstimator, make_estimator
+from pkmcross.core.checks import real, real_array
+from pkmcross.model.idm import (inv_cond_sv, joint_space_classical, joint_space_lpjts,
+                                joint_space_lpjts_lambda, joint_space_type2, sigma_blend,
+                                weighted_terms)
+from pkmcross.model.mechanism import Mechanism, State
 
 __all__ = ["Diagnostics", "JointController", "SingularityCTC", "ClassicalCTC", "PDFriction",
            "gain_matrix", "DesiredEstimator", "DGMEstimator", "ThresholdWarning",
            "FLAG_HELD", "FLAG_ESTIMATE_PROJECTED", "FLAG_TORQUE_LIMIT", "BRANCHES"]
-
-#: Diagnostics.flags bits
-FLAG_HELD = 1                 # the step returned the previous torque (invalid input)
-FLAG_ESTIMATE_PROJECTED = 2   # the estimator could not use the reading as is (see estimators)
-FLAG_TORQUE_LIMIT = 4         # the controller's own torque limit clipped τ
-#: Diagnostics.branch codes
-BRANCHES = {0: "hold", 1: "type2", 2: "lpjts", 3: "classical", 4: "pd", 5: "lqr"}
-
 
 class ThresholdWarning(UserWarning):
     """A threshold choice that is allowed but known to degrade tracking."""
@@ -88,55 +83,6 @@ def _torque_limit(value, n):
     return lim
 
 
-@dataclass
-class Diagnostics:
-    """What one control step computed (SI units).
-
-    sigma, sigma_s, sigma_p, sigma_sp : blends of eqs. (39), (52), (42) and the LPJTS
-    projection; inv_kappa_A, inv_kappa_Jd : 1/κ in the 2-norm (0 on the singularity; A in
-    weighted coordinates, see ``Mechanism.x_weights``); criterion_residual : |v_nᵀ w|/|w|
-    of the unprojected desired wrench (type 2 branch); x_est, x_dot_est : estimated
-    platform state; u : the auxiliary control (eq. 55); branch : which model produced τ
-    (a :data:`BRANCHES` name); flags : bit set of FLAG_HELD, FLAG_ESTIMATE_PROJECTED,
-    FLAG_TORQUE_LIMIT; reason : why the step held, if it did.
-    """
-
-    t: float = float("nan")
-    sigma: float = 1.0
-    sigma_s: float = 1.0
-    sigma_p: float = 1.0
-    sigma_sp: float = 1.0
-    inv_kappa_A: float = 1.0
-    inv_kappa_Jd: float = 1.0
-    criterion_residual: float = 0.0
-    x_est: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    x_dot_est: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    u: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    branch: str = ""
-    flags: int = 0
-    reason: str = ""
-
-    @property
-    def held(self) -> bool:
-        return bool(self.flags & FLAG_HELD)
-
-    @property
-    def estimate_projected(self) -> bool:
-        return bool(self.flags & FLAG_ESTIMATE_PROJECTED)
-
-    @property
-    def torque_clipped(self) -> bool:
-        return bool(self.flags & FLAG_TORQUE_LIMIT)
-
-    @property
-    def kappa_A(self) -> float:
-        return 1.0 / self.inv_kappa_A if self.inv_kappa_A > 0 else float("inf")
-
-    @property
-    def kappa_Jd(self) -> float:
-        return 1.0 / self.inv_kappa_Jd if self.inv_kappa_Jd > 0 else float("inf")
-
-
 class JointController:
     """Shared plumbing: input checks, reference sampling, estimator, hold-on-bad-input,
     the optional torque limit, and the backend choice."""
@@ -161,7 +107,6 @@ class JointController:
         self.torque_limit = _torque_limit(torque_limit, self.n)
         self._W = np.asarray(model.x_weights, float)
         self._weighted = not np.all(self._W == 1.0)
-        from . import compiled
         self.backend = compiled.choose_backend(self, backend)
         self._fast = compiled.make_impl(self) if self.backend == "compiled" else None
         self.reset()
@@ -248,7 +193,7 @@ class SingularityCTC(JointController):
     """Computed-torque control through type 2 and LPJTS singularities (paper sec. 3).
 
     τ = M u + h (eq. 54), u = q̈_t + K_d (q̇_t − q̇a) + K_p (q_t − qa) (eq. 55), with (M, h)
-    from :func:`~pkmcross.control.idm.joint_space_type2` (eqs. 43–45 with the blend of
+    from :func:`~pkmcross.model.idm.joint_space_type2` (eqs. 43–45 with the blend of
     eq. 38 and the projection of eqs. 49–52), or, when the LPJTS blend is active (σ_p < 1),
     from the LPJTS model (eqs. 20–21 form by default, or the paper's eqs. 24, 46–48). Away
     from both singularities (σ = σ_s = σ_p = 1) both equal the classical model, eq. (12).
@@ -256,7 +201,7 @@ class SingularityCTC(JointController):
     Parameters
     ----------
     model : the controller's own mechanism model (may differ from the plant).
-    reference : a :class:`~pkmcross.trajectory.Reference` (``sample(t)``).
+    reference : a :class:`~pkmcross.reference.Reference` (``sample(t)``).
     kp, kd : positive-definite gains, 1/s² and 1/s (scalar, (n,) or (n, n)).
     eps, eps_s : thresholds of eqs. (39) and (52) on 1/κ(A), in (0, 0.5). ``eps_s > eps``
         is accepted with a :class:`ThresholdWarning`: the projection then removes wrench
@@ -272,7 +217,7 @@ class SingularityCTC(JointController):
     row_scale : weight of the criterion row in the extended equations (35)/(40):
         ``"paper"`` (as printed) or ``"matched"`` (rescaled to the norm of A, resp. J_d).
     lpjts_form : ``"eq20"`` (default: eqs. 20–21 with the projection on τ_d, minimum-norm
-        λ2; see :func:`~pkmcross.control.idm.joint_space_lpjts_lambda`) or ``"eq24"`` (the
+        λ2; see :func:`~pkmcross.model.idm.joint_space_lpjts_lambda`) or ``"eq24"`` (the
         paper's eqs. 24, 46–48: projection on the passive efforts, minimum-norm τ).
     on_bad_input : ``"raise"`` or ``"hold"`` (see :meth:`step`).
     torque_limit : optional actuator limit (scalar or (n,)), applied by the controller
@@ -284,6 +229,8 @@ class SingularityCTC(JointController):
     ValueError at construction for non-numeric or non-positive-definite gains, thresholds
     outside (0, 0.5), or an unknown option.
     """
+
+    compiled_kind = "singular"  # the kernel law of its compiled twin
 
     name = "singular"
 
@@ -366,6 +313,8 @@ class ClassicalCTC(JointController):
     grows without bound near a type 2 or LPJTS singularity.
     """
 
+    compiled_kind = "classical"  # the kernel law of its compiled twin
+
     name = "classic"
 
     def __init__(self, model, reference, kp, kd, estimator="desired", rcond=1e-12,
@@ -400,6 +349,8 @@ class PDFriction(JointController):
     N·m·s/rad (per actuated-joint unit). With the identified five-bar model c_a is the
     friction of eq. (58).
     """
+
+    compiled_kind = "pd"  # the kernel law of its compiled twin
 
     name = "pd"
 

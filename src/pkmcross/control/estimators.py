@@ -26,8 +26,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..mechanisms.base import Mechanism, State, inv_cond, kernel_direction
-from .idm import sigma_blend
+from pkmcross.model.idm import sigma_blend
+from pkmcross.model.mechanism import Mechanism, State, inv_cond, kernel_direction
 
 __all__ = ["DesiredEstimator", "DGMEstimator", "make_estimator", "FLAG_ESTIMATE_PROJECTED"]
 

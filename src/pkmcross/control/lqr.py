@@ -33,7 +33,7 @@ Offline, at each control instant t_k = t0 + k/rate of the horizon:
    (:meth:`SingularityLQR.chart_inverse`).
 3. The one-period map y_k → y_{k+1} under a zero-order-hold torque, linearised about
    (y = 0, u*_k) by central differences of the controller's own model's compiled KKT plant
-   (:func:`pkmcross.plants.kernels.rk4`): y_{k+1} ≈ A_k y_k + B_k δu_k + d_k, d_k the
+   (:func:`pkmcross.model.forward_nb.rk4`): y_{k+1} ≈ A_k y_k + B_k δu_k + d_k, d_k the
    defect of the reference under the held torque (O(T²)).
 4. A finite-horizon discrete LQR on that time-varying affine system, cost
    Σ_k (y_kᵀ Q_k y_k + δu_kᵀ R δu_k) + y_Nᵀ P_N y_N, by the backward Riccati recursion
@@ -102,27 +102,22 @@ crossing (1,601 samples): 0.9 s, 1.9 MB (``benchmarks/bench_lqr.py``).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..checks import real, real_array
-from ..mechanisms.base import Mechanism, State, inv_cond
-from .controllers import Diagnostics, JointController, SingularityCTC, gain_matrix
-from .estimators import DesiredEstimator
-from .idm import joint_space_classical
+from pkmcross.control.compiled import CompiledLQR
+from pkmcross.control.controllers import JointController, SingularityCTC, gain_matrix
+from pkmcross.control.diagnostics import LQRDiagnostics
+from pkmcross.control.estimators import DesiredEstimator, DGMEstimator
+from pkmcross.core.checks import real, real_array
+from pkmcross.core.grid import control_grid
+from pkmcross.model import mechanism_nb as mk
+from pkmcross.model.forward import compiled_params
+from pkmcross.model.forward_nb import rk4
+from pkmcross.model.idm import joint_space_classical
+from pkmcross.model.mechanism import Mechanism, State, inv_cond
 
 __all__ = ["SingularityLQR", "LQRDiagnostics", "tangent_basis", "procrustes", "riccati"]
-
-
-@dataclass
-class LQRDiagnostics(Diagnostics):
-    """:class:`~pkmcross.control.Diagnostics` plus the LQR's sample index ``k`` and local
-    coordinates ``y`` (2n,). ``u`` holds the feedback torque −K_k y (N·m);
-    ``inv_kappa_A`` is the reference's at t_k (tabulated offline)."""
-
-    k: int = -1
-    y: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 # ---------------------------------------------------------------------- building blocks
@@ -182,7 +177,6 @@ class _Kin:
     the mechanism's compiled kinematics when it has them (the numpy path otherwise)."""
 
     def __init__(self, model: Mechanism):
-        from ..mechanisms import kernels as mk
         self.m = model
         self.n, self.nd = n, nd = model.n_dof, model.n_d
         self.spec = mk.spec(model)
@@ -228,7 +222,7 @@ class SingularityLQR(JointController):
     ----------
     model : the controller's own mechanism model (with compiled kernels: FiveBar, ThreeRPR,
         FiveBarDyad).
-    reference : a :class:`~pkmcross.trajectory.Reference` (tabulated on the control grid).
+    reference : a :class:`~pkmcross.reference.Reference` (tabulated on the control grid).
     rate_hz : control rate, Hz — must be the loop's (the tables are on t0 + k/rate_hz).
     omega : rad/s, sets the default rate errors (e·ω) and torque scale (ω² e M_jj).
     position_errors : (2n + n_d,) expected errors of (qa, qd, x) in their units (Bryson);
@@ -273,7 +267,6 @@ class SingularityLQR(JointController):
         if not isinstance(model, Mechanism):
             raise ValueError(f"model must be a Mechanism (e.g. FiveBar.ls2n()), got "
                              f"{type(model).__name__}")
-        from ..mechanisms import kernels as mk
         if mk.spec(model) is None:
             raise ValueError(f"SingularityLQR linearises the compiled KKT plant of its model; "
                              f"{type(model).__name__} has no kernels")
@@ -303,7 +296,6 @@ class SingularityLQR(JointController):
                              "estimator runs in numpy); use backend='numpy'")
         self._build(table, horizon, position_errors, rate_errors, torque_scale, Q, R, terminal)
         if (backend or ("compiled" if can else "numpy")) == "compiled":
-            from .compiled import CompiledLQR
             self._fast, self.backend = CompiledLQR(self), "compiled"
 
     # ------------------------------------------------------------------ offline
@@ -333,9 +325,6 @@ class SingularityLQR(JointController):
         return W
 
     def _build(self, table, horizon, position_errors, rate_errors, torque_scale, Q, R, terminal):
-        from ..plants.kernels import rk4
-        from ..plants.kkt import KKTPlant
-        from ..simulation.loop import control_grid
         cost = {}
         t_start = time.perf_counter()
         model, ref = self.model, self.reference
@@ -424,9 +413,9 @@ class SingularityLQR(JointController):
 
         # ---- linearisation of the one-period map of the model's KKT plant (ZOH)
         t1 = time.perf_counter()
-        lin = KKTPlant(nofs, dt=self.model_dt, coulomb_velocity=0.0, backend="compiled")
-        kind, pp = lin.compiled()
-        self.linearisation_plant, self._fC = lin, fC
+        # the model's forward dynamics without Coulomb friction (fed forward instead)
+        kind, pp = compiled_params(nofs, 0.0)
+        self.linearisation_model, self._fC = nofs, fC
         self._kind, self._pp = kind, pp
         A = np.empty((N, r, r))
         B = np.empty((N, r, n))
@@ -580,7 +569,6 @@ class SingularityLQR(JointController):
         """A controller sharing this one's (read-only) offline tables with its own
         estimator and torque state — e.g. one per trial of a batch, without a rebuild."""
         import copy as _copy
-        from .estimators import DGMEstimator
         new = _copy.copy(self)
         est = self.estimator
         if type(est) is DesiredEstimator:
@@ -650,7 +638,6 @@ class SingularityLQR(JointController):
         """y_{k+1} of the model's one-period map from local coordinates y at sample k under
         the held torque u*_k + du (the map the Riccati recursion linearises; Coulomb
         friction as the feedforward f_C(q̇a*_k))."""
-        from ..plants.kernels import rk4
         z = self.chart_inverse(k, y)
         out = np.empty(self.m)
         tau = self.u_ff[k] - self._fC[k] + np.asarray(du, float)

@@ -3,7 +3,7 @@
 The derivation is in ``docs/thresholds.md`` (equations T1–T12 there); this module computes
 what it predicts and the rule it turns into. Everything is evaluated along the reference,
 sample by sample on the control grid, with the controller's own model code
-(:mod:`pkmcross.control.idm`) at the reference state — what
+(:mod:`pkmcross.model.idm`) at the reference state — what
 :class:`~pkmcross.control.SingularityCTC` does with the paper's ``"desired"`` estimator.
 
 Per control sample t_k:
@@ -47,13 +47,13 @@ import numbers
 from dataclasses import dataclass, field
 
 import numpy as np
-
 from scipy.special import ndtri
 
-from ..checks import positive_int, real, real_array
-from ..mechanisms.base import Dynamics, Kinematics, Mechanism
-from .idm import (inv_cond_sv, joint_space_lpjts, joint_space_lpjts_lambda, joint_space_type2,
-                  weighted_terms)
+from pkmcross.core.checks import positive_int, real, real_array
+from pkmcross.model.forward import forward_dynamics
+from pkmcross.model.idm import (inv_cond_sv, joint_space_lpjts, joint_space_lpjts_lambda,
+                                joint_space_type2, weighted_terms)
+from pkmcross.model.mechanism import Dynamics, Kinematics, Mechanism
 
 __all__ = ["ThresholdPrediction", "ThresholdChoice", "predict_thresholds", "choose_thresholds",
            "forward_dynamics", "exact_torque", "error_kernels", "DEFAULT_CANDIDATES",
@@ -100,42 +100,7 @@ def model_error_refusal(name, rho) -> str:
 
 
 # ----------------------------------------------------------------------------- dynamics
-def _kkt(kin: Kinematics, dyn: Dynamics):
-    """(K, r0, n): the KKT matrix of the forward dynamics and its right-hand side at τ = 0."""
-    n, nd = kin.B.shape[0], kin.Jd.shape[0]
-    nq = 2 * n + nd
-    Mq = np.zeros((nq, nq))
-    Mq[:n + nd, :n + nd] = np.vstack([dyn.Ma, dyn.Md])
-    Mq[n + nd:, n + nd:] = dyn.Mx
-    C = np.zeros((n + nd, nq))
-    C[:n, :n], C[:n, n + nd:] = kin.B, kin.A
-    C[n:, :n], C[n:, n:n + nd], C[n:, n + nd:] = -kin.Ja, -kin.Jd, kin.Jx
-    K = np.block([[Mq, C.T], [C, np.zeros((n + nd, n + nd))]])
-    r0 = np.concatenate([-dyn.ca, -dyn.cd, -dyn.cx, -kin.b, -kin.d])
-    return K, r0, n
-
-
-def forward_dynamics(kin: Kinematics, dyn: Dynamics):
-    """``(F, f)`` with q̈a = F τ + f: the mechanism's forward dynamics at a state.
-
-    The Lagrange equations (3)–(11) with the loop closures (26)–(27) as constraints, in the
-    unknowns (q̈a, q̈d, ẍ, μ):
-
-        [ M   Cᵀ ] [ q̈ ]   [ (τ, 0, 0) − c ]       M = [[M_a], [M_d], [0 M_x]],
-        [ C   0  ] [ μ ] = [ −(b, d)        ],      C = [[B, 0, A], [−J_a, −J_d, J_x]],
-
-    c = (c_a, c_d, c_x). The matrix stays regular at a type 2 singularity (only A drops
-    rank) and, when the passive links carry inertia, at an LPJTS one. F (n, n) is finite
-    everywhere; near a singularity it loses rank (a torque along the overconstraint
-    direction moves nothing).
-    """
-    K, r0, n = _kkt(kin, dyn)
-    rhs = np.zeros((K.shape[0], n + 1))
-    rhs[:n, :n] = np.eye(n)
-    rhs[:, n] = r0
-    sol = np.linalg.solve(K, rhs)
-    return sol[:n, :n], sol[:n, n]
-
+# the forward dynamics (F, f) is pkmcross.model.forward's, used here
 
 def exact_torque(kin: Kinematics, dyn: Dynamics, qa_ddot, qd_ddot, x_ddot, rtol: float = 1e-10):
     """The minimum-norm torque producing the given accelerations (eqs. 6–8), (n,).
@@ -692,7 +657,7 @@ def predict_thresholds(mechanism, reference, eps=0.1, eps_s=None, eps_p=0.1, eps
 
     Parameters
     ----------
-    mechanism : the controller's model (a :class:`~pkmcross.mechanisms.Mechanism`).
+    mechanism : the controller's model (a :class:`~pkmcross.model.Mechanism`).
     reference : the reference it tracks (``tabulate``, ``t_start``, ``t_end``, ``kind``).
     eps, eps_s, eps_p, eps_sp : thresholds in (0, 0.5); eps_s defaults to eps, eps_sp to
         eps_p (as in the cases).

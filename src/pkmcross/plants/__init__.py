@@ -5,21 +5,21 @@ Pinocchio is imported only when a Pinocchio plant is asked for (``pkmcross[sim]`
 controllers and the KKT plants work without it.
 """
 
-from .base import Plant
-from .kkt import KKTFiveBar, KKTPlant, kkt_plant
+from pkmcross.plants.base import Plant
+from pkmcross.plants.kkt import KKTFiveBar, KKTPlant, kkt_plant
 
-__all__ = ["Plant", "KKTFiveBar", "KKTPlant", "kkt_plant", "PinocchioFiveBar", "PinocchioFiveBarDyad",
-           "PinocchioThreeRPR"]
+__all__ = ["Plant", "KKTFiveBar", "KKTPlant", "kkt_plant", "PinocchioFiveBar",
+           "PinocchioFiveBarDyad", "PinocchioThreeRPR"]
 
 
 def __getattr__(name):
     if name == "PinocchioFiveBar":
-        from .pinocchio_five_bar import PinocchioFiveBar
+        from pkmcross.plants.pinocchio_five_bar import PinocchioFiveBar
         return PinocchioFiveBar
     if name == "PinocchioFiveBarDyad":
-        from .pinocchio_five_bar_dyad import PinocchioFiveBarDyad
+        from pkmcross.plants.pinocchio_five_bar_dyad import PinocchioFiveBarDyad
         return PinocchioFiveBarDyad
     if name == "PinocchioThreeRPR":
-        from .pinocchio_three_rpr import PinocchioThreeRPR
+        from pkmcross.plants.pinocchio_three_rpr import PinocchioThreeRPR
         return PinocchioThreeRPR
     raise AttributeError(f"module 'pkmcross.plants' has no attribute {name!r}")

@@ -8,16 +8,21 @@ legs impose g_i(qa, x) = |x − A_i2(q_i1)|² − l_i2² = 0. The forward dynami
 
 which stays non-singular at type 2 singularities (only the x-block of C loses rank) and
 at type 1 ones taken alone. Written from the geometry here, independently of
-``pkmcross.mechanisms``; tests use it as the reference for the controller's model.
+``pkmcross.model``; tests use it as the reference for the controller's model.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
-from ..mechanisms.base import Mechanism, State
-from ..mechanisms.five_bar import FiveBar
-from .base import Plant, coulomb
+from pkmcross.model import forward
+from pkmcross.model import mechanism_nb as mk
+from pkmcross.model.forward_nb import KIND_FIVE_BAR, rk4
+from pkmcross.model.mechanism import Mechanism, State
+from pkmcross.model.robots.five_bar.model import FiveBar
+from pkmcross.plants.base import Plant, coulomb
 
 __all__ = ["KKTFiveBar", "kkt_forward", "KKTPlant"]
 
@@ -66,7 +71,6 @@ class _CompiledStep:
     def step(self, z, tau, duration):
         if self.backend != "compiled":
             return Plant.step(self, z, tau, duration)
-        from .kernels import rk4
         kind, pp = self._spec()
         out = np.empty(len(z))
         rk4(kind, pp, np.ascontiguousarray(z, dtype=float),
@@ -143,11 +147,10 @@ class KKTFiveBar(_CompiledStep, Plant):
         return kkt_forward(self.p, z[:2], z[2:4], z[4:6], z[6:8], tau, self.v_c)
 
     def compiled(self):
-        """(kind, params) of the compiled twin (:mod:`pkmcross.plants.kernels`), None with
+        """(kind, params) of the compiled twin (:mod:`pkmcross.model.forward_nb`), None with
         ``backend="numpy"``."""
         if self.backend != "compiled":
             return None
-        from .kernels import KIND_FIVE_BAR
         p = self.p
         return KIND_FIVE_BAR, np.array([*p["A11"], *p["A21"], p["l11"], p["l12"], p["l21"],
                                         p["l22"], p["zz11"], p["zz21"], p["m3"], *p["fs"],
@@ -180,7 +183,6 @@ class KKTPlant(_CompiledStep, Plant):
         self.n_dof, self.n_d = mechanism.n_dof, mechanism.n_d
         n, nd = self.n_dof, self.n_d
         self._sl = (slice(0, n), slice(n, n + nd), slice(n + nd, 2 * n + nd))
-        from ..mechanisms import kernels as mk
         self.backend = _backend(backend, mk.spec(mechanism) is not None)
 
     def describe(self) -> dict:
@@ -200,22 +202,12 @@ class KKTPlant(_CompiledStep, Plant):
     def accelerations(self, z, tau):
         """(q̈a, q̈d, ẍ) under tau at state z."""
         qa, qd, x, wa, wd, xd = self._split(z)
-        n, nd = self.n_dof, self.n_d
         s = State(qa, qd, x, wa, wd, xd)
         m = self.mech
         kin, dyn = m.kinematics(s), m.dynamics(s)
-        nq = 2 * n + nd
-        M = np.zeros((nq, nq))
-        M[:n + nd, :n + nd] = np.vstack([dyn.Ma, dyn.Md])
-        M[n + nd:, n + nd:] = dyn.Mx
-        ca = dyn.ca - m.friction(wa, 0.0) + m.friction(wa, self.v_c)
-        C = np.zeros((n + nd, nq))
-        C[:n, :n], C[:n, n + nd:] = kin.B, kin.A
-        C[n:, :n], C[n:, n:n + nd], C[n:, n + nd:] = -kin.Ja, -kin.Jd, kin.Jx
-        K = np.block([[M, C.T], [C, np.zeros((n + nd, n + nd))]])
-        rhs = np.concatenate([np.asarray(tau, float) - ca, -dyn.cd, -dyn.cx, -kin.b, -kin.d])
-        sol = np.linalg.solve(K, rhs)
-        return sol[:n], sol[n:n + nd], sol[n + nd:nq]
+        # the actuators' Coulomb friction with its sign regularised as tanh(q̇/v_c)
+        dyn = replace(dyn, ca=dyn.ca - m.friction(wa, 0.0) + m.friction(wa, self.v_c))
+        return forward.accelerations(kin, dyn, tau)
 
     def derivative(self, z, tau):
         a, d, x = self.accelerations(z, tau)
@@ -254,12 +246,9 @@ class KKTPlant(_CompiledStep, Plant):
 
     def compiled(self):
         """(kind, params) of the compiled twin, or None when the mechanism has no kernels."""
-        from ..mechanisms import kernels as mk
-        from .kernels import KIND_GENERIC
-        sp = mk.spec(self.mech)
-        if sp is None or self.backend != "compiled":
+        if self.backend != "compiled":
             return None
-        return KIND_GENERIC, np.concatenate([[sp[0], self.v_c, self.n_dof, self.n_d], sp[1]])
+        return forward.compiled_params(self.mech, self.v_c)
 
 
 def kkt_plant(mechanism: Mechanism, dt: float = 1e-4, coulomb_velocity: float = 0.01,

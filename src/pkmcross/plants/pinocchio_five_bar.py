@@ -22,8 +22,8 @@ import math
 import numpy as np
 import pinocchio as pin
 
-from ..mechanisms.five_bar import FiveBar
-from .base import Plant
+from pkmcross.model.robots.five_bar.model import FiveBar
+from pkmcross.plants.base import Plant
 
 __all__ = ["PinocchioFiveBar"]
 

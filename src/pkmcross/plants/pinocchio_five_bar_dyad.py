@@ -6,14 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from ..mechanisms.five_bar_dyad import FiveBarDyad
-from .pinocchio_five_bar import PinocchioFiveBar
+from pkmcross.model.robots.five_bar_dyad.model import FiveBarDyad
+from pkmcross.plants.pinocchio_five_bar import PinocchioFiveBar
 
 __all__ = ["PinocchioFiveBarDyad"]
 
 
 class PinocchioFiveBarDyad(PinocchioFiveBar):
-    """Closed-chain dynamics of :class:`~pkmcross.mechanisms.FiveBarDyad`.
+    """Closed-chain dynamics of :class:`~pkmcross.model.FiveBarDyad`.
 
     Tree: the five-bar chain of :class:`PinocchioFiveBar` plus the dyad C → elbow 3 → tip,
     joints q31 (absolute) and q32 (relative); the dyad tip is pinned to A13 (the origin of

@@ -33,8 +33,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from ..mechanisms.three_rpr import ThreeRPR
-from .base import Plant, coulomb
+from pkmcross.model.robots.three_rpr.model import ThreeRPR
+from pkmcross.plants.base import Plant, coulomb
 
 __all__ = ["PinocchioThreeRPR"]
 

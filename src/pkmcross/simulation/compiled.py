@@ -6,9 +6,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..control import kernels as CK
-from . import kernels as SK
-from .loop import _empty_record, finish_result
+from pkmcross.control import controllers_nb as CK
+from pkmcross.reference import crossing_nb as RK
+from pkmcross.simulation import loop_nb as SK
+from pkmcross.simulation.record import empty_record, finish_result
 
 __all__ = ["can_run", "simulate_compiled"]
 
@@ -34,7 +35,7 @@ def simulate_compiled(plant, controller, reference, run, near_crossing_s, initia
     N, n = t.size, plant.n_dof
     controller.reset()
     rows = cc.tabulate(tab, run["rate_hz"])
-    width = CK.sample_size(cc.n, cc.nd)
+    width = RK.sample_size(cc.n, cc.nd)
     use_tab = rows.shape[1] > width
     if initial_state is None:
         z = plant.initial_state(tab.x[0], tab.qa[0], qd=tab.qd[0] if tab.qd.size else None)
@@ -44,7 +45,7 @@ def simulate_compiled(plant, controller, reference, run, near_crossing_s, initia
     pj = plant.passive_joints(z)
     n_d = 0 if pj is None else len(pj[0])
     n_loops = len(plant.loop_drifts(z))
-    rec = _empty_record(N, n, n_d, n_loops)
+    rec = empty_record(N, n, n_d, n_loops)
     diag = np.full((N, CK.diag_size(n)), np.nan)
     hit = np.zeros((N, n), np.int64)
     qd_rec = rec["qd"] if rec["qd"] is not None else np.zeros((N, 0))

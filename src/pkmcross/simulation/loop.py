@@ -17,21 +17,24 @@ and the controller have compiled twins (``loop="auto"``).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict
 
 import numpy as np
 
-from ..checks import real, real_array
-from ..signs import side_labels
-from .metrics import compute_metrics, locate_crossings
-from .result import Result
-from .sensors import SensorModel
+from pkmcross.core.checks import real, real_array
+from pkmcross.core.grid import MAX_SAMPLES, control_grid, run_grid
+from pkmcross.core.sensors import SensorModel
+from pkmcross.model.mechanism import Mechanism
+from pkmcross.observer.observer import (BRAKE_GAIN, STOP_GRACE_S, ObserverDGMEstimator,
+                                        brake_torque, branch_at, branch_sigma, stop_outcome)
+from pkmcross.simulation import compiled
+from pkmcross.simulation.metrics import compute_metrics
+from pkmcross.simulation.record import (_observer_record, _observer_store, empty_record,
+                                        finish_result, measured_stream)
+from pkmcross.simulation.result import Result
 
 __all__ = ["simulate", "prepare_run", "finish_result", "control_grid", "MAX_SAMPLES",
            "MAX_OBSERVER_WORK", "observer_work"]
 
-#: largest number of control samples a run may ask for (memory: ~0.3 kB per sample)
-MAX_SAMPLES = 2_000_000
 #: largest work an assembly-mode observer may be given in a run, in observed samples ×
 #: window samples: each sample refits regressions over the last ``window`` samples (a
 #: ModeObserver's ``window_s`` × rate), so the work grows with the square of the rate —
@@ -41,24 +44,6 @@ MAX_SAMPLES = 2_000_000
 #: 2–3 minutes (the simulation's own limit, MAX_SAMPLES, is a few minutes too); 100 kHz
 #: would be 2.1 G (an hour or more).
 MAX_OBSERVER_WORK = 100_000_000
-
-
-def control_grid(reference, rate_hz, t_end=None, max_samples=MAX_SAMPLES) -> np.ndarray:
-    """The control instants t0 + k/rate of a run (what :func:`simulate` samples)."""
-    return _grid(reference, rate_hz, t_end, max_samples)[2]
-
-
-def _grid(reference, rate_hz, t_end, max_samples):
-    rate_hz = real("rate_hz", rate_hz, lo=0.0, lo_open=True, what=" > 0 Hz")
-    t0 = reference.t_start
-    t_end = reference.t_end if t_end is None else real("t_end", t_end, lo=t0, lo_open=True,
-                                                      what=f" > the reference start {t0:g} s")
-    N = int(math.floor((t_end - t0) * rate_hz + 1e-9)) + 1
-    if N > max_samples:
-        raise ValueError(f"rate_hz={rate_hz:g} over {t_end - t0:g} s asks for {N:,} control "
-                         f"samples (about {N * 300 / 2**30:.1f} GiB of records); the limit is "
-                         f"{max_samples:,} samples")
-    return rate_hz, t_end, t0 + np.arange(N) / rate_hz
 
 
 def prepare_run(plant, reference, *, rate_hz, t_end, sensor, torque_limit, rng,
@@ -79,7 +64,7 @@ def prepare_run(plant, reference, *, rate_hz, t_end, sensor, torque_limit, rng,
         lim = np.broadcast_to(real_array("torque_limit", torque_limit), (n,)).astype(float)
         if np.any(lim <= 0):
             raise ValueError(f"torque_limit must be > 0, got {torque_limit!r}")
-    rate_hz, t_end, t = _grid(reference, rate_hz, t_end, max_samples)
+    rate_hz, t_end, t = run_grid(reference, rate_hz, t_end, max_samples)
     seed_info = rng if isinstance(rng, (int, np.integer)) or rng is None else "generator"
     if isinstance(rng, (int, np.integer)) and rng < 0:
         raise ValueError(f"rng seed must be a non-negative integer, got {rng!r}")
@@ -90,56 +75,6 @@ def prepare_run(plant, reference, *, rate_hz, t_end, sensor, torque_limit, rng,
     return dict(sensor=sensor, lim=lim, rate_hz=rate_hz, t_end=t_end, t=t, table=table, nq=nq,
                 nv=nv, offset=sensor.offset_vector(n), seed=seed_info,
                 divergence_bound=divergence_bound)
-
-
-def _empty_record(N, n, n_d, n_loops):
-    nan = lambda *s: np.full(s, np.nan)  # noqa: E731
-    rec = {k: nan(N, n) for k in ("qa", "qa_dot", "x", "x_est", "tau_cmd", "tau")}
-    for k in ("sigma", "sigma_s", "sigma_p", "sigma_sp", "inv_kappa_A", "inv_kappa_Jd",
-              "criterion_residual", "crossing_indicator", "loop_drift"):
-        rec[k] = nan(N)
-    rec["ctrl_flags"] = np.zeros(N)
-    rec["loop_drifts"] = nan(N, n_loops)
-    rec["qd"] = nan(N, n_d) if n_d else None
-    return rec
-
-
-def _observer_record(rec, N, n):
-    """Add the observer's series to a record (observed mode per sample, 0 = undecided)."""
-    rec["observed_mode"] = np.zeros(N, dtype=int)
-    rec["observer_llr"] = np.full(N, np.nan)
-    rec["observed_x"] = np.full((N, n), np.nan)
-
-
-def _observer_store(rec, k, d):
-    rec["observed_mode"][k] = d.mode
-    rec["observer_llr"][k] = d.llr
-    if d.decided:
-        rec["observed_x"][k] = d.x
-
-
-def measured_stream(qa, qa_dot, tau, run, filled):
-    """The encoder readings the controller saw, re-created from the plant's true joints
-    ``qa``, ``qa_dot`` (N, n) of a record and the run's pre-drawn sensor draws, step for
-    step as :func:`_simulate_python` (and the compiled loop) make them; and the torque
-    applied over the period before each sample (from the record's applied ``tau``).
-    Returns (qa_meas, qa_dot_meas, tau_prev), each (filled, n)."""
-    sensor, n = run["sensor"], qa.shape[1]
-    T = 1.0 / run["rate_hz"]
-    f = filled
-    qm = np.empty((f, n))
-    vm = np.empty((f, n))
-    for k in range(f):
-        qm[k] = sensor.quantise(qa[k] + run["offset"] + run["nq"][k])
-        if sensor.velocity == "difference":
-            vm[k] = np.zeros(n) if k == 0 else (qm[k] - qm[k - 1]) / T
-        else:
-            vm[k] = qa_dot[k] + run["nv"][k]
-    if sensor.delay and f > 1:
-        qm = np.vstack([qm[:1], qm[:-1]])
-        vm = np.vstack([vm[:1], vm[:-1]])
-    tau_prev = np.vstack([np.zeros((1, n)), tau[: max(f - 1, 0)]])
-    return qm, vm, tau_prev
 
 
 def observer_work(observer, n_samples) -> int:
@@ -185,41 +120,6 @@ def _replay_observer(observer, res, run, reference, near_crossing_s, zone_eps, p
     return res
 
 
-def finish_result(name, status, filled, rec, hits, run, plant, reference, near_crossing_s,
-                  extra_config=None) -> Result:
-    """Build the Result of a run from its record and compute events and metrics."""
-    tab = run["table"]
-    ind = rec["crossing_indicator"]
-    # the side of the locus; a sample exactly on it keeps the side before (pkmcross.signs)
-    mode = side_labels(ind)
-    m = reference.mechanism
-    obs = {k: rec.pop(k) for k in ("observed_mode", "observer_llr", "observed_x", "stop")
-           if k in rec}
-    res = Result(controller=name, status=status, n_valid=filled, t=run["t"], qa_des=tab.qa,
-                 qa_dot_des=tab.qa_dot, x_des=tab.x, assembly_mode=mode,
-                 planned_mode=tab.planned_mode,
-                 qd_des=tab.qd if rec["qd"] is not None else None, **rec, **obs)
-    res.crossings = locate_crossings(run["t"], ind, filled)
-    res.planned_crossings = [{"t": c.t_s, "mode_before": c.assembly_mode_before,
-                              "mode_after": c.assembly_mode_after} for c in reference.crossings]
-    res.limit_hits = hits
-    lim = run["lim"]
-    res.config = {"control_rate_hz": run["rate_hz"], "t_end": run["t_end"],
-                  "sensor": asdict(run["sensor"]),
-                  "torque_limit_nm": None if lim is None else lim.tolist(), "seed": run["seed"],
-                  "divergence_bound_rad": run["divergence_bound"], "plant": plant.describe(),
-                  "reference": getattr(reference, "name", "custom"),
-                  "kind": getattr(reference, "kind", "type2"),
-                  "mechanism": type(m).__name__,
-                  "coordinate_names": list(m.coordinate_names),
-                  "coordinate_units": list(m.coordinate_units),
-                  "joint_names": list(m.joint_names), "joint_units": list(m.joint_units)}
-    if extra_config:
-        res.config.update(extra_config)
-    res.metrics = compute_metrics(res, near_crossing_s, m, res.config["kind"])
-    return res
-
-
 def simulate(plant, controller, reference, *, rate_hz: float = 1000.0, t_end=None,
              sensor: SensorModel | None = None, torque_limit=None, rng=None,
              divergence_bound: float = 0.5, near_crossing_s: float = 0.05,
@@ -235,7 +135,7 @@ def simulate(plant, controller, reference, *, rate_hz: float = 1000.0, t_end=Non
     controller : object with ``reset()`` and ``step(t, qa, qa_dot)``; with
         ``step_diag(t, qa, qa_dot, desired)`` it gets the loop's reference sample and its
         diagnostics are recorded.
-    reference : the :class:`~pkmcross.trajectory.Reference`.
+    reference : the :class:`~pkmcross.reference.Reference`.
     rate_hz : control rate, Hz (default 1 kHz). The plant integrates with its own step.
     t_end : s, default the reference's end.
     sensor : :class:`SensorModel` (default ideal).
@@ -246,7 +146,7 @@ def simulate(plant, controller, reference, *, rate_hz: float = 1000.0, t_end=Non
         ``max_torque_step_near_crossing_nm`` metric.
     initial_state : plant state to start from (default: at rest on the reference at t0).
     progress : optional callable(fraction) called as the run advances.
-    table : a :class:`~pkmcross.trajectory.ReferenceTable` of this reference on this grid
+    table : a :class:`~pkmcross.reference.ReferenceTable` of this reference on this grid
         (shared by the trials of a study); tabulated here when None.
     loop : ``"auto"`` (compiled when plant and controller both are), ``"python"`` or
         ``"compiled"``.
@@ -256,7 +156,7 @@ def simulate(plant, controller, reference, *, rate_hz: float = 1000.0, t_end=Non
     observer_progress : optional callable(fraction) called as the observer is replayed on
         the record after a compiled run (an observer in the interpreted loop runs with it,
         under ``progress``).
-    observer : a :class:`~pkmcross.control.observer.ModeObserver` fed (t, measured qa,
+    observer : a :class:`~pkmcross.observer.observer.ModeObserver` fed (t, measured qa,
         q̇a, applied τ) at every sample; its decisions are recorded (``observed_mode``,
         ``observer_llr``, ``observed_x``) and scored in ``metrics["observer"]``. When it
         only watches, the run may use the compiled loop and the observer is replayed on
@@ -266,7 +166,7 @@ def simulate(plant, controller, reference, *, rate_hz: float = 1000.0, t_end=Non
     on_failed_crossing : ``"continue"`` (default) or ``"stop"``: when the observer
         confidently contradicts the planned mode outside the planned singular zone, switch
         to the observed branch's model and bring the robot to rest within the torque limit
-        (:func:`~pkmcross.control.observer.brake_torque`); ``Result.stop`` reports it and
+        (:func:`~pkmcross.observer.observer.brake_torque`); ``Result.stop`` reports it and
         the status becomes ``stopped``. Needs an observer (Python loop).
 
     Returns
@@ -288,7 +188,6 @@ def simulate(plant, controller, reference, *, rate_hz: float = 1000.0, t_end=Non
                       table=table, max_samples=max_samples)
     if observer is not None:
         _check_observer_work(observer, run["t"].size, run["rate_hz"], max_observer_work)
-    from . import compiled
     use = compiled.can_run(plant, controller) if loop == "auto" else loop == "compiled"
     if use and not feedback:
         res = compiled.simulate_compiled(plant, controller, reference, run, near_crossing_s,
@@ -302,7 +201,6 @@ def simulate(plant, controller, reference, *, rate_hz: float = 1000.0, t_end=Non
         return _simulate_python(plant, controller, reference, run, near_crossing_s,
                                 initial_state, progress, observer=observer,
                                 stop=on_failed_crossing == "stop", follow=False)
-    from ..control.observer import ObserverDGMEstimator
     saved = controller.estimator        # the run's dgm estimator follows the observer
     controller.estimator = ObserverDGMEstimator(saved.model, saved.eps)
     try:
@@ -319,7 +217,6 @@ _PLANT_MECHANISM = {"KKTFiveBar": "FiveBar"}
 
 def _mechanism_of(obj):
     """The Mechanism a plant or a controller was built on, when it keeps it."""
-    from ..mechanisms.base import Mechanism
     for attr in ("model", "mech", "p"):
         m = getattr(obj, attr, None)
         if isinstance(m, Mechanism):
@@ -426,7 +323,7 @@ def _simulate_python(plant, controller, reference, run, near_crossing_s, initial
     else:
         z = np.asarray(initial_state, float)
     pj = plant.passive_joints(z)
-    rec = _empty_record(N, n, 0 if pj is None else len(pj[0]), len(plant.loop_drifts(z)))
+    rec = empty_record(N, n, 0 if pj is None else len(pj[0]), len(plant.loop_drifts(z)))
     step_diag = getattr(controller, "step_diag", None)
     fast = getattr(controller, "_fast", None)
     if fast is not None:       # a compiled controller reads its samples from the same table
@@ -557,7 +454,6 @@ class _Watch:
         if self.sigma < 1.0:
             self.zone_end = float(tk)
         if self.stop is None and self.stop_on and d.decided and not (self.sigma < 1.0):
-            from ..control.observer import STOP_GRACE_S, branch_sigma
             ke = max(0, k - self.obs.D)
             late = self.zone_end is None or tk - self.zone_end >= STOP_GRACE_S - 1e-12
             if self.obs.contradicts(d, self.tab.x[ke],
@@ -575,14 +471,12 @@ class _Watch:
         return self.stop is not None
 
     def brake(self, q, v):
-        from ..control.observer import BRAKE_GAIN, branch_at, brake_torque
         self._x, self._qd = branch_at(self.model, q, self._x, self._qd)
         gain = self.stop.setdefault("gain_per_s", BRAKE_GAIN)
         return brake_torque(self.model, self._x, self._qd, q, v, gain, self.brake_lim)
 
     def report(self, rec, filled, model, lim):
         """The stop's outcome: at rest, in the observed mode, within the limit."""
-        from ..control.observer import stop_outcome
         return {**{k: (v.tolist() if isinstance(v, np.ndarray) else v)
                    for k, v in self.stop.items()},
                 **stop_outcome(rec, filled, self.stop["sample"], self.kind, self.model,

@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..signs import crossing_times
-from .result import CrossingEvent, Result
+from pkmcross.core.signs import crossing_times
+from pkmcross.model.mechanism import inv_cond
+from pkmcross.simulation.result import CrossingEvent, Result
 
 __all__ = ["locate_crossings", "crossing_success", "compute_metrics", "observer_metrics",
            "singular_zones", "OBSERVER_DEADLINE_S"]
@@ -29,7 +30,7 @@ def locate_crossings(t, ind, n):
     Counted across exact zeros (a sample exactly on the locus: the crossing is at that
     sample) and across NaN gaps (the side changed while the indicator could not be
     evaluated: placed by linear interpolation between the signed samples around the gap),
-    by :func:`pkmcross.signs.crossing_times`."""
+    by :func:`pkmcross.core.signs.crossing_times`."""
     n = max(int(n), 0)
     return [CrossingEvent(tc, c.before, c.after) for tc, c, _ in crossing_times(t[:n], ind[:n])]
 
@@ -148,7 +149,6 @@ def _zone_sigma(res: Result, model, kind, eps: float = 0.1):
     # a σ always 1) gets the zone of the desired state
     if model is None or (np.any(np.isfinite(sig)) and np.nanmin(sig) < 1.0):
         return np.where(np.isfinite(sig), sig, 1.0)
-    from ..mechanisms.base import inv_cond
     out = np.ones(n)
     for k in range(n):
         qd = res.qd_des[k] if res.qd_des is not None else model.passive(res.x_des[k], res.qa_des[k])
@@ -163,7 +163,6 @@ def robot_sigma(res: Result, model, kind="type2", eps: float = 0.1):
     is near the singularity, which is where the hypotheses of an observer coincide. The blend
     of eq. (39) (type 2, 1/κ of the weighted A) or eq. (42) (LPJTS, 1/κ(J_d)) with ``eps``;
     1 where the pose is not finite."""
-    from ..mechanisms.base import inv_cond
     n = res.n_valid
     out = np.ones(n)
     for k in range(n):

@@ -94,8 +94,12 @@ class Result:
         return self.qa_des - self.qa
 
     def plot(self, path, **kw):
-        """Fig. 5-style figure of this run (hands off to :mod:`pkmcross.plotting`)."""
-        from ..plotting import fig5
+        """Deprecated: ``pkmcross.viz.plotting.fig5(result, path)`` draws the Fig. 5-style
+        figure of a run (the figures sit above the simulation, issue 21)."""
+        import warnings
+        warnings.warn("Result.plot is deprecated: use pkmcross.viz.plotting.fig5(result, path)",
+                      DeprecationWarning, stacklevel=2)
+        from pkmcross.viz.plotting import fig5
         return fig5(self, path, **kw)
 
     def columns(self) -> dict:

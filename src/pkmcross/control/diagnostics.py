@@ -1,0 +1,78 @@
+"""What one control step reports: the :class:`Diagnostics` record, its flag bits and branch
+names (shared by the controllers, their compiled twins and the LQR)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["Diagnostics", "LQRDiagnostics", "FLAG_HELD", "FLAG_ESTIMATE_PROJECTED",
+           "FLAG_TORQUE_LIMIT", "BRANCHES"]
+
+#: Diagnostics.flags bits
+FLAG_HELD = 1                 # the step returned the previous torque (invalid input)
+FLAG_ESTIMATE_PROJECTED = 2   # the estimator could not use the reading as is (see estimators)
+FLAG_TORQUE_LIMIT = 4         # the controller's own torque limit clipped τ
+#: Diagnostics.branch codes
+BRANCHES = {0: "hold", 1: "type2", 2: "lpjts", 3: "classical", 4: "pd", 5: "lqr"}
+
+
+
+@dataclass
+class Diagnostics:
+    """What one control step computed (SI units).
+
+    sigma, sigma_s, sigma_p, sigma_sp : blends of eqs. (39), (52), (42) and the LPJTS
+    projection; inv_kappa_A, inv_kappa_Jd : 1/κ in the 2-norm (0 on the singularity; A in
+    weighted coordinates, see ``Mechanism.x_weights``); criterion_residual : |v_nᵀ w|/|w|
+    of the unprojected desired wrench (type 2 branch); x_est, x_dot_est : estimated
+    platform state; u : the auxiliary control (eq. 55); branch : which model produced τ
+    (a :data:`BRANCHES` name); flags : bit set of FLAG_HELD, FLAG_ESTIMATE_PROJECTED,
+    FLAG_TORQUE_LIMIT; reason : why the step held, if it did.
+    """
+
+    t: float = float("nan")
+    sigma: float = 1.0
+    sigma_s: float = 1.0
+    sigma_p: float = 1.0
+    sigma_sp: float = 1.0
+    inv_kappa_A: float = 1.0
+    inv_kappa_Jd: float = 1.0
+    criterion_residual: float = 0.0
+    x_est: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    x_dot_est: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    u: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    branch: str = ""
+    flags: int = 0
+    reason: str = ""
+
+    @property
+    def held(self) -> bool:
+        return bool(self.flags & FLAG_HELD)
+
+    @property
+    def estimate_projected(self) -> bool:
+        return bool(self.flags & FLAG_ESTIMATE_PROJECTED)
+
+    @property
+    def torque_clipped(self) -> bool:
+        return bool(self.flags & FLAG_TORQUE_LIMIT)
+
+    @property
+    def kappa_A(self) -> float:
+        return 1.0 / self.inv_kappa_A if self.inv_kappa_A > 0 else float("inf")
+
+    @property
+    def kappa_Jd(self) -> float:
+        return 1.0 / self.inv_kappa_Jd if self.inv_kappa_Jd > 0 else float("inf")
+
+
+@dataclass
+class LQRDiagnostics(Diagnostics):
+    """:class:`~pkmcross.control.Diagnostics` plus the LQR's sample index ``k`` and local
+    coordinates ``y`` (2n,). ``u`` holds the feedback torque −K_k y (N·m);
+    ``inv_kappa_A`` is the reference's at t_k (tabulated offline)."""
+
+    k: int = -1
+    y: np.ndarray = field(default_factory=lambda: np.zeros(0))

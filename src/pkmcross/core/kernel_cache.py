@@ -1,0 +1,72 @@
+"""Keep numba's on-disk cache of the kernels consistent.
+
+numba invalidates a cached function when *its own* source file changes, not when a kernel
+it calls (and has compiled in) changes in another file. The kernels of this package call
+each other across files, so after any kernel source changes (an upgrade, a local edit) the
+package's whole kernel cache is dropped: the sources' combined hash is kept beside the
+cache, and a mismatch deletes the package's ``*.nbi``/``*.nbc`` files before anything is
+loaded. Costs one hash of a few files at import.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+_ROOT = Path(__file__).resolve().parents[1]          # the package
+#: the files that hold numba kernels: every compiled twin, ``x_nb.py`` beside ``x.py``
+KERNEL_SOURCES = tuple(sorted(str(f.relative_to(_ROOT)) for f in _ROOT.rglob("*_nb.py")))
+#: where the stamps of the package's kernel cache live (the sources' hash; compile_all's mark)
+STAMP_DIR = _ROOT / "core" / "__pycache__"
+
+
+def _cache_dirs():
+    base = os.environ.get("NUMBA_CACHE_DIR")
+    if base:
+        # numba mirrors the source tree under NUMBA_CACHE_DIR
+        yield Path(base)
+    for d in {(_ROOT / f).parent / "__pycache__" for f in KERNEL_SOURCES}:
+        yield d
+
+
+def sources_hash() -> str:
+    h = hashlib.sha256()
+    for f in KERNEL_SOURCES:
+        p = _ROOT / f
+        if p.exists():
+            h.update(f.encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def ensure_consistent() -> None:
+    """Drop every cached kernel of this package when a kernel source changed."""
+    digest = sources_hash()
+    stamp = STAMP_DIR / "pkmcross-kernels.stamp"
+    try:
+        if stamp.exists() and stamp.read_text() == digest:
+            return
+        for d in _cache_dirs():
+            if not d.is_dir():
+                continue
+            for pat in ("*.nbi", "*.nbc"):
+                for f in d.rglob(pat):
+                    if "pkmcross" in str(f) or d != Path(os.environ.get("NUMBA_CACHE_DIR", "")):
+                        try:
+                            f.unlink()
+                        except OSError:
+                            pass
+        # numba keys an entry to its own file's (mtime, size) read when a process starts:
+        # a process still running the old sources would otherwise write entries compiled
+        # from them *after* this purge, under the unchanged stamp of a file that calls the
+        # changed kernels. New mtimes make such late entries stale.
+        for f in KERNEL_SOURCES:
+            try:
+                os.utime(_ROOT / f)
+            except OSError:
+                pass
+        stamp.parent.mkdir(parents=True, exist_ok=True)
+        stamp.write_text(digest)
+    except OSError:          # a read-only install: numba falls back to its user cache dir
+        pass

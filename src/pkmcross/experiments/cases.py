@@ -1,0 +1,385 @@
+"""Experiment cases as library calls: preset, controllers, plant, repeated trials.
+
+A *case* names a mechanism, its reference preset and the controllers compared on it.
+Returns results and plain-data metrics; writing files is the CLI's job.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from pkmcross import plants
+from pkmcross.control import ClassicalCTC, PDFriction, SingularityCTC
+from pkmcross.control.lqr import SingularityLQR
+from pkmcross.core.checks import real
+from pkmcross.experiments.batch import TrialSpec, run_batch
+from pkmcross.model.idm import joint_space_classical
+from pkmcross.model.robots.five_bar.model import FiveBar
+from pkmcross.model.robots.five_bar_dyad.model import FiveBarDyad
+from pkmcross.model.robots.three_rpr.model import ThreeRPR
+from pkmcross.observer.observer import ModeObserver, position_noise
+from pkmcross.reference import lpjts_demo, paper_table2, rpr_crossing
+from pkmcross.simulation import SensorModel, simulate
+from pkmcross.simulation.loop import control_grid
+
+__all__ = ["ExperimentConfig", "Case", "CASES", "make_controller", "make_plant", "run_case",
+           "run_trials", "case_model_and_reference", "plant_params", "TRIAL_PARAMETERS",
+           "TRIAL_SENSOR", "LINEAR_TRIAL_SENSOR", "trial_sensor", "observer_window"]
+
+
+@dataclass(frozen=True)
+class Case:
+    """A named experiment: how to build its model and reference, which controllers it
+    compares, which plants can run it, and the dynamic parameters its trials perturb."""
+
+    name: str
+    model: object            # () -> Mechanism
+    reference: object        # (mechanism, cfg) -> Reference
+    controllers: tuple
+    plants: tuple
+    trial_parameters: tuple
+    eps: float = 0.1         # ε = ε_s of eqs. (39), (52) unless the config sets them
+    trial_sensor: object = None   # encoders of repeated trials (None: TRIAL_SENSOR)
+
+
+CASES = {
+    "paper-table2": Case("paper-table2", FiveBar.ls2n,
+                         lambda m, cfg: paper_table2(m, snap=cfg.snap),
+                         ("singular", "classic", "pd", "lqr"), ("kkt", "pinocchio"),
+                         ("zz11", "zz21", "m3", "fs11", "fs21", "foff11")),
+    "lpjts-demo": Case("lpjts-demo", FiveBarDyad.lpjts_demo, lambda m, cfg: lpjts_demo(m),
+                       ("singular", "singular-eq24", "classic", "pd"), ("kkt", "pinocchio"),
+                       ("zz11", "zz21", "m3", "fs11", "fs21", "foff11")),
+    # the IPC 3-RPR: 1/κ(A) ≤ 0.25 along the whole path, so ε = 0.05 (see rpr_crossing)
+    "rpr-crossing": Case("rpr-crossing", ThreeRPR.ipc, lambda m, cfg: rpr_crossing(m),
+                         ("singular", "classic", "pd", "lqr"), ("kkt", "pinocchio"),
+                         ("m", "Izz", "fs1", "fs2", "fs3", "fv1", "fv2", "fv3"), eps=0.05,
+                         trial_sensor="linear"),
+}
+#: kept for callers of the first versions
+CONTROLLERS = CASES["paper-table2"].controllers
+#: parameters the trials of the paper case perturb (the identified ones of sec. 4.1)
+TRIAL_PARAMETERS = CASES["paper-table2"].trial_parameters
+#: sensor of repeated trials: 17-bit encoders, 2e-5 rad noise, velocity by differencing
+TRIAL_SENSOR = SensorModel(counts_per_rev=2**17, noise_std=2e-5, velocity="difference")
+#: sensor of trials on prismatic actuators: a 1 µm linear scale with 1 µm noise (a rotary
+#: 17-bit encoder read as metres would be a 48 µm step)
+LINEAR_TRIAL_SENSOR = SensorModel(resolution=1e-6, noise_std=1e-6, velocity="difference")
+
+
+def trial_sensor(case: str) -> SensorModel:
+    """The sensor repeated trials of ``case`` use by default."""
+    return LINEAR_TRIAL_SENSOR if CASES[case].trial_sensor == "linear" else TRIAL_SENSOR
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """Everything that defines a reproduction run (recorded with its results).
+
+    Gains: the CTC laws use u = q̈_t + kd ė + kp e (eq. 55) with kp = ω², kd = 2ζω; the PD
+    baseline uses the same ω and ζ scaled by the actuated-joint inertias (see
+    :func:`make_controller`).
+    """
+
+    case: str = "paper-table2"
+    rate_hz: float = 1000.0
+    omega: float = 30.0            # closed-loop natural frequency, rad/s
+    zeta: float = 1.0
+    eps: float | None = None       # eq. (39); None: the case's (0.1 for the five-bar cases)
+    eps_s: float | None = None     # eq. (52); None: equal to eps
+    eps_p: float = 0.1             # eq. (42); the LPJTS projection uses the same threshold
+    row_scale: str = "paper"
+    estimator: str = "desired"
+    snap: bool = False
+    torque_limit: float | None = None
+    plant: str = "kkt"             # "kkt" (compiled where possible) or "pinocchio"
+    plant_dt: float = 1e-4
+    true_m3_scale: float = 1.0
+    true_zz_scale: float = 1.0
+    true_distal_mass: float = 0.0  # kg per distal link (uniform bar), not in the model
+    sensor: SensorModel = field(default_factory=SensorModel)
+    seed: int = 0
+    backend: str | None = None     # controllers' backend (None: compiled where available)
+
+    def __post_init__(self):
+        if self.case not in CASES:
+            raise ValueError(f"case must be one of {sorted(CASES)}, got {self.case!r}")
+        c = CASES[self.case]
+        if self.eps is None:
+            object.__setattr__(self, "eps", c.eps)
+        if self.eps_s is None:
+            object.__setattr__(self, "eps_s", self.eps)
+        if self.plant not in c.plants:
+            raise ValueError(f"plant must be one of {list(c.plants)} for case {self.case}, "
+                             f"got {self.plant!r}")
+        if self.case == "lpjts-demo" and self.true_distal_mass:
+            raise ValueError("the lpjts-demo case has massless five-bar distal links (the dyad "
+                             "carries the passive dynamics); true_distal_mass must be 0")
+        for n in ("rate_hz", "omega", "zeta", "plant_dt", "true_m3_scale", "true_zz_scale"):
+            real(n, getattr(self, n), lo=0.0, lo_open=True)
+        real("true_distal_mass", self.true_distal_mass, lo=0.0, what=" >= 0 kg")
+        real("torque_limit", self.torque_limit, lo=0.0, lo_open=True, allow_none=True,
+             what=" > 0 N·m")
+        for n in ("eps", "eps_s", "eps_p"):
+            real(n, getattr(self, n), lo=0.0, hi=0.5, lo_open=True, hi_open=True)
+        if self.estimator not in ("desired", "dgm"):
+            raise ValueError(f"estimator must be 'desired' or 'dgm', got {self.estimator!r}")
+        if self.row_scale not in ("paper", "matched"):
+            raise ValueError(f"row_scale must be 'paper' or 'matched', got {self.row_scale!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if self.backend not in (None, "numpy", "compiled"):
+            raise ValueError(f"backend must be 'numpy', 'compiled' or None, got {self.backend!r}")
+
+    @property
+    def controllers(self) -> tuple:
+        return CASES[self.case].controllers
+
+    def to_json(self):
+        return asdict(self)
+
+
+def true_params(model, cfg: ExperimentConfig):
+    """The plant's physical parameters: the model scaled, plus optional distal links
+    (uniform bars: centre at mid-length, inertia m l²/12). For the 3-RPR the scalings
+    apply to its platform mass (true_m3_scale) and inertia (true_zz_scale)."""
+    if isinstance(model, ThreeRPR):
+        if cfg.true_distal_mass:
+            raise ValueError("true_distal_mass applies to the five-bar cases only")
+        return model.scaled({"m": cfg.true_m3_scale, "Izz": cfg.true_zz_scale})
+    m = cfg.true_distal_mass
+    return model.replace(m3=model.m3 * cfg.true_m3_scale, zz11=model.zz11 * cfg.true_zz_scale,
+                         zz21=model.zz21 * cfg.true_zz_scale, m12=m, m22=m,
+                         c12=model.l12 / 2, c22=model.l22 / 2, I12=m * model.l12**2 / 12,
+                         I22=m * model.l22**2 / 12)
+
+
+def plant_params(model, cfg: ExperimentConfig, base=None):
+    """True parameters for the plant of the case: the model (or ``base``, e.g. a perturbed
+    copy) with the config's scalings (see :func:`true_params`)."""
+    base = model if base is None else base
+    if isinstance(base, FiveBarDyad):
+        return base.replace(five_bar=true_params(base.five_bar, cfg))
+    return true_params(base, cfg)
+
+
+def perturbed_plant_params(model, rng, rel: float = 0.1, names=None):
+    """Plant parameters with each parameter of ``names`` (default: the case's identified
+    ones) multiplied by 1 + δ, δ ~ U(−rel, rel) independently, drawn in that order.
+    Returns (params, deltas dict)."""
+    names = TRIAL_PARAMETERS if names is None else tuple(names)
+    d = dict(zip(names, rng.uniform(-rel, rel, size=len(names))))
+    return model.scaled({k: 1 + v for k, v in d.items()}), {k: float(v) for k, v in d.items()}
+
+
+#: tracking error (rad or m) that ends a run with ``on_failed_crossing="stop"``: large, so
+#: that a failed crossing goes on until the observer has seen it and the robot is stopped
+STOP_DIVERGENCE_BOUND = float(np.pi)
+#: the observer's default settings (ModeObserver keyword arguments); per case, see
+#: :func:`make_observer`
+OBSERVER_SETTINGS = dict(rel=0.1, threshold=10.0)
+#: observer window of each case, s: the five-bar's two assembly modes differ strongly
+#: (0.15 s is plenty), the dyad's elbow modes barely (its LLR grows by about 10 per 0.1 s)
+CASE_WINDOW_S = {"paper-table2": 0.15, "lpjts-demo": 0.25, "rpr-crossing": 0.15}
+#: the observer's encoder-noise floor for an ideal sensor, joint units: the observer
+#: integrates the predicted accelerations linearly over each sample, which leaves errors of
+#: order T³·jerk (≈ 1e-7 rad at 1 kHz on the paper's path), so a noise-free reading is not
+#: explained to the nano-radian; a 17-bit encoder's step is 4.8e-5 rad
+OBSERVER_NOISE_FLOOR = 1e-6
+
+
+def observer_window(cfg: "ExperimentConfig", settings: dict | None = None) -> int:
+    """Samples in the window of the case's observer at the config's rate (what
+    :func:`make_observer` builds, without building it): the unit of its work per sample
+    (:data:`pkmcross.simulation.loop.MAX_OBSERVER_WORK`)."""
+    kw = dict(OBSERVER_SETTINGS if settings is None else settings)
+    window_s = kw.get("window_s", CASE_WINDOW_S.get(cfg.case, 0.25))
+    return max(2, int(round(float(window_s) * cfg.rate_hz)))
+
+
+def make_observer(model, ref, cfg: "ExperimentConfig", sensor: SensorModel | None = None,
+                  settings: dict | None = None):
+    """The assembly-mode observer of a case (:class:`~pkmcross.observer.observer.ModeObserver`):
+    the model, the encoder noise of ``sensor`` (default the case's trial sensor; at least
+    :data:`OBSERVER_NOISE_FLOOR`), the case's identified parameters trusted to ±10 %, and the
+    case's window and regularity settings (``settings`` overrides them)."""
+    sensor = trial_sensor(cfg.case) if sensor is None else sensor
+    kw = dict(OBSERVER_SETTINGS if settings is None else settings)
+    kw.setdefault("window_s", CASE_WINDOW_S.get(cfg.case, 0.25))
+    if cfg.case == "lpjts-demo":
+        # the elbow modes' evidence peaks inside the σ_p zone (1/κ(J_d) < 0.2) and the dyad
+        # stays near it: decide from 1/κ(J_d) = ε_p = 0.1
+        kw.setdefault("regular_inv_kappa", 0.1)
+    if cfg.case == "rpr-crossing":
+        # the 3-RPR's DGM is a polynomial solve (≈ 2 ms): continue the branches in between;
+        # 1/κ(A) ≤ 0.17 along its path (the case's ε is 0.05): regular from 2ε = 0.1
+        kw.setdefault("dgm_every", 10)
+        kw.setdefault("regular_inv_kappa", 0.1)
+    noise = max(position_noise(sensor), OBSERVER_NOISE_FLOOR)
+    return ModeObserver(model, cfg.rate_hz, kind=getattr(ref, "kind", "type2"),
+                        noise_std=noise, parameters=CASES[cfg.case].trial_parameters, **kw)
+
+
+def make_controller(name: str, model, reference, cfg: ExperimentConfig):
+    """``singular`` (eq. 18 for type 2; eqs. 20–21 form for LPJTS), ``singular-eq24`` (the
+    paper's LPJTS form), ``classic`` (eq. 12), ``pd`` or ``lqr`` (the singularity-robust LQR
+    peer, :class:`~pkmcross.control.lqr.SingularityLQR`, at the config's rate, ω and ε);
+    its ``name`` is set to ``name``.
+
+    PD gains: ω² and 2ζω times the actuated joints' own inertia (the diagonal of M_a's
+    actuated block: the proximal inertias zz11, zz21 on the five-bar); where the actuators
+    carry no inertia of their own, the diagonal of the joint-space inertia of eq. (12) at
+    the start of the reference."""
+    ctrl = _make_controller(name, model, reference, cfg)
+    ctrl.name = name
+    return ctrl
+
+
+def _pd_inertia(model, reference):
+    s = reference.state(reference.t_start)
+    dyn = model.dynamics(s)
+    Z = np.diag(dyn.Ma[:, :model.n_dof]).copy()
+    if np.all(Z > 0):
+        return Z
+    M, _ = joint_space_classical(model.kinematics(s), dyn, model.n_dof)
+    return np.abs(np.diag(M))
+
+
+def _make_controller(name, model, reference, cfg):
+    kp, kd = cfg.omega**2, 2 * cfg.zeta * cfg.omega
+    if name in ("singular", "singular-eq24"):
+        return SingularityCTC(model, reference, kp, kd, eps=cfg.eps, eps_s=cfg.eps_s,
+                              eps_p=cfg.eps_p, eps_sp=cfg.eps_p, estimator=cfg.estimator,
+                              row_scale=cfg.row_scale, backend=cfg.backend,
+                              lpjts_form="eq24" if name == "singular-eq24" else "eq20")
+    if name == "classic":
+        return ClassicalCTC(model, reference, kp, kd, estimator=cfg.estimator, backend=cfg.backend)
+    if name == "pd":
+        Z = _pd_inertia(model, reference)
+        return PDFriction(model, reference, Z * kp, Z * kd, backend=cfg.backend)
+    if name == "lqr" and name in CASES[cfg.case].controllers:
+        return SingularityLQR(model, reference, rate_hz=cfg.rate_hz, omega=cfg.omega,
+                              eps=cfg.eps, eps_s=cfg.eps_s, estimator=cfg.estimator,
+                              backend=cfg.backend if cfg.estimator == "desired" else "numpy")
+    raise ValueError(f"controller must be one of {CASES[cfg.case].controllers}, got {name!r}")
+
+
+def make_plant(params, cfg: ExperimentConfig):
+    """The case's plant with true parameters ``params``: ``kkt`` — the KKT five-bar in
+    (qa, x) for massless distal links, otherwise the generic KKT plant; ``pinocchio`` —
+    the independent Pinocchio closed chain. ``cfg.backend == "numpy"`` selects the KKT
+    plants' numpy path (compiled otherwise)."""
+    kb = "numpy" if cfg.backend == "numpy" else None
+    if cfg.plant == "pinocchio":
+        if isinstance(params, FiveBarDyad):
+            return plants.PinocchioFiveBarDyad(params, dt=cfg.plant_dt)
+        if isinstance(params, ThreeRPR):
+            return plants.PinocchioThreeRPR(params, dt=cfg.plant_dt)
+        return plants.PinocchioFiveBar(params, dt=cfg.plant_dt)
+    return plants.kkt_plant(params, dt=cfg.plant_dt, backend=kb)
+
+
+def case_model_and_reference(cfg: ExperimentConfig):
+    """(controller model, reference) of the case."""
+    c = CASES[cfg.case]
+    model = c.model()
+    return model, c.reference(model, cfg)
+
+
+def run_case(cfg: ExperimentConfig, controllers=None, progress=None, observe=False,
+             on_failed_crossing="continue"):
+    """Run the case's reference with each controller on the same plant.
+
+    Returns (model, reference, {name: Result}). ``controllers`` defaults to the case's
+    list; ``progress(name, fraction)`` is called as each run advances. ``observe``: each run
+    has the case's assembly-mode observer (:func:`make_observer`, fed the run's sensor) and
+    records its decisions; with ``cfg.estimator == "dgm"`` the controller follows the
+    observer's branch (its numpy backend: the compiled one cannot).
+    ``on_failed_crossing="stop"`` (needs ``observe``) stops a run whose crossing the
+    observer sees fail (see :func:`pkmcross.simulation.simulate`).
+    """
+    import dataclasses
+    if on_failed_crossing not in ("continue", "stop"):
+        raise ValueError(f"on_failed_crossing must be 'continue' or 'stop', got "
+                         f"{on_failed_crossing!r}")
+    if on_failed_crossing == "stop" and not observe:
+        raise ValueError("on_failed_crossing='stop' needs observe=True (the observer tells "
+                         "that a crossing failed)")
+    controllers = CASES[cfg.case].controllers if controllers is None else controllers
+    model, ref = case_model_and_reference(cfg)
+    params = plant_params(model, cfg)
+    table = ref.tabulate(control_grid(ref, cfg.rate_hz))      # one sampling for every run
+    results = {}
+    for name in controllers:
+        ctrl = make_controller(name, model, ref, cfg)
+        obs = make_observer(model, ref, cfg, cfg.sensor) if observe else None
+        if obs is not None and getattr(getattr(ctrl, "estimator", None), "name", None) == "dgm" \
+                and getattr(ctrl, "_fast", None) is not None:
+            ctrl = make_controller(name, model, ref, dataclasses.replace(cfg, backend="numpy"))
+        cb = (lambda f, n=name: progress(n, f)) if progress else None
+        # the observer replayed after a compiled run: its own bar (it can take longer)
+        ocb = (lambda f, n=name: progress(f"{n} observer", f)) if progress and obs else None
+        res = simulate(make_plant(params, cfg), ctrl, ref, rate_hz=cfg.rate_hz,
+                       sensor=cfg.sensor, torque_limit=cfg.torque_limit,
+                       rng=np.random.default_rng(np.random.SeedSequence(cfg.seed)),
+                       progress=cb, table=table, observer=obs,
+                       on_failed_crossing=on_failed_crossing, observer_progress=ocb,
+                       # with a stop the observer is the safety net: a failed crossing runs
+                       # on until it is seen and stopped, not cut at the default 0.5 rad
+                       **({"divergence_bound": STOP_DIVERGENCE_BOUND}
+                          if on_failed_crossing == "stop" else {}))
+        res.config["experiment"] = cfg.to_json()
+        results[name] = res
+    return model, ref, results
+
+
+def run_trials(cfg: ExperimentConfig, n: int, rel: float = 0.1, sensor: SensorModel | None = None,
+               controller: str = "singular", progress=None, workers: int | None = None) -> dict:
+    """Repeated trials: each draws plant-parameter errors (±``rel``, uniform, on the case's
+    identified parameters) and sensor noise from its own child of
+    ``SeedSequence(cfg.seed).spawn(n)``; runs through :func:`pkmcross.experiments.batch.run_batch`.
+
+    Returns plain data: per-trial seeds (entropy, spawn key), drawn errors, success and
+    metrics, and the success count with the spread (median, min, max) of the metrics.
+    """
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"number of trials must be a positive integer, got {n!r}")
+    rel = real("rel", rel, lo=0.0, hi=1.0, hi_open=True)
+    sensor = sensor or trial_sensor(cfg.case)
+    model, ref = case_model_and_reference(cfg)
+    names = CASES[cfg.case].trial_parameters
+    children = np.random.SeedSequence(cfg.seed).spawn(int(n))
+    specs = []
+    for i, ss in enumerate(children):
+        rng = np.random.default_rng(ss)
+        perturbed, deltas = perturbed_plant_params(model, rng, rel, names)
+        specs.append(TrialSpec(index=i, params=plant_params(model, cfg, base=perturbed), rng=rng,
+                               info={"trial": i, "seed_entropy": ss.entropy,
+                                     "spawn_key": list(ss.spawn_key), "parameter_errors": deltas}))
+    rows = run_batch(ref, specs, lambda: make_controller(controller, model, ref, cfg),
+                     lambda params: make_plant(params, cfg), rate_hz=cfg.rate_hz, sensor=sensor,
+                     torque_limit=cfg.torque_limit, progress=progress, workers=workers)
+    trials = []
+    for spec, m in zip(specs, rows):
+        trials.append({**spec.info, "success": m["all_crossings_succeeded"],
+                       "status": m["status"], "peak_abs_torque_nm": m["peak_abs_torque_nm"],
+                       "peak_error_rad": m["peak_error_rad"], "rms_error_rad": m["rms_error_rad"],
+                       "max_torque_step_near_crossing_nm": m["max_torque_step_near_crossing_nm"],
+                       "final_position_error_m": m["final_position_error_m"]})
+    nj = model.n_dof
+
+    def spread(key, j=None):
+        v = np.array([t[key] if j is None else t[key][j] for t in trials], float)
+        return {"median": float(np.median(v)), "min": float(v.min()), "max": float(v.max())}
+
+    return {"controller": controller, "n": int(n), "seed": cfg.seed,
+            "distributions": {"parameter_errors": f"uniform ±{rel:.0%} on {', '.join(names)} "
+                              "(plant vs model)", "sensor": asdict(sensor)},
+            "successes": int(sum(t["success"] for t in trials)),
+            "spread": {"peak_abs_torque_nm": [spread("peak_abs_torque_nm", j) for j in range(nj)],
+                       "peak_error_rad": [spread("peak_error_rad", j) for j in range(nj)],
+                       "max_torque_step_near_crossing_nm": spread("max_torque_step_near_crossing_nm"),
+                       "final_position_error_m": spread("final_position_error_m")},
+            "trials": trials}

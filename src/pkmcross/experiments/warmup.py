@@ -1,0 +1,316 @@
+"""Compile every numba kernel once: ``python -m pkmcross.experiments.warmup``.
+
+The kernels are cached on disk (next to the sources, or in ``NUMBA_CACHE_DIR``), so the
+JIT cost is paid by the first process that needs them; this module pays it up front, for
+every mechanism, controller, estimator, plant and loop, through the public API (so the
+compiled signatures are exactly the ones later calls use). The test suite runs it in the
+background on the second core while the numpy-only tests run.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+
+import numpy as np
+
+from pkmcross.control import ClassicalCTC, PDFriction, SingularityCTC
+from pkmcross.control import controllers_nb as CK
+from pkmcross.core import linalg_nb as la
+from pkmcross.core.kernel_cache import STAMP_DIR, sources_hash
+from pkmcross.experiments.cases import CASES, ExperimentConfig, run_case
+from pkmcross.model import FiveBar, FiveBarDyad
+from pkmcross.model import forward_nb as PK
+from pkmcross.model import idm_nb as IK
+from pkmcross.model import mechanism_nb as mk
+from pkmcross.observer.observer import ModeObserver
+from pkmcross.plants import KKTFiveBar, KKTPlant
+from pkmcross.reference import crossing_nb as RK
+from pkmcross.reference import lpjts_demo, paper_table2
+from pkmcross.simulation import SensorModel, simulate
+from pkmcross.simulation import loop_nb as SK
+
+__all__ = ["compile_all"]
+
+
+def _runs():
+
+    fb = FiveBar.ls2n()
+    ref = paper_table2(fb)
+    heavy = fb.replace(m12=0.02, m22=0.02, c12=0.045, c22=0.045, I12=1.35e-5, I22=1.35e-5)
+    dy = FiveBarDyad.lpjts_demo()
+    dref = lpjts_demo(dy)
+    sensor = SensorModel(counts_per_rev=2**17, noise_std=2e-5, velocity="difference", delay=True)
+    short = dict(t_end=0.01, rng=0)
+    for est in ("desired", "dgm"):
+        yield lambda est=est: simulate(KKTFiveBar(fb), SingularityCTC(fb, ref, 900, 60,
+                                       estimator=est, torque_limit=5.0,
+                                       overconstraint=[0.1, 0.1]), ref, sensor=sensor,
+                                       torque_limit=3.0, **short)
+        yield lambda est=est: simulate(KKTFiveBar(fb), ClassicalCTC(fb, ref, 900, 60,
+                                       estimator=est), ref, **short)
+    yield lambda: simulate(KKTFiveBar(fb), PDFriction(fb, ref, 12.0, 0.8), ref, **short)
+    yield lambda: simulate(KKTPlant(heavy), SingularityCTC(heavy, ref, 900, 60), ref, **short)
+    for form in ("eq20", "eq24"):
+        yield lambda form=form: simulate(KKTPlant(dy), SingularityCTC(dy, dref, 900, 60,
+                                         lpjts_form=form, row_scale="matched"), dref, **short)
+    # the interpreted loop with the plants stepped by their compiled RK4
+    for plant, mech, r in ((KKTFiveBar(fb), fb, ref), (KKTPlant(dy), dy, dref)):
+        yield lambda plant=plant, mech=mech, r=r: simulate(
+            plant, SingularityCTC(mech, r, 900, 60, backend="numpy"), r, loop="python",
+            t_end=0.003)
+    yield _direct_calls
+    # controller steps called from Python, on and off the control grid
+    c = SingularityCTC(fb, ref, 900, 60)
+    q, qd, _ = ref.joint(0.3)
+    yield lambda: (c.step(0.3, q, qd), c.step_diag(0.3001, q, qd),
+                   c.step(0.3, q, qd, ref.sample(0.3)))
+    # the assembly-mode observer's kernels: replayed on short compiled runs
+    for mech, r, kind in ((fb, ref, "type2"), (dy, dref, "lpjts")):
+        yield lambda mech=mech, r=r, kind=kind: simulate(
+            KKTPlant(mech), SingularityCTC(mech, r, 900, 60), r, sensor=sensor, t_end=0.06,
+            rng=0, observer=ModeObserver(mech, 1000.0, kind=kind, noise_std=3e-5))
+    three = _three_rpr_runs()
+    if three is not None:
+        yield from three
+
+
+def _direct_calls():
+    """The low-level kernels called from Python (by tests and the plants' helpers)."""
+    for shape in ((2, 2), (3, 2), (3, 3), (4, 3)):
+        m, n = shape
+        M = np.eye(m, n)
+        U, s, V = np.empty((m, n)), np.empty(n), np.empty((n, n))
+        la.svd(M, U, s, V)
+        la.pinv_from_svd(U, s, V, 1e-15, np.empty((n, m)))
+        if m == n:
+            piv = np.empty(n, np.int64)
+            LU = M.copy()
+            la.lu_factor(LU, piv)
+            la.lu_solve(LU, piv, np.ones(n))
+            la.floored_inverse(U, s, V, 1e-12, np.empty((n, n)))
+    for mech in (FiveBar.ls2n(), FiveBarDyad.lpjts_demo()):
+        mid, p = mk.spec(mech)
+        x = np.array([0.0, 0.14])
+        qa = mech.igm(x, mech.working_mode_default)
+        qd = mech.passive(x, qa)
+        z2 = np.zeros(2)
+        e = [np.empty(k) for k in ((2, 2), (2, 2), (2, 2), (2, 2), (2, 2), 2, 2)]
+        mk.kin(mid, p, x, qa, qd, z2, z2, z2, *e)
+        e = [np.empty(k) for k in ((2, 4), 2, (2, 4), 2, (2, 2), 2)]
+        mk.dyn(mid, p, x, qa, qd, z2, z2, z2, 0.0, *e)
+        mk.friction(mid, p, z2, 0.01, np.empty(2))
+        mk.igm(mid, p, x, np.ones(2), np.empty(2))
+        mk.closures(mid, p, x, qa, qd, np.empty(2), np.empty(2))
+        mk.type2_indicator(mid, p, x, qa)
+        mk.lpjts_indicator(mid, p, x, qa, qd)
+        mk.passive_nearest(mid, p, x, qa, qd, np.empty(2))
+        mk.dgm_consistent(mid, p, qa, x, np.empty(2), np.empty(2))
+    for plant in (KKTFiveBar(FiveBar.ls2n()), KKTPlant(FiveBarDyad.lpjts_demo())):
+        kind, pp = plant.compiled()
+        z = plant.initial_state(np.array([0.0, 0.14]), plant_qa(plant))
+        PK.accelerations(kind, pp, z, np.zeros(2), np.empty(len(z) // 2))
+
+
+def plant_qa(plant):
+    mech = getattr(plant, "mech", None)
+    mech = mech if mech is not None else FiveBar.ls2n()
+    return mech.igm(np.array([0.0, 0.14]), mech.working_mode_default)
+
+
+def _three_rpr_runs():
+    if "rpr-crossing" not in CASES:
+        return None
+    return [lambda: run_case(ExperimentConfig(case="rpr-crossing", rate_hz=1000.0),
+                             ("singular",))]
+
+
+# ---- the first run of a command: only its kernels, on both cores ------------------------
+#
+# numba compiles a kernel the first time it is called and caches it on disk; a kernel that
+# another kernel calls is looked up in that cache before it is compiled. So a second process
+# can compile some of the callees of the loop's big kernels while this one compiles others:
+# when this process reaches them they are loaded, not compiled again. The split below is by
+# measured compile times (five-bar round trip, the four controllers and the observer; numba
+# compile events, 2 cores): the side process takes the LPJTS laws, the encoder-only
+# estimator, the plant's RK4 and the observer; this one the reference sampling, the type 2
+# law and the model terms, then the step and the loop.
+
+#: what the first run's compilation takes, said on screen before it starts (measured with
+#: ``benchmarks/bench_first_run.py`` on a 2-core machine of the project's kind)
+FIRST_RUN_ESTIMATE = "60–75 s on 2 cores"
+
+
+def kernels_ready() -> bool:
+    """Whether the kernels of a five-bar run are in numba's on-disk cache (cheap: looks for
+    their index files; False when that cannot be told)."""
+    try:
+        for d in (SK.run_loop, CK.tabulate_terms, RK.sample_rows):
+            path = d._cache._cache_file._index_path          # numba's index of the entries
+            if not os.path.exists(path):
+                return False
+        return True
+    except Exception:                        # pragma: no cover - another numba layout
+        return False
+
+
+def _five_bar_state():
+    fb = FiveBar.ls2n()
+    ref = paper_table2(fb)
+    mid, p = mk.spec(fb)
+    return fb, ref, mid, p
+
+
+def _terms(n, nd, seed=0):
+    """Well-conditioned stand-ins for the model terms (A, B, Jx, Ja, Jd, b, d, Ma, ca, Md,
+    cd, Mx, cx): only their types matter here (the compiled signature)."""
+    rng = np.random.default_rng(seed)
+    sq = [np.eye(k) + 0.1 * rng.standard_normal((k, k)) for k in (n, n)]
+    return (sq[0], sq[1], rng.standard_normal((nd, n)), rng.standard_normal((nd, n)),
+            np.eye(nd), rng.standard_normal(n), rng.standard_normal(nd),
+            rng.standard_normal((n, n + nd)), rng.standard_normal(n),
+            rng.standard_normal((nd, n + nd)), rng.standard_normal(nd), np.eye(n),
+            rng.standard_normal(n))
+
+
+def _side_part(stage_done=lambda: None):
+    """In the second process: the LPJTS laws (callees of the model terms), then the DGM
+    estimator and the plant's RK4 (callees of the step and the loop), then the observer."""
+    fb, ref, mid, p = _five_bar_state()
+    n, nd = fb.n_dof, fb.n_d
+    T = _terms(n, nd)
+    for law in (IK.joint_space_lpjts_lambda, IK.joint_space_lpjts):
+        law(n, nd, *T, 0.5, 0.5, 1e-13, 0, np.ones(nd) / np.sqrt(nd), 1.0, np.empty((n, n)),
+            np.empty(n))
+    stage_done()
+    x, xd, _ = ref.cartesian(0.3)
+    q, qv, _ = ref.joint(0.3)
+    des = np.zeros(RK.sample_size(n, nd))
+    des[0:n], des[n:2 * n], des[2 * n:3 * n], des[3 * n:4 * n] = x, xd, q, qv
+    des[5 * n:5 * n + nd] = fb.passive(x, q)
+    W = np.asarray(fb.x_weights, float)
+    out = [np.empty(k) for k in (n, n, nd, n, nd)]
+    CK.dgm_estimate(mid, p, n, nd, W, 0.1, 0.3, q.copy(), qv.copy(), des,
+                    np.zeros(CK.est_size(n, nd)), *out)
+    plant = KKTFiveBar(fb)
+    z = plant.initial_state(x, q)
+    plant.step(z, np.zeros(n), 1e-3)
+    stage_done()
+    obs = ModeObserver(fb, 1000.0, kind="type2", noise_std=3e-5)
+    for k in range(60):
+        qa, qad, _ = ref.joint(k * 1e-3)
+        obs.update(k * 1e-3, qa, qad, np.zeros(n))
+
+
+def _main_first(wait=lambda: None):
+    """In this process, while the side part runs: the reference sampling, the type 2 law,
+    then (once the side has the LPJTS laws) the model terms — the largest callee."""
+    fb, ref, mid, p = _five_bar_state()
+    n, nd = fb.n_dof, fb.n_d
+    ref.tabulate(np.linspace(0.0, 0.01, 11))
+    IK.joint_space_type2(n, nd, *_terms(n, nd), 0.5, 0.5, 1e-13, 0, np.ones(n) / np.sqrt(n),
+                         1.0, np.empty((n, n)), np.empty(n), np.zeros((n, n)), np.zeros(n))
+    wait()
+    x, xd, _ = ref.cartesian(0.3)
+    q, qv, _ = ref.joint(0.3)
+    qd = fb.passive(x, q)
+    W = np.asarray(fb.x_weights, float)
+    CK.model_terms(mid, p, n, nd, W, 0, 0, 0, 0.1, 0.1, 0.1, 0.1, 1e-13, x.copy(), q.copy(),
+                   qd.copy(), xd.copy(), qv.copy(), np.zeros(nd), np.empty((n, n)),
+                   np.empty(n), np.zeros((n, n)), np.zeros(n), np.zeros(n),
+                   np.zeros(CK.diag_size(n)))
+
+
+def _main_rest():
+    """The step of every controller and the closed loop (their callees now cached)."""
+    fb, ref, _, _ = _five_bar_state()
+    for ctrl in (SingularityCTC(fb, ref, 900, 60), ClassicalCTC(fb, ref, 900, 60),
+                 PDFriction(fb, ref, 12.0, 0.8)):
+        simulate(KKTFiveBar(fb), ctrl, ref, t_end=0.01)
+
+
+def prepare_first_run(timeout_s: float = 600.0) -> float:
+    """Compile the kernels of a five-bar run on two processes (see above); returns seconds.
+    Nothing depends on the second process: if it fails or is slow, this one compiles what it
+    has not."""
+    import subprocess
+    t0 = time.perf_counter()
+    side = None
+    try:
+        side = subprocess.Popen([sys.executable, "-c", "from pkmcross.experiments.warmup import _side_main; "
+                                 "_side_main()"], stdout=subprocess.PIPE,
+                                stderr=subprocess.DEVNULL, text=True)
+    except OSError:                          # pragma: no cover - no second process here
+        side = None
+
+    def wait():                              # the side's next stage (or its end)
+        if side is not None:
+            side.stdout.readline()
+
+    try:
+        _main_first(wait)
+        wait()                               # the estimator, before the step calls it
+        _main_rest()
+        if side is not None:
+            side.wait(timeout=timeout_s)
+    finally:
+        if side is not None:
+            if side.poll() is None:
+                side.kill()
+                side.wait()
+            side.stdout.close()
+    return time.perf_counter() - t0
+
+
+def _side_main():                            # pragma: no cover - runs in the side process
+    np.seterr(all="ignore")
+    _side_part(lambda: print("stage", flush=True))
+    print("done", flush=True)
+
+
+def _all_stamp():
+    """(path, value) of the mark that :func:`compile_all` finished for these kernel sources,
+    this numba and this cache location."""
+    import numba
+
+    value = (f"{sources_hash()} numba {numba.__version__} python {sys.version_info[:2]} "
+             f"cache {os.environ.get('NUMBA_CACHE_DIR', '')}")
+    return STAMP_DIR / "pkmcross-all-compiled", value
+
+
+def all_compiled() -> bool:
+    """Whether :func:`compile_all` has run to the end for the current kernel sources (and
+    the loop's kernels are still in the cache): then there is nothing left to compile."""
+    path, value = _all_stamp()
+    try:
+        return path.read_text() == value and kernels_ready()
+    except OSError:
+        return False
+
+
+def compile_all(verbose: bool = False) -> float:
+    """Trigger the compilation (or the cache load) of every kernel; returns seconds."""
+    t0 = time.perf_counter()
+    for run in _runs():
+        run()
+        if verbose:
+            print(f"  {time.perf_counter() - t0:6.1f} s", file=sys.stderr)
+    path, value = _all_stamp()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(value)
+    except OSError:                          # a read-only install: nothing to remember
+        pass
+    return time.perf_counter() - t0
+
+
+def main(argv=None) -> int:
+    dt = compile_all(verbose="-v" in (argv or sys.argv[1:]))
+    print(f"pkmcross kernels ready in {dt:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    np.seterr(all="ignore")
+    sys.exit(main())

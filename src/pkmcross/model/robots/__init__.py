@@ -1,0 +1,1 @@
+"""The robots: one folder each (numpy model and its compiled twin)."""

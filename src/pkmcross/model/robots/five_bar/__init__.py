@@ -1,0 +1,1 @@
+"""The planar five-bar (paper sec. 4)."""

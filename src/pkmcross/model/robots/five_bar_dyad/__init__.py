@@ -1,0 +1,1 @@
+"""The five-bar with a passive dyad (an LPJTS singularity)."""

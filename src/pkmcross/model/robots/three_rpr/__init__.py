@@ -1,0 +1,1 @@
+"""The planar 3-RPR."""

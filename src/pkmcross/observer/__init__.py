@@ -1,0 +1,1 @@
+"""The assembly-mode observer (numpy) and its compiled twin."""

@@ -1,0 +1,709 @@
+"""Compiled twin (numba) of the numeric parts of :class:`~pkmcross.observer.observer.ModeObserver`:
+the joint-space terms of one hypothesis (:func:`~pkmcross.observer.observer.hypothesis_terms`)
+and the window fits behind the pairwise log-likelihood ratios
+(:meth:`~pkmcross.observer.observer.ModeObserver.pairwise_llr`,
+:func:`~pkmcross.observer.observer.window_fit`).
+
+Same arithmetic as the numpy reference, organised for speed: the positions are integrated by
+recursion instead of the integration matrices, the initial state of each joint is projected
+out in closed form and only the friction impulses are orthonormalised (modified
+Gram–Schmidt). Tests hold the two paths together. The bookkeeping (branches, continuity,
+merges) stays in Python, shared by both backends.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pkmcross.control import controllers_nb as CK
+from pkmcross.core.linalg_nb import kernel, lu_factor, lu_solve, lu_solve_mat, pinv_from_svd, svd
+from pkmcross.model import mechanism_nb as mk
+
+#: see :data:`pkmcross.observer.observer.GN_TOL` (kept equal by a test)
+GN_TOL = 1e-3
+
+__all__ = ["hypothesis_terms", "record_terms", "record_intervals", "fit_window", "pairwise_llr",
+           "chain_fit"]
+
+
+@kernel
+def _terms(mid, P, n, nd, x, qa, qd, qad, v_c, M0, h0, F0, Mk, hk, Fk):
+    """Fill the outputs for one branch; False where the branch is singular for the rates."""
+    nc = P.shape[0]
+    zn = np.zeros(n)
+    zd = np.zeros(nd)
+    A, B, Jx, Ja, Jd, b, d = mk.kin_new(mid, P[0], x, qa, qd, zn, zn, zd)
+    # ẋ = −A⁻¹ B q̇a (Mechanism.state), q̇d from eq. (2)
+    xd = np.empty(n)
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc -= B[i, j] * qad[j]
+        xd[i] = acc
+    LU = A.copy()
+    piv = np.empty(n, np.int64)
+    if not lu_factor(LU, piv):
+        return False
+    lu_solve(LU, piv, xd)
+    qdd = np.zeros(nd)
+    if nd > 0:
+        rhs = np.empty(nd)
+        for r in range(nd):
+            acc = 0.0
+            for j in range(n):
+                acc += Jx[r, j] * xd[j] - Ja[r, j] * qad[j]
+            rhs[r] = acc
+        U = np.empty((nd, nd))
+        s = np.empty(nd)
+        V = np.empty((nd, nd))
+        svd(Jd, U, s, V)
+        if s[0] > 0 and s[nd - 1] / s[0] > 1e-12:
+            LUd = Jd.copy()
+            pivd = np.empty(nd, np.int64)
+            lu_factor(LUd, pivd)
+            for r in range(nd):
+                qdd[r] = rhs[r]
+            lu_solve(LUd, pivd, qdd)
+        else:                                   # the minimum-norm rate (numpy's lstsq)
+            pinv = np.empty((nd, nd))
+            pinv_from_svd(U, s, V, 2.220446049250313e-16 * nd * s[0], pinv)
+            for r in range(nd):
+                acc = 0.0
+                for c in range(nd):
+                    acc += pinv[r, c] * rhs[c]
+                qdd[r] = acc
+    mk.kin(mid, P[0], x, qa, qd, xd, qad, qdd, A, B, Jx, Ja, Jd, b, d)
+    Ma, ca, Md, cd, Mx, cx = mk.dyn_new(mid, P[0], x, qa, qd, xd, qad, qdd, v_c)
+    M = np.empty((n, n))
+    h = np.empty(n)
+    F = np.empty(n)
+    for c in range(nc):
+        if c:                          # the copies' dynamics into the same arrays
+            mk.dyn(mid, P[c], x, qa, qd, xd, qad, qdd, v_c, Ma, ca, Md, cd, Mx, cx)
+        CK.joint_space_classical(n, nd, A, B, Jx, Ja, Jd, b, d, Ma, ca, Md, cd, Mx, cx, 1e-12,
+                                 M, h)
+        mk.friction(mid, P[c], qad, v_c, F)
+        if c == 0:
+            for i in range(n):
+                for j in range(n):
+                    M0[i, j] = M[i, j]
+                h0[i] = h[i] - F[i]
+                F0[i] = F[i]
+        else:
+            for i in range(n):
+                for j in range(n):
+                    Mk[c - 1, i, j] = M[i, j] - M0[i, j]
+                hk[c - 1, i] = h[i] - F[i] - h0[i]
+                Fk[c - 1, i] = F[i] - F0[i]
+    return True
+
+
+def hypothesis_terms(mid, P, x, qa, qd, qad, v_c):
+    """(M0, h0, F0, Mk, hk, Fk) of one branch (twin of
+    :func:`pkmcross.observer.observer.hypothesis_terms`); raises ``ValueError`` where the
+    branch is singular for the rates."""
+    n = len(qa)
+    nd = len(qd)
+    p = P.shape[0] - 1
+    M0, h0, F0 = np.empty((n, n)), np.empty(n), np.empty(n)
+    Mk, hk, Fk = np.empty((p, n, n)), np.empty((p, n)), np.empty((p, n))
+    ok = _terms(mid, P, n, nd, np.ascontiguousarray(x, dtype=float),
+                np.ascontiguousarray(qa, dtype=float), np.ascontiguousarray(qd, dtype=float),
+                np.ascontiguousarray(qad, dtype=float), float(v_c), M0, h0, F0, Mk, hk, Fk)
+    if not ok:
+        raise ValueError("the branch is singular for these rates (A cannot be inverted)")
+    return M0, h0, F0, Mk, hk, Fk
+
+
+@kernel
+def _spread(mid, p, W, x, qa, qd, lpjts, out):
+    """(‖W A⁻¹B‖_F, ‖J_d⁻¹(J_x A⁻¹B + J_a)‖_F, 1/κ) of a branch: how much a unit error of
+    the joint readings moves its platform (weighted) and passive joints, and 1/κ of A in
+    weighted coordinates (of J_d with ``lpjts``) — twin of
+    :func:`pkmcross.observer.observer.branch_spread` and ``branch_inv_kappa``."""
+    n = qa.shape[0]
+    nd = qd.shape[0]
+    zn = np.zeros(n)
+    zd = np.zeros(nd)
+    A, B, Jx, Ja, Jd, b, d = mk.kin_new(mid, p, x, qa, qd, zn, zn, zd)
+    if lpjts:
+        M = Jd.copy()
+    else:
+        M = np.empty((n, n))
+        for i in range(n):
+            for j in range(n):
+                M[i, j] = A[i, j] / W[j]
+    m = M.shape[0]
+    U = np.empty((m, m))
+    sv = np.empty(m)
+    V = np.empty((m, m))
+    svd(M, U, sv, V)
+    out[2] = sv[m - 1] / sv[0] if sv[0] > 0 else 0.0
+    LU = A.copy()
+    piv = np.empty(n, np.int64)
+    if not lu_factor(LU, piv):
+        out[0] = np.inf
+        out[1] = np.inf
+        return
+    G = B.copy()
+    lu_solve_mat(LU, piv, G)                      # A⁻¹ B
+    acc = 0.0
+    for i in range(n):
+        for j in range(n):
+            acc += (W[i] * G[i, j]) ** 2
+    out[0] = math.sqrt(acc)
+    out[1] = 0.0
+    if nd > 0:
+        Gd = np.empty((nd, n))
+        for r in range(nd):
+            for j in range(n):
+                a = Ja[r, j]
+                for i in range(n):
+                    a += Jx[r, i] * G[i, j]
+                Gd[r, j] = a
+        LUd = Jd.copy()
+        pivd = np.empty(nd, np.int64)
+        if not lu_factor(LUd, pivd):
+            out[1] = np.inf
+            return
+        lu_solve_mat(LUd, pivd, Gd)
+        acc = 0.0
+        for r in range(nd):
+            for j in range(n):
+                acc += Gd[r, j] ** 2
+        out[1] = math.sqrt(acc)
+
+
+@kernel
+def record_terms(mid, P, X, QD, H, qa, qad, v_c, lpjts, W, M0, h0, F0, Mk, hk, Fk, ok, lab,
+                 spread):
+    """:func:`_terms` for the first H hypotheses (X (H, n), QD (H, n_d)) of one record,
+    into that record's rows; ok[j] False where a branch is singular for the rates; lab[j]
+    the mode label (sign of det A, or of det J_d with ``lpjts``; +1 on the locus); spread[j]
+    the branch's sensitivity to the readings (:func:`_spread`)."""
+    n = qa.shape[0]
+    nd = QD.shape[1]
+    for j in range(H):
+        _spread(mid, P[0], W, X[j], qa, QD[j], lpjts, spread[j])
+        ind = (mk.lpjts_indicator(mid, P[0], X[j], qa, QD[j]) if lpjts
+               else mk.type2_indicator(mid, P[0], X[j], qa))
+        lab[j] = 1 if ind >= 0 else -1
+        good = _terms(mid, P, n, nd, X[j], qa, QD[j], qad, v_c, M0[j], h0[j], F0[j], Mk[j],
+                      hk[j], Fk[j])
+        if good:
+            for i in range(n):
+                if not (math.isfinite(h0[j, i]) and math.isfinite(F0[j, i])):
+                    good = False
+                for c in range(n):
+                    if not math.isfinite(M0[j, i, c]):
+                        good = False
+        ok[j] = good
+
+
+@kernel
+def record_intervals(s, ps, NH, LINK, M0, H0, F0, MK, HK, FK, TAU, AMB, AS, AE, DAS, DAE):
+    """Accelerations at δ = 0 over the interval ending at record slot s, for every
+    hypothesis linked to the previous slot ps, and their δ-sensitivities (cached: every
+    window that contains the interval integrates them). The same arithmetic as
+    :func:`_predict`'s at any δ, written out in both: a shared helper kernel was measured
+    26 % slower per observer sample (478 vs 379 µs, benchmarks/bench_observer.py)."""
+    n = TAU.shape[1]
+    p = MK.shape[2]
+    Mi_p = np.empty((n, n))
+    Mi_c = np.empty((n, n))
+    LUs = np.empty((n, n))
+    pivs = np.empty(n, np.int64)
+    rs = np.empty(n)
+    re = np.empty(n)
+    ts = np.empty(n)
+    te = np.empty(n)
+    for a in range(NH[s]):
+        b = LINK[s, a]
+        if b < 0:
+            continue
+        _inverse(M0[ps, b], Mi_p, LUs, pivs)
+        _inverse(M0[s, a], Mi_c, LUs, pivs)
+        for i in range(n):
+            kp = 0.0 if AMB[s, i] else 1.0
+            rs[i] = TAU[s, i] - H0[ps, b, i] - F0[ps, b, i] * kp
+            re[i] = TAU[s, i] - H0[s, a, i] - F0[s, a, i] * kp
+        for i in range(n):
+            acc_s = 0.0
+            acc_e = 0.0
+            for j in range(n):
+                acc_s += Mi_p[i, j] * rs[j]
+                acc_e += Mi_c[i, j] * re[j]
+            AS[s, a, i] = acc_s
+            AE[s, a, i] = acc_e
+        for k in range(p):
+            for i in range(n):
+                kp = 0.0 if AMB[s, i] else 1.0
+                acc_s = HK[ps, b, k, i] + FK[ps, b, k, i] * kp
+                acc_e = HK[s, a, k, i] + FK[s, a, k, i] * kp
+                for j in range(n):
+                    acc_s += MK[ps, b, k, i, j] * AS[s, a, j]
+                    acc_e += MK[s, a, k, i, j] * AE[s, a, j]
+                ts[i] = acc_s
+                te[i] = acc_e
+            for i in range(n):
+                ds = 0.0
+                de = 0.0
+                for j in range(n):
+                    ds -= Mi_p[i, j] * ts[j]
+                    de -= Mi_c[i, j] * te[j]
+                DAS[s, a, k, i] = ds
+                DAE[s, a, k, i] = de
+
+
+# ---- window fit -------------------------------------------------------------------------------
+
+@kernel
+def _inverse(M, out, LU, piv):
+    """out = M⁻¹ (closed form for 2×2; LU with the caller's scratch otherwise)."""
+    n = M.shape[0]
+    if n == 2:
+        det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+        out[0, 0] = M[1, 1] / det
+        out[0, 1] = -M[0, 1] / det
+        out[1, 0] = -M[1, 0] / det
+        out[1, 1] = M[0, 0] / det
+        return
+    for i in range(n):
+        for j in range(n):
+            LU[i, j] = M[i, j]
+            out[i, j] = 1.0 if i == j else 0.0
+    lu_factor(LU, piv)
+    lu_solve_mat(LU, piv, out)
+
+
+@kernel
+def _affine_project(v, L, n):
+    """In place: remove from each joint's positions in v ((L+1)·n,, sample-major) their best
+    affine fit in the sample index m."""
+    mbar = 0.5 * L
+    s2 = 0.0
+    for m in range(L + 1):
+        s2 += (m - mbar) * (m - mbar)
+    for j in range(n):
+        mean = 0.0
+        slope = 0.0
+        for m in range(L + 1):
+            x = v[m * n + j]
+            mean += x
+            slope += (m - mbar) * x
+        mean /= L + 1
+        slope /= s2
+        for m in range(L + 1):
+            v[m * n + j] -= mean + slope * (m - mbar)
+
+
+@kernel
+def _project_all(v, Qc, K, L, n):
+    """Project v ((L+1)·n,) off the affine columns and the K orthonormal impulse columns."""
+    _affine_project(v, L, n)
+    N = v.shape[0]
+    for k in range(K):
+        acc = 0.0
+        for i in range(N):
+            acc += Qc[k, i] * v[i]
+        for i in range(N):
+            v[i] -= acc * Qc[k, i]
+
+
+@kernel
+def _predict(delta, sl, hy, TAU, M0, H0, F0, MK, HK, FK, AMB, T, sens, pred, predJ, Minv, h, F):
+    """Integrated positions pred ((L+1)·n,) of the accelerations at δ along the chain
+    (ring slots ``sl``, hypotheses ``hy``, L+1 each), from rest at the origin, and their
+    sensitivities predJ (p, (L+1)·n) when ``sens``. Minv, h, F: scratch. The interval l
+    ends at record l+1: its torque and friction ambiguity are that record's."""
+    L = sl.shape[0] - 1
+    n = TAU.shape[1]
+    p = MK.shape[2]
+    M = np.empty((n, n))
+    LUs = np.empty((n, n))
+    pivs = np.empty(n, np.int64)
+    for s in range(L + 1):
+        a, b = sl[s], hy[s]
+        for i in range(n):
+            for j in range(n):
+                acc = M0[a, b, i, j]
+                for k in range(p):
+                    acc += delta[k] * MK[a, b, k, i, j]
+                M[i, j] = acc
+            ah = H0[a, b, i]
+            af = F0[a, b, i]
+            for k in range(p):
+                ah += delta[k] * HK[a, b, k, i]
+                af += delta[k] * FK[a, b, k, i]
+            h[s, i] = ah
+            F[s, i] = af
+        _inverse(M, Minv[s], LUs, pivs)
+    vel = np.zeros(n)
+    velJ = np.zeros((p, n))
+    for i in range(n):
+        pred[i] = 0.0
+        for k in range(p):
+            predJ[k, i] = 0.0
+    a_s = np.empty(n)
+    a_e = np.empty(n)
+    rs = np.empty(n)
+    re = np.empty(n)
+    ts = np.empty(n)
+    te = np.empty(n)
+    T2 = T * T
+    for l in range(L):
+        o0 = l * n
+        o1 = o0 + n
+        e = sl[l + 1]
+        for i in range(n):
+            kp = 0.0 if AMB[e, i] else 1.0
+            rs[i] = TAU[e, i] - h[l, i] - F[l, i] * kp
+            re[i] = TAU[e, i] - h[l + 1, i] - F[l + 1, i] * kp
+        for i in range(n):
+            acc_s = 0.0
+            acc_e = 0.0
+            for j in range(n):
+                acc_s += Minv[l, i, j] * rs[j]
+                acc_e += Minv[l + 1, i, j] * re[j]
+            a_s[i] = acc_s
+            a_e[i] = acc_e
+        for i in range(n):
+            pred[o1 + i] = pred[o0 + i] + T * vel[i] + T2 * (a_s[i] / 3.0 + a_e[i] / 6.0)
+            vel[i] += 0.5 * T * (a_s[i] + a_e[i])
+        if sens:
+            a0, b0, a1, b1 = sl[l], hy[l], sl[l + 1], hy[l + 1]
+            for k in range(p):
+                for i in range(n):
+                    kp = 0.0 if AMB[e, i] else 1.0
+                    acc_s = HK[a0, b0, k, i] + FK[a0, b0, k, i] * kp
+                    acc_e = HK[a1, b1, k, i] + FK[a1, b1, k, i] * kp
+                    for j in range(n):
+                        acc_s += MK[a0, b0, k, i, j] * a_s[j]
+                        acc_e += MK[a1, b1, k, i, j] * a_e[j]
+                    ts[i] = acc_s
+                    te[i] = acc_e
+                for i in range(n):
+                    ds = 0.0
+                    de = 0.0
+                    for j in range(n):
+                        ds -= Minv[l, i, j] * ts[j]
+                        de -= Minv[l + 1, i, j] * te[j]
+                    predJ[k, o1 + i] = (predJ[k, o0 + i] + T * velJ[k, i]
+                                        + T2 * (ds / 3.0 + de / 6.0))
+                    velJ[k, i] += 0.5 * T * (ds + de)
+
+
+@kernel
+def _integrate(sl, hy, AS, AE, DAS, DAE, T, pred, predJ):
+    """Positions (and sensitivities) of the cached interval accelerations of the chain
+    (:func:`record_intervals`), from rest at the origin."""
+    L = sl.shape[0] - 1
+    n = AS.shape[2]
+    p = DAS.shape[2]
+    vel = np.zeros(n)
+    velJ = np.zeros((p, n))
+    T2 = T * T
+    for i in range(n):
+        pred[i] = 0.0
+        for k in range(p):
+            predJ[k, i] = 0.0
+    for l in range(L):
+        o0 = l * n
+        o1 = o0 + n
+        a, b = sl[l + 1], hy[l + 1]
+        for i in range(n):
+            pred[o1 + i] = pred[o0 + i] + T * vel[i] + T2 * (AS[a, b, i] / 3.0 + AE[a, b, i] / 6.0)
+            vel[i] += 0.5 * T * (AS[a, b, i] + AE[a, b, i])
+        for k in range(p):
+            for i in range(n):
+                ds, de = DAS[a, b, k, i], DAE[a, b, k, i]
+                predJ[k, o1 + i] = (predJ[k, o0 + i] + T * velJ[k, i]
+                                    + T2 * (ds / 3.0 + de / 6.0))
+                velJ[k, i] += 0.5 * T * (ds + de)
+
+
+@kernel
+def _fit(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, cached, AS, AE, DAS, DAE, T, sigma,
+         s_prior, steps):
+    """(cost, n_nuisance, max |δ|) of the chain (slots ``sl``, hypotheses ``hy``): see
+    :func:`pkmcross.observer.observer.window_fit`. With ``cached`` the δ = 0 pass integrates
+    the records' cached interval terms instead of recomputing them."""
+    L = sl.shape[0] - 1
+    n = TAU.shape[1]
+    p = MK.shape[2]
+    N = (L + 1) * n
+    K = 0
+    for l in range(L):
+        for c in range(n):
+            if AMB[sl[l + 1], c]:
+                K += 1
+    # impulse columns, orthonormalised after removing the affine part
+    Qc = np.zeros((max(K, 1), N))
+    Minv0 = np.empty((n, n))
+    LUs = np.empty((n, n))
+    pivs = np.empty(n, np.int64)
+    kk = 0
+    for l in range(L):
+        for c in range(n):
+            if not AMB[sl[l + 1], c]:
+                continue
+            _inverse(M0[sl[l], hy[l]], Minv0, LUs, pivs)
+            col = Qc[kk]
+            for m in range(l + 1, L + 1):
+                ramp = (m - l - 0.5) * T * T
+                for j in range(n):
+                    col[m * n + j] = ramp * Minv0[j, c]
+            _affine_project(col, L, n)
+            for k2 in range(kk):
+                acc = 0.0
+                for i in range(N):
+                    acc += Qc[k2, i] * col[i]
+                for i in range(N):
+                    col[i] -= acc * Qc[k2, i]
+            nrm = 0.0
+            for i in range(N):
+                nrm += col[i] * col[i]
+            nrm = math.sqrt(nrm)
+            for i in range(N):
+                col[i] /= nrm
+            kk += 1
+    pred = np.empty(N)
+    predJ = np.empty((p, N))
+    Minv = np.empty((L + 1, n, n))
+    hs = np.empty((L + 1, n))
+    Fs = np.empty((L + 1, n))
+    delta = np.zeros(p)
+    r = np.empty(N)
+    A = np.empty((p, p))
+    g = np.empty(p)
+    LU = np.empty((p, p))
+    piv = np.empty(p, np.int64)
+    step = np.empty(p)
+    isig2 = 1.0 / (sigma * sigma)
+    is2 = 1.0 / (s_prior * s_prior)
+    gn_tol = GN_TOL
+    for it in range(steps):
+        if it == 0 and cached:
+            _integrate(sl, hy, AS, AE, DAS, DAE, T, pred, predJ)
+        else:
+            # np.bool_: a literal would compile one specialization per value (numba)
+            _predict(delta, sl, hy, TAU, M0, H0, F0, MK, HK, FK, AMB, T, np.bool_(True), pred,
+                     predJ, Minv, hs, Fs)
+        for m in range(L + 1):
+            for j in range(n):
+                r[m * n + j] = Q[sl[m], j] - pred[m * n + j]
+        _project_all(r, Qc, K, L, n)
+        for k in range(p):
+            _project_all(predJ[k], Qc, K, L, n)
+        for a in range(p):
+            Ja = predJ[a]
+            acc = 0.0
+            for i in range(N):
+                acc += Ja[i] * r[i]
+            g[a] = acc * isig2 - delta[a] * is2
+            for b in range(a, p):
+                Jb = predJ[b]
+                acc = 0.0
+                for i in range(N):
+                    acc += Ja[i] * Jb[i]
+                A[a, b] = acc * isig2
+                A[b, a] = A[a, b]
+            A[a, a] += is2
+        for a in range(p):
+            for b in range(p):
+                LU[a, b] = A[a, b]
+            step[a] = g[a]
+        lu_factor(LU, piv)
+        lu_solve(LU, piv, step)
+        big = 0.0
+        for a in range(p):
+            delta[a] += step[a]
+            big = max(big, abs(step[a]))
+        if big < gn_tol:
+            break
+    _predict(delta, sl, hy, TAU, M0, H0, F0, MK, HK, FK, AMB, T, np.bool_(False), pred, predJ,
+             Minv, hs, Fs)
+    for m in range(L + 1):
+        for j in range(n):
+            r[m * n + j] = Q[sl[m], j] - pred[m * n + j]
+    _project_all(r, Qc, K, L, n)
+    cost = 0.0
+    for i in range(N):
+        cost += r[i] * r[i]
+    cost *= isig2
+    dmax = 0.0
+    for a in range(p):
+        cost += delta[a] * delta[a] * is2
+        dmax = max(dmax, abs(delta[a]))
+    return cost, 2 * n + K, dmax
+
+
+@kernel
+def _fit_arrays(q, tau, M0, h0, F0, Mk, hk, Fk, amb, T, sigma, s_prior, steps):
+    L = tau.shape[0]
+    n = tau.shape[1]
+    p = Mk.shape[1]
+    sl = np.arange(L + 1)
+    hy = np.zeros(L + 1, np.int64)
+    TAU = np.zeros((L + 1, n))
+    AMB = np.zeros((L + 1, n), np.bool_)
+    for l in range(L):
+        TAU[l + 1] = tau[l]
+        AMB[l + 1] = amb[l]
+    M0r = M0.reshape((L + 1, 1, n, n))
+    H0r = h0.reshape((L + 1, 1, n))
+    F0r = F0.reshape((L + 1, 1, n))
+    MKr = Mk.reshape((L + 1, 1, p, n, n))
+    HKr = hk.reshape((L + 1, 1, p, n))
+    FKr = Fk.reshape((L + 1, 1, p, n))
+    z2 = np.zeros((1, 1, n))
+    z3 = np.zeros((1, 1, p, n))
+    return _fit(sl, hy, q, TAU, M0r, H0r, F0r, MKr, HKr, FKr, AMB, np.bool_(False), z2, z2, z3,
+                z3, T, sigma, s_prior, steps)
+
+
+def fit_window(q, tau, M0, h0, F0, Mk, hk, Fk, amb, T, sigma, s_prior, steps=4):
+    """(cost, n_nuisance) — twin of :func:`pkmcross.observer.observer.window_fit` on the
+    same gathered arrays (no cache)."""
+    c = np.ascontiguousarray
+    cost, nn, _ = _fit_arrays(c(q, dtype=float), c(tau, dtype=float), c(M0, dtype=float),
+                           c(h0, dtype=float), c(F0, dtype=float), c(Mk, dtype=float),
+                           c(hk, dtype=float), c(Fk, dtype=float), c(amb, dtype=np.bool_),
+                           float(T), float(sigma), float(s_prior), int(steps))
+    return float(cost), int(nn)
+
+
+# ---- chains in the observer's ring buffer ------------------------------------------------------
+
+@kernel
+def _chain_lengths(rec, R, NH, LINK, AMB, window, max_amb, out):
+    s = rec % R
+    H = NH[s]
+    n = AMB.shape[1]
+    for a in range(H):
+        j = a
+        L = 0
+        namb = 0
+        rr = rec
+        while L < window and rr > 0:
+            ss = rr % R
+            lk = LINK[ss, j]
+            if lk < 0:
+                break
+            for c in range(n):
+                if AMB[ss, c]:
+                    namb += 1
+            if namb > max_amb:
+                break
+            j = lk
+            L += 1
+            rr -= 1
+        out[a] = L
+
+
+@kernel
+def _chain(rec, R, LINK, a, L, sl, hy):
+    """Ring slots and hypothesis indices of hypothesis a's last L intervals, oldest first."""
+    j = a
+    for step in range(L + 1):
+        ss = (rec - step) % R
+        sl[L - step] = ss
+        hy[L - step] = j
+        if step < L:
+            j = LINK[ss, j]
+
+
+@kernel
+def _chain_cost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS, DAE, a, L, T,
+                sigma, s_prior, steps):
+    sl = np.empty(L + 1, np.int64)
+    hy = np.empty(L + 1, np.int64)
+    _chain(rec, R, LINK, a, L, sl, hy)
+    return _fit(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, np.bool_(True), AS, AE, DAS, DAE, T,
+                sigma, s_prior, steps)
+
+
+@kernel
+def _pairwise(rec, R, NH, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS, DAE, window,
+              min_window, max_amb, T, sigma, s_prior, steps, llr, Lab, fit, dmax):
+    s = rec % R
+    H = NH[s]
+    n = Q.shape[1]
+    p = MK.shape[2]
+    lens = np.empty(H, np.int64)
+    _chain_lengths(rec, R, NH, LINK, AMB, window, max_amb, lens)
+    # cache of (hypothesis, L) → cost: at most H distinct L per hypothesis
+    cL = np.full((H, H), -1, np.int64)
+    cC = np.zeros((H, H))
+    cN = np.zeros((H, H), np.int64)
+    cD = np.zeros((H, H))
+    for a in range(H):
+        for b in range(H):
+            llr[a, b] = 0.0
+            Lab[a, b] = 0
+            fit[a, b] = np.inf
+            dmax[a, b] = np.inf
+    for a in range(H):
+        for b in range(a + 1, H):
+            L = min(lens[a], lens[b])
+            Lab[a, b] = L
+            Lab[b, a] = L
+            if L < min_window:
+                continue
+            costs = np.empty(2)
+            nns = np.empty(2, np.int64)
+            dms = np.empty(2)
+            for w in range(2):
+                hh = a if w == 0 else b
+                found = -1
+                for c in range(H):
+                    if cL[hh, c] == L:
+                        found = c
+                        break
+                if found < 0:
+                    for c in range(H):
+                        if cL[hh, c] < 0:
+                            found = c
+                            break
+                    cst, nn, dm = _chain_cost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB,
+                                              AS, AE, DAS, DAE, hh, L, T, sigma, s_prior, steps)
+                    cL[hh, found] = L
+                    cC[hh, found] = cst
+                    cN[hh, found] = nn
+                    cD[hh, found] = dm
+                costs[w] = cC[hh, found]
+                nns[w] = cN[hh, found]
+                dms[w] = cD[hh, found]
+            dof = max(1, n * (L + 1) - max(nns[0], nns[1]) - p)
+            phi = max(1.0, min(costs[0], costs[1]) / dof)
+            llr[a, b] = 0.5 * (costs[1] - costs[0]) / phi
+            llr[b, a] = -llr[a, b]
+            fit[a, b] = costs[0] / dof
+            fit[b, a] = costs[1] / dof
+            dmax[a, b] = dms[0]
+            dmax[b, a] = dms[1]
+
+
+def pairwise_llr(obs):
+    """Twin of :meth:`ModeObserver.pairwise_llr` for an observer with the compiled backend."""
+    s = obs._rec % obs._R
+    H = int(obs.NH[s])
+    llr = np.zeros((H, H))
+    Lab = np.zeros((H, H), np.int64)
+    fit = np.full((H, H), np.inf)
+    dmax = np.full((H, H), np.inf)
+    _pairwise(obs._rec, obs._R, obs.NH, obs.LINK, obs.Q, obs.TAU, obs.M0, obs.H0, obs.F0,
+              obs.MK, obs.HK, obs.FK, obs.AMB, obs.AS, obs.AE, obs.DAS, obs.DAE, obs.window,
+              obs.min_window, obs.max_amb, obs.T, obs.sigma, obs.s_prior, obs.steps, llr, Lab,
+              fit, dmax)
+    return llr, Lab, fit, dmax
+
+
+def chain_fit(obs, a, L):
+    """(cost, n_nuisance) of hypothesis a of the newest record over its last L intervals."""
+    c, nn, _ = _chain_cost(obs._rec, obs._R, obs.LINK, obs.Q, obs.TAU, obs.M0, obs.H0, obs.F0,
+                        obs.MK, obs.HK, obs.FK, obs.AMB, obs.AS, obs.AE, obs.DAS, obs.DAE, a, L,
+                        obs.T, obs.sigma, obs.s_prior, obs.steps)
+    return float(c), int(nn)

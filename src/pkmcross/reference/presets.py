@@ -1,0 +1,101 @@
+"""Named references: the paper's Table 2 round trip and the LPJTS demo.
+
+``PRESETS`` maps a preset name to a function ``mechanism -> Reference`` (the mechanism
+defaulting to the one the preset was designed on).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pkmcross.model.robots.five_bar.model import FiveBar
+from pkmcross.model.robots.five_bar_dyad.model import FiveBarDyad
+from pkmcross.model.robots.three_rpr.model import ThreeRPR
+from pkmcross.reference.contact import plan_contact
+from pkmcross.reference.crossing import plan_crossing
+
+__all__ = ["TABLE2", "paper_table2", "lpjts_demo", "rpr_crossing", "PRESETS"]
+
+#: Table 2 of the paper as read in DESIGN.md: one clock; ẏ_s = +0.374 m/s on the way back
+#: (the printed −0.374 makes the return path loop through itself).
+TABLE2 = (
+    dict(t0=0.0, tf=0.7, t_s=0.35, t_si=0.25, t_so=0.45, xd_s=(0.0, -0.374), xdd_s=(2.0, 0.469)),
+    dict(t0=0.7, tf=1.4, t_s=1.15, t_si=1.05, t_so=1.25, xd_s=(0.0, 0.374), xdd_s=(1.0, 0.234)),
+)
+
+
+def paper_table2(mech: FiveBar | None = None, *, snap=False, A=(0.0, 0.15), B=(0.0, 0.02),
+                 S=(-0.048, 0.067), **kwargs):
+    """Preset ``paper-table2``: the A→B→A round trip of Table 2 through S, one clock.
+
+    A→B on [0, 0.7] s crossing near t = 0.35 s; B→A on [0.7, 1.4] s crossing near
+    t = 1.15 s, with ẏ_s = +0.374 m/s on the way back (the printed −0.374 makes the
+    return path loop through itself; see DESIGN.md). With ``snap``, S is moved to the
+    nearest point of the type 2 locus and both accelerations are redesigned with their
+    printed norms so that the criterion holds exactly there.
+    """
+    mech = FiveBar.ls2n() if mech is None else mech
+    specs = []
+    for k, row in enumerate(TABLE2):
+        spec = dict(row)
+        spec.update(x_start=A if k == 0 else B, x_end=B if k == 0 else A, x_s=S)
+        specs.append(spec)
+    return plan_crossing(mech, specs, snap=snap, design=snap,
+                         name="paper-table2" + ("-snapped" if snap else ""), **kwargs)
+
+
+def lpjts_demo(mech: FiveBarDyad | None = None, T: float = 0.6, depth: float = 0.015,
+               half_angle: float = 0.25):
+    """Preset ``lpjts-demo``: a round trip under C that touches the stretched circle at
+    (0, 0.13) m twice — left to right on [0, T], back on [T, 2T] — flipping the dyad elbow
+    at each contact (t = T/2 and 3T/2)."""
+    mech = FiveBarDyad.lpjts_demo() if mech is None else mech
+    a, b = -np.pi / 2 - half_angle, -np.pi / 2 + half_angle
+    return plan_contact(mech, [dict(t0=0.0, tf=T, phi0=a, phi1=b, depth=depth),
+                               dict(t0=T, tf=2 * T, phi0=b, phi1=a, depth=depth)],
+                        name="lpjts-demo")
+
+
+def type2_normal(mech, x_s, working_mode, h: float = 1e-6) -> np.ndarray:
+    """Unit normal of the type 2 locus at x_s in the weighted coordinates W x, returned in
+    plain coordinates (so that W·d is a unit vector): the direction of steepest change of
+    the type 2 indicator."""
+    W = np.asarray(mech.x_weights, float)
+    g = np.array([(mech.singularity_indicator(x_s + h * e, working_mode)
+                   - mech.singularity_indicator(x_s - h * e, working_mode)) / (2 * h)
+                  for e in np.eye(mech.n_dof)])
+    gw = g / W
+    return gw / np.linalg.norm(gw) / W
+
+
+def rpr_crossing(mech: ThreeRPR | None = None, *, guess=(0.0811, 0.1223, 0.3),
+                 span: float = 0.06, speed: float = 0.3, accel: float = 0.2):
+    """Preset ``rpr-crossing``: a round trip of the IPC 3-RPR between two assembly modes
+    through a type 2 singularity, crossing it twice.
+
+    The crossing pose x_s is the point of the type 2 surface nearest ``guess`` (the three
+    leg lines concurrent there); the motion runs along the surface's normal d (in the
+    weighted coordinates of ``x_weights``: mostly a rotation of the platform, 0.06 of it is
+    ±0.57 rad with ±6 mm of translation) from x_s − span·d to x_s + span·d and back, at
+    rest at the ends, through x_s at speed ±``speed``·d with a criterion-respecting
+    acceleration of weighted norm ``accel`` designed there (Table 1: exact at x_s). Times
+    on one clock: out on [0, 0.8] s crossing at 0.4 s, back on [0.8, 1.6] s crossing at
+    1.2 s. Every pose stays within the strokes and 1/κ(A) ≤ 0.17 along the path (the IPC
+    geometry is poorly conditioned here), which is why the 3-RPR case uses
+    ε = ε_s = 0.05 (ε = 0.1 would keep the extended model on for the whole motion).
+    """
+    mech = ThreeRPR.ipc() if mech is None else mech
+    wm = mech.working_mode_default
+    x_s, _ = mech.nearest_singular(np.asarray(guess, float), wm)
+    d = type2_normal(mech, x_s, wm)
+    a, b = x_s - span * d, x_s + span * d
+    hint = d
+    specs = [dict(x_start=a, x_end=b, x_s=x_s, xd_s=speed * d, xdd_s=accel * hint, t0=0.0,
+                  t_si=0.3, t_s=0.4, t_so=0.5, tf=0.8),
+             dict(x_start=b, x_end=a, x_s=x_s, xd_s=-speed * d, xdd_s=-accel * hint, t0=0.8,
+                  t_si=1.1, t_s=1.2, t_so=1.3, tf=1.6)]
+    return plan_crossing(mech, specs, design=True, name="rpr-crossing")
+
+
+#: preset name → builder(mechanism=None) -> Reference
+PRESETS = {"paper-table2": paper_table2, "lpjts-demo": lpjts_demo, "rpr-crossing": rpr_crossing}

@@ -1,0 +1,191 @@
+"""The house (issue 21): layers that import only downward, no file cycles, and imports inside
+functions only for the optional heavy dependencies.
+
+Read from the source with ``ast`` (nothing is imported): every ``import`` and ``from ...
+import`` of a pkmcross module, at the top of a file or inside a function, is an edge.
+
+    core → model → reference → control → planning → observer → simulation → experiments
+         → viz → cli, with plants (core and model only) under simulation
+
+A module may import its own layer and the layers it stands on; ``plants`` stands on core and
+model only (the plants are the independent physics: they never see a controller)."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+SRC = Path(__file__).resolve().parents[1] / "src"
+PKG = "pkmcross"
+
+BELOW = {
+    "core": set(),
+    "model": {"core"},
+    "reference": {"core", "model"},
+    "control": {"core", "model", "reference"},
+    "planning": {"core", "model", "reference", "control"},
+    "observer": {"core", "model", "reference", "control", "planning"},
+    "plants": {"core", "model"},
+    "simulation": {"core", "model", "reference", "control", "planning", "observer", "plants"},
+    "experiments": {"core", "model", "reference", "control", "planning", "observer", "plants",
+                    "simulation"},
+    "viz": {"core", "model", "reference", "control", "planning", "observer", "plants",
+            "simulation", "experiments"},
+    "cli": {"core", "model", "reference", "control", "planning", "observer", "plants",
+            "simulation", "experiments", "viz"},
+}
+#: the package root re-exports the model and installs the old names' aliases
+ROOT_MODULES = {"pkmcross", "pkmcross._moved"}
+#: deprecated aliases of names that moved up (one release, each warns): (module, target)
+DEPRECATED_ALIASES = {("pkmcross.simulation.result", "pkmcross.viz.plotting"),
+                      ("pkmcross.reference", "pkmcross.planning"),
+                      ("pkmcross.experiments.observer_study", "pkmcross.viz.observer_study")}
+#: the modules that stand on an optional heavy dependency (Pinocchio, matplotlib): imported
+#: on use, so that the library works, and starts, without them
+HEAVY_MODULES = ("pkmcross.plants.pinocchio_", "pkmcross.viz.")
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for f in sorted((SRC / PKG).rglob("*.py")):
+        parts = list(f.relative_to(SRC).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        out[".".join(parts)] = f
+    return out
+
+
+MODULES = _modules()
+
+
+def _layer(mod: str) -> str | None:
+    parts = mod.split(".")
+    return parts[1] if len(parts) > 1 and parts[1] in BELOW else None
+
+
+def _imports(mod: str, path: Path):
+    """(target module, line, inside a function, third-party top name) for every import."""
+    tree = ast.parse(path.read_text(), str(path))
+    is_pkg = path.name == "__init__.py"
+    out = []
+
+    def visit(node, in_func):
+        for ch in ast.iter_child_nodes(node):
+            f = in_func or isinstance(ch, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
+            if isinstance(ch, ast.Import):
+                for a in ch.names:
+                    out.append((a.name, ch.lineno, in_func))
+            elif isinstance(ch, ast.ImportFrom):
+                if ch.level:
+                    base = mod.split(".")
+                    if not is_pkg:
+                        base = base[:-1]
+                    base = base[:len(base) - (ch.level - 1)]
+                    name = ".".join(base + ([ch.module] if ch.module else []))
+                else:
+                    name = ch.module or ""
+                for a in ch.names:
+                    full = f"{name}.{a.name}"
+                    out.append((full if full in MODULES else name, ch.lineno, in_func))
+            visit(ch, f)
+    visit(tree, False)
+    return out
+
+
+def _edges():
+    edges = {}
+    for mod, path in MODULES.items():
+        edges[mod] = [(t, ln, fn) for t, ln, fn in _imports(mod, path)]
+    return edges
+
+
+EDGES = _edges()
+
+
+def test_every_import_goes_down_the_layers():
+    bad = []
+    for mod, imps in EDGES.items():
+        if mod in ROOT_MODULES:
+            continue
+        here = _layer(mod)
+        assert here is not None, f"{mod} is in no layer (one of {sorted(BELOW)})"
+        for t, ln, _ in imps:
+            if not t.startswith(PKG + ".") or t in ROOT_MODULES:
+                if t == PKG:
+                    bad.append(f"{mod}:{ln} imports the package root")
+                continue
+            there = _layer(t)
+            if (mod, t) in DEPRECATED_ALIASES:
+                continue
+            if there != here and there not in BELOW[here]:
+                bad.append(f"{MODULES[mod].relative_to(SRC)}:{ln} ({here}) imports {t} ({there})")
+    assert not bad, "upward imports:\n" + "\n".join(bad)
+
+
+def test_no_file_cycles():
+    graph = {m: {t for t, _, _ in imps if t in MODULES and t != m and t not in ROOT_MODULES
+                 # a package's __init__ re-exporting its own modules is not a cycle
+                 and not t.startswith(m + ".")}
+             for m, imps in EDGES.items()}
+    index, low, stack, on, cycles, counter = {}, {}, [], set(), [], [0]
+
+    def strong(v):
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in graph[v]:
+            if w not in index:
+                strong(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                cycles.append(sorted(comp))
+
+    for v in graph:
+        if v not in index:
+            strong(v)
+    assert not cycles, "file cycles: " + "; ".join(" ↔ ".join(c) for c in cycles)
+
+
+def test_imports_inside_functions_only_for_heavy_dependencies():
+    """The commands (cli) import the library on use, so that ``--help`` and a refused flag
+    answer at once; everywhere else a pkmcross import inside a function is of a module on
+    an optional heavy dependency (HEAVY_MODULES) or a deprecated alias only."""
+    bad = []
+    for mod, imps in EDGES.items():
+        if _layer(mod) == "cli":
+            continue
+        for t, ln, in_func in imps:
+            if (in_func and t.startswith(PKG + ".") and not t.startswith(HEAVY_MODULES)
+                    and (mod, t) not in DEPRECATED_ALIASES):
+                bad.append(f"{MODULES[mod].relative_to(SRC)}:{ln} imports {t} in a function")
+    assert not bad, f"{len(bad)} imports inside functions:\n" + "\n".join(bad)
+
+
+@pytest.mark.parametrize("case", ["upward", "cycle"])
+def test_the_checks_catch_what_they_name(case, monkeypatch):
+    """The two checks fail on a planted upward import and a planted cycle."""
+    edges = {m: list(v) for m, v in EDGES.items()}
+    if case == "upward":
+        edges["pkmcross.core.checks"].append(("pkmcross.viz.plotting", 1, False))
+        monkeypatch.setitem(globals(), "EDGES", edges)
+        with pytest.raises(AssertionError, match="upward imports"):
+            test_every_import_goes_down_the_layers()
+    else:
+        edges["pkmcross.core.checks"].append(("pkmcross.core.signs", 1, False))
+        edges["pkmcross.core.signs"].append(("pkmcross.core.checks", 1, False))
+        monkeypatch.setitem(globals(), "EDGES", edges)
+        with pytest.raises(AssertionError, match="file cycles"):
+            test_no_file_cycles()
