@@ -189,3 +189,36 @@ def test_the_checks_catch_what_they_name(case, monkeypatch):
         monkeypatch.setitem(globals(), "EDGES", edges)
         with pytest.raises(AssertionError, match="file cycles"):
             test_no_file_cycles()
+
+
+@pytest.mark.parametrize("old", sorted(__import__("pkmcross._moved").__dict__["_moved"].MOVED))
+def test_an_old_module_name_imports_the_new_module_with_a_warning(old, monkeypatch):
+    """Every module that moved keeps its old name for one release: the same module object,
+    and a DeprecationWarning that names where it went."""
+    import importlib
+    import sys
+
+    from pkmcross import _moved
+    old_full, new_full = f"pkmcross.{old}", f"pkmcross.{_moved.MOVED[old]}"
+    new = importlib.import_module(new_full)
+    monkeypatch.delitem(sys.modules, old_full, raising=False)
+    with pytest.warns(DeprecationWarning, match=new_full.replace(".", r"\.")):
+        mod = importlib.import_module(old_full)
+    if old in _moved._PACKAGE_VIEWS:                # an old package that became one module
+        assert all(getattr(mod, n) is getattr(new, n) for n in dir(new) if not n.startswith("_"))
+        return
+    assert mod is new
+    assert mod.__name__ == new_full                 # the module keeps its own identity
+
+
+def test_the_names_that_moved_up_warn_and_still_work(tmp_path):
+    import pkmcross.reference as reference
+    from pkmcross.experiments import observer_study
+    from pkmcross.planning import plan_crossing_auto
+    from pkmcross.viz.observer_study import study_figure
+    with pytest.warns(DeprecationWarning, match=r"pkmcross\.planning\.plan_crossing_auto"):
+        assert reference.plan_crossing_auto is plan_crossing_auto
+    with pytest.warns(DeprecationWarning, match=r"pkmcross\.viz\.observer_study"):
+        assert observer_study.study_figure is study_figure
+    with pytest.raises(AttributeError):
+        reference.no_such_name

@@ -11,6 +11,7 @@ import importlib
 import importlib.abc
 import importlib.util
 import sys
+import types
 import warnings
 
 #: old module (after "pkmcross.") -> new module
@@ -58,6 +59,9 @@ MOVED = {
     "thresholds_plot": "viz.thresholds",
 }
 _PREFIX = "pkmcross."
+#: old packages that became one module: their old name is a package-like view of the new
+#: module (so that their old submodules still import), not the module itself
+_PACKAGE_VIEWS = {"mechanisms.kernels"}
 
 
 def new_name(old: str) -> str | None:
@@ -73,11 +77,19 @@ class _Alias(importlib.abc.Loader):
 
     def create_module(self, spec):
         module = importlib.import_module(self.new)
+        if self.old[len(_PREFIX):] in _PACKAGE_VIEWS:
+            view = types.ModuleType(self.old, module.__doc__)
+            view.__path__ = []
+            view.__getattr__ = lambda name: getattr(module, name)
+            self._saved = None
+            return view
         self._saved = (module.__spec__, getattr(module, "__loader__", None),
                        getattr(module, "__file__", None), getattr(module, "__path__", None))
         return module
 
     def exec_module(self, module):
+        if self._saved is None:                        # a package view (see _PACKAGE_VIEWS)
+            return
         # the import system stamped the old spec on the module: give it its own back
         spec, loader, file, path = self._saved
         module.__spec__, module.__loader__ = spec, loader
