@@ -113,6 +113,10 @@ def test_linearised_closed_loop_is_stable_and_cost_bounded(lqr):
     assert top.max() < 10 * top[-1], (top.max(), top[-1])
 
 
+#: the largest |τ| at the exact singular states below: 2.42 N·m measured, about twice that
+LQR_SINGULAR_TAU_BOUND = 5.0           # 2.42 N·m measured
+
+
 def test_finite_bounded_gains_and_torques_at_exact_singular_states(snapped):
     """On the snapped reference the crossing sample is exactly singular (1/κ(A) < 1e-12):
     the tables there are finite, the gains no larger than in the regular zone, u* within
@@ -130,14 +134,18 @@ def test_finite_bounded_gains_and_torques_at_exact_singular_states(snapped):
     t = float(c.times()[k])
     rng = np.random.default_rng(5)
     S = ref.crossings[0].point
+    worst = 0.0
     for _ in range(5):
         xs, _ = ROBOT.nearest_singular(S + rng.normal(size=2) * 2e-3, ROBOT.working_mode_default)
         qa = ROBOT.igm(xs, ROBOT.working_mode_default)
         for ctrl in (c, cd):
             ctrl.reset()
             tau, diag = ctrl.step_diag(t, qa, rng.normal(size=2) * 0.5)
-            assert np.all(np.isfinite(tau)) and np.abs(tau).max() < 100.0
-            assert np.all(np.isfinite(diag.y))
+            assert np.all(np.isfinite(tau)) and np.all(np.isfinite(diag.y))
+            worst = max(worst, float(np.abs(tau).max()))
+    print(f"\nlargest |tau| at the exact singular states: {worst:.3g} N·m")
+    # bound: twice the largest measured here (see the print), not the 100 N·m it once was
+    assert worst < LQR_SINGULAR_TAU_BOUND, worst
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

@@ -150,13 +150,18 @@ def test_readings_the_dgm_could_not_use(backend, kernels):
             except ValueError:
                 pass
     assert len(readings) > 5
+    worst = 0.0
     for q in readings:
         c.reset()
         tau, d = c.step_diag(0.3, q, np.zeros(2), REF.sample(0.3))
         assert np.all(np.isfinite(tau)) and not d.held, (q, d.reason)
+        worst = max(worst, float(np.abs(tau).max()))
+    # finite is not enough (a 9e19 N·m torque is finite): measured 24.6 N·m at the stretched
+    # legs' readings (4.5 at the coincident elbows), both backends; bound about twice that
+    assert worst < 50.0, worst
     raising = SingularityCTC(ROBOT, REF, 900, 60, estimator="dgm", backend=backend)
     tau = raising.step(0.3, coincident, np.zeros(2))          # no exception either
-    assert np.all(np.isfinite(tau))
+    assert np.all(np.isfinite(tau)) and np.abs(tau).max() < 10.0      # 4.59 N·m measured
 
 
 @pytest.mark.parametrize("backend", ["numpy", "compiled"])

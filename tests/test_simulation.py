@@ -41,7 +41,7 @@ def test_singular_controller_crosses_both(nominal):
     assert [c["success"] for c in m["crossings"]] == [True, True]
     assert [c["mode_after"] for c in m["crossings"]] == [-1, 1]
     assert m["start_mode"] == m["final_mode"] == 1
-    assert m["final_position_error_m"] < 1e-3
+    assert m["final_position_error_m"] < 1e-4           # 3.45e-5 m measured (the print above)
     assert max(m["peak_abs_torque_nm"]) < 3.0
     assert m["max_torque_step_near_crossing_nm"] < 1.0
     assert m["max_loop_drift_m"] < 1e-9
