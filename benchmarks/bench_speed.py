@@ -1,14 +1,17 @@
 """Speed of the control step, the plants, the closed loop and repeated trials: the numpy
 path and the compiled one measured in the same run (medians of repeated timings, ratios).
 
-Run: python benchmarks/bench_speed.py [--repeat N] [--trials N] [--json FILE]
+Run: python benchmarks/bench_speed.py [--repeat N] [--trials N] [--json FILE] [--steps-only]
 
 Each figure is the median over ``--repeat`` repetitions; a step time is the mean over the
-1,401 Table 2 samples of one repetition. "on the grid" is a step at a control instant of a
-reference tabulated on the control grid (the real-time case: M and h then come from the
-table for the desired estimator); "off the grid" samples the reference and evaluates the
-whole model at an arbitrary time. The compiled kernels are compiled (or loaded from the
-cache) before any timing.
+1,401 Table 2 samples of one repetition, through the public ``ctrl.step(t, qa, qa_dot)``.
+"on the grid" is a step at a control instant after ``ctrl.prepare(1000.0)`` (the
+real-time case: the reference sample, and M and h for the desired estimator, come from the
+table); "on the grid, not prepared" is the same instants without ``prepare`` (the reference
+sampled and the whole model evaluated at each step); "off the grid" the same at instants
+between control samples. "control step inside the compiled loop" is the kernel the compiled
+simulation loop calls, timed on its own (internal interface: no public API runs it without
+a plant). The compiled kernels are compiled (or loaded from the cache) before any timing.
 """
 
 from __future__ import annotations
@@ -62,6 +65,8 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=7)
     ap.add_argument("--trials", type=int, default=400, help="trials of the throughput figure")
     ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    ap.add_argument("--steps-only", action="store_true",
+                    help="only the controller step figures (no loop, plants or trials)")
     args = ap.parse_args(argv)
     robot = FiveBar.ls2n()
     ref = paper_table2(robot)
@@ -74,9 +79,9 @@ def main(argv=None):
     off = grid + 0.3e-3                      # instants between control samples
     rows = {}
 
-    def per_step(ctrl, times, on_grid):
-        if on_grid and ctrl.backend == "compiled":
-            ctrl._fast.tabulate(tab, 1000.0)
+    def per_step(ctrl, times, prepared):
+        if prepared:
+            ctrl.prepare(1000.0)
         ctrl.reset()
         for k in range(3):
             ctrl.step(float(times[k]), qa_rows[k], qad_rows[k])
@@ -97,6 +102,8 @@ def main(argv=None):
             ("PDFriction.step", lambda b: PDFriction(robot, ref, 12.0, 0.8, backend=b))):
         rows[f"{label} [us], numpy"] = per_step(make("numpy"), grid, False)
         rows[f"{label} [us], compiled, on the grid"] = per_step(make("compiled"), grid, True)
+        rows[f"{label} [us], compiled, on the grid, not prepared"] = per_step(
+            make("compiled"), grid, False)
         rows[f"{label} [us], compiled, off the grid"] = per_step(make("compiled"), off, False)
     from pkmcross.control.lqr import SingularityLQR
     lq_np = SingularityLQR(robot, ref, backend="numpy", table=tab)
@@ -115,58 +122,65 @@ def main(argv=None):
                                             qad, grid, 10), args.repeat)
         rows[f"control step inside the compiled loop, {est} [us]"] = sec / (10 * len(grid)) * 1e6
 
-    sensor = SensorModel(counts_per_rev=2**17, noise_std=2e-5, velocity="difference")
-    kk = KKTFiveBar(robot)
-    simulate(kk, SingularityCTC(robot, ref, 900, 60), ref, t_end=0.01)
-    rows["paper round trip, compiled plant and loop, table shared [ms]"] = 1e3 * median(
-        lambda: simulate(kk, SingularityCTC(robot, ref, 900, 60), ref, sensor=sensor, rng=1,
-                         table=tab), args.repeat)
-    rows["paper round trip, compiled plant and loop, tabulating [ms]"] = 1e3 * median(
-        lambda: simulate(kk, SingularityCTC(robot, ref, 900, 60), ref, sensor=sensor, rng=1),
-        args.repeat)
-    slow_rep = max(1, args.repeat // 3)
-    rows["paper round trip, numpy controller and KKT plant (interpreted) [s]"] = median(
-        lambda: simulate(KKTFiveBar(robot, backend="numpy"),
-                         SingularityCTC(robot, ref, 900, 60, backend="numpy"), ref, table=tab),
-        slow_rep)
-    pp = PinocchioFiveBar(robot)
-    rows["paper round trip, Pinocchio plant, compiled controller [s]"] = median(
-        lambda: simulate(pp, SingularityCTC(robot, ref, 900, 60), ref, table=tab), slow_rep)
-    rows["paper round trip, Pinocchio plant, numpy controller [s]"] = median(
-        lambda: simulate(pp, SingularityCTC(robot, ref, 900, 60, backend="numpy"), ref,
-                         table=tab), slow_rep)
-    z = pp.initial_state(tab.x[200], tab.qa[200])
-    tau = np.array([0.3, -0.2])
-    rows["Pinocchio forward dynamics call [us]"] = median(
-        lambda: [pp.derivative(z, tau) for _ in range(2000)], args.repeat) / 2000 * 1e6
-    zk = kk.initial_state(tab.x[200], tab.qa[200])
-    kn = KKTFiveBar(robot, backend="numpy")
-    rows["KKT five-bar RK4 step 1e-4 s, numpy [us]"] = median(
-        lambda: [kn.step(zk, tau, 1e-4) for _ in range(200)], args.repeat) / 200 * 1e6
-    rows["KKT five-bar RK4 step 1e-4 s, compiled [us]"] = median(
-        lambda: [kk.step(zk, tau, 1e-4) for _ in range(2000)], args.repeat) / 2000 * 1e6
+    if not args.steps_only:
+        sensor = SensorModel(counts_per_rev=2**17, noise_std=2e-5, velocity="difference")
+        kk = KKTFiveBar(robot)
+        simulate(kk, SingularityCTC(robot, ref, 900, 60), ref, t_end=0.01)
+        rows["paper round trip, compiled plant and loop, table shared [ms]"] = 1e3 * median(
+            lambda: simulate(kk, SingularityCTC(robot, ref, 900, 60), ref, sensor=sensor, rng=1,
+                             table=tab), args.repeat)
+        rows["paper round trip, compiled plant and loop, tabulating [ms]"] = 1e3 * median(
+            lambda: simulate(kk, SingularityCTC(robot, ref, 900, 60), ref, sensor=sensor, rng=1),
+            args.repeat)
+        slow_rep = max(1, args.repeat // 3)
+        rows["paper round trip, numpy controller and KKT plant (interpreted) [s]"] = median(
+            lambda: simulate(KKTFiveBar(robot, backend="numpy"),
+                             SingularityCTC(robot, ref, 900, 60, backend="numpy"), ref, table=tab),
+            slow_rep)
+        pp = PinocchioFiveBar(robot)
+        rows["paper round trip, Pinocchio plant, compiled controller [s]"] = median(
+            lambda: simulate(pp, SingularityCTC(robot, ref, 900, 60), ref, table=tab), slow_rep)
+        rows["paper round trip, Pinocchio plant, numpy controller [s]"] = median(
+            lambda: simulate(pp, SingularityCTC(robot, ref, 900, 60, backend="numpy"), ref,
+                             table=tab), slow_rep)
+        z = pp.initial_state(tab.x[200], tab.qa[200])
+        tau = np.array([0.3, -0.2])
+        rows["Pinocchio forward dynamics call [us]"] = median(
+            lambda: [pp.derivative(z, tau) for _ in range(2000)], args.repeat) / 2000 * 1e6
+        zk = kk.initial_state(tab.x[200], tab.qa[200])
+        kn = KKTFiveBar(robot, backend="numpy")
+        rows["KKT five-bar RK4 step 1e-4 s, numpy [us]"] = median(
+            lambda: [kn.step(zk, tau, 1e-4) for _ in range(200)], args.repeat) / 200 * 1e6
+        rows["KKT five-bar RK4 step 1e-4 s, compiled [us]"] = median(
+            lambda: [kk.step(zk, tau, 1e-4) for _ in range(2000)], args.repeat) / 2000 * 1e6
 
-    cfg = ExperimentConfig(seed=3)
-    run_trials(cfg, 4, workers=2)
-    for w in (1, 2):
-        sec = median(lambda w=w: run_trials(cfg, args.trials, workers=w), max(1, args.repeat // 3))
-        rows[f"trials per minute, ±10 % parameters + 17-bit encoders, {w} worker(s)"] = \
-            args.trials / sec * 60
+        cfg = ExperimentConfig(seed=3)
+        run_trials(cfg, 4, workers=2)
+        for w in (1, 2):
+            sec = median(lambda w=w: run_trials(cfg, args.trials, workers=w),
+                         max(1, args.repeat // 3))
+            rows[f"trials per minute, ±10 % parameters + 17-bit encoders, {w} worker(s)"] = \
+                args.trials / sec * 60
 
-    ratios = {
+    pairs = {
+        "SingularityCTC.step desired: compiled on the grid, not prepared / prepared":
+            ("SingularityCTC.step, desired [us], compiled, on the grid, not prepared",
+             "SingularityCTC.step, desired [us], compiled, on the grid", 1.0),
         "SingularityCTC.step desired: numpy / compiled on the grid":
-            rows["SingularityCTC.step, desired [us], numpy"]
-            / rows["SingularityCTC.step, desired [us], compiled, on the grid"],
+            ("SingularityCTC.step, desired [us], numpy",
+             "SingularityCTC.step, desired [us], compiled, on the grid", 1.0),
         "SingularityCTC.step dgm: numpy / compiled on the grid":
-            rows["SingularityCTC.step, dgm [us], numpy"]
-            / rows["SingularityCTC.step, dgm [us], compiled, on the grid"],
+            ("SingularityCTC.step, dgm [us], numpy",
+             "SingularityCTC.step, dgm [us], compiled, on the grid", 1.0),
         "round trip: interpreted numpy / compiled (table shared)":
-            rows["paper round trip, numpy controller and KKT plant (interpreted) [s]"] * 1e3
-            / rows["paper round trip, compiled plant and loop, table shared [ms]"],
+            ("paper round trip, numpy controller and KKT plant (interpreted) [s]",
+             "paper round trip, compiled plant and loop, table shared [ms]", 1e3),
         "trials per minute: 2 workers / 1 worker":
-            rows["trials per minute, ±10 % parameters + 17-bit encoders, 2 worker(s)"]
-            / rows["trials per minute, ±10 % parameters + 17-bit encoders, 1 worker(s)"],
+            ("trials per minute, ±10 % parameters + 17-bit encoders, 2 worker(s)",
+             "trials per minute, ±10 % parameters + 17-bit encoders, 1 worker(s)", 1.0),
     }
+    ratios = {k: rows[a] * f / rows[b] for k, (a, b, f) in pairs.items()
+              if a in rows and b in rows}
     print(f"medians of {args.repeat} repetitions ({platform.processor() or platform.machine()}, "
           f"numba {nb.__version__}, numpy {np.__version__})")
     for k, v in rows.items():

@@ -5,7 +5,8 @@ A :class:`CompiledController` is built from a configured numpy controller (it re
 gains, thresholds, options and model) and packs everything into two flat arrays, so a step
 called from Python crosses the boundary once. The reference is sampled, in order of
 preference, from a table on a fixed control grid (:meth:`CompiledController.tabulate`,
-which also tabulates M and h for the ``desired`` estimator), from its piecewise polynomial
+which also tabulates M and h for the ``desired`` estimator; called by the public
+:meth:`~pkmcross.control.JointController.prepare` and by the loop), from its piecewise polynomial
 (crossing references), or in Python (other references).
 """
 
@@ -147,7 +148,8 @@ class CompiledController:
     def tabulate(self, table, rate_hz):
         """Use the samples of ``table`` (a ReferenceTable on the grid t0 + k/rate_hz) for
         steps on that grid, and, with the ``desired`` estimator, their model terms (M, h
-        depend on time only then). Returns the rows the compiled loop reads."""
+        depend on time only then). Returns the rows the compiled loop reads. The public
+        entry is :meth:`~pkmcross.control.JointController.prepare`."""
         n, nd = self.n, self.nd
         rows = pack_table(table, n, nd)
         if self.I[K.I_EST] == 0 and self.I[K.I_KIND] == K.KIND_SINGULAR:

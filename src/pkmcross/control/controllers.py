@@ -18,6 +18,13 @@ Every controller has two backends with the same constructor arguments and the sa
 results: ``"numpy"`` (the readable path, one function per equation, the oracle) and
 ``"compiled"`` (numba kernels of :mod:`pkmcross.control.compiled`, for the mechanisms that
 provide kernels). The default is ``"compiled"`` where available.
+
+A real-time loop calls :meth:`JointController.prepare` once with its rate (and its start
+time): the compiled backend then tabulates the reference on that grid (and, for
+:class:`SingularityCTC` with the ``desired`` estimator, the model terms M, h, which depend
+on time only), so a ``step`` at t0 + k/rate_hz reads one row instead of sampling the
+reference and evaluating the model. A step at any other time is computed in full, as
+without ``prepare``; the torques are the same either way (to 1e-10 relative).
 """
 
 from __future__ import annotations
@@ -31,6 +38,7 @@ from pkmcross.control.diagnostics import (BRANCHES, FLAG_ESTIMATE_PROJECTED, FLA
                                           FLAG_TORQUE_LIMIT, Diagnostics)
 from pkmcross.control.estimators import DesiredEstimator, DGMEstimator, make_estimator
 from pkmcross.core.checks import real, real_array
+from pkmcross.core.grid import MAX_SAMPLES
 from pkmcross.model.idm import (inv_cond_sv, joint_space_classical, joint_space_lpjts,
                                 joint_space_lpjts_lambda, joint_space_type2, sigma_blend,
                                 weighted_terms)
@@ -117,6 +125,45 @@ class JointController:
         self._last_tau = np.zeros(self.n)
         if self._fast is not None:
             self._fast.reset()
+
+    def prepare(self, rate_hz, t0=None, t_end=None):
+        """Tabulate what can be tabulated for steps at the control instants
+        t0 + k/rate_hz, k = 0 … ⌊(t_end − t0)·rate_hz⌋; returns ``self``.
+
+        ``rate_hz`` > 0 Hz; ``t0`` the first control instant (default the reference's
+        start); ``t_end`` ≥ t0 the last one (default the reference's end). With the
+        ``"compiled"`` backend the reference is sampled once on that grid and, for
+        :class:`SingularityCTC` with the ``desired`` estimator, M and h along it: a
+        :meth:`step` on the grid (within 1e-6 of a period, without ``desired``) then reads
+        its row. A step at any other time, or with ``desired``, is computed in full, as
+        before; the torques are the same (to 1e-10 relative to max(1, |τ|), the
+        tolerance the compiled backend is held to). The ``"numpy"`` backend checks the
+        arguments and tabulates nothing (it stays the readable oracle). A later call, or a
+        :func:`~pkmcross.simulation.simulate` run (which tabulates its own grid), replaces
+        the table; :meth:`reset` keeps it. A reference without ``tabulate`` is not
+        tabulated (every step is then computed in full).
+
+        Raises ``ValueError`` naming the value for a rate that is not a finite number > 0,
+        a t0 or t_end that is not finite, t_end < t0, or a grid above
+        :data:`~pkmcross.core.grid.MAX_SAMPLES` samples."""
+        rate_hz = real("rate_hz", rate_hz, lo=0.0, lo_open=True, what=" > 0 Hz")
+        ref = self.reference
+        if t0 is None:
+            if not hasattr(ref, "t_start"):
+                raise ValueError(f"t0 is needed: the reference {type(ref).__name__} has no "
+                                 "t_start")
+            t0 = ref.t_start
+        t0 = real("t0", t0, what=" of seconds")
+        if t_end is None:
+            t_end = max(t0, getattr(ref, "t_end", t0))
+        t_end = real("t_end", t_end, lo=t0, what=f" >= t0 = {t0:g} s")
+        N = int(np.floor((t_end - t0) * rate_hz + 1e-9)) + 1
+        if N > MAX_SAMPLES:
+            raise ValueError(f"rate_hz={rate_hz:g} from t0={t0:g} to t_end={t_end:g} s asks "
+                             f"for {N:,} control samples; the limit is {MAX_SAMPLES:,}")
+        if self._fast is not None and hasattr(ref, "tabulate"):
+            self._fast.tabulate(ref.tabulate(t0 + np.arange(N) / rate_hz), rate_hz)
+        return self
 
     def _terms(self, s: State):
         """(kin, dyn) of the model at s, in weighted platform coordinates."""
@@ -224,6 +271,11 @@ class SingularityCTC(JointController):
         itself and flagged (FLAG_TORQUE_LIMIT) when it clips.
     backend : ``"numpy"``, ``"compiled"`` or None (compiled where the model has kernels).
 
+    Real time: ``ctrl.prepare(rate_hz, t0=...)`` once, then ``ctrl.step(t, qa, qa_dot)`` at
+    t = t0 + k/rate_hz reads the reference sample and, with the ``desired`` estimator, M
+    and h from a table (the README's on-grid figure); other times are computed in full,
+    with the same torques (:meth:`~JointController.prepare`).
+
     Raises
     ------
     ValueError at construction for non-numeric or non-positive-definite gains, thresholds
@@ -311,6 +363,11 @@ class ClassicalCTC(JointController):
     Same law and estimator as :class:`SingularityCTC`; A⁻¹ and J_d⁻¹ are formed (with
     singular values floored at ``rcond``·e_max so the output stays finite), so its torque
     grows without bound near a type 2 or LPJTS singularity.
+
+    Real time: after ``ctrl.prepare(rate_hz, t0=...)`` a step at t0 + k/rate_hz reads the
+    reference sample from a table (M, h are still evaluated: with an estimated state they
+    are not functions of time only); other times sample the reference, with the same
+    torques (:meth:`~JointController.prepare`).
     """
 
     compiled_kind = "classical"  # the kernel law of its compiled twin
@@ -348,6 +405,10 @@ class PDFriction(JointController):
     τ = K_p (q_t − qa) + K_d (q̇_t − q̇a) + c_a(desired state); K_p in N·m/rad, K_d in
     N·m·s/rad (per actuated-joint unit). With the identified five-bar model c_a is the
     friction of eq. (58).
+
+    Real time: after ``ctrl.prepare(rate_hz, t0=...)`` a step at t0 + k/rate_hz reads the
+    reference sample from a table; other times sample the reference, with the same torques
+    (:meth:`~JointController.prepare`).
     """
 
     compiled_kind = "pd"  # the kernel law of its compiled twin

@@ -247,6 +247,9 @@ class SingularityLQR(JointController):
     fd_step : central-difference step in the scaled coordinates (1 = one expected error).
     table : a ReferenceTable of ``reference`` on this controller's grid (shared; optional).
     on_bad_input, torque_limit : as for the other controllers.
+
+    Real time: the online tables exist from construction on, so every step on the grid
+    already costs one row; :meth:`prepare` only checks the loop's grid against it.
     backend : ``"numpy"``, ``"compiled"`` or None (compiled with the ``desired`` estimator:
         :class:`~pkmcross.control.compiled.CompiledLQR` reads the same tables; the ``dgm``
         estimator runs in numpy).
@@ -647,6 +650,29 @@ class SingularityLQR(JointController):
         return self.chart(kn, out)
 
     # ------------------------------------------------------------------ online
+    def prepare(self, rate_hz, t0=None, t_end=None):
+        """The real-time entry of the other controllers (``JointController.prepare``):
+        the LQR's tables are built at construction on its own grid t0 + k/rate_hz (the
+        reference's start, the ``rate_hz`` it was built with), so there is nothing left to
+        tabulate; this checks that the loop's grid is that grid and returns ``self``.
+
+        Raises ``ValueError`` naming the value for a rate that is not a finite number > 0
+        or not this controller's, a t0 that is not finite or not on its grid, or a t_end
+        that is not finite or before t0 (instants after the horizon hold its last row)."""
+        rate_hz = real("rate_hz", rate_hz, lo=0.0, lo_open=True, what=" > 0 Hz")
+        if abs(rate_hz - self.rate_hz) > 1e-12 * self.rate_hz:
+            raise ValueError(f"rate_hz={rate_hz:g} Hz is not this LQR's rate {self.rate_hz:g} "
+                             "Hz (its gains are for that period; build it with the loop's "
+                             "rate_hz)")
+        t0 = self.t0 if t0 is None else real("t0", t0, what=" of seconds")
+        kf = (t0 - self.t0) * self.rate_hz
+        if abs(kf - round(kf)) > 1e-6 or round(kf) < 0:
+            raise ValueError(f"t0={t0!r} s is not on this LQR's grid {self.t0:g} s + "
+                             f"k/{self.rate_hz:g} Hz")
+        if t_end is not None:
+            real("t_end", t_end, lo=t0, what=f" >= t0 = {t0:g} s")
+        return self
+
     def _index(self, t):
         kf = (t - self.t0) * self.rate_hz
         k = int(round(kf))
