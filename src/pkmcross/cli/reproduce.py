@@ -303,12 +303,14 @@ def check(args):
     return cfg, names
 
 
-def check_size(args, cfg, names) -> int:
+def check_size(args, cfg, names, ref=None) -> int:
     """Refuse a run whose control samples (controllers, study and trials together) exceed
-    :data:`MAX_CONTROL_SAMPLES`; returns the samples per run."""
+    :data:`MAX_CONTROL_SAMPLES`; returns the samples per run. ``ref``: the case's reference
+    if already planned (else it is planned here)."""
     from pkmcross.experiments.cases import case_model_and_reference
     rate = cfg.rate_hz
-    _, ref = case_model_and_reference(cfg)
+    if ref is None:
+        _, ref = case_model_and_reference(cfg)
     duration = ref.t_end - ref.t_start
     n = int(math.floor(duration * rate + 1e-9)) + 1
     parts = [f"{len(names)} controller{'s' * (len(names) > 1)}"]
@@ -453,8 +455,9 @@ def prepare_kernels(bar, rd=None):
 def run(args) -> int:
     cfg, names = check(args)                              # refuses before any work,
     rd = run_directory(args, planned_files(args, names))  # before any file,
-    n = check_size(args, cfg, names)                      # and before the directory exists
-    from pkmcross.experiments.cases import run_case, run_trials
+    from pkmcross.experiments.cases import case_model_and_reference, run_case, run_trials
+    planned = case_model_and_reference(cfg)               # the one planning of the run
+    n = check_size(args, cfg, names, planned[1])          # and before the directory exists
     from pkmcross.model.workspace import workspace_map
     from pkmcross.viz import plotting
 
@@ -471,7 +474,8 @@ def run(args) -> int:
         prepare_kernels(bar, rd)
         rd.stage("simulating")
         model, ref, results = run_case(cfg, names, progress=bar, observe=not args.no_observer,
-                                       on_failed_crossing=args.on_failed_crossing)
+                                       on_failed_crossing=args.on_failed_crossing,
+                                       planned=planned)
         pending = ((["eps_p_study"] if args.study else []) + (["trials"] if args.trials else [])
                    + ["comparison.md"] + ([] if args.no_gif else ["crossing.gif"]))
         metrics = {"case": ref.name, "complete": False, "pending": pending,
@@ -528,7 +532,8 @@ def run(args) -> int:
             rd.stage("trials")
             nt = args.trials
             bar("trials", 0, f"0/{nt}")
-            tr = run_trials(cfg, nt, progress=lambda f: bar("trials", f, f"{round(f * nt)}/{nt}"))
+            tr = run_trials(cfg, nt, progress=lambda f: bar("trials", f, f"{round(f * nt)}/{nt}"),
+                            planned=planned)
             metrics["trials"] = tr
             rd.write_json("trials.json", tr)
             done("trials")

@@ -282,14 +282,17 @@ def make_plant(params, cfg: ExperimentConfig):
 
 
 def case_model_and_reference(cfg: ExperimentConfig):
-    """(controller model, reference) of the case."""
+    """(controller model, reference) of the case. The presets are planned once per process
+    for the same mechanism and arguments (:mod:`pkmcross.reference.presets`), so a second
+    call returns the same reference; :func:`run_case` and :func:`run_trials` take the pair
+    as ``planned`` to skip even the model's construction."""
     c = CASES[cfg.case]
     model = c.model()
     return model, c.reference(model, cfg)
 
 
 def run_case(cfg: ExperimentConfig, controllers=None, progress=None, observe=False,
-             on_failed_crossing="continue"):
+             on_failed_crossing="continue", planned=None):
     """Run the case's reference with each controller on the same plant.
 
     Returns (model, reference, {name: Result}). ``controllers`` defaults to the case's
@@ -298,7 +301,8 @@ def run_case(cfg: ExperimentConfig, controllers=None, progress=None, observe=Fal
     records its decisions; with ``cfg.estimator == "dgm"`` the controller follows the
     observer's branch (its numpy backend: the compiled one cannot).
     ``on_failed_crossing="stop"`` (needs ``observe``) stops a run whose crossing the
-    observer sees fail (see :func:`pkmcross.simulation.simulate`).
+    observer sees fail (see :func:`pkmcross.simulation.simulate`). ``planned``: the
+    (model, reference) :func:`case_model_and_reference` gave for this ``cfg``, to reuse.
     """
     import dataclasses
     if on_failed_crossing not in ("continue", "stop"):
@@ -308,7 +312,7 @@ def run_case(cfg: ExperimentConfig, controllers=None, progress=None, observe=Fal
         raise ValueError("on_failed_crossing='stop' needs observe=True (the observer tells "
                          "that a crossing failed)")
     controllers = CASES[cfg.case].controllers if controllers is None else controllers
-    model, ref = case_model_and_reference(cfg)
+    model, ref = case_model_and_reference(cfg) if planned is None else planned
     params = plant_params(model, cfg)
     table = ref.tabulate(control_grid(ref, cfg.rate_hz))      # one sampling for every run
     results = {}
@@ -336,19 +340,22 @@ def run_case(cfg: ExperimentConfig, controllers=None, progress=None, observe=Fal
 
 
 def run_trials(cfg: ExperimentConfig, n: int, rel: float = 0.1, sensor: SensorModel | None = None,
-               controller: str = "singular", progress=None, workers: int | None = None) -> dict:
+               controller: str = "singular", progress=None, workers: int | None = None,
+               planned=None) -> dict:
     """Repeated trials: each draws plant-parameter errors (±``rel``, uniform, on the case's
     identified parameters) and sensor noise from its own child of
     ``SeedSequence(cfg.seed).spawn(n)``; runs through :func:`pkmcross.experiments.batch.run_batch`.
 
     Returns plain data: per-trial seeds (entropy, spawn key), drawn errors, success and
     metrics, and the success count with the spread (median, min, max) of the metrics.
+    ``planned``: the (model, reference) :func:`case_model_and_reference` gave for this
+    ``cfg``, to reuse.
     """
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise ValueError(f"number of trials must be a positive integer, got {n!r}")
     rel = real("rel", rel, lo=0.0, hi=1.0, hi_open=True)
     sensor = sensor or trial_sensor(cfg.case)
-    model, ref = case_model_and_reference(cfg)
+    model, ref = case_model_and_reference(cfg) if planned is None else planned
     names = CASES[cfg.case].trial_parameters
     children = np.random.SeedSequence(cfg.seed).spawn(int(n))
     specs = []

@@ -2,9 +2,20 @@
 
 ``PRESETS`` maps a preset name to a function ``mechanism -> Reference`` (the mechanism
 defaulting to the one the preset was designed on).
+
+Each preset is planned once per process for the same inputs: the planned reference is kept
+(the 16 most recent, :func:`functools.lru_cache`) under an immutable description of the
+mechanism's parameters and the preset's arguments (:func:`describe`), and the same object is
+returned to every caller. A reference is not changed after planning (the planner's variants
+are new objects made with ``dataclasses.replace``), so sharing it is safe; do not write into
+its arrays or its ``config``. Planning costs 0.2 s (``paper-table2``) to 1.5 s of CPU
+(``lpjts-demo``). :func:`clear_cache` empties the cache, :func:`cache_info` reports it.
 """
 
 from __future__ import annotations
+
+import dataclasses
+import functools
 
 import numpy as np
 
@@ -14,7 +25,79 @@ from pkmcross.model.robots.three_rpr.model import ThreeRPR
 from pkmcross.reference.contact import plan_contact
 from pkmcross.reference.crossing import plan_crossing
 
-__all__ = ["TABLE2", "paper_table2", "lpjts_demo", "rpr_crossing", "PRESETS"]
+__all__ = ["TABLE2", "paper_table2", "lpjts_demo", "rpr_crossing", "PRESETS", "describe",
+           "clear_cache", "cache_info"]
+
+
+class _Undescribable(TypeError):
+    """A value :func:`describe` cannot turn into an immutable description."""
+
+
+def describe(value):
+    """An immutable, hashable description of ``value`` that two values share only if they
+    plan the same reference: a (frozen) dataclass by its type and every field, numbers and
+    arrays by dtype, shape and bytes (so 0.09 and 0.09 + 1e-17 differ, 1 and 1.0 differ:
+    a description errs towards a new planning, never towards a stale one), sequences by
+    their type and items, dicts by their sorted items. Raises ``TypeError`` for anything
+    else (a callable, an object of unknown state): such a call is planned, not cached."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return (type(value), tuple((f.name, describe(getattr(value, f.name)))
+                                   for f in dataclasses.fields(value)))
+    if value is None or isinstance(value, (bool, str)):
+        return (type(value), value)
+    if isinstance(value, (int, float, complex, np.number, np.bool_, np.ndarray, tuple, list)):
+        try:
+            a = np.asarray(value)
+        except ValueError:          # ragged
+            a = None
+        if a is not None and a.dtype.kind in "biufc":
+            return (type(value), a.dtype.str, a.shape, a.tobytes())
+        if isinstance(value, (tuple, list)):
+            return (type(value), tuple(describe(v) for v in value))
+    if isinstance(value, dict):
+        return (dict, tuple(sorted(((k, describe(v)) for k, v in value.items()),
+                                   key=lambda kv: repr(kv[0]))))
+    raise _Undescribable(f"cannot describe a {type(value).__name__} for the preset cache")
+
+
+class _Call:
+    """A preset call: compares and hashes by its description, carries the arguments."""
+
+    __slots__ = ("key", "plan", "args", "kwargs")
+
+    def __init__(self, plan, args, kwargs):
+        self.plan, self.args, self.kwargs = plan, args, kwargs
+        self.key = (plan.__qualname__, describe(args), describe(kwargs))
+
+    def __hash__(self):
+        return hash(self.key)
+
+    def __eq__(self, other):
+        return isinstance(other, _Call) and self.key == other.key
+
+
+@functools.lru_cache(maxsize=16)
+def _planned(call: _Call):
+    return call.plan(*call.args, **call.kwargs)
+
+
+def _cached(plan, *args, **kwargs):
+    """``plan(*args, **kwargs)``, planned once per process for the same description."""
+    try:
+        call = _Call(plan, args, kwargs)
+    except _Undescribable:
+        return plan(*args, **kwargs)
+    return _planned(call)
+
+
+def clear_cache() -> None:
+    """Forget every planned preset (the next call plans again)."""
+    _planned.cache_clear()
+
+
+def cache_info():
+    """The preset cache's hits, misses, size (:func:`functools.lru_cache`'s info)."""
+    return _planned.cache_info()
 
 #: Table 2 of the paper as read in DESIGN.md: one clock; ẏ_s = +0.374 m/s on the way back
 #: (the printed −0.374 makes the return path loop through itself).
@@ -35,6 +118,10 @@ def paper_table2(mech: FiveBar | None = None, *, snap=False, A=(0.0, 0.15), B=(0
     printed norms so that the criterion holds exactly there.
     """
     mech = FiveBar.ls2n() if mech is None else mech
+    return _cached(_plan_paper_table2, mech, snap=snap, A=A, B=B, S=S, **kwargs)
+
+
+def _plan_paper_table2(mech, *, snap, A, B, S, **kwargs):
     specs = []
     for k, row in enumerate(TABLE2):
         spec = dict(row)
@@ -50,6 +137,10 @@ def lpjts_demo(mech: FiveBarDyad | None = None, T: float = 0.6, depth: float = 0
     (0, 0.13) m twice — left to right on [0, T], back on [T, 2T] — flipping the dyad elbow
     at each contact (t = T/2 and 3T/2)."""
     mech = FiveBarDyad.lpjts_demo() if mech is None else mech
+    return _cached(_plan_lpjts_demo, mech, T, depth, half_angle)
+
+
+def _plan_lpjts_demo(mech, T, depth, half_angle):
     a, b = -np.pi / 2 - half_angle, -np.pi / 2 + half_angle
     return plan_contact(mech, [dict(t0=0.0, tf=T, phi0=a, phi1=b, depth=depth),
                                dict(t0=T, tf=2 * T, phi0=b, phi1=a, depth=depth)],
@@ -85,6 +176,10 @@ def rpr_crossing(mech: ThreeRPR | None = None, *, guess=(0.0811, 0.1223, 0.3),
     ε = ε_s = 0.05 (ε = 0.1 would keep the extended model on for the whole motion).
     """
     mech = ThreeRPR.ipc() if mech is None else mech
+    return _cached(_plan_rpr_crossing, mech, guess=guess, span=span, speed=speed, accel=accel)
+
+
+def _plan_rpr_crossing(mech, *, guess, span, speed, accel):
     wm = mech.working_mode_default
     x_s, _ = mech.nearest_singular(np.asarray(guess, float), wm)
     d = type2_normal(mech, x_s, wm)
