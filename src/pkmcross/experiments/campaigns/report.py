@@ -13,28 +13,42 @@
   successful trials (0.5: no association), with ``failure_factors.png`` for the strongest;
 * the worst trials (failed first, then the largest peak errors) with the exact ``pkmcross
   campaign replay DIR TRIAL_ID`` command of each.
+
+``summary.md`` is written anew every time. The figures are drawn again only when what they
+are drawn from changed: ``report.json`` records the fingerprint of their inputs (the bytes of
+every stored chunk file, the configuration, the heatmap factors, this module's source, the
+pkmcross and matplotlib versions) and the SHA-256 of each figure written; a report whose
+fingerprint and figures match it keeps them. ``report.json`` is removed before any figure is
+touched and written after the last one, so it never vouches for a half-drawn set.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import shlex
+from pathlib import Path
 
 import numpy as np
 
-from pkmcross.core.io import atomic_path, write_text
+from pkmcross.core.io import atomic_path, write_json, write_text
 from pkmcross.experiments.campaigns.config import CampaignConfig
 from pkmcross.experiments.campaigns.run import reconcile_runs
 from pkmcross.experiments.campaigns.store import CampaignStore, StoreError
 from pkmcross.experiments.campaigns.trial import context_for
 
 __all__ = ["wilson", "write_report", "load", "check_heatmap", "failure_association",
-           "error_association", "FIGURES"]
+           "error_association", "FIGURES", "REPORT_STATE"]
 
 Z95 = 1.959963984540054
 FIGURES = ("success_heatmap.png", "peak_tau_heatmap.png", "peak_error_heatmap.png",
            "success_by_factor.png",
            "hist_peak_tau.png", "hist_peak_error.png", "failure_factors.png")
+#: what the figures of DIR were drawn from (see the module docstring)
+REPORT_STATE = "report.json"
+#: raised when the figures change for a reason the fingerprint does not see
+_FIGURES_FORMAT = 1
 
 
 def wilson(k: int, n: int, z: float = Z95) -> tuple:
@@ -81,11 +95,12 @@ class Data:
         return k in self.cols
 
 
-def load(path, warnings=None):
+def load(path, warnings=None, digest=None):
     """(config, description, Data or None, store) of the campaign directory ``path``.
 
     Chunks that cannot be read are left out, each named in ``warnings`` (a list, appended
-    to) with what to do; runs that ``campaign.json`` says are running while no process
+    to) with what to do; ``digest`` (hashlib) is updated with the chunk files read (see
+    :meth:`~pkmcross.experiments.campaigns.store.CampaignStore.read`); runs that ``campaign.json`` says are running while no process
     holds the directory's lock (killed) are recorded as interrupted, with the stored count
     (see :func:`pkmcross.experiments.campaigns.run.reconcile_runs`)."""
     store = CampaignStore(path)
@@ -94,7 +109,7 @@ def load(path, warnings=None):
         raise StoreError(f"{path} is not a campaign directory (no campaign.json)")
     cfg = CampaignConfig.from_dict(meta["config"])
     warnings = [] if warnings is None else warnings
-    table, bad = store.read(skip_unreadable=True)
+    table, bad = store.read(skip_unreadable=True, digest=digest)
     data = None if table is None else Data(table)
     if bad:
         warnings.append(f"{len(bad)} chunk(s) are unreadable and left out of this report: "
@@ -609,7 +624,8 @@ def write_report(path, heatmap=None, command_dir=None) -> dict:
     ``command_dir``: how the replay commands name the directory (default ``path``).
     Returns {"summary": path of summary.md, "figures": [...], "headline": one line}."""
     warnings = []
-    cfg, meta, data, store = load(path, warnings)
+    digest = hashlib.sha256()
+    cfg, meta, data, store = load(path, warnings, digest)
     out = store.path
     cdir = str(command_dir if command_dir is not None else path)
     title = cfg.name
@@ -624,6 +640,7 @@ def write_report(path, heatmap=None, command_dir=None) -> dict:
               f"{len(runs)} run(s), {wall:.1f} s of wall time in total.", ""]
     lines += [f"**Warning:** {w}." for w in warnings] + ([""] if warnings else [])
     if data is None or data.n == 0:
+        (out / REPORT_STATE).unlink(missing_ok=True)
         lines += ["No trial is stored yet."]
         summ = write_text(out / "summary.md", "\n".join(lines) + "\n")
         return {"summary": summ, "figures": [], "warnings": warnings,
@@ -676,21 +693,28 @@ def write_report(path, heatmap=None, command_dir=None) -> dict:
         lines += [f"Relative errors leave the parameters that are zero in the plant unchanged "
                   f"(their draws are stored but not analysed): {', '.join(zero)}.", ""]
     # ---- figures
-    figs = []
     grids = [f.key for f in cfg.grid_factors]
     pair = list(heatmap) if heatmap else (grids[:2] if len(grids) >= 2 else None)
-    for old in FIGURES:            # figures of an earlier report that this one does not redo
-        (out / old).unlink(missing_ok=True)
-    if pair:
-        figs += _heatmaps(data, cfg, pair[0], pair[1], E, J, out, title)
-    elif len(grids) == 1:
-        figs += _by_factor_figure(data, cfg, grids[0], E, J, out, title)
-    figs += _hist(data, f"peak_abs_tau_{E}", 1.0, _eunit(E), "peak |τ|", out,
-                  "hist_peak_tau.png", f"{title}: peak |τ| per joint")
-    figs += _hist(data, f"peak_error_{J}", escale, eunit, "peak error", out,
-                  "hist_peak_error.png", f"{title}: peak joint tracking error")
     assoc = failure_association(data, cfg) if 0 < k < n else []
-    figs += _failure_figure(data, assoc, out, title)
+    key = _fingerprint(digest, cfg, pair, zero)
+    figs = _drawn_figures(out, key)
+    redrawn = figs is None
+    if redrawn:
+        (out / REPORT_STATE).unlink(missing_ok=True)   # vouches for nothing while drawing
+        for old in FIGURES:        # figures of an earlier report that this one does not redo
+            (out / old).unlink(missing_ok=True)
+        figs = []
+        if pair:
+            figs += _heatmaps(data, cfg, pair[0], pair[1], E, J, out, title)
+        elif len(grids) == 1:
+            figs += _by_factor_figure(data, cfg, grids[0], E, J, out, title)
+        figs += _hist(data, f"peak_abs_tau_{E}", 1.0, _eunit(E), "peak |τ|", out,
+                      "hist_peak_tau.png", f"{title}: peak |τ| per joint")
+        figs += _hist(data, f"peak_error_{J}", escale, eunit, "peak error", out,
+                      "hist_peak_error.png", f"{title}: peak joint tracking error")
+        figs += _failure_figure(data, assoc, out, title)
+        write_json(out / REPORT_STATE, {"fingerprint": key,
+                                        "figures": [[f, _sha256(out / f)] for f in figs]})
     # ---- per factor and per cell
     if grids:
         lines += ["## Success by gridded factor", "",
@@ -797,7 +821,48 @@ def write_report(path, heatmap=None, command_dir=None) -> dict:
               "projected, torque clipped).", ""]
     summ = write_text(out / "summary.md", "\n".join(lines) + "\n")
     return {"summary": summ, "figures": [out / f for f in figs], "headline": headline,
-            "warnings": warnings}
+            "warnings": warnings, "figures_redrawn": redrawn}
+
+
+def _sha256(path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _fingerprint(digest, cfg: CampaignConfig, pair, inert) -> str:
+    """What the figures are drawn from, as one SHA-256: the stored chunks (``digest``, see
+    :func:`load`), the configuration, the heatmap factors, the parameters left out of the
+    analysis, the code drawing them and the library versions."""
+    from importlib import metadata
+    versions = {}
+    for dist in ("pkmcross", "matplotlib"):
+        try:
+            versions[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            versions[dist] = None
+    parts = {"format": _FIGURES_FORMAT, "chunks": digest.hexdigest(), "config": cfg.to_dict(),
+             "pair": pair, "inert": list(inert), "versions": versions,
+             "code": _sha256(__file__)}
+    text = json.dumps(parts, sort_keys=True, default=repr, ensure_ascii=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _drawn_figures(out, key) -> list | None:
+    """The figures of ``out`` (names, in order) when ``report.json`` says they were drawn
+    from fingerprint ``key`` and each is still the file written then; else None (draw)."""
+    try:
+        state = json.loads((out / REPORT_STATE).read_text())
+        if state.get("fingerprint") != key:
+            return None
+        figs = [str(name) for name, _ in state["figures"]]
+        if any(name not in FIGURES or _sha256(out / name) != sha
+               for name, sha in state["figures"]):
+            return None
+    except (OSError, ValueError, TypeError, KeyError, AttributeError):
+        return None
+    for old in FIGURES:            # none should be there; never left beside the set
+        if old not in figs:
+            (out / old).unlink(missing_ok=True)
+    return figs
 
 
 def _param_value(model, name):

@@ -26,8 +26,8 @@ from dataclasses import dataclass, field
 from pkmcross.experiments.batch import default_workers
 from pkmcross.experiments.campaigns.config import CampaignConfig
 from pkmcross.experiments.campaigns.store import CampaignStore, StoreError, _now, arrow_schema
-from pkmcross.experiments.campaigns.trial import (TrialContext, columns, context_for,
-                                                  parse_trial_id, run_trial, trial_id)
+from pkmcross.experiments.campaigns.trial import (columns, context_for, parse_trial_id,
+                                                  run_trial, trial_id)
 
 __all__ = ["run_chunk", "plan", "execute", "run_campaign", "Plan", "CampaignError",
            "check_scheduler", "check_workers", "max_workers", "probe_scheduler",
@@ -93,12 +93,34 @@ class Plan:
     limit: int | None = None
 
 
+_SCHEMAS: dict = {}
+
+
+def _schema(cfg: CampaignConfig):
+    """The Arrow schema of ``cfg``'s rows, made once per process and configuration hash (the
+    columns follow from the hashed configuration alone: its factors and case). Its model
+    and reference come from :func:`context_for`, which the report of the same process then
+    reuses."""
+    h = cfg.config_hash
+    if h not in _SCHEMAS:
+        if len(_SCHEMAS) > 4:
+            _SCHEMAS.clear()
+        _SCHEMAS[h] = arrow_schema(columns(cfg, context_for(cfg)),
+                                   {"campaign_id": cfg.campaign_id, "config_hash": h})
+    return _SCHEMAS[h]
+
+
 def plan(cfg: CampaignConfig, out, *, resume: bool = False, limit: int | None = None,
          toml_text: str | None = None, source: str | None = None, store=None) -> Plan:
     """Check ``out`` against ``cfg`` and list the chunks to run. Raises
     :class:`~pkmcross.experiments.campaigns.store.StoreError` (a ``ValueError``) naming the problem;
     writes nothing. :func:`execute` plans again under the directory's lock (what another
     run stored in between is skipped)."""
+    return _plan(cfg, out, resume=resume, limit=limit, toml_text=toml_text, source=source,
+                 store=store, schema=None)
+
+
+def _plan(cfg, out, *, resume, limit, toml_text, source, store, schema) -> Plan:
     store = CampaignStore(out) if store is None else store
     meta = store.check_new_or_same(cfg, resume=resume)
     ids = store.stored_ids() if meta is not None else []
@@ -109,17 +131,16 @@ def plan(cfg: CampaignConfig, out, *, resume: bool = False, limit: int | None = 
         pending = pending[:limit]
     k = cfg.chunk_size
     chunks = [pending[i:i + k] for i in range(0, len(pending), k)]
-    ctx = TrialContext(cfg)
-    schema = arrow_schema(columns(cfg, ctx), {"campaign_id": cfg.campaign_id,
-                                              "config_hash": cfg.config_hash})
+    schema = _schema(cfg) if schema is None else schema
     return Plan(cfg, store, meta, stored, pending, chunks, len(ids) - len(stored), toml_text,
                 source, schema, resume, limit)
 
 
 def _replan(p: Plan) -> Plan:
-    """``p`` planned again from what is stored now (called under the lock)."""
-    return plan(p.cfg, p.store.path, resume=p.resume, limit=p.limit, toml_text=p.toml_text,
-                source=p.source, store=p.store)
+    """``p`` planned again from what is stored now (called under the lock); its schema is
+    kept (the same configuration has the same columns)."""
+    return _plan(p.cfg, p.store.path, resume=p.resume, limit=p.limit, toml_text=p.toml_text,
+                 source=p.source, store=p.store, schema=p.schema)
 
 
 def max_workers() -> int:

@@ -5,6 +5,7 @@
     DIR/campaign.json              normalised config, its hash, the campaign id, the runs
     DIR/trials/part-<first trial id>-n<count>.parquet    one file per finished chunk
     DIR/summary.md, DIR/*.png      the report (pkmcross.experiments.campaigns.report)
+    DIR/report.json                what its figures were drawn from (redrawn when it changes)
     DIR/replay/<trial id>_*        what ``pkmcross campaign replay`` writes
 
 Every file is written to a hidden temporary name and renamed (:func:`pkmcross.core.io.atomic_path`),
@@ -198,16 +199,30 @@ class CampaignStore:
             pq.write_table(table, tmp)
         return self.trials / name
 
-    def read(self, skip_unreadable: bool = False):
+    def read(self, skip_unreadable: bool = False, digest=None):
         """Every stored row as one pyarrow Table (None when nothing is stored). A chunk that
         cannot be read raises StoreError naming it, or with ``skip_unreadable`` is left out:
-        then ``(table, [unreadable paths])`` is returned."""
+        then ``(table, [unreadable paths])`` is returned.
+
+        ``digest`` (a :mod:`hashlib` object): updated with the name and the bytes of every
+        chunk file, in order, the very bytes the table is parsed from (a chunk stored while
+        this reads is in both or in neither), so equal digests mean equal rows."""
         import pyarrow as pa
         import pyarrow.parquet as pq
         tables, bad = [], []
         for f in self.part_files():
             try:
-                tables.append(pq.read_table(f))
+                if digest is None:
+                    tables.append(pq.read_table(f))
+                    continue
+                try:
+                    raw = f.read_bytes()
+                except OSError:
+                    digest.update(f"{f.name}\0unreadable\0".encode())
+                    raise
+                digest.update(f"{f.name}\0{len(raw)}\0".encode())
+                digest.update(raw)
+                tables.append(pq.read_table(pa.BufferReader(raw)))
             except Exception as e:
                 if not skip_unreadable:
                     raise StoreError(f"{f} is not a readable Parquet chunk "
