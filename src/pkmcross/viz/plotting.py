@@ -77,6 +77,52 @@ def _joints(res):
     return list(names), list(units)
 
 
+def _tight_layout(fig, rect=None):
+    """``fig.tight_layout(rect=rect)``: the same subplot parameters, each Axes measured once.
+
+    With a ``rect`` Matplotlib lays the figure out twice on the same, unmoved Axes (the
+    second time inside the rect narrowed by the first's margins), measuring every tick
+    label, legend and title of every Axes twice; the second measurement is the first one
+    again, so each Axes' tight bounding box is kept from the first (for this call only)."""
+    if rect is None:
+        fig.tight_layout()
+        return
+    axes = list(fig.axes)
+    for ax in axes:
+        ax.get_tightbbox = _measured_once(ax.get_tightbbox)
+    try:
+        fig.tight_layout(rect=rect)
+    finally:
+        for ax in axes:
+            del ax.get_tightbbox        # the class's method again
+
+
+def _measured_once(get_tightbbox):
+    memo = {}
+
+    def once(renderer=None, **kw):
+        if set(kw) - {"for_layout_only", "call_axes_locator"}:
+            return get_tightbbox(renderer, **kw)
+        key = (id(renderer), tuple(sorted(kw.items())))
+        if key not in memo:
+            memo[key] = (renderer, get_tightbbox(renderer, **kw))
+        return memo[key][1]
+    return once
+
+
+def _save(fig, path, dpi, rect=None):
+    """Lay ``fig`` out (tight, inside ``rect``), write it to ``path`` and close it.
+
+    ``fig.tight_layout()`` leaves a placeholder layout engine on the figure, and with one
+    ``savefig`` draws the whole figure once more, output disabled, before the real draw;
+    the layout is done by then, so the engine is dropped and the figure drawn once. The
+    pixels are those of ``tight_layout(rect=rect)`` then ``savefig`` (tests/test_viz_speed.py)."""
+    _tight_layout(fig, rect)
+    fig.set_layout_engine(None)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+
+
 # --- workspace ------------------------------------------------------------------------------
 
 def draw_workspace(ax, wmap, label_points=True, legend=True):
@@ -208,9 +254,7 @@ def workspace_figure(wmap, robot, path, title=None):
         ax.set_title(title or f"Five-bar workspace, working mode {wmap.working_mode}: "
                      "A and B lie in different aspects,\nseparated by the type 2 curve through S",
                      fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    _save(fig, path, dpi=130)
     return path
 
 
@@ -349,14 +393,11 @@ def trajectory_path_figure(traj, wmap, robot, path, title=None):
         ax.set_title(title or f"Reference '{traj.name}' (3-RPR): path of B1 projected on (x, y), "
                      f"to scale,\nover the workspace slice at the crossing's φ = {wmap.phi:.3f} rad "
                      "(aspects shaded)", fontsize=10)
-        fig.tight_layout()
     else:
         ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=2, fontsize=8)
         ax.set_title(title or f"Reference '{traj.name}': path to scale over the workspace "
                      "(aspects shaded)", fontsize=10)
-        fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    _save(fig, path, dpi=130)
     return path
 
 
@@ -426,9 +467,7 @@ def trajectory_time_figure(traj, path, n=1401):
     axes[0, -1].set_title("joint-space image (IGM; eqs. 1, 26 solved with B)")
     what = "LPJTS contacts (dyad elbow flips)" if lpjts else "type 2 crossings"
     fig.suptitle(f"Reference '{traj.name}' — dashed: {what}", fontsize=11)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, path, dpi=120)
     return path
 
 
@@ -543,16 +582,15 @@ def fig4_path(results, reference, wmap, robot, path, zoom_map=None, zoom_half=No
         fig.suptitle(f"Fig. 4 — '{reference.name}' (3-RPR): desired and tracked paths of B1 "
                      "projected on (x, y); red curve = type 2 singularity of the slice at the "
                      "crossing's φ, × = crossing", fontsize=11)
-        fig.tight_layout(rect=(0, 0.10, 1, 0.96))
+        rect = (0, 0.10, 1, 0.96)
     else:
         fig.legend(h, lab, loc="lower center", ncol=2, fontsize=8.5, frameon=True)
         what = ("red curve = type 2 singularity" if kind == "type2" else
                 "orange circle = LPJTS singularity of the dyad, red = the five-bar's type 2")
         fig.suptitle(f"Fig. 4 — '{reference.name}': desired and tracked end-effector paths; "
                      f"{what}, × = crossing", fontsize=11)
-        fig.tight_layout(rect=(0, 0.14, 1, 0.95))
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+        rect = (0, 0.14, 1, 0.95)
+    _save(fig, path, dpi=120, rect=rect)
     return path
 
 
@@ -652,9 +690,7 @@ def fig5(res, path, title=None):
     who = f"{_mech_name(mech)}, " if mech == "ThreeRPR" else ""
     fig.suptitle(title or f"Fig. 5 — {who}{lab}, {res.config['control_rate_hz']:g} Hz control: "
                  f"status {res.status}, {status}", fontsize=11)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, path, dpi=120)
     return path
 
 

@@ -13,6 +13,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from pkmcross.viz.plotting import _save
+
 __all__ = ["trade_off_figure", "envelope"]
 
 _COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown")
@@ -158,7 +160,5 @@ def trade_off_figure(choice, path, title: str | None = None):
            f"{inp['position_noise_std']:.2g} (joint units), safety {inp['safety']:g}")
     fig.suptitle((title or f"Threshold choice: {sym} = {e1:.3g}, {sym_s} = {e2:.3g} ({status})")
                  + "\n" + sub, fontsize=11)
-    fig.tight_layout(rect=(0, 0.07, 1, 1))
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path, dpi=110, rect=(0, 0.07, 1, 1))     # laid out tight, measured once
     return path
