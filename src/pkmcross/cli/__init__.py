@@ -23,6 +23,8 @@ import signal
 import sys
 import threading
 
+from pkmcross.core import interrupt
+
 from pkmcross.cli.common import ParseError, Parser
 
 __all__ = ["main", "build_parser"]
@@ -52,24 +54,41 @@ def build_parser() -> Parser:
 
 
 @contextlib.contextmanager
-def _sigterm_as_interrupt():
-    """Within the block SIGTERM raises :class:`_Terminated` in the main thread."""
+def _signals_as_interrupt():
+    """Within the block SIGTERM raises :class:`_Terminated` and Ctrl-C KeyboardInterrupt in
+    the main thread, each noted first in :mod:`pkmcross.core.interrupt`: where Python cannot
+    raise it (a callback whose exceptions are dropped, e.g. numba compiling a kernel through
+    llvmlite) the run's next record raises it again. An ignored SIGINT (a background job)
+    stays ignored."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
-    def handler(signum, frame):
-        raise _Terminated("terminated (SIGTERM)")
+    def on_term(signum, frame):
+        e = _Terminated("terminated (SIGTERM)")
+        interrupt.note(e)
+        raise e
+
+    def on_int(signum, frame):
+        e = KeyboardInterrupt()
+        interrupt.note(e)
+        raise e
 
     try:
-        old = signal.signal(signal.SIGTERM, handler)
+        old_term = signal.signal(signal.SIGTERM, on_term)
     except (ValueError, OSError):  # pragma: no cover - no signals here
         yield
         return
+    old_int = None
+    if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+        old_int = signal.signal(signal.SIGINT, on_int)
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, old)
+        signal.signal(signal.SIGTERM, old_term)
+        if old_int is not None:
+            signal.signal(signal.SIGINT, old_int)
+        interrupt.clear()
 
 
 def _one_line(e) -> str:
@@ -95,9 +114,11 @@ def main(argv=None) -> int:
         return e.code if isinstance(e.code, int) else 0
     args._argv = argv
     prog = f"pkmcross {args.command}"
-    with _sigterm_as_interrupt():
+    with _signals_as_interrupt():
         try:
-            return int(args.func(args))
+            rc = int(args.func(args))
+            interrupt.raise_pending()      # swallowed where it arrived, after the last record
+            return rc
         except KeyboardInterrupt as e:
             rd = getattr(args, "_rundir", None)
             where = (f"; the files in {rd.path} are marked incomplete (manifest.json)"

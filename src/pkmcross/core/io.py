@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pkmcross.core import interrupt
+
 __all__ = ["write_json", "write_csv", "write_text", "atomic_path", "ensure_dir",
            "RunDirectory", "OutputError", "MANIFEST", "is_partial"]
 
@@ -351,6 +353,7 @@ class RunDirectory:
         _write_bytes(self.path / MANIFEST, _json_bytes(self.manifest))
 
     def _check_name(self, name):
+        interrupt.raise_pending()          # no file recorded after an interrupt
         if self.manifest is None:
             raise RuntimeError("RunDirectory.open() first")
         if name not in self.planned or name == MANIFEST:
@@ -392,12 +395,14 @@ class RunDirectory:
 
     def stage(self, stage: str, **info):
         """Record the stage the run has reached (and any plain-data ``info``)."""
+        interrupt.raise_pending()          # a Ctrl-C swallowed on the way (core.interrupt)
         self.manifest["stage"] = stage
         self.manifest.update(info)
         self._write_manifest()
 
     def finish(self):
         """Mark the run complete: call after the last file is written."""
+        interrupt.raise_pending()          # never complete after an interrupt
         self.manifest.update(stage="done", status="complete", complete=True, finished=_now())
         self._write_manifest()
 
