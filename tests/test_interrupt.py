@@ -69,3 +69,26 @@ def test_reproduce_interrupted_inside_a_callback_exits_130_and_marks_the_run(tmp
     m = json.loads((d / "manifest.json").read_text())
     assert m["complete"] is False and m["status"] == "interrupted"
     assert interrupt.pending() is None
+
+
+def test_a_swallowed_ctrl_c_prints_no_traceback_and_other_unraisables_still_report(capfd):
+    """The fresh-clone failure of test_sigint_is_one_line_exit_130_and_marks_the_run: Ctrl-C
+    while llvmlite's callback ran printed Python's "Exception ignored ... Traceback" under
+    the command's one-line message. The noted interrupt is silent; anything else a callback
+    drops still reaches the previous hook."""
+    import sys
+    seen = []
+    old = sys.unraisablehook
+    sys.unraisablehook = lambda u: seen.append(type(u.exc_value).__name__)
+    try:
+        with cli._signals_as_interrupt():
+            _sigint_inside_a_callback()
+            assert isinstance(interrupt.pending(), KeyboardInterrupt)
+
+            def fails():
+                raise ZeroDivisionError
+            ctypes.CFUNCTYPE(None)(fails)()
+        assert seen == ["ZeroDivisionError"]
+    finally:
+        sys.unraisablehook = old
+    assert "KeyboardInterrupt" not in capfd.readouterr().err

@@ -82,9 +82,21 @@ def _signals_as_interrupt():
     old_int = None
     if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
         old_int = signal.signal(signal.SIGINT, on_int)
+    old_hook = sys.unraisablehook
+
+    def on_unraisable(u):
+        # the interrupt dropped in a callback (llvmlite's, while numba compiles): it is
+        # noted and raised again at the run's next record, so Python's "Exception ignored
+        # ... Traceback" print would only be noise on the user's screen
+        if u.exc_value is not None and u.exc_value is interrupt.pending():
+            return
+        old_hook(u)
+
+    sys.unraisablehook = on_unraisable
     try:
         yield
     finally:
+        sys.unraisablehook = old_hook
         signal.signal(signal.SIGTERM, old_term)
         if old_int is not None:
             signal.signal(signal.SIGINT, old_int)
