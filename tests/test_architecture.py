@@ -4,8 +4,9 @@ functions only for the optional heavy dependencies.
 Read from the source with ``ast`` (nothing is imported): every ``import`` and ``from ...
 import`` of a pkmcross module, at the top of a file or inside a function, is an edge.
 
-    core → model → reference → control → planning → observer → simulation → experiments
-         → viz → cli, with plants (core and model only) under simulation
+    core → model → reference → control → planning → observer → simulation → robots
+         → experiments → viz → cli, with plants (core and model only) under simulation
+         and robots (the registry: core, model, reference and plants) under experiments
 
 A module may import its own layer and the layers it stands on; ``plants`` stands on core and
 model only (the plants are the independent physics: they never see a controller)."""
@@ -29,12 +30,13 @@ BELOW = {
     "observer": {"core", "model", "reference", "control", "planning"},
     "plants": {"core", "model"},
     "simulation": {"core", "model", "reference", "control", "planning", "observer", "plants"},
+    "robots": {"core", "model", "reference", "plants"},
     "experiments": {"core", "model", "reference", "control", "planning", "observer", "plants",
-                    "simulation"},
+                    "simulation", "robots"},
     "viz": {"core", "model", "reference", "control", "planning", "observer", "plants",
-            "simulation", "experiments"},
+            "simulation", "robots", "experiments"},
     "cli": {"core", "model", "reference", "control", "planning", "observer", "plants",
-            "simulation", "experiments", "viz"},
+            "simulation", "robots", "experiments", "viz"},
 }
 #: the package root re-exports the model and installs the old names' aliases
 ROOT_MODULES = {"pkmcross", "pkmcross._moved"}
@@ -200,7 +202,12 @@ def test_an_old_module_name_imports_the_new_module_with_a_warning(old, monkeypat
 
     from pkmcross import _moved
     old_full, new_full = f"pkmcross.{old}", f"pkmcross.{_moved.MOVED[old]}"
+    import warnings
     new = importlib.import_module(new_full)
+    if "." in old:                # its old parent package first (it warns on its own)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            importlib.import_module(old_full.rsplit(".", 1)[0])
     monkeypatch.delitem(sys.modules, old_full, raising=False)
     with pytest.warns(DeprecationWarning, match=new_full.replace(".", r"\.")):
         mod = importlib.import_module(old_full)

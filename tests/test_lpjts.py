@@ -292,13 +292,10 @@ def test_at_contact_the_kkt_plant_realises_the_commanded_acceleration(demo):
 
 
 def _run_case_on(demo, cfg, controllers):
-    """run_case of the LPJTS case on the module's planned reference: run_case plans the
-    case's reference itself (lpjts_demo, 0.5–1.5 s of CPU each time, as much as the runs);
-    here it takes ``demo`` — the same deterministic plan, checked by the tests above."""
+    """run_case of the LPJTS case on the module's planned reference (``planned=``: the same
+    deterministic plan, checked by the tests above)."""
     import pkmcross.experiments.cases as cases
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(cases, "lpjts_demo", lambda mech: demo)
-        model, ref, res = cases.run_case(cfg, controllers)
+    model, ref, res = cases.run_case(cfg, controllers, planned=(demo.mechanism, demo))
     assert ref is demo
     return res
 

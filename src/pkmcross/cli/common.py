@@ -97,13 +97,10 @@ def finite_pair(flag, value, unit):
 
 
 def preset_robot(mechanism: str):
-    """The commands' robot for ``--mechanism``: ``"3rpr"`` the IPC 3-RPR
-    (``ThreeRPR.ipc()``), otherwise the LS2N five-bar (``FiveBar.ls2n()``)."""
-    if mechanism == "3rpr":
-        from pkmcross.model.robots.three_rpr.model import ThreeRPR
-        return ThreeRPR.ipc()
-    from pkmcross.model.robots.five_bar.model import FiveBar
-    return FiveBar.ls2n()
+    """The commands' robot for ``--mechanism``: the default model of the registry entry of
+    that CLI name (:func:`pkmcross.robots.by_cli_name`; e.g. ``3rpr`` ``ThreeRPR.ipc()``)."""
+    from pkmcross import robots
+    return robots.by_cli_name(mechanism).build()
 
 
 def requested(args) -> dict:

@@ -12,17 +12,20 @@ import math
 
 import numpy as np
 
+from pkmcross import robots
 from pkmcross.cli.common import OUT_HELP, UsageError, integer, preset_robot, real, run_directory
 
-MECHANISMS = ("five-bar", "3rpr")
+MECHANISMS = robots.cli_names()
 OBJECTIVES = {"peak-torque": "peak_torque", "duration": "duration"}
 FILES = ("trajectory.png", "trajectory_time.png", "trajectory.csv", "trajectory.json",
          "candidates.png", "candidates.json")
 SAMPLES_RANGE = (2, 1_000_000)
-#: per mechanism: pose values and units, the controller thresholds ε = ε_s the plan is
-#: made for, and the lost-friction bound (see the planner's module docstring, item 4)
-_MECH = {"five-bar": dict(names=("X", "Y"), units="m", eps=0.1, lost=0.04),
-         "3rpr": dict(names=("X", "Y", "PHI"), units="m, m, rad", eps=0.05, lost=None)}
+#: per mechanism (its registry entry): pose values and units, the controller thresholds
+#: ε = ε_s the plan is made for, and the lost-friction bound (see the planner's module
+#: docstring, item 4)
+_MECH = {r.cli_name: dict(names=r.pose_names, units=r.pose_units, eps=r.eps,
+                          lost=r.lost_friction, who=r.who, unit=r.effort_unit,
+                          slice=r.has_orientation) for r in robots.entries() if r.cli_name}
 #: marker per refusal category in candidates.png
 _REFUSED_STYLE = {"workspace": ("s", "leaves the workspace"),
                   "type 1": ("v", "meets a type 1 singularity"),
@@ -88,7 +91,7 @@ def _pose(flag, value, mech):
     k = len(spec["names"])
     given = " ".join(f"{v:g}" for v in value)
     if len(value) != k:
-        who = "the five-bar" if mech == "five-bar" else "the 3-RPR (--mechanism 3rpr)"
+        who = spec["who"]
         raise UsageError(f"{flag} takes {'two' if k == 2 else 'three'} values "
                          f"{' '.join(spec['names'])} ({spec['units']}) for {who}, got "
                          f"{len(value)}: {given}")
@@ -104,7 +107,7 @@ def check(args):
     integer("--seed", args.seed)
     _pose("--start", args.start, args.mechanism)
     _pose("--end", args.end, args.mechanism)
-    unit = "N·m" if args.mechanism == "five-bar" else "N"
+    unit = _MECH[args.mechanism]["unit"]
     real("--torque-limit", args.torque_limit, lo=0.0, lo_open=True, unit=unit)
     real("--duration", args.duration, lo=0.0, lo_open=True, unit="s")
     if args.objective == "duration" and args.torque_limit is None:
@@ -321,7 +324,7 @@ def candidates_figure(result, wmap, path, title=None):
         cb.set_label(what + "\n(large dots: first pass, small: refinement)", fontsize=9)
     else:
         cax.axis("off")
-    mech = "3-RPR" if rpr else "five-bar"
+    mech = robots.for_mechanism(traj.mechanism).title
     fig.suptitle(title or f"Candidate crossings on the {mech}, objective "
                  f"{result.objective.replace('_', ' ')}, seed {result.seed}\nplan: predicted peak "
                  f"|τ| {result.peak_torque:.3g} {unit}, {result.duration_s:.3g} s in total",
@@ -345,7 +348,7 @@ def run(args) -> int:
     robot = traj.mechanism
     with rd.open():
         rd.stage("writing")
-        if args.mechanism == "3rpr":
+        if _MECH[args.mechanism]["slice"]:
             phi = float(traj.crossings[0].point[2]) if traj.crossings else float(args.start[2])
             wmap = workspace_map(robot, points={}, n=300, phi=phi)
         else:

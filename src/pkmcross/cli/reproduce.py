@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 
+from pkmcross import robots
 from pkmcross.cli.common import OUT_HELP, Progress, UsageError, integer, real, run_directory
 from pkmcross.simulation.loop import MAX_OBSERVER_WORK
 
@@ -29,9 +30,9 @@ STUDY_EPS_P = (0.1, 0.05, 0.02)
 STUDY_CONTROLLERS = ("singular", "singular-eq24", "classic")
 
 
-#: --case → the library's case
-CASE_NAMES = {"type2": "paper-table2", "lpjts": "lpjts-demo", "3rpr": "rpr-crossing"}
-#: options of the five-bar cases only, refused with --case 3rpr
+#: --case → the library's case (one per robot of the registry)
+CASE_NAMES = {r.case_alias: r.case for r in robots.entries()}
+#: options only some cases take (their robot's ``reproduce_options``), refused by the others
 FIVE_BAR_ONLY = {
     "--eps-p": "the LPJTS threshold of eq. (42); the 3-RPR has no LPJTS singularity",
     "--study": "it sweeps ε_p of the LPJTS case",
@@ -248,15 +249,15 @@ def check(args):
     from pkmcross.experiments.cases import CASES, ExperimentConfig
 
     case = CASE_NAMES[args.case]
-    rpr = args.case == "3rpr"
-    if rpr:            # five-bar options first: the clearest reason a value is refused
-        given = {"--eps-p": args.eps_p is not None, "--study": args.study,
-                 "--true-distal-mass": args.true_distal_mass is not None, "--snap": args.snap}
-        for flag, why in FIVE_BAR_ONLY.items():
-            if given[flag]:
-                raise UsageError(f"{flag} is a five-bar option ({why}); leave it out with "
-                                 "--case 3rpr")
-    else:              # the five-bar cases record the defaults they always had
+    entry = robots.by_case(case)
+    given = {"--eps-p": args.eps_p is not None, "--study": args.study,
+             "--true-distal-mass": args.true_distal_mass is not None, "--snap": args.snap}
+    refused = [f for f in FIVE_BAR_ONLY if f not in entry.reproduce_options]
+    for flag in refused:   # options of other cases first: the clearest reason a value is refused
+        if given[flag]:
+            raise UsageError(f"{flag} is a five-bar option ({FIVE_BAR_ONLY[flag]}); leave it "
+                             f"out with --case {args.case}")
+    if not refused:        # the five-bar cases record the defaults they always had
         if args.eps_p is None:
             args.eps_p = DEFAULT_EPS_P
         if args.true_distal_mass is None:
@@ -273,22 +274,24 @@ def check(args):
          "limit π × --rate")
     real("--eps-p", args.eps_p, lo=0.0, hi=0.5, lo_open=True, hi_open=True,
          why="the LPJTS threshold of eq. (42)")
-    real("--torque-limit", args.torque_limit, lo=0.0, lo_open=True, unit="N" if rpr else "N·m",
+    real("--torque-limit", args.torque_limit, lo=0.0, lo_open=True, unit=entry.effort_unit,
          why="actuator saturation; leave the flag out for none")
     for flag in ("--true-m3-scale", "--true-zz-scale"):
         real(flag, getattr(args, flag[2:].replace("-", "_")), lo=0.0, hi=100.0, lo_open=True,
              why="plant value / identified value")
     real("--true-distal-mass", args.true_distal_mass, lo=0.0, hi=10.0, unit="kg",
          why="mass of each distal link of the plant")
-    if args.case == "lpjts" and args.true_distal_mass:
-        raise UsageError(f"--true-distal-mass must be 0 with --case lpjts (its five-bar distal "
-                         f"links are massless; the dyad carries the passive dynamics), got "
-                         f"{args.true_distal_mass:g}")
+    if not entry.distal_mass and args.true_distal_mass:
+        raise UsageError(f"--true-distal-mass must be 0 with --case {args.case} (its five-bar "
+                         f"distal links are massless; the dyad carries the passive dynamics), "
+                         f"got {args.true_distal_mass:g}")
     if args.controller not in ("all", *CASES[case].controllers):
         raise UsageError(f"--controller {args.controller} is not run with --case {args.case}; "
                          f"choose one of {', '.join(CASES[case].controllers)} or all")
-    if args.study and case != "lpjts-demo":
-        raise UsageError("--study sweeps ε_p of the LPJTS case; use it with --case lpjts")
+    if args.study and entry.kind != "lpjts":
+        lpjts = [r.case_alias for r in robots.entries() if r.kind == "lpjts"]
+        raise UsageError(f"--study sweeps ε_p of the LPJTS case; use it with --case "
+                         f"{' or '.join(lpjts)}")
     cfg = ExperimentConfig(case=case, rate_hz=rate, omega=args.omega,
                            estimator=args.estimator, snap=args.snap,
                            torque_limit=args.torque_limit, plant=args.plant,
@@ -462,7 +465,8 @@ def run(args) -> int:
     from pkmcross.viz import plotting
 
     case = cfg.case
-    rpr = case == "rpr-crossing"
+    entry = robots.by_case(case)
+    rpr = entry.has_orientation
     bar = Progress()
     t_start = time.perf_counter()
     work, window = observer_budget(args, cfg, names, (n - 1) / cfg.rate_hz)
@@ -503,9 +507,9 @@ def run(args) -> int:
                                  bounds=(S[0] - zh, S[0] + zh, S[1] - zh, S[1] + zh))
         else:
             five = getattr(model, "five_bar", model)
-            pts = None if case == "paper-table2" else {}
+            pts = None if entry.map_points else {}
             wmap = workspace_map(five, ref.working_mode, n=300, points=pts)
-            zh = 0.013 if case == "paper-table2" else 0.032
+            zh = entry.map_zoom_half
             zoom = workspace_map(five, ref.working_mode, n=300, points=pts,
                                  bounds=(S[0] - zh, S[0] + zh, S[1] - zh, S[1] + 2 * zh))
         with rd.file("fig4_path.png") as tmp:

@@ -7,12 +7,16 @@ import re
 
 import numpy as np
 
+from pkmcross import robots
 from pkmcross.cli.common import OUT_HELP, UsageError, integer, preset_robot, real, run_directory
 
-PRESETS = ("paper-table2", "lpjts-demo", "rpr-crossing")
-#: the mechanism each preset is planned on
-PRESET_MECHANISM = {"paper-table2": "five-bar", "lpjts-demo": "five-bar", "rpr-crossing": "3rpr"}
-MECHANISMS = ("five-bar", "3rpr")
+PRESETS = robots.case_names()
+#: the --mechanism each preset is planned on (a robot reached through its case only, the
+#: five-bar with a dyad, is the five-bar of the commands)
+PRESET_MECHANISM = {r.case: r.cli_name or "five-bar" for r in robots.entries()}
+#: the default preset of each --mechanism
+DEFAULT_PRESET = {r.cli_name: r.case for r in robots.entries() if r.cli_name}
+MECHANISMS = robots.cli_names()
 FILES = ("trajectory.png", "trajectory_time.png", "trajectory.csv", "trajectory.json")
 #: rows of trajectory.csv: at least the two ends; 1e6 rows are about 200 MB of CSV
 SAMPLES_RANGE = (2, 1_000_000)
@@ -20,7 +24,7 @@ SAMPLES_RANGE = (2, 1_000_000)
 CUSTOM = (("--start", "x_start", "m"), ("--end", "x_end", "m"), ("--cross", "x_s", "m"),
           ("--velocity", "xd_s", "m/s"), ("--acceleration", "xdd_s", "m/s²"))
 #: per mechanism: the values each pose flag takes (names) and their units
-_POSE = {"five-bar": (("X", "Y"), "m"), "3rpr": (("X", "Y", "PHI"), "m, m, rad")}
+_POSE = {r.cli_name: (r.pose_names, r.pose_units) for r in robots.entries() if r.cli_name}
 _RATE = {"--velocity": (("VX", "VY", "WPHI"), ("m/s", "m/s, m/s, rad/s")),
          "--acceleration": (("AX", "AY", "APHI"), ("m/s²", "m/s², m/s², rad/s²"))}
 
@@ -106,7 +110,7 @@ def _values(flag, value, mech):
     k = len(names)
     given = " ".join(_num(v) for v in value)
     if len(value) != k:
-        who = "the five-bar" if mech == "five-bar" else "the 3-RPR (--mechanism 3rpr)"
+        who = robots.by_cli_name(mech).who
         raise UsageError(f"{flag} takes {_WORDS[k]} values {' '.join(names)} ({unit}) for "
                          f"{who}, got {len(value)}: {given}")
     if not all(math.isfinite(v) for v in value):
@@ -151,19 +155,18 @@ def check(args):
             raise UsageError("--times must be increasing, T0 < TSI < TS < TSO < TF (s), got "
                              + " ".join(f"{v:g}" for v in t))
         return
-    preset = args.preset or ("rpr-crossing" if mech == "3rpr" else "paper-table2")
+    preset = args.preset or DEFAULT_PRESET[mech]
     args._preset = preset
     if args.design:
         raise UsageError(f"--design designs the acceleration of a user-defined crossing "
                          f"(--start ... --times); the preset {preset} is already designed")
-    if args.snap and preset == "lpjts-demo":
-        raise UsageError("--snap moves a type 2 crossing point onto the type 2 locus; the "
-                         "preset lpjts-demo crosses an LPJTS singularity (use --snap with "
-                         "paper-table2 or a user-defined crossing)")
-    if args.snap and preset == "rpr-crossing":
-        raise UsageError("--snap moves a crossing point onto the type 2 locus; the preset "
-                         "rpr-crossing already crosses at the nearest type 2 pose with a "
-                         "designed acceleration (use --snap with a user-defined crossing)")
+    if args.snap and not robots.by_case(preset).snap:
+        snappable = [r.case for r in robots.entries() if r.snap]
+        why = ("crosses an LPJTS singularity" if robots.by_case(preset).case_alias == "lpjts"
+               else "already crosses at the nearest type 2 pose with a designed acceleration")
+        raise UsageError(f"--snap moves a type 2 crossing point onto the type 2 locus; the "
+                         f"preset {preset} {why} (use --snap with "
+                         f"{' or '.join(snappable + ['a user-defined crossing'])})")
 
 
 def _flags_named(message: str) -> str:
@@ -178,7 +181,7 @@ def _flags_named(message: str) -> str:
 def build(args, robot):
     """The reference the flags ask for (after :func:`check`); a crossing the library refuses
     raises UsageError with the library's reason, naming the flags."""
-    from pkmcross.reference import TrajectoryError, paper_table2, plan_crossing
+    from pkmcross.reference import TrajectoryError, plan_crossing
 
     if args.start is not None:
         t0, tsi, ts, tso, tf = args.times
@@ -190,13 +193,10 @@ def build(args, robot):
             raise UsageError("the crossing given by --start --end --cross --velocity "
                              f"--acceleration --times cannot be planned: "
                              f"{_flags_named(str(e))}") from None
-    if args._preset == "lpjts-demo":
-        from pkmcross.reference import lpjts_demo
-        return lpjts_demo()
-    if args._preset == "rpr-crossing":
-        from pkmcross.reference import rpr_crossing
-        return rpr_crossing(robot)
-    return paper_table2(robot, snap=args.snap)
+    entry = robots.by_case(args._preset)
+    if not isinstance(robot, entry.mechanism_class):     # the preset's own robot (the dyad)
+        robot = entry.build()
+    return entry.preset(robot, snap=args.snap)
 
 
 def columns(traj, t, kind) -> dict:
@@ -222,7 +222,7 @@ def run(args) -> int:
     from pkmcross.model.workspace import workspace_map
     from pkmcross.viz import plotting
 
-    rpr = args._mechanism == "3rpr"
+    rpr = robots.by_cli_name(args._mechanism).has_orientation
     robot = preset_robot(args._mechanism)
     traj = build(args, robot)          # refuses before any file is written
     kind = getattr(traj, "kind", "type2")

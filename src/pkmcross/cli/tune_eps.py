@@ -9,16 +9,16 @@ from pathlib import Path
 
 import numpy as np
 
+from pkmcross import robots
 from pkmcross.cli.common import OUT_HELP, UsageError, integer, real, run_directory
 
 __all__ = ["add_parser", "run", "load_reference", "PRESETS", "FILES"]
 
-PRESETS = ("paper-table2", "lpjts-demo", "rpr-crossing")
+PRESETS = robots.case_names()
 FILES = ("thresholds.png", "thresholds.json", "thresholds.csv")
-#: mechanism class name in trajectory.json → (constructor, the case whose trial sensor is
-#: the default)
-_MECHANISMS = {"FiveBar": ("FiveBar", "paper-table2"), "FiveBarDyad": ("FiveBarDyad", "lpjts-demo"),
-               "ThreeRPR": ("ThreeRPR", "rpr-crossing")}
+#: mechanism class name in trajectory.json → its registry entry (its default model, and
+#: its case, whose trial sensor is the default)
+_MECHANISMS = {r.mechanism_class.__name__: r for r in robots.entries()}
 RATE_RANGE = (10.0, 100_000.0)
 
 
@@ -92,13 +92,6 @@ def add_parser(sub):
 
 
 # --------------------------------------------------------------------------- reference
-def _mechanism(name):
-    from pkmcross import model as mechanisms
-    cls = getattr(mechanisms, name)
-    return cls.lpjts_demo() if name == "FiveBarDyad" else cls.ls2n() if name == "FiveBar" \
-        else cls.ipc()
-
-
 def load_reference(path):
     """(mechanism, reference, case) rebuilt from a trajectory.json; UsageError naming
     --reference and what is wrong otherwise."""
@@ -125,7 +118,7 @@ def load_reference(path):
         raise UsageError(f"--reference {path}: mechanism {name!r} is not one of "
                          f"{sorted(_MECHANISMS)}")
     kind = data.get("kind", "type2")
-    mech = _mechanism(_MECHANISMS[name][0])
+    mech = _MECHANISMS[name].build()
     cfg = data.get("config") or {}
     wm = tuple(data.get("working_mode") or mech.working_mode_default)
     try:
@@ -156,7 +149,7 @@ def load_reference(path):
         raise UsageError(f"--reference {path}: rebuilt on the default {name} it crosses at "
                          f"t = {[round(t, 6) for t in got]} s, the file says {want}; it was "
                          "planned on another geometry")
-    return mech, ref, _MECHANISMS[name][1]
+    return mech, ref, _MECHANISMS[name].case
 
 
 # --------------------------------------------------------------------------- run
@@ -262,12 +255,10 @@ def run(args) -> int:
         mech, ref, case = load_reference(args.reference)
         name = f"{ref.name} ({args.reference})"
     else:
-        from pkmcross.experiments.cases import CASES
-        preset = args.preset or "paper-table2"
-        case = preset
-        mech = CASES[case].model()
-        from pkmcross.reference.presets import PRESETS as BUILD
-        ref = BUILD[preset](mech)
+        case = preset = args.preset or PRESETS[0]
+        entry = robots.by_case(case)
+        mech = entry.build()
+        ref = entry.preset(mech)
         name = preset
     rd = run_directory(args, FILES)
     from pkmcross.control.thresholds import choose_thresholds

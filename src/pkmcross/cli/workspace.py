@@ -7,15 +7,17 @@ import math
 
 import numpy as np
 
+from pkmcross import robots
 from pkmcross.cli.common import OUT_HELP, UsageError, integer, preset_robot, real, run_directory
 
 #: grid points per axis: below 10 the curves cannot be traced, above 2000 the map holds
 #: 4 million points (memory, and minutes of contouring)
 GRID_RANGE = (10, 2000)
 FILES = ("workspace.png", "workspace.json")
-MECHANISMS = ("five-bar", "3rpr")
-#: default orientation of the 3-RPR slice, rad (the rpr-crossing preset crosses at φ ≈ 0.3)
-DEFAULT_PHI = 0.3
+MECHANISMS = robots.cli_names()
+#: default orientation of each sliced robot's slice, rad (the 3-RPR's: its preset's crossing)
+DEFAULT_PHI = {r.cli_name: r.slice_phi for r in robots.entries()
+               if r.cli_name and r.has_orientation}
 
 
 def add_parser(sub):
@@ -35,8 +37,9 @@ def add_parser(sub):
                    "at one platform orientation (--phi)")
     w.add_argument("--phi", type=float, default=None, metavar="RAD",
                    help="with --mechanism 3rpr: platform orientation of the slice, in "
-                   f"RADIANS (not degrees), in [-π, π] (default {DEFAULT_PHI}, the crossing "
-                   "of the rpr-crossing preset)")
+                   "RADIANS (not degrees), in [-π, π] (default "
+                   + ", ".join(f"{v:g} for {k}" for k, v in DEFAULT_PHI.items())
+                   + ", the crossing of its preset)")
     w.add_argument("--grid", type=int, default=400, metavar="N",
                    help=f"grid points per axis, in [{GRID_RANGE[0]}, {GRID_RANGE[1]}] "
                    "(default 400)")
@@ -50,7 +53,8 @@ def check(args):
             why="grid points per axis: below 10 no curve can be traced, above 2000 the map "
             "holds 4 million points")
     args._mechanism = args.mechanism
-    if args.mechanism != "3rpr":
+    entry = robots.by_cli_name(args.mechanism)
+    if not entry.has_orientation:
         if args.phi is not None:
             raise UsageError(f"--phi is the platform orientation of a 3-RPR slice; use it with "
                              f"--mechanism 3rpr (the {args.mechanism} has no platform "
@@ -60,15 +64,14 @@ def check(args):
         args._phi = None
         return
     if args.phi is None:
-        args.phi = DEFAULT_PHI
+        args.phi = entry.slice_phi
     args._phi = args.phi
     real("--phi", args.phi, lo=-math.pi, hi=math.pi, unit="rad",
          why="the slice's platform orientation in radians, not degrees")
-    from pkmcross.model.robots.three_rpr.model import ThreeRPR
-    robot = ThreeRPR.ipc()
+    robot = entry.build()
     _, _, S = robot.workspace_slice(args.phi, 200)
     if not np.any(np.isfinite(S)):
-        raise UsageError(f"--phi {args.phi:g} rad: no position of the 3-RPR is reachable at "
+        raise UsageError(f"--phi {args.phi:g} rad: no position of the {entry.label} is reachable at "
                          "this orientation (every leg within its stroke); choose another --phi")
 
 
@@ -78,7 +81,8 @@ def run(args) -> int:
     from pkmcross.model.workspace import workspace_map
     from pkmcross.viz import plotting
 
-    rpr = args._mechanism == "3rpr"
+    entry = robots.by_cli_name(args._mechanism)
+    rpr = entry.has_orientation
     robot = preset_robot(args._mechanism)
     with rd.open():
         rd.stage("computing")
@@ -88,11 +92,7 @@ def run(args) -> int:
         with rd.file("workspace.png") as tmp:
             plotting.workspace_figure(wmap, robot, tmp)
         data = wmap.to_json()
-        if rpr:
-            data["robot"] = ("IPC 3-RPR (ThreeRPR.ipc()), strokes "
-                             f"[{robot.rho_min:g}, {robot.rho_max:g}] m")
-        else:
-            data["robot"] = "LS2N five-bar (FiveBar.ls2n())"
+        data["robot"] = entry.describe(robot)
         data["grid"] = args.grid
         rd.write_json("workspace.json", data)
         rd.finish()

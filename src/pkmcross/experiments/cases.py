@@ -10,17 +10,13 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from pkmcross import plants
+from pkmcross import robots
 from pkmcross.control import ClassicalCTC, PDFriction, SingularityCTC
 from pkmcross.control.lqr import SingularityLQR
 from pkmcross.core.checks import real
 from pkmcross.experiments.batch import TrialSpec, run_batch
 from pkmcross.model.idm import joint_space_classical
-from pkmcross.model.robots.five_bar.model import FiveBar
-from pkmcross.model.robots.five_bar_dyad.model import FiveBarDyad
-from pkmcross.model.robots.three_rpr.model import ThreeRPR
 from pkmcross.observer.observer import ModeObserver, position_noise
-from pkmcross.reference import lpjts_demo, paper_table2, rpr_crossing
 from pkmcross.simulation import SensorModel, simulate
 from pkmcross.simulation.loop import control_grid
 
@@ -32,7 +28,8 @@ __all__ = ["ExperimentConfig", "Case", "CASES", "make_controller", "make_plant",
 @dataclass(frozen=True)
 class Case:
     """A named experiment: how to build its model and reference, which controllers it
-    compares, which plants can run it, and the dynamic parameters its trials perturb."""
+    compares, which plants can run it, and the dynamic parameters its trials perturb.
+    Made from a robot's registry entry (:mod:`pkmcross.robots`), one case per robot."""
 
     name: str
     model: object            # () -> Mechanism
@@ -42,36 +39,29 @@ class Case:
     trial_parameters: tuple
     eps: float = 0.1         # ε = ε_s of eqs. (39), (52) unless the config sets them
     trial_sensor: object = None   # encoders of repeated trials (None: TRIAL_SENSOR)
+    robot: object = None     # its registry entry
 
 
-CASES = {
-    "paper-table2": Case("paper-table2", FiveBar.ls2n,
-                         lambda m, cfg: paper_table2(m, snap=cfg.snap),
-                         ("singular", "classic", "pd", "lqr"), ("kkt", "pinocchio"),
-                         ("zz11", "zz21", "m3", "fs11", "fs21", "foff11")),
-    "lpjts-demo": Case("lpjts-demo", FiveBarDyad.lpjts_demo, lambda m, cfg: lpjts_demo(m),
-                       ("singular", "singular-eq24", "classic", "pd"), ("kkt", "pinocchio"),
-                       ("zz11", "zz21", "m3", "fs11", "fs21", "foff11")),
-    # the IPC 3-RPR: 1/κ(A) ≤ 0.25 along the whole path, so ε = 0.05 (see rpr_crossing)
-    "rpr-crossing": Case("rpr-crossing", ThreeRPR.ipc, lambda m, cfg: rpr_crossing(m),
-                         ("singular", "classic", "pd", "lqr"), ("kkt", "pinocchio"),
-                         ("m", "Izz", "fs1", "fs2", "fs3", "fv1", "fv2", "fv3"), eps=0.05,
-                         trial_sensor="linear"),
-}
+def _case(r) -> Case:
+    return Case(r.case, r.build, lambda m, cfg, r=r: r.preset(m, snap=cfg.snap), r.controllers,
+                r.plants, r.trial_parameters, eps=r.eps, trial_sensor=r.trial_sensor, robot=r)
+
+
+CASES = {r.case: _case(r) for r in robots.entries()}
 #: kept for callers of the first versions
 CONTROLLERS = CASES["paper-table2"].controllers
 #: parameters the trials of the paper case perturb (the identified ones of sec. 4.1)
 TRIAL_PARAMETERS = CASES["paper-table2"].trial_parameters
 #: sensor of repeated trials: 17-bit encoders, 2e-5 rad noise, velocity by differencing
-TRIAL_SENSOR = SensorModel(counts_per_rev=2**17, noise_std=2e-5, velocity="difference")
+TRIAL_SENSOR = robots.get("five-bar").trial_sensor
 #: sensor of trials on prismatic actuators: a 1 µm linear scale with 1 µm noise (a rotary
 #: 17-bit encoder read as metres would be a 48 µm step)
-LINEAR_TRIAL_SENSOR = SensorModel(resolution=1e-6, noise_std=1e-6, velocity="difference")
+LINEAR_TRIAL_SENSOR = robots.get("3rpr").trial_sensor
 
 
 def trial_sensor(case: str) -> SensorModel:
-    """The sensor repeated trials of ``case`` use by default."""
-    return LINEAR_TRIAL_SENSOR if CASES[case].trial_sensor == "linear" else TRIAL_SENSOR
+    """The sensor repeated trials of ``case`` use by default (its robot's)."""
+    return robots.by_case(case).trial_sensor
 
 
 @dataclass(frozen=True)
@@ -114,9 +104,10 @@ class ExperimentConfig:
         if self.plant not in c.plants:
             raise ValueError(f"plant must be one of {list(c.plants)} for case {self.case}, "
                              f"got {self.plant!r}")
-        if self.case == "lpjts-demo" and self.true_distal_mass:
-            raise ValueError("the lpjts-demo case has massless five-bar distal links (the dyad "
-                             "carries the passive dynamics); true_distal_mass must be 0")
+        if self.true_distal_mass and not c.robot.distal_mass:
+            raise ValueError(f"the {self.case} case's robot ({c.robot.title}) takes no "
+                             "distal-mass error (its distal links are massless, or it has "
+                             "none); true_distal_mass must be 0")
         for n in ("rate_hz", "omega", "zeta", "plant_dt", "true_m3_scale", "true_zz_scale"):
             real(n, getattr(self, n), lo=0.0, lo_open=True)
         real("true_distal_mass", self.true_distal_mass, lo=0.0, what=" >= 0 kg")
@@ -142,27 +133,19 @@ class ExperimentConfig:
 
 
 def true_params(model, cfg: ExperimentConfig):
-    """The plant's physical parameters: the model scaled, plus optional distal links
-    (uniform bars: centre at mid-length, inertia m l²/12). For the 3-RPR the scalings
-    apply to its platform mass (true_m3_scale) and inertia (true_zz_scale)."""
-    if isinstance(model, ThreeRPR):
-        if cfg.true_distal_mass:
-            raise ValueError("true_distal_mass applies to the five-bar cases only")
-        return model.scaled({"m": cfg.true_m3_scale, "Izz": cfg.true_zz_scale})
-    m = cfg.true_distal_mass
-    return model.replace(m3=model.m3 * cfg.true_m3_scale, zz11=model.zz11 * cfg.true_zz_scale,
-                         zz21=model.zz21 * cfg.true_zz_scale, m12=m, m22=m,
-                         c12=model.l12 / 2, c22=model.l22 / 2, I12=m * model.l12**2 / 12,
-                         I22=m * model.l22**2 / 12)
+    """The plant's physical parameters: the model with the config's scalings applied by its
+    robot's entry (five-bar: platform mass m3, proximal inertias zz11 and zz21, optional
+    distal links as uniform bars — centre at mid-length, inertia m l²/12; 3-RPR: platform
+    mass and inertia)."""
+    scales = {"m3": cfg.true_m3_scale, "zz": cfg.true_zz_scale,
+              "distal_mass": cfg.true_distal_mass}
+    return robots.for_mechanism(model).true_params(model, scales)
 
 
 def plant_params(model, cfg: ExperimentConfig, base=None):
     """True parameters for the plant of the case: the model (or ``base``, e.g. a perturbed
     copy) with the config's scalings (see :func:`true_params`)."""
-    base = model if base is None else base
-    if isinstance(base, FiveBarDyad):
-        return base.replace(five_bar=true_params(base.five_bar, cfg))
-    return true_params(base, cfg)
+    return true_params(model if base is None else base, cfg)
 
 
 def perturbed_plant_params(model, rng, rel: float = 0.1, names=None):
@@ -180,9 +163,8 @@ STOP_DIVERGENCE_BOUND = float(np.pi)
 #: the observer's default settings (ModeObserver keyword arguments); per case, see
 #: :func:`make_observer`
 OBSERVER_SETTINGS = dict(rel=0.1, threshold=10.0)
-#: observer window of each case, s: the five-bar's two assembly modes differ strongly
-#: (0.15 s is plenty), the dyad's elbow modes barely (its LLR grows by about 10 per 0.1 s)
-CASE_WINDOW_S = {"paper-table2": 0.15, "lpjts-demo": 0.25, "rpr-crossing": 0.15}
+#: observer window of each case, s (its robot's observer settings)
+CASE_WINDOW_S = {r.case: r.observer.get("window_s", 0.25) for r in robots.entries()}
 #: the observer's encoder-noise floor for an ideal sensor, joint units: the observer
 #: integrates the predicted accelerations linearly over each sample, which leaves errors of
 #: order T³·jerk (≈ 1e-7 rad at 1 kHz on the paper's path), so a noise-free reading is not
@@ -208,15 +190,8 @@ def make_observer(model, ref, cfg: "ExperimentConfig", sensor: SensorModel | Non
     sensor = trial_sensor(cfg.case) if sensor is None else sensor
     kw = dict(OBSERVER_SETTINGS if settings is None else settings)
     kw.setdefault("window_s", CASE_WINDOW_S.get(cfg.case, 0.25))
-    if cfg.case == "lpjts-demo":
-        # the elbow modes' evidence peaks inside the σ_p zone (1/κ(J_d) < 0.2) and the dyad
-        # stays near it: decide from 1/κ(J_d) = ε_p = 0.1
-        kw.setdefault("regular_inv_kappa", 0.1)
-    if cfg.case == "rpr-crossing":
-        # the 3-RPR's DGM is a polynomial solve (≈ 2 ms): continue the branches in between;
-        # 1/κ(A) ≤ 0.17 along its path (the case's ε is 0.05): regular from 2ε = 0.1
-        kw.setdefault("dgm_every", 10)
-        kw.setdefault("regular_inv_kappa", 0.1)
+    for k, v in CASES[cfg.case].robot.observer.items():    # the robot's own settings
+        kw.setdefault(k, v)
     noise = max(position_noise(sensor), OBSERVER_NOISE_FLOOR)
     return ModeObserver(model, cfg.rate_hz, kind=getattr(ref, "kind", "type2"),
                         noise_std=noise, parameters=CASES[cfg.case].trial_parameters, **kw)
@@ -272,13 +247,7 @@ def make_plant(params, cfg: ExperimentConfig):
     the independent Pinocchio closed chain. ``cfg.backend == "numpy"`` selects the KKT
     plants' numpy path (compiled otherwise)."""
     kb = "numpy" if cfg.backend == "numpy" else None
-    if cfg.plant == "pinocchio":
-        if isinstance(params, FiveBarDyad):
-            return plants.PinocchioFiveBarDyad(params, dt=cfg.plant_dt)
-        if isinstance(params, ThreeRPR):
-            return plants.PinocchioThreeRPR(params, dt=cfg.plant_dt)
-        return plants.PinocchioFiveBar(params, dt=cfg.plant_dt)
-    return plants.kkt_plant(params, dt=cfg.plant_dt, backend=kb)
+    return robots.for_mechanism(params).plant(cfg.plant, params, dt=cfg.plant_dt, backend=kb)
 
 
 def case_model_and_reference(cfg: ExperimentConfig):

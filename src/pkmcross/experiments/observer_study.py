@@ -43,6 +43,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from pkmcross import robots
 from pkmcross.core.checks import positive_int
 from pkmcross.experiments.cases import (CASE_WINDOW_S, CASES, OBSERVER_NOISE_FLOOR,
                                         OBSERVER_SETTINGS, ExperimentConfig,
@@ -203,8 +204,8 @@ def simulate_trial(spec, on_failed_crossing="continue", observer_settings=None):
     return res
 
 
-#: the controller's ε (eq. 39) of each case (its σ decides the planned zone)
-CASES_EPS = {"paper-table2": 0.1, "lpjts-demo": 0.1, "rpr-crossing": 0.05}
+#: the controller's ε (eq. 39) of each case (its σ decides the planned zone): its robot's
+CASES_EPS = {r.case: r.eps for r in robots.entries()}
 
 
 def _model_of(spec):

@@ -71,9 +71,7 @@ def _runs():
         yield lambda mech=mech, r=r, kind=kind: simulate(
             KKTPlant(mech), SingularityCTC(mech, r, 900, 60), r, sensor=sensor, t_end=0.06,
             rng=0, observer=ModeObserver(mech, 1000.0, kind=kind, noise_std=3e-5))
-    three = _three_rpr_runs()
-    if three is not None:
-        yield from three
+    yield from _case_runs()
 
 
 def _direct_calls():
@@ -119,11 +117,11 @@ def plant_qa(plant):
     return mech.igm(np.array([0.0, 0.14]), mech.working_mode_default)
 
 
-def _three_rpr_runs():
-    if "rpr-crossing" not in CASES:
-        return None
-    return [lambda: run_case(ExperimentConfig(case="rpr-crossing", rate_hz=1000.0),
-                             ("singular",))]
+def _case_runs():
+    """Every registered robot's case with its singularity-robust controller: its model's
+    kernels, its plant's and its reference's, in the signatures its commands use."""
+    return [lambda case=case: run_case(ExperimentConfig(case=case, rate_hz=1000.0),
+                                       ("singular",)) for case in CASES]
 
 
 # ---- the first run of a command: only its kernels, on both cores ------------------------

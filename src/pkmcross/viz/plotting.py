@@ -18,7 +18,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import ListedColormap  # noqa: E402
 
-from pkmcross.model.robots.three_rpr.model import ThreeRPR
+from pkmcross import robots
 
 MM = 1e3
 ASPECT_COLORS = {1: "#cfe3f7", -1: "#f9dcc4"}
@@ -59,13 +59,25 @@ def _error_scale(unit: str):
 
 
 def _is_rpr(robot) -> bool:
-    return isinstance(robot, ThreeRPR)
+    """Whether the platform pose has an orientation (x, y, φ): such robots are drawn as
+    the projection of a platform point on (x, y) over a workspace slice at one φ."""
+    return len(getattr(robot, "coordinate_names", ())) > 2
+
+
+def _entry(robot_or_name):
+    """The registry entry of a mechanism, its class or its class name (None: unregistered)."""
+    for r in robots.entries():
+        cls = r.mechanism_class
+        if robot_or_name in (cls, cls.__name__) or isinstance(robot_or_name, cls):
+            return r
+    return None
 
 
 def _mech_name(robot_or_name) -> str:
-    name = robot_or_name if isinstance(robot_or_name, str) else type(robot_or_name).__name__
-    return {"FiveBar": "Five-bar", "FiveBarDyad": "Five-bar with a passive dyad",
-            "ThreeRPR": "3-RPR"}.get(name, name)
+    r = _entry(robot_or_name)
+    if r is not None:
+        return r.label
+    return robot_or_name if isinstance(robot_or_name, str) else type(robot_or_name).__name__
 
 
 def _joints(res):
@@ -564,7 +576,9 @@ def fig4_path(results, reference, wmap, robot, path, zoom_map=None, zoom_half=No
         axes[0].set_title("Paths to scale over the workspace (aspects shaded)", fontsize=10)
     S = reference.crossings[0].point * MM
     if zoom_half is None:
-        zoom_half = {"type2": 0.012, "lpjts": 0.030}[kind] if not rpr else crossing_zoom_half(reference)
+        entry = _entry(robot)
+        zoom_half = (entry.zoom_half if entry is not None and entry.zoom_half is not None
+                     else crossing_zoom_half(reference))
     zh = zoom_half * MM
     if zoom_map is not None:   # a finer map for the zoom, so the aspect boundary is smooth
         _zoom_image(axes[1], zoom_map)
@@ -687,7 +701,9 @@ def fig5(res, path, title=None):
     if n and res.status == "plant_failure":
         status += f" (plant state non-finite after t = {t[-1]:.3f} s)"
     mech = res.config.get("mechanism")
-    who = f"{_mech_name(mech)}, " if mech == "ThreeRPR" else ""
+    # the paper's robots go unnamed (its Fig. 5); others say which robot it is
+    entry = _entry(mech)
+    who = f"{_mech_name(mech)}, " if entry is not None and entry.has_orientation else ""
     fig.suptitle(title or f"Fig. 5 — {who}{lab}, {res.config['control_rate_hz']:g} Hz control: "
                  f"status {res.status}, {status}", fontsize=11)
     _save(fig, path, dpi=120)

@@ -56,6 +56,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pkmcross import robots
 from pkmcross.experiments.cases import CASES, ExperimentConfig, case_model_and_reference
 from pkmcross.simulation.loop import MAX_SAMPLES
 
@@ -216,7 +217,7 @@ def schema(case: str) -> dict:
         Key("plant", "dt_s", "float", 1e-4, lo=0.0, hi=1e-3, lo_open=True, unit="s",
             doc="RK4 step of the plant"),
     ]
-    if case == "paper-table2":
+    if c.robot.distal_mass:
         keys.append(Key("plant", "distal_mass_kg", "float", 0.0, lo=0.0, hi=10.0, unit="kg",
                         doc="mass of each distal link in the plant (uniform bar; the model "
                             "has none)"))
@@ -536,8 +537,9 @@ def _unknown_text(path, sch, case) -> str:
     hint = f"; did you mean {near[0]}?" if near else ""
     why = ""
     if sec == "plant" and name == "distal_mass_kg":
-        why = " (distal_mass_kg applies to the paper-table2 case only: the other cases have " \
-              "no five-bar distal links with a mass to add)"
+        takes = [r.case for r in robots.entries() if r.distal_mass]
+        why = f" (distal_mass_kg applies to the {', '.join(takes)} case only: the other " \
+              "cases have no five-bar distal links with a mass to add)"
     elif sec == "sensor" and name in ("encoder_bits", "counts_per_rev"):
         why = f" ({case} has prismatic joints: give resolution_m)"
     elif re.search(r"_(rad|nm)(_|$)", name) and "rad" not in str(keys):
