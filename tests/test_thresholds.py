@@ -18,9 +18,8 @@ import pytest
 from pkmcross import FiveBar, FiveBarDyad, ThreeRPR
 from pkmcross.cli import tune_eps
 from pkmcross.control import SingularityCTC, ThresholdWarning
-from pkmcross.control.thresholds import (_bilinear, _blend, _check_common, _predict, _tables,
-                                         choose_thresholds, error_kernels, exact_torque,
-                                         forward_dynamics, predict_thresholds)
+from pkmcross.control.thresholds import (choose_thresholds, error_kernels, exact_torque,
+                                         forward_dynamics, predict_thresholds, threshold_tables)
 from pkmcross.plants import KKTFiveBar, PinocchioThreeRPR
 from pkmcross.reference import lpjts_demo, paper_table2, rpr_crossing
 from pkmcross.simulation import SensorModel, simulate
@@ -40,7 +39,7 @@ def _ref():
 
 @pytest.fixture(scope="module")
 def tables():
-    return _tables(ROBOT, _ref(), RATE, "eq20", "paper", 0.0)
+    return threshold_tables(ROBOT, _ref(), rate_hz=RATE)
 
 
 BOUNDS = dict(tracking_error=None, velocity_error=None, model_error=0.0, parameters=None,
@@ -49,21 +48,34 @@ BOUNDS = dict(tracking_error=None, velocity_error=None, model_error=0.0, paramet
 
 
 def _predict_on(tb, eps, eps_s, **bounds):
-    """predict_thresholds on the shared tables (the same computation, tables not rebuilt)."""
-    return _predict(tb, _check_common(ROBOT, _ref(), **{**BOUNDS, **bounds}), eps, eps_s, 0.1, 0.1)
+    """predict_thresholds on the shared tables (not tabulated again)."""
+    return predict_thresholds(ROBOT, _ref(), eps, eps_s, 0.1, 0.1, tables=tb,
+                              **{**BOUNDS, **bounds})
 
 
-def test_shared_tables_give_what_predict_thresholds_gives(tables):
-    a = _predict_on(tables, 0.1, 0.05, tracking_error=2e-3, sensor=SENSOR)
-    b = predict_thresholds(ROBOT, _ref(), 0.1, 0.05, tracking_error=2e-3, sensor=SENSOR,
-                           rate_hz=RATE, safety=1.0)
-    for name in ("torque_excess", "model_error", "nominal_error", "error_bound", "peak_torque"):
-        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+def test_tables_made_for_another_prediction_are_refused(tables):
+    """Shared tables are used only where they were made for the prediction: another rate,
+    reference, mechanism, LPJTS range or parameter set is named, not silently predicted
+    with (a prediction from tables made at 250 Hz for a 500 Hz loop would be wrong)."""
+    for kw, match in [(dict(rate_hz=500.0), r"rate_hz \(tables 250\.0, prediction 500\.0\)"),
+                      (dict(eps_p=0.2), r"eps_p/eps_sp up to 0\.2 \(tables up to 0\.1"),
+                      (dict(tracking_error=None, model_error=0.1, parameters=["m3"]),
+                       r"parameters \(tables \(\), prediction \('m3',\)\)"),
+                      (dict(lpjts_form="eq24"), r"lpjts_form")]:
+        args = {**BOUNDS, "tracking_error": 1e-3, **kw}
+        eps_p = args.pop("eps_p", 0.1)
+        with pytest.raises(ValueError, match=match):
+            predict_thresholds(ROBOT, _ref(), 0.1, 0.05, eps_p, tables=tables, **args)
+    with pytest.raises(ValueError, match=r"differ in mechanism; reference"):
+        other = ROBOT.scaled({"m3": 2.0})
+        predict_thresholds(other, paper_table2(other), 0.1, tables=tables, tracking_error=1e-3,
+                           rate_hz=RATE)
+    with pytest.raises(ValueError, match="tables must be what threshold_tables"):
+        predict_thresholds(ROBOT, _ref(), 0.1, tables={}, tracking_error=1e-3, rate_hz=RATE)
 
 
 def _model(tb, eps, eps_s):
-    s, ss = _blend(tb.inv_kappa_A, eps), _blend(tb.inv_kappa_A, eps_s)
-    M, h = _bilinear(tb.MT, s, ss), _bilinear(tb.hT, s, ss)
+    M, h = tb.model(tb.sigma(eps), tb.sigma(eps_s))
     D = np.einsum("kij,kjl->kil", tb.F, M) - np.eye(2)
     d0 = np.einsum("kij,kj->ki", tb.F, np.einsum("kij,kj->ki", M, tb.qa_ddot) + h) + tb.f \
         - tb.qa_ddot
@@ -170,7 +182,7 @@ def test_lpjts_tables_are_the_controllers_model(lpjts_case, form):
     """T1 on the LPJTS case: where σ_p < 1 the controller serves the LPJTS model (eqs. 20–21
     or 24, 46–48), bilinear in (σ_p, σ_sp); elsewhere the type 2 one."""
     mech, ref = lpjts_case
-    tb = _tables(mech, ref, 50.0, form, "paper", 0.1)
+    tb = threshold_tables(mech, ref, rate_hz=50.0, lpjts_form=form, eps_p_max=0.1)
     p = predict_thresholds(mech, ref, 0.1, 0.05, 0.06, 0.02, tracking_error=1e-3, rate_hz=50.0,
                            lpjts_form=form)
     assert np.any(p.branch == 2) and np.any(p.branch == 1)
@@ -183,9 +195,8 @@ def test_lpjts_tables_are_the_controllers_model(lpjts_case, form):
         u = qdd + 900.0 * 1e-3
         lp = p.branch[k] == 2
         a, b2 = (p.sigma_p[k], p.sigma_sp[k]) if lp else (p.sigma[k], p.sigma_s[k])
-        C, c = (tb.MP, tb.hP) if lp else (tb.MT, tb.hT)
-        M = _bilinear(C[k:k + 1], np.array([a]), np.array([b2]))[0]
-        h = _bilinear(c[k:k + 1], np.array([a]), np.array([b2]))[0]
+        M, h = tb.model(a, b2, lpjts=lp)
+        M, h = M[k], h[k]
         np.testing.assert_allclose(tau, M @ u + h, rtol=1e-9, atol=1e-9)
     c = choose_thresholds(mech, ref, tracking_error=1e-3, torque_budget=2.0, rate_hz=50.0,
                           lpjts_form=form, samples_per_blend=1,
@@ -199,9 +210,8 @@ def test_model_error_three_rpr_against_pinocchio():
     Pinocchio plant: δ = δ0 + D v at sampled states across the blend."""
     mech = ThreeRPR.ipc()
     ref = rpr_crossing(mech)
-    tb = _tables(mech, ref, 100.0, "eq20", "paper", 0.0)
-    s, ss = _blend(tb.inv_kappa_A, 0.05), _blend(tb.inv_kappa_A, 0.025)
-    M, h = _bilinear(tb.MT, s, ss), _bilinear(tb.hT, s, ss)
+    tb = threshold_tables(mech, ref, rate_hz=100.0)
+    M, h = tb.model(tb.sigma(0.05), tb.sigma(0.025))
     plant = PinocchioThreeRPR(mech, coulomb_velocity=0.0)
     tab = ref.tabulate(tb.t)
     rng = np.random.default_rng(3)
@@ -235,7 +245,7 @@ def test_parameter_sensitivities_against_a_perturbed_plant():
     """T8: S_p = ∂q̈a/∂ln p at the reference torque, held to the independent KKT plant with
     one parameter off by 2 %: Δq̈a ≈ 0.02 S_p (first order)."""
     names = ("zz11", "m3", "fs21")
-    tb = _tables(ROBOT, _ref(), 50.0, "eq20", "paper", 0.0, names)
+    tb = threshold_tables(ROBOT, _ref(), rate_hz=50.0, model_error=0.1, parameters=names)
     tab = _ref().tabulate(tb.t)
     for m, name in enumerate(names):
         plant = KKTFiveBar(ROBOT.scaled({name: 1.02}), coulomb_velocity=0.0, backend="numpy")

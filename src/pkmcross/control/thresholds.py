@@ -55,7 +55,8 @@ from pkmcross.model.idm import (inv_cond_sv, joint_space_lpjts, joint_space_lpjt
                                 joint_space_type2, weighted_terms)
 from pkmcross.model.mechanism import Dynamics, Kinematics, Mechanism
 
-__all__ = ["ThresholdPrediction", "ThresholdChoice", "predict_thresholds", "choose_thresholds",
+__all__ = ["ThresholdPrediction", "ThresholdChoice", "ThresholdTables", "threshold_tables",
+           "predict_thresholds", "choose_thresholds",
            "forward_dynamics", "exact_torque", "error_kernels", "DEFAULT_CANDIDATES",
            "MAX_SAMPLES", "ASSUMPTIONS", "NOISE_RISK", "MAX_MODEL_ERROR",
            "model_error_refusal"]
@@ -195,8 +196,12 @@ def _bilinear(C, a, b):
 
 
 @dataclass(frozen=True)
-class _Tables:
-    """What a prediction needs along the reference, computed once for every threshold."""
+class ThresholdTables:
+    """What a prediction needs along the reference, computed once for every threshold
+    (:func:`threshold_tables`): the reference and the model on the control grid. Pass it as
+    ``tables=`` to :func:`predict_thresholds` to predict many thresholds without
+    tabulating again; it is refused there when it was made for another mechanism,
+    reference, rate, LPJTS form, row scaling, LPJTS range or parameter set."""
 
     t: np.ndarray
     qa: np.ndarray
@@ -214,6 +219,32 @@ class _Tables:
     S: np.ndarray        # (N, P, n) ∂q̈a/∂ln p at τ_ref for each perturbed parameter
     parameters: tuple
     kind: str
+    # what the tables were made for (checked by predict_thresholds(tables=...))
+    mechanism: object = field(default=None, repr=False, compare=False)
+    reference: object = field(default=None, repr=False, compare=False)
+    rate_hz: float = float("nan")
+    lpjts_form: str = ""
+    row_scale: str = ""
+    lp_limit: float = 0.0
+
+
+    def model(self, sigma, sigma_s, lpjts: bool = False):
+        """(M, h) of the controller's torque τ = M u + h at every sample for the blend
+        factors ``sigma``, ``sigma_s`` ((N,) or scalars): the type 2 model's corners, or
+        (``lpjts``) the LPJTS model's, interpolated bilinearly (NaN where not tabulated)."""
+        N = self.t.size
+        a = np.broadcast_to(np.asarray(sigma, float), (N,))
+        b = np.broadcast_to(np.asarray(sigma_s, float), (N,))
+        C, c = (self.MP, self.hP) if lpjts else (self.MT, self.hT)
+        return _bilinear(C, a, b), _bilinear(c, a, b)
+
+    def sigma(self, eps):
+        """σ of eq. (39) along the reference for threshold ``eps`` (1 outside the blend)."""
+        return _blend(self.inv_kappa_A, eps)
+
+
+#: the previous name of the tables' type
+_Tables = ThresholdTables
 
 
 def _sensitive_parameters(mechanism, names):
@@ -297,7 +328,9 @@ def _tables(mechanism, reference, rate_hz, lpjts_form, row_scale, lp_limit,
               hT, MP, hP, F, f, tau_ref, S)
     for a in arrays:
         a.flags.writeable = False
-    return _Tables(*arrays, tuple(parameters), kind)
+    return ThresholdTables(*arrays, tuple(parameters), kind, mechanism=mechanism,
+                           reference=reference, rate_hz=float(rate_hz), lpjts_form=lpjts_form,
+                           row_scale=row_scale, lp_limit=float(lp_limit))
 
 
 # ----------------------------------------------------------------------------- inputs
@@ -647,11 +680,56 @@ def _predict(tb: _Tables, b: _Bounds, eps, eps_s, eps_p, eps_sp,
                                samples_per_blend=float(spb), bounded=bounded, **out)
 
 
+def threshold_tables(mechanism, reference, *, rate_hz=1000.0, lpjts_form="eq20",
+                     row_scale="paper", eps_p_max=0.1, model_error=0.0, parameters=None,
+                     tracking_error=None) -> ThresholdTables:
+    """The tables :func:`predict_thresholds` computes along ``reference`` (the model's
+    corners, the forward dynamics, the exact torque, the parameter sensitivities), made once
+    for predictions at many thresholds (``predict_thresholds(..., tables=...)``).
+
+    ``eps_p_max``: the largest ε_p, ε_sp the predictions will use (the LPJTS model is
+    tabulated where 1/κ(J_d) < 2·eps_p_max). ``model_error``, ``parameters``
+    and ``tracking_error`` decide, as in :func:`predict_thresholds`, whether parameter
+    sensitivities are tabulated (only when the tracking error is predicted from the model
+    error); the predictions must then give the same ones."""
+    b = _check_common(mechanism, reference, tracking_error=tracking_error, velocity_error=None,
+                      model_error=model_error, parameters=parameters, torque_budget=None,
+                      rate_hz=rate_hz, sensor=None, kp=900.0, kd=60.0, safety=1.0,
+                      samples_per_blend=4, lpjts_form=lpjts_form, row_scale=row_scale)
+    lp = _threshold("eps_p_max", eps_p_max)
+    return _tables(mechanism, reference, b.rate_hz, b.lpjts_form, b.row_scale, lp, b.parameters)
+
+
+def _tables_for(tables, mechanism, reference, b: _Bounds, lp_limit) -> ThresholdTables:
+    """``tables`` when they were made for this prediction, else ValueError saying which
+    input differs."""
+    if not isinstance(tables, ThresholdTables):
+        raise ValueError(f"tables must be what threshold_tables() returns, got "
+                         f"{type(tables).__name__}")
+    diff = []
+    if tables.mechanism is not mechanism and tables.mechanism != mechanism:
+        diff.append("mechanism")
+    if tables.reference is not reference:
+        diff.append("reference")
+    for name, want in (("rate_hz", b.rate_hz), ("lpjts_form", b.lpjts_form),
+                       ("row_scale", b.row_scale), ("parameters", tuple(b.parameters))):
+        have = tables.parameters if name == "parameters" else getattr(tables, name)
+        if have != want:
+            diff.append(f"{name} (tables {have!r}, prediction {want!r})")
+    if lp_limit > tables.lp_limit:
+        diff.append(f"eps_p/eps_sp up to {lp_limit:g} (tables up to {tables.lp_limit:g}; "
+                    "make them with eps_p_max >= that)")
+    if diff:
+        raise ValueError("tables were made for another prediction: they differ in "
+                         + "; ".join(diff))
+    return tables
+
+
 def predict_thresholds(mechanism, reference, eps=0.1, eps_s=None, eps_p=0.1, eps_sp=None, *,
                        tracking_error=None, velocity_error=None, model_error=0.0,
                        parameters=None, torque_budget=None, rate_hz=1000.0, sensor=None,
                        kp=900.0, kd=60.0, safety=2.0, samples_per_blend=4, lpjts_form="eq20",
-                       row_scale="paper") -> ThresholdPrediction:
+                       row_scale="paper", tables=None) -> ThresholdPrediction:
     """Predict torque excess, model error and tracking error along ``reference`` for given
     thresholds (module docstring; docs/thresholds.md).
 
@@ -680,6 +758,8 @@ def predict_thresholds(mechanism, reference, eps=0.1, eps_s=None, eps_p=0.1, eps
         1.8×, docs/thresholds.md §3.2).
     samples_per_blend, lpjts_form, row_scale : as :func:`choose_thresholds` and the
         controller.
+    tables : what :func:`threshold_tables` made for this mechanism, reference and these
+        settings (None: tabulated here) — the prediction is the same, without tabulating.
 
     Raises
     ------
@@ -695,8 +775,11 @@ def predict_thresholds(mechanism, reference, eps=0.1, eps_s=None, eps_p=0.1, eps
     eps_s = eps if eps_s is None else _threshold("eps_s", eps_s)
     eps_p = _threshold("eps_p", eps_p)
     eps_sp = eps_p if eps_sp is None else _threshold("eps_sp", eps_sp)
-    tb = _tables(mechanism, reference, b.rate_hz, b.lpjts_form, b.row_scale,
-                 max(eps_p, eps_sp), b.parameters)
+    if tables is not None:
+        tb = _tables_for(tables, mechanism, reference, b, max(eps_p, eps_sp))
+    else:
+        tb = _tables(mechanism, reference, b.rate_hz, b.lpjts_form, b.row_scale,
+                     max(eps_p, eps_sp), b.parameters)
     return _predict(tb, b, eps, eps_s, eps_p, eps_sp)
 
 
