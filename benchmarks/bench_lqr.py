@@ -98,11 +98,11 @@ def _row(res):
     dtau = np.diff(res.tau_cmd[:n], axis=0)
     ok = sum(c["success"] for c in m["crossings"]) if res.status in ("ok", "saturated") else 0
     return {"status": res.status, "crossings": int(ok), "planned": len(m["crossings"]),
-            "peak_tau": float(np.max(m["peak_abs_torque_nm"])),
-            "step_near": m["max_torque_step_near_crossing_nm"],
-            "peak_err": float(np.max(m["peak_error_rad"])),
-            "rms_err": float(np.max(m["rms_error_rad"])),
-            "final_pos": m["final_position_error_m"],
+            "peak_tau": float(np.max(m["peak_abs_effort"])),
+            "step_near": m["max_effort_step_near_crossing"],
+            "peak_err": float(np.max(m["peak_error"])),
+            "rms_err": float(np.max(m["rms_error"])),
+            "final_pos": m["final_position_error"],
             "dtau_rms": float(np.sqrt(np.mean(dtau**2))) if dtau.size else 0.0}
 
 

@@ -107,12 +107,12 @@ def run_cell(case, model, ref, table, trials, thresholds, form, budget, workers)
         for c in res.planned_crossings:
             near |= np.abs(res.t[:k] - c["t"]) <= 0.05
         return {"success": bool(m["all_crossings_succeeded"]), "status": m["status"],
-                "peak_error": float(max(m["peak_error_rad"])),
+                "peak_error": float(max(m["peak_error"])),
                 "peak_error_near_crossing": float(np.abs(res.error[:k][near]).max())
                 if near.any() else 0.0,
-                "peak_torque": float(max(m["peak_abs_torque_nm"])),
+                "peak_torque": float(max(m["peak_abs_effort"])),
                 "limit_hits": int(m["torque_limit_hits"]),
-                "step_near_crossing": float(m["max_torque_step_near_crossing_nm"])}
+                "step_near_crossing": float(m["max_effort_step_near_crossing"])}
 
     if workers == 1:
         return [one(t) for t in trials]
@@ -143,8 +143,8 @@ def check_runner(case, seed, workers):
     mine = run_cell(case, model, ref, table, specs_for(case, seed, 3),
                     dict(eps=0.1, eps_s=0.1, eps_p=0.05, eps_sp=0.05), "eq20", None, workers)
     for a, b in zip(ref_rows, mine):
-        if max(a["peak_error_rad"]) != b["peak_error"] or \
-                max(a["peak_abs_torque_nm"]) != b["peak_torque"] or a["success"] != b["success"]:
+        if max(a["peak_error"]) != b["peak_error"] or \
+                max(a["peak_abs_effort"]) != b["peak_torque"] or a["success"] != b["success"]:
             raise RuntimeError(f"{case}: this runner does not reproduce run_trials: {a} vs {b}")
 
 

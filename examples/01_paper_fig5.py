@@ -26,7 +26,7 @@ def main(out="out/examples"):
     fig5(res, out / "01_fig5_heavier_payload.png")
     m = res.metrics
     print(f"status {m['status']}, crossings {[c['success'] for c in m['crossings']]}, "
-          f"peak |tau| {m['peak_abs_torque_nm']} N·m, peak error {m['peak_error_rad']} rad")
+          f"peak |tau| {m['peak_abs_effort']} N·m, peak error {m['peak_error']} rad")
     return 0 if m["all_crossings_succeeded"] else 1
 
 

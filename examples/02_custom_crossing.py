@@ -37,7 +37,7 @@ def main(out="out/examples"):
     fig5(res, out / "02_custom_crossing.png")
     m = res.metrics
     print(f"status {m['status']}, crossed {m['all_crossings_succeeded']}, "
-          f"peak |tau| {np.round(m['peak_abs_torque_nm'], 3)} N·m")
+          f"peak |tau| {np.round(m['peak_abs_effort'], 3)} N·m")
     return 0 if m["all_crossings_succeeded"] else 1
 
 

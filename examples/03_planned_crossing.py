@@ -42,7 +42,7 @@ def main(out="out/examples"):
     print(f"planned in {plan.planning_time_s:.1f} s: predicted peak |tau| {plan.peak_torque:.3f} "
           f"N·m (Table 2 preset: {preset:.3f} N·m), {plan.duration_s:.3f} s; on Pinocchio: "
           f"{m['status']}, crossings {[c['success'] for c in m['crossings']]}, peak |tau| "
-          f"{np.round(m['peak_abs_torque_nm'], 3)} N·m")
+          f"{np.round(m['peak_abs_effort'], 3)} N·m")
     return 0 if m["all_crossings_succeeded"] and plan.peak_torque <= preset else 1
 
 

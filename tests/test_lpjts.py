@@ -312,8 +312,8 @@ def lpjts_run(kernels, demo):
     for n, r in res.items():
         m = r.metrics
         print(f"\n{n}: {m['status']}, crossings {[c['success'] for c in m['crossings']]}, peak err "
-              f"{m['peak_error_rad']}, peak tau {m['peak_abs_torque_nm']}, step near "
-              f"{m['max_torque_step_near_crossing_nm']:.3g}, drifts {m['max_loop_drift_per_loop_m']}")
+              f"{m['peak_error']}, peak tau {m['peak_abs_effort']}, step near "
+              f"{m['max_effort_step_near_crossing']:.3g}, drifts {m['max_loop_drift_per_loop']}")
     return res
 
 
@@ -322,11 +322,11 @@ def test_lpjts_crossing_goal_met_by_the_singular_controller(lpjts_run):
     m = lpjts_run["singular"].metrics
     assert m["all_crossings_succeeded"] and m["status"] == "ok"
     assert [c["mode_after"] for c in m["crossings"]] == [-1, 1]
-    assert max(m["peak_error_rad"]) < 0.01
-    assert max(m["peak_abs_torque_nm"]) < 1.0
-    assert m["max_torque_step_near_crossing_nm"] < 0.1
-    assert max(m["max_loop_drift_per_loop_m"]) < 1e-9
-    assert m["time_sigma_p_below_1_s"] > 0.3     # the σ_p zone was really used
+    assert max(m["peak_error"]) < 0.01
+    assert max(m["peak_abs_effort"]) < 1.0
+    assert m["max_effort_step_near_crossing"] < 0.1
+    assert max(m["max_loop_drift_per_loop"]) < 1e-9
+    assert m["time_sigma_p_below_1"] > 0.3     # the σ_p zone was really used
 
 
 def test_lpjts_paper_form_and_classical_baseline(lpjts_run):
@@ -334,8 +334,8 @@ def test_lpjts_paper_form_and_classical_baseline(lpjts_run):
     model (which inverts J_d) blows up at the contact."""
     s, p, c = (lpjts_run[k].metrics for k in ("singular", "singular-eq24", "classic"))
     assert p["all_crossings_succeeded"]
-    assert max(p["peak_error_rad"]) > 10 * max(s["peak_error_rad"])
-    assert c["status"] in ("plant_failure", "diverged") or max(c["peak_abs_torque_nm"]) > 1e3
+    assert max(p["peak_error"]) > 10 * max(s["peak_error"])
+    assert c["status"] in ("plant_failure", "diverged") or max(c["peak_abs_effort"]) > 1e3
     assert not c["all_crossings_succeeded"]
 
 
@@ -348,12 +348,12 @@ def test_matched_row_scale_removes_the_paper_forms_torque_steps(lpjts_run, demo,
                        ("singular-eq24",))
     m = res["singular-eq24"].metrics
     paper = lpjts_run["singular-eq24"].metrics
-    print(f"\neq24 torque step near the contacts: paper {paper['max_torque_step_near_crossing_nm']:.4g}"
-          f" N·m, matched {m['max_torque_step_near_crossing_nm']:.4g} N·m")
+    print(f"\neq24 torque step near the contacts: paper {paper['max_effort_step_near_crossing']:.4g}"
+          f" N·m, matched {m['max_effort_step_near_crossing']:.4g} N·m")
     assert m["all_crossings_succeeded"] and m["status"] == "ok"
-    assert paper["max_torque_step_near_crossing_nm"] > 1.0
-    assert m["max_torque_step_near_crossing_nm"] < 0.03          # 2.5× the measured 0.0122
-    assert max(m["peak_error_rad"]) > 0.02                        # "but not its error"
+    assert paper["max_effort_step_near_crossing"] > 1.0
+    assert m["max_effort_step_near_crossing"] < 0.03          # 2.5× the measured 0.0122
+    assert max(m["peak_error"]) > 0.02                        # "but not its error"
 
 
 def test_reproduce_cli_lpjts(tmp_path, kernels):

@@ -170,7 +170,7 @@ def test_regular_motion_tracks_like_the_ctc(kernels, ref):
     ctc = SingularityCTC(ROBOT, ref, kp=900.0, kd=60.0)
     r1 = simulate(KKTFiveBar(ROBOT), c, ref, t_end=0.25)
     r2 = simulate(KKTFiveBar(ROBOT), ctc, ref, t_end=0.25)
-    e1, e2 = np.max(r1.metrics["peak_error_rad"]), np.max(r2.metrics["peak_error_rad"])
+    e1, e2 = np.max(r1.metrics["peak_error"]), np.max(r2.metrics["peak_error"])
     assert r1.status == "ok" and e1 <= 1.25 * e2, (e1, e2)
     assert np.abs(r1.qa - r2.qa).max() < 5e-4
 
@@ -191,8 +191,8 @@ def test_crosses_both_singularities_of_the_round_trip(lqr, ref, plant):
     assert r.status == "ok"
     assert r.metrics["all_crossings_succeeded"]
     assert len(r.crossings) == 2
-    assert max(r.metrics["peak_abs_torque_nm"]) < 3.0
-    assert max(r.metrics["peak_error_rad"]) < bound, r.metrics["peak_error_rad"]
+    assert max(r.metrics["peak_abs_effort"]) < 3.0
+    assert max(r.metrics["peak_error"]) < bound, r.metrics["peak_error"]
 
 
 def test_online_law_is_the_table_product(lqr, ref):
@@ -256,7 +256,7 @@ def test_three_rpr_crosses(kernels):
     assert r.status == "ok"
     assert len(r.crossings) == 1 and r.crossings[0].mode_after == -r.crossings[0].mode_before
     assert r.metrics["crossings"][0]["success"]
-    assert max(r.metrics["peak_error_rad"]) < 1e-3
+    assert max(r.metrics["peak_error"]) < 1e-3
 
 
 def test_compiled_twin_and_loop_match_the_numpy_law(lqr, ref):

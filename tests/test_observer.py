@@ -261,7 +261,7 @@ def test_observer_decides_a_success_and_a_failure_within_50_ms(limited_run):
     om = res.metrics["observer"]
     assert [c["true_mode_after"] for c in om["crossings"]] == [-1, -1]
     for c in om["crossings"]:
-        assert c["correct"] and c["decision_delay_s"] <= 0.05
+        assert c["correct"] and c["decision_delay"] <= 0.05
     assert [c["observed_crossed"] for c in om["crossings"]] == [True, False]
     assert om["confident_wrong_samples"] == 0
     assert res.config["loop"] == "compiled" and res.config["observer"]["run"].startswith("replay")
@@ -449,10 +449,10 @@ def test_summary_counts_and_confusion_matrix():
         ok = delay is not None and delay <= 0.05 and obs_after == true_after
         rd = delay if robot_delay is None else robot_delay
         return {"t_planned": 0.35, "success": success, "zone_end_t": 0.4,
-                "decision_delay_s": delay, "observed_mode_after": obs_after,
+                "decision_delay": delay, "observed_mode_after": obs_after,
                 "true_mode_after": true_after, "planned_mode_after": planned,
                 "correct": ok, "robot_zone_end_t": 0.4,
-                "decision_delay_after_robot_zone_s": rd,
+                "decision_delay_after_robot_zone": rd,
                 "correct_after_robot_zone": rd is not None and rd <= 0.05
                 and obs_after == true_after,
                 "mode_at_segment_end": true_after if end_mode is None else end_mode,
@@ -460,7 +460,7 @@ def test_summary_counts_and_confusion_matrix():
                 "observed_crossed": None if obs_after == 0 else obs_after == planned,
                 "confident_wrong_samples": wrong}
     stop_ok = {"triggered": True, "at_rest": True, "in_observed_mode": True,
-               "within_torque_limit": True, "status": "stopped", "time_to_rest_s": 0.04}
+               "within_torque_limit": True, "status": "stopped", "time_to_rest": 0.04}
     rows = [{"index": 0, "family": "paper-nominal", "case": "paper-table2",
              "crossings": [c(True, 0.0, -1, -1), c(True, 0.08, 1, 1, 1, robot_delay=0.01)],
              "confident_wrong_samples": 0, "stop": None, "would_stop_t": None},
@@ -645,9 +645,9 @@ def test_observer_metrics_on_a_hand_made_record():
     m = observer_metrics(res)
     c1, c2 = m["crossings"]
     assert (c1["zone_start_t"], c1["zone_end_t"]) == (0.09, 0.11)
-    assert c1["decision_delay_s"] == pytest.approx(0.008, abs=1e-12)
+    assert c1["decision_delay"] == pytest.approx(0.008, abs=1e-12)
     assert (c1["observed_mode_after"], c1["true_mode_after"], c1["correct"]) == (-1, -1, True)
-    assert c2["decision_delay_s"] is None and not c2["correct"]
+    assert c2["decision_delay"] is None and not c2["correct"]
     assert m["confident_wrong_samples"] == 0
     obs[103] = 1                                      # one sample too long: now wrong
     assert observer_metrics(res)["confident_wrong_samples"] == 1
@@ -758,7 +758,7 @@ def test_three_rpr_observer_names_the_branch_among_more_than_two(kernels):
     om = res.metrics["observer"]
     c = om["crossings"][0]
     assert c["correct"] and c["observed_mode_after"] == c["true_mode_after"] == 1
-    assert c["decision_delay_s"] <= 0.05
+    assert c["decision_delay"] <= 0.05
     assert om["confident_wrong_samples"] == 0
 
 

@@ -154,7 +154,7 @@ def test_round_trip_beats_table2_and_crosses_on_pinocchio(round_trip, kernels):
     assert max(c.criterion_residual for c in ref.crossings) < 1e-8
     res = closed_loop(ref, PinocchioFiveBar(ROBOT))
     assert res.status == "ok" and res.metrics["all_crossings_succeeded"]
-    assert max(res.metrics["peak_abs_torque_nm"]) <= 1.05 * round_trip.peak_torque + 1e-3
+    assert max(res.metrics["peak_abs_effort"]) <= 1.05 * round_trip.peak_torque + 1e-3
     assert ref.config["planner"]["closed_loop"] and \
         all(l["ok"] for l in ref.config["planner"]["closed_loop"])
 
@@ -209,7 +209,7 @@ def test_random_pairs_cross_within_the_limit(index, kernels):
     assert res.peak_torque <= 0.95 * 5.0 + 1e-9
     sim = closed_loop(res.trajectory, KKTFiveBar(ROBOT))
     assert sim.status == "ok" and sim.metrics["all_crossings_succeeded"]
-    assert max(sim.metrics["peak_abs_torque_nm"]) <= 5.0
+    assert max(sim.metrics["peak_abs_effort"]) <= 5.0
 
 
 @pytest.mark.slow
@@ -234,7 +234,7 @@ def test_study_30_random_pairs(kernels):
         planned += 1
         sim = closed_loop(res.trajectory, plant)
         assert sim.metrics["all_crossings_succeeded"], i
-        assert max(sim.metrics["peak_abs_torque_nm"]) <= 5.0, i
+        assert max(sim.metrics["peak_abs_effort"]) <= 5.0, i
     assert planned >= 0.95 * 30
     assert max(times) <= 5.0
 
@@ -247,7 +247,7 @@ def test_closed_loop_check_keeps_the_prediction_honest(kernels):
     prediction. The lost-friction bound holds for every usable candidate, and binds."""
     from pkmcross.plants import KKTFiveBar
     plant = KKTFiveBar(ROBOT)
-    peak = lambda r: max(closed_loop(r.trajectory, plant).metrics["peak_abs_torque_nm"])  # noqa
+    peak = lambda r: max(closed_loop(r.trajectory, plant).metrics["peak_abs_effort"])  # noqa
     # the model-only plan needs the default search: the symmetric-axis crossing is the
     # optimum it finds (QUICK's plan needs only 1.3 times its prediction)
     model_only = plan_crossing_search(ROBOT, A, B, seed=0)
@@ -273,7 +273,7 @@ def test_leg_through_a_via_pose(kernels):
     assert len(res.settings["via_poses"]) == 1 and res.crossing_legs == (True, False)
     sim = closed_loop(res.trajectory, KKTFiveBar(ROBOT))
     assert sim.metrics["all_crossings_succeeded"]
-    assert max(sim.metrics["peak_abs_torque_nm"]) <= 5.0
+    assert max(sim.metrics["peak_abs_effort"]) <= 5.0
 
 
 def test_no_crossing_needed_gives_the_straight_quintic(kernels):

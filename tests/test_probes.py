@@ -192,13 +192,13 @@ def test_reproduce_summary_prints_the_applied_peak_beside_the_limit(kernels, tmp
     text = capsys.readouterr().out
     m = json.loads((out / "metrics.json").read_text())["controllers"]["pd"]
     assert rc == 0 and m["status"] == "stopped"
-    applied, cmd = max(m["peak_abs_applied_torque_nm"]), max(m["peak_abs_torque_nm"])
+    applied, cmd = max(m["peak_abs_applied_effort"]), max(m["peak_abs_effort"])
     assert applied <= 0.5 + 1e-12 < cmd
     line = next(l for l in text.splitlines() if l.lstrip().startswith("pd "))
     assert re.search(rf"peak\|τ\| applied +{applied:.3g} N·m \(limit 0\.5; commanded {cmd:.3g}\)",
                      line), line
     stop = next(l for l in text.splitlines() if "stopped at t =" in l)
-    after = max(m["stop"]["peak_abs_torque_after_stop_nm"])
+    after = max(m["stop"]["peak_abs_effort_after_stop"])
     assert re.search(rf"within the limit after the stop True \(applied peak {after:.3g}, "
                      r"commanded [0-9.e+-]+; limit 0\.5 N·m\)", stop), stop
 

@@ -111,9 +111,9 @@ def pinocchio_runs(kernels):
     for name, r in res.items():
         m = r.metrics
         print(f"\n3-RPR on Pinocchio, {name}: {m['status']}, crossings "
-              f"{[c['success'] for c in m['crossings']]}, peak |f| {m['peak_abs_torque_nm']} N, "
-              f"peak leg error {np.max(m['peak_error_rad']) * 1e3:.3f} mm, final "
-              f"{m['final_position_error_m'] * 1e3:.3f} mm")
+              f"{[c['success'] for c in m['crossings']]}, peak |f| {m['peak_abs_effort']} N, "
+              f"peak leg error {np.max(m['peak_error']) * 1e3:.3f} mm, final "
+              f"{m['final_position_error'] * 1e3:.3f} mm")
     return res
 
 
@@ -122,15 +122,15 @@ def test_singular_controller_crosses_into_the_planned_assembly_modes(pinocchio_r
     assert m["status"] == "ok" and m["all_crossings_succeeded"]
     assert [c["mode_after"] for c in m["crossings"]] == [1, -1]
     assert all(c["branch_after_ok"] for c in m["crossings"])
-    assert max(m["peak_abs_torque_nm"]) < 20.0                 # measured 15.4 N
-    assert max(m["peak_error_rad"]) < 3e-3                      # leg lengths, m (1.97 mm)
-    assert m["max_loop_drift_m"] < 1e-9
+    assert max(m["peak_abs_effort"]) < 20.0                 # measured 15.4 N
+    assert max(m["peak_error"]) < 3e-3                      # leg lengths, m (1.97 mm)
+    assert m["max_loop_drift"] < 1e-9
 
 
 def test_classical_controller_needs_ten_times_the_force(pinocchio_runs):
     s = pinocchio_runs["singular"].metrics
     c = pinocchio_runs["classic"].metrics
-    assert max(c["peak_abs_torque_nm"]) >= 10 * max(s["peak_abs_torque_nm"])
+    assert max(c["peak_abs_effort"]) >= 10 * max(s["peak_abs_effort"])
     assert not c["all_crossings_succeeded"]
 
 
@@ -145,13 +145,13 @@ def test_same_run_on_the_kkt_plant(kernels, pinocchio_runs):
 
 
 def test_final_errors_in_their_own_units(pinocchio_runs):
-    """final_position_error_m is the platform point's distance only (no m + rad norm); each
+    """final_position_error is the platform point's distance only (no m + rad norm); each
     coordinate's final error is reported in its own unit."""
     r = pinocchio_runs["singular"]
     k = r.n_valid - 1
     m = r.metrics
     e = r.x[k] - r.x_des[k]
-    assert m["final_position_error_m"] == pytest.approx(np.hypot(e[0], e[1]), rel=1e-12)
+    assert m["final_position_error"] == pytest.approx(np.hypot(e[0], e[1]), rel=1e-12)
     assert m["final_error_per_coordinate"]["phi"] == pytest.approx(abs(e[2]), rel=1e-12)
 
 
@@ -164,4 +164,4 @@ def test_trials_use_a_linear_scale(kernels):
     s = tr["distributions"]["sensor"]
     assert s["resolution"] == 1e-6 and s["counts_per_rev"] is None
     assert tr["successes"] == 2
-    assert max(d["max"] for d in tr["spread"]["peak_abs_torque_nm"]) < 25.0  # 11–20 N measured
+    assert max(d["max"] for d in tr["spread"]["peak_abs_effort"]) < 25.0  # 11–20 N measured

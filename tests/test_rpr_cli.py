@@ -96,9 +96,9 @@ def test_reproduce_3rpr_singular_crosses_and_classic_spikes(rpr_run, kernels):
     assert s["all_crossings_succeeded"] is True
     assert len(s["crossings"]) == 2 and all(c["success"] for c in s["crossings"])
     assert [c["mode_after"] for c in s["crossings"]] == [1, -1]
-    peak_s = max(s["peak_abs_torque_nm"])
-    peak_c = max(m["classic"]["peak_abs_torque_nm"])
-    assert len(s["peak_abs_torque_nm"]) == 3
+    peak_s = max(s["peak_abs_effort"])
+    peak_c = max(m["classic"]["peak_abs_effort"])
+    assert len(s["peak_abs_effort"]) == 3
     assert peak_c >= 10 * peak_s, (peak_c, peak_s)
     assert rc == 0            # the singular controller crossed both singularities
 
@@ -116,7 +116,7 @@ def test_reproduce_3rpr_comparison_and_summary_in_the_legs_units(rpr_run, kernel
     m = json.loads((d / "metrics.json").read_text())["controllers"]["singular"]
     row = next(ln for ln in table if ln.startswith("| singular |")).split("|")
     peak_mm = [float(v) for v in row[6].split(",")]
-    np.testing.assert_allclose(peak_mm, np.array(m["peak_error_rad"]) * 1e3, rtol=2e-3)
+    np.testing.assert_allclose(peak_mm, np.array(m["peak_error"]) * 1e3, rtol=2e-3)
     assert out.startswith("pkmcross reproduce — rpr-crossing, 1000 Hz")
     assert "peak|f|" in out and " N  step@crossing" in out and "°" not in out
 
@@ -134,7 +134,7 @@ def test_reproduce_3rpr_gif_trials_and_exit_status(tmp_path, capsys, kernels):
     tr = json.loads((d / "trials.json").read_text())
     assert tr["n"] == 1 and tr["controller"] == "singular"
     assert "m, Izz" in tr["distributions"]["parameter_errors"]
-    assert len(tr["spread"]["peak_abs_torque_nm"]) == 3
+    assert len(tr["spread"]["peak_abs_effort"]) == 3
     with Image.open(d / "crossing.gif") as im:
         assert im.format == "GIF" and im.size == (480, 480) and im.n_frames >= 2
     assert "## Repeated trials (singular)" in (d / "comparison.md").read_text()

@@ -29,9 +29,9 @@ def nominal():
     _, _, res = run_case(ExperimentConfig())
     for name, r in res.items():
         m = r.metrics
-        print(f"\n{name}: status {m['status']}, peak |tau| {m['peak_abs_torque_nm']}, step near "
-              f"crossing {m['max_torque_step_near_crossing_nm']:.3g}, peak err {m['peak_error_rad']}, "
-              f"final {m['final_position_error_m']:.2e} m, drift {m['max_loop_drift_m']:.1e}")
+        print(f"\n{name}: status {m['status']}, peak |tau| {m['peak_abs_effort']}, step near "
+              f"crossing {m['max_effort_step_near_crossing']:.3g}, peak err {m['peak_error']}, "
+              f"final {m['final_position_error']:.2e} m, drift {m['max_loop_drift']:.1e}")
     return res
 
 
@@ -41,18 +41,18 @@ def test_singular_controller_crosses_both(nominal):
     assert [c["success"] for c in m["crossings"]] == [True, True]
     assert [c["mode_after"] for c in m["crossings"]] == [-1, 1]
     assert m["start_mode"] == m["final_mode"] == 1
-    assert m["final_position_error_m"] < 1e-4           # 3.45e-5 m measured (the print above)
-    assert max(m["peak_abs_torque_nm"]) < 3.0
-    assert m["max_torque_step_near_crossing_nm"] < 1.0
-    assert m["max_loop_drift_m"] < 1e-9
+    assert m["final_position_error"] < 1e-4           # 3.45e-5 m measured (the print above)
+    assert max(m["peak_abs_effort"]) < 3.0
+    assert m["max_effort_step_near_crossing"] < 1.0
+    assert m["max_loop_drift"] < 1e-9
 
 
 def test_classical_ctc_degenerates(nominal):
     s, c = nominal["singular"].metrics, nominal["classic"].metrics
     near = lambda r: np.max(np.abs(r.tau_cmd[np.abs(r.t - 0.35) < 0.05]))  # noqa: E731
     assert near(nominal["classic"]) >= 10 * near(nominal["singular"])
-    assert c["max_torque_step_near_crossing_nm"] > 50
-    assert max(c["peak_abs_torque_nm"]) >= 10 * max(s["peak_abs_torque_nm"])
+    assert c["max_effort_step_near_crossing"] > 50
+    assert max(c["peak_abs_effort"]) >= 10 * max(s["peak_abs_effort"])
 
 
 def test_classical_ctc_with_torque_limit_is_not_silently_ok():
@@ -69,7 +69,7 @@ def test_singular_controller_survives_model_mismatch():
     _, _, res = run_case(cfg, ("singular",))
     m = res["singular"].metrics
     print(f"\nmismatch: {m['status']}, crossings {[c['success'] for c in m['crossings']]}, "
-          f"peak err {m['peak_error_rad']}, final {m['final_position_error_m']:.2e} m")
+          f"peak err {m['peak_error']}, final {m['final_position_error']:.2e} m")
     assert m["all_crossings_succeeded"]
     assert m["final_mode"] == 1
 
@@ -98,11 +98,11 @@ def test_twenty_trials_with_noise_and_parameter_errors():
                    sensor=TRIAL_SENSOR, torque_limit=cfg.torque_limit, rng=rng)
     m = res.metrics
     assert m["all_crossings_succeeded"] == t3["success"] and m["status"] == t3["status"]
-    for key in ("peak_abs_torque_nm", "peak_error_rad", "rms_error_rad",
-                "max_torque_step_near_crossing_nm", "final_position_error_m"):
+    for key in ("peak_abs_effort", "peak_error", "rms_error",
+                "max_effort_step_near_crossing", "final_position_error"):
         assert m[key] == t3[key], key
     # and another trial's record does not replay as this one
-    assert tr["trials"][4]["peak_error_rad"] != t3["peak_error_rad"]
+    assert tr["trials"][4]["peak_error"] != t3["peak_error"]
 
 
 def test_result_shapes_and_zero_order_hold(ref):
@@ -235,9 +235,9 @@ def test_reproduce_cli_writes_everything(tmp_path, capsys):
     assert (tmp_path / "crossing.gif").stat().st_size > 10_000
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["case"] == "paper-table2" and m["control_rate_hz"] == 500
-    keys = {"status", "crossings", "all_crossings_succeeded", "peak_abs_torque_nm",
-            "max_torque_step_nm", "max_torque_step_near_crossing_nm", "rms_error_rad",
-            "peak_error_rad", "final_position_error_m", "max_loop_drift_m"}
+    keys = {"status", "crossings", "all_crossings_succeeded", "peak_abs_effort",
+            "max_effort_step", "max_effort_step_near_crossing", "rms_error",
+            "peak_error", "final_position_error", "max_loop_drift"}
     for name in ("singular", "classic", "pd"):
         assert keys <= set(m["controllers"][name])
         for c in m["controllers"][name]["crossings"]:
@@ -269,5 +269,5 @@ def test_encoder_only_estimator_crosses_both():
     """The DGM estimator (encoders only) on the nominal plant crosses both singularities."""
     _, _, res = run_case(ExperimentConfig(estimator="dgm"), ("singular",))
     m = res["singular"].metrics
-    print(f"\ndgm estimator: {m['status']}, peak err {m['peak_error_rad']}, final {m['final_position_error_m']:.2e}")
+    print(f"\ndgm estimator: {m['status']}, peak err {m['peak_error']}, final {m['final_position_error']:.2e}")
     assert m["all_crossings_succeeded"] and m["final_mode"] == 1

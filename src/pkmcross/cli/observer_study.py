@@ -92,7 +92,7 @@ def run(args) -> int:
             study_figure(summary, tmp, example=example)
         rd.finish()
     c, a, s = summary["counts"], summary["accuracy"], summary["stop"]
-    d, w = summary["decision_delays_s"], summary["confident_wrong_decisions"]
+    d, w = summary["decision_delays"], summary["confident_wrong_decisions"]
     print(f"wrote {rd.path / FILES[0]} and {rd.path / FILES[1]} "
           f"({time.perf_counter() - t0:.0f} s)")
     print(f"  {c['trials']} trials, {c['crossings']} crossings: {c['succeeded']} succeeded, "

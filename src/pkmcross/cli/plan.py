@@ -134,7 +134,7 @@ def closed_loop_verifier(mech, *, eps=0.1, eps_s=None, kp=900.0, kd=60.0, torque
         res = simulate(plant, SingularityCTC(mech, ref, kp, kd, eps=eps, eps_s=eps_s), ref,
                        rate_hz=rate_hz, t_end=ref.t_end + settle_s)
         m = res.metrics
-        peak = float(np.max(m["peak_abs_torque_nm"]))
+        peak = float(np.max(m["peak_abs_effort"]))
         crossed = m["all_crossings_succeeded"] if ref.crossings else True
         within = torque_limit is None or peak <= torque_limit
         ok = res.status == "ok" and crossed and within

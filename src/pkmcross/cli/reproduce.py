@@ -152,20 +152,21 @@ def _table(controllers: dict, units=None) -> list:
     for name, m in controllers.items():
         ok = sum(c["success"] for c in m["crossings"])
         modes = ", ".join(f"{c['mode_after']:+d}" for c in m["crossings"])
-        drift = ", ".join(f"{v:.1e}" for v in (m.get("max_loop_drift_per_loop_m") or [m["max_loop_drift_m"]]))
-        tz = max(m.get("time_sigma_below_1_s", 0), m.get("time_sigma_p_below_1_s", 0))
+        drift = ", ".join(f"{v:.1e}" for v in (m.get("max_loop_drift_per_loop")
+                                                or [m["max_loop_drift"]]))
+        tz = max(m.get("time_sigma_below_1", 0), m.get("time_sigma_p_below_1", 0))
         k = u["err_scale"]
         if rpr and m.get("final_error_per_coordinate"):
             fe = m["final_error_per_coordinate"]
             fin = f"{np.hypot(fe['x'], fe['y']) * 1e3:.3g} | {fe['phi'] * 1e3:.3g}"
         else:
-            fin = f"{m['final_position_error_m'] * 1e3:.3g}" + (" | –" if rpr else "")
+            fin = f"{m['final_position_error'] * 1e3:.3g}" + (" | –" if rpr else "")
         rows.append(
             f"| {name} | {m['status']} | {ok}/{len(m['crossings'])} ({modes}) | "
-            f"{', '.join(f'{v:.3g}' for v in m['peak_abs_torque_nm'])} | "
-            f"{m['max_torque_step_near_crossing_nm']:.3g} | "
-            f"{', '.join(f'{v * k:.3g}' for v in m['peak_error_rad'])} | "
-            f"{', '.join(f'{v * k:.3g}' for v in m['rms_error_rad'])} | "
+            f"{', '.join(f'{v:.3g}' for v in m['peak_abs_effort'])} | "
+            f"{m['max_effort_step_near_crossing']:.3g} | "
+            f"{', '.join(f'{v * k:.3g}' for v in m['peak_error'])} | "
+            f"{', '.join(f'{v * k:.3g}' for v in m['rms_error'])} | "
             f"{fin} | {drift} | {tz:.3g} |")
     return rows
 
@@ -198,8 +199,9 @@ def comparison_md(metrics, cfg):
     out = head + "\n".join(rows) + "\n"
     if u["rpr"]:
         out += ("\nThe 3-RPR's actuated joints are its leg lengths ρ1, ρ2, ρ3: efforts are "
-                "forces in N, errors leg-length errors in mm (metrics.json keeps SI values under "
-                "the generic keys `*_torque_nm` = N and `*_error_rad` = m; see its `units`). "
+                "forces in N, errors leg-length errors in mm (metrics.json keeps SI values, N "
+                "and m, under keys without units, e.g. `peak_abs_effort`, `peak_error`; its "
+                "`units` says which). "
                 "Modes are the sign of det A (planned after each crossing: "
                 + ", ".join(f"{c.get('assembly_mode_after', 0):+d}"
                             for c in metrics.get("reference_crossings", [])) + ").\n")
@@ -220,21 +222,21 @@ def comparison_md(metrics, cfg):
                 f"sensor: {tr['distributions']['sensor']}.\n\n"
                 "| metric | median | min | max |\n|---|---|---|---|\n")
         if u["rpr"]:
-            keys = (("peak_abs_torque_nm", "peak abs force", "N", 1.0),
-                    ("peak_error_rad", "peak leg-length error", "mm", 1e3))
+            keys = (("peak_abs_effort", "peak abs force", "N", 1.0),
+                    ("peak_error", "peak leg-length error", "mm", 1e3))
         else:
-            keys = (("peak_abs_torque_nm", "peak_abs_torque_nm", "N·m", 1.0),
-                    ("peak_error_rad", "peak_error_rad", "rad", 1.0))
+            keys = (("peak_abs_effort", "peak abs torque", "N·m", 1.0),
+                    ("peak_error", "peak joint error", "rad", 1.0))
         for key, label, unit, k in keys:
             for j in range(len(s[key])):
                 v = s[key][j]
                 out += (f"| {label} {u['joint']} {j+1} [{unit}] | {v['median'] * k:.3g} | "
                         f"{v['min'] * k:.3g} | {v['max'] * k:.3g} |\n")
-        finals = (("max_torque_step_near_crossing_nm", "max force step near a crossing [N]"),
-                  ("final_position_error_m", "final pose error ‖x − x_d‖ (x, y in m and φ in "
-                   "rad together)")) if u["rpr"] else (
-                  ("max_torque_step_near_crossing_nm", "max_torque_step_near_crossing_nm"),
-                  ("final_position_error_m", "final_position_error_m"))
+        finals = (("max_effort_step_near_crossing", "max force step near a crossing [N]"),
+                  ("final_position_error", "final position error ‖(x, y) − (x, y)_d‖ [m]")
+                  ) if u["rpr"] else (
+                  ("max_effort_step_near_crossing", "max torque step near a crossing [N·m]"),
+                  ("final_position_error", "final position error [m]"))
         for key, label in finals:
             v = s[key]
             out += f"| {label} | {v['median']:.3g} | {v['min']:.3g} | {v['max']:.3g} |\n"
@@ -403,19 +405,19 @@ def planned_files(args, names) -> list:
 def _peak_text(m, sym, unit, limit) -> str:
     """A run's peak effort for the summary: with a torque limit the applied (saturated) peak
     beside the limit, the commanded one labelled as such; without one they are equal."""
-    cmd = max(m["peak_abs_torque_nm"])
-    if limit is None or m.get("peak_abs_applied_torque_nm") is None:
+    cmd = max(m["peak_abs_effort"])
+    if limit is None or m.get("peak_abs_applied_effort") is None:
         return f"peak{sym} {cmd:8.3g} {unit}"
-    applied = max(m["peak_abs_applied_torque_nm"])
+    applied = max(m["peak_abs_applied_effort"])
     return (f"peak{sym} applied {applied:8.3g} {unit} (limit {limit:g}; commanded "
             f"{cmd:.3g})")
 
 
 def _stop_limit_text(st, unit) -> str:
     """What a stop's ``within_torque_limit`` is about: the efforts after the stop."""
-    lim = st.get("brake_limit_nm")
-    applied = st.get("peak_abs_torque_after_stop_nm")
-    cmd = st.get("peak_abs_commanded_torque_after_stop_nm")
+    lim = st.get("brake_effort_limit")
+    applied = st.get("peak_abs_effort_after_stop")
+    cmd = st.get("peak_abs_commanded_effort_after_stop")
     if not applied or lim is None:
         return f"within the limit {st['within_torque_limit']}"
     lim = np.broadcast_to(np.asarray(lim, float), (len(applied),))
@@ -427,15 +429,19 @@ def _stop_limit_text(st, unit) -> str:
             f"{limit} {unit})")
 
 
-def _units_block(model) -> dict:
-    prismatic = list(model.joint_units)[0] == "m"
+def _units_block(model, results) -> dict:
+    """metrics.json's ``units``: the mechanism's coordinates, joints and efforts, and the
+    unit of each metric key (that of every controller's ``metrics["units"]``)."""
+    eu = list(model.effort_units)
+    first = next(iter(results.values()), None)
     return {"coordinates": {"names": list(model.coordinate_names),
                             "units": list(model.coordinate_units)},
             "joints": {"names": list(model.joint_names), "units": list(model.joint_units)},
-            "effort": "N" if prismatic else "N·m",
-            "note": ("keys ending in _nm hold actuator efforts and keys ending in _rad joint "
-                     "errors in the joints' own units: N and m for the 3-RPR's prismatic legs"
-                     if prismatic else "SI: N·m, rad, m")}
+            "effort": eu[0] if len(set(eu)) == 1 else eu,
+            "metrics": dict(first.metrics["units"]) if first is not None else {},
+            "note": "SI values; the unit of each metric is under metrics (and in each "
+                    "controller's own units): N·m and rad for a revolute joint, N and m for a "
+                    "prismatic one"}
 
 
 def prepare_kernels(bar, rd=None):
@@ -485,8 +491,7 @@ def run(args) -> int:
                    "controllers": {n: r.metrics
                                    for n, r in results.items()},
                    "trials": None if args.trials else {}}
-        if rpr:
-            metrics["units"] = _units_block(model)
+        metrics["units"] = _units_block(model, results)
         # results are written as soon as they exist, so an error later loses none of them
         rd.stage("writing results")
         bar.note(f"writing results to {rd.path}/")
@@ -559,19 +564,19 @@ def run(args) -> int:
     deg = u["err"] == "deg"
     for n, m in metrics["controllers"].items():
         ok = sum(c["success"] for c in m["crossings"])
-        err = max(m["peak_error_rad"]) * u["err_scale"]
+        err = max(m["peak_error"]) * u["err_scale"]
         fe = m.get("final_error_per_coordinate")
         final = (f"final B1 {np.hypot(fe['x'], fe['y']) * 1e3:.3f} mm, φ {fe['phi'] * 1e3:.3f} mrad"
-                 if fe and "phi" in fe else f"final {m['final_position_error_m']*1e3:.3f} mm")
+                 if fe and "phi" in fe else f"final {m['final_position_error']*1e3:.3f} mm")
         print(f"  {n:<13s} {m['status']:<13s} crossings {ok}/{len(m['crossings'])}  "
               f"{_peak_text(m, sym, u['effort'], cfg.torque_limit)}  step@crossing "
-              f"{m['max_torque_step_near_crossing_nm']:8.3g} {u['effort']}  peak err "
+              f"{m['max_effort_step_near_crossing']:8.3g} {u['effort']}  peak err "
               f"{err:6.3f}{'°' if deg else ' mm'}  {final}")
         om = m.get("observer")
         if om:
             seen = ", ".join(
                 f"mode {c['observed_mode_after']:+d} (planned {c['planned_mode_after']:+d}) "
-                f"{c['decision_delay_s'] * 1e3:.0f} ms after the zone"
+                f"{c['decision_delay'] * 1e3:.0f} ms after the zone"
                 if c["observed_mode_after"] else "undecided" for c in om["crossings"])
             print(f"  {'':<13s} observer after each crossing: {seen}; "
                   f"{om['confident_wrong_samples']} confident wrong samples")

@@ -23,6 +23,7 @@ from pkmcross.observer.observer import ModeObserver, position_noise
 from pkmcross.reference import lpjts_demo, paper_table2, rpr_crossing
 from pkmcross.simulation import SensorModel, simulate
 from pkmcross.simulation.loop import control_grid
+from pkmcross.simulation.metrics import Metrics
 
 __all__ = ["ExperimentConfig", "Case", "CASES", "make_controller", "make_plant", "run_case",
            "run_trials", "case_model_and_reference", "plant_params", "TRIAL_PARAMETERS",
@@ -347,7 +348,10 @@ def run_trials(cfg: ExperimentConfig, n: int, rel: float = 0.1, sensor: SensorMo
     ``SeedSequence(cfg.seed).spawn(n)``; runs through :func:`pkmcross.experiments.batch.run_batch`.
 
     Returns plain data: per-trial seeds (entropy, spawn key), drawn errors, success and
-    metrics, and the success count with the spread (median, min, max) of the metrics.
+    metrics, and the success count with the spread (median, min, max) of the metrics, and
+    ``units``, the unit of each metric (N·m/rad or N/m per joint, see
+    :func:`pkmcross.simulation.metrics.metric_units`). The metric keys of earlier releases
+    still read in the trial rows and the spread, with a DeprecationWarning.
     ``planned``: the (model, reference) :func:`case_model_and_reference` gave for this
     ``cfg``, to reuse.
     """
@@ -368,13 +372,12 @@ def run_trials(cfg: ExperimentConfig, n: int, rel: float = 0.1, sensor: SensorMo
     rows = run_batch(ref, specs, lambda: make_controller(controller, model, ref, cfg),
                      lambda params: make_plant(params, cfg), rate_hz=cfg.rate_hz, sensor=sensor,
                      torque_limit=cfg.torque_limit, progress=progress, workers=workers)
+    keys = ("status", "peak_abs_effort", "peak_error", "rms_error",
+            "max_effort_step_near_crossing", "final_position_error")
     trials = []
     for spec, m in zip(specs, rows):
-        trials.append({**spec.info, "success": m["all_crossings_succeeded"],
-                       "status": m["status"], "peak_abs_torque_nm": m["peak_abs_torque_nm"],
-                       "peak_error_rad": m["peak_error_rad"], "rms_error_rad": m["rms_error_rad"],
-                       "max_torque_step_near_crossing_nm": m["max_torque_step_near_crossing_nm"],
-                       "final_position_error_m": m["final_position_error_m"]})
+        trials.append(Metrics({**spec.info, "success": m["all_crossings_succeeded"],
+                               **{k: m[k] for k in keys}}))
     nj = model.n_dof
 
     def spread(key, j=None):
@@ -385,8 +388,10 @@ def run_trials(cfg: ExperimentConfig, n: int, rel: float = 0.1, sensor: SensorMo
             "distributions": {"parameter_errors": f"uniform ±{rel:.0%} on {', '.join(names)} "
                               "(plant vs model)", "sensor": asdict(sensor)},
             "successes": int(sum(t["success"] for t in trials)),
-            "spread": {"peak_abs_torque_nm": [spread("peak_abs_torque_nm", j) for j in range(nj)],
-                       "peak_error_rad": [spread("peak_error_rad", j) for j in range(nj)],
-                       "max_torque_step_near_crossing_nm": spread("max_torque_step_near_crossing_nm"),
-                       "final_position_error_m": spread("final_position_error_m")},
+            "spread": Metrics({"peak_abs_effort": [spread("peak_abs_effort", j) for j in range(nj)],
+                               "peak_error": [spread("peak_error", j) for j in range(nj)],
+                               "max_effort_step_near_crossing":
+                               spread("max_effort_step_near_crossing"),
+                               "final_position_error": spread("final_position_error")}),
+            "units": {k: u for k, u in rows[0]["units"].items() if k in keys},
             "trials": trials}

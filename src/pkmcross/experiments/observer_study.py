@@ -254,12 +254,12 @@ def run_trial(spec, stop=True, observer_settings=None) -> dict:
         t_hi = oc[j + 1]["zone_start_t"] if j + 1 < len(oc) else float(res.t[n - 1])
         k_hi = int(np.clip(np.searchsorted(res.t[:n], t_hi) - 1, 0, n - 1))
         crossings.append({"t_planned": c["t_planned"], "success": bool(c["success"]),
-                          **{k: o[k] for k in ("zone_end_t", "decision_delay_s",
+                          **{k: o[k] for k in ("zone_end_t", "decision_delay",
                                                "observed_mode_after", "true_mode_after",
                                                "planned_mode_after", "correct", "crossed",
                                                "observed_crossed", "confident_wrong_samples",
                                                "robot_zone_end_t",
-                                               "decision_delay_after_robot_zone_s",
+                                               "decision_delay_after_robot_zone",
                                                "correct_after_robot_zone")},
                           "mode_at_segment_end": int(res.assembly_mode[k_hi])})
     row = {"index": spec["index"], "family": spec["family"], "case": spec["case"],
@@ -276,14 +276,14 @@ def run_trial(spec, stop=True, observer_settings=None) -> dict:
         rs = simulate_trial(spec, "stop", observer_settings)
         first_fail = next(c["t_planned"] for c in crossings if not c["success"])
         row["stop"] = {"status": rs.status, "triggered": rs.stop is not None,
-                       "first_failed_crossing_t": first_fail, "torque_limit_nm": res.config[
+                       "first_failed_crossing_t": first_fail, "torque_limit": res.config[
                            "torque_limit_nm"], **({} if rs.stop is None else {
                            k: rs.stop[k] for k in ("t", "observed_mode", "planned_mode", "held",
                                                    "at_rest", "in_observed_mode",
-                                                   "within_torque_limit", "brake_limit_nm",
-                                                   "final_speed",
-                                                   "peak_abs_torque_after_stop_nm",
-                                                   "time_to_rest_s")})}
+                                                   "within_torque_limit",
+                                                   "brake_effort_limit", "final_speed",
+                                                   "peak_abs_effort_after_stop",
+                                                   "time_to_rest")})}
         if rs.stop is None:     # not stopped: how did it end?
             n = rs.n_valid
             row["stop"]["final_speed"] = np.abs(rs.qa_dot[n - 1]).tolist()
@@ -369,9 +369,9 @@ def summarise(rows, cfg: StudyConfig | None = None) -> dict:
         conf[t][o] += 1
     n = len(cr)
     correct = sum(c["correct"] for c in cr)
-    delays = [c["decision_delay_s"] for c in cr]
-    late = [c for c in cr if c["decision_delay_s"] is None
-            or c["decision_delay_s"] > OBSERVER_DEADLINE_S + 1e-12]
+    delays = [c["decision_delay"] for c in cr]
+    late = [c for c in cr if c["decision_delay"] is None
+            or c["decision_delay"] > OBSERVER_DEADLINE_S + 1e-12]
     wrong_cr = [c for c in cr if c["confident_wrong_samples"] > 0]
     wrong_decision = [c for c in cr if c["observed_mode_after"] != 0
                       and c["observed_mode_after"] != c["true_mode_after"]]
@@ -385,12 +385,12 @@ def summarise(rows, cfg: StudyConfig | None = None) -> dict:
                      "correct_within_deadline_after_robot_zone": sum(
                          c["correct_after_robot_zone"] for c in fc),
                      "undecided_at_deadline": sum(
-                         c["decision_delay_s"] is None
-                         or c["decision_delay_s"] > OBSERVER_DEADLINE_S + 1e-12 for c in fc),
+                         c["decision_delay"] is None
+                         or c["decision_delay"] > OBSERVER_DEADLINE_S + 1e-12 for c in fc),
                      "confident_wrong_decisions": sum(
                          c["observed_mode_after"] != 0
                          and c["observed_mode_after"] != c["true_mode_after"] for c in fc),
-                     "decision_delay_s": _stats([c["decision_delay_s"] for c in fc]),
+                     "decision_delay": _stats([c["decision_delay"] for c in fc]),
                      "description": FAMILIES[f].description}
     stops = [r for r in rows if r["stop"] is not None]
     # a failed crossing that left the robot in another mode than planned needs the stop;
@@ -426,7 +426,7 @@ def summarise(rows, cfg: StudyConfig | None = None) -> dict:
             "observer_per_case": "3-RPR: dgm_every 10, regular_inv_kappa 0.1; LPJTS demo: "
                                  "regular_inv_kappa 0.1 (see make_observer)",
             "settle_s_after_reference": SETTLE_S,
-            "divergence_bound_rad": DIVERGENCE_BOUND, "deadline_s": OBSERVER_DEADLINE_S,
+            "divergence_bound": DIVERGENCE_BOUND, "deadline": OBSERVER_DEADLINE_S,
             "controller": "singular (the case's SingularityCTC, estimator 'desired')",
             "truth": "the plant's assembly mode (type 2) or dyad elbow mode (LPJTS) at the "
                      "sample the decision is about; 'succeeded' is the project's crossing "
@@ -455,8 +455,8 @@ def summarise(rows, cfg: StudyConfig | None = None) -> dict:
                                              if succ else None),
                      "failed_crossings": (sum(c["correct"] for c in fail) / len(fail)
                                           if fail else None)},
-        "decision_delays_s": {**_stats(delays), "over_deadline_or_never": len(late),
-                              "never": sum(d is None for d in delays)},
+        "decision_delays": {**_stats(delays), "over_deadline_or_never": len(late),
+                            "never": sum(d is None for d in delays)},
         "confident_wrong_decisions": {"at_decision": len(wrong_decision),
                                       "crossings_with_any_wrong_sample": len(wrong_cr),
                                       "runs_with_any_wrong_sample": len(runs_wrong),
@@ -481,7 +481,14 @@ def summarise(rows, cfg: StudyConfig | None = None) -> dict:
                          "failed only by their timing (the robot crossed early or late, "
                          "within the observer's view, and ended in the planned mode) are "
                          "counted apart",
-                 "time_to_rest_s": _stats([r["stop"].get("time_to_rest_s") for r in trig])},
+                 "time_to_rest": _stats([r["stop"].get("time_to_rest") for r in trig])},
+        "units": {"decision_delay": "s", "decision_delays": "s", "deadline": "s",
+                  "time_to_rest": "s", "zone_end_t": "s", "t_planned": "s",
+                  "divergence_bound": "the joints' units: rad (five-bar), m (3-RPR legs)",
+                  "torque_limit": "the efforts' units: N·m (five-bar), N (3-RPR legs)",
+                  "brake_effort_limit": "N·m (five-bar), N (3-RPR legs)",
+                  "peak_abs_effort_after_stop": "N·m (five-bar), N (3-RPR legs)",
+                  "final_speed": "rad/s (five-bar), m/s (3-RPR legs)"},
     }
     summary["targets"] = {
         "at_least_200_succeeded_and_200_failed": len(succ) >= 200 and len(fail) >= 200,

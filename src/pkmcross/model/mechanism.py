@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
+    "EFFORT_UNITS",
     "State",
     "Kinematics",
     "Dynamics",
@@ -210,6 +211,11 @@ def criterion_residual_lpjts(kin: Kinematics, dyn: Dynamics, qa_ddot, qd_ddot,
     return float(abs(kernel_direction(kin.Jd) @ tau_d) / nt)
 
 
+#: the unit of an actuator's effort for the unit of its joint coordinate: a revolute joint
+#: (rad) is driven by a torque, N·m; a prismatic one (m) by a force, N
+EFFORT_UNITS = {"rad": "N·m", "m": "N"}
+
+
 class Mechanism(abc.ABC):
     """A parallel mechanism described by the paper's quantities.
 
@@ -239,6 +245,16 @@ class Mechanism(abc.ABC):
     coordinate_units: tuple = ("m", "m")
     joint_names: tuple = ("q11", "q21")
     joint_units: tuple = ("rad", "rad")
+
+    @property
+    def effort_units(self) -> tuple:
+        """(n_dof,) units of the actuator efforts τ, from :attr:`joint_units`
+        (:data:`EFFORT_UNITS`): N·m for a revolute joint, N for a prismatic one."""
+        try:
+            return tuple(EFFORT_UNITS[u] for u in self.joint_units)
+        except KeyError as e:
+            raise ValueError(f"{type(self).__name__}.joint_units = {self.joint_units!r}: "
+                             f"expected 'rad' or 'm' for each joint, got {e.args[0]!r}") from None
 
     @property
     def x_weights(self) -> np.ndarray:

@@ -1056,8 +1056,9 @@ def stop_outcome(rec, filled, k_stop, kind, model, limit, x_branch, qd_branch, T
     branch the stop braked in: the DGM/passive branch nearest the plant's own pose at its
     final joints is the one nearest (x_branch, qd_branch)), ``within_torque_limit`` (the
     applied and the commanded torques after the stop never above the limit),
-    ``final_speed``, ``peak_abs_torque_after_stop_nm`` (applied) and
-    ``peak_abs_commanded_torque_after_stop_nm``."""
+    ``final_speed``, ``peak_abs_effort_after_stop`` (applied) and
+    ``peak_abs_commanded_effort_after_stop`` (N·m or N, the joints' efforts) and
+    ``time_to_rest`` (s)."""
     f = filled
     qa_dot = rec["qa_dot"][:f]
     nrest = max(1, int(round(rest_time / T)))
@@ -1087,9 +1088,9 @@ def stop_outcome(rec, filled, k_stop, kind, model, limit, x_branch, qd_branch, T
         within = bool(np.all(peak <= lim * (1 + 1e-12)) and np.all(peak_cmd <= lim * (1 + 1e-9)))
     return {"at_rest": at_rest, "in_observed_mode": in_mode, "within_torque_limit": within,
             "final_speed": np.abs(qa_dot[f - 1]).tolist(),
-            "peak_abs_torque_after_stop_nm": peak.tolist(),
-            "peak_abs_commanded_torque_after_stop_nm": peak_cmd.tolist(),
-            "time_to_rest_s": _time_to_rest(qa_dot, k_stop, rest_speed, T)}
+            "peak_abs_effort_after_stop": peak.tolist(),
+            "peak_abs_commanded_effort_after_stop": peak_cmd.tolist(),
+            "time_to_rest": _time_to_rest(qa_dot, k_stop, rest_speed, T)}
 
 
 def _time_to_rest(qa_dot, k_stop, rest_speed, T):

@@ -27,7 +27,7 @@ from pkmcross.model.mechanism import Mechanism
 from pkmcross.observer.observer import (BRAKE_GAIN, STOP_GRACE_S, ObserverDGMEstimator,
                                         brake_torque, branch_at, branch_sigma, stop_outcome)
 from pkmcross.simulation import compiled
-from pkmcross.simulation.metrics import compute_metrics
+from pkmcross.simulation.metrics import Metrics, compute_metrics
 from pkmcross.simulation.record import (_observer_record, _observer_store, empty_record,
                                         finish_result, measured_stream)
 from pkmcross.simulation.result import Result
@@ -143,7 +143,7 @@ def simulate(plant, controller, reference, *, rate_hz: float = 1000.0, t_end=Non
     rng : ``numpy.random.Generator``, int seed or None, for the sensor noise.
     divergence_bound : a joint tracking error above it ends the run, status ``diverged``.
     near_crossing_s : half-width of the window around planned crossings for the
-        ``max_torque_step_near_crossing_nm`` metric.
+        ``max_effort_step_near_crossing`` metric.
     initial_state : plant state to start from (default: at rest on the reference at t0).
     progress : optional callable(fraction) called as the run advances.
     table : a :class:`~pkmcross.reference.ReferenceTable` of this reference on this grid
@@ -465,19 +465,19 @@ class _Watch:
                 self.stop = {"t": float(tk), "sample": int(k), "observed_mode": int(d.mode),
                              "planned_mode": int(self.tab.planned_mode[ke]),
                              "llr": float(d.llr), "held": bool(d.held), "x": d.x.copy(),
-                             "qd": d.qd.copy(), "brake_limit_nm": np.asarray(brake_lim).tolist()}
+                             "qd": d.qd.copy(), "brake_effort_limit": np.asarray(brake_lim).tolist()}
                 self.brake_lim = brake_lim
                 self._x, self._qd = d.x.copy(), d.qd.copy()
         return self.stop is not None
 
     def brake(self, q, v):
         self._x, self._qd = branch_at(self.model, q, self._x, self._qd)
-        gain = self.stop.setdefault("gain_per_s", BRAKE_GAIN)
+        gain = self.stop.setdefault("brake_gain", BRAKE_GAIN)
         return brake_torque(self.model, self._x, self._qd, q, v, gain, self.brake_lim)
 
     def report(self, rec, filled, model, lim):
         """The stop's outcome: at rest, in the observed mode, within the limit."""
-        return {**{k: (v.tolist() if isinstance(v, np.ndarray) else v)
-                   for k, v in self.stop.items()},
-                **stop_outcome(rec, filled, self.stop["sample"], self.kind, self.model,
-                               self.brake_lim, self._x, self._qd, self.obs.T)}
+        return Metrics({**{k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                           for k, v in self.stop.items()},
+                        **stop_outcome(rec, filled, self.stop["sample"], self.kind, self.model,
+                                       self.brake_lim, self._x, self._qd, self.obs.T)})

@@ -7,21 +7,152 @@
   crossing was located in between, and after it the plant is in the planned *branch*: of
   the branches the model admits at the plant's joints (DGM branches, or the passive
   branches for an LPJTS contact), the one the plant is in is the one nearest the reference.
+
+Metric keys carry no unit (issue 21): the same key holds N·m and rad on the five-bar's
+revolute joints and N and m on the 3-RPR's prismatic legs. ``metrics["units"]`` says which,
+key by key (:func:`metric_units`), from the mechanism's ``joint_units`` and
+``effort_units``. The keys of earlier releases, :data:`RENAMED_METRICS`, still read for one
+release (:class:`Metrics`), with a DeprecationWarning naming the new key.
 """
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from pkmcross.core.signs import crossing_times
-from pkmcross.model.mechanism import inv_cond
+from pkmcross.model.mechanism import EFFORT_UNITS, inv_cond
 from pkmcross.simulation.result import CrossingEvent, Result
 
 __all__ = ["locate_crossings", "crossing_success", "compute_metrics", "observer_metrics",
-           "singular_zones", "OBSERVER_DEADLINE_S"]
+           "singular_zones", "metric_units", "Metrics", "RENAMED_METRICS",
+           "OBSERVER_DEADLINE_S"]
 
 #: the observer's decision must come within this time after the σ < 1 zone ends (issue 12)
 OBSERVER_DEADLINE_S = 0.05
+
+#: metric keys of earlier releases → the key now (issue 21: a unit in a name lied on the
+#: 3-RPR, whose "_nm" efforts are N and "_rad" errors m). The one table of the renaming:
+#: :class:`Metrics` reads the old keys through it for one release, the campaign store maps
+#: its old column names from it.
+RENAMED_METRICS = {
+    # compute_metrics
+    "peak_abs_torque_nm": "peak_abs_effort",
+    "peak_abs_applied_torque_nm": "peak_abs_applied_effort",
+    "max_torque_step_nm": "max_effort_step",
+    "max_torque_step_near_crossing_nm": "max_effort_step_near_crossing",
+    "rms_error_rad": "rms_error",
+    "peak_error_rad": "peak_error",
+    "final_position_error_m": "final_position_error",
+    "max_loop_drift_m": "max_loop_drift",
+    "max_loop_drift_per_loop_m": "max_loop_drift_per_loop",
+    "time_sigma_below_1_s": "time_sigma_below_1",
+    "time_sigma_p_below_1_s": "time_sigma_p_below_1",
+    # observer_metrics (and each of its crossings)
+    "decision_delay_s": "decision_delay",
+    "decision_delay_after_robot_zone_s": "decision_delay_after_robot_zone",
+    "deadline_s": "deadline",
+    # the stop report (metrics["stop"], Result.stop)
+    "peak_abs_torque_after_stop_nm": "peak_abs_effort_after_stop",
+    "peak_abs_commanded_torque_after_stop_nm": "peak_abs_commanded_effort_after_stop",
+    "time_to_rest_s": "time_to_rest",
+    "brake_limit_nm": "brake_effort_limit",
+    "gain_per_s": "brake_gain",
+}
+
+
+def _renamed(key, warn_stacklevel=3):
+    """The new key of an old metric key (with its DeprecationWarning), else None."""
+    new = RENAMED_METRICS.get(key) if isinstance(key, str) else None
+    if new is not None:
+        warnings.warn(f"metric {key!r} is renamed {new!r} (its unit is in metrics['units'] "
+                      f"now); the old key is read for one release", DeprecationWarning,
+                      stacklevel=warn_stacklevel)
+    return new
+
+
+class Metrics(dict):
+    """A dict of metrics (plain data, JSON-ready) in which the keys of earlier releases
+    (:data:`RENAMED_METRICS`) still read the new values, with a DeprecationWarning naming
+    the new key. It holds, iterates and serialises the new keys only.
+
+    >>> m = Metrics(peak_error=[0.1, 0.2])
+    >>> import json; json.dumps(m)
+    '{"peak_error": [0.1, 0.2]}'
+    """
+
+    __slots__ = ()
+
+    def __missing__(self, key):
+        new = _renamed(key)
+        if new is not None and dict.__contains__(self, new):
+            return dict.__getitem__(self, new)
+        raise KeyError(key)
+
+    def get(self, key, default=None):
+        if dict.__contains__(self, key):
+            return dict.__getitem__(self, key)
+        new = _renamed(key)
+        if new is not None and dict.__contains__(self, new):
+            return dict.__getitem__(self, new)
+        return default
+
+    def __contains__(self, key):
+        if dict.__contains__(self, key):
+            return True
+        new = _renamed(key)
+        return new is not None and dict.__contains__(self, new)
+
+    def copy(self):
+        return Metrics(self)
+
+    def __reduce__(self):
+        return (Metrics, (dict(self),))
+
+
+def _one(units) -> str:
+    """One unit for a maximum over joints: theirs when they share it, else 'N·m or N'."""
+    u = list(dict.fromkeys(units))
+    return u[0] if len(u) == 1 else " or ".join(u)
+
+
+def metric_units(joint_units, effort_units=None, coordinate_names=(), coordinate_units=(),
+                 observer=False, stop=False) -> dict:
+    """The unit of each metric of :func:`compute_metrics`, under the same keys: a string,
+    or a list (one per actuated joint) for a per-joint metric, or a dict for a nested one
+    (``crossings``: the unit of each key of every crossing). ``effort_units`` default from
+    ``joint_units`` (rad → N·m, m → N); counts of samples are "samples", of events "count",
+    ratios "1". Keys that are labels (status, modes, flags of success) have none."""
+    ju = [str(u) for u in joint_units]
+    eu = [str(u) for u in effort_units] if effort_units is not None else \
+        [EFFORT_UNITS.get(u, "N·m") for u in ju]
+    out = {"crossings": {"t": "s", "t_planned": "s"},
+           "peak_abs_effort": eu, "peak_abs_applied_effort": eu,
+           "max_effort_step": _one(eu), "max_effort_step_near_crossing": _one(eu),
+           "rms_error": ju, "peak_error": ju,
+           "final_position_error": "m",
+           "final_error_per_coordinate": {str(c): str(u) for c, u in
+                                          zip(coordinate_names, coordinate_units)},
+           "max_loop_drift": "m", "max_loop_drift_per_loop": "m",
+           "time_sigma_below_1": "s", "time_sigma_p_below_1": "s",
+           "torque_limit_hits": "count", "controller_flags": "samples", "n_samples": "samples"}
+    if observer:
+        out["observer"] = {"crossings": {"t_planned": "s", "zone_start_t": "s",
+                                         "zone_end_t": "s", "decision_delay": "s",
+                                         "robot_zone_end_t": "s",
+                                         "decision_delay_after_robot_zone": "s",
+                                         "confident_wrong_samples": "samples"},
+                           "confident_wrong_samples": "samples", "decided_fraction": "1",
+                           "deadline": "s", "lag_samples": "samples"}
+    if stop:
+        out["stop"] = {"t": "s", "sample": "samples", "llr": "1",
+                       "x": [str(u) for u in coordinate_units], "qd": "rad",
+                       "brake_effort_limit": eu, "brake_gain": "1/s",
+                       "final_speed": [f"{u}/s" for u in ju],
+                       "peak_abs_effort_after_stop": eu,
+                       "peak_abs_commanded_effort_after_stop": eu, "time_to_rest": "s"}
+    return out
 
 
 def locate_crossings(t, ind, n):
@@ -90,7 +221,10 @@ def crossing_success(res: Result, window: float, model=None, kind="type2"):
 
 
 def compute_metrics(res: Result, near: float, model=None, kind="type2", window: float = 0.1):
-    """Plain-data metrics of a run (JSON-ready); ``model`` classifies branches."""
+    """Plain-data metrics of a run (JSON-ready, a :class:`Metrics`); ``model`` classifies
+    branches. ``units`` gives the unit of each (:func:`metric_units`): per-joint efforts
+    and errors are in the actuated joints' units (N·m and rad for a revolute joint, N and m
+    for a prismatic one)."""
     n = res.n_valid
     rate = res.config["control_rate_hz"]
     tau = res.tau_cmd[:n]
@@ -106,29 +240,31 @@ def compute_metrics(res: Result, near: float, model=None, kind="type2", window: 
     units = tuple(res.config.get("coordinate_units") or ("m",) * res.x.shape[1])
     pos = [j for j, u in enumerate(units) if u == "m"]       # positions only: no m + rad norm
     flags = res.ctrl_flags[:n].astype(int)
-    return {
+    ju = res.config.get("joint_units") or ("rad",) * res.qa.shape[1]
+    eu = res.config.get("effort_units") or getattr(model, "effort_units", None)
+    return Metrics({
         "status": res.status,
         "crossings": [{k: c[k] for k in ("t", "t_planned", "mode_before", "mode_after",
                                          "planned_mode_after", "branch_after_ok", "success")}
                       for c in crossings],
         "all_crossings_succeeded": bool(crossings) and all(c["success"] for c in crossings)
         and res.status in ("ok", "saturated"),
-        "peak_abs_torque_nm": np.max(np.abs(tau), axis=0).tolist() if n else None,
-        "peak_abs_applied_torque_nm": np.max(np.abs(res.tau[:n]), axis=0).tolist() if n else None,
-        "max_torque_step_nm": float(dtau.max()) if dtau.size else 0.0,
-        "max_torque_step_near_crossing_nm": float(dtau[near_mask].max()) if near_mask.any() else 0.0,
-        "rms_error_rad": np.sqrt(np.mean(err**2, axis=0)).tolist() if n else None,
-        "peak_error_rad": np.max(np.abs(err), axis=0).tolist() if n else None,
-        "final_position_error_m": float(np.linalg.norm(res.x[fin, pos] - res.x_des[fin, pos]))
+        "peak_abs_effort": np.max(np.abs(tau), axis=0).tolist() if n else None,
+        "peak_abs_applied_effort": np.max(np.abs(res.tau[:n]), axis=0).tolist() if n else None,
+        "max_effort_step": float(dtau.max()) if dtau.size else 0.0,
+        "max_effort_step_near_crossing": float(dtau[near_mask].max()) if near_mask.any() else 0.0,
+        "rms_error": np.sqrt(np.mean(err**2, axis=0)).tolist() if n else None,
+        "peak_error": np.max(np.abs(err), axis=0).tolist() if n else None,
+        "final_position_error": float(np.linalg.norm(res.x[fin, pos] - res.x_des[fin, pos]))
         if n else None,
         "final_error_per_coordinate": {str(c): float(abs(res.x[fin, j] - res.x_des[fin, j]))
                                        for j, c in enumerate(names)} if n else None,
         "final_mode": int(res.assembly_mode[fin]) if n else 0,
         "start_mode": int(res.assembly_mode[0]) if n else 0,
-        "max_loop_drift_m": float(np.max(res.loop_drift[:n])) if n else None,
-        "max_loop_drift_per_loop_m": np.max(res.loop_drifts[:n], axis=0).tolist() if n else None,
-        "time_sigma_below_1_s": float(np.sum(res.sigma[:n] < 1) / rate),
-        "time_sigma_p_below_1_s": float(np.sum(res.sigma_p[:n] < 1) / rate),
+        "max_loop_drift": float(np.max(res.loop_drift[:n])) if n else None,
+        "max_loop_drift_per_loop": np.max(res.loop_drifts[:n], axis=0).tolist() if n else None,
+        "time_sigma_below_1": float(np.sum(res.sigma[:n] < 1) / rate),
+        "time_sigma_p_below_1": float(np.sum(res.sigma_p[:n] < 1) / rate),
         "torque_limit_hits": len(res.limit_hits),
         "controller_flags": {"held": int(np.sum(flags & 1 > 0)),
                              "estimate_projected": int(np.sum(flags & 2 > 0)),
@@ -136,8 +272,10 @@ def compute_metrics(res: Result, near: float, model=None, kind="type2", window: 
         "n_samples": n,
         **({"observer": observer_metrics(res, model, kind)} if res.observed_mode is not None
            else {}),
-        **({"stop": res.stop} if res.stop is not None else {}),
-    }
+        **({"stop": Metrics(res.stop)} if res.stop is not None else {}),
+        "units": metric_units(ju, eu, names, units, observer=res.observed_mode is not None,
+                              stop=res.stop is not None),
+    })
 
 
 def _zone_sigma(res: Result, model, kind, eps: float = 0.1):
@@ -238,7 +376,7 @@ def observer_metrics(res: Result, model=None, kind="type2", deadline=OBSERVER_DE
     """The observer's scores (plain data).
 
     Per planned crossing: the σ < 1 zone (start, end) and, from its end, the first sample at
-    which the observer is confident (``decision_delay_s``, None when it never is before the
+    which the observer is confident (``decision_delay``, s; None when it never is before the
     next zone or the run's end), the mode it then names (``observed_mode_after``, 0 when
     undecided), the plant's mode at the sample that decision is about
     (``true_mode_after``; the observer lags by its velocity half-width), ``correct`` (the
@@ -249,7 +387,7 @@ def observer_metrics(res: Result, model=None, kind="type2", deadline=OBSERVER_DE
     the same scores are also given from the *robot's* exit — the first sample at or after
     the planned zone's end at which σ at the plant's own pose (:func:`robot_sigma`, with
     ``eps``, default the observer config's ``zone_eps`` or 0.1) is 1: ``robot_zone_end_t``,
-    ``decision_delay_after_robot_zone_s`` and ``correct_after_robot_zone`` (equal to the
+    ``decision_delay_after_robot_zone`` and ``correct_after_robot_zone`` (equal to the
     planned ones when the robot has left with the plan). Without a model they are the same.
     Over the run: ``confident_wrong_samples`` — samples at which the observer is confident
     and names another mode (or branch, for mechanisms with more than two) than the plant's.
@@ -307,16 +445,16 @@ def observer_metrics(res: Result, model=None, kind="type2", deadline=OBSERVER_DE
             zr = int(z1 + clear[0]) if clear.size else hi
         _, _, _, delay_r, correct_r = verdict(zr, hi) if zr != z1 else (
             kd, after, true_after, delay, correct)
-        out.append({"t_planned": c["t"], "planned_mode_after": c["mode_after"],
+        out.append(Metrics({"t_planned": c["t"], "planned_mode_after": c["mode_after"],
                     "zone_start_t": float(res.t[z0]), "zone_end_t": float(res.t[z1]),
-                    "decision_delay_s": delay, "observed_mode_after": after,
+                    "decision_delay": delay, "observed_mode_after": after,
                     "true_mode_after": true_after, "correct": correct,
                     "robot_zone_end_t": float(res.t[zr]),
-                    "decision_delay_after_robot_zone_s": delay_r,
+                    "decision_delay_after_robot_zone": delay_r,
                     "correct_after_robot_zone": correct_r,
                     "crossed": true_after == c["mode_after"],
                     "observed_crossed": None if after == 0 else after == c["mode_after"],
-                    "confident_wrong_samples": int(np.sum(wrong[z1:hi + 1]))})
-    return {"crossings": out, "confident_wrong_samples": int(np.sum(wrong)),
-            "decided_fraction": float(np.mean(obs != 0)) if n else 0.0,
-            "deadline_s": deadline, "lag_samples": lag}
+                    "confident_wrong_samples": int(np.sum(wrong[z1:hi + 1]))}))
+    return Metrics({"crossings": out, "confident_wrong_samples": int(np.sum(wrong)),
+                    "decided_fraction": float(np.mean(obs != 0)) if n else 0.0,
+                    "deadline": deadline, "lag_samples": lag})

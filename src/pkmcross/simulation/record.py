@@ -92,7 +92,8 @@ def finish_result(name, status, filled, rec, hits, run, plant, reference, near_c
                   "mechanism": type(m).__name__,
                   "coordinate_names": list(m.coordinate_names),
                   "coordinate_units": list(m.coordinate_units),
-                  "joint_names": list(m.joint_names), "joint_units": list(m.joint_units)}
+                  "joint_names": list(m.joint_names), "joint_units": list(m.joint_units),
+                  "effort_units": list(m.effort_units)}
     if extra_config:
         res.config.update(extra_config)
     res.metrics = compute_metrics(res, near_crossing_s, m, res.config["kind"])

@@ -48,6 +48,11 @@ class Result:
     log-likelihood ratio, observed_x (N, n) the pose of the branch it decided (NaN when
     undecided); ``stop`` reports a stop after a failed crossing (``on_failed_crossing=
     "stop"``), None otherwise. All None without an observer.
+
+    ``metrics`` (:func:`pkmcross.simulation.metrics.compute_metrics`): plain data with the
+    unit of each metric in ``metrics["units"]``; the keys of earlier releases
+    (``peak_abs_torque_nm``…, :data:`~pkmcross.simulation.metrics.RENAMED_METRICS`) still
+    read, with a DeprecationWarning naming the new key.
     """
 
     controller: str

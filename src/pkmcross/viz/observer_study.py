@@ -79,9 +79,9 @@ def study_figure(summary, path, example=None):
     # (c) decision delays: distribution function
     ax = fig.add_subplot(gs[1, :2])
     n = len(cr)
-    never = sum(c["decision_delay_s"] is None for c in cr)
-    curves = (("decision_delay_s", "tab:blue", "after the planned σ < 1 zone (the reference's)"),
-              ("decision_delay_after_robot_zone_s", "tab:purple",
+    never = sum(c["decision_delay"] is None for c in cr)
+    curves = (("decision_delay", "tab:blue", "after the planned σ < 1 zone (the reference's)"),
+              ("decision_delay_after_robot_zone", "tab:purple",
                "after the robot's own σ < 1 zone (σ at the plant's pose)"))
     hi = 2 * OBSERVER_DEADLINE_S * 1e3
     for key, color, label in curves:
@@ -99,7 +99,7 @@ def study_figure(summary, path, example=None):
     ax.set_ylim(0, 104)
     ax.set_xlabel("decision delay after the σ < 1 zone ends [ms] (0: decided by then)")
     ax.set_ylabel("crossings decided [%]")
-    dd = summary["decision_delays_s"]
+    dd = summary["decision_delays"]
     med = "–" if dd["median"] is None else f"{dd['median'] * 1e3:.1f}"
     p95 = "–" if dd["p95"] is None else f"{dd['p95'] * 1e3:.1f}"
     ax.set_title(f"(c) decision delays: median {med} ms, 95th percentile {p95} ms; "

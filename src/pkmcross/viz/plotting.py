@@ -637,7 +637,7 @@ def fig5(res, path, title=None):
         ax.set_ylabel(f"{what} [{eu}]")
     peaks = ", ".join(f"{np.nanmax(np.abs(res.tau_cmd[:n, j])):.3g}" for j in range(nj))
     ax.set_title(f"peak |{sym}| = {peaks} {eu}; largest step within ±50 ms "
-                 f"of a crossing {res.metrics['max_torque_step_near_crossing_nm']:.3g} {eu}",
+                 f"of a crossing {res.metrics['max_effort_step_near_crossing']:.3g} {eu}",
                  fontsize=9)
     ax = axes[1]
     if kind == "lpjts":
