@@ -25,7 +25,7 @@ from pkmcross.experiments.campaigns import report as report_mod
 from pkmcross.experiments.campaigns import run as run_mod
 from pkmcross.experiments.campaigns.report import FIGURES, REPORT_STATE, write_report
 from pkmcross.experiments.campaigns.store import arrow_schema
-from pkmcross.experiments.campaigns.trial import TrialContext, columns
+from pkmcross.experiments.campaigns.trial import TrialContext, columns, metric_units
 
 
 @pytest.fixture(scope="module")
@@ -189,8 +189,11 @@ def test_plan_builds_the_schema_once_per_configuration(partial, tmp_path, client
     assert calls == [cfg.config_hash]
     p = plan(cfg, out)
     assert calls == [cfg.config_hash]
-    fresh = arrow_schema(columns(cfg, TrialContext(cfg)), {"campaign_id": cfg.campaign_id,
-                                                          "config_hash": cfg.config_hash})
+    ctx = TrialContext(cfg)
+    fresh = arrow_schema(columns(cfg, ctx), {"campaign_id": cfg.campaign_id,
+                                             "config_hash": cfg.config_hash,
+                                             "metric_units": json.dumps(metric_units(ctx),
+                                                                        ensure_ascii=False)})
     assert p.schema.equals(fresh, check_metadata=True)
     # another configuration (other factors, so other columns) gets its own schema
     other = parse_config(tiny(tmp_path, name="o.toml", **{
@@ -199,7 +202,10 @@ def test_plan_builds_the_schema_once_per_configuration(partial, tmp_path, client
     assert calls == [cfg.config_hash, other.config_hash]
     assert "plant_error_fraction.zz11" in q.schema.names
     assert "plant_error_fraction.zz11" not in p.schema.names
-    assert q.schema.equals(arrow_schema(columns(other, TrialContext(other)),
+    octx = TrialContext(other)
+    assert q.schema.equals(arrow_schema(columns(other, octx),
                                         {"campaign_id": other.campaign_id,
-                                         "config_hash": other.config_hash}),
+                                         "config_hash": other.config_hash,
+                                         "metric_units": json.dumps(metric_units(octx),
+                                                                    ensure_ascii=False)}),
                            check_metadata=True)

@@ -421,13 +421,13 @@ def test_replay_reproduces_the_stored_row(kernels, tmp_path, capsys, stored_tiny
     import pyarrow.parquet as pq
     f = next((out / "trials").glob("part-c001-t0000-*.parquet"))
     t = pq.read_table(f)
-    col = t.column_names.index("peak_error_rad.q11")
-    t = t.set_column(col, "peak_error_rad.q11",
-                     [[t["peak_error_rad.q11"][0].as_py() * (1 + 1e-15)]])
+    col = t.column_names.index("peak_error.q11")
+    t = t.set_column(col, "peak_error.q11",
+                     [[t["peak_error.q11"][0].as_py() * (1 + 1e-15)]])
     pq.write_table(t, f)
     rc, so, err = cli(capsys, "replay", out, "c001-t0000")
     assert rc == 1
-    assert "peak_error_rad.q11" in so and "DIFFERS" in so
+    assert "peak_error.q11" in so and "DIFFERS" in so
     rc, so, err = cli(capsys, "replay", out, "c009-t0000")
     assert rc == 2 and "not a trial of" in err
 
@@ -445,8 +445,8 @@ def test_numpy_backend_trial_equals_the_compiled_one(kernels, tmp_path):
         rows[backend] = run_trial(cfg, 0, 0)
     a, b = rows["compiled"], rows["numpy"]
     assert a["status"] == b["status"] == "ok" and a["crossings_ok"] and b["crossings_ok"]
-    for k in ("peak_error_rad.q11", "peak_error_rad.q21", "peak_abs_tau_nm.q11",
-              "max_tau_step_near_crossing_nm", "final_position_error_m"):
+    for k in ("peak_error.q11", "peak_error.q21", "peak_abs_effort.q11",
+              "max_effort_step_near_crossing", "final_position_error"):
         assert b[k] == pytest.approx(a[k], rel=1e-6, abs=1e-10), k
 
 
@@ -465,3 +465,95 @@ def test_lqr_trials_share_one_build_and_match_a_fresh_one(kernels, tmp_path):
     fresh = run_trial(cfg, 0, 1)
     assert first["status"] == "ok" and first["crossings_ok"]
     same_row(second, fresh)
+
+
+# --------------------------------------------------------------------------- metric names
+
+#: the metric columns of the tiny (five-bar) campaign as pkmcross wrote them before
+#: issue 21 (units in the names), and their names now
+OLD_COLUMNS = {"peak_abs_tau_nm.q11": "peak_abs_effort.q11",
+               "peak_abs_applied_tau_nm.q21": "peak_abs_applied_effort.q21",
+               "peak_error_rad.q11": "peak_error.q11", "rms_error_rad.q21": "rms_error.q21",
+               "peak_abs_tau_max_nm": "peak_abs_effort_max",
+               "peak_error_max_rad": "peak_error_max", "max_tau_step_nm": "max_effort_step",
+               "max_tau_step_near_crossing_nm": "max_effort_step_near_crossing",
+               "final_position_error_m": "final_position_error",
+               "max_loop_drift_m": "max_loop_drift", "time_sigma_below_1_s": "time_sigma_below_1",
+               "time_sigma_p_below_1_s": "time_sigma_p_below_1", "crossing1.t_s": "crossing1.t"}
+
+
+def _as_old_version(out):
+    """Rename the metric columns of every chunk in ``out`` the way the previous release
+    named them (every per-joint column, both joints)."""
+    import pyarrow.parquet as pq
+    back = {}
+    for old, new in OLD_COLUMNS.items():
+        base, _, joint = old.partition(".")
+        if joint in ("q11", "q21"):
+            for j in ("q11", "q21"):
+                back[f"{new.split('.')[0]}.{j}"] = f"{base}.{j}"
+        else:
+            back[new] = old
+    back["crossing2.t"] = "crossing2.t_s"
+    for f in (out / "trials").glob("*.parquet"):
+        t = pq.read_table(f)
+        t = t.rename_columns([back.get(n, n) for n in t.column_names])
+        pq.write_table(t.replace_schema_metadata({}), f)
+
+
+def test_parquet_columns_carry_no_units_and_the_metadata_has_them(stored_tiny):
+    """Every metric column under its new name (none ends in a unit), one column per metric,
+    and each chunk's metadata gives the units: N·m and rad on the five-bar."""
+    import pyarrow.parquet as pq
+    _, out, _ = stored_tiny
+    f = next((out / "trials").glob("*.parquet"))
+    schema = pq.read_schema(f)
+    names = schema.names
+    assert set(OLD_COLUMNS.values()) <= set(names)
+    assert not set(OLD_COLUMNS) & set(names)
+    from pkmcross.experiments.campaigns.trial import metric_columns
+    metrics = [c for c, _ in metric_columns(TrialContext(stored_tiny[0]))]
+    assert set(metrics) <= set(names)
+    assert not [c for c in metrics if c.split(".")[0].endswith(("_nm", "_rad", "_m", "_s", "_n"))
+                or c.endswith("_s")]
+    units = json.loads(schema.metadata[b"metric_units"])
+    assert units["peak_abs_effort.q11"] == "N·m" and units["peak_error.q21"] == "rad"
+    assert units["max_effort_step_near_crossing"] == "N·m"
+    assert units["final_position_error"] == "m" and units["crossing1.t"] == "s"
+
+
+def test_old_named_store_reports_replays_and_resumes(kernels, tmp_path, capsys, stored_tiny,
+                                                     inproc_client):
+    """A store written before the renaming reads under the new names: the report is the
+    same as the new store's (plus a warning that says so), a replay reproduces its rows, and
+    --resume adds new-named chunks beside the old ones."""
+    import shutil
+    cfg, new, _ = stored_tiny
+    old = tmp_path / "old"
+    shutil.copytree(new, old)
+    _as_old_version(old)
+    import pyarrow.parquet as pq
+    assert "peak_abs_tau_nm.q11" in pq.read_schema(next((old / "trials").glob("*.parquet"))).names
+    rows_new, rows_old = stored_rows(new), stored_rows(old)
+    assert rows_old.keys() == rows_new.keys()
+    for tid in rows_new:
+        same_row(rows_old[tid], rows_new[tid])
+    rc, so, err = cli(capsys, "report", old)
+    assert rc == 0, so + err
+    summary = (old / "summary.md").read_text()
+    assert "written by an earlier pkmcross with units in their metric column names" in summary
+    assert "| `peak_abs_effort.q11` | N·m |" in summary
+    rc, so, err = cli(capsys, "replay", old, "c001-t0000")
+    assert rc == 0 and "replay reproduces all" in so, so + err
+    # resume: one chunk lost, run again, stored under the new names beside the old ones
+    lost = next((old / "trials").glob("part-c001-t0001-*.parquet"))
+    lost.unlink()
+    s = run_campaign(cfg, old, client=inproc_client, resume=True)
+    assert s["trials_run"] == 1 and s["trials_stored"] == 4
+    again = next((old / "trials").glob("part-c001-t0001-*.parquet"))
+    assert "peak_abs_effort.q11" in pq.read_schema(again).names
+    store = CampaignStore(old)
+    rows = {r["trial_id"]: r for r in store.read().to_pylist()}
+    assert len(store.legacy_chunks) == 3
+    for tid in rows_new:
+        same_row(rows[tid], rows_new[tid])

@@ -75,6 +75,19 @@ def test_reproduce_3rpr_writes_every_file_parsable(rpr_run, kernels):
     assert m["config"]["eps"] == 0.05 and m["config"]["eps_s"] == 0.05
     assert m["units"]["joints"] == {"names": ["rho1", "rho2", "rho3"], "units": ["m", "m", "m"]}
     assert m["units"]["effort"] == "N"
+    # the metric keys carry no unit (the old ones said N·m and rad for N and m), the units
+    # are beside them: N and m per leg
+    from pkmcross.simulation.metrics import RENAMED_METRICS
+    text = (d / "metrics.json").read_text()
+    assert [k for k in RENAMED_METRICS if f'"{k}"' in text] == []
+    assert "_nm\"" not in text and "_rad\"" not in text
+    assert m["units"]["metrics"]["peak_abs_effort"] == ["N", "N", "N"]
+    for c in CONTROLLERS:
+        u = m["controllers"][c]["units"]
+        assert u["peak_abs_effort"] == u["peak_abs_applied_effort"] == ["N", "N", "N"]
+        assert u["peak_error"] == u["rms_error"] == ["m", "m", "m"]
+        assert u["max_effort_step_near_crossing"] == "N" and u["final_position_error"] == "m"
+        assert u["final_error_per_coordinate"] == {"x": "m", "y": "m", "phi": "rad"}
     for c in CONTROLLERS:
         fe = m["controllers"][c]["final_error_per_coordinate"]
         assert set(fe) == {"x", "y", "phi"} and all(v >= 0 for v in fe.values())

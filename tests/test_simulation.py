@@ -254,6 +254,19 @@ def test_reproduce_cli_writes_everything(tmp_path, capsys):
         om = m["controllers"][name]["observer"]
         assert [c["observed_mode_after"] for c in om["crossings"]] == [-1, 1], name
         assert om["confident_wrong_samples"] == 0, name
+    # metrics.json: the metric keys without units (none of the old ones), the units beside
+    from pkmcross.simulation.metrics import RENAMED_METRICS
+    text = (tmp_path / "metrics.json").read_text()
+    assert [k for k in RENAMED_METRICS if f'"{k}"' in text] == []
+    assert "_nm\"" not in text and "_rad\"" not in text
+    for name in ("singular", "classic", "pd"):
+        u = m["controllers"][name]["units"]
+        assert u["peak_abs_effort"] == ["N·m", "N·m"] and u["peak_error"] == ["rad", "rad"]
+        assert u["max_effort_step_near_crossing"] == "N·m"
+        assert u["observer"]["crossings"]["decision_delay"] == "s"
+        assert "decision_delay" in m["controllers"][name]["observer"]["crossings"][0]
+    assert m["units"]["effort"] == "N·m"
+    assert m["units"]["metrics"] == m["controllers"]["singular"]["units"]
 
 
 def test_reproduce_cli_bad_input(tmp_path, capsys):

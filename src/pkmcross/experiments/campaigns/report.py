@@ -36,7 +36,7 @@ from pkmcross.core.io import atomic_path, write_json, write_text
 from pkmcross.experiments.campaigns.config import CampaignConfig
 from pkmcross.experiments.campaigns.run import reconcile_runs
 from pkmcross.experiments.campaigns.store import CampaignStore, StoreError
-from pkmcross.experiments.campaigns.trial import context_for
+from pkmcross.experiments.campaigns.trial import context_for, metric_units
 
 __all__ = ["wilson", "write_report", "load", "check_heatmap", "failure_association",
            "error_association", "FIGURES", "REPORT_STATE"]
@@ -111,6 +111,12 @@ def load(path, warnings=None, digest=None):
     warnings = [] if warnings is None else warnings
     table, bad = store.read(skip_unreadable=True, digest=digest)
     data = None if table is None else Data(table)
+    if store.legacy_chunks:
+        warnings.append(f"{len(store.legacy_chunks)} chunk(s) were written by an earlier "
+                        "pkmcross with units in their metric column names "
+                        "(peak_abs_tau_nm.*, peak_error_rad.*, final_position_error_m, …): "
+                        "read under today's names (peak_abs_effort.*, peak_error.*, "
+                        "final_position_error, …)")
     if bad:
         warnings.append(f"{len(bad)} chunk(s) are unreadable and left out of this report: "
                         f"{', '.join(str(f) for f in bad)}; delete each and run the same "
@@ -134,11 +140,11 @@ def load(path, warnings=None, digest=None):
     return cfg, meta, data, store
 
 
-def _units(data_or_names):
-    names = data_or_names.cols if hasattr(data_or_names, "cols") else data_or_names
-    J = "m" if any(str(n).startswith("peak_error_m.") for n in names) else "rad"
-    E = "n" if J == "m" else "nm"
-    return J, E
+def _units(cfg: CampaignConfig):
+    """(J 'rad' | 'm', E 'nm' | 'n'): the joint and effort units of the campaign's mechanism
+    (the metric columns carry none in their names)."""
+    ju = context_for(cfg).model.joint_units[0]
+    return ("m", "n") if ju == "m" else ("rad", "nm")
 
 
 def _joints(names, base):
@@ -236,8 +242,8 @@ def _group_stats(data, mask, E, J):
     ok = _ok(data)[mask]
     n, k = int(mask.sum()), int(ok.sum())
     lo, hi = wilson(k, n)
-    tau = data[f"peak_abs_tau_max_{E}"][mask]
-    err = data[f"peak_error_max_{J}"][mask]
+    tau = data["peak_abs_effort_max"][mask]
+    err = data["peak_error_max"][mask]
     return {"n": n, "k": k, "rate": k / n if n else float("nan"), "lo": lo, "hi": hi,
             "tau": float(np.nanmedian(tau)) if n and np.isfinite(tau).any() else float("nan"),
             "err": float(np.nanmedian(err)) if n and np.isfinite(err).any() else float("nan")}
@@ -335,7 +341,7 @@ def _factor_columns(data: Data, cfg: CampaignConfig):
 def error_association(data: Data, cfg: CampaignConfig, J: str):
     """Spearman rank correlation of every varying factor (and of its magnitude) with the
     peak joint error; strongest first."""
-    y = data[f"peak_error_max_{J}"].astype(float)
+    y = data["peak_error_max"].astype(float)
     cells = data["cell"]
     out = []
     for name, v in _factor_columns(data, cfg):
@@ -479,11 +485,11 @@ def _heatmaps(data, cfg, xk, yk, E, J, out, title):
             axes[p // cols][p % cols].axis("off")
         cb = fig.colorbar(im, ax=axes, shrink=0.9)
         label = {"success": "success rate (all crossings made)",
-                 "tau": f"median peak |τ| over joints [{_eunit(E)}]",
+                 "tau": f"median peak |{_sym(E)}| over joints [{_eunit(E)}]",
                  "err": f"median peak joint error [{eunit}]"}[what]
         cb.set_label(label)
         fig.suptitle(f"{title}: " + {"success": "success rate (k/n per cell)",
-                                     "tau": f"median peak |τ| [{_eunit(E)}]",
+                                     "tau": f"median peak |{_sym(E)}| [{_eunit(E)}]",
                                      "err": f"median peak joint error [{eunit}]"}[what],
                      fontsize=12)
         _save(fig, out / fname)
@@ -493,6 +499,11 @@ def _heatmaps(data, cfg, xk, yk, E, J, out, title):
 
 def _eunit(E):
     return "N·m" if E == "nm" else "N"
+
+
+def _sym(E):
+    """The effort's symbol: τ, a torque (revolute joints), or f, a force (prismatic)."""
+    return "τ" if E == "nm" else "f"
 
 
 def _err_scale(J):
@@ -517,7 +528,7 @@ def _by_factor_figure(data, cfg, key, E, J, out, title):
     a1.set_ylim(-3, 108)
     a1.set_ylabel("success rate [%] (Wilson 95 %)")
     a2.plot(x, [s["tau"] for s in st], "s-", color="tab:blue")
-    a2.set_ylabel(f"median peak |τ| [{_eunit(E)}]", color="tab:blue")
+    a2.set_ylabel(f"median peak |{_sym(E)}| [{_eunit(E)}]", color="tab:blue")
     k, u = _err_scale(J)
     a3 = a2.twinx()
     a3.plot(x, [s["err"] * k for s in st], "^--", color="tab:red")
@@ -646,7 +657,7 @@ def write_report(path, heatmap=None, command_dir=None) -> dict:
         return {"summary": summ, "figures": [], "warnings": warnings,
                 "headline": f"{cfg.campaign_id}: no trial stored yet"}
     check_heatmap(list(data.cols), cfg, heatmap) if heatmap else None
-    J, E = _units(data)
+    J, E = _units(cfg)
     escale, eunit = _err_scale(J)
     ok = _ok(data)
     k, n = int(ok.sum()), data.n
@@ -669,10 +680,10 @@ def write_report(path, heatmap=None, command_dir=None) -> dict:
            for j in range(1, ncross + 1) if f"crossing{j}.ok" in data]
     if per:
         lines.append("Per planned crossing: " + ", ".join(per) + ".")
-    tau = data[f"peak_abs_tau_max_{E}"]
-    err = data[f"peak_error_max_{J}"] * escale
+    tau = data["peak_abs_effort_max"]
+    err = data["peak_error_max"] * escale
     if np.isfinite(tau).any():
-        lines.append(f"Peak |τ| over joints: median {np.nanmedian(tau):.3g}, max "
+        lines.append(f"Peak |{_sym(E)}| over joints: median {np.nanmedian(tau):.3g}, max "
                      f"{np.nanmax(tau):.3g} {_eunit(E)}; peak joint error: median "
                      f"{np.nanmedian(err):.3g}, max {np.nanmax(err):.3g} {eunit}.")
     errs = [str(e) for e in data["error"] if e]
@@ -708,9 +719,9 @@ def write_report(path, heatmap=None, command_dir=None) -> dict:
             figs += _heatmaps(data, cfg, pair[0], pair[1], E, J, out, title)
         elif len(grids) == 1:
             figs += _by_factor_figure(data, cfg, grids[0], E, J, out, title)
-        figs += _hist(data, f"peak_abs_tau_{E}", 1.0, _eunit(E), "peak |τ|", out,
-                      "hist_peak_tau.png", f"{title}: peak |τ| per joint")
-        figs += _hist(data, f"peak_error_{J}", escale, eunit, "peak error", out,
+        figs += _hist(data, "peak_abs_effort", 1.0, _eunit(E), f"peak |{_sym(E)}|", out,
+                      "hist_peak_tau.png", f"{title}: peak |{_sym(E)}| per joint")
+        figs += _hist(data, "peak_error", escale, eunit, "peak error", out,
                       "hist_peak_error.png", f"{title}: peak joint tracking error")
         figs += _failure_figure(data, assoc, out, title)
         write_json(out / REPORT_STATE, {"fingerprint": key,
@@ -721,7 +732,7 @@ def write_report(path, heatmap=None, command_dir=None) -> dict:
                   "Pooled over the other factors.", ""]
         for g in grids:
             idx, labels = _levels(data, cfg, g)
-            lines += [f"| `{g}` | trials | crossed | rate | Wilson 95 % | median peak \\|τ\\| "
+            lines += [f"| `{g}` | trials | crossed | rate | Wilson 95 % | median peak \\|{_sym(E)}\\| "
                       f"[{_eunit(E)}] | median peak error [{eunit}] |",
                       "|---|---|---|---|---|---|---|"]
             for i, lab in enumerate(labels):
@@ -734,7 +745,7 @@ def write_report(path, heatmap=None, command_dir=None) -> dict:
     if cfg.n_cells > 1:
         lines += ["## Success per cell", ""]
         head = " | ".join(f"`{_short(g)}`" for g in grids)
-        lines += [f"| cell | {head} | trials | crossed | rate | Wilson 95 % | median peak \\|τ\\| "
+        lines += [f"| cell | {head} | trials | crossed | rate | Wilson 95 % | median peak \\|{_sym(E)}\\| "
                   f"[{_eunit(E)}] | median peak error [{eunit}] |",
                   "|---" * (len(grids) + 7) + "|"]
         cells = data["cell"]
@@ -797,7 +808,7 @@ def write_report(path, heatmap=None, command_dir=None) -> dict:
             lines.append("")
     err_all = np.where(np.isfinite(err), err, np.inf)
     order = sorted(range(n), key=lambda i: (bool(ok[i]), -err_all[i]))[:10]
-    lines += [f"| trial | status | crossings | peak error [{eunit}] | peak \\|τ\\| [{_eunit(E)}] "
+    lines += [f"| trial | status | crossings | peak error [{eunit}] | peak \\|{_sym(E)}\\| [{_eunit(E)}] "
               "| replay |", "|---|---|---|---|---|---|"]
     for i in order:
         tid = data["trial_id"][i]
@@ -813,12 +824,19 @@ def write_report(path, heatmap=None, command_dir=None) -> dict:
               "quantum); `drawn.*` (per-trial errors: relative plant errors δ, geometry errors "
               f"in m, encoder offsets in {J}); `status`, `error`, `threshold_warning`, "
               "`warnings`; `crossings_ok` (all planned crossings made), `crossings_ok_count`, "
-              "`crossing<j>.ok/mode_after/planned_mode_after/t_s`; per joint "
-              f"`peak_abs_tau_{E}.*`, `peak_error_{J}.*`, `rms_error_{J}.*`; "
-              f"`max_tau_step_near_crossing_{E}` (±50 ms), `final_position_error_m`, "
-              "`max_loop_drift_m`, `torque_limit_hits`, `time_sigma_below_1_s`, "
-              "`time_sigma_p_below_1_s`, `flags.*` (controller flags: samples held, estimate "
+              "`crossing<j>.ok/mode_after/planned_mode_after/t`; per joint "
+              "`peak_abs_effort.*`, `peak_abs_applied_effort.*`, `peak_error.*`, "
+              "`rms_error.*`; `peak_abs_effort_max`, `peak_error_max`, `max_effort_step`, "
+              "`max_effort_step_near_crossing` (±50 ms), `final_position_error`, "
+              "`max_loop_drift`, `torque_limit_hits`, `time_sigma_below_1`, "
+              "`time_sigma_p_below_1`, `flags.*` (controller flags: samples held, estimate "
               "projected, torque clipped).", ""]
+    units = metric_units(context_for(cfg))
+    lines += ["## Units of the metric columns", "",
+              "SI values; the names carry no unit (the same column holds N·m and rad on a "
+              "revolute joint, N and m on a prismatic one). Also in each chunk's Parquet "
+              "metadata (`metric_units`).", "", "| column | unit |", "|---|---|"]
+    lines += [f"| `{c}` | {u} |" for c, u in units.items()] + [""]
     summ = write_text(out / "summary.md", "\n".join(lines) + "\n")
     return {"summary": summ, "figures": [out / f for f in figs], "headline": headline,
             "warnings": warnings, "figures_redrawn": redrawn}

@@ -18,6 +18,7 @@ message instead of hanging; a cluster left without workers for
 
 from __future__ import annotations
 
+import json
 import logging
 import secrets
 import time
@@ -26,8 +27,8 @@ from dataclasses import dataclass, field
 from pkmcross.experiments.batch import default_workers
 from pkmcross.experiments.campaigns.config import CampaignConfig
 from pkmcross.experiments.campaigns.store import CampaignStore, StoreError, _now, arrow_schema
-from pkmcross.experiments.campaigns.trial import (columns, context_for, parse_trial_id,
-                                                  run_trial, trial_id)
+from pkmcross.experiments.campaigns.trial import (columns, context_for, metric_units,
+                                                  parse_trial_id, run_trial, trial_id)
 
 __all__ = ["run_chunk", "plan", "execute", "run_campaign", "Plan", "CampaignError",
            "check_scheduler", "check_workers", "max_workers", "probe_scheduler",
@@ -100,13 +101,17 @@ def _schema(cfg: CampaignConfig):
     """The Arrow schema of ``cfg``'s rows, made once per process and configuration hash (the
     columns follow from the hashed configuration alone: its factors and case). Its model
     and reference come from :func:`context_for`, which the report of the same process then
-    reuses."""
+    reuses. Its metadata records the unit of each metric column (``metric_units``, JSON):
+    the names carry none."""
     h = cfg.config_hash
     if h not in _SCHEMAS:
         if len(_SCHEMAS) > 4:
             _SCHEMAS.clear()
-        _SCHEMAS[h] = arrow_schema(columns(cfg, context_for(cfg)),
-                                   {"campaign_id": cfg.campaign_id, "config_hash": h})
+        ctx = context_for(cfg)
+        _SCHEMAS[h] = arrow_schema(columns(cfg, ctx),
+                                   {"campaign_id": cfg.campaign_id, "config_hash": h,
+                                    "metric_units": json.dumps(metric_units(ctx),
+                                                               ensure_ascii=False)})
     return _SCHEMAS[h]
 
 

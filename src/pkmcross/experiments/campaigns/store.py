@@ -13,19 +13,28 @@ so the dataset is exactly the set of finished chunks: a killed run loses only un
 work, and a resume is "skip the trial ids already stored". A chunk's file is named after its
 first trial, which is never stored when the chunk is made, so names never collide. A run
 holds an exclusive lock on DIR (``flock``): two runs cannot write the same campaign at once.
+
+Metric columns carry no unit in their names (issue 21); each chunk's Parquet metadata
+records their units (``metric_units``, JSON). A chunk written by an earlier pkmcross, whose
+metric columns were named with units (``peak_abs_tau_nm.q11``, ``peak_error_m.rho1``,
+``final_position_error_m``, ``crossing1.t_s``…), is read under the new names
+(:func:`legacy_column`): such a campaign still reports, replays and resumes (its new chunks
+are written under the new names), and :attr:`CampaignStore.legacy_chunks` lists those read so.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
 from datetime import datetime, timezone
 from pathlib import Path
 
 from pkmcross.core.io import atomic_path, is_partial, write_json
 from pkmcross.experiments.campaigns.config import CampaignConfig
+from pkmcross.simulation.metrics import RENAMED_METRICS
 
-__all__ = ["CampaignStore", "StoreError", "arrow_schema", "META", "TRIALS"]
+__all__ = ["CampaignStore", "StoreError", "arrow_schema", "legacy_column", "META", "TRIALS"]
 
 META = "campaign.json"
 TRIALS = "trials"
@@ -37,6 +46,40 @@ class StoreError(ValueError):
 
 def _now() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+#: metric column names of earlier releases (units in the name, one name per mechanism) → now
+_LEGACY_PATTERNS = (
+    (re.compile(r"peak_abs_tau_(?:nm|n)\.(.+)"), r"peak_abs_effort.\1"),
+    (re.compile(r"peak_abs_applied_tau_(?:nm|n)\.(.+)"), r"peak_abs_applied_effort.\1"),
+    (re.compile(r"peak_error_(?:rad|m)\.(.+)"), r"peak_error.\1"),
+    (re.compile(r"rms_error_(?:rad|m)\.(.+)"), r"rms_error.\1"),
+    (re.compile(r"peak_abs_tau_max_(?:nm|n)"), "peak_abs_effort_max"),
+    (re.compile(r"peak_error_max_(?:rad|m)"), "peak_error_max"),
+    (re.compile(r"max_tau_step_(?:nm|n)"), "max_effort_step"),
+    (re.compile(r"max_tau_step_near_crossing_(?:nm|n)"), "max_effort_step_near_crossing"),
+    (re.compile(r"crossing(\d+)\.t_s"), r"crossing\1.t"),
+)
+
+
+def legacy_column(name: str) -> str | None:
+    """The column name now of a metric column named by an earlier pkmcross (None when
+    ``name`` is not one).
+
+    >>> legacy_column("peak_abs_tau_n.rho1"), legacy_column("final_position_error_m")
+    ('peak_abs_effort.rho1', 'final_position_error')
+    """
+    for pat, new in _LEGACY_PATTERNS:
+        if pat.fullmatch(name):
+            return pat.sub(new, name)
+    return RENAMED_METRICS.get(name)
+
+
+def _renamed_legacy(table):
+    """``table`` with its legacy metric column names replaced (and whether any was)."""
+    names = table.column_names
+    new = [legacy_column(n) or n for n in names]
+    return (table, False) if new == names else (table.rename_columns(new), True)
 
 
 def arrow_schema(cols, metadata=None):
@@ -55,6 +98,9 @@ class CampaignStore:
         self.path = Path(path)
         self.trials = self.path / TRIALS
         self._fd = None
+        #: chunks the last :meth:`read` found with the metric column names of an earlier
+        #: release (read under the new names)
+        self.legacy_chunks = []
 
     # ---- checks, without side effects -----------------------------------------------
     def meta(self) -> dict | None:
@@ -206,29 +252,43 @@ class CampaignStore:
 
         ``digest`` (a :mod:`hashlib` object): updated with the name and the bytes of every
         chunk file, in order, the very bytes the table is parsed from (a chunk stored while
-        this reads is in both or in neither), so equal digests mean equal rows."""
+        this reads is in both or in neither), so equal digests mean equal rows.
+
+        Chunks of an earlier release are read under today's column names (see the module
+        docstring) and listed in :attr:`legacy_chunks`."""
         import pyarrow as pa
         import pyarrow.parquet as pq
         tables, bad = [], []
+        self.legacy_chunks = []
         for f in self.part_files():
             try:
                 if digest is None:
-                    tables.append(pq.read_table(f))
-                    continue
-                try:
-                    raw = f.read_bytes()
-                except OSError:
-                    digest.update(f"{f.name}\0unreadable\0".encode())
-                    raise
-                digest.update(f"{f.name}\0{len(raw)}\0".encode())
-                digest.update(raw)
-                tables.append(pq.read_table(pa.BufferReader(raw)))
+                    t = pq.read_table(f)
+                else:
+                    try:
+                        raw = f.read_bytes()
+                    except OSError:
+                        digest.update(f"{f.name}\0unreadable\0".encode())
+                        raise
+                    digest.update(f"{f.name}\0{len(raw)}\0".encode())
+                    digest.update(raw)
+                    t = pq.read_table(pa.BufferReader(raw))
             except Exception as e:
                 if not skip_unreadable:
                     raise StoreError(f"{f} is not a readable Parquet chunk "
                                      f"({_first_line(e)}): {_CORRUPT_ADVICE}") from None
                 bad.append(f)
-        table = pa.concat_tables(tables) if tables else None
+                continue
+            t, legacy = _renamed_legacy(t)
+            tables.append(t)
+            if legacy:
+                self.legacy_chunks.append(f)
+        try:
+            table = pa.concat_tables(tables) if tables else None
+        except pa.ArrowInvalid as e:
+            raise StoreError(f"the chunks of {self.trials} do not share their columns "
+                             f"({_first_line(e)}): written by pkmcross versions whose rows "
+                             "differ beyond the renamed metrics; report them apart") from None
         return (table, bad) if skip_unreadable else table
 
 

@@ -36,7 +36,8 @@ from pkmcross.simulation import SensorModel, simulate
 from pkmcross.simulation.loop import control_grid
 
 __all__ = ["TrialContext", "TrialDraw", "draw_trial", "run_trial", "simulate_trial",
-           "trial_id", "parse_trial_id", "columns", "metric_columns", "context_for"]
+           "trial_id", "parse_trial_id", "columns", "metric_columns", "metric_units",
+           "context_for"]
 
 
 def trial_id(cell: int, trial: int) -> str:
@@ -63,8 +64,12 @@ class TrialContext:
         self.model, self.reference = case_model_and_reference(ExperimentConfig(case=cfg.case))
         m = self.model
         self.joint_names = tuple(m.joint_names)
+        # J, E: the unit suffixes of the configuration's keys (sensor.noise_std_{J},
+        # loop.torque_limit_{E}); the metric columns carry none (metric_units)
         self.J = "m" if m.joint_units[0] == "m" else "rad"
         self.E = "n" if self.J == "m" else "nm"
+        self.joint_units = tuple(m.joint_units)
+        self.effort_units = tuple(m.effort_units)
         self.n_crossings = len(self.reference.crossings)
         self._tables = {}
         self._controllers = {}
@@ -259,26 +264,49 @@ def _factor_type(key, cfg) -> str:
 
 
 def metric_columns(ctx: TrialContext) -> list:
-    """(name, type) of the metrics of a row, in order."""
-    J, E = ctx.J, ctx.E
+    """(name, type) of the metrics of a row, in order. The names carry no unit (the same
+    column holds N·m on the five-bar and N on the 3-RPR): :func:`metric_units` gives them."""
     cols = [("status", "string"), ("error", "string"), ("threshold_warning", "bool"),
             ("warnings", "string"), ("crossings_ok", "bool"), ("crossings_ok_count", "int64"),
             ("crossings_planned", "int64")]
     for j in range(1, ctx.n_crossings + 1):
         cols += [(f"crossing{j}.ok", "bool"), (f"crossing{j}.mode_after", "int64"),
-                 (f"crossing{j}.planned_mode_after", "int64"), (f"crossing{j}.t_s", "float64")]
+                 (f"crossing{j}.planned_mode_after", "int64"), (f"crossing{j}.t", "float64")]
     cols += [("final_mode", "int64")]
-    for base in (f"peak_abs_tau_{E}", f"peak_abs_applied_tau_{E}", f"peak_error_{J}",
-                 f"rms_error_{J}"):
+    for base in ("peak_abs_effort", "peak_abs_applied_effort", "peak_error", "rms_error"):
         cols += [(f"{base}.{n}", "float64") for n in ctx.joint_names]
-    cols += [(f"peak_abs_tau_max_{E}", "float64"), (f"peak_error_max_{J}", "float64"),
-             (f"max_tau_step_{E}", "float64"), (f"max_tau_step_near_crossing_{E}", "float64"),
-             ("final_position_error_m", "float64"), ("max_loop_drift_m", "float64"),
-             ("torque_limit_hits", "int64"), ("time_sigma_below_1_s", "float64"),
-             ("time_sigma_p_below_1_s", "float64"), ("flags.held", "int64"),
+    cols += [("peak_abs_effort_max", "float64"), ("peak_error_max", "float64"),
+             ("max_effort_step", "float64"), ("max_effort_step_near_crossing", "float64"),
+             ("final_position_error", "float64"), ("max_loop_drift", "float64"),
+             ("torque_limit_hits", "int64"), ("time_sigma_below_1", "float64"),
+             ("time_sigma_p_below_1", "float64"), ("flags.held", "int64"),
              ("flags.estimate_projected", "int64"), ("flags.torque_clipped", "int64"),
              ("n_samples", "int64")]
     return cols
+
+
+def _one(units) -> str:
+    u = list(dict.fromkeys(units))
+    return u[0] if len(u) == 1 else " or ".join(u)
+
+
+def metric_units(ctx: TrialContext) -> dict:
+    """The unit of each metric column of :func:`metric_columns` that has one (from the
+    case's mechanism: efforts N·m or N, errors rad or m per joint; times s; counts of
+    samples "samples", of limit hits "count"); labels and flags have none."""
+    out = {f"crossing{j}.t": "s" for j in range(1, ctx.n_crossings + 1)}
+    for base, units in (("peak_abs_effort", ctx.effort_units),
+                        ("peak_abs_applied_effort", ctx.effort_units),
+                        ("peak_error", ctx.joint_units), ("rms_error", ctx.joint_units)):
+        out.update({f"{base}.{n}": u for n, u in zip(ctx.joint_names, units)})
+    e, j = _one(ctx.effort_units), _one(ctx.joint_units)
+    out.update({"peak_abs_effort_max": e, "peak_error_max": j, "max_effort_step": e,
+                "max_effort_step_near_crossing": e, "final_position_error": "m",
+                "max_loop_drift": "m", "torque_limit_hits": "count",
+                "time_sigma_below_1": "s", "time_sigma_p_below_1": "s",
+                "flags.held": "samples", "flags.estimate_projected": "samples",
+                "flags.torque_clipped": "samples", "n_samples": "samples"})
+    return out
 
 
 def columns(cfg: CampaignConfig, ctx: TrialContext) -> list:
@@ -299,7 +327,7 @@ def columns(cfg: CampaignConfig, ctx: TrialContext) -> list:
 
 
 def _row(cfg, ctx, draw, eff, res, err, thr, others) -> dict:
-    J, E = ctx.J, ctx.E
+    J = ctx.J
     nan = float("nan")
     row = {"campaign_id": cfg.campaign_id, "trial_id": trial_id(draw.cell, draw.trial),
            "cell": draw.cell, "trial": draw.trial, "seed": cfg.seed,
@@ -340,31 +368,26 @@ def _row(cfg, ctx, draw, eff, res, err, thr, others) -> dict:
         row[f"crossing{j}.ok"] = bool(c["success"]) if c else False
         row[f"crossing{j}.mode_after"] = int(c["mode_after"]) if c else 0
         row[f"crossing{j}.planned_mode_after"] = int(c["planned_mode_after"]) if c else 0
-        row[f"crossing{j}.t_s"] = nan if not c or c["t"] is None else float(c["t"])
+        row[f"crossing{j}.t"] = nan if not c or c["t"] is None else float(c["t"])
     row["final_mode"] = int(mt["final_mode"])
 
     def per_joint(base, vals):
         for n, x in zip(names, vals if vals is not None else [nan] * len(names)):
             row[f"{base}.{n}"] = float(x)
 
-    per_joint(f"peak_abs_tau_{E}", mt["peak_abs_torque_nm"])
-    per_joint(f"peak_abs_applied_tau_{E}", mt["peak_abs_applied_torque_nm"])
-    per_joint(f"peak_error_{J}", mt["peak_error_rad"])
-    per_joint(f"rms_error_{J}", mt["rms_error_rad"])
+    for base in ("peak_abs_effort", "peak_abs_applied_effort", "peak_error", "rms_error"):
+        per_joint(base, mt[base])
 
     def fl(x):
         return nan if x is None else float(x)
-    row[f"peak_abs_tau_max_{E}"] = fl(max(mt["peak_abs_torque_nm"])) \
-        if mt["peak_abs_torque_nm"] else nan
-    row[f"peak_error_max_{J}"] = fl(max(mt["peak_error_rad"])) if mt["peak_error_rad"] else nan
+    row["peak_abs_effort_max"] = fl(max(mt["peak_abs_effort"])) \
+        if mt["peak_abs_effort"] else nan
+    row["peak_error_max"] = fl(max(mt["peak_error"])) if mt["peak_error"] else nan
     flags = mt["controller_flags"]
-    row.update({f"max_tau_step_{E}": fl(mt["max_torque_step_nm"]),
-                f"max_tau_step_near_crossing_{E}": fl(mt["max_torque_step_near_crossing_nm"]),
-                "final_position_error_m": fl(mt["final_position_error_m"]),
-                "max_loop_drift_m": fl(mt["max_loop_drift_m"]),
-                "torque_limit_hits": int(mt["torque_limit_hits"]),
-                "time_sigma_below_1_s": fl(mt["time_sigma_below_1_s"]),
-                "time_sigma_p_below_1_s": fl(mt["time_sigma_p_below_1_s"]),
+    row.update({k: fl(mt[k]) for k in ("max_effort_step", "max_effort_step_near_crossing",
+                                       "final_position_error", "max_loop_drift",
+                                       "time_sigma_below_1", "time_sigma_p_below_1")})
+    row.update({"torque_limit_hits": int(mt["torque_limit_hits"]),
                 "flags.held": int(flags["held"]),
                 "flags.estimate_projected": int(flags["estimate_projected"]),
                 "flags.torque_clipped": int(flags["torque_clipped"]),
