@@ -260,8 +260,11 @@ def test_bad_input_raises_or_holds():
                             ((0.1, q, [np.inf, 0.0]), "qa_dot must be finite"),
                             ((0.1, q[:1], qd), r"qa must have shape \(2,\)"),
                             (("soon", q, qd), "t must be a real number")):
-            with pytest.raises(ValueError, match=match):
+            with pytest.raises((ValueError, TypeError), match=match) as exc:
                 c.step(*args)
+            # a wrong type is a TypeError, a refused value a ValueError: never both
+            assert isinstance(exc.value, TypeError) == isinstance(args[0], str)
+            assert isinstance(exc.value, ValueError) != isinstance(args[0], str)
     hold = SingularityCTC(ROBOT, ref, 400, 40, on_bad_input="hold", backend="numpy")
     tau1 = hold.step(0.1, q, qd)
     tau2, diag = hold.step_diag(0.101, [np.nan, 0.0], qd)

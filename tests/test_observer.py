@@ -544,7 +544,7 @@ def test_bad_stream_and_simulate_options_are_refused():
         simulate(KKTFiveBar(ROBOT), ctrl, ref, observer=obs, on_failed_crossing="halt")
     with pytest.raises(ValueError, match="needs an observer"):
         simulate(KKTFiveBar(ROBOT), ctrl, ref, on_failed_crossing="stop")
-    with pytest.raises(ValueError, match="observer must have reset"):
+    with pytest.raises(TypeError, match="observer must have reset"):
         simulate(KKTFiveBar(ROBOT), ctrl, ref, observer=object())
     with pytest.raises(ValueError, match="loop='compiled' cannot host"):
         simulate(KKTFiveBar(ROBOT), ctrl, ref, observer=obs, on_failed_crossing="stop",

@@ -15,7 +15,7 @@ import functools
 import numpy as np
 import pytest
 
-from pkmcross import FiveBar
+from pkmcross import FiveBar, PkmcrossError
 from pkmcross.control import ClassicalCTC, PDFriction, SingularityCTC
 from pkmcross.core.grid import MAX_SAMPLES
 from pkmcross.reference import paper_table2
@@ -123,25 +123,29 @@ def test_numpy_backend_accepts_prepare_and_is_unchanged(name):
 
 
 @pytest.mark.parametrize("backend", ["numpy", "compiled"])
-@pytest.mark.parametrize("kwargs, words", [
-    ({"rate_hz": 0.0}, "rate_hz must be > 0 Hz, got 0.0"),
-    ({"rate_hz": -1000}, "rate_hz must be > 0 Hz, got -1000"),
-    ({"rate_hz": float("nan")}, "rate_hz must be a finite real number > 0 Hz, got nan"),
-    ({"rate_hz": float("inf")}, "rate_hz must be a finite real number > 0 Hz, got inf"),
-    ({"rate_hz": "1000"}, "rate_hz must be a real number > 0 Hz, got '1000'"),
-    ({"rate_hz": True}, "rate_hz must be a real number > 0 Hz, got True"),
-    ({"rate_hz": None}, "rate_hz must be a real number > 0 Hz, got None"),
-    ({"rate_hz": 1000, "t0": float("nan")}, "t0 must be a finite real number of seconds, got nan"),
-    ({"rate_hz": 1000, "t0": "0"}, "t0 must be a real number of seconds, got '0'"),
-    ({"rate_hz": 1000, "t0": 0.5, "t_end": 0.4}, "t_end must be >= t0 = 0.5 s, got 0.4"),
-    ({"rate_hz": 1000, "t_end": float("inf")}, "t_end must be a finite real number"),
-    ({"rate_hz": 1e12}, f"the limit is {MAX_SAMPLES:,}"),
+@pytest.mark.parametrize("kwargs, kind, words", [
+    ({"rate_hz": 0.0}, ValueError, "rate_hz must be > 0 Hz, got 0.0"),
+    ({"rate_hz": -1000}, ValueError, "rate_hz must be > 0 Hz, got -1000"),
+    ({"rate_hz": float("nan")}, ValueError, "rate_hz must be a finite real number > 0 Hz, got nan"),
+    ({"rate_hz": float("inf")}, ValueError, "rate_hz must be a finite real number > 0 Hz, got inf"),
+    ({"rate_hz": "1000"}, TypeError, "rate_hz must be a real number > 0 Hz, got '1000'"),
+    ({"rate_hz": True}, TypeError, "rate_hz must be a real number > 0 Hz, got True"),
+    ({"rate_hz": None}, TypeError, "rate_hz must be a real number > 0 Hz, got None"),
+    ({"rate_hz": 1000, "t0": float("nan")}, ValueError, "t0 must be a finite real number of seconds, got nan"),
+    ({"rate_hz": 1000, "t0": "0"}, TypeError, "t0 must be a real number of seconds, got '0'"),
+    ({"rate_hz": 1000, "t0": 0.5, "t_end": 0.4}, ValueError, "t_end must be >= t0 = 0.5 s, got 0.4"),
+    ({"rate_hz": 1000, "t_end": float("inf")}, ValueError, "t_end must be a finite real number"),
+    ({"rate_hz": 1e12}, ValueError, f"the limit is {MAX_SAMPLES:,}"),
 ])
-def test_bad_prepare_arguments_are_refused(backend, kwargs, words, kernels):
+def test_bad_prepare_arguments_are_refused(backend, kwargs, kind, words, kernels):
+    """A value refused is an InputError (ValueError), a wrong type an InputTypeError
+    (TypeError); both are PkmcrossErrors."""
     ctrl = CONTROLLERS["singular-desired"](_ref(), backend)
-    with pytest.raises(ValueError) as info:
+    with pytest.raises(kind) as info:
         ctrl.prepare(**kwargs)
     assert words in str(info.value)
+    assert isinstance(info.value, PkmcrossError)
+    assert not isinstance(info.value, ValueError if kind is TypeError else TypeError)
 
 
 @functools.cache

@@ -10,7 +10,7 @@ import warnings
 import numpy as np
 import pytest
 
-from pkmcross import FiveBar
+from pkmcross import FiveBar, InputError, InputTypeError, PkmcrossError
 from pkmcross.control import (FLAG_ESTIMATE_PROJECTED, FLAG_TORQUE_LIMIT, SingularityCTC,
                               ThresholdWarning)
 from pkmcross.reference import paper_table2
@@ -20,44 +20,53 @@ ROBOT = FiveBar.ls2n()
 REF = paper_table2(ROBOT)
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    (dict(eps="0.1"), r"eps must be a real number in \(0, 0.5\).*'0.1' \(str\)"),
-    (dict(eps=None), r"eps must be a real number in \(0, 0.5\).*None"),
-    (dict(eps=0.1 + 0j), r"eps must be a real number .*complex"),
-    (dict(eps_s=True), r"eps_s must be a real number"),
-    (dict(kp="fast"), r"kp must be an array of real numbers, got 'fast'"),
-    (dict(kd=[1j, 2.0]), r"kd must be an array of real numbers"),
-    (dict(overconstraint=[1.0, np.nan]), r"overconstraint must be finite"),
-    (dict(torque_limit=-1.0), r"torque_limit must be > 0"),
-    (dict(torque_limit="5"), r"torque_limit must be an array of real numbers"),
-    (dict(estimator=None), r"estimator must be 'desired', 'dgm' or an estimator object"),
-    (dict(backend="gpu"), r"backend must be 'numpy', 'compiled' or None"),
-    (dict(on_bad_input="ignore"), r"on_bad_input must be 'raise' or 'hold'"),
+#: a wrong type raises InputTypeError (a TypeError), a refused value InputError (a
+#: ValueError); both are PkmcrossErrors
+TYPE, VALUE = InputTypeError, InputError
+
+
+@pytest.mark.parametrize("kwargs, kind, match", [
+    (dict(eps="0.1"), TYPE, r"eps must be a real number in \(0, 0.5\).*'0.1' \(str\)"),
+    (dict(eps=None), TYPE, r"eps must be a real number in \(0, 0.5\).*None"),
+    (dict(eps=0.1 + 0j), TYPE, r"eps must be a real number .*complex"),
+    (dict(eps_s=True), TYPE, r"eps_s must be a real number"),
+    (dict(kp="fast"), TYPE, r"kp must be an array of real numbers, got 'fast'"),
+    (dict(kd=[1j, 2.0]), TYPE, r"kd must be an array of real numbers"),
+    (dict(overconstraint=[1.0, np.nan]), VALUE, r"overconstraint must be finite"),
+    (dict(torque_limit=-1.0), VALUE, r"torque_limit must be > 0"),
+    (dict(torque_limit="5"), TYPE, r"torque_limit must be an array of real numbers"),
+    (dict(estimator=None), VALUE, r"estimator must be 'desired', 'dgm' or an estimator object"),
+    (dict(backend="gpu"), VALUE, r"backend must be 'numpy', 'compiled' or None"),
+    (dict(on_bad_input="ignore"), VALUE, r"on_bad_input must be 'raise' or 'hold'"),
 ])
-def test_controller_construction_names_the_bad_parameter(kwargs, match):
+def test_controller_construction_names_the_bad_parameter(kwargs, kind, match):
     args = dict(kp=900.0, kd=60.0)
     args.update(kwargs)
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises(kind, match=match) as exc:
         SingularityCTC(ROBOT, REF, **args)
+    builtin = TypeError if kind is TYPE else ValueError
+    assert isinstance(exc.value, PkmcrossError) and isinstance(exc.value, builtin)
+    assert not isinstance(exc.value, ValueError if kind is TYPE else TypeError)
 
 
 def test_model_and_reference_must_be_what_they_say():
-    with pytest.raises(ValueError, match="model must be a Mechanism.*got str"):
+    with pytest.raises(TypeError, match="model must be a Mechanism.*got str") as exc:
         SingularityCTC("five-bar", REF, 900, 60)
-    with pytest.raises(ValueError, match="reference must be a reference trajectory.*NoneType"):
+    assert isinstance(exc.value, InputTypeError)
+    with pytest.raises(TypeError, match="reference must be a reference trajectory.*NoneType"):
         SingularityCTC(ROBOT, None, 900, 60, backend="numpy")
 
 
-@pytest.mark.parametrize("qa, qa_dot, match", [
-    (["a", "b"], [0.0, 0.0], r"qa must be an array of real numbers, got \['a', 'b'\]"),
-    ([1 + 1j, 0.0], [0.0, 0.0], r"qa must be an array of real numbers"),
-    ([0.1, 0.2], [0.0], r"qa_dot must have shape \(2,\)"),
-    ([0.1, np.inf], [0.0, 0.0], r"qa must be finite"),
+@pytest.mark.parametrize("qa, qa_dot, kind, match", [
+    (["a", "b"], [0.0, 0.0], TYPE, r"qa must be an array of real numbers, got \['a', 'b'\]"),
+    ([1 + 1j, 0.0], [0.0, 0.0], TYPE, r"qa must be an array of real numbers"),
+    ([0.1, 0.2], [0.0], VALUE, r"qa_dot must have shape \(2,\)"),
+    ([0.1, np.inf], [0.0, 0.0], VALUE, r"qa must be finite"),
 ])
 @pytest.mark.parametrize("backend", ["numpy", "compiled"])
-def test_step_input_names_the_bad_reading(qa, qa_dot, match, backend, kernels):
+def test_step_input_names_the_bad_reading(qa, qa_dot, kind, match, backend, kernels):
     c = SingularityCTC(ROBOT, REF, 900, 60, backend=backend)
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises(kind, match=match):
         c.step(0.1, qa, qa_dot)
     held = SingularityCTC(ROBOT, REF, 900, 60, backend=backend, on_bad_input="hold")
     tau, d = held.step_diag(0.1, qa, qa_dot)
@@ -77,8 +86,9 @@ def test_five_bar_geometry_refused_or_accepted(fields, match):
     if match is None:       # a legitimate geometry with a small workspace is accepted
         FiveBar.ls2n(**fields)
         return
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises((ValueError, TypeError), match=match) as exc:
         FiveBar.ls2n(**fields)
+    assert isinstance(exc.value, PkmcrossError)
 
 
 def test_eps_s_above_eps_warns_with_the_reason():

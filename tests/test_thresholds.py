@@ -15,7 +15,7 @@ import re
 import numpy as np
 import pytest
 
-from pkmcross import FiveBar, FiveBarDyad, ThreeRPR
+from pkmcross import FiveBar, FiveBarDyad, InputError, InputTypeError, PkmcrossError, ThreeRPR
 from pkmcross.cli import tune_eps
 from pkmcross.control import SingularityCTC, ThresholdWarning
 from pkmcross.control.thresholds import (_bilinear, _blend, _check_common, _predict, _tables,
@@ -458,15 +458,19 @@ def test_bad_inputs_are_named(kwargs, match):
     args = dict(mechanism=ROBOT, reference=_ref(), torque_budget=5.0, rate_hz=RATE)
     args.update(kwargs)
     mech, ref = args.pop("mechanism"), args.pop("reference")
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises(PkmcrossError, match=match) as exc:
         choose_thresholds(mech, ref, **args)
+    # a wrong type is an InputTypeError, a refused value an InputError
+    wrong_type = bool(re.search(r"must be a (real number|Mechanism|reference)|array of real",
+                                match))
+    assert isinstance(exc.value, InputTypeError if wrong_type else InputError)
 
 
 @pytest.mark.parametrize("eps, match", [(0.5, r"eps must be in \(0, 0.5\)"),
                                         (0.0, r"eps must be in \(0, 0.5\)"),
                                         ("0.1", r"eps must be a real number")])
 def test_predict_refuses_bad_thresholds(eps, match):
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises(TypeError if isinstance(eps, str) else ValueError, match=match):
         predict_thresholds(ROBOT, _ref(), eps, rate_hz=RATE)
 
 

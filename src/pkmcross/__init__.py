@@ -9,9 +9,10 @@ from pkmcross import _moved
 
 _moved.install()           # the old module names, for one release (pkmcross._moved)
 
+from pkmcross.core.errors import InputError, InputTypeError, NumericalError, PkmcrossError
 from pkmcross.model import Dynamics, FiveBar, FiveBarDyad, Kinematics, Mechanism, State, ThreeRPR
 
 __version__ = "0.1.0"
 
 __all__ = ["Mechanism", "State", "Kinematics", "Dynamics", "FiveBar", "FiveBarDyad", "ThreeRPR",
-           "__version__"]
+           "PkmcrossError", "InputError", "InputTypeError", "NumericalError", "__version__"]

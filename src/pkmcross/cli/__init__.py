@@ -24,6 +24,7 @@ import sys
 import threading
 
 from pkmcross.core import interrupt
+from pkmcross.core.errors import PkmcrossError
 
 from pkmcross.cli.common import ParseError, Parser
 
@@ -98,8 +99,9 @@ def _one_line(e) -> str:
 
 def main(argv=None) -> int:
     """Run ``pkmcross`` with ``argv`` (default ``sys.argv[1:]``); returns the exit status:
-    0 done, 1 done but the singular controller failed (``reproduce``), 2 refused input or
-    unwritable output, 130 interrupted (143 on SIGTERM)."""
+    0 done, 1 done but the singular controller failed (``reproduce``), 2 refused input,
+    unwritable output or a computation that failed on it (any PkmcrossError), 130
+    interrupted (143 on SIGTERM)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         args = build_parser().parse_args(argv)
@@ -125,7 +127,7 @@ def main(argv=None) -> int:
                      if rd is not None and rd.manifest is not None else "")
             print(f"{prog}: interrupted{where}", file=sys.stderr)
             return 143 if isinstance(e, _Terminated) else 130
-        except (ValueError, OSError) as e:
+        except (PkmcrossError, ValueError, OSError) as e:
             print(f"{prog}: error: {_one_line(e)}", file=sys.stderr)
             return 2
         except MemoryError:

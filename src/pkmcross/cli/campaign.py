@@ -15,6 +15,7 @@ import sys
 import time
 
 from pkmcross.cli.common import UsageError
+from pkmcross.core.errors import PkmcrossError
 
 __all__ = ["add_parser", "cmd_run", "cmd_report", "cmd_replay", "main", "CampaignProgress"]
 
@@ -355,7 +356,7 @@ def main(argv=None) -> int:
               "continue)" if args.campaign_command == "run" else f"{prog}: interrupted",
               file=sys.stderr)
         return 143 if isinstance(e, _Terminated) else 130
-    except (ValueError, OSError) as e:
+    except (PkmcrossError, ValueError, OSError) as e:
         print(f"{prog}: error: {' '.join(str(e).split()) or type(e).__name__}", file=sys.stderr)
         return 2
     finally:

@@ -13,6 +13,8 @@ import sys
 import threading
 import time
 
+from pkmcross.core.errors import InputError
+
 __all__ = ["UsageError", "ParseError", "Parser", "real", "integer", "finite_pair",
            "run_directory", "requested", "Progress", "OUT_HELP"]
 
@@ -21,7 +23,7 @@ OUT_HELP = ("output directory (default: out); created if missing. It must be new
             "first; a directory holding other files is refused")
 
 
-class UsageError(ValueError):
+class UsageError(InputError):
     """A flag value the command refuses; the message names the flag."""
 
 

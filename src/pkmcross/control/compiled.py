@@ -18,6 +18,7 @@ import numpy as np
 
 from pkmcross.control import controllers_nb as K
 from pkmcross.control.diagnostics import BRANCHES, FLAG_HELD, Diagnostics, LQRDiagnostics
+from pkmcross.core.errors import InputError, NumericalError, refusal
 from pkmcross.model import mechanism_nb as mk
 from pkmcross.reference import crossing_nb as RK
 
@@ -42,11 +43,11 @@ def kernels_available(ctrl) -> bool:
 
 def choose_backend(ctrl, backend):
     if backend not in (None, "numpy", "compiled"):
-        raise ValueError(f"backend must be 'numpy', 'compiled' or None, got {backend!r}")
+        raise InputError(f"backend must be 'numpy', 'compiled' or None, got {backend!r}")
     avail = kernels_available(ctrl)
     if backend == "compiled" and not avail:
-        raise ValueError(f"backend='compiled' needs kernels for {type(ctrl.model).__name__} and "
-                         "a built-in estimator ('desired' or 'dgm'); use backend='numpy'")
+        raise InputError(f"backend='compiled' needs kernels for {type(ctrl.model).__name__} and "
+                        "a built-in estimator ('desired' or 'dgm'); use backend='numpy'")
     return backend or ("compiled" if avail else "numpy")
 
 
@@ -81,7 +82,7 @@ class CompiledController:
         kind = {"singular": K.KIND_SINGULAR, "classical": K.KIND_CLASSICAL,
                 "pd": K.KIND_PD}.get(getattr(owner, "compiled_kind", None))
         if kind is None:
-            raise ValueError(f"no compiled backend for {type(owner).__name__}")
+            raise InputError(f"no compiled backend for {type(owner).__name__}")
         scal = np.zeros(K.F_SCALARS)
         if kind == K.KIND_SINGULAR:
             scal[K.F_EPS], scal[K.F_EPS_S] = owner.eps, owner.eps_s
@@ -164,8 +165,8 @@ class CompiledController:
                 bad = K.tabulate_terms(self.I, self.F, np.ascontiguousarray(table.t, float),
                                        full, w)
                 if bad >= 0:
-                    raise ValueError(f"the reference sample at t={table.t[bad]:g} s gives a "
-                                     "non-finite model")
+                    raise NumericalError(f"the reference sample at t={table.t[bad]:g} s gives "
+                                         "a non-finite model")
                 rows = full
                 with _TERMS_LOCK:
                     _TERMS[key] = (table, rows)
@@ -229,12 +230,12 @@ class CompiledController:
         t_, qa_, qad_, problems = owner._check(t, qa, qa_dot)
         if problems:
             if owner.on_bad_input == "raise":
-                raise ValueError("; ".join(problems))
+                raise refusal(problems)
             return self._last.copy(), Diagnostics(t=t_, flags=FLAG_HELD, branch="hold",
-                                                  reason="; ".join(problems))
+                                                  reason="; ".join(map(str, problems)))
         try:
             st = self._call(t_, qa_, qad_, desired)
-        except ValueError as e:              # the reference could not be sampled at t
+        except (ValueError, NumericalError) as e:   # the reference could not be sampled at t
             if owner.on_bad_input == "raise":
                 raise
             return self._hold(t_, f"ValueError: {e}")
@@ -289,8 +290,8 @@ class CompiledLQR(CompiledController):
         kf = (np.asarray(table.t, float) - o.t0) * o.rate_hz
         k = np.rint(kf)
         if np.any(np.abs(kf - k) > 1e-6) or np.any(k < 0):
-            raise ValueError(f"the loop's grid is not this LQR's grid t0 + k/{o.rate_hz:g} Hz "
-                             "(build the controller with the loop's rate_hz)")
+            raise InputError(f"the loop's grid is not this LQR's grid t0 + k/{o.rate_hz:g} Hz "
+                            "(build the controller with the loop's rate_hz)")
         k = np.minimum(k.astype(np.int64), o.N - 1)
         return np.ascontiguousarray(np.hstack([pack_table(table, self.n, self.nd),
                                                self._lqr[k]]))
@@ -322,7 +323,7 @@ class CompiledLQR(CompiledController):
     def step_diag(self, t, qa, qa_dot, desired=None):
         owner = self.owner
         t_, qa_, qad_, problems = owner._check(t, qa, qa_dot)
-        reason = "; ".join(problems)
+        reason = "; ".join(map(str, problems))
         st = k = None
         if not problems:
             try:
@@ -334,8 +335,10 @@ class CompiledLQR(CompiledController):
                 if st != 0:
                     reason = "non-finite torque"
         if reason:
-            if owner.on_bad_input == "raise" and (problems or st is None):
-                raise ValueError(reason)
+            if owner.on_bad_input == "raise" and problems:
+                raise refusal(problems)
+            if owner.on_bad_input == "raise" and st is None:
+                raise InputError(reason)
             return self._last.copy(), LQRDiagnostics(t=t_, flags=FLAG_HELD, branch="hold",
                                                      reason=reason)
         n, dg = self.n, self._dg

@@ -38,6 +38,7 @@ from pkmcross.control.diagnostics import (BRANCHES, FLAG_ESTIMATE_PROJECTED, FLA
                                           FLAG_TORQUE_LIMIT, Diagnostics)
 from pkmcross.control.estimators import DesiredEstimator, DGMEstimator, make_estimator
 from pkmcross.core.checks import real, real_array
+from pkmcross.core.errors import InputError, InputTypeError, NumericalError, refusal
 from pkmcross.core.grid import MAX_SAMPLES
 from pkmcross.model.idm import (inv_cond_sv, joint_space_classical, joint_space_lpjts,
                                 joint_space_lpjts_lambda, joint_space_type2, sigma_blend,
@@ -61,15 +62,15 @@ def gain_matrix(name: str, g, n: int) -> np.ndarray:
         arr = arr * np.eye(n)
     elif arr.ndim == 1:
         if arr.shape != (n,):
-            raise ValueError(f"{name} must be a scalar, ({n},) or ({n}, {n}); got shape {arr.shape}")
+            raise InputError(f"{name} must be a scalar, ({n},) or ({n}, {n}); got shape {arr.shape}")
         arr = np.diag(arr)
     elif arr.shape != (n, n):
-        raise ValueError(f"{name} must be a scalar, ({n},) or ({n}, {n}); got shape {arr.shape}")
+        raise InputError(f"{name} must be a scalar, ({n},) or ({n}, {n}); got shape {arr.shape}")
     if not np.allclose(arr, arr.T, rtol=1e-12, atol=1e-12):
-        raise ValueError(f"{name} must be symmetric, got {arr.tolist()}")
+        raise InputError(f"{name} must be symmetric, got {arr.tolist()}")
     ev = np.linalg.eigvalsh(arr)
     if ev.min() <= 0:
-        raise ValueError(f"{name} must be positive definite (eigenvalues {ev.tolist()})")
+        raise InputError(f"{name} must be positive definite (eigenvalues {ev.tolist()})")
     return arr
 
 
@@ -85,9 +86,9 @@ def _torque_limit(value, n):
     try:
         lim = np.broadcast_to(lim, (n,)).astype(float)
     except ValueError:
-        raise ValueError(f"torque_limit must be a scalar or ({n},) of limits > 0, got {value!r}") from None
+        raise InputError(f"torque_limit must be a scalar or ({n},) of limits > 0, got {value!r}") from None
     if np.any(lim <= 0):
-        raise ValueError(f"torque_limit must be > 0, got {value!r}")
+        raise InputError(f"torque_limit must be > 0, got {value!r}")
     return lim
 
 
@@ -100,13 +101,13 @@ class JointController:
     def __init__(self, model: Mechanism, reference, estimator="desired", on_bad_input="raise",
                  torque_limit=None, backend=None):
         if not isinstance(model, Mechanism):
-            raise ValueError(f"model must be a Mechanism (e.g. FiveBar.ls2n()), got "
-                             f"{type(model).__name__}")
+            raise InputTypeError(f"model must be a Mechanism (e.g. FiveBar.ls2n()), got "
+                                 f"{type(model).__name__}")
         if reference is None or not hasattr(reference, "sample"):
-            raise ValueError("reference must be a reference trajectory with sample(t) "
+            raise InputTypeError("reference must be a reference trajectory with sample(t) "
                              f"(e.g. paper_table2(robot)), got {type(reference).__name__}")
         if on_bad_input not in ("raise", "hold"):
-            raise ValueError(f"on_bad_input must be 'raise' or 'hold', got {on_bad_input!r}")
+            raise InputError(f"on_bad_input must be 'raise' or 'hold', got {on_bad_input!r}")
         self.model = model
         self.reference = reference
         self.n = model.n_dof
@@ -150,8 +151,8 @@ class JointController:
         ref = self.reference
         if t0 is None:
             if not hasattr(ref, "t_start"):
-                raise ValueError(f"t0 is needed: the reference {type(ref).__name__} has no "
-                                 "t_start")
+                raise InputError(f"t0 is needed: the reference {type(ref).__name__} has no "
+                                "t_start")
             t0 = ref.t_start
         t0 = real("t0", t0, what=" of seconds")
         if t_end is None:
@@ -159,8 +160,8 @@ class JointController:
         t_end = real("t_end", t_end, lo=t0, what=f" >= t0 = {t0:g} s")
         N = int(np.floor((t_end - t0) * rate_hz + 1e-9)) + 1
         if N > MAX_SAMPLES:
-            raise ValueError(f"rate_hz={rate_hz:g} from t0={t0:g} to t_end={t_end:g} s asks "
-                             f"for {N:,} control samples; the limit is {MAX_SAMPLES:,}")
+            raise InputError(f"rate_hz={rate_hz:g} from t0={t0:g} to t_end={t_end:g} s asks "
+                            f"for {N:,} control samples; the limit is {MAX_SAMPLES:,}")
         if self._fast is not None and hasattr(ref, "tabulate"):
             self._fast.tabulate(ref.tabulate(t0 + np.arange(N) / rate_hz), rate_hz)
         return self
@@ -171,18 +172,20 @@ class JointController:
         return weighted_terms(kin, dyn, self._W) if self._weighted else (kin, dyn)
 
     def _check(self, t, qa, qa_dot):
+        """(t, qa, qa_dot, problems): the checked inputs and the refusals, each an
+        InputError or InputTypeError (see :func:`refusal`)."""
         problems = []
         try:
             t = real("t", t, what=" of seconds")
-        except ValueError as e:
-            problems.append(str(e))
+        except (InputError, InputTypeError) as e:
+            problems.append(e)
             t = float("nan")
         out = []
         for nm, v in (("qa", qa), ("qa_dot", qa_dot)):
             try:
                 out.append(real_array(nm, v, (self.n,)))
-            except ValueError as e:
-                problems.append(str(e))
+            except (InputError, InputTypeError) as e:
+                problems.append(e)
                 out.append(None)
         return t, out[0], out[1], problems
 
@@ -201,16 +204,20 @@ class JointController:
         """``(τ, Diagnostics)`` of one step; see :meth:`step`."""
         if self._fast is not None:
             return self._fast.step_diag(t, qa, qa_dot, desired)
+        return self._step_diag_numpy(t, qa, qa_dot, desired)
+
+    def _step_diag_numpy(self, t, qa, qa_dot, desired=None):
+        """:meth:`step_diag` on the numpy path, whatever the backend."""
         t, qa, qa_dot, problems = self._check(t, qa, qa_dot)
         if problems:
             if self.on_bad_input == "raise":
-                raise ValueError("; ".join(problems))
-            return self._hold(t, "; ".join(problems))
+                raise refusal(problems)
+            return self._hold(t, "; ".join(map(str, problems)))
         try:
             if desired is None:
                 desired = self.reference.sample(t)
             tau, diag = self._torque(t, qa, qa_dot, desired[0], desired[1])
-        except (ValueError, np.linalg.LinAlgError) as e:
+        except (ValueError, NumericalError, np.linalg.LinAlgError) as e:
             if self.on_bad_input == "raise":
                 raise
             return self._hold(t, f"{type(e).__name__}: {e}")
@@ -290,14 +297,14 @@ class SingularityCTC(JointController):
                  estimator="desired", overconstraint=None, on_bad_input="raise",
                  row_scale="paper", lpjts_form="eq20", torque_limit=None, backend=None):
         if not isinstance(model, Mechanism):
-            raise ValueError(f"model must be a Mechanism (e.g. FiveBar.ls2n()), got "
-                             f"{type(model).__name__}")
+            raise InputTypeError(f"model must be a Mechanism (e.g. FiveBar.ls2n()), got "
+                                 f"{type(model).__name__}")
         n = model.n_dof
         if lpjts_form not in ("eq24", "eq20"):
-            raise ValueError(f"lpjts_form must be 'eq24' or 'eq20', got {lpjts_form!r}")
+            raise InputError(f"lpjts_form must be 'eq24' or 'eq20', got {lpjts_form!r}")
         self.lpjts_form = lpjts_form
         if row_scale not in ("paper", "matched"):
-            raise ValueError(f"row_scale must be 'paper' or 'matched', got {row_scale!r}")
+            raise InputError(f"row_scale must be 'paper' or 'matched', got {row_scale!r}")
         self.row_scale = row_scale
         self.Kp = gain_matrix("kp", kp, n)
         self.Kd = gain_matrix("kd", kd, n)
@@ -377,8 +384,8 @@ class ClassicalCTC(JointController):
     def __init__(self, model, reference, kp, kd, estimator="desired", rcond=1e-12,
                  on_bad_input="raise", torque_limit=None, backend=None):
         if not isinstance(model, Mechanism):
-            raise ValueError(f"model must be a Mechanism (e.g. FiveBar.ls2n()), got "
-                             f"{type(model).__name__}")
+            raise InputTypeError(f"model must be a Mechanism (e.g. FiveBar.ls2n()), got "
+                                 f"{type(model).__name__}")
         n = model.n_dof
         self.Kp = gain_matrix("kp", kp, n)
         self.Kd = gain_matrix("kd", kd, n)
@@ -418,8 +425,8 @@ class PDFriction(JointController):
     def __init__(self, model, reference, kp, kd, on_bad_input="raise", torque_limit=None,
                  backend=None):
         if not isinstance(model, Mechanism):
-            raise ValueError(f"model must be a Mechanism (e.g. FiveBar.ls2n()), got "
-                             f"{type(model).__name__}")
+            raise InputTypeError(f"model must be a Mechanism (e.g. FiveBar.ls2n()), got "
+                                 f"{type(model).__name__}")
         n = model.n_dof
         self.Kp = gain_matrix("kp", kp, n)
         self.Kd = gain_matrix("kd", kd, n)

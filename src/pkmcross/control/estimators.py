@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pkmcross.core.errors import InputError
 from pkmcross.model.idm import sigma_blend
 from pkmcross.model.mechanism import Mechanism, State, inv_cond, kernel_direction
 
@@ -149,4 +150,4 @@ def make_estimator(spec, model):
         return DGMEstimator(model)
     if hasattr(spec, "estimate") and hasattr(spec, "reset"):
         return spec
-    raise ValueError(f"estimator must be 'desired', 'dgm' or an estimator object, got {spec!r}")
+    raise InputError(f"estimator must be 'desired', 'dgm' or an estimator object, got {spec!r}")

@@ -110,6 +110,7 @@ from pkmcross.control.controllers import JointController, SingularityCTC, gain_m
 from pkmcross.control.diagnostics import LQRDiagnostics
 from pkmcross.control.estimators import DesiredEstimator, DGMEstimator
 from pkmcross.core.checks import real, real_array
+from pkmcross.core.errors import InputError, InputTypeError, NumericalError
 from pkmcross.core.grid import control_grid
 from pkmcross.model import mechanism_nb as mk
 from pkmcross.model.forward import compiled_params
@@ -256,8 +257,11 @@ class SingularityLQR(JointController):
 
     Raises
     ------
-    ValueError for a bad option, a weight that is not positive definite on a tangent space,
-    or a model without compiled kernels.
+    InputTypeError (a TypeError) for a model that is not a Mechanism; InputError (a
+    ValueError) for a bad option, a weight that is not positive definite on a tangent
+    space, or a model without compiled kernels; NumericalError (an ArithmeticError) when
+    the reference cannot be linearised (a non-finite one-period map), the Riccati
+    recursion fails, or the default torque scale is not finite at the reference's start.
     """
 
     name = "lqr"
@@ -268,13 +272,13 @@ class SingularityLQR(JointController):
                  prior_weight=0.01, model_dt=None, fd_step=1e-4, table=None,
                  on_bad_input="raise", torque_limit=None, backend=None):
         if not isinstance(model, Mechanism):
-            raise ValueError(f"model must be a Mechanism (e.g. FiveBar.ls2n()), got "
-                             f"{type(model).__name__}")
+            raise InputTypeError(f"model must be a Mechanism (e.g. FiveBar.ls2n()), got "
+                                 f"{type(model).__name__}")
         if mk.spec(model) is None:
-            raise ValueError(f"SingularityLQR linearises the compiled KKT plant of its model; "
-                             f"{type(model).__name__} has no kernels")
+            raise InputError(f"SingularityLQR linearises the compiled KKT plant of its model; "
+                            f"{type(model).__name__} has no kernels")
         if feedforward not in ("zoh", "ctc"):
-            raise ValueError(f"feedforward must be 'zoh' or 'ctc', got {feedforward!r}")
+            raise InputError(f"feedforward must be 'zoh' or 'ctc', got {feedforward!r}")
         self.rate_hz = real("rate_hz", rate_hz, lo=0.0, lo_open=True, what=" > 0 Hz")
         self.omega = real("omega", omega, lo=0.0, lo_open=True, what=" > 0 rad/s")
         self.prior_weight = real("prior_weight", prior_weight, lo=0.0, hi=1.0, lo_open=True)
@@ -292,11 +296,11 @@ class SingularityLQR(JointController):
         self.mq = mq = 2 * n + nd
         self.m = 2 * mq
         if backend not in (None, "numpy", "compiled"):
-            raise ValueError(f"backend must be 'numpy', 'compiled' or None, got {backend!r}")
+            raise InputError(f"backend must be 'numpy', 'compiled' or None, got {backend!r}")
         can = isinstance(self.estimator, DesiredEstimator)
         if backend == "compiled" and not can:
-            raise ValueError("backend='compiled' of the LQR needs estimator='desired' (its DGM "
-                             "estimator runs in numpy); use backend='numpy'")
+            raise InputError("backend='compiled' of the LQR needs estimator='desired' (its DGM "
+                            "estimator runs in numpy); use backend='numpy'")
         self._build(table, horizon, position_errors, rate_errors, torque_scale, Q, R, terminal)
         if (backend or ("compiled" if can else "numpy")) == "compiled":
             self._fast, self.backend = CompiledLQR(self), "compiled"
@@ -314,7 +318,7 @@ class SingularityLQR(JointController):
                                                                      (mq,))
         e = np.concatenate([pe, re])
         if np.any(e <= 0):
-            raise ValueError(f"expected errors must be > 0, got {e.tolist()}")
+            raise InputError(f"expected errors must be > 0, got {e.tolist()}")
         return e
 
     def _weight(self, name, W, m):
@@ -322,9 +326,9 @@ class SingularityLQR(JointController):
         if W.ndim == 1 and W.shape == (m,):
             W = np.diag(W)
         if W.shape != (m, m):
-            raise ValueError(f"{name} must be ({m},) or ({m}, {m}), got shape {W.shape}")
+            raise InputError(f"{name} must be ({m},) or ({m}, {m}), got shape {W.shape}")
         if not np.allclose(W, W.T, rtol=1e-12, atol=1e-12 * np.abs(W).max()):
-            raise ValueError(f"{name} must be symmetric")
+            raise InputError(f"{name} must be symmetric")
         return W
 
     def _build(self, table, horizon, position_errors, rate_errors, torque_scale, Q, R, terminal):
@@ -358,12 +362,13 @@ class SingularityLQR(JointController):
             Mj, _ = joint_space_classical(model.kinematics(s0), model.dynamics(s0), n)
             tau_e = self.omega**2 * e[:n] * np.abs(np.diag(Mj))
             if not np.all(np.isfinite(tau_e) & (tau_e > 0)):
-                raise ValueError("the default torque scale needs a regular start of the "
-                                 "reference; pass torque_scale")
+                raise NumericalError("the default torque scale needs a regular start of the "
+                                     f"reference (ω² e M_jj = {tau_e.tolist()}); pass "
+                                     "torque_scale")
         else:
             tau_e = real_array("torque_scale", torque_scale, (n,))
             if np.any(tau_e <= 0):
-                raise ValueError(f"torque_scale must be > 0, got {tau_e.tolist()}")
+                raise InputError(f"torque_scale must be > 0, got {tau_e.tolist()}")
         self.torque_scale = tau_e
         self.R = np.diag(1.0 / tau_e**2) if R is None else gain_matrix("R", R, n)
         Qz = None if Q is None else self._weight("Q", Q, m)
@@ -448,8 +453,9 @@ class SingularityLQR(JointController):
                                & np.isfinite(dfx).all(axis=1)))
         if bad.size:
             k = bad[0]
-            raise ValueError(f"the model's one-period map is not finite at t={tgrid[k]:.4f} s "
-                             f"(u* = {uff[k].tolist()} N·m): the reference cannot be linearised")
+            raise NumericalError(f"the model's one-period map is not finite at "
+                                 f"t={tgrid[k]:.4f} s (u* = {uff[k].tolist()} N·m): the "
+                                 "reference cannot be linearised")
         self.A, self.B, self.d = A, B, dfx
         cost["linearisation_s"] = time.perf_counter() - t1
 
@@ -462,13 +468,13 @@ class SingularityLQR(JointController):
             ev = np.linalg.eigvalsh(Qy).min(axis=1)
             bad = np.flatnonzero(ev <= 0)
             if bad.size:
-                raise ValueError(f"Q is not positive definite on the tangent space at "
-                                 f"t={tgrid[bad[0]]:.4f} s (smallest eigenvalue {ev[bad[0]]:.3g})")
+                raise InputError(f"Q is not positive definite on the tangent space at "
+                                f"t={tgrid[bad[0]]:.4f} s (smallest eigenvalue {ev[bad[0]]:.3g})")
         self.Qy = Qy
         if isinstance(terminal, str):
             if terminal != "dare":
-                raise ValueError(f"terminal must be 'dare', a float or a weight on z, got "
-                                 f"{terminal!r}")
+                raise InputError(f"terminal must be 'dare', a float or a weight on z, got "
+                                f"{terminal!r}")
             P_end = self._dare(A[-1], B[-1], Qy[-1], self.R)
         elif np.ndim(terminal) == 0:
             c = real("terminal", terminal, lo=0.0, lo_open=True)
@@ -482,8 +488,9 @@ class SingularityLQR(JointController):
             K, kap, Pc = riccati(A[:-1], B[:-1], Qy[:-1], self.R, P_end,
                                  dfx[:-1] if self.feedforward == "zoh" else None)
         except np.linalg.LinAlgError as exc:
-            raise ValueError(f"the Riccati recursion failed ({exc}); largest |u*| "
-                             f"{np.abs(uff).max():.3g}, largest |B| {np.abs(B).max():.3g}") from exc
+            raise NumericalError(f"the Riccati recursion failed ({exc}); largest |u*| "
+                                 f"{np.abs(uff).max():.3g}, largest |B| "
+                                 f"{np.abs(B).max():.3g}") from exc
         H = self.R + B[-1].T @ P_end @ B[-1]
         K_last = np.linalg.solve(H, B[-1].T @ P_end @ A[-1])
         self.K = np.concatenate([K, K_last[None]], axis=0)
@@ -559,7 +566,7 @@ class SingularityLQR(JointController):
         N; the law is τ = u_star − K Uᵀ (ẑ − z_star))."""
         k = int(k)
         if not 0 <= k < self.N:
-            raise ValueError(f"sample index must be in [0, {self.N}), got {k}")
+            raise InputError(f"sample index must be in [0, {self.N}), got {k}")
         return self.u_star[k], self.K[k], self._U[k], self._z[k]
 
     def actuated_law(self):
@@ -616,7 +623,7 @@ class SingularityLQR(JointController):
     def chart_inverse(self, k: int, y, tol: float = 1e-13, iters: int = 30) -> np.ndarray:
         """The state z on the manifold with P_k (z − z*_k) = y: Newton on
         [F(z); P_k (z − z*_k) − y] = 0 from z*_k + U_k y (F_z by central differences).
-        Raises ``ValueError`` if it does not converge."""
+        Raises :class:`~pkmcross.core.errors.NumericalError` if it does not converge."""
         y = real_array("y", y, (2 * self.n,))
         z = self._z[k] + self._Uphys[k] @ y
         P = self._P[k]
@@ -634,8 +641,8 @@ class SingularityLQR(JointController):
                 J[:-P.shape[0], j] = (self.constraint(zp) - self.constraint(zm)) / (2 * hj)
             J[-P.shape[0]:] = P
             z = z - np.linalg.solve(J, res)
-        raise ValueError(f"chart_inverse did not converge at k={k} (residual "
-                         f"{np.max(np.abs(res)):.3g})")
+        raise NumericalError(f"chart_inverse did not converge at k={k} in {iters} Newton "
+                             f"steps (residual {np.max(np.abs(res)):.3g} > tol {tol:g})")
 
     def period_map(self, k: int, y, du) -> np.ndarray:
         """y_{k+1} of the model's one-period map from local coordinates y at sample k under
@@ -661,14 +668,14 @@ class SingularityLQR(JointController):
         that is not finite or before t0 (instants after the horizon hold its last row)."""
         rate_hz = real("rate_hz", rate_hz, lo=0.0, lo_open=True, what=" > 0 Hz")
         if abs(rate_hz - self.rate_hz) > 1e-12 * self.rate_hz:
-            raise ValueError(f"rate_hz={rate_hz:g} Hz is not this LQR's rate {self.rate_hz:g} "
-                             "Hz (its gains are for that period; build it with the loop's "
-                             "rate_hz)")
+            raise InputError(f"rate_hz={rate_hz:g} Hz is not this LQR's rate {self.rate_hz:g} "
+                            "Hz (its gains are for that period; build it with the loop's "
+                            "rate_hz)")
         t0 = self.t0 if t0 is None else real("t0", t0, what=" of seconds")
         kf = (t0 - self.t0) * self.rate_hz
         if abs(kf - round(kf)) > 1e-6 or round(kf) < 0:
-            raise ValueError(f"t0={t0!r} s is not on this LQR's grid {self.t0:g} s + "
-                             f"k/{self.rate_hz:g} Hz")
+            raise InputError(f"t0={t0!r} s is not on this LQR's grid {self.t0:g} s + "
+                            f"k/{self.rate_hz:g} Hz")
         if t_end is not None:
             real("t_end", t_end, lo=t0, what=f" >= t0 = {t0:g} s")
         return self
@@ -677,10 +684,10 @@ class SingularityLQR(JointController):
         kf = (t - self.t0) * self.rate_hz
         k = int(round(kf))
         if abs(kf - k) > 1e-6:
-            raise ValueError(f"t={t!r} s is not on this controller's grid t0 + k/{self.rate_hz:g} "
-                             "Hz; build it with the loop's rate_hz")
+            raise InputError(f"t={t!r} s is not on this controller's grid t0 + k/{self.rate_hz:g} "
+                            "Hz; build it with the loop's rate_hz")
         if k < 0:
-            raise ValueError(f"t={t!r} s is before the reference start {self.t0:g} s")
+            raise InputError(f"t={t!r} s is before the reference start {self.t0:g} s")
         return min(k, self.N - 1)
 
     def step(self, t, qa, qa_dot, desired=None) -> np.ndarray:

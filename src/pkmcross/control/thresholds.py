@@ -50,6 +50,7 @@ import numpy as np
 from scipy.special import ndtri
 
 from pkmcross.core.checks import positive_int, real, real_array
+from pkmcross.core.errors import InputError, InputTypeError, NumericalError
 from pkmcross.model.forward import forward_dynamics
 from pkmcross.model.idm import (inv_cond_sv, joint_space_lpjts, joint_space_lpjts_lambda,
                                 joint_space_type2, weighted_terms)
@@ -234,8 +235,8 @@ def _sensitive_parameters(mechanism, names):
     names = tuple(names)
     unknown = [p for p in names if p not in listed]
     if unknown:
-        raise ValueError(f"parameters must be names of {type(mechanism).__name__}'s dynamic "
-                         f"parameters {list(listed)}, got unknown {unknown}")
+        raise InputError(f"parameters must be names of {type(mechanism).__name__}'s dynamic "
+                        f"parameters {list(listed)}, got unknown {unknown}")
     return names
 
 
@@ -247,8 +248,8 @@ def _tables(mechanism, reference, rate_hz, lpjts_form, row_scale, lp_limit,
     t0, t1 = float(reference.t_start), float(reference.t_end)
     N = int(math.floor((t1 - t0) * rate_hz + 1e-9)) + 1
     if N > MAX_SAMPLES:
-        raise ValueError(f"rate_hz={rate_hz:g} over the reference's {t1 - t0:g} s asks for "
-                         f"{N:,} control samples; a prediction takes at most {MAX_SAMPLES:,}")
+        raise InputError(f"rate_hz={rate_hz:g} over the reference's {t1 - t0:g} s asks for "
+                        f"{N:,} control samples; a prediction takes at most {MAX_SAMPLES:,}")
     t = t0 + np.arange(N) / rate_hz
     tab = reference.tabulate(t)
     n, nd = mechanism.n_dof, mechanism.n_d
@@ -346,10 +347,10 @@ def _positive_vector(name, value, n, unit, allow_none=True):
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.shape != (n,):
-        raise ValueError(f"{name} must be a number > 0 {unit} or ({n},) of them, got shape "
-                         f"{arr.shape} ({value!r})")
+        raise InputError(f"{name} must be a number > 0 {unit} or ({n},) of them, got shape "
+                        f"{arr.shape} ({value!r})")
     if np.any(arr <= 0):
-        raise ValueError(f"{name} must be > 0 {unit}, got {value!r}")
+        raise InputError(f"{name} must be > 0 {unit}, got {value!r}")
     return arr
 
 
@@ -362,9 +363,9 @@ def _sensor_terms(sensor, rate_hz):
     need = ("noise_std", "step", "velocity", "velocity_noise_std", "delay")
     missing = [a for a in need if not hasattr(sensor, a)]
     if missing:
-        raise ValueError(f"sensor must describe the encoders like pkmcross.simulation."
-                         f"SensorModel (attributes {', '.join(need)}); "
-                         f"{type(sensor).__name__} lacks {', '.join(missing)}")
+        raise InputError(f"sensor must describe the encoders like pkmcross.simulation."
+                        f"SensorModel (attributes {', '.join(need)}); "
+                        f"{type(sensor).__name__} lacks {', '.join(missing)}")
     noise = real("sensor.noise_std", sensor.noise_std, lo=0.0)
     step = real("sensor.step", sensor.step, lo=0.0)
     sd = math.sqrt(noise ** 2 + step ** 2 / 12.0)             # quantisation: uniform ±step/2
@@ -373,26 +374,26 @@ def _sensor_terms(sensor, rate_hz):
     if sensor.velocity == "true":
         vn = real("sensor.velocity_noise_std", sensor.velocity_noise_std, lo=0.0)
         return sd, vn, "true", bool(sensor.delay)
-    raise ValueError(f"sensor.velocity must be 'difference' or 'true', got {sensor.velocity!r}")
+    raise InputError(f"sensor.velocity must be 'difference' or 'true', got {sensor.velocity!r}")
 
 
 def _check_common(mechanism, reference, *, tracking_error, velocity_error, model_error,
                   parameters, torque_budget, rate_hz, sensor, kp, kd, safety,
                   samples_per_blend, lpjts_form, row_scale) -> _Bounds:
     if not isinstance(mechanism, Mechanism):
-        raise ValueError(f"mechanism must be a Mechanism (the controller's model, e.g. "
-                         f"FiveBar.ls2n()), got {type(mechanism).__name__}")
+        raise InputTypeError(f"mechanism must be a Mechanism (the controller's model, e.g. "
+                             f"FiveBar.ls2n()), got {type(mechanism).__name__}")
     if reference is None or not all(hasattr(reference, a) for a in
                                     ("tabulate", "t_start", "t_end", "mechanism")):
-        raise ValueError("reference must be a reference trajectory (e.g. paper_table2(robot)), "
+        raise InputTypeError("reference must be a reference trajectory (e.g. paper_table2(robot)), "
                          f"got {type(reference).__name__}")
     kind = getattr(reference, "kind", "type2")
     if kind not in ("type2", "lpjts"):
-        raise ValueError(f"reference.kind must be 'type2' or 'lpjts', got {kind!r}")
+        raise InputError(f"reference.kind must be 'type2' or 'lpjts', got {kind!r}")
     n = mechanism.n_dof
     if reference.mechanism.n_dof != n:
-        raise ValueError(f"the mechanism has {n} actuators but the reference was planned on one "
-                         f"with {reference.mechanism.n_dof}")
+        raise InputError(f"the mechanism has {n} actuators but the reference was planned on one "
+                        f"with {reference.mechanism.n_dof}")
     rate_hz = real("rate_hz", rate_hz, lo=0.0, lo_open=True, what=" > 0 Hz")
     kp = _positive_vector("kp", kp, n, "1/s²", allow_none=False)
     kd = _positive_vector("kd", kd, n, "1/s", allow_none=False)
@@ -400,20 +401,20 @@ def _check_common(mechanism, reference, *, tracking_error, velocity_error, model
     te = _positive_vector("tracking_error", tracking_error, n, unit)
     ve = _positive_vector("velocity_error", velocity_error, n, f"{unit}/s")
     if ve is not None and te is None:
-        raise ValueError("velocity_error needs tracking_error (without it both are predicted "
-                         "from model_error)")
+        raise InputError("velocity_error needs tracking_error (without it both are predicted "
+                        "from model_error)")
     rho = real("model_error", model_error, lo=0.0, hi=1.0, hi_open=True,
                what=" in [0, 1) (relative error of the dynamic parameters)")
     if rho >= MAX_MODEL_ERROR:
-        raise ValueError(model_error_refusal("model_error", rho))
+        raise InputError(model_error_refusal("model_error", rho))
     names = _sensitive_parameters(mechanism, parameters) if te is None and rho > 0 else ()
     tb = _positive_vector("torque_budget", torque_budget, n, "N·m (N for a prismatic joint)")
     safety = real("safety", safety, lo=1.0, what=" >= 1 (factor on the random feedback)")
     spb = positive_int("samples_per_blend", samples_per_blend)
     if lpjts_form not in ("eq20", "eq24"):
-        raise ValueError(f"lpjts_form must be 'eq20' or 'eq24', got {lpjts_form!r}")
+        raise InputError(f"lpjts_form must be 'eq20' or 'eq24', got {lpjts_form!r}")
     if row_scale not in ("paper", "matched"):
-        raise ValueError(f"row_scale must be 'paper' or 'matched', got {row_scale!r}")
+        raise InputError(f"row_scale must be 'paper' or 'matched', got {row_scale!r}")
     pn, vn, vel, delay = _sensor_terms(sensor, rate_hz)
     return _Bounds(kp, kd, rate_hz, te, ve, rho, names, tb, pn, vn, vel, delay, safety, spb,
                    lpjts_form, row_scale)
@@ -568,9 +569,10 @@ def _predict(tb: _Tables, b: _Bounds, eps, eps_s, eps_p, eps_sp,
     bad = ~(np.isfinite(M).all(axis=(1, 2)) & np.isfinite(h).all(axis=1))
     if np.any(bad):
         k = int(np.flatnonzero(bad)[0])
-        raise ValueError(f"the model cannot be evaluated at t={tb.t[k]:.4f} s with eps={eps:g}, "
-                         f"eps_s={eps_s:g}, eps_p={eps_p:g}, eps_sp={eps_sp:g} "
-                         f"(1/κ(A)={tb.inv_kappa_A[k]:.3g}, 1/κ(J_d)={tb.inv_kappa_Jd[k]:.3g})")
+        raise NumericalError(f"the model cannot be evaluated at t={tb.t[k]:.4f} s with "
+                             f"eps={eps:g}, eps_s={eps_s:g}, eps_p={eps_p:g}, eps_sp={eps_sp:g} "
+                             f"(1/κ(A)={tb.inv_kappa_A[k]:.3g}, "
+                             f"1/κ(J_d)={tb.inv_kappa_Jd[k]:.3g})")
     qdd = tb.qa_ddot
     tau_ff = np.einsum("kij,kj->ki", M, qdd) + h
     D = np.einsum("kij,kjl->kil", tb.F, M) - np.eye(n)               # T2
@@ -841,10 +843,10 @@ def choose_thresholds(mechanism, reference, *, tracking_error=None, velocity_err
     else:
         cand = real_array("candidates", candidates)
         if cand.ndim != 1 or cand.size == 0:
-            raise ValueError(f"candidates must be a non-empty 1-D sequence of thresholds, got "
-                             f"shape {cand.shape}")
+            raise InputError(f"candidates must be a non-empty 1-D sequence of thresholds, got "
+                            f"shape {cand.shape}")
         if np.any((cand <= 0) | (cand >= 0.5)):
-            raise ValueError(f"candidates must lie in (0, 0.5), got {cand.tolist()}")
+            raise InputError(f"candidates must lie in (0, 0.5), got {cand.tolist()}")
         cand = np.unique(cand)
     lp = getattr(reference, "kind", "type2") == "lpjts"
     tb = _tables(mechanism, reference, b.rate_hz, b.lpjts_form, b.row_scale,

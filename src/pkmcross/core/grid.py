@@ -8,6 +8,7 @@ import math
 import numpy as np
 
 from pkmcross.core.checks import real
+from pkmcross.core.errors import InputError
 
 __all__ = ["control_grid", "run_grid", "MAX_SAMPLES"]
 
@@ -30,7 +31,7 @@ def run_grid(reference, rate_hz, t_end, max_samples=MAX_SAMPLES):
                                                       what=f" > the reference start {t0:g} s")
     N = int(math.floor((t_end - t0) * rate_hz + 1e-9)) + 1
     if N > max_samples:
-        raise ValueError(f"rate_hz={rate_hz:g} over {t_end - t0:g} s asks for {N:,} control "
-                         f"samples (about {N * 300 / 2**30:.1f} GiB of records); the limit is "
-                         f"{max_samples:,} samples")
+        raise InputError(f"rate_hz={rate_hz:g} over {t_end - t0:g} s asks for {N:,} control "
+                        f"samples (about {N * 300 / 2**30:.1f} GiB of records); the limit is "
+                        f"{max_samples:,} samples")
     return rate_hz, t_end, t0 + np.arange(N) / rate_hz

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from pkmcross.core import interrupt
+from pkmcross.core.errors import InputError
 
 __all__ = ["write_json", "write_csv", "write_text", "atomic_path", "ensure_dir",
            "RunDirectory", "OutputError", "MANIFEST", "is_partial"]
@@ -38,7 +39,7 @@ MANIFEST = "manifest.json"
 _PARTIAL = re.compile(r"^\..+\.partial-[0-9a-f]{8}(\.[A-Za-z0-9]+)?$")
 
 
-class OutputError(ValueError):
+class OutputError(InputError):
     """An output location that cannot be used; the message names it and says why."""
 
 
@@ -120,7 +121,7 @@ def _csv_bytes(columns: dict) -> bytes:
     import io as _io
     names = list(columns)
     if not names:
-        raise ValueError("a CSV needs at least one column")
+        raise InputError("a CSV needs at least one column")
     data = np.column_stack([np.asarray(columns[n], float) for n in names])
     buf = _io.StringIO()
     np.savetxt(buf, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")

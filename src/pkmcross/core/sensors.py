@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pkmcross.core.checks import real
+from pkmcross.core.errors import InputError
 
 __all__ = ["SensorModel"]
 
@@ -48,17 +49,17 @@ class SensorModel:
             ok = (not isinstance(c, (bool, np.bool_)) and isinstance(c, (int, np.integer, float))
                   and float(c).is_integer() and c > 0)
             if not ok:
-                raise ValueError(f"counts_per_rev must be a positive integer or None, got {c!r}")
+                raise InputError(f"counts_per_rev must be a positive integer or None, got {c!r}")
         real("resolution", self.resolution, lo=0.0, lo_open=True, allow_none=True)
         for n in ("noise_std", "velocity_noise_std"):
             real(n, getattr(self, n), lo=0.0)
         if self.velocity not in ("true", "difference"):
-            raise ValueError(f"velocity must be 'true' or 'difference', got {self.velocity!r}")
+            raise InputError(f"velocity must be 'true' or 'difference', got {self.velocity!r}")
         if not isinstance(self.delay, (bool, np.bool_)):
-            raise ValueError(f"delay must be True or False, got {self.delay!r}")
+            raise InputError(f"delay must be True or False, got {self.delay!r}")
         off = np.atleast_1d(np.asarray(self.offset, dtype=float))
         if off.ndim != 1 or not np.all(np.isfinite(off)):
-            raise ValueError(f"offset must be a finite scalar or (n,) vector, got {self.offset!r}")
+            raise InputError(f"offset must be a finite scalar or (n,) vector, got {self.offset!r}")
 
     @property
     def step(self) -> float:
@@ -72,7 +73,7 @@ class SensorModel:
         if off.size == 1:
             return np.full(n, off[0])
         if off.shape != (n,):
-            raise ValueError(f"sensor offset must be a scalar or ({n},), got {self.offset!r}")
+            raise InputError(f"sensor offset must be a scalar or ({n},), got {self.offset!r}")
         return off
 
     def quantise(self, q):

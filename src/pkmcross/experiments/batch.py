@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pkmcross.core.errors import InputError
 from pkmcross.core.grid import control_grid
 from pkmcross.simulation import simulate
 
@@ -58,7 +59,7 @@ def run_batch(reference, specs, build_controller, build_plant, *, rate_hz: float
         table = reference.tabulate(control_grid(reference, rate_hz))
     workers = default_workers() if workers is None else int(workers)
     if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
+        raise InputError(f"workers must be >= 1, got {workers}")
     done = [0]
     # a controller with offline tables (the LQR) is built once and copied for each trial
     proto = build_controller()

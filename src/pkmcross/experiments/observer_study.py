@@ -44,6 +44,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from pkmcross.core.checks import positive_int
+from pkmcross.core.errors import InputError
 from pkmcross.experiments.cases import (CASE_WINDOW_S, CASES, OBSERVER_NOISE_FLOOR,
                                         OBSERVER_SETTINGS, ExperimentConfig,
                                         case_model_and_reference, make_controller, make_observer,
@@ -90,11 +91,11 @@ class StudyConfig:
         positive_int("trials", self.trials)
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) \
                 or self.seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+            raise InputError(f"seed must be a non-negative integer, got {self.seed!r}")
         bad = [f for f in self.families if f not in FAMILIES]
         if bad or not self.families:
-            raise ValueError(f"families must be some of {list(FAMILIES)}, got "
-                             f"{list(self.families)!r}")
+            raise InputError(f"families must be some of {list(FAMILIES)}, got "
+                            f"{list(self.families)!r}")
         if self.workers is not None:
             positive_int("workers", self.workers)
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pkmcross.core.errors import InputError
 from pkmcross.model.mechanism import Dynamics, Kinematics, kernel_direction, platform_dynamics
 
 __all__ = [
@@ -95,7 +96,7 @@ def _row_weight(rows: np.ndarray, extra: np.ndarray, row_scale: str) -> float:
     if row_scale == "matched":
         ne = np.linalg.norm(extra)
         return float(np.linalg.norm(rows, 2) / ne) if ne > 0 else 1.0
-    raise ValueError(f"row_scale must be 'paper' or 'matched', got {row_scale!r}")
+    raise InputError(f"row_scale must be 'paper' or 'matched', got {row_scale!r}")
 
 
 def platform_acceleration_map(kin: Kinematics, dyn: Dynamics, n_dof: int, sigma: float,
@@ -144,7 +145,7 @@ def passive_acceleration_map(kin: Kinematics, dyn: Dynamics, n_dof: int, sigma_p
         psi += sigma_p * np.linalg.solve(kin.Jd, n)
     if sigma_p < 1.0:
         if n_d != n_dof:
-            raise ValueError(f"eq. (40) needs n_d = n_dof, got n_d={n_d}, n_dof={n_dof}")
+            raise InputError(f"eq. (40) needs n_d = n_dof, got n_d={n_d}, n_dof={n_dof}")
         q_ds = kernel_direction(kin.Jd)
         M_de = dyn.Md @ np.vstack([-np.linalg.solve(Jda, kin.Jd), np.eye(n_d)])
         c_de = dyn.cd + dyn.Md @ np.concatenate([-np.linalg.solve(Jda, n), np.zeros(n_d)])

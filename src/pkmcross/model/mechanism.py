@@ -27,6 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pkmcross.core.errors import InputError
+
 __all__ = [
     "State",
     "Kinematics",
@@ -49,9 +51,9 @@ def check_finite(name: str, value, shape: tuple[int, ...] | None = None) -> np.n
     or (when ``shape`` is given) has another shape. The message names the value."""
     arr = np.asarray(value, dtype=float)
     if shape is not None and arr.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got shape {arr.shape} ({value!r})")
+        raise InputError(f"{name} must have shape {shape}, got shape {arr.shape} ({value!r})")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {value!r}")
+        raise InputError(f"{name} must be finite, got {value!r}")
     return arr
 
 
@@ -271,16 +273,16 @@ class Mechanism(abc.ABC):
         qa = check_finite("qa", qa, (self.n_dof,))
         branches = self.dgm_branches(qa)
         if len(branches) == 0:
-            raise ValueError(f"qa={qa.tolist()} cannot be assembled (no real DGM solution)")
+            raise InputError(f"qa={qa.tolist()} cannot be assembled (no real DGM solution)")
         if assembly_mode is not None:
             keep = [b for b in branches if self.assembly_mode(b, qa) == assembly_mode]
             if not keep:
-                raise ValueError(f"no assembly mode {assembly_mode!r} at qa={qa.tolist()}")
+                raise InputError(f"no assembly mode {assembly_mode!r} at qa={qa.tolist()}")
             branches = np.asarray(keep)
             if previous is None:
                 return branches[0]
         if previous is None:
-            raise ValueError("dgm needs an assembly_mode or a previous estimate")
+            raise InputError("dgm needs an assembly_mode or a previous estimate")
         previous = check_finite("previous", previous, (self.n_dof,))
         return branches[int(np.argmin([self.branch_distance(b, previous) for b in branches]))]
 
@@ -293,7 +295,7 @@ class Mechanism(abc.ABC):
         qa = check_finite("qa", qa, (self.n_dof,))
         branches = self.dgm_branches(qa)
         if len(branches) == 0:
-            raise ValueError(f"qa={qa.tolist()} cannot be assembled (no real DGM solution)")
+            raise InputError(f"qa={qa.tolist()} cannot be assembled (no real DGM solution)")
         previous = check_finite("previous", previous, (self.n_dof,))
         d = [self.branch_distance(b, previous) for b in branches]
         return branches[int(np.argmin(d))], qa

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pkmcross.core.errors import InputError, InputTypeError
 from pkmcross.model.robots.five_bar.model import FiveBar
 from pkmcross.model.robots.three_rpr.model import ThreeRPR
 
@@ -105,11 +106,11 @@ def workspace_map(robot, working_mode=None, points=None, n: int = 400,
     if isinstance(robot, ThreeRPR):
         return _rpr_slice(robot, phi, points, n, bounds)
     if phi is not None:
-        raise ValueError(f"phi is the orientation of a 3-RPR slice; a {type(robot).__name__} "
-                         "has no platform orientation")
+        raise InputError(f"phi is the orientation of a 3-RPR slice; a {type(robot).__name__} "
+                        "has no platform orientation")
     robot = getattr(robot, "five_bar", robot)
     if not isinstance(robot, FiveBar):
-        raise TypeError(f"no workspace map for a {type(robot).__name__}")
+        raise InputTypeError(f"no workspace map for a {type(robot).__name__}")
     wm = tuple(robot.working_mode_default if working_mode is None else working_mode)
     pts = PAPER_POINTS if points is None else points
     if bounds is None:
@@ -130,11 +131,11 @@ def workspace_map(robot, working_mode=None, points=None, n: int = 400,
 
 def _rpr_slice(robot: ThreeRPR, phi, points, n, bounds) -> WorkspaceMap:
     if phi is None:
-        raise ValueError("a 3-RPR workspace map is a slice at one platform orientation: "
-                         "give phi (rad)")
+        raise InputError("a 3-RPR workspace map is a slice at one platform orientation: "
+                        "give phi (rad)")
     phi = float(phi)
     if not np.isfinite(phi):
-        raise ValueError(f"phi must be a finite orientation in rad, got {phi!r}")
+        raise InputError(f"phi must be a finite orientation in rad, got {phi!r}")
     wm = tuple(robot.working_mode_default)
     if bounds is None:
         x0, x1, y0, y1 = robot.bounding_box()

@@ -70,6 +70,7 @@ import numpy as np
 
 from pkmcross.control.estimators import DGMEstimator
 from pkmcross.core.checks import positive_int, real
+from pkmcross.core.errors import InputError, InputTypeError
 from pkmcross.core.sensors import SensorModel
 from pkmcross.model import mechanism_nb as mk
 from pkmcross.model.idm import joint_space_classical, sigma_blend
@@ -344,12 +345,12 @@ class ModeObserver:
                  max_parameter_error=None, merge_noise=3.0, regular_inv_kappa=0.2,
                  confirm_samples=5, refit_every=10, skip_llr=None, backend=None):
         if not isinstance(model, Mechanism):
-            raise ValueError(f"model must be a Mechanism (e.g. FiveBar.ls2n()), got "
-                             f"{type(model).__name__}")
+            raise InputTypeError(f"model must be a Mechanism (e.g. FiveBar.ls2n()), got "
+                                 f"{type(model).__name__}")
         if kind not in ("type2", "lpjts"):
-            raise ValueError(f"kind must be 'type2' or 'lpjts', got {kind!r}")
+            raise InputError(f"kind must be 'type2' or 'lpjts', got {kind!r}")
         if kind == "lpjts" and not has_passive_branches(model):
-            raise ValueError(
+            raise InputError(
                 f"kind='lpjts' decides the passive legs' branch (the sign of det J_d, e.g. the "
                 f"elbow of FiveBarDyad's dyad), but a {type(model).__name__} has one passive "
                 "branch at every pose (no LPJTS mode to tell apart): use kind='type2' or a "
@@ -358,10 +359,10 @@ class ModeObserver:
         self.rate_hz = real("rate_hz", rate_hz, lo=0.0, lo_open=True, what=" > 0 Hz")
         self.T = 1.0 / self.rate_hz
         if sensor is not None and noise_std is not None:
-            raise ValueError("give sensor or noise_std, not both")
+            raise InputError("give sensor or noise_std, not both")
         if sensor is not None:
             if not isinstance(sensor, SensorModel):
-                raise ValueError(f"sensor must be a SensorModel, got {type(sensor).__name__}")
+                raise InputTypeError(f"sensor must be a SensorModel, got {type(sensor).__name__}")
             sig = position_noise(sensor)
         else:
             sig = real("noise_std", 0.0 if noise_std is None else noise_std, lo=0.0)
@@ -375,11 +376,11 @@ class ModeObserver:
         parameters = tuple(parameters)
         unknown = [k for k in parameters if k not in model.dynamic_parameter_names]
         if unknown:
-            raise ValueError(f"parameters {unknown} are not dynamic parameters of "
-                             f"{type(model).__name__}; expected some of "
-                             f"{list(model.dynamic_parameter_names)}")
+            raise InputError(f"parameters {unknown} are not dynamic parameters of "
+                            f"{type(model).__name__}; expected some of "
+                            f"{list(model.dynamic_parameter_names)}")
         if not parameters:
-            raise ValueError("parameters must name at least one dynamic parameter")
+            raise InputError("parameters must name at least one dynamic parameter")
         self.parameters = parameters
         self.copies = [model] + [model.scaled({k: 2.0}) for k in parameters]
         self.window = max(2, int(round(real("window_s", window_s, lo=0.0, lo_open=True,
@@ -387,7 +388,7 @@ class ModeObserver:
         self.min_window = max(2, int(round(real("min_window_s", min_window_s, lo=0.0,
                                                     lo_open=True, what=" > 0 s") * self.rate_hz)))
         if self.min_window > self.window:
-            raise ValueError(f"min_window_s={min_window_s} must not exceed window_s={window_s}")
+            raise InputError(f"min_window_s={min_window_s} must not exceed window_s={window_s}")
         self.threshold = real("threshold", threshold, lo=0.0, lo_open=True)
         self.merge_distance = real("merge_distance", merge_distance, lo=0.0, lo_open=True,
                                    what=" > 0 m")
@@ -411,11 +412,11 @@ class ModeObserver:
                                     real("max_parameter_error", max_parameter_error, lo=0.0,
                                          lo_open=True))
         if backend not in (None, "numpy", "compiled"):
-            raise ValueError(f"backend must be 'numpy', 'compiled' or None, got {backend!r}")
+            raise InputError(f"backend must be 'numpy', 'compiled' or None, got {backend!r}")
         spec = mk.spec(model)
         if backend == "compiled" and spec is None:
-            raise ValueError(f"backend='compiled' needs kernels for {type(model).__name__}; "
-                             "use backend='numpy'")
+            raise InputError(f"backend='compiled' needs kernels for {type(model).__name__}; "
+                            "use backend='numpy'")
         self.backend = backend or ("compiled" if spec is not None else "numpy")
         if self.backend == "compiled":
             self._mid = spec[0]
@@ -580,8 +581,8 @@ class ModeObserver:
         _vec("qa_dot", qa_dot, n)
         tau = _vec("tau", tau, n)
         if self._t and abs((t - self._t[-1]) * self.rate_hz - 1.0) > 1e-6:
-            raise ValueError(f"samples must be 1/rate_hz = {self.T:g} s apart; got t={t!r} "
-                             f"after t={self._t[-1]!r}")
+            raise InputError(f"samples must be 1/rate_hz = {self.T:g} s apart; got t={t!r} "
+                            f"after t={self._t[-1]!r}")
         self._t.append(t)
         self._q.append(qa)
         self._tau.append(tau)
@@ -948,7 +949,7 @@ def _param_value(model, name):
 def _vec(name, v, n):
     arr = np.asarray(v, dtype=float)
     if arr.shape != (n,) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be a finite ({n},) array, got {v!r}")
+        raise InputError(f"{name} must be a finite ({n},) array, got {v!r}")
     return arr
 
 

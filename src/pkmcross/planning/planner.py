@@ -92,6 +92,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from pkmcross.control import SingularityCTC
+from pkmcross.core.errors import InputError, InputTypeError, NumericalError
 from pkmcross.core.signs import sign_changes
 from pkmcross.model.idm import joint_space_classical
 from pkmcross.model.mechanism import Mechanism, check_finite
@@ -754,7 +755,7 @@ class _Planner:
         try:
             cand = CrossingTrajectory(m, (seg,), self.wm, (), "candidate")
             tab = cand.tabulate(t)
-        except (ValueError, np.linalg.LinAlgError) as e:
+        except (ValueError, NumericalError, np.linalg.LinAlgError) as e:
             sh.status, sh.reason = "model", f"the reference cannot be sampled: {e}"
             return
         sh.wraps = cand.joint_unwrap_guide() is not None
@@ -767,7 +768,7 @@ class _Planner:
                 ref_k = CrossingTrajectory(m, (sh.scaled(k),), self.wm, (), "candidate")
                 taus.append(_torque_on(_controller(m, ref_k, self.eps, self.eps_s), t, tab.qa,
                                        tab.qa_dot, k, sig if k == 1.0 else None))
-        except (ValueError, np.linalg.LinAlgError) as e:
+        except (ValueError, NumericalError, np.linalg.LinAlgError) as e:
             sh.status, sh.reason = "model", f"the inverse dynamic model fails on the path: {e}"
             return
         parts = np.einsum("ij,jnm->inm", _V_INV, np.stack(taus))
@@ -1029,27 +1030,30 @@ def plan_crossing_search(mechanism: Mechanism, start, end, *, working_mode=None,
     """
     clock = time.perf_counter()
     if not isinstance(mechanism, Mechanism):
-        raise ValueError(f"mechanism must be a Mechanism (e.g. FiveBar.ls2n()), got "
-                         f"{type(mechanism).__name__}")
+        raise InputTypeError(f"mechanism must be a Mechanism (e.g. FiveBar.ls2n()), got "
+                             f"{type(mechanism).__name__}")
     mech, n = mechanism, mechanism.n_dof
     wm = tuple(mech.working_mode_default if working_mode is None else working_mode)
     p_start, p_end = _pose("start", start, n), _pose("end", end, n)
     if objective not in OBJECTIVES:
-        raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
+        raise InputError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
     torque_limit = _positive("torque_limit", torque_limit)
     duration = _positive("duration", duration)
     min_speed = _positive("min_speed", min_speed, allow_none=False)
     max_lost_friction = _positive("max_lost_friction", max_lost_friction)
     if objective == "duration" and torque_limit is None:
-        raise ValueError("objective='duration' minimises the duration under a torque limit: "
-                         "give torque_limit")
-    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        raise InputError("objective='duration' minimises the duration under a torque limit: "
+                        "give torque_limit")
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+        raise InputTypeError(f"seed must be a non-negative integer, got {seed!r} "
+                             f"({type(seed).__name__})")
+    if seed < 0:
+        raise InputError(f"seed must be a non-negative integer, got {seed!r}")
     if not (0.0 <= torque_margin < 1.0):
-        raise ValueError(f"torque_margin must lie in [0, 1), got {torque_margin!r}")
+        raise InputError(f"torque_margin must lie in [0, 1), got {torque_margin!r}")
     for name, v in (("n_seeds", n_seeds), ("maxfev", maxfev), ("n_samples", n_samples)):
         if int(v) != v or v < (3 if name == "n_samples" else 1):
-            raise ValueError(f"{name} must be a positive integer, got {v!r}")
+            raise InputError(f"{name} must be a positive integer, got {v!r}")
     eps_s = eps if eps_s is None else eps_s
     P = _Planner(mech, wm, objective=objective, torque_limit=torque_limit, duration=duration,
                  min_speed=min_speed, max_lost_friction=max_lost_friction,
@@ -1647,14 +1651,16 @@ def _pose(name, value, n):
     try:
         return check_finite(name, value, (n,))
     except ValueError as e:
-        raise ValueError(f"{e} ({n} coordinates for this mechanism)") from None
+        raise InputError(f"{e} ({n} coordinates for this mechanism)") from None
 
 
 def _positive(name, value, allow_none=True):
     if value is None and allow_none:
         return None
-    ok = (isinstance(value, (int, float, np.integer, np.floating))
-          and not isinstance(value, (bool, np.bool_)) and np.isfinite(value) and value > 0)
-    if not ok:
-        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    if not isinstance(value, (int, float, np.integer, np.floating)) \
+            or isinstance(value, (bool, np.bool_)):
+        raise InputTypeError(f"{name} must be a finite number > 0, got {value!r} "
+                             f"({type(value).__name__})")
+    if not (np.isfinite(value) and value > 0):
+        raise InputError(f"{name} must be a finite number > 0, got {value!r}")
     return float(value)

@@ -17,6 +17,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from pkmcross.core.errors import InputError, InputTypeError
 from pkmcross.model import forward
 from pkmcross.model import mechanism_nb as mk
 from pkmcross.model.forward_nb import KIND_FIVE_BAR, rk4
@@ -58,9 +59,9 @@ def kkt_forward(p: dict, qa, x, qa_dot, x_dot, tau, v_c: float = 0.0):
 
 def _backend(backend, available=True):
     if backend not in (None, "numpy", "compiled"):
-        raise ValueError(f"backend must be 'numpy', 'compiled' or None, got {backend!r}")
+        raise InputError(f"backend must be 'numpy', 'compiled' or None, got {backend!r}")
     if backend == "compiled" and not available:
-        raise ValueError("backend='compiled' needs a mechanism with kernels")
+        raise InputError("backend='compiled' needs a mechanism with kernels")
     return backend or ("compiled" if available else "numpy")
 
 
@@ -95,10 +96,10 @@ class KKTFiveBar(_CompiledStep, Plant):
     def __init__(self, params: FiveBar, dt: float = 1e-4, coulomb_velocity: float = 0.01,
                  backend: str | None = None):
         if params.m12 or params.m22 or params.I12 or params.I22:
-            raise ValueError("KKTFiveBar models massless distal links; got m12="
-                             f"{params.m12}, m22={params.m22}, I12={params.I12}, I22={params.I22}")
+            raise InputError("KKTFiveBar models massless distal links; got m12="
+                            f"{params.m12}, m22={params.m22}, I12={params.I12}, I22={params.I22}")
         if not (np.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt must be > 0 s, got {dt!r}")
+            raise InputError(f"dt must be > 0 s, got {dt!r}")
         self.dt = float(dt)
         self.v_c = float(coulomb_velocity)
         self.p = {k: getattr(params, k) for k in ("A11", "A21", "l11", "l12", "l21", "l22",
@@ -174,9 +175,9 @@ class KKTPlant(_CompiledStep, Plant):
     def __init__(self, mechanism: Mechanism, dt: float = 1e-4, coulomb_velocity: float = 0.01,
                  backend: str | None = None):
         if not isinstance(mechanism, Mechanism):
-            raise ValueError(f"mechanism must be a Mechanism, got {type(mechanism).__name__}")
+            raise InputTypeError(f"mechanism must be a Mechanism, got {type(mechanism).__name__}")
         if not (np.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt must be > 0 s, got {dt!r}")
+            raise InputError(f"dt must be > 0 s, got {dt!r}")
         self.mech = mechanism
         self.dt = float(dt)
         self.v_c = float(coulomb_velocity)

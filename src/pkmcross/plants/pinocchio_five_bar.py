@@ -22,6 +22,7 @@ import math
 import numpy as np
 import pinocchio as pin
 
+from pkmcross.core.errors import InputError
 from pkmcross.model.robots.five_bar.model import FiveBar
 from pkmcross.plants.base import Plant
 
@@ -50,9 +51,9 @@ class PinocchioFiveBar(Plant):
                  mu: float = 1e-9, iterations: int = 3, baumgarte=(0.0, 0.0),
                  anchor_mass: float = 0.1):
         if not (np.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt must be > 0 s, got {dt!r}")
+            raise InputError(f"dt must be > 0 s, got {dt!r}")
         if not (np.isfinite(coulomb_velocity) and coulomb_velocity >= 0):
-            raise ValueError(f"coulomb_velocity must be >= 0 rad/s, got {coulomb_velocity!r}")
+            raise InputError(f"coulomb_velocity must be >= 0 rad/s, got {coulomb_velocity!r}")
         self.p = params
         self.dt = float(dt)
         self.v_c = float(coulomb_velocity)
@@ -141,8 +142,8 @@ class PinocchioFiveBar(Plant):
         q = np.array([qa[0], th1 - qa[0], ph3 - th1, ph4 - ph3])
         v = np.zeros(4)
         if (x_dot is None) != (qa_dot is None):
-            raise ValueError("initial_state needs both x_dot and qa_dot (consistent with "
-                             f"eq. (1)) or neither; got x_dot={x_dot!r}, qa_dot={qa_dot!r}")
+            raise InputError("initial_state needs both x_dot and qa_dot (consistent with "
+                            f"eq. (1)) or neither; got x_dot={x_dot!r}, qa_dot={qa_dot!r}")
         if x_dot is not None:
             x_dot, qa_dot = np.asarray(x_dot, float), np.asarray(qa_dot, float)
             # absolute angular rates of each body from the link geometry

@@ -33,6 +33,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from pkmcross.core.errors import InputError, InputTypeError
 from pkmcross.model.robots.three_rpr.model import ThreeRPR
 from pkmcross.plants.base import Plant, coulomb
 
@@ -54,9 +55,9 @@ def _cross(a, b):
 def _finite(name, value, shape):
     arr = np.asarray(value, dtype=float)
     if arr.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got shape {arr.shape} ({value!r})")
+        raise InputError(f"{name} must have shape {shape}, got shape {arr.shape} ({value!r})")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {value!r}")
+        raise InputError(f"{name} must be finite, got {value!r}")
     return arr
 
 
@@ -90,17 +91,17 @@ class PinocchioThreeRPR(Plant):
                  mu: float = 1e-9, iterations: int = 3, baumgarte=(0.0, 0.0),
                  anchor_mass: float = 0.1):
         if not isinstance(params, ThreeRPR):
-            raise ValueError(f"params must be a ThreeRPR, got {type(params).__name__}")
+            raise InputTypeError(f"params must be a ThreeRPR, got {type(params).__name__}")
         if not (np.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt must be > 0 s, got {dt!r}")
+            raise InputError(f"dt must be > 0 s, got {dt!r}")
         if not (np.isfinite(coulomb_velocity) and coulomb_velocity >= 0):
-            raise ValueError(f"coulomb_velocity must be >= 0 m/s, got {coulomb_velocity!r}")
+            raise InputError(f"coulomb_velocity must be >= 0 m/s, got {coulomb_velocity!r}")
         if not (np.isfinite(mu) and mu > 0):
-            raise ValueError(f"mu must be > 0, got {mu!r}")
+            raise InputError(f"mu must be > 0, got {mu!r}")
         if int(iterations) != iterations or iterations < 1:
-            raise ValueError(f"iterations must be an integer >= 1, got {iterations!r}")
+            raise InputError(f"iterations must be an integer >= 1, got {iterations!r}")
         if not (np.isfinite(anchor_mass) and anchor_mass > 0):
-            raise ValueError(f"anchor_mass must be > 0 kg, got {anchor_mass!r}")
+            raise InputError(f"anchor_mass must be > 0 kg, got {anchor_mass!r}")
         bg = _finite("baumgarte", baumgarte, (2,))
         self.p = params
         self.dt = float(dt)
@@ -194,7 +195,7 @@ class PinocchioThreeRPR(Plant):
     def _split(self, z):
         z = np.asarray(z, float)
         if z.shape != (2 * self.nq,):
-            raise ValueError(f"z must have shape ({2 * self.nq},), got {z.shape}")
+            raise InputError(f"z must have shape ({2 * self.nq},), got {z.shape}")
         q, v = z[:self.nq], z[self.nq:]
         return q[self._iq], v[self._iv]            # (θ1, ρ1, ψ1, α2, ρ2, α3, ρ3) and rates
 
@@ -225,31 +226,31 @@ class PinocchioThreeRPR(Plant):
         e = x[:2] + r - A
         rho = np.linalg.norm(e, axis=1)
         if np.any(rho <= 0):
-            raise ValueError(f"x={x.tolist()} puts a platform joint on its base joint")
+            raise InputError(f"x={x.tolist()} puts a platform joint on its base joint")
         tol = 1e-8
         if np.max(np.abs(rho - qa)) > tol:
-            raise ValueError(f"qa={qa.tolist()} m does not close the loops at x={x.tolist()}: "
-                             f"the leg lengths there are {rho.tolist()} m")
+            raise InputError(f"qa={qa.tolist()} m does not close the loops at x={x.tolist()}: "
+                            f"the leg lengths there are {rho.tolist()} m")
         theta = np.arctan2(e[:, 1], e[:, 0])
         if qd is not None:
             qd = _finite("qd", qd, (3,))
             gap = np.angle(np.exp(1j * (qd - theta)))
             if np.max(np.abs(gap)) > tol:
-                raise ValueError(f"qd={qd.tolist()} rad are not the leg angles at x={x.tolist()} "
-                                 f"(modulo 2π they are {theta.tolist()})")
+                raise InputError(f"qd={qd.tolist()} rad are not the leg angles at x={x.tolist()} "
+                                f"(modulo 2π they are {theta.tolist()})")
             theta = qd
         phi = x[2]
         if x_dot is None and qa_dot is None:
             if qd_dot is not None:
-                raise ValueError("qd_dot given without x_dot or qa_dot: give the platform or "
-                                 "joint velocities")
+                raise InputError("qd_dot given without x_dot or qa_dot: give the platform or "
+                                "joint velocities")
             xd = np.zeros(3)
         elif x_dot is None:
             qa_dot = _finite("qa_dot", qa_dot, (3,))
             Amat = np.column_stack([e, r[:, 0] * e[:, 1] - r[:, 1] * e[:, 0]])
             if np.linalg.cond(Amat) > 1e12:
-                raise ValueError(f"qa_dot alone does not determine x_dot at the type 2 "
-                                 f"singular pose x={x.tolist()}: give x_dot")
+                raise InputError(f"qa_dot alone does not determine x_dot at the type 2 "
+                                f"singular pose x={x.tolist()}: give x_dot")
             xd = np.linalg.solve(Amat, rho * qa_dot)
         else:
             xd = _finite("x_dot", x_dot, (3,))
@@ -260,8 +261,8 @@ class PinocchioThreeRPR(Plant):
             if given is not None:
                 given = _finite(name, given, (3,))
                 if np.max(np.abs(given - want)) > 1e-8 * max(1.0, np.abs(want).max()):
-                    raise ValueError(f"{name}={given.tolist()} is inconsistent with x_dot="
-                                     f"{xd.tolist()} (which gives {want.tolist()})")
+                    raise InputError(f"{name}={given.tolist()} is inconsistent with x_dot="
+                                    f"{xd.tolist()} (which gives {want.tolist()})")
         qs = np.array([theta[0], rho[0], phi - theta[0],
                        theta[1] + np.pi - phi, rho[1], theta[2] + np.pi - phi, rho[2]])
         vs = np.array([th_dot[0], rho_dot[0], xd[2] - th_dot[0],

@@ -21,12 +21,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pkmcross.core.errors import InputError
 from pkmcross.model.mechanism import Mechanism, State
 
 __all__ = ["TrajectoryError", "Crossing", "Reference", "ReferenceTable", "check_path"]
 
 
-class TrajectoryError(ValueError):
+class TrajectoryError(InputError):
     """A motion that cannot cross as requested; the message names the offending value."""
 
 
@@ -211,7 +212,7 @@ class Reference(abc.ABC):
         """Sample everything a run needs at times t (N,), once."""
         t = np.atleast_1d(np.asarray(t, float))
         if not np.all(np.isfinite(t)):
-            raise ValueError(f"t must be finite, got {t!r}")
+            raise InputError(f"t must be finite, got {t!r}")
         x, v, a = self.cartesian(t)
         qd, qd_dot, qd_ddot = self.passive(t)
         q, qdot, qddot = self._joint_rows(x, v, a, qd, t=t)

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pkmcross.core.errors import InputError
 from pkmcross.model.mechanism import inv_cond, kernel_direction
 from pkmcross.model.robots.five_bar_dyad.model import FiveBarDyad
 from pkmcross.reference.base import Crossing, Reference, TrajectoryError, check_path
@@ -40,7 +41,7 @@ def required_phi_ddot(mech: FiveBarDyad, r_ddot: float, r_dddot: float) -> float
     """φ̈ at the stretched contact that meets the LPJTS criterion, for a radial profile with
     r̈ (< 0) and r⃛ there (derivation in :mod:`~pkmcross.model.robots.five_bar_dyad.model`)."""
     if not r_ddot < 0:
-        raise ValueError(f"the path must curve away from the stretched circle: r̈ < 0, got {r_ddot!r}")
+        raise InputError(f"the path must curve away from the stretched circle: r̈ < 0, got {r_ddot!r}")
     L, l1, l2 = mech.L, mech.l31, mech.l32
     M = mech.dyad_inertia(0.0)
     omega = np.sqrt(-r_ddot * L / (l1 * l2))
@@ -157,7 +158,7 @@ class ContactTrajectory(Reference):
         scalar = np.ndim(t) == 0
         t = np.atleast_1d(np.asarray(t, float))
         if not np.all(np.isfinite(t)):
-            raise ValueError(f"t must be finite, got {t!r}")
+            raise InputError(f"t must be finite, got {t!r}")
         x, v, a = (np.empty((t.size, 2)) for _ in range(3))
         w = self._which(t)
         for k, seg in enumerate(self.segments):

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import brentq
 
+from pkmcross.core.errors import InputError
 from pkmcross.core.signs import end_sides, side_labels, sign_changes
 from pkmcross.model import mechanism_nb as mk
 from pkmcross.model.mechanism import Mechanism, check_finite, kernel_direction, platform_dynamics
@@ -242,7 +243,7 @@ class CrossingTrajectory(Reference):
         scalar = np.ndim(t) == 0
         t = np.atleast_1d(np.asarray(t, float))
         if not np.all(np.isfinite(t)):
-            raise ValueError(f"t must be finite, got {t!r}")
+            raise InputError(f"t must be finite, got {t!r}")
         n = self.mechanism.n_dof
         x, v, a = np.empty((t.size, n)), np.empty((t.size, n)), np.empty((t.size, n))
         bounds = [s.tf for s in self.segments[:-1]]

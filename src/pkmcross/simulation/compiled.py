@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from pkmcross.control import controllers_nb as CK
+from pkmcross.core.errors import InputError
 from pkmcross.reference import crossing_nb as RK
 from pkmcross.simulation import loop_nb as SK
 from pkmcross.simulation.record import empty_record, finish_result
@@ -27,9 +28,9 @@ def simulate_compiled(plant, controller, reference, run, near_crossing_s, initia
     cc = _compiled_controller(controller)
     spec = plant.compiled()
     if cc is None or spec is None:
-        raise ValueError("loop='compiled' needs a plant and a controller with compiled twins "
-                         f"(got {type(plant).__name__}, {type(controller).__name__} with backend "
-                         f"{getattr(controller, 'backend', None)!r})")
+        raise InputError("loop='compiled' needs a plant and a controller with compiled twins "
+                        f"(got {type(plant).__name__}, {type(controller).__name__} with backend "
+                        f"{getattr(controller, 'backend', None)!r})")
     kind, pp = spec
     t, tab = run["t"], run["table"]
     N, n = t.size, plant.n_dof

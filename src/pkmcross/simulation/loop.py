@@ -21,6 +21,7 @@ import math
 import numpy as np
 
 from pkmcross.core.checks import real, real_array
+from pkmcross.core.errors import InputError, InputTypeError
 from pkmcross.core.grid import MAX_SAMPLES, control_grid, run_grid
 from pkmcross.core.sensors import SensorModel
 from pkmcross.model.mechanism import Mechanism
@@ -53,21 +54,21 @@ def prepare_run(plant, reference, *, rate_hz, t_end, sensor, torque_limit, rng,
     work."""
     sensor = SensorModel() if sensor is None else sensor
     if not isinstance(sensor, SensorModel):
-        raise ValueError(f"sensor must be a SensorModel, got {type(sensor).__name__}")
+        raise InputTypeError(f"sensor must be a SensorModel, got {type(sensor).__name__}")
     divergence_bound = real("divergence_bound", divergence_bound, lo=0.0, lo_open=True)
     n = plant.n_dof
     if reference.mechanism.n_dof != n:
-        raise ValueError(f"the plant has {n} actuators but the reference's mechanism has "
-                         f"{reference.mechanism.n_dof}")
+        raise InputError(f"the plant has {n} actuators but the reference's mechanism has "
+                        f"{reference.mechanism.n_dof}")
     lim = None
     if torque_limit is not None:
         lim = np.broadcast_to(real_array("torque_limit", torque_limit), (n,)).astype(float)
         if np.any(lim <= 0):
-            raise ValueError(f"torque_limit must be > 0, got {torque_limit!r}")
+            raise InputError(f"torque_limit must be > 0, got {torque_limit!r}")
     rate_hz, t_end, t = run_grid(reference, rate_hz, t_end, max_samples)
     seed_info = rng if isinstance(rng, (int, np.integer)) or rng is None else "generator"
     if isinstance(rng, (int, np.integer)) and rng < 0:
-        raise ValueError(f"rng seed must be a non-negative integer, got {rng!r}")
+        raise InputError(f"rng seed must be a non-negative integer, got {rng!r}")
     rng = np.random.default_rng(rng)
     if table is None or not table.matches(t):
         table = reference.tabulate(t)
@@ -89,7 +90,7 @@ def _check_observer_work(observer, n_samples, rate_hz, max_work):
     if work > max_work:
         w = observer.window
         top = rate_hz * math.sqrt(max_work / work)
-        raise ValueError(
+        raise InputError(
             f"the observer at rate_hz={rate_hz:g} asks for {n_samples:,} samples × a "
             f"{w:,}-sample window = {work:,} sample-windows of work; the limit is "
             f"{max_work:,} (max_observer_work; the work grows with the square of the rate): "
@@ -175,11 +176,11 @@ def simulate(plant, controller, reference, *, rate_hz: float = 1000.0, t_end=Non
     ``diverged``, ``plant_failure`` (non-finite plant state) or ``stopped``.
     """
     if loop not in ("auto", "python", "compiled"):
-        raise ValueError(f"loop must be 'auto', 'python' or 'compiled', got {loop!r}")
+        raise InputError(f"loop must be 'auto', 'python' or 'compiled', got {loop!r}")
     for name in ("reset", "step"):
         if not callable(getattr(controller, name, None)):
-            raise ValueError(f"controller must have reset() and step(t, qa, qa_dot); "
-                             f"{type(controller).__name__} has no {name}()")
+            raise InputTypeError(f"controller must have reset() and step(t, qa, qa_dot); "
+                                 f"{type(controller).__name__} has no {name}()")
     _check_mechanisms(plant, controller, reference)
     follow, feedback = _check_observer(observer, on_failed_crossing, controller, loop,
                                        reference, rate_hz)
@@ -238,7 +239,7 @@ def _check_mechanisms(plant, controller, reference):
     ref_name = f"{type(mech).__name__} ({n_ref} actuators)"
     model = _mechanism_of(controller)
     if model is not None and (type(model) is not type(mech) or model.n_dof != n_ref):
-        raise ValueError(
+        raise InputError(
             f"the controller ({type(controller).__name__}) was built for a "
             f"{type(model).__name__} ({model.n_dof} actuators) but the reference is planned on "
             f"a {ref_name}: plant, controller and reference must belong to one mechanism "
@@ -249,7 +250,7 @@ def _check_mechanisms(plant, controller, reference):
     what = f"{type(plant).__name__}" + (f", a {p_name}" if p_name and p_name != type(plant).__name__
                                         else "")
     if n_plant is not None and n_plant != n_ref:
-        raise ValueError(
+        raise InputError(
             f"the plant ({what}) has {n_plant} actuators but the reference is planned on a "
             f"{ref_name}: plant, controller and reference must belong to one mechanism")
     if p_name is None:
@@ -263,7 +264,7 @@ def _check_mechanisms(plant, controller, reference):
         getattr(reference, "kind", "type2") != "lpjts"
         and family(p_name, pm) == family(type(mech).__name__, mech))
     if not same:
-        raise ValueError(
+        raise InputError(
             f"the plant ({what}) does not model the reference's mechanism, a {ref_name}"
             + (" with the passive dyad whose LPJTS singularity it crosses"
                if getattr(reference, "kind", "type2") == "lpjts" else "")
@@ -275,39 +276,40 @@ def _check_observer(observer, on_failed_crossing, controller, loop, reference=No
     """(follow, feedback) of a run's observer options; ValueError naming a bad one (before
     any work: an observer built for another rate or mechanism would fail mid-run)."""
     if on_failed_crossing not in ("continue", "stop"):
-        raise ValueError(f"on_failed_crossing must be 'continue' or 'stop', got "
-                         f"{on_failed_crossing!r}")
+        raise InputError(f"on_failed_crossing must be 'continue' or 'stop', got "
+                        f"{on_failed_crossing!r}")
     if observer is None:
         if on_failed_crossing == "stop":
-            raise ValueError("on_failed_crossing='stop' needs an observer (a ModeObserver) to "
-                             "tell that a crossing failed; got observer=None")
+            raise InputError("on_failed_crossing='stop' needs an observer (a ModeObserver) to "
+                            "tell that a crossing failed; got observer=None")
         return False, False
     for name in ("reset", "update"):
         if not callable(getattr(observer, name, None)):
-            raise ValueError(f"observer must have reset() and update(t, qa, qa_dot, tau) (a "
-                             f"ModeObserver); {type(observer).__name__} has no {name}()")
+            raise InputTypeError(f"observer must have reset() and update(t, qa, qa_dot, tau) "
+                                 f"(a ModeObserver); {type(observer).__name__} has no "
+                                 f"{name}()")
     o_rate = getattr(observer, "rate_hz", None)
     if o_rate is not None and rate_hz is not None and abs(o_rate - rate_hz) > 1e-9 * rate_hz:
-        raise ValueError(f"the observer was built for {o_rate:g} Hz but the run's rate_hz is "
-                         f"{rate_hz:g}; build it with ModeObserver(model, {rate_hz:g}, ...)")
+        raise InputError(f"the observer was built for {o_rate:g} Hz but the run's rate_hz is "
+                        f"{rate_hz:g}; build it with ModeObserver(model, {rate_hz:g}, ...)")
     o_model = getattr(observer, "model", None)
     mech = getattr(reference, "mechanism", None)
     if o_model is not None and mech is not None and (
             type(o_model) is not type(mech) or o_model.n_dof != mech.n_dof):
-        raise ValueError(f"the observer's model is a {type(o_model).__name__} but the "
-                         f"reference's mechanism is a {type(mech).__name__}; give the observer "
-                         "the controller's model")
+        raise InputError(f"the observer's model is a {type(o_model).__name__} but the "
+                        f"reference's mechanism is a {type(mech).__name__}; give the observer "
+                        "the controller's model")
     est = getattr(controller, "estimator", None)
     follow = getattr(est, "name", None) == "dgm"
     if follow and getattr(controller, "_fast", None) is not None:
-        raise ValueError("with an observer, a controller with estimator='dgm' follows the "
-                         "observer's branch, which its compiled backend cannot; build the "
-                         "controller with backend='numpy' (or use estimator='desired')")
+        raise InputError("with an observer, a controller with estimator='dgm' follows the "
+                        "observer's branch, which its compiled backend cannot; build the "
+                        "controller with backend='numpy' (or use estimator='desired')")
     feedback = follow or on_failed_crossing == "stop"
     if feedback and loop == "compiled":
-        raise ValueError(f"loop='compiled' cannot host an observer that acts on the run "
-                         f"(on_failed_crossing={on_failed_crossing!r}, follow the dgm branch: "
-                         f"{follow}); use loop='auto' or 'python'")
+        raise InputError(f"loop='compiled' cannot host an observer that acts on the run "
+                        f"(on_failed_crossing={on_failed_crossing!r}, follow the dgm branch: "
+                        f"{follow}); use loop='auto' or 'python'")
     return follow, feedback
 
 

@@ -56,6 +56,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pkmcross.core.errors import InputError
 from pkmcross.experiments.cases import CASES, ExperimentConfig, case_model_and_reference
 from pkmcross.simulation.loop import MAX_SAMPLES
 
@@ -84,7 +85,7 @@ _DISTRIBUTIONS = ("grid", "uniform", "normal", "choice")
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
 
-class ConfigError(ValueError):
+class ConfigError(InputError):
     """A refused campaign configuration: ``key`` (dotted path), ``line`` (1-based, when
     known) and the message naming what was expected."""
 
@@ -465,7 +466,7 @@ class CampaignConfig:
         """Values of the gridded factors in cell ``cell`` (cartesian product in schema
         order, the last factor varying fastest)."""
         if not 0 <= cell < self.n_cells:
-            raise ValueError(f"cell must be in [0, {self.n_cells - 1}], got {cell}")
+            raise InputError(f"cell must be in [0, {self.n_cells - 1}], got {cell}")
         out = {}
         for f in reversed(self.grid_factors):
             cell, i = divmod(cell, len(f.values))

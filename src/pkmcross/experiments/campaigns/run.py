@@ -23,6 +23,7 @@ import secrets
 import time
 from dataclasses import dataclass, field
 
+from pkmcross.core.errors import InputError, PkmcrossError
 from pkmcross.experiments.batch import default_workers
 from pkmcross.experiments.campaigns.config import CampaignConfig
 from pkmcross.experiments.campaigns.store import CampaignStore, StoreError, _now, arrow_schema
@@ -46,7 +47,7 @@ NO_WORKER_TIMEOUT_S = 60.0
 WORKERS_PER_CORE = 2
 
 
-class CampaignError(RuntimeError):
+class CampaignError(PkmcrossError, RuntimeError):
     """A campaign that could not be carried out (a worker or cluster failure)."""
 
 
@@ -152,9 +153,9 @@ def check_workers(n) -> int:
     """``n`` LocalCluster workers if in [1, :func:`max_workers`], else ValueError."""
     hi = max_workers()
     if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= hi:
-        raise ValueError(f"--workers must be an integer from 1 to at most {hi} "
-                         f"({WORKERS_PER_CORE} per core, {default_workers()} core(s) here: "
-                         f"trials are CPU-bound, more processes only cost memory), got {n}")
+        raise InputError(f"--workers must be an integer from 1 to at most {hi} "
+                        f"({WORKERS_PER_CORE} per core, {default_workers()} core(s) here: "
+                        f"trials are CPU-bound, more processes only cost memory), got {n}")
     return n
 
 
@@ -164,10 +165,10 @@ def check_scheduler(address: str) -> str:
     import re
     m = re.fullmatch(r"(tcp|tls|ws|wss|inproc|ucx)://[^\s/:]+(?::(\d{1,5}))?", address or "")
     if not m:
-        raise ValueError(f"--scheduler must be an address like tcp://HOST:PORT, got "
-                         f"{address!r}")
+        raise InputError(f"--scheduler must be an address like tcp://HOST:PORT, got "
+                        f"{address!r}")
     if m.group(2) is not None and not 1 <= int(m.group(2)) <= 65535:
-        raise ValueError(f"--scheduler {address}: port {int(m.group(2))} is outside 1–65535")
+        raise InputError(f"--scheduler {address}: port {int(m.group(2))} is outside 1–65535")
     return address
 
 
@@ -222,13 +223,13 @@ def probe_scheduler(address: str, timeout: float | None = None) -> None:
         try:
             size = int.from_bytes(read(8), "little")
             if not 16 <= size <= _MAX_HANDSHAKE:
-                raise ValueError(f"its first message claims {size} bytes")
+                raise InputError(f"its first message claims {size} bytes")
             body = read(size)
             from distributed.protocol import loads
             from distributed.protocol.utils import unpack_frames
             hello = loads(unpack_frames(body))
             if not isinstance(hello, dict) or "pickle-protocol" not in hello:
-                raise ValueError("its first message is not a Dask handshake")
+                raise InputError("its first message is not a Dask handshake")
         except (TimeoutError, socket.timeout):
             raise StoreError(f"{not_dask}: it accepted the connection but sent no Dask "
                              f"handshake within {timeout:g} s (a web server, e.g. the "

@@ -22,6 +22,7 @@ import os
 from datetime import datetime, timezone
 from pathlib import Path
 
+from pkmcross.core.errors import InputError
 from pkmcross.core.io import atomic_path, is_partial, write_json
 from pkmcross.experiments.campaigns.config import CampaignConfig
 
@@ -31,7 +32,7 @@ META = "campaign.json"
 TRIALS = "trials"
 
 
-class StoreError(ValueError):
+class StoreError(InputError):
     """A campaign directory that cannot be used (the message names it and says why)."""
 
 

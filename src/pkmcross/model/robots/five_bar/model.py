@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pkmcross.core.checks import real, real_array
+from pkmcross.core.errors import InputError
 from pkmcross.model.mechanism import (Dynamics, Kinematics, Mechanism, State, check_finite,
                                       kernel_direction)
 
@@ -57,13 +58,13 @@ def _mode_pair(name, value) -> tuple[int, int]:
     except (TypeError, ValueError):
         ok = False
     if not ok:
-        raise ValueError(f"{name} must be a pair of ±1 (one per leg), got {value!r}")
+        raise InputError(f"{name} must be a pair of ±1 (one per leg), got {value!r}")
     return vals
 
 
 def _sign_pm(name, value) -> int:
     if value not in (-1, 1):
-        raise ValueError(f"{name} must be +1 or -1, got {value!r}")
+        raise InputError(f"{name} must be +1 or -1, got {value!r}")
     return int(value)
 
 
@@ -121,8 +122,8 @@ class FiveBar(Mechanism):
     def __post_init__(self):
         base = real_array("A11", self.A11, (2,)), real_array("A21", self.A21, (2,))
         if np.linalg.norm(base[1] - base[0]) < 1e-9:
-            raise ValueError(f"base points A11={self.A11} and A21={self.A21} coincide; "
-                             "they must be distinct")
+            raise InputError(f"base points A11={self.A11} and A21={self.A21} coincide; "
+                            "they must be distinct")
         for name in ("l11", "l12", "l21", "l22"):
             real(name, getattr(self, name), lo=0.0, lo_open=True, what=" > 0 (a length in m)")
         for name in ("zz11", "zz21", "m3", "m12", "m22", "I12", "I22"):
@@ -133,7 +134,7 @@ class FiveBar(Mechanism):
         for name in ("fs", "foff", "fv"):
             real_array(name, getattr(self, name), (2,))
         if np.any(np.asarray(self.fs) < 0) or np.any(np.asarray(self.fv) < 0):
-            raise ValueError(f"fs and fv must be >= 0, got fs={self.fs!r}, fv={self.fv!r}")
+            raise InputError(f"fs and fv must be >= 0, got fs={self.fs!r}, fv={self.fv!r}")
         for name in ("c12", "c22"):
             real(name, getattr(self, name))
         _mode_pair("working_mode_default", self.working_mode_default)
@@ -148,10 +149,10 @@ class FiveBar(Mechanism):
         # ρ1 = |x − A11| must lie in [r1, R1] ∩ [d − R2, d + R2] ∩ [r2 − d, ∞)
         lo, hi = max(r1, d - R2, r2 - d), min(R1, d + R2)
         if lo >= hi:
-            raise ValueError(f"this five-bar has no workspace: with base distance {d:.6g} m "
-                             f"(A11={tuple(self.A11)}, A21={tuple(self.A21)}) and links "
-                             f"l11={self.l11}, l12={self.l12}, l21={self.l21}, l22={self.l22} m "
-                             "no point is reachable by both legs")
+            raise InputError(f"this five-bar has no workspace: with base distance {d:.6g} m "
+                            f"(A11={tuple(self.A11)}, A21={tuple(self.A21)}) and links "
+                            f"l11={self.l11}, l12={self.l12}, l21={self.l21}, l22={self.l22} m "
+                            "no point is reachable by both legs")
 
     # ------------------------------------------------------------------ presets
     @classmethod
@@ -177,8 +178,8 @@ class FiveBar(Mechanism):
         """A copy with geometric values shifted by ``deltas`` (name → m)."""
         unknown = set(deltas) - set(self.geometry_parameter_names)
         if unknown:
-            raise ValueError(f"unknown geometric values {sorted(unknown)}; expected some of "
-                             f"{list(self.geometry_parameter_names)}")
+            raise InputError(f"unknown geometric values {sorted(unknown)}; expected some of "
+                            f"{list(self.geometry_parameter_names)}")
         ch = {}
         for name, d in deltas.items():
             d = float(d)
@@ -200,8 +201,8 @@ class FiveBar(Mechanism):
         """A copy with dynamic parameters multiplied by ``factors`` (name → factor)."""
         unknown = set(factors) - set(self.dynamic_parameter_names)
         if unknown:
-            raise ValueError(f"unknown dynamic parameters {sorted(unknown)}; expected some of "
-                             f"{list(self.dynamic_parameter_names)}")
+            raise InputError(f"unknown dynamic parameters {sorted(unknown)}; expected some of "
+                            f"{list(self.dynamic_parameter_names)}")
         ch = {}
         for name, f in factors.items():
             f = float(f)
@@ -260,8 +261,8 @@ class FiveBar(Mechanism):
         x = check_finite("x", x, (2,))
         _mode_pair("working_mode", working_mode)
         if not self.in_workspace(x):
-            raise ValueError(f"point x={x.tolist()} m is outside the workspace of this five-bar "
-                             f"(each |x − A_i1| must lie in [|l_i1 − l_i2|, l_i1 + l_i2])")
+            raise InputError(f"point x={x.tolist()} m is outside the workspace of this five-bar "
+                            f"(each |x − A_i1| must lie in [|l_i1 − l_i2|, l_i1 + l_i2])")
         return self.igm_array(x, working_mode)
 
     def dgm(self, qa, assembly_mode=None, previous=None, clip: bool = False) -> np.ndarray:
@@ -280,7 +281,7 @@ class FiveBar(Mechanism):
         qa = check_finite("qa", qa, (2,))
         if assembly_mode is None:
             if previous is None:
-                raise ValueError("dgm needs an assembly_mode (+1/-1) or a previous estimate")
+                raise InputError("dgm needs an assembly_mode (+1/-1) or a previous estimate")
             previous = check_finite("previous", previous, (2,))
         else:
             _sign_pm("assembly_mode", assembly_mode)
@@ -289,11 +290,11 @@ class FiveBar(Mechanism):
             P = self.elbows(qa)
             dist = np.linalg.norm(P[1] - P[0])
             if dist < 1e-12:
-                raise ValueError(f"qa={qa.tolist()} puts both elbows at one point: the "
-                                 "end-effector is undetermined")
+                raise InputError(f"qa={qa.tolist()} puts both elbows at one point: the "
+                                "end-effector is undetermined")
             if not clip:
-                raise ValueError(f"qa={qa.tolist()} rad is not assemblable: the distal circles "
-                                 f"do not meet (elbow distance {dist:.6g} m)")
+                raise InputError(f"qa={qa.tolist()} rad is not assemblable: the distal circles "
+                                f"do not meet (elbow distance {dist:.6g} m)")
             return self.dgm_consistent(qa, P.mean(axis=0) if previous is None else previous)[0]
         if assembly_mode is None:
             return cands[int(np.argmin(np.linalg.norm(cands - previous, axis=1)))]
@@ -325,8 +326,8 @@ class FiveBar(Mechanism):
         dist = float(np.hypot(e[0], e[1]))
         if dist < 1e-12:
             if abs(l1 - l2) > 1e-12:
-                raise ValueError(f"qa={qa.tolist()} puts both elbows at one point and the "
-                                 "distal links differ in length: it cannot be assembled")
+                raise InputError(f"qa={qa.tolist()} puts both elbows at one point and the "
+                                "distal links differ in length: it cannot be assembled")
             v = previous - P[0]
             nv = np.linalg.norm(v)
             u = v / nv if nv > 0 else np.array([0.0, 1.0])
@@ -342,8 +343,8 @@ class FiveBar(Mechanism):
             e = P[1] - P[0]
             dist = float(np.hypot(e[0], e[1]))
             if dist < 1e-12:
-                raise ValueError(f"qa={qa.tolist()} cannot be projected onto an assemblable "
-                                 "configuration")
+                raise InputError(f"qa={qa.tolist()} cannot be projected onto an assemblable "
+                                "configuration")
             e = e / dist
             if abs(dist - target) <= 1e-15 * target:
                 break
@@ -351,8 +352,8 @@ class FiveBar(Mechanism):
             g = np.array([-e @ dP[0], e @ dP[1]])             # ∂dist/∂qa
             gg = g @ g
             if gg < 1e-24:
-                raise ValueError(f"qa={qa.tolist()} cannot be projected onto an assemblable "
-                                 "configuration")
+                raise InputError(f"qa={qa.tolist()} cannot be projected onto an assemblable "
+                                "configuration")
             q = q - (dist - target) * g / gg
         P = self.elbows(q)
         e = P[1] - P[0]
@@ -522,7 +523,7 @@ class FiveBar(Mechanism):
         p = check_finite("p", p, (2,))
         curves = self.type2_locus(working_mode, n)
         if not curves:
-            raise ValueError(f"working mode {working_mode!r} has no type 2 locus in the workspace")
+            raise InputError(f"working mode {working_mode!r} has no type 2 locus in the workspace")
         pts = np.concatenate(curves)
         x0 = pts[np.argmin(np.linalg.norm(pts - p, axis=1))]
         res = minimize(lambda z: np.sum((z - p) ** 2), x0, method="SLSQP",

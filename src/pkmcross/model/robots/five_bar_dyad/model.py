@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pkmcross.core.checks import real, real_array
+from pkmcross.core.errors import InputError, InputTypeError
 from pkmcross.model.mechanism import Dynamics, Kinematics, Mechanism, State, check_finite
 from pkmcross.model.robots.five_bar.model import FiveBar, _sign_pm
 
@@ -79,7 +80,7 @@ class FiveBarDyad(Mechanism):
 
     def __post_init__(self):
         if not isinstance(self.five_bar, FiveBar):
-            raise ValueError(f"five_bar must be a FiveBar, got {type(self.five_bar).__name__}")
+            raise InputTypeError(f"five_bar must be a FiveBar, got {type(self.five_bar).__name__}")
         real_array("C", self.C, (2,))
         for n in ("l31", "l32"):
             real(n, getattr(self, n), lo=0.0, lo_open=True, what=" > 0 (a length in m)")
@@ -89,7 +90,7 @@ class FiveBarDyad(Mechanism):
         for n in ("I31", "I32"):
             real(n, getattr(self, n), lo=0.0, allow_none=True)
         if self.five_bar.m12 or self.five_bar.m22:
-            raise ValueError("the five-bar of FiveBarDyad must have massless distal links")
+            raise InputError("the five-bar of FiveBarDyad must have massless distal links")
         _sign_pm("leg_mode_default", self.leg_mode_default)
         if self.I31 is None:
             object.__setattr__(self, "I31", self.m31 * self.l31**2 / 12)
@@ -214,8 +215,8 @@ class FiveBarDyad(Mechanism):
         v = np.asarray(x, float) - self._C
         r = np.linalg.norm(v)
         if r > self.L * (1 + 1e-9) or r < abs(self.l31 - self.l32) * (1 - 1e-9):
-            raise ValueError(f"x={np.asarray(x).tolist()} m is out of reach of the dyad "
-                             f"(|x − C| = {r:.6g} m, must lie in [{abs(self.l31 - self.l32):g}, {self.L:g}])")
+            raise InputError(f"x={np.asarray(x).tolist()} m is out of reach of the dyad "
+                            f"(|x − C| = {r:.6g} m, must lie in [{abs(self.l31 - self.l32):g}, {self.L:g}])")
         c = np.clip((r**2 - self.l31**2 - self.l32**2) / (2 * self.l31 * self.l32), -1, 1)
         q32 = lam * np.arccos(c)
         q31 = np.arctan2(v[1], v[0]) - np.arctan2(self.l32 * np.sin(q32), self.l31 + self.l32 * np.cos(q32))

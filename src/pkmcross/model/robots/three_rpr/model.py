@@ -37,6 +37,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from pkmcross.core.errors import InputError
 from pkmcross.model.mechanism import Dynamics, Kinematics, Mechanism, State, check_finite
 
 __all__ = ["ThreeRPR"]
@@ -87,15 +88,15 @@ def _check_wm(name, value) -> tuple[int, int, int]:
     except (TypeError, ValueError):
         ok = False
     if not ok:
-        raise ValueError(f"{name} must be (1, 1, 1) (the 3-RPR's IGM is unique: one working "
-                         f"mode), got {value!r}")
+        raise InputError(f"{name} must be (1, 1, 1) (the 3-RPR's IGM is unique: one working "
+                        f"mode), got {value!r}")
     return (1, 1, 1)
 
 
 def _nonneg_triple(name, value):
     arr = check_finite(name, value, (3,))
     if np.any(arr < 0):
-        raise ValueError(f"{name} must be >= 0 for every leg, got {value!r}")
+        raise InputError(f"{name} must be >= 0 for every leg, got {value!r}")
     return arr
 
 
@@ -190,20 +191,20 @@ class ThreeRPR(Mechanism):
         for name in ("rho_min", "rho_max"):
             v = getattr(self, name)
             if not (np.isscalar(v) and np.isfinite(v)):
-                raise ValueError(f"{name} must be a finite length in m, got {v!r}")
+                raise InputError(f"{name} must be a finite length in m, got {v!r}")
         if self.rho_min < 0:
-            raise ValueError(f"rho_min must be >= 0 m, got {self.rho_min!r}")
+            raise InputError(f"rho_min must be >= 0 m, got {self.rho_min!r}")
         if not self.rho_max > self.rho_min:
-            raise ValueError(f"rho_max must be > rho_min, got rho_min={self.rho_min!r}, "
-                             f"rho_max={self.rho_max!r}")
+            raise InputError(f"rho_max must be > rho_min, got rho_min={self.rho_min!r}, "
+                            f"rho_max={self.rho_max!r}")
         for name, P in (("base points A1, A2, A3", A), ("platform points b1=(0, 0), b2, b3", b)):
             side = max(np.linalg.norm(P[1] - P[0]), np.linalg.norm(P[2] - P[0]),
                        np.linalg.norm(P[2] - P[1]))
             if abs(_cross(P[1] - P[0], P[2] - P[0])) <= 1e-9 * side**2:
-                raise ValueError(f"{name} = {P.tolist()} m are collinear; the triangle must be "
-                                 "non-degenerate")
+                raise InputError(f"{name} = {P.tolist()} m are collinear; the triangle must be "
+                                "non-degenerate")
         if not (np.isscalar(self.m) and np.isfinite(self.m) and self.m > 0):
-            raise ValueError(f"m must be a finite platform mass > 0 kg, got {self.m!r}")
+            raise InputError(f"m must be a finite platform mass > 0 kg, got {self.m!r}")
         cm = b.mean(axis=0) if self.c is None else check_finite("c", self.c, (2,))
         if self.Izz is None:
             sides2 = (np.sum((b[1] - b[0]) ** 2) + np.sum((b[2] - b[1]) ** 2)
@@ -212,7 +213,7 @@ class ThreeRPR(Mechanism):
         else:
             izz = self.Izz
             if not (np.isscalar(izz) and np.isfinite(izz) and izz > 0):
-                raise ValueError(f"Izz must be a finite platform inertia > 0 kg·m², got {izz!r}")
+                raise InputError(f"Izz must be a finite platform inertia > 0 kg·m², got {izz!r}")
         for name in ("fs", "fv", "I_leg", "m_slider"):
             _nonneg_triple(name, getattr(self, name))
         _check_wm("working_mode_default", self.working_mode_default)
@@ -230,12 +231,12 @@ class ThreeRPR(Mechanism):
         phis = 2 * np.pi * np.arange(16) / 16
         D = self._elimination(phis, np.ones(3))[1]
         if np.max(np.abs(D)) <= 1e-12 * self._scale**2:
-            raise ValueError(f"b2={self.b2!r}, b3={self.b3!r} with A1={self.A1!r}, "
-                             f"A2={self.A2!r}, A3={self.A3!r}: the platform is the mirror "
-                             "image of the base, for which the DGM elimination used here is "
-                             "degenerate (not supported)")
+            raise InputError(f"b2={self.b2!r}, b3={self.b3!r} with A1={self.A1!r}, "
+                            f"A2={self.A2!r}, A3={self.A3!r}: the platform is the mirror "
+                            "image of the base, for which the DGM elimination used here is "
+                            "degenerate (not supported)")
         if not self._has_reachable_pose():
-            raise ValueError(
+            raise InputError(
                 f"no platform pose is reachable: with A1={self.A1!r}, A2={self.A2!r}, "
                 f"A3={self.A3!r}, b2={self.b2!r}, b3={self.b3!r} no pose keeps every leg "
                 f"length in [rho_min, rho_max] = [{self.rho_min!r}, {self.rho_max!r}] m")
@@ -299,8 +300,8 @@ class ThreeRPR(Mechanism):
         """A copy with joint coordinates shifted by ``deltas`` (name → m)."""
         unknown = set(deltas) - set(self.geometry_parameter_names)
         if unknown:
-            raise ValueError(f"unknown geometric values {sorted(unknown)}; expected some of "
-                             f"{list(self.geometry_parameter_names)}")
+            raise InputError(f"unknown geometric values {sorted(unknown)}; expected some of "
+                            f"{list(self.geometry_parameter_names)}")
         ch = {}
         for name, d in deltas.items():
             key, j = name[:2], 0 if name[-1] == "x" else 1
@@ -316,12 +317,12 @@ class ThreeRPR(Mechanism):
         the scaled value."""
         unknown = set(factors) - set(self.dynamic_parameter_names)
         if unknown:
-            raise ValueError(f"unknown dynamic parameters {sorted(unknown)}; expected some of "
-                             f"{list(self.dynamic_parameter_names)}")
+            raise InputError(f"unknown dynamic parameters {sorted(unknown)}; expected some of "
+                            f"{list(self.dynamic_parameter_names)}")
         ch = {}
         for name, f in factors.items():
             if not (np.isscalar(f) and np.isfinite(f)):
-                raise ValueError(f"factor for {name} must be a finite number, got {f!r}")
+                raise InputError(f"factor for {name} must be a finite number, got {f!r}")
             f = float(f)
             if name == "Izz":
                 ch["Izz"] = self._Izz * f
@@ -400,9 +401,9 @@ class ThreeRPR(Mechanism):
         _check_wm("working_mode", working_mode)
         rho = self.leg_lengths(x)
         if not np.all((rho >= self.rho_min) & (rho <= self.rho_max)):
-            raise ValueError(f"pose x={x.tolist()} is outside the workspace of this 3-RPR: leg "
-                             f"lengths {rho.tolist()} m, the stroke is [{self.rho_min}, "
-                             f"{self.rho_max}] m")
+            raise InputError(f"pose x={x.tolist()} is outside the workspace of this 3-RPR: leg "
+                            f"lengths {rho.tolist()} m, the stroke is [{self.rho_min}, "
+                            f"{self.rho_max}] m")
         return rho
 
     def passive(self, x, qa) -> np.ndarray:
@@ -540,7 +541,7 @@ class ThreeRPR(Mechanism):
         """
         qa = check_finite("qa", qa, (3,))
         if np.any(qa <= 0):
-            raise ValueError(f"qa must be positive leg lengths in m, got {qa.tolist()}")
+            raise InputError(f"qa must be positive leg lengths in m, got {qa.tolist()}")
         nfft = 16
         phis = 2 * np.pi * np.arange(nfft) / nfft
         Gs, _, _, Gscale = self._elimination(phis, qa)
@@ -548,8 +549,8 @@ class ThreeRPR(Mechanism):
         g = np.array([F[k % nfft] for k in range(4, -5, -1)])               # g_4 … g_-4
         gmax = np.max(np.abs(g))
         if gmax <= 1e-13 * np.max(Gscale):
-            raise ValueError(f"qa={qa.tolist()} m: every orientation solves the direct "
-                             "geometric model (a continuum of poses)")
+            raise InputError(f"qa={qa.tolist()} m: every orientation solves the direct "
+                            "geometric model (a continuum of poses)")
         keep = np.abs(g) > 1e-12 * gmax
         first, last = np.flatnonzero(keep)[[0, -1]]
         poly = g[first:last + 1]                       # z^4 G(z) without the zero roots/inf
@@ -597,24 +598,24 @@ class ThreeRPR(Mechanism):
         """
         qa = check_finite("qa", qa, (3,))
         if assembly_mode is not None and assembly_mode not in (-1, 1):
-            raise ValueError(f"assembly_mode must be +1, -1 or None, got {assembly_mode!r}")
+            raise InputError(f"assembly_mode must be +1, -1 or None, got {assembly_mode!r}")
         if previous is not None:
             previous = check_finite("previous", previous, (3,))
         elif assembly_mode is None:
-            raise ValueError("dgm needs an assembly_mode (+1/-1) or a previous estimate")
+            raise InputError("dgm needs an assembly_mode (+1/-1) or a previous estimate")
         branches = self.dgm_branches(qa)
         if len(branches) == 0:
             if not clip:
-                raise ValueError(f"qa={qa.tolist()} m cannot be assembled (no real DGM "
-                                 "solution)")
+                raise InputError(f"qa={qa.tolist()} m cannot be assembled (no real DGM "
+                                "solution)")
             if previous is None:
-                raise ValueError(f"qa={qa.tolist()} m cannot be assembled and clip=True needs "
-                                 "a previous estimate to start the least-squares pose from")
+                raise InputError(f"qa={qa.tolist()} m cannot be assembled and clip=True needs "
+                                "a previous estimate to start the least-squares pose from")
             return self._least_squares(previous, qa)
         if assembly_mode is not None:
             keep = [b for b in branches if self.assembly_mode(b, qa) == assembly_mode]
             if not keep:
-                raise ValueError(f"no assembly mode {assembly_mode!r} at qa={qa.tolist()} m")
+                raise InputError(f"no assembly mode {assembly_mode!r} at qa={qa.tolist()} m")
             branches = np.asarray(keep)
             if previous is None:
                 return branches[0]
@@ -638,7 +639,7 @@ class ThreeRPR(Mechanism):
         previous = check_finite("previous", previous, (3,))
         x = self._newton(previous, qa, 50)
         if not np.all(np.isfinite(x)):
-            raise ValueError(f"qa={qa.tolist()} m: no consistent pose near {previous.tolist()}")
+            raise InputError(f"qa={qa.tolist()} m: no consistent pose near {previous.tolist()}")
         h, _ = self._closure_h(x, qa)
         residual = np.max(np.abs(h) / np.maximum(qa**2, 1e-300))
         if residual <= 1e-9:
@@ -739,7 +740,7 @@ class ThreeRPR(Mechanism):
                 tk = brentq(lambda tt: s_of(tt * dirs[k]), t[i], t[i + 1], xtol=1e-13 * R)
             seeds.append(tk * dirs[k])
         if not seeds:
-            raise ValueError(f"no type 2 pose found within {R:.3g} m (weighted) of p={p.tolist()}")
+            raise InputError(f"no type 2 pose found within {R:.3g} m (weighted) of p={p.tolist()}")
         seeds = sorted(seeds, key=np.linalg.norm)
         h = 1e-7 * self._scale
         steps = np.vstack([np.eye(3), -np.eye(3)]) * h
@@ -774,7 +775,7 @@ class ThreeRPR(Mechanism):
         out of its stroke. ``phi`` in rad."""
         phi = float(check_finite("phi", phi, ()))
         if int(n) != n or n < 2:
-            raise ValueError(f"n must be an integer >= 2, got {n!r}")
+            raise InputError(f"n must be an integer >= 2, got {n!r}")
         x0, x1, y0, y1 = self.bounding_box()
         X, Y = np.meshgrid(np.linspace(x0, x1, int(n)), np.linspace(y0, y1, int(n)))
         S = self.singularity_indicator(np.stack([X, Y, np.full_like(X, phi)], -1),
