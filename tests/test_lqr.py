@@ -11,8 +11,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pkmcross import FiveBar
+from pkmcross import FiveBar, InputTypeError, NumericalError, PkmcrossError
 from pkmcross.control import FLAG_TORQUE_LIMIT, SingularityCTC
+from pkmcross.control.diagnostics import Diagnostics
 from pkmcross.control.lqr import SingularityLQR, procrustes
 from pkmcross.experiments.cases import ExperimentConfig, plant_params
 from pkmcross.model.robots.three_rpr.model import ThreeRPR
@@ -232,18 +233,100 @@ def test_torque_limit_clips_and_flags(kernels, lqr, ref):
     np.testing.assert_array_equal(c.step(t, qa, c._z[k][6:8]), tau)
 
 
-def test_refuses_bad_options_and_off_grid_times(kernels, lqr, ref):
+def test_refuses_bad_options(kernels, lqr, ref):
     with pytest.raises(ValueError, match="feedforward"):
         SingularityLQR(ROBOT, ref, feedforward="exact")
     with pytest.raises(ValueError, match="horizon"):
         SingularityLQR(ROBOT, ref, horizon=5.0)
     with pytest.raises(ValueError, match="positive definite on the tangent space"):
         SingularityLQR(ROBOT, ref, horizon=0.02, Q=np.r_[np.ones(6), np.zeros(6)])
-    with pytest.raises(ValueError, match="grid"):
-        lqr.step(0.0005, lqr._z[0][:2], lqr._z[0][6:8])
-    tau = SingularityLQR(ROBOT, ref, horizon=0.02, on_bad_input="hold").step(
-        0.0005, lqr._z[0][:2], lqr._z[0][6:8])
-    assert np.all(np.isfinite(tau))
+    with pytest.raises(InputTypeError, match="model must be a Mechanism"):
+        SingularityLQR("five-bar", ref)
+    with pytest.raises(InputTypeError, match="t must be a real number"):
+        lqr.step("0.1", lqr._z[0][:2], lqr._z[0][6:8])
+
+
+def test_numerical_failures_raise_numerical_error(lqr):
+    """chart_inverse that cannot converge in its Newton budget raises NumericalError: an
+    ArithmeticError and a PkmcrossError, not a ValueError (the input was valid)."""
+    with pytest.raises(NumericalError, match="did not converge") as exc:
+        lqr.chart_inverse(100, np.full(4, 0.5), iters=1)
+    assert isinstance(exc.value, ArithmeticError) and isinstance(exc.value, PkmcrossError)
+    assert not isinstance(exc.value, ValueError)
+
+
+def _ref_joints(ref, t):
+    """(qa, q̇a) of the reference at t, sampled from the reference itself."""
+    s = ref.sample(float(t))[0]
+    return np.concatenate([s.qa, s.qa_dot])
+
+
+@pytest.mark.parametrize("backend", ["numpy", "compiled"])
+def test_off_grid_step_holds_the_preceding_samples_gain(lqr, ref, backend):
+    """A step between two control instants holds the gain K_c,k and feedforward ū_k of the
+    sample before it (zero-order hold) and takes the error to the reference at t:
+    τ(t) = τ(t_k) + K_c,k (z*(t) − z*(t_k)) for the same reading, with z* from
+    ``ref.sample`` (not the controller's tables). At zero tracking error τ(t) = ū_k.
+    Before the start and after the last sample the end samples are held."""
+    c = lqr if backend == "compiled" else SingularityLQR(ROBOT, ref, rate_hz=RATE,
+                                                          backend="numpy", table=lqr.table)
+    assert c.backend == backend
+    u, Kc, _ = c.actuated_law()
+    rng = np.random.default_rng(11)
+    for k, frac in ((150, 0.3), (_k(ref.crossings[0].t_s), 0.5), (900, 0.999)):
+        tk = k / RATE
+        t = tk + frac / RATE
+        qa = _ref_joints(ref, tk)[:2] + rng.normal(size=2) * 1e-3
+        w = _ref_joints(ref, tk)[2:] + rng.normal(size=2) * 1e-2
+        expected = c.step(tk, qa, w) + Kc[k] @ (_ref_joints(ref, t) - _ref_joints(ref, tk))
+        np.testing.assert_allclose(c.step(t, qa, w), expected, rtol=0, atol=1e-9)
+        tau, d = c.step_diag(t, qa, w)
+        np.testing.assert_allclose(tau, expected, rtol=0, atol=1e-9)
+        assert d.k == k and d.branch == "lqr" and type(d) is Diagnostics
+        z = _ref_joints(ref, t)
+        np.testing.assert_allclose(c.step(t, z[:2], z[2:]), u[k], rtol=0, atol=1e-9)
+    z0, zN = c._zc[0], c._zc[-1]
+    np.testing.assert_array_equal(c.step(-0.0123, z0[:2] + 1e-3, z0[2:]),
+                                  c.step(0.0, z0[:2] + 1e-3, z0[2:]))
+    t_last = float(c.times()[-1])
+    np.testing.assert_array_equal(c.step(t_last + 0.0377, zN[:2] + 1e-3, zN[2:]),
+                                  c.step(t_last, zN[:2] + 1e-3, zN[2:]))
+
+
+def test_runs_at_a_loop_rate_other_than_its_design_rate(lqr, ref):
+    """simulate() at 1.5 kHz (two in three instants between the LQR's 1 kHz samples) and
+    at 500 Hz with the LQR designed for 1 kHz: both cross, the compiled and the
+    interpreted loops agree, and the peak joint error against the reference (sampled here
+    from the reference) stays within 0.2° (0.108° at 1 kHz, 0.120° at 1.5 kHz, 0.145° at
+    500 Hz measured; holding z*_k instead of z*(t) off the grid gave 0.29° at 1.5 kHz)."""
+    slow = SingularityLQR(ROBOT, ref, rate_hz=RATE, backend="numpy", table=lqr.table)
+    for rate in (1500.0, 500.0):
+        a = simulate(KKTFiveBar(ROBOT), lqr.copy(), ref, rate_hz=rate)
+        assert a.config["loop"] == "compiled" and a.status == "ok"
+        assert len(a.crossings) == 2
+        err = np.abs(a.qa - ref.tabulate(a.t).qa).max()
+        assert np.degrees(err) < 0.2, np.degrees(err)
+        if rate == 1500.0:
+            b = simulate(KKTFiveBar(ROBOT), slow, ref, rate_hz=rate, loop="python")
+            np.testing.assert_allclose(a.qa, b.qa, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(a.tau, b.tau, rtol=0, atol=1e-6)
+
+
+def test_one_diagnostics_type_for_every_controller(lqr):
+    """The LQR and the CTC report the same type; the LQR's k and y are None elsewhere."""
+    z = lqr._zc[150]
+    _, dl = lqr.step_diag(0.15, z[:2], z[2:])
+    _, dc = lqr._ctc.step_diag(0.15, z[:2], z[2:])
+    assert type(dl) is type(dc) is Diagnostics
+    assert dl.k == 150 and dl.y.shape == (4,) and dc.k is None and dc.y is None
+
+
+def test_lqr_diagnostics_is_a_deprecated_alias():
+    import pkmcross.control.diagnostics as diagnostics
+    import pkmcross.control.lqr as lqr_module
+    for mod in (diagnostics, lqr_module):
+        with pytest.warns(DeprecationWarning, match="control.diagnostics.Diagnostics"):
+            assert mod.LQRDiagnostics is Diagnostics
 
 
 def test_three_rpr_crosses(kernels):

@@ -155,17 +155,15 @@ def _lqr(backend):
 
 
 @pytest.mark.parametrize("backend", ["numpy", "compiled"])
-def test_lqr_prepare_checks_its_own_grid(backend, kernels):
-    """The LQR's tables exist from construction: prepare at its own rate and start returns
-    it unchanged (same torques); another rate, or a start off its grid, is refused."""
+def test_lqr_prepare_accepts_any_grid(backend, kernels):
+    """The LQR's tables exist from construction: prepare at its own rate and start, or at
+    another rate or start (its steps between the LQR's samples hold their gains), returns
+    it unchanged (same torques); a rate that is not a number > 0 is refused."""
     c = _lqr(backend)
     inputs = _inputs(_grid(RATE, 0.0, 0.1)[::3], seed=2)
     before = _run(c, inputs)
     assert c.prepare(RATE) is c and c.prepare(RATE, t0=0.004, t_end=0.1) is c
+    assert c.prepare(500.0) is c and c.prepare(RATE, t0=0.0005) is c
     np.testing.assert_array_equal(_run(c, inputs), before)
-    with pytest.raises(ValueError, match="rate_hz=500 Hz is not this LQR's rate 1000 Hz"):
-        c.prepare(500.0)
-    with pytest.raises(ValueError, match=r"t0=0.0005 s is not on this LQR's grid"):
-        c.prepare(RATE, t0=0.0005)
     with pytest.raises(ValueError, match="rate_hz must be > 0 Hz, got -1"):
         c.prepare(-1)

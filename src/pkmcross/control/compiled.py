@@ -17,7 +17,7 @@ import threading
 import numpy as np
 
 from pkmcross.control import controllers_nb as K
-from pkmcross.control.diagnostics import BRANCHES, FLAG_HELD, Diagnostics, LQRDiagnostics
+from pkmcross.control.diagnostics import BRANCHES, FLAG_HELD, Diagnostics
 from pkmcross.core.errors import InputError, NumericalError, refusal
 from pkmcross.model import mechanism_nb as mk
 from pkmcross.reference import crossing_nb as RK
@@ -257,9 +257,12 @@ class CompiledController:
 
 class CompiledLQR(CompiledController):
     """Compiled twin of a :class:`~pkmcross.control.lqr.SingularityLQR` with the ``desired``
-    estimator: its online law τ = ū_k − K_c,k((qa, q̇a) − z_c,k) read from rows of the
-    offline tables (:func:`pkmcross.control.controllers_nb.lqr_step`), on the controller's grid
-    only (like the numpy path, a time off the grid is refused)."""
+    estimator: its online law τ = ū_k − K_c,k((qa, q̇a) − z_c) read from rows of the
+    offline tables (:func:`pkmcross.control.controllers_nb.lqr_step`). A row exists for
+    every instant of the controller's grid and of the loop's (:meth:`tabulate`, any rate:
+    the gains of the sample at or before the instant, z_c the reference there, as
+    :meth:`SingularityLQR.step <pkmcross.control.lqr.SingularityLQR.step>`); a step at
+    any other time runs the numpy law, which samples the reference."""
 
     def __init__(self, owner):       # its own layout: not CompiledController's
         self.owner = owner
@@ -277,80 +280,99 @@ class CompiledLQR(CompiledController):
         I[K.I_HAS_LIM], I[K.I_OFF_LIM] = lim is not None, K.F_SCALARS
         self.I = I
         self._width = RK.sample_size(n, nd)
-        self._own = self._rows(owner.table)
+        self._own, self._own_k = self._rows(owner.table)
+        self._loop = None                          # (rows, k, t0, rate) of the loop's grid
         self._tau = np.zeros(n)
         self._dg = np.zeros(K.diag_size(n))
         self._empty = np.zeros(0)
         self._last = np.zeros(n)
 
     def _rows(self, table):
-        """Rows [reference sample | LQR row of the same instant] for the samples of ``table``;
-        instants after the horizon take its last row (the final pose is held)."""
-        o = self.owner
-        kf = (np.asarray(table.t, float) - o.t0) * o.rate_hz
-        k = np.rint(kf)
-        if np.any(np.abs(kf - k) > 1e-6) or np.any(k < 0):
-            raise InputError(f"the loop's grid is not this LQR's grid t0 + k/{o.rate_hz:g} Hz "
-                            "(build the controller with the loop's rate_hz)")
-        k = np.minimum(k.astype(np.int64), o.N - 1)
-        return np.ascontiguousarray(np.hstack([pack_table(table, self.n, self.nd),
-                                               self._lqr[k]]))
+        """(rows, k): rows [reference sample | LQR row] for the instants of ``table`` (any
+        grid) and the LQR sample k (N,) each uses: the gain and feedforward of the sample at
+        or before the instant (zero-order hold; the first before t0, the last after the
+        final sample: :meth:`~pkmcross.control.lqr.SingularityLQR.hold_index`); z_c is the
+        LQR's z*_k where that is the reference at the instant, else the table's (qa, q̇a)."""
+        o, n = self.owner, self.n
+        k, on = o.hold_index(np.asarray(table.t, float))
+        lq = self._lqr[k]
+        off = ~on
+        if np.any(off):
+            zo = n + 2 * n * n
+            lq[off, zo:zo + n] = table.qa[off]
+            lq[off, zo + n:zo + 2 * n] = table.qa_dot[off]
+        rows = np.ascontiguousarray(np.hstack([pack_table(table, self.n, self.nd), lq]))
+        return rows, k
 
     def reset(self):
         self._last = np.zeros(self.n)
 
     def tabulate(self, table, rate_hz):
-        """The rows the compiled loop reads for the samples of ``table``."""
-        return self._rows(table)
+        """The rows the compiled loop reads for the samples of ``table`` (a ReferenceTable
+        on the loop's grid t0 + j/rate_hz, any rate); kept for steps on that grid."""
+        rows, k = self._rows(table)
+        self._loop = (rows, k, float(table.t[0]), float(rate_hz))
+        return rows
 
     def _row(self, t):
-        """The row of the controller's own sample at t, or None off its grid."""
-        o = self.owner
-        kf = (t - o.t0) * o.rate_hz
-        k = round(kf)
-        if k < 0 or abs(kf - k) > 1e-6:
-            return None
-        return self._own[min(k, o.N - 1)]
+        """(row, k) of a step at t — from the loop's table when t is on its grid, else
+        from the controller's own (t on its grid, or outside its span) — or None."""
+        if self._loop is not None:
+            rows, ks, t0, rate = self._loop
+            jf = (t - t0) * rate
+            j = round(jf)
+            if abs(jf - j) <= 1e-6 and 0 <= j < rows.shape[0]:
+                return rows[j], int(ks[j])
+        k, on = self.owner.hold_index(t)
+        if on:
+            return self._own[k], k
+        return None
 
     def _call(self, t, qa, qa_dot, desired=None):
-        """Kernel status of a step at t (1 off the grid: the caller goes through step_diag)."""
-        row = self._row(t)
-        if row is None:
+        """Kernel status of a step at t (1 without a row: the caller runs the numpy law)."""
+        hit = self._row(t)
+        if hit is None:
             return 1
+        row = hit[0]
         return K.control_step(self.I, self.F, float(t), qa, qa_dot, row[:self._width],
                               row[self._width:], True, self._tau, self._dg, self._empty)
+
+    def step(self, t, qa, qa_dot, desired=None):
+        if not self._fast_ok(t, qa, qa_dot) or not np.isfinite(t):
+            return self.step_diag(t, qa, qa_dot, desired)[0]
+        if self._call(t, qa, qa_dot) == 0:
+            tau = self._tau.copy()
+            self._last = tau
+            return tau
+        return self.step_diag(t, qa, qa_dot, desired)[0]
 
     def step_diag(self, t, qa, qa_dot, desired=None):
         owner = self.owner
         t_, qa_, qad_, problems = owner._check(t, qa, qa_dot)
-        reason = "; ".join(map(str, problems))
-        st = k = None
-        if not problems:
-            try:
-                k = owner._index(t_)           # ValueError off the grid, as the numpy path
-            except ValueError as e:
-                reason = f"ValueError: {e}"
-            else:
-                st = self._call(t_, qa_, qad_)
-                if st != 0:
-                    reason = "non-finite torque"
-        if reason:
-            if owner.on_bad_input == "raise" and problems:
+        if problems:
+            if owner.on_bad_input == "raise":
                 raise refusal(problems)
-            if owner.on_bad_input == "raise" and st is None:
-                raise InputError(reason)
-            return self._last.copy(), LQRDiagnostics(t=t_, flags=FLAG_HELD, branch="hold",
-                                                     reason=reason)
+            return self._last.copy(), Diagnostics(t=t_, flags=FLAG_HELD, branch="hold",
+                                                  reason="; ".join(map(str, problems)))
+        hit = self._row(t_)
+        if hit is None:                        # off both grids: the numpy law at t
+            tau, d = owner._step_diag_numpy(t_, qa_, qad_, desired)
+            self._last = tau.copy()
+            return tau, d
+        row, k = hit
+        if self._call(t_, qa_, qad_) != 0:
+            return self._last.copy(), Diagnostics(t=t_, flags=FLAG_HELD, branch="hold",
+                                                  reason="non-finite torque")
         n, dg = self.n, self._dg
         tau = self._tau.copy()
         self._last = tau
         v = K.D_VEC
         mq = owner.mq
+        zo = self._width + n + 2 * n * n
         e = np.zeros(owner.m)
-        zs = owner._z[k]
-        e[:n], e[mq:mq + n] = qa_ - zs[:n], qad_ - zs[mq:mq + n]
-        d = LQRDiagnostics(t=t_, k=k, y=owner._U[k].T @ e, branch="lqr",
-                           inv_kappa_A=float(dg[K.D_IKA]), x_est=dg[v:v + n].copy(),
-                           x_dot_est=dg[v + n:v + 2 * n].copy(), u=dg[v + 2 * n:v + 3 * n].copy(),
-                           flags=int(dg[K.D_FLAGS]))
+        e[:n], e[mq:mq + n] = qa_ - row[zo:zo + n], qad_ - row[zo + n:zo + 2 * n]
+        d = Diagnostics(t=t_, k=k, y=owner._U[k].T @ e, branch="lqr",
+                        inv_kappa_A=float(dg[K.D_IKA]), x_est=dg[v:v + n].copy(),
+                        x_dot_est=dg[v + n:v + 2 * n].copy(), u=dg[v + 2 * n:v + 3 * n].copy(),
+                        flags=int(dg[K.D_FLAGS]))
         return tau, d

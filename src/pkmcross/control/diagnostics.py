@@ -1,14 +1,17 @@
 """What one control step reports: the :class:`Diagnostics` record, its flag bits and branch
-names (shared by the controllers, their compiled twins and the LQR)."""
+names — one type for every controller, their compiled twins and the LQR (whose extra
+fields ``k`` and ``y`` are None for the others). ``LQRDiagnostics`` is a deprecated alias
+of :class:`Diagnostics` for one release."""
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Diagnostics", "LQRDiagnostics", "FLAG_HELD", "FLAG_ESTIMATE_PROJECTED",
-           "FLAG_TORQUE_LIMIT", "BRANCHES"]
+__all__ = ["Diagnostics", "FLAG_HELD", "FLAG_ESTIMATE_PROJECTED", "FLAG_TORQUE_LIMIT",
+           "BRANCHES"]
 
 #: Diagnostics.flags bits
 FLAG_HELD = 1                 # the step returned the previous torque (invalid input)
@@ -30,6 +33,12 @@ class Diagnostics:
     platform state; u : the auxiliary control (eq. 55); branch : which model produced τ
     (a :data:`BRANCHES` name); flags : bit set of FLAG_HELD, FLAG_ESTIMATE_PROJECTED,
     FLAG_TORQUE_LIMIT; reason : why the step held, if it did.
+
+    The LQR's (:class:`~pkmcross.control.lqr.SingularityLQR`) fields, None for every other
+    controller and for a held step: k : the control sample whose gains acted (the one at or
+    before t); y : (2n,) its local coordinates of the error, y = U_kᵀ (ẑ − z*). For the LQR
+    ``u`` holds the feedback torque −K_k y (N·m) and ``inv_kappa_A`` is the reference's at
+    t_k (tabulated offline).
     """
 
     t: float = float("nan")
@@ -46,6 +55,8 @@ class Diagnostics:
     branch: str = ""
     flags: int = 0
     reason: str = ""
+    k: int | None = None
+    y: np.ndarray | None = None
 
     @property
     def held(self) -> bool:
@@ -68,11 +79,11 @@ class Diagnostics:
         return 1.0 / self.inv_kappa_Jd if self.inv_kappa_Jd > 0 else float("inf")
 
 
-@dataclass
-class LQRDiagnostics(Diagnostics):
-    """:class:`~pkmcross.control.Diagnostics` plus the LQR's sample index ``k`` and local
-    coordinates ``y`` (2n,). ``u`` holds the feedback torque −K_k y (N·m);
-    ``inv_kappa_A`` is the reference's at t_k (tabulated offline)."""
-
-    k: int = -1
-    y: np.ndarray = field(default_factory=lambda: np.zeros(0))
+def __getattr__(name):
+    if name == "LQRDiagnostics":
+        warnings.warn("pkmcross.control.diagnostics.LQRDiagnostics is now "
+                      "pkmcross.control.diagnostics.Diagnostics (its fields k and y are None "
+                      "for the controllers other than the LQR); the old name works for one "
+                      "release", DeprecationWarning, stacklevel=2)
+        return Diagnostics
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

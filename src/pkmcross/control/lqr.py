@@ -102,12 +102,13 @@ crossing (1,601 samples): 0.9 s, 1.9 MB (``benchmarks/bench_lqr.py``).
 from __future__ import annotations
 
 import time
+import warnings
 
 import numpy as np
 
 from pkmcross.control.compiled import CompiledLQR
 from pkmcross.control.controllers import JointController, SingularityCTC, gain_matrix
-from pkmcross.control.diagnostics import LQRDiagnostics
+from pkmcross.control.diagnostics import Diagnostics
 from pkmcross.control.estimators import DesiredEstimator, DGMEstimator
 from pkmcross.core.checks import real, real_array
 from pkmcross.core.errors import InputError, InputTypeError, NumericalError
@@ -118,7 +119,7 @@ from pkmcross.model.forward_nb import rk4
 from pkmcross.model.idm import joint_space_classical
 from pkmcross.model.mechanism import Mechanism, State, inv_cond
 
-__all__ = ["SingularityLQR", "LQRDiagnostics", "tangent_basis", "procrustes", "riccati"]
+__all__ = ["SingularityLQR", "tangent_basis", "procrustes", "riccati"]
 
 
 # ---------------------------------------------------------------------- building blocks
@@ -224,7 +225,10 @@ class SingularityLQR(JointController):
     model : the controller's own mechanism model (with compiled kernels: FiveBar, ThreeRPR,
         FiveBarDyad).
     reference : a :class:`~pkmcross.reference.Reference` (tabulated on the control grid).
-    rate_hz : control rate, Hz — must be the loop's (the tables are on t0 + k/rate_hz).
+    rate_hz : design control rate, Hz: the tables are on t0 + k/rate_hz and the gains are
+        for that period. A loop at another rate runs too (zero-order hold of the gains
+        between the design instants, :meth:`step`); build it at the loop's rate for the
+        gains of the loop's period.
     omega : rad/s, sets the default rate errors (e·ω) and torque scale (ω² e M_jj).
     position_errors : (2n + n_d,) expected errors of (qa, qd, x) in their units (Bryson);
         default 1° per angle, 1 mm per length (joint_units / coordinate_units; qd angles).
@@ -250,7 +254,7 @@ class SingularityLQR(JointController):
     on_bad_input, torque_limit : as for the other controllers.
 
     Real time: the online tables exist from construction on, so every step on the grid
-    already costs one row; :meth:`prepare` only checks the loop's grid against it.
+    already costs one row; :meth:`prepare` only checks its arguments.
     backend : ``"numpy"``, ``"compiled"`` or None (compiled with the ``desired`` estimator:
         :class:`~pkmcross.control.compiled.CompiledLQR` reads the same tables; the ``dgm``
         estimator runs in numpy).
@@ -661,38 +665,50 @@ class SingularityLQR(JointController):
         """The real-time entry of the other controllers (``JointController.prepare``):
         the LQR's tables are built at construction on its own grid t0 + k/rate_hz (the
         reference's start, the ``rate_hz`` it was built with), so there is nothing left to
-        tabulate; this checks that the loop's grid is that grid and returns ``self``.
+        tabulate; returns ``self``. A loop at another rate or start is accepted: its steps
+        between this controller's instants hold the gains of the sample before them
+        (:meth:`step`).
 
-        Raises ``ValueError`` naming the value for a rate that is not a finite number > 0
-        or not this controller's, a t0 that is not finite or not on its grid, or a t_end
-        that is not finite or before t0 (instants after the horizon hold its last row)."""
-        rate_hz = real("rate_hz", rate_hz, lo=0.0, lo_open=True, what=" > 0 Hz")
-        if abs(rate_hz - self.rate_hz) > 1e-12 * self.rate_hz:
-            raise InputError(f"rate_hz={rate_hz:g} Hz is not this LQR's rate {self.rate_hz:g} "
-                            "Hz (its gains are for that period; build it with the loop's "
-                            "rate_hz)")
+        Raises :class:`~pkmcross.core.errors.InputError` (a ValueError) naming the value
+        for a rate that is not a finite number > 0, a t0 that is not finite, or a t_end
+        that is not finite or before t0; InputTypeError for a non-number."""
+        real("rate_hz", rate_hz, lo=0.0, lo_open=True, what=" > 0 Hz")
         t0 = self.t0 if t0 is None else real("t0", t0, what=" of seconds")
-        kf = (t0 - self.t0) * self.rate_hz
-        if abs(kf - round(kf)) > 1e-6 or round(kf) < 0:
-            raise InputError(f"t0={t0!r} s is not on this LQR's grid {self.t0:g} s + "
-                            f"k/{self.rate_hz:g} Hz")
         if t_end is not None:
             real("t_end", t_end, lo=t0, what=f" >= t0 = {t0:g} s")
         return self
 
-    def _index(self, t):
-        kf = (t - self.t0) * self.rate_hz
-        k = int(round(kf))
-        if abs(kf - k) > 1e-6:
-            raise InputError(f"t={t!r} s is not on this controller's grid t0 + k/{self.rate_hz:g} "
-                            "Hz; build it with the loop's rate_hz")
-        if k < 0:
-            raise InputError(f"t={t!r} s is before the reference start {self.t0:g} s")
-        return min(k, self.N - 1)
+    def hold_index(self, t):
+        """``(k, on_table)`` for times t (scalar or (N,) array, s): the control sample
+        whose gain K_k, feedforward ū_k and tangent map U_k act at t — the one at or before
+        t (zero-order hold: k = ⌊(t − t0)·rate_hz⌋, an instant within 1e-6 of a period
+        counting as on the grid), 0 before t0 and N − 1 after the last sample — and whether
+        the reference's state at t is the table's z*_k (t on the grid, or outside
+        [t0, t_{N−1}], where the end samples are held)."""
+        scalar = np.ndim(t) == 0
+        kf = (np.atleast_1d(np.asarray(t, float)) - self.t0) * self.rate_hz
+        kr = np.rint(kf)
+        grid = np.abs(kf - kr) <= 1e-6
+        k = np.where(grid, kr, np.floor(kf))
+        outside = (k < 0) | (k > self.N - 1)
+        k = np.clip(k, 0, self.N - 1).astype(np.int64)
+        on = grid | outside
+        return (int(k[0]), bool(on[0])) if scalar else (k, on)
 
     def step(self, t, qa, qa_dot, desired=None) -> np.ndarray:
-        """Joint torques τ (n,) at time t (on the control grid) for encoder readings qa,
-        q̇a. With the ``desired`` estimator and float arrays of the right shape this is the
+        """Joint torques τ (n,) at any time t (s) for encoder readings qa, q̇a.
+
+        τ = ū_k − K_k U_kᵀ (ẑ − z*(t)) with k the sample at or before t
+        (:meth:`hold_index`): between two control instants the gain and the feedforward
+        of the earlier one are held — what a controller sampled at ``rate_hz`` applies —
+        while the error is taken to the reference at t (z*(t) = z*_k on the grid; off it
+        the loop's ``desired`` sample, else the reference sampled at t, as the CTC
+        does). Before the reference's start and after the last sample the end samples
+        are held (the CTC sees a reference at rest there: the same values when the
+        horizon is the reference's end). So a loop at another rate than the LQR's design
+        rate runs; its gains are still the ones designed for a period of 1/rate_hz.
+
+        With the ``desired`` estimator and float arrays of the right shape this is the
         lean path τ = ū_k − K_k U_kᵀ e (U_kᵀ e read on the measured rows only; compiled with
         ``backend="compiled"``); otherwise, and for invalid input, :meth:`step_diag`."""
         if self._fast is not None:
@@ -703,11 +719,10 @@ class SingularityLQR(JointController):
         n = self.n
         if (self._lean and type(qa) is np.ndarray and type(qa_dot) is np.ndarray
                 and qa.shape == (n,) and qa_dot.shape == (n,) and qa.dtype == np.float64
-                and qa_dot.dtype == np.float64 and type(t) in (float, np.float64)):
-            kf = (t - self.t0) * self.rate_hz
-            k = int(round(kf))
-            if 0 <= k and abs(kf - k) <= 1e-6:
-                k = min(k, self.N - 1)
+                and qa_dot.dtype == np.float64 and type(t) in (float, np.float64)
+                and np.isfinite(t)):
+            k, on = self.hold_index(t)
+            if on:
                 zc = self._zc[k]
                 e = np.concatenate([qa, qa_dot]) - zc
                 tau = self.u_star[k] - self._Kc[k] @ e
@@ -719,26 +734,45 @@ class SingularityLQR(JointController):
         return self.step_diag(t, qa, qa_dot, desired)[0]
 
     def step_diag(self, t, qa, qa_dot, desired=None):
-        """``(τ, LQRDiagnostics)``; the reference sample comes from the controller's own
-        table (``desired`` from the loop is accepted and only used by the DGM estimator's
-        first prediction)."""
-        return super().step_diag(t, qa, qa_dot, (None, None))
+        """``(τ, Diagnostics)`` of :meth:`step` (with the LQR's ``k`` and ``y``). On the
+        grid the reference sample comes from the controller's own table; off it from
+        ``desired`` (the loop's sample at t) when given, else from the reference."""
+        return super().step_diag(t, qa, qa_dot, (None, None) if desired is None else desired)
+
+    def _step_diag_numpy(self, t, qa, qa_dot, desired=None):
+        return super()._step_diag_numpy(t, qa, qa_dot,
+                                        (None, None) if desired is None else desired)
 
     def _torque(self, t, qa, qa_dot, desired, qt_ddot):
-        k = self._index(t)
-        zs = self._z[k]
+        k, on = self.hold_index(t)
         n, mq = self.n, self.mq
+        if on:
+            ds = None
+            zs = self._z[k]
+        else:
+            ds = self.reference.sample(t)[0] if desired is None else desired
+            zs = _state_vector(ds)
         if isinstance(self.estimator, DesiredEstimator):
             e = np.zeros(self.m)
             e[:n] = qa - zs[:n]
             e[mq:mq + n] = qa_dot - zs[mq:mq + n]
             s = None
         else:
-            s = self.estimator.estimate(t, qa, qa_dot, self.table.sample(k)[0])
+            s = self.estimator.estimate(t, qa, qa_dot, self.table.sample(k)[0] if on else ds)
             e = self._wrap(_state_vector(s) - zs)
         y = self._U[k].T @ e
         du = -self.K[k] @ y
-        d = LQRDiagnostics(k=k, y=y, u=du, branch="lqr", inv_kappa_A=float(self._ikA[k]),
-                           x_est=zs[n + self.nd:mq] if s is None else s.x,
-                           x_dot_est=zs[mq + n + self.nd:] if s is None else s.x_dot)
+        d = Diagnostics(k=k, y=y, u=du, branch="lqr", inv_kappa_A=float(self._ikA[k]),
+                        x_est=zs[n + self.nd:mq] if s is None else s.x,
+                        x_dot_est=zs[mq + n + self.nd:] if s is None else s.x_dot)
         return self.u_star[k] + du, d
+
+
+def __getattr__(name):
+    if name == "LQRDiagnostics":
+        warnings.warn("pkmcross.control.lqr.LQRDiagnostics is now "
+                      "pkmcross.control.diagnostics.Diagnostics (also pkmcross.control."
+                      "Diagnostics); the old name works for one release", DeprecationWarning,
+                      stacklevel=2)
+        return Diagnostics
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
