@@ -30,7 +30,7 @@ def main(out="out/examples"):
     robot = FiveBar.ls2n()
     plan = plan_crossing_search(robot, (0.0, 0.15), (0.0, 0.02), round_trip=True, seed=0,
                                 verify=closed_loop_verifier(robot))
-    ref = plan.trajectory
+    ref = plan.reference
     preset = float(np.max(np.abs(predicted_torque(paper_table2(robot))[1])))
     points = {"A": plan.poses[0], "B": plan.poses[1], "S": ref.crossings[0].point,
               "S2": ref.crossings[1].point}

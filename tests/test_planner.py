@@ -23,7 +23,8 @@ from pkmcross import FiveBar, ThreeRPR
 from pkmcross.cli import plan as cli_plan
 from pkmcross.cli.common import ParseError, Parser
 from pkmcross.planning import planner
-from pkmcross.planning.planner import plan_crossing_auto, plan_crossing_search, predicted_torque
+from pkmcross.planning.planner import (PlanResult, plan_crossing_auto, plan_crossing_search,
+                                       predicted_torque)
 from pkmcross.reference import TrajectoryError, paper_table2, rpr_crossing
 from pkmcross.reference.crossing import CrossingSegment, CrossingTrajectory
 
@@ -146,7 +147,7 @@ def test_round_trip_beats_table2_and_crosses_on_pinocchio(round_trip, kernels):
     twice (+1 → −1 → +1) and is tracked through both crossings on the Pinocchio plant
     with a peak torque within the 5 % tracking margin of the prediction."""
     from pkmcross.plants import PinocchioFiveBar
-    ref = round_trip.trajectory
+    ref = round_trip.reference
     preset = float(np.max(np.abs(predicted_torque(paper_table2(ROBOT))[1])))
     assert round_trip.peak_torque <= preset
     assert [(c.assembly_mode_before, c.assembly_mode_after) for c in ref.crossings] == \
@@ -162,7 +163,7 @@ def test_round_trip_beats_table2_and_crosses_on_pinocchio(round_trip, kernels):
 def test_plan_records_its_search(round_trip):
     """Every candidate is recorded with a status from REASONS, one chosen per leg, the
     chosen legs' objective values match the final plan's predicted peak (coarse samples
-    vs the 1 kHz grid, 3 %), and plan_crossing_auto returns the same trajectory."""
+    vs the 1 kHz grid, 3 %), and the reference records the summary."""
     from pkmcross.planning.planner import REASONS
     cands = round_trip.candidates
     assert {c.status for c in cands} <= {"ok", *REASONS}
@@ -172,7 +173,22 @@ def test_plan_records_its_search(round_trip):
                                rtol=0.03, atol=0.0)
     s = round_trip.summary()
     assert s["candidates_evaluated"] == len(cands) and s["crossing_legs"] == [True, True]
-    assert round_trip.trajectory.config["planner"] == s
+    assert round_trip.reference.config["planner"] == s
+
+
+def test_old_trajectory_forms_work_with_a_deprecation_warning(round_trip):
+    """For one release: ``.trajectory`` and the reference's attributes read on the result
+    (plan_crossing_auto returned the trajectory until issue 21) warn and give the
+    reference's; a name neither has is an AttributeError."""
+    ref = round_trip.reference
+    with pytest.warns(DeprecationWarning, match=r"PlanResult\.trajectory is now PlanResult\.reference"):
+        assert round_trip.trajectory is ref
+    with pytest.warns(DeprecationWarning, match=r"use \.reference\.crossings"):
+        assert round_trip.crossings is ref.crossings
+    with pytest.warns(DeprecationWarning, match=r"use \.reference\.t_end"):
+        assert round_trip.t_end == ref.t_end
+    with pytest.raises(AttributeError, match="no attribute 'no_such_thing'"):
+        round_trip.no_such_thing  # noqa: B018
 
 
 def test_same_seed_same_plan_and_seed_matters(kernels):
@@ -184,12 +200,13 @@ def test_same_seed_same_plan_and_seed_matters(kernels):
     a = plan_crossing_search(ROBOT, A, B, seed=3, **tiny)
     b = plan_crossing_search(ROBOT, A, B, seed=3, **tiny)
     c = plan_crossing_auto(ROBOT, A, B, seed=3, **tiny)
+    assert type(c) is type(a) is PlanResult             # one result type for both
     d = plan_crossing_search(ROBOT, A, B, seed=4, **tiny)
     xs = lambda r: np.array([cand.x_s for cand in r.candidates])  # noqa: E731
     np.testing.assert_array_equal(xs(a), xs(b))
     for f in ("t0", "t_si", "t_s", "t_so", "tf", "x_s", "xd_s", "xdd_s"):
-        np.testing.assert_array_equal(getattr(a.trajectory.segments[0], f),
-                                      getattr(c.segments[0], f))
+        np.testing.assert_array_equal(getattr(a.reference.segments[0], f),
+                                      getattr(c.reference.segments[0], f))
     assert xs(a).shape != xs(d).shape or not np.array_equal(xs(a), xs(d))
 
 
@@ -207,7 +224,7 @@ def test_random_pairs_cross_within_the_limit(index, kernels):
                                verify=cli_plan.closed_loop_verifier(ROBOT, torque_limit=5.0),
                                **QUICK)
     assert res.peak_torque <= 0.95 * 5.0 + 1e-9
-    sim = closed_loop(res.trajectory, KKTFiveBar(ROBOT))
+    sim = closed_loop(res.reference, KKTFiveBar(ROBOT))
     assert sim.status == "ok" and sim.metrics["all_crossings_succeeded"]
     assert max(sim.metrics["peak_abs_torque_nm"]) <= 5.0
 
@@ -232,7 +249,7 @@ def test_study_30_random_pairs(kernels):
             continue
         times.append(time.perf_counter() - t0)
         planned += 1
-        sim = closed_loop(res.trajectory, plant)
+        sim = closed_loop(res.reference, plant)
         assert sim.metrics["all_crossings_succeeded"], i
         assert max(sim.metrics["peak_abs_torque_nm"]) <= 5.0, i
     assert planned >= 0.95 * 30
@@ -247,7 +264,7 @@ def test_closed_loop_check_keeps_the_prediction_honest(kernels):
     prediction. The lost-friction bound holds for every usable candidate, and binds."""
     from pkmcross.plants import KKTFiveBar
     plant = KKTFiveBar(ROBOT)
-    peak = lambda r: max(closed_loop(r.trajectory, plant).metrics["peak_abs_torque_nm"])  # noqa
+    peak = lambda r: max(closed_loop(r.reference, plant).metrics["peak_abs_torque_nm"])  # noqa
     # the model-only plan needs the default search: the symmetric-axis crossing is the
     # optimum it finds (QUICK's plan needs only 1.3 times its prediction)
     model_only = plan_crossing_search(ROBOT, A, B, seed=0)
@@ -271,7 +288,7 @@ def test_leg_through_a_via_pose(kernels):
     res = plan_crossing_search(ROBOT, p0, p1, torque_limit=5.0, objective="duration", seed=10,
                                **QUICK)
     assert len(res.settings["via_poses"]) == 1 and res.crossing_legs == (True, False)
-    sim = closed_loop(res.trajectory, KKTFiveBar(ROBOT))
+    sim = closed_loop(res.reference, KKTFiveBar(ROBOT))
     assert sim.metrics["all_crossings_succeeded"]
     assert max(sim.metrics["peak_abs_torque_nm"]) <= 5.0
 
@@ -279,7 +296,7 @@ def test_leg_through_a_via_pose(kernels):
 def test_no_crossing_needed_gives_the_straight_quintic(kernels):
     """Same assembly mode: a crossing-free rest-to-rest minimum-jerk straight path."""
     p0, p1 = np.array([0.0, 0.15]), np.array([0.03, 0.12])
-    ref = plan_crossing_auto(ROBOT, p0, p1, **QUICK)
+    ref = plan_crossing_auto(ROBOT, p0, p1, **QUICK).reference
     assert ref.crossings == ()
     t = np.linspace(ref.t_start, ref.t_end, 201)
     x, v, _ = ref.cartesian(t)
@@ -316,7 +333,7 @@ def test_a_path_through_the_igm_cut_is_planned_and_tracked(kernels):
     crosses on the KKT plant."""
     from pkmcross.plants import KKTFiveBar
     p0, p1 = (-0.0382, -0.0807), (-0.0602, 0.0252)
-    ref = plan_crossing_auto(ROBOT, p0, p1, **QUICK)
+    ref = plan_crossing_auto(ROBOT, p0, p1, **QUICK).reference
     assert ref.config["planner"]["joint_wrap"] and len(ref.crossings) == 1
     t = np.linspace(ref.t_start, ref.t_end, 1401)
     raw = np.array([ROBOT.igm(x, ref.working_mode) for x in ref.cartesian(t)[0]])
@@ -347,7 +364,7 @@ def test_refusal_names_the_smallest_torque_limit_that_works(kernels):
     need = float(re.search(r"would work is ([0-9.]+) N·m", str(e.value)).group(1))
     assert need > 0.43                                   # fs21 = 0.43 N·m
     ref = plan_crossing_auto(ROBOT, A, B, torque_limit=1.02 * need, objective="duration",
-                             **QUICK)
+                             **QUICK).reference
     assert len(ref.crossings) == 1
 
 
@@ -359,7 +376,7 @@ def test_refusal_names_the_smallest_duration_that_works(kernels):
                            **QUICK)
     need = float(re.search(r"would work is ([0-9.]+) s", str(e.value)).group(1))
     ref = plan_crossing_auto(ROBOT, A, B, torque_limit=2.0, duration=1.02 * need,
-                             objective="duration", **QUICK)
+                             objective="duration", **QUICK).reference
     assert ref.t_end - ref.t_start <= 1.02 * need + 1e-9
 
 
@@ -375,6 +392,15 @@ def test_invalid_arguments(kwargs, says):
         plan_crossing_auto(ROBOT, A, B, **kwargs)
 
 
+def test_arguments_of_the_wrong_type_are_type_errors():
+    with pytest.raises(TypeError, match=r"seed must be a non-negative integer, got '3' \(str\)"):
+        plan_crossing_auto(ROBOT, A, B, seed="3")
+    with pytest.raises(TypeError, match="mechanism must be a Mechanism"):
+        plan_crossing_auto("five-bar", A, B)
+    with pytest.raises(TypeError, match="duration must be a finite number > 0, got '1'"):
+        plan_crossing_auto(ROBOT, A, B, duration="1")
+
+
 # ------------------------------------------------------------------ another mechanism
 
 def test_three_rpr_plans_the_preset_crossing(kernels):
@@ -386,9 +412,9 @@ def test_three_rpr_plans_the_preset_crossing(kernels):
     seg = rpr_crossing(robot).segments[0]
     res = plan_crossing_search(robot, seg.x_start, seg.x_end, eps=0.05, max_lost_friction=None,
                                **QUICK)
-    (c,) = res.trajectory.crossings
+    (c,) = res.reference.crossings
     assert (c.assembly_mode_before, c.assembly_mode_after) == (-1, 1)
-    sim = closed_loop(res.trajectory, KKTPlant(robot), eps=0.05)
+    sim = closed_loop(res.reference, KKTPlant(robot), eps=0.05)
     assert sim.status == "ok" and sim.metrics["all_crossings_succeeded"]
 
 

@@ -183,7 +183,7 @@ def candidates_figure(result, wmap, path, title=None):
     from pkmcross.viz import plotting
 
     MM = 1e3
-    traj = result.trajectory
+    traj = result.reference
     legs = [j for j, c in enumerate(result.crossing_legs) if c]
     if not legs:
         legs = [0]
@@ -341,7 +341,7 @@ def run(args) -> int:
     from pkmcross.viz import plotting
 
     result = plan(args)                  # refuses before any file is written
-    traj = result.trajectory
+    traj = result.reference
     robot = traj.mechanism
     with rd.open():
         rd.stage("writing")

@@ -1,9 +1,11 @@
 """Plan a crossing automatically: from two poses to a checked crossing reference.
 
-:func:`plan_crossing_auto` takes a start and an end pose and returns a
+:func:`plan_crossing_auto` (and :func:`plan_crossing_search`, the same function) takes a
+start and an end pose and returns a :class:`PlanResult` whose ``reference`` is a
 :class:`~pkmcross.reference.CrossingTrajectory` — the eq. (61) arcs with quintic blends of
 :func:`~pkmcross.reference.plan_crossing`, every check of that function passed — choosing
-what a user of ``plan_crossing`` chooses by hand.
+what a user of ``plan_crossing`` chooses by hand; the rest of the result says how it was
+found (candidates, predicted torque, settings).
 
 1. **Whether to cross.** The assembly modes (sign of det A: ``mech.assembly_mode``) of the
    poses visited (start → end, or start → end → start with ``round_trip``) decide, leg by
@@ -87,6 +89,7 @@ records it (``config["planner"]["joint_wrap"]``).
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -183,12 +186,12 @@ class Candidate:
 
 @dataclass(frozen=True)
 class PlanResult:
-    """What :func:`plan_crossing_search` found.
+    """What :func:`plan_crossing_auto` / :func:`plan_crossing_search` found.
 
     Attributes
     ----------
-    trajectory : the checked :class:`CrossingTrajectory`; ``config["planner"]`` holds
-        :meth:`summary`.
+    reference : the checked :class:`CrossingTrajectory` (what ``simulate`` and the
+        controllers take); ``config["planner"]`` holds :meth:`summary`.
     candidates : tuple of :class:`Candidate`, every leg's, in the order tried.
     poses : (m + 1, n) — the poses visited (start, end[, start]).
     modes : (m + 1,) — their assembly modes.
@@ -199,9 +202,14 @@ class PlanResult:
     objective, torque_limit, duration_limit, seed, planning_time_s : what was asked (the
         duration bound used) and how long the search took, s.
     settings : the other options.
+
+    Deprecated for one release (DeprecationWarning naming the new form): ``.trajectory``
+    (now ``.reference``), and the reference's own attributes read on the result
+    (``plan.crossings``, ``plan.sample(t)``, …: now ``plan.reference.crossings``) — what
+    code written when :func:`plan_crossing_auto` returned the trajectory does.
     """
 
-    trajectory: CrossingTrajectory
+    reference: CrossingTrajectory
     candidates: tuple
     poses: np.ndarray
     modes: tuple
@@ -220,6 +228,29 @@ class PlanResult:
         """Largest predicted |τ| over actuators and time."""
         return float(np.max(self.predicted_peak_torque))
 
+    @property
+    def trajectory(self) -> CrossingTrajectory:
+        """Deprecated name of :attr:`reference`."""
+        warnings.warn("PlanResult.trajectory is now PlanResult.reference; the old name works "
+                      "for one release", DeprecationWarning, stacklevel=2)
+        return self.reference
+
+    def __getattr__(self, name):
+        # only for names PlanResult lacks: the reference's, as when plan_crossing_auto
+        # returned the trajectory itself (one release)
+        if name.startswith("__") or name == "reference":
+            raise AttributeError(name)
+        try:
+            ref = object.__getattribute__(self, "reference")
+        except AttributeError:
+            raise AttributeError(name) from None
+        if not hasattr(ref, name):
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        warnings.warn(f"plan_crossing_auto returns a PlanResult: use .reference.{name} (the "
+                      f"reference's attributes on the result work for one release)",
+                      DeprecationWarning, stacklevel=2)
+        return getattr(ref, name)
+
     def summary(self) -> dict:
         """Plain data (JSON-ready): what was asked, what was found, how long it took."""
         refused = {}
@@ -232,7 +263,7 @@ class PlanResult:
                 "crossing_legs": list(self.crossing_legs),
                 "predicted_peak_torque": np.asarray(self.predicted_peak_torque).tolist(),
                 "predicted_peak_torque_max": self.peak_torque,
-                "effort_unit": _unit(self.trajectory.mechanism),
+                "effort_unit": _unit(self.reference.mechanism),
                 "duration_s": self.duration_s, "planning_time_s": self.planning_time_s,
                 "candidates_evaluated": len(self.candidates), "candidates_refused": refused,
                 **self.settings}
@@ -986,7 +1017,7 @@ def plan_crossing_search(mechanism: Mechanism, start, end, *, working_mode=None,
                          max_verify=12) -> PlanResult:
     """Plan and check a reference from ``start`` to ``end`` (and back with
     ``round_trip``), crossing the type 2 locus wherever the assembly modes require it
-    (algorithm: module docstring). :func:`plan_crossing_auto` returns its trajectory.
+    (algorithm: module docstring). :func:`plan_crossing_auto` is the same function.
 
     Parameters
     ----------
@@ -1126,7 +1157,7 @@ def plan_crossing_search(mechanism: Mechanism, start, end, *, working_mode=None,
                      float(traj.t_end - traj.t_start), objective, torque_limit, P.duration,
                      int(seed), time.perf_counter() - clock, settings)
     traj = replace(traj, config={**traj.config, "planner": res.summary()})
-    return replace(res, trajectory=traj)
+    return replace(res, reference=traj)
 
 
 def _search_legs(P, asked, seed):
@@ -1612,16 +1643,20 @@ def _assemble(mech, wm, legs, chosen, specs, type1_tol, tangent_tol, criterion_t
 
 def plan_crossing_auto(mechanism: Mechanism, start, end, *, working_mode=None,
                        torque_limit=None, duration=None, objective="peak_torque", seed=0,
-                       **options) -> CrossingTrajectory:
+                       **options) -> PlanResult:
     """A checked reference from ``start`` to ``end`` (``round_trip=True``: and back),
     crossing the type 2 locus where the assembly modes require it, minimising the peak
     torque the degeneracy-free inverse dynamic model predicts within ``duration``
     (``objective="peak_torque"``) or the duration under ``torque_limit``
     (``objective="duration"``).
 
-    The same :class:`CrossingTrajectory` as :func:`plan_crossing`, named ``"planned"``;
-    ``config["planner"]`` records the search (:meth:`PlanResult.summary`). Every option
-    of :func:`plan_crossing_search` is accepted; the module docstring gives the algorithm.
+    Returns the :class:`PlanResult` of :func:`plan_crossing_search` (one result type for
+    both): its ``reference`` is the same :class:`CrossingTrajectory` as
+    :func:`plan_crossing`, named ``"planned"``, whose ``config["planner"]`` records the
+    search (:meth:`PlanResult.summary`). Until issue 21 this returned the trajectory
+    itself; for one release its attributes still read through the result, with a
+    DeprecationWarning. Every option of :func:`plan_crossing_search` is accepted; the
+    module docstring gives the algorithm.
 
     Examples
     --------
@@ -1630,10 +1665,10 @@ def plan_crossing_auto(mechanism: Mechanism, start, end, *, working_mode=None,
 
     >>> from pkmcross import FiveBar
     >>> robot = FiveBar.ls2n()
-    >>> ref = plan_crossing_auto(robot, (0.0, 0.15), (0.0, 0.02),
-    ...                          round_trip=True)  # doctest: +SKIP
+    >>> plan = plan_crossing_auto(robot, (0.0, 0.15), (0.0, 0.02),
+    ...                           round_trip=True)  # doctest: +SKIP
     >>> [(c.assembly_mode_before, c.assembly_mode_after)
-    ...  for c in ref.crossings]  # doctest: +SKIP
+    ...  for c in plan.reference.crossings]  # doctest: +SKIP
     [(1, -1), (-1, 1)]
 
     Raises
@@ -1644,7 +1679,7 @@ def plan_crossing_auto(mechanism: Mechanism, start, end, *, working_mode=None,
     """
     return plan_crossing_search(mechanism, start, end, working_mode=working_mode,
                                 torque_limit=torque_limit, duration=duration,
-                                objective=objective, seed=seed, **options).trajectory
+                                objective=objective, seed=seed, **options)
 
 
 def _pose(name, value, n):
