@@ -269,7 +269,7 @@ def test_kinetic_energy_conserved_without_friction_and_torque():
 
 def test_bad_arguments_raise():
     robot = ROBOTS["massless_legs"]
-    with pytest.raises(ValueError, match="params must be a ThreeRPR"):
+    with pytest.raises(TypeError, match="params must be a ThreeRPR"):
         PinocchioThreeRPR({"A1": (0, 0)})
     with pytest.raises(ValueError, match="dt must be > 0"):
         PinocchioThreeRPR(robot, dt=0.0)
