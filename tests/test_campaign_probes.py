@@ -24,7 +24,7 @@ import time
 import pytest
 from test_campaigns import ENV, cli, expected_ids, tiny
 
-from pkmcross.experiments.campaigns import (CampaignStore, StoreError, parse_config, plan,
+from pkmcross.experiments.campaigns import (CampaignStore, parse_config, plan,
                                             run_campaign)
 from pkmcross.experiments.campaigns import run as run_mod
 from pkmcross.experiments.campaigns.report import load

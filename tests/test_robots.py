@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from pkmcross import robots
-from pkmcross.robots import Robot, register
+from pkmcross.robots import register
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "pkmcross"
 ENTRIES = robots.entries()

@@ -5,13 +5,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Callable
 
+from pkmcross.core.errors import InputError, InputTypeError
 from pkmcross.core.sensors import SensorModel
 
 __all__ = ["Robot", "register", "names", "get", "entries", "for_mechanism", "by_case",
            "by_cli_name", "cli_names", "case_names", "UnknownRobot"]
 
 
-class UnknownRobot(KeyError, ValueError):
+class UnknownRobot(InputError, KeyError):
     """A robot, case or CLI name that is not in the registry."""
 
     def __str__(self):                 # KeyError would quote the message
@@ -87,7 +88,7 @@ class Robot:
     def plant(self, kind: str, params, dt: float = 1e-4, backend=None):
         """Its plant ``kind`` (one of :attr:`plants`) with true parameters ``params``."""
         if kind not in self.plant_builders:
-            raise ValueError(f"plant must be one of {list(self.plant_builders)} for the "
+            raise InputError(f"plant must be one of {list(self.plant_builders)} for the "
                              f"{self.title}, got {kind!r}")
         return self.plant_builders[kind](params, dt, backend)
 
@@ -143,18 +144,18 @@ _REGISTRY: dict[str, Robot] = {}
 def register(robot: Robot) -> Robot:
     """Add ``robot`` to the registry (its name, case and CLI name must be new)."""
     if not isinstance(robot, Robot):
-        raise TypeError(f"register takes a Robot, got {type(robot).__name__}")
+        raise InputTypeError(f"register takes a Robot, got {type(robot).__name__}")
     for other in _REGISTRY.values():
         for what in ("name", "case", "case_alias"):
             if getattr(other, what) == getattr(robot, what):
-                raise ValueError(f"robot {robot.name!r}: {what} {getattr(robot, what)!r} is "
+                raise InputError(f"robot {robot.name!r}: {what} {getattr(robot, what)!r} is "
                                  f"already robot {other.name!r}'s")
         if robot.cli_name is not None and other.cli_name == robot.cli_name:
-            raise ValueError(f"robot {robot.name!r}: CLI name {robot.cli_name!r} is already "
+            raise InputError(f"robot {robot.name!r}: CLI name {robot.cli_name!r} is already "
                              f"robot {other.name!r}'s")
     missing = [p for p in robot.plants if p not in robot.plant_builders]
     if missing:
-        raise ValueError(f"robot {robot.name!r}: plants {missing} have no builder")
+        raise InputError(f"robot {robot.name!r}: plants {missing} have no builder")
     _REGISTRY[robot.name] = robot
     return robot
 

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from pkmcross.core.errors import InputError
 from pkmcross.core.sensors import SensorModel
 from pkmcross.model.robots.three_rpr.model import ThreeRPR
 from pkmcross.plants.kkt import kkt_plant
@@ -17,7 +18,7 @@ LINEAR_SCALES = SensorModel(resolution=1e-6, noise_std=1e-6, velocity="differenc
 def true_params(model: ThreeRPR, scales: dict) -> ThreeRPR:
     """The model with its platform mass and inertia scaled (``m3`` and ``zz``)."""
     if scales.get("distal_mass"):
-        raise ValueError("true_distal_mass applies to the five-bar cases only")
+        raise InputError("true_distal_mass applies to the five-bar cases only")
     return model.scaled({"m": scales.get("m3", 1.0), "Izz": scales.get("zz", 1.0)})
 
 
