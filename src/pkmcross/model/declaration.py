@@ -1,0 +1,400 @@
+"""A robot declared once: parameters, coordinates, loop closures and the virtual tree (issue 22).
+
+A :class:`Robot` is data plus three functions of symbols, in the paper's formulation:
+
+* parameters (:class:`Parameter`: name, unit, kind ``geometric`` | ``dynamic``, default
+  value; the identified base set of dynamic parameters first, marked ``base=True``);
+* the platform coordinates ``x`` (:class:`Coordinate`: name, unit ``m`` | ``rad``), the
+  actuated joints ``qa`` and the passive joints with dynamics ``qd`` (:class:`Joint`: name,
+  unit, ``revolute`` (rad) | ``prismatic`` (m)); ``len(x) == len(qa) == n_dof``;
+* ``h(s, p, x, qa)`` → n_dof expressions, the closures whose derivatives give A, B, b
+  (eqs. 1, 26); ``h_a(s, p, x, qa, qd)`` → n_d expressions giving Jx, Ja, Jd, d (eqs. 2, 27);
+* ``bodies(s, p, x, qa, qd)`` → the rigid bodies of the virtual tree (:class:`Body`: mass,
+  centre of mass (x, y), angle, inertia about the centre of mass, in the plane): the legs'
+  bodies are functions of (qa, qd) (``part="tree"``), the platform's of x
+  (``part="platform"``). Their Lagrangian gives eqs. (3)–(5), (9)–(11);
+* actuator friction (:class:`Friction`, eq. 58): Coulomb (sign, regularised as tanh(q̇/v_c)
+  by plants), viscous and offset terms, each a dynamic parameter's name.
+
+In the three functions ``s`` is the symbolic backend (:class:`Ops`: ``sin``, ``cos``,
+``sqrt`` and planar-vector helpers), ``p`` the parameters by name (``p.l11``) and ``x``,
+``qa``, ``qd`` the coordinates, by index or name (``qa[0]``, ``qa.q11``). The functions never
+see numbers: :mod:`pkmcross.model.derive` calls them with symbols and differentiates.
+
+A declaration that is wrong is refused with a :class:`DeclarationError` naming the robot,
+its file, the name at fault and what was expected: here for what the data say (units,
+kinds, names, base set order, joint types, friction on a joint that is not actuated), in
+:func:`evaluate` for what the functions do (an undeclared parameter or coordinate, a closure
+of the wrong dimension, a body that is not a :class:`Body`).
+
+Math only: no I/O.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+from pkmcross.core.errors import InputError
+
+__all__ = ["DeclarationError", "Parameter", "Coordinate", "Joint", "Body", "Friction", "Robot",
+           "Ops", "Named", "evaluate", "KINDS", "JOINT_UNITS", "COORDINATE_UNITS"]
+
+#: parameter kinds
+KINDS = ("geometric", "dynamic")
+#: joint type → the unit of its coordinate
+JOINT_UNITS = {"revolute": "rad", "prismatic": "m"}
+#: units a platform coordinate may have
+COORDINATE_UNITS = ("m", "rad")
+#: the parts of the virtual tree a body belongs to
+PARTS = ("tree", "platform")
+
+
+class DeclarationError(InputError):
+    """A robot declaration refused at load time; the message names the robot, its file, the
+    name at fault and what was expected."""
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """A scalar parameter: ``name`` (an identifier), ``unit`` (e.g. "m", "kg", "kg·m²",
+    "N·m"), ``kind`` ("geometric" | "dynamic"), ``default`` value in that unit; ``base`` marks
+    the identified base set (declared before the other dynamic parameters)."""
+
+    name: str
+    unit: str
+    kind: str
+    default: float
+    base: bool = False
+    doc: str = ""
+
+
+@dataclass(frozen=True)
+class Coordinate:
+    """A platform coordinate: ``name`` and ``unit`` ("m" or "rad")."""
+
+    name: str
+    unit: str
+    doc: str = ""
+
+
+@dataclass(frozen=True)
+class Joint:
+    """A joint coordinate: ``name``, ``unit`` and ``type`` ("revolute" → "rad",
+    "prismatic" → "m")."""
+
+    name: str
+    unit: str
+    type: str
+    doc: str = ""
+
+
+@dataclass(frozen=True)
+class Body:
+    """A planar rigid body of the virtual tree, as expressions: ``mass`` (kg), centre of mass
+    ``com`` = (x, y) (m), ``angle`` (rad) and ``inertia`` about the centre of mass (kg·m²);
+    ``part`` "tree" (a function of qa, qd) or "platform" (a function of x)."""
+
+    name: str
+    part: str
+    mass: Any
+    com: tuple
+    angle: Any = 0
+    inertia: Any = 0
+
+
+@dataclass(frozen=True)
+class Friction:
+    """Friction of the actuated joint ``joint`` (eq. 58): ``coulomb`` · sign(q̇) +
+    ``viscous`` · q̇ + ``offset``, each the name of a dynamic parameter (or None)."""
+
+    joint: str
+    coulomb: str | None = None
+    viscous: str | None = None
+    offset: str | None = None
+
+
+def _source_of(fn) -> str:
+    try:
+        return inspect.getsourcefile(fn) or "<unknown file>"
+    except TypeError:
+        return "<unknown file>"
+
+
+@dataclass(frozen=True)
+class Robot:
+    """A robot declaration (see the module docstring). ``source`` (the declaring file) is
+    found from ``h`` when not given; every refusal names it."""
+
+    name: str
+    parameters: tuple
+    x: tuple
+    qa: tuple
+    qd: tuple
+    h: Callable
+    h_a: Callable
+    bodies: Callable
+    friction: tuple = ()
+    doc: str = ""
+    source: str = field(default="")
+
+    # ------------------------------------------------------------------ checks of the data
+    def refuse(self, what: str) -> DeclarationError:
+        return DeclarationError(f"robot {self.name!r} ({self.source}): {what}")
+
+    def __post_init__(self):
+        if not self.source:
+            object.__setattr__(self, "source", _source_of(self.h) if callable(self.h)
+                               else "<unknown file>")
+        if not (isinstance(self.name, str) and self.name.isidentifier()):
+            raise DeclarationError(f"robot name {self.name!r} ({self.source}): expected an "
+                                   "identifier")
+        for attr in ("parameters", "x", "qa", "qd", "friction"):
+            object.__setattr__(self, attr, tuple(getattr(self, attr)))
+        seen = {}
+        for group, cls in (("parameters", Parameter), ("x", Coordinate), ("qa", Joint),
+                           ("qd", Joint)):
+            for item in getattr(self, group):
+                if not isinstance(item, cls):
+                    raise self.refuse(f"{group} holds {item!r}: expected a {cls.__name__}")
+                if not (isinstance(item.name, str) and item.name.isidentifier()):
+                    raise self.refuse(f"{group} name {item.name!r}: expected an identifier")
+                if item.name in seen:
+                    raise self.refuse(f"name {item.name!r} is declared twice (in "
+                                      f"{seen[item.name]} and {group}); expected unique names")
+                seen[item.name] = group
+                if not (isinstance(item.unit, str) and item.unit.strip()):
+                    raise self.refuse(f"{cls.__name__.lower()} {item.name!r} has no unit "
+                                      f"(unit={item.unit!r}); expected e.g. 'm', 'rad', 'kg'")
+        for p in self.parameters:
+            if p.kind not in KINDS:
+                raise self.refuse(f"parameter {p.name!r} has kind {p.kind!r}; expected one of "
+                                  f"{KINDS}")
+            if not (isinstance(p.default, (int, float)) and not isinstance(p.default, bool)
+                    and math.isfinite(p.default)):
+                raise self.refuse(f"parameter {p.name!r} has default {p.default!r}; expected "
+                                  "a finite number")
+            if p.base and p.kind != "dynamic":
+                raise self.refuse(f"parameter {p.name!r} is marked base but is {p.kind}; the "
+                                  "identified base set holds dynamic parameters")
+        dyn = [p for p in self.parameters if p.kind == "dynamic"]
+        for a, b in zip(dyn, dyn[1:]):
+            if b.base and not a.base:
+                raise self.refuse(f"base parameter {b.name!r} is declared after {a.name!r}, "
+                                  "which is not in the base set; expected the identified base "
+                                  "set first")
+        for c in self.x:
+            if c.unit not in COORDINATE_UNITS:
+                raise self.refuse(f"coordinate {c.name!r} has unit {c.unit!r}; expected one of "
+                                  f"{COORDINATE_UNITS}")
+        for group in ("qa", "qd"):
+            for j in getattr(self, group):
+                if j.type not in JOINT_UNITS:
+                    raise self.refuse(f"joint {j.name!r} has type {j.type!r}; expected one of "
+                                      f"{tuple(JOINT_UNITS)}")
+                if j.unit != JOINT_UNITS[j.type]:
+                    raise self.refuse(f"{j.type} joint {j.name!r} has unit {j.unit!r}; "
+                                      f"expected {JOINT_UNITS[j.type]!r}")
+        if not self.qa:
+            raise self.refuse("no actuated joint is declared; expected at least one")
+        if len(self.x) != len(self.qa):
+            raise self.refuse(f"{len(self.x)} platform coordinates {self.x_names} and "
+                              f"{len(self.qa)} actuated joints {self.qa_names}; expected as "
+                              "many of each (n_dof)")
+        for fn in ("h", "h_a", "bodies"):
+            if not callable(getattr(self, fn)):
+                raise self.refuse(f"{fn} is {getattr(self, fn)!r}; expected a function")
+        names = {p.name: p for p in self.parameters}
+        done = set()
+        for f in self.friction:
+            if not isinstance(f, Friction):
+                raise self.refuse(f"friction holds {f!r}: expected a Friction")
+            if f.joint not in self.qa_names:
+                raise self.refuse(f"friction on joint {f.joint!r}, which is not an actuated "
+                                  f"joint; expected one of {self.qa_names}")
+            if f.joint in done:
+                raise self.refuse(f"friction on joint {f.joint!r} is declared twice")
+            done.add(f.joint)
+            for term in ("coulomb", "viscous", "offset"):
+                pn = getattr(f, term)
+                if pn is None:
+                    continue
+                if pn not in names:
+                    raise self.refuse(f"friction {term} of {f.joint!r} uses parameter {pn!r}, "
+                                      f"which is not declared; expected one of "
+                                      f"{tuple(names)}")
+                if names[pn].kind != "dynamic":
+                    raise self.refuse(f"friction {term} of {f.joint!r} uses {pn!r}, a "
+                                      f"{names[pn].kind} parameter; expected a dynamic one")
+
+    # ------------------------------------------------------------------ views
+    @property
+    def n_dof(self) -> int:
+        return len(self.qa)
+
+    @property
+    def n_d(self) -> int:
+        return len(self.qd)
+
+    @property
+    def parameter_names(self) -> tuple:
+        return tuple(p.name for p in self.parameters)
+
+    @property
+    def x_names(self) -> tuple:
+        return tuple(c.name for c in self.x)
+
+    @property
+    def qa_names(self) -> tuple:
+        return tuple(j.name for j in self.qa)
+
+    @property
+    def qd_names(self) -> tuple:
+        return tuple(j.name for j in self.qd)
+
+    def defaults(self) -> dict:
+        """Parameter name → default value."""
+        return {p.name: float(p.default) for p in self.parameters}
+
+    def fingerprint(self) -> str:
+        """Text that changes whenever the declaration does: its data, and the source of the
+        module(s) that define its functions (read by :mod:`inspect`, no other I/O)."""
+        parts = [repr((self.name, self.parameters, self.x, self.qa, self.qd, self.friction))]
+        seen: set = set()
+        todo = []
+        for fn in (self.h, self.h_a, self.bodies):
+            mod = inspect.getmodule(fn)
+            if mod is None:
+                parts.append(getattr(fn, "__qualname__", repr(fn)))
+            else:
+                todo.append(mod)
+        while todo:             # the declaring modules and the pkmcross modules they use
+            mod = todo.pop()
+            if mod.__name__ in seen:
+                continue
+            seen.add(mod.__name__)
+            try:
+                parts.append(inspect.getsource(mod))
+            except (OSError, TypeError):
+                parts.append(mod.__name__)
+            for v in vars(mod).values():
+                dep = v if inspect.ismodule(v) else inspect.getmodule(v) if callable(v) else None
+                if dep is not None and dep.__name__.startswith("pkmcross."):
+                    todo.append(dep)
+        return "\n".join(parts)
+
+
+# ---------------------------------------------------------------------- symbols seen by a declaration
+class Named(tuple):
+    """A tuple of symbols that can also be read by name (``qa.q11``); an unknown name is a
+    :class:`DeclarationError` naming the group and what it holds."""
+
+    def __new__(cls, robot: Robot, group: str, names, values):
+        obj = super().__new__(cls, values)
+        obj._robot, obj._group, obj._names = robot, group, tuple(names)
+        return obj
+
+    def __getattr__(self, name):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        try:
+            return self[self._names.index(name)]
+        except ValueError:
+            raise self._robot.refuse(f"{self._group}.{name} is used but {name!r} is not one of "
+                                     f"the declared {self._group} {self._names}") from None
+
+
+class _Params:
+    """The parameters as symbols, by name; an undeclared one is refused."""
+
+    def __init__(self, robot: Robot, symbols: dict):
+        self._robot, self._symbols = robot, symbols
+
+    def __getattr__(self, name):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        try:
+            return self._symbols[name]
+        except KeyError:
+            raise self._robot.refuse(f"parameter {name!r} is used but not declared; expected "
+                                     f"one of {tuple(self._symbols)}") from None
+
+
+class Ops:
+    """The functions a declaration may call, on a symbolic backend's scalars: ``sin``,
+    ``cos``, ``sqrt``, and planar vectors as 2-tuples (``u``, ``uperp``, ``rot``, ``add``,
+    ``sub``, ``scale``, ``dot``, ``cross``)."""
+
+    def __init__(self, sin, cos, sqrt):
+        self.sin, self.cos, self.sqrt = sin, cos, sqrt
+
+    def u(self, q):
+        """(cos q, sin q)."""
+        return (self.cos(q), self.sin(q))
+
+    def uperp(self, q):
+        """(−sin q, cos q): u(q) turned by +90°."""
+        return (-self.sin(q), self.cos(q))
+
+    def rot(self, phi, v):
+        """R(φ) v."""
+        c, s = self.cos(phi), self.sin(phi)
+        return (c * v[0] - s * v[1], s * v[0] + c * v[1])
+
+    @staticmethod
+    def add(*vs):
+        return (sum(v[0] for v in vs), sum(v[1] for v in vs))
+
+    @staticmethod
+    def sub(a, b):
+        return (a[0] - b[0], a[1] - b[1])
+
+    @staticmethod
+    def scale(k, v):
+        return (k * v[0], k * v[1])
+
+    @staticmethod
+    def dot(a, b):
+        return a[0] * b[0] + a[1] * b[1]
+
+    @staticmethod
+    def cross(a, b):
+        return a[0] * b[1] - a[1] * b[0]
+
+
+def evaluate(robot: Robot, ops: Ops, params: dict, x, qa, qd):
+    """Call the declaration's functions on symbols: ``(h, h_a, bodies)`` as lists.
+
+    ``params`` maps every parameter name to its symbol; ``x``, ``qa``, ``qd`` are sequences
+    of symbols. Refuses (:class:`DeclarationError`) an undeclared parameter or coordinate, a
+    coordinate index beyond those declared, a closure of the wrong dimension and a body
+    that is not a :class:`Body` of a known part with a 2-vector centre of mass.
+    """
+    p = _Params(robot, dict(params))
+    X = Named(robot, "x", robot.x_names, x)
+    QA = Named(robot, "qa", robot.qa_names, qa)
+    QD = Named(robot, "qd", robot.qd_names, qd)
+    out = []
+    for fn, args, n in (("h", (X, QA), robot.n_dof), ("h_a", (X, QA, QD), robot.n_d),
+                        ("bodies", (X, QA, QD), None)):
+        try:
+            val = list(getattr(robot, fn)(ops, p, *args))
+        except IndexError as e:
+            raise robot.refuse(f"{fn} indexes a coordinate that is not declared ({e}); "
+                               f"declared: x {robot.x_names}, qa {robot.qa_names}, "
+                               f"qd {robot.qd_names}") from None
+        if n is not None and len(val) != n:
+            what = {"h": "n_dof = len(qa)", "h_a": "n_d = len(qd)"}[fn]
+            raise robot.refuse(f"{fn} returns {len(val)} equations; expected {n} ({what})")
+        out.append(val)
+    for b in out[2]:
+        if not isinstance(b, Body):
+            raise robot.refuse(f"bodies returns {b!r}; expected Body instances")
+        if b.part not in PARTS:
+            raise robot.refuse(f"body {b.name!r} has part {b.part!r}; expected one of {PARTS}")
+        if len(tuple(b.com)) != 2:
+            raise robot.refuse(f"body {b.name!r} has a centre of mass of {len(tuple(b.com))} "
+                               "components; expected (x, y)")
+    return out[0], out[1], out[2]
