@@ -30,14 +30,15 @@ from pkmcross.model.robots.three_rpr.model import ThreeRPR
 NAMES = ("five_bar", "five_bar_dyad", "three_rpr")
 KIN = ("A", "B", "Jx", "Ja", "Jd", "b", "d")
 DYN = ("Ma", "ca", "Md", "cd", "Mx", "cx")
-#: generated vs hand-written, relative to the term's Frobenius norm (measured worst ~2e-15)
+#: generated vs hand-written, relative to the term's Frobenius norm (measured worst 8.1e-15,
+#: the five-bar's b on the random states)
 RTOL = 1e-12
 #: 4-point central first differences, step 1e-4 on O(0.1) closures: truncation ~h⁴ ≈ 1e-16,
-#: rounding ~eps·0.1/h ≈ 1e-13 on O(0.1–1) Jacobians; measured ≲ 3e-11 relative
+#: rounding ~eps·0.1/h ≈ 1e-13 on O(0.1–1) Jacobians; measured ≤ 4.8e-12 relative
 H1, RTOL_FD1 = 1e-4, 1e-8
 #: 5-point second differences along ż, a step moving the coordinates by at most 1e-2:
 #: truncation ~1e-10, rounding ~eps·0.1/(1e-2)² ≈ 1e-13 relative to the |ż|² terms;
-#: measured ≤ 3e-9 relative (at the dyad's LPJTS contact, where d is small)
+#: measured ≤ 2.8e-9 relative
 H2, RTOL_FD2 = 1e-2, 1e-7
 
 
@@ -374,9 +375,13 @@ def test_generated_code_is_cached_keyed_by_the_declaration(tmp_path, monkeypatch
     changed = dataclasses.replace(decl, parameters=decl.parameters[:-1] + (
         dataclasses.replace(decl.parameters[-1], default=2e-5),))
     assert cache_key(changed) != first.key and cache_key(decl) == first.key
+    stale = tmp_path / "five_bar_dyad_0123456789abcdef.py"
+    stale.write_text("")
+    keep = tmp_path / "five_bar_dyad_notes.py"
+    keep.write_text("")
     first.path.unlink()
     assert main(["five_bar_dyad"]) == 0
-    assert first.path.exists()
+    assert first.path.exists() and not stale.exists() and keep.exists()
     assert main(["no_such_robot"]) == 2
 
 

@@ -300,8 +300,8 @@ def cached_module(name: str, key: str, make_source, force: bool = False):
     """The generated module ``name`` of ``key``: imported from the cache directory
     (``$PKMCROSS_DERIVED_DIR``, else the package's ``model/__pycache__/derived``, else a
     temporary directory when that is not writable), written there first from
-    ``make_source()`` when missing or when ``force``. Returns ``(module, path, written)``.
-    The only I/O of the derivation."""
+    ``make_source()`` when missing or when ``force`` (the same robot's modules of other keys
+    are then removed). Returns ``(module, path, written)``. The only I/O of the derivation."""
     dirs = [Path(os.environ[CACHE_ENV])] if os.environ.get(CACHE_ENV) else []
     dirs += [Path(__file__).resolve().parent / "__pycache__" / "derived",
              Path(tempfile.gettempdir()) / f"pkmcross-derived-{os.getuid()}"]
@@ -317,6 +317,11 @@ def cached_module(name: str, key: str, make_source, force: bool = False):
             tmp.write_text(src)
             os.replace(tmp, path)
             written = True
+            for old in d.glob(f"{name}_*.py"):      # the same robot's stale keys
+                stale = old.stem[len(name) + 1:]
+                if old != path and len(stale) == 16 and all(c in "0123456789abcdef"
+                                                            for c in stale):
+                    old.unlink(missing_ok=True)
             break
         except OSError:
             continue
