@@ -35,7 +35,8 @@ import time
 import numpy as np
 
 from pkmcross.model.declaration import Ops, evaluate
-from pkmcross.model.derive import DECLARED, derive
+from pkmcross.model.derive import derive
+from pkmcross.model.robots.declared import DECLARED
 from pkmcross.model.robots.five_bar.model import FiveBar
 from pkmcross.model.robots.five_bar_dyad.model import FiveBarDyad
 from pkmcross.model.robots.three_rpr.model import ThreeRPR

@@ -21,8 +21,8 @@ from support import closures as fb_closures_written_here
 
 from pkmcross.model.declaration import (Body, Coordinate, DeclarationError, Friction, Joint,
                                         Parameter)
-from pkmcross.model.derive import DECLARED, cache_key, derive, main, symbolic_terms
-from pkmcross.model.mechanism import State
+from pkmcross.model.derive import cache_key, derive, symbolic_terms
+from pkmcross.model.robots.declared import DECLARED, main
 from pkmcross.model.robots.five_bar.model import FiveBar
 from pkmcross.model.robots.five_bar_dyad.model import FiveBarDyad
 from pkmcross.model.robots.three_rpr.model import ThreeRPR
@@ -310,7 +310,7 @@ def test_coriolis_terms_follow_from_the_generated_inertia(derived, name):
     zero_friction = {k: 0.0 for k in DECLARED[name].parameter_names
                      if k[:2] in ("fs", "fv") or k.startswith("foff")}
     gen = derived[name].bind(dict(PARAMS[name](robot), **zero_friction))
-    n, nd = robot.n_dof, robot.n_d
+    n = robot.n_dof
     for s, _ in random_states(name, robot, 10, seed=5):
         def tree_M(q, s=s):
             st = dataclasses.replace(s, qa=q[:n], qd=q[n:])
