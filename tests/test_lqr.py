@@ -240,7 +240,7 @@ def test_refuses_bad_options(kernels, lqr, ref):
         SingularityLQR(ROBOT, ref, horizon=5.0)
     with pytest.raises(ValueError, match="positive definite on the tangent space"):
         SingularityLQR(ROBOT, ref, horizon=0.02, Q=np.r_[np.ones(6), np.zeros(6)])
-    with pytest.raises(InputTypeError, match="model must be a Mechanism"):
+    with pytest.raises(InputTypeError, match="mechanism must be a Mechanism"):
         SingularityLQR("five-bar", ref)
     with pytest.raises(InputTypeError, match="t must be a real number"):
         lqr.step("0.1", lqr._z[0][:2], lqr._z[0][6:8])

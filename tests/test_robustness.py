@@ -50,7 +50,7 @@ def test_controller_construction_names_the_bad_parameter(kwargs, kind, match):
 
 
 def test_model_and_reference_must_be_what_they_say():
-    with pytest.raises(TypeError, match="model must be a Mechanism.*got str") as exc:
+    with pytest.raises(TypeError, match="mechanism must be a Mechanism.*got str") as exc:
         SingularityCTC("five-bar", REF, 900, 60)
     assert isinstance(exc.value, InputTypeError)
     with pytest.raises(TypeError, match="reference must be a reference trajectory.*NoneType"):

@@ -86,8 +86,8 @@ def add_parser(sub):
     return p
 
 
-def _pose(flag, value, mech):
-    spec = _MECH[mech]
+def _pose(flag, value, mechanism):
+    spec = _MECH[mechanism]
     k = len(spec["names"])
     given = " ".join(f"{v:g}" for v in value)
     if len(value) != k:
@@ -118,7 +118,7 @@ def check(args):
                          "there is nothing to plan")
 
 
-def closed_loop_verifier(mech, *, eps=0.1, eps_s=None, kp=900.0, kd=60.0, torque_limit=None,
+def closed_loop_verifier(mechanism, *, eps=0.1, eps_s=None, kp=900.0, kd=60.0, torque_limit=None,
                          rate_hz=1000.0, settle_s=0.2):
     """A ``verify`` for :func:`~pkmcross.planning.planner.plan_crossing_search`: track the
     leg with :class:`~pkmcross.control.SingularityCTC` (kp, kd, ε, ε_s) on the KKT plant of
@@ -130,11 +130,11 @@ def closed_loop_verifier(mech, *, eps=0.1, eps_s=None, kp=900.0, kd=60.0, torque
     from pkmcross.plants import kkt_plant
     from pkmcross.simulation import simulate
 
-    plant = kkt_plant(mech)
+    plant = kkt_plant(mechanism)
     eps_s = eps if eps_s is None else eps_s
 
     def verify(ref):
-        res = simulate(plant, SingularityCTC(mech, ref, kp, kd, eps=eps, eps_s=eps_s), ref,
+        res = simulate(plant, SingularityCTC(mechanism, ref, kp, kd, eps=eps, eps_s=eps_s), ref,
                        rate_hz=rate_hz, t_end=ref.t_end + settle_s)
         m = res.metrics
         peak = float(np.max(m["peak_abs_effort"]))

@@ -432,14 +432,14 @@ def _stop_limit_text(st, unit) -> str:
             f"{limit} {unit})")
 
 
-def _units_block(model, results) -> dict:
+def _units_block(mechanism, results) -> dict:
     """metrics.json's ``units``: the mechanism's coordinates, joints and efforts, and the
     unit of each metric key (that of every controller's ``metrics["units"]``)."""
-    eu = list(model.effort_units)
+    eu = list(mechanism.effort_units)
     first = next(iter(results.values()), None)
-    return {"coordinates": {"names": list(model.coordinate_names),
-                            "units": list(model.coordinate_units)},
-            "joints": {"names": list(model.joint_names), "units": list(model.joint_units)},
+    return {"coordinates": {"names": list(mechanism.coordinate_names),
+                            "units": list(mechanism.coordinate_units)},
+            "joints": {"names": list(mechanism.joint_names), "units": list(mechanism.joint_units)},
             "effort": eu[0] if len(set(eu)) == 1 else eu,
             "metrics": dict(first.metrics["units"]) if first is not None else {},
             "note": "SI values; the unit of each metric is under metrics (and in each "

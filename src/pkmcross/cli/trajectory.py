@@ -40,13 +40,13 @@ def trajectory_json(traj) -> dict:
     data["joints"] = {"names": list(m.joint_names), "units": list(m.joint_units)}
     return data
 
-def _spec(flag, mech):
+def _spec(flag, mechanism):
     """(value names, units) of a pose-like flag for a mechanism."""
-    k = 2 if mech == "five-bar" else 3
+    k = 2 if mechanism == "five-bar" else 3
     if flag in _RATE:
         names, units = _RATE[flag]
         return names[:k], units[k - 2]
-    names, units = _POSE[mech]
+    names, units = _POSE[mechanism]
     return names, units
 
 
@@ -104,13 +104,13 @@ def _num(v) -> str:
     return f"{v:g}"
 
 
-def _values(flag, value, mech):
+def _values(flag, value, mechanism):
     """A pose-like flag's values: as many as the mechanism's coordinates, all finite."""
-    names, unit = _spec(flag, mech)
+    names, unit = _spec(flag, mechanism)
     k = len(names)
     given = " ".join(_num(v) for v in value)
     if len(value) != k:
-        who = robots.by_cli_name(mech).who
+        who = robots.by_cli_name(mechanism).who
         raise UsageError(f"{flag} takes {_WORDS[k]} values {' '.join(names)} ({unit}) for "
                          f"{who}, got {len(value)}: {given}")
     if not all(math.isfinite(v) for v in value):
@@ -178,7 +178,7 @@ def _flags_named(message: str) -> str:
     return message
 
 
-def build(args, robot):
+def build(args, mechanism):
     """The reference the flags ask for (after :func:`check`); a crossing the library refuses
     raises UsageError with the library's reason, naming the flags."""
     from pkmcross.reference import TrajectoryError, plan_crossing
@@ -188,15 +188,15 @@ def build(args, robot):
         spec = dict(x_start=args.start, x_end=args.end, x_s=args.cross, xd_s=args.velocity,
                     xdd_s=args.acceleration, t0=t0, t_si=tsi, t_s=ts, t_so=tso, tf=tf)
         try:
-            return plan_crossing(robot, [spec], snap=args.snap, design=args.design or args.snap)
+            return plan_crossing(mechanism, [spec], snap=args.snap, design=args.design or args.snap)
         except TrajectoryError as e:
             raise UsageError("the crossing given by --start --end --cross --velocity "
                              f"--acceleration --times cannot be planned: "
                              f"{_flags_named(str(e))}") from None
     entry = robots.by_case(args._preset)
-    if not isinstance(robot, entry.mechanism_class):     # the preset's own robot (the dyad)
-        robot = entry.build()
-    return entry.preset(robot, snap=args.snap)
+    if not isinstance(mechanism, entry.mechanism_class):     # the preset's own robot (the dyad)
+        mechanism = entry.build()
+    return entry.preset(mechanism, snap=args.snap)
 
 
 def columns(traj, t, kind) -> dict:

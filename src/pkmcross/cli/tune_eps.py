@@ -180,23 +180,23 @@ def check(args):
                          "predicted as zero; give one of them")
 
 
-def _sensor(args, case, mech):
+def _sensor(args, case, mechanism):
     from pkmcross.experiments.cases import trial_sensor
     from pkmcross.simulation import SensorModel
     base = trial_sensor(case) if args.sensor == "trial" else SensorModel()
     if args.noise is None:
         return base
-    k = 1e-3 if mech.joint_units[0] == "m" else math.pi / 180
+    k = 1e-3 if mechanism.joint_units[0] == "m" else math.pi / 180
     return SensorModel(counts_per_rev=base.counts_per_rev, noise_std=args.noise * k,
                        velocity=base.velocity, velocity_noise_std=base.velocity_noise_std,
                        delay=base.delay, offset=base.offset, resolution=base.resolution)
 
 
-def _csv_columns(choice, mech):
+def _csv_columns(choice, mechanism):
     p = choice.prediction
     cols = {"t": p.t, "inv_kappa_A": p.inv_kappa_A, "inv_kappa_Jd": p.inv_kappa_Jd,
             "sigma": p.sigma, "sigma_s": p.sigma_s, "sigma_p": p.sigma_p, "sigma_sp": p.sigma_sp}
-    for j, jn in enumerate(mech.joint_names):
+    for j, jn in enumerate(mechanism.joint_names):
         cols[f"tau_ref_{jn}"] = p.tau_ref[:, j]
         cols[f"torque_excess_{jn}"] = p.torque_excess[:, j]
         cols[f"model_error_{jn}"] = p.model_error[:, j]
@@ -210,14 +210,14 @@ def _fmt(v, k=1.0):
     return ", ".join(f"{x * k:.3g}" for x in np.atleast_1d(v))
 
 
-def _summary(choice, name, mech, args, seconds):
-    prism = mech.joint_units[0] == "m"
+def _summary(choice, name, mechanism, args, seconds):
+    prism = mechanism.joint_units[0] == "m"
     ek, eu = (1e3, "mm") if prism else (180 / math.pi, "deg")
     tu = "N" if prism else "N·m"
     lp = choice.kind == "lpjts"
     p = choice.prediction
     kind = "LPJTS" if lp else "type 2"
-    lines = [f"pkmcross tune-eps: {name} ({kind} crossing, {type(mech).__name__}), "
+    lines = [f"pkmcross tune-eps: {name} ({kind} crossing, {type(mechanism).__name__}), "
              f"{p.t.size} control samples at {args.rate:g} Hz ({seconds:.1f} s)"]
     peak_b = _fmt(p.assumed_error.max(axis=0), ek)
     te = (f"{args.tracking_error:g} {eu}" if args.tracking_error is not None

@@ -98,23 +98,23 @@ class JointController:
 
     name = "controller"
 
-    def __init__(self, model: Mechanism, reference, estimator="desired", on_bad_input="raise",
+    def __init__(self, mechanism: Mechanism, reference, estimator="desired", on_bad_input="raise",
                  torque_limit=None, backend=None):
-        if not isinstance(model, Mechanism):
-            raise InputTypeError(f"model must be a Mechanism (e.g. FiveBar.ls2n()), got "
-                                 f"{type(model).__name__}")
+        if not isinstance(mechanism, Mechanism):
+            raise InputTypeError(f"mechanism must be a Mechanism (e.g. FiveBar.ls2n()), got "
+                                 f"{type(mechanism).__name__}")
         if reference is None or not hasattr(reference, "sample"):
             raise InputTypeError("reference must be a reference trajectory with sample(t) "
                              f"(e.g. paper_table2(robot)), got {type(reference).__name__}")
         if on_bad_input not in ("raise", "hold"):
             raise InputError(f"on_bad_input must be 'raise' or 'hold', got {on_bad_input!r}")
-        self.model = model
+        self.model = mechanism
         self.reference = reference
-        self.n = model.n_dof
-        self.estimator = make_estimator(estimator, model)
+        self.n = mechanism.n_dof
+        self.estimator = make_estimator(estimator, mechanism)
         self.on_bad_input = on_bad_input
         self.torque_limit = _torque_limit(torque_limit, self.n)
-        self._W = np.asarray(model.x_weights, float)
+        self._W = np.asarray(mechanism.x_weights, float)
         self._weighted = not np.all(self._W == 1.0)
         self.backend = compiled.choose_backend(self, backend)
         self._fast = compiled.make_impl(self) if self.backend == "compiled" else None
@@ -254,7 +254,7 @@ class SingularityCTC(JointController):
 
     Parameters
     ----------
-    model : the controller's own mechanism model (may differ from the plant).
+    mechanism : the controller's own mechanism model (may differ from the plant).
     reference : a :class:`~pkmcross.reference.Reference` (``sample(t)``).
     kp, kd : positive-definite gains, 1/s² and 1/s (scalar, (n,) or (n, n)).
     eps, eps_s : thresholds of eqs. (39) and (52) on 1/κ(A), in (0, 0.5). ``eps_s > eps``
@@ -293,13 +293,13 @@ class SingularityCTC(JointController):
 
     name = "singular"
 
-    def __init__(self, model, reference, kp, kd, eps=0.1, eps_s=0.1, eps_p=0.1, eps_sp=None,
+    def __init__(self, mechanism, reference, kp, kd, eps=0.1, eps_s=0.1, eps_p=0.1, eps_sp=None,
                  estimator="desired", overconstraint=None, on_bad_input="raise",
                  row_scale="paper", lpjts_form="eq20", torque_limit=None, backend=None):
-        if not isinstance(model, Mechanism):
-            raise InputTypeError(f"model must be a Mechanism (e.g. FiveBar.ls2n()), got "
-                                 f"{type(model).__name__}")
-        n = model.n_dof
+        if not isinstance(mechanism, Mechanism):
+            raise InputTypeError(f"mechanism must be a Mechanism (e.g. FiveBar.ls2n()), got "
+                                 f"{type(mechanism).__name__}")
+        n = mechanism.n_dof
         if lpjts_form not in ("eq24", "eq20"):
             raise InputError(f"lpjts_form must be 'eq24' or 'eq20', got {lpjts_form!r}")
         self.lpjts_form = lpjts_form
@@ -318,7 +318,7 @@ class SingularityCTC(JointController):
                           "real actuation (tracking degrades; the paper uses eps_s = eps)",
                           ThresholdWarning, stacklevel=2)
         self.v = None if overconstraint is None else real_array("overconstraint", overconstraint, (n,))
-        super().__init__(model, reference, estimator, on_bad_input, torque_limit, backend)
+        super().__init__(mechanism, reference, estimator, on_bad_input, torque_limit, backend)
 
     def model_terms(self, s: State):
         """(M, h, Diagnostics) of the inverse dynamic model at estimated state ``s``."""
@@ -381,16 +381,16 @@ class ClassicalCTC(JointController):
 
     name = "classic"
 
-    def __init__(self, model, reference, kp, kd, estimator="desired", rcond=1e-12,
+    def __init__(self, mechanism, reference, kp, kd, estimator="desired", rcond=1e-12,
                  on_bad_input="raise", torque_limit=None, backend=None):
-        if not isinstance(model, Mechanism):
-            raise InputTypeError(f"model must be a Mechanism (e.g. FiveBar.ls2n()), got "
-                                 f"{type(model).__name__}")
-        n = model.n_dof
+        if not isinstance(mechanism, Mechanism):
+            raise InputTypeError(f"mechanism must be a Mechanism (e.g. FiveBar.ls2n()), got "
+                                 f"{type(mechanism).__name__}")
+        n = mechanism.n_dof
         self.Kp = gain_matrix("kp", kp, n)
         self.Kd = gain_matrix("kd", kd, n)
         self.rcond = real("rcond", rcond, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
-        super().__init__(model, reference, estimator, on_bad_input, torque_limit, backend)
+        super().__init__(mechanism, reference, estimator, on_bad_input, torque_limit, backend)
 
     def _torque(self, t, qa, qa_dot, desired, qt_ddot):
         u = self._aux(qa, qa_dot, desired, qt_ddot)
@@ -422,15 +422,15 @@ class PDFriction(JointController):
 
     name = "pd"
 
-    def __init__(self, model, reference, kp, kd, on_bad_input="raise", torque_limit=None,
+    def __init__(self, mechanism, reference, kp, kd, on_bad_input="raise", torque_limit=None,
                  backend=None):
-        if not isinstance(model, Mechanism):
-            raise InputTypeError(f"model must be a Mechanism (e.g. FiveBar.ls2n()), got "
-                                 f"{type(model).__name__}")
-        n = model.n_dof
+        if not isinstance(mechanism, Mechanism):
+            raise InputTypeError(f"mechanism must be a Mechanism (e.g. FiveBar.ls2n()), got "
+                                 f"{type(mechanism).__name__}")
+        n = mechanism.n_dof
         self.Kp = gain_matrix("kp", kp, n)
         self.Kd = gain_matrix("kd", kd, n)
-        super().__init__(model, reference, "desired", on_bad_input, torque_limit, backend)
+        super().__init__(mechanism, reference, "desired", on_bad_input, torque_limit, backend)
 
     def _torque(self, t, qa, qa_dot, desired, qt_ddot):
         dyn = self.model.dynamics(desired)

@@ -42,8 +42,8 @@ class DesiredEstimator:
     name = "desired"
     flag = 0
 
-    def __init__(self, model: Mechanism):
-        self.model = model
+    def __init__(self, mechanism: Mechanism):
+        self.model = mechanism
 
     def reset(self):
         pass
@@ -58,7 +58,7 @@ class DGMEstimator:
 
     Parameters
     ----------
-    model : the controller's mechanism model.
+    mechanism : the controller's mechanism model.
     eps : threshold of the σ blend used for the extended first-order equation.
 
     The branch at the first call is the one nearest the desired pose (the robot starts on
@@ -67,8 +67,8 @@ class DGMEstimator:
 
     name = "dgm"
 
-    def __init__(self, model: Mechanism, eps: float = 0.1):
-        self.model = model
+    def __init__(self, mechanism: Mechanism, eps: float = 0.1):
+        self.model = mechanism
         self.eps = float(eps)
         self.reset()
 
@@ -141,13 +141,13 @@ class DGMEstimator:
         return State(qa, qd, x, np.asarray(qa_dot, float), qdd, xd)
 
 
-def make_estimator(spec, model):
+def make_estimator(spec, mechanism):
     """``"desired"``, ``"dgm"`` or an object with ``reset()`` and
     ``estimate(t, qa, qa_dot, desired_state)``."""
     if isinstance(spec, str) and spec == "desired":
-        return DesiredEstimator(model)
+        return DesiredEstimator(mechanism)
     if isinstance(spec, str) and spec == "dgm":
-        return DGMEstimator(model)
+        return DGMEstimator(mechanism)
     if hasattr(spec, "estimate") and hasattr(spec, "reset"):
         return spec
     raise InputError(f"estimator must be 'desired', 'dgm' or an estimator object, got {spec!r}")

@@ -178,10 +178,10 @@ class _Kin:
     """(C, Γ) of the model at a state: C = [[B, 0, A], [−Ja, −Jd, Jx]], Γ = (b, d). Uses
     the mechanism's compiled kinematics when it has them (the numpy path otherwise)."""
 
-    def __init__(self, model: Mechanism):
-        self.m = model
-        self.n, self.nd = n, nd = model.n_dof, model.n_d
-        self.spec = mk.spec(model)
+    def __init__(self, mechanism: Mechanism):
+        self.m = mechanism
+        self.n, self.nd = n, nd = mechanism.n_dof, mechanism.n_d
+        self.spec = mk.spec(mechanism)
         self._mk = mk
         self._bufs = [np.empty(sh) for sh in ((n, n), (n, n), (nd, n), (nd, n), (nd, nd), (n,),
                                               (nd,))]
@@ -206,10 +206,10 @@ class _Kin:
         return C, np.concatenate([b, d]), A
 
 
-def _without_coulomb(model: Mechanism):
+def _without_coulomb(mechanism: Mechanism):
     """The model with its Coulomb friction (parameters named fs…) set to zero."""
-    names = [nm for nm in getattr(model, "dynamic_parameter_names", ()) if nm.startswith("fs")]
-    return model.scaled({nm: 0.0 for nm in names}) if names else model
+    names = [nm for nm in getattr(mechanism, "dynamic_parameter_names", ()) if nm.startswith("fs")]
+    return mechanism.scaled({nm: 0.0 for nm in names}) if names else mechanism
 
 
 _UNIT_ERRORS = {"rad": np.radians(1.0), "m": 1e-3}
@@ -222,7 +222,7 @@ class SingularityLQR(JointController):
 
     Parameters
     ----------
-    model : the controller's own mechanism model (with compiled kernels: FiveBar, ThreeRPR,
+    mechanism : the controller's own mechanism model (with compiled kernels: FiveBar, ThreeRPR,
         FiveBarDyad).
     reference : a :class:`~pkmcross.reference.Reference` (tabulated on the control grid).
     rate_hz : design control rate, Hz: the tables are on t0 + k/rate_hz and the gains are
@@ -270,17 +270,17 @@ class SingularityLQR(JointController):
 
     name = "lqr"
 
-    def __init__(self, model, reference, *, rate_hz=1000.0, omega=30.0, position_errors=None,
+    def __init__(self, mechanism, reference, *, rate_hz=1000.0, omega=30.0, position_errors=None,
                  rate_errors=None, torque_scale=None, Q=None, R=None, terminal="dare",
                  horizon=None, feedforward="zoh", eps=0.1, eps_s=None, estimator="desired",
                  prior_weight=0.01, model_dt=None, fd_step=1e-4, table=None,
                  on_bad_input="raise", torque_limit=None, backend=None):
-        if not isinstance(model, Mechanism):
-            raise InputTypeError(f"model must be a Mechanism (e.g. FiveBar.ls2n()), got "
-                                 f"{type(model).__name__}")
-        if mk.spec(model) is None:
+        if not isinstance(mechanism, Mechanism):
+            raise InputTypeError(f"mechanism must be a Mechanism (e.g. FiveBar.ls2n()), got "
+                                 f"{type(mechanism).__name__}")
+        if mk.spec(mechanism) is None:
             raise InputError(f"SingularityLQR linearises the compiled KKT plant of its model; "
-                            f"{type(model).__name__} has no kernels")
+                            f"{type(mechanism).__name__} has no kernels")
         if feedforward not in ("zoh", "ctc"):
             raise InputError(f"feedforward must be 'zoh' or 'ctc', got {feedforward!r}")
         self.rate_hz = real("rate_hz", rate_hz, lo=0.0, lo_open=True, what=" > 0 Hz")
@@ -294,8 +294,8 @@ class SingularityLQR(JointController):
         T = 1.0 / self.rate_hz
         self.model_dt = (min(T / 2, 5e-4) if model_dt is None else
                          real("model_dt", model_dt, lo=0.0, lo_open=True, what=" > 0 s"))
-        super().__init__(model, reference, estimator, on_bad_input, torque_limit, "numpy")
-        n, nd = self.n, model.n_d
+        super().__init__(mechanism, reference, estimator, on_bad_input, torque_limit, "numpy")
+        n, nd = self.n, mechanism.n_d
         self.nd = nd
         self.mq = mq = 2 * n + nd
         self.m = 2 * mq

@@ -133,29 +133,29 @@ class ExperimentConfig:
         return asdict(self)
 
 
-def true_params(model, cfg: ExperimentConfig):
+def true_params(mechanism, cfg: ExperimentConfig):
     """The plant's physical parameters: the model with the config's scalings applied by its
     robot's entry (five-bar: platform mass m3, proximal inertias zz11 and zz21, optional
     distal links as uniform bars — centre at mid-length, inertia m l²/12; 3-RPR: platform
     mass and inertia)."""
     scales = {"m3": cfg.true_m3_scale, "zz": cfg.true_zz_scale,
               "distal_mass": cfg.true_distal_mass}
-    return robots.for_mechanism(model).true_params(model, scales)
+    return robots.for_mechanism(mechanism).true_params(mechanism, scales)
 
 
-def plant_params(model, cfg: ExperimentConfig, base=None):
+def plant_params(mechanism, cfg: ExperimentConfig, base=None):
     """True parameters for the plant of the case: the model (or ``base``, e.g. a perturbed
     copy) with the config's scalings (see :func:`true_params`)."""
-    return true_params(model if base is None else base, cfg)
+    return true_params(mechanism if base is None else base, cfg)
 
 
-def perturbed_plant_params(model, rng, rel: float = 0.1, names=None):
+def perturbed_plant_params(mechanism, rng, rel: float = 0.1, names=None):
     """Plant parameters with each parameter of ``names`` (default: the case's identified
     ones) multiplied by 1 + δ, δ ~ U(−rel, rel) independently, drawn in that order.
     Returns (params, deltas dict)."""
     names = TRIAL_PARAMETERS if names is None else tuple(names)
     d = dict(zip(names, rng.uniform(-rel, rel, size=len(names))))
-    return model.scaled({k: 1 + v for k, v in d.items()}), {k: float(v) for k, v in d.items()}
+    return mechanism.scaled({k: 1 + v for k, v in d.items()}), {k: float(v) for k, v in d.items()}
 
 
 #: tracking error (rad or m) that ends a run with ``on_failed_crossing="stop"``: large, so
@@ -182,7 +182,7 @@ def observer_window(cfg: "ExperimentConfig", settings: dict | None = None) -> in
     return max(2, int(round(float(window_s) * cfg.rate_hz)))
 
 
-def make_observer(model, ref, cfg: "ExperimentConfig", sensor: SensorModel | None = None,
+def make_observer(mechanism, ref, cfg: "ExperimentConfig", sensor: SensorModel | None = None,
                   settings: dict | None = None):
     """The assembly-mode observer of a case (:class:`~pkmcross.observer.observer.ModeObserver`):
     the model, the encoder noise of ``sensor`` (default the case's trial sensor; at least
@@ -194,11 +194,11 @@ def make_observer(model, ref, cfg: "ExperimentConfig", sensor: SensorModel | Non
     for k, v in CASES[cfg.case].robot.observer.items():    # the robot's own settings
         kw.setdefault(k, v)
     noise = max(position_noise(sensor), OBSERVER_NOISE_FLOOR)
-    return ModeObserver(model, cfg.rate_hz, kind=getattr(ref, "kind", "type2"),
+    return ModeObserver(mechanism, cfg.rate_hz, kind=getattr(ref, "kind", "type2"),
                         noise_std=noise, parameters=CASES[cfg.case].trial_parameters, **kw)
 
 
-def make_controller(name: str, model, reference, cfg: ExperimentConfig):
+def make_controller(name: str, mechanism, reference, cfg: ExperimentConfig):
     """``singular`` (eq. 18 for type 2; eqs. 20–21 form for LPJTS), ``singular-eq24`` (the
     paper's LPJTS form), ``classic`` (eq. 12), ``pd`` or ``lqr`` (the singularity-robust LQR
     peer, :class:`~pkmcross.control.lqr.SingularityLQR`, at the config's rate, ω and ε);
@@ -208,35 +208,36 @@ def make_controller(name: str, model, reference, cfg: ExperimentConfig):
     actuated block: the proximal inertias zz11, zz21 on the five-bar); where the actuators
     carry no inertia of their own, the diagonal of the joint-space inertia of eq. (12) at
     the start of the reference."""
-    ctrl = _make_controller(name, model, reference, cfg)
+    ctrl = _make_controller(name, mechanism, reference, cfg)
     ctrl.name = name
     return ctrl
 
 
-def _pd_inertia(model, reference):
+def _pd_inertia(mechanism, reference):
     s = reference.state(reference.t_start)
-    dyn = model.dynamics(s)
-    Z = np.diag(dyn.Ma[:, :model.n_dof]).copy()
+    dyn = mechanism.dynamics(s)
+    Z = np.diag(dyn.Ma[:, :mechanism.n_dof]).copy()
     if np.all(Z > 0):
         return Z
-    M, _ = joint_space_classical(model.kinematics(s), dyn, model.n_dof)
+    M, _ = joint_space_classical(mechanism.kinematics(s), dyn, mechanism.n_dof)
     return np.abs(np.diag(M))
 
 
-def _make_controller(name, model, reference, cfg):
+def _make_controller(name, mechanism, reference, cfg):
     kp, kd = cfg.omega**2, 2 * cfg.zeta * cfg.omega
     if name in ("singular", "singular-eq24"):
-        return SingularityCTC(model, reference, kp, kd, eps=cfg.eps, eps_s=cfg.eps_s,
+        return SingularityCTC(mechanism, reference, kp, kd, eps=cfg.eps, eps_s=cfg.eps_s,
                               eps_p=cfg.eps_p, eps_sp=cfg.eps_p, estimator=cfg.estimator,
                               row_scale=cfg.row_scale, backend=cfg.backend,
                               lpjts_form="eq24" if name == "singular-eq24" else "eq20")
     if name == "classic":
-        return ClassicalCTC(model, reference, kp, kd, estimator=cfg.estimator, backend=cfg.backend)
+        return ClassicalCTC(mechanism, reference, kp, kd, estimator=cfg.estimator,
+                            backend=cfg.backend)
     if name == "pd":
-        Z = _pd_inertia(model, reference)
-        return PDFriction(model, reference, Z * kp, Z * kd, backend=cfg.backend)
+        Z = _pd_inertia(mechanism, reference)
+        return PDFriction(mechanism, reference, Z * kp, Z * kd, backend=cfg.backend)
     if name == "lqr" and name in CASES[cfg.case].controllers:
-        return SingularityLQR(model, reference, rate_hz=cfg.rate_hz, omega=cfg.omega,
+        return SingularityLQR(mechanism, reference, rate_hz=cfg.rate_hz, omega=cfg.omega,
                               eps=cfg.eps, eps_s=cfg.eps_s, estimator=cfg.estimator,
                               backend=cfg.backend if cfg.estimator == "desired" else "numpy")
     raise ValueError(f"controller must be one of {CASES[cfg.case].controllers}, got {name!r}")

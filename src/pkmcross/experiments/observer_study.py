@@ -160,7 +160,7 @@ def _reference(case, settings):
     return _REFS[key]
 
 
-def _paper_variant(model, speed, rotation):
+def _paper_variant(mechanism, speed, rotation):
     """Table 2's round trip with the crossing speed scaled and the crossing acceleration
     turned by ``rotation`` rad off the criterion direction (the criterion check relaxed)."""
     A, B, S = (0.0, 0.15), (0.0, 0.02), (-0.048, 0.067)
@@ -173,7 +173,7 @@ def _paper_variant(model, speed, rotation):
         a = row["xdd_s"]
         sp["xdd_s"] = (c * a[0] - s * a[1], s * a[0] + c * a[1])
         specs.append(sp)
-    return plan_crossing(model, specs, criterion_tol=1.0, tangent_tol=0.01,
+    return plan_crossing(mechanism, specs, criterion_tol=1.0, tangent_tol=0.01,
                          name=f"paper-variant(speed×{speed:g}, ẍ_s {math.degrees(rotation):g}°)")
 
 
@@ -213,7 +213,7 @@ def _model_of(spec):
     return _reference(spec["case"], spec["settings"])[0]
 
 
-def _would_stop(res, model, eps=0.1):
+def _would_stop(res, mechanism, eps=0.1):
     """First time the observer confidently contradicts the planned mode in a watching run
     where a stop would act on it (the rule of ``simulate(on_failed_crossing="stop")``: outside
     the planned σ < 1 zone, the robot clear of the singularity or the grace time past), None
@@ -231,9 +231,9 @@ def _would_stop(res, model, eps=0.1):
             if zone_end is None or res.t[k] - zone_end >= STOP_GRACE_S - 1e-12:
                 return float(res.t[k])
             qd = (res.qd[max(0, k - lag)] if res.qd is not None and kind == "lpjts"
-                  else model.passive(res.observed_x[k], res.qa[k]))
+                  else mechanism.passive(res.observed_x[k], res.qa[k]))
             try:
-                if branch_sigma(model, res.observed_x[k], res.qa[k], qd, kind, eps) >= 1.0:
+                if branch_sigma(mechanism, res.observed_x[k], res.qa[k], qd, kind, eps) >= 1.0:
                     return float(res.t[k])
             except ValueError:
                 continue

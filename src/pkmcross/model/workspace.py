@@ -92,7 +92,7 @@ class WorkspaceMap:
         return float((self.X[0, 1] - self.X[0, 0]) * (self.Y[1, 0] - self.Y[0, 0]))
 
 
-def workspace_map(robot, working_mode=None, points=None, n: int = 400,
+def workspace_map(mechanism, working_mode=None, points=None, n: int = 400,
                   bounds=None, phi=None) -> WorkspaceMap:
     """Reachable workspace of ``working_mode`` with its two aspects and singularity curves.
 
@@ -103,61 +103,62 @@ def workspace_map(robot, working_mode=None, points=None, n: int = 400,
     mapped through its five-bar. For a :class:`~pkmcross.model.ThreeRPR`, ``phi``
     (rad, required) is the orientation of the slice (see the module docstring).
     """
-    if isinstance(robot, ThreeRPR):
-        return _rpr_slice(robot, phi, points, n, bounds)
+    if isinstance(mechanism, ThreeRPR):
+        return _rpr_slice(mechanism, phi, points, n, bounds)
     if phi is not None:
-        raise InputError(f"phi is the orientation of a 3-RPR slice; a {type(robot).__name__} "
+        raise InputError(f"phi is the orientation of a 3-RPR slice; a {type(mechanism).__name__} "
                         "has no platform orientation")
-    robot = getattr(robot, "five_bar", robot)
-    if not isinstance(robot, FiveBar):
-        raise InputTypeError(f"no workspace map for a {type(robot).__name__}")
-    wm = tuple(robot.working_mode_default if working_mode is None else working_mode)
+    mechanism = getattr(mechanism, "five_bar", mechanism)
+    if not isinstance(mechanism, FiveBar):
+        raise InputTypeError(f"no workspace map for a {type(mechanism).__name__}")
+    wm = tuple(mechanism.working_mode_default if working_mode is None else working_mode)
     pts = PAPER_POINTS if points is None else points
     if bounds is None:
-        X, Y = robot.grid(n)
+        X, Y = mechanism.grid(n)
     else:
         X, Y = np.meshgrid(np.linspace(bounds[0], bounds[1], n), np.linspace(bounds[2], bounds[3], n))
-    s = robot.singularity_indicator(np.stack([X, Y], -1), wm)
+    s = mechanism.singularity_indicator(np.stack([X, Y], -1), wm)
     aspect = np.where(np.isfinite(s), np.where(s >= 0, 1, -1), 0)
     located = {}
     for name, p in pts.items():
-        qa = robot.igm(p, wm)
+        qa = mechanism.igm(p, wm)
         located[name] = {"x": np.asarray(p, float), "qa": qa,
-                         "assembly_mode": robot.assembly_mode(p, qa),
-                         "working_mode": list(robot.working_mode(p, qa))}
-    return WorkspaceMap(wm, X, Y, aspect, robot.type1_curves(), robot.type2_locus(wm, n), located,
-                        mechanism=type(robot).__name__, fixed=robot.fixed_points())
+                         "assembly_mode": mechanism.assembly_mode(p, qa),
+                         "working_mode": list(mechanism.working_mode(p, qa))}
+    return WorkspaceMap(wm, X, Y, aspect, mechanism.type1_curves(),
+                        mechanism.type2_locus(wm, n), located,
+                        mechanism=type(mechanism).__name__, fixed=mechanism.fixed_points())
 
 
-def _rpr_slice(robot: ThreeRPR, phi, points, n, bounds) -> WorkspaceMap:
+def _rpr_slice(mechanism: ThreeRPR, phi, points, n, bounds) -> WorkspaceMap:
     if phi is None:
         raise InputError("a 3-RPR workspace map is a slice at one platform orientation: "
                         "give phi (rad)")
     phi = float(phi)
     if not np.isfinite(phi):
         raise InputError(f"phi must be a finite orientation in rad, got {phi!r}")
-    wm = tuple(robot.working_mode_default)
+    wm = tuple(mechanism.working_mode_default)
     if bounds is None:
-        x0, x1, y0, y1 = robot.bounding_box()
+        x0, x1, y0, y1 = mechanism.bounding_box()
     else:
         x0, x1, y0, y1 = bounds
     X, Y = np.meshgrid(np.linspace(x0, x1, n), np.linspace(y0, y1, n))
-    s = robot.singularity_indicator(np.stack([X, Y, np.full_like(X, phi)], -1), wm)
+    s = mechanism.singularity_indicator(np.stack([X, Y, np.full_like(X, phi)], -1), wm)
     aspect = np.where(np.isfinite(s), np.where(s >= 0, 1, -1), 0)
     located = {}
     for name, p in ({} if points is None else points).items():
         p = np.asarray(p, float)
         x = np.array([p[0], p[1], phi]) if p.shape == (2,) else p
-        qa = robot.igm(x, wm)
-        located[name] = {"x": x, "qa": qa, "assembly_mode": robot.assembly_mode(x, qa),
-                         "working_mode": list(robot.working_mode(x, qa))}
-    arcs, labels = stroke_limit_curves(robot, phi)
-    return WorkspaceMap(wm, X, Y, aspect, arcs, robot.type2_curves(phi, n), located,
-                        mechanism=type(robot).__name__, phi=phi, type1_labels=tuple(labels),
-                        fixed=robot.fixed_points())
+        qa = mechanism.igm(x, wm)
+        located[name] = {"x": x, "qa": qa, "assembly_mode": mechanism.assembly_mode(x, qa),
+                         "working_mode": list(mechanism.working_mode(x, qa))}
+    arcs, labels = stroke_limit_curves(mechanism, phi)
+    return WorkspaceMap(wm, X, Y, aspect, arcs, mechanism.type2_curves(phi, n), located,
+                        mechanism=type(mechanism).__name__, phi=phi, type1_labels=tuple(labels),
+                        fixed=mechanism.fixed_points())
 
 
-def stroke_limit_curves(robot: ThreeRPR, phi: float, n: int = 2000):
+def stroke_limit_curves(mechanism: ThreeRPR, phi: float, n: int = 2000):
     """Stroke-limit curves of the 3-RPR slice at orientation ``phi`` (rad).
 
     At fixed φ, leg i is at length ρ exactly when B1 lies on the circle of radius ρ about
@@ -170,9 +171,9 @@ def stroke_limit_curves(robot: ThreeRPR, phi: float, n: int = 2000):
     """
     c, s = np.cos(phi), np.sin(phi)
     R = np.array([[c, -s], [s, c]])
-    b = robot.platform_joints
-    C = robot.base_points - b @ R.T
-    lo, hi = robot.rho_min, robot.rho_max
+    b = mechanism.platform_joints
+    C = mechanism.base_points - b @ R.T
+    lo, hi = mechanism.rho_min, mechanism.rho_max
     tol = 1e-12 * max(hi, 1.0)
 
     def others_ok(i, P):

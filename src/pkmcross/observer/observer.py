@@ -122,12 +122,12 @@ class ModeDecision:
     held: bool = False
 
 
-def has_passive_branches(model) -> bool:
-    """Whether the passive joints of ``model`` have branches of their own (more than one
+def has_passive_branches(mechanism) -> bool:
+    """Whether the passive joints of ``mechanism`` have branches of their own (more than one
     ``qd`` closing the loops at a pose: the dyad's elbow), i.e. an LPJTS mode to observe;
     mechanisms whose passive joints the pose fixes keep the default
     :meth:`~pkmcross.model.Mechanism.passive_branches`."""
-    return type(model).passive_branches is not Mechanism.passive_branches
+    return type(mechanism).passive_branches is not Mechanism.passive_branches
 
 
 def position_noise(sensor=None, noise_std=None, step=None) -> float:
@@ -289,7 +289,7 @@ class ModeObserver:
 
     Parameters
     ----------
-    model : the mechanism model (the controller's; the plant may differ).
+    mechanism : the mechanism model (the controller's; the plant may differ).
     rate_hz : sample rate of the stream, Hz (samples must be 1/rate apart).
     kind : ``"type2"`` — the mode is the assembly mode, sign of det A; ``"lpjts"`` — the
         passive-leg mode, sign of det J_d (the dyad's elbow). Both decide among every
@@ -337,25 +337,25 @@ class ModeObserver:
     Raises ``ValueError`` naming the value at construction.
     """
 
-    def __init__(self, model, rate_hz, *, kind="type2", sensor=None, noise_std=None,
+    def __init__(self, mechanism, rate_hz, *, kind="type2", sensor=None, noise_std=None,
                  parameters=None, rel=0.1, window_s=0.25, min_window_s=0.01, threshold=10.0,
                  merge_distance=2e-3, merge_angle=0.02, velocity_halfwidth=3,
                  ambiguous_velocity=0.04, max_ambiguous=24, coulomb_velocity=0.01,
                  max_hypotheses=8, gauss_newton_steps=4, dgm_every=1, max_dispersion=4.0,
                  max_parameter_error=None, merge_noise=3.0, regular_inv_kappa=0.2,
                  confirm_samples=5, refit_every=10, skip_llr=None, backend=None):
-        if not isinstance(model, Mechanism):
-            raise InputTypeError(f"model must be a Mechanism (e.g. FiveBar.ls2n()), got "
-                                 f"{type(model).__name__}")
+        if not isinstance(mechanism, Mechanism):
+            raise InputTypeError(f"mechanism must be a Mechanism (e.g. FiveBar.ls2n()), got "
+                                 f"{type(mechanism).__name__}")
         if kind not in ("type2", "lpjts"):
             raise InputError(f"kind must be 'type2' or 'lpjts', got {kind!r}")
-        if kind == "lpjts" and not has_passive_branches(model):
+        if kind == "lpjts" and not has_passive_branches(mechanism):
             raise InputError(
                 f"kind='lpjts' decides the passive legs' branch (the sign of det J_d, e.g. the "
-                f"elbow of FiveBarDyad's dyad), but a {type(model).__name__} has one passive "
+                f"elbow of FiveBarDyad's dyad), but a {type(mechanism).__name__} has one passive "
                 "branch at every pose (no LPJTS mode to tell apart): use kind='type2' or a "
                 "mechanism with a passive dyad (FiveBarDyad)")
-        self.model, self.kind = model, kind
+        self.model, self.kind = mechanism, kind
         self.rate_hz = real("rate_hz", rate_hz, lo=0.0, lo_open=True, what=" > 0 Hz")
         self.T = 1.0 / self.rate_hz
         if sensor is not None and noise_std is not None:
@@ -371,18 +371,18 @@ class ModeObserver:
         self.rel = real("rel", rel, lo=0.0, lo_open=True, hi=1.0, hi_open=True)
         self.s_prior = self.rel / math.sqrt(3.0)
         if parameters is None:
-            parameters = tuple(k for k in model.dynamic_parameter_names
-                               if _param_value(model, k) != 0.0)
+            parameters = tuple(k for k in mechanism.dynamic_parameter_names
+                               if _param_value(mechanism, k) != 0.0)
         parameters = tuple(parameters)
-        unknown = [k for k in parameters if k not in model.dynamic_parameter_names]
+        unknown = [k for k in parameters if k not in mechanism.dynamic_parameter_names]
         if unknown:
             raise InputError(f"parameters {unknown} are not dynamic parameters of "
-                            f"{type(model).__name__}; expected some of "
-                            f"{list(model.dynamic_parameter_names)}")
+                            f"{type(mechanism).__name__}; expected some of "
+                            f"{list(mechanism.dynamic_parameter_names)}")
         if not parameters:
             raise InputError("parameters must name at least one dynamic parameter")
         self.parameters = parameters
-        self.copies = [model] + [model.scaled({k: 2.0}) for k in parameters]
+        self.copies = [mechanism] + [mechanism.scaled({k: 2.0}) for k in parameters]
         self.window = max(2, int(round(real("window_s", window_s, lo=0.0, lo_open=True,
                                                 what=" > 0 s") * self.rate_hz)))
         self.min_window = max(2, int(round(real("min_window_s", min_window_s, lo=0.0,
@@ -413,15 +413,15 @@ class ModeObserver:
                                          lo_open=True))
         if backend not in (None, "numpy", "compiled"):
             raise InputError(f"backend must be 'numpy', 'compiled' or None, got {backend!r}")
-        spec = mk.spec(model)
+        spec = mk.spec(mechanism)
         if backend == "compiled" and spec is None:
-            raise InputError(f"backend='compiled' needs kernels for {type(model).__name__}; "
+            raise InputError(f"backend='compiled' needs kernels for {type(mechanism).__name__}; "
                             "use backend='numpy'")
         self.backend = backend or ("compiled" if spec is not None else "numpy")
         if self.backend == "compiled":
             self._mid = spec[0]
             self._P = np.ascontiguousarray([mk.spec(c)[1] for c in self.copies], dtype=float)
-            self._W = np.ascontiguousarray(model.x_weights, dtype=float)
+            self._W = np.ascontiguousarray(mechanism.x_weights, dtype=float)
         self.reset()
 
     # ---- state --------------------------------------------------------------------------
@@ -934,16 +934,16 @@ class ModeObserver:
                 "backend": self.backend}
 
 
-def _param_value(model, name):
+def _param_value(mechanism, name):
     """Current value of a dynamic parameter (through ``scaled``: 2·v − v)."""
     try:
-        a = model.scaled({name: 2.0})
+        a = mechanism.scaled({name: 2.0})
     except (ValueError, NotImplementedError):
         return 0.0
-    sa, sb = mk.spec(a), mk.spec(model)
+    sa, sb = mk.spec(a), mk.spec(mechanism)
     if sa is not None:
         return float(np.max(np.abs(sa[1] - sb[1])))
-    return 1.0 if a != model else 0.0
+    return 1.0 if a != mechanism else 0.0
 
 
 def _vec(name, v, n):
@@ -978,7 +978,7 @@ def replay(observer: ModeObserver, t, qa, qa_dot, tau_prev, n_valid=None) -> dic
 
 # ---- after a failed crossing: stop in the observed branch ---------------------------------------
 
-def brake_torque(model, x, qd, qa, qa_dot, gain, limit=None):
+def brake_torque(mechanism, x, qd, qa, qa_dot, gain, limit=None):
     """Torque that brings the joints to rest in the branch (x, qd), within ``limit``.
 
     Computed torque on the classical model of that branch (eq. 12): τ = M (−gain q̇a) + c,
@@ -987,11 +987,11 @@ def brake_torque(model, x, qd, qa, qa_dot, gain, limit=None):
     vector is scaled down to it, which keeps the joints decelerating along their current
     direction. gain : 1/s.
     """
-    n = model.n_dof
-    s = model.state(np.asarray(x, float), np.asarray(qa, float), qa_dot=np.asarray(qa_dot, float),
-                    qd=np.asarray(qd, float))
-    M, h = joint_space_classical(model.kinematics(s), model.dynamics(s), n)
-    c = h - model.friction(qa_dot, 0.0)
+    n = mechanism.n_dof
+    s = mechanism.state(np.asarray(x, float), np.asarray(qa, float),
+                        qa_dot=np.asarray(qa_dot, float), qd=np.asarray(qd, float))
+    M, h = joint_space_classical(mechanism.kinematics(s), mechanism.dynamics(s), n)
+    c = h - mechanism.friction(qa_dot, 0.0)
     tau = M @ (-float(gain) * np.asarray(qa_dot, float)) + c
     if limit is not None:
         lim = np.broadcast_to(np.asarray(limit, float), (n,))
@@ -1001,56 +1001,56 @@ def brake_torque(model, x, qd, qa, qa_dot, gain, limit=None):
     return tau
 
 
-def branch_spread(model, x, qa, qd):
+def branch_spread(mechanism, x, qa, qd):
     """(‖W A⁻¹B‖_F, ‖J_d⁻¹(J_x A⁻¹B + J_a)‖_F) at a branch: how far a unit error of the
     joint readings moves the branch's platform pose (weighted coordinates, m) and its
     passive joints (rad) — by eqs. (1)–(2). Large near the singularities, where the DGM of a
     noisy reading scatters; inf on them."""
-    A, B, Jx, Ja, Jd = model.first_order(np.asarray(x, float), np.asarray(qa, float),
-                                         np.asarray(qd, float))
+    A, B, Jx, Ja, Jd = mechanism.first_order(np.asarray(x, float), np.asarray(qa, float),
+                                             np.asarray(qd, float))
     try:
         G = np.linalg.solve(A, B)
-        sx = float(np.linalg.norm(model.x_weights[:, None] * G))
-        sd = float(np.linalg.norm(np.linalg.solve(Jd, Jx @ G + Ja))) if model.n_d else 0.0
+        sx = float(np.linalg.norm(mechanism.x_weights[:, None] * G))
+        sd = float(np.linalg.norm(np.linalg.solve(Jd, Jx @ G + Ja))) if mechanism.n_d else 0.0
     except np.linalg.LinAlgError:
         return float("inf"), float("inf")
     return sx, sd
 
 
-def branch_inv_kappa(model, x, qa, qd, kind="type2") -> float:
+def branch_inv_kappa(mechanism, x, qa, qd, kind="type2") -> float:
     """1/κ at a branch: of A in weighted coordinates (type 2) or of J_d (LPJTS)."""
-    A, _, _, _, Jd = model.first_order(np.asarray(x, float), np.asarray(qa, float),
-                                       np.asarray(qd, float))
-    return float(inv_cond(Jd) if kind == "lpjts" else inv_cond(A / model.x_weights))
+    A, _, _, _, Jd = mechanism.first_order(np.asarray(x, float), np.asarray(qa, float),
+                                           np.asarray(qd, float))
+    return float(inv_cond(Jd) if kind == "lpjts" else inv_cond(A / mechanism.x_weights))
 
 
-def branch_sigma(model, x, qa, qd, kind="type2", eps=0.1) -> float:
+def branch_sigma(mechanism, x, qa, qd, kind="type2", eps=0.1) -> float:
     """σ of eq. (39) (type 2: 1/κ(A) in weighted coordinates) or eq. (42) (LPJTS: 1/κ(J_d))
     at a branch (x, qd) of joints qa: 1 away from the singularity, < 1 near it."""
-    A, _, _, _, Jd = model.first_order(np.asarray(x, float), np.asarray(qa, float),
-                                       np.asarray(qd, float))
-    ik = inv_cond(Jd) if kind == "lpjts" else inv_cond(A / model.x_weights)
+    A, _, _, _, Jd = mechanism.first_order(np.asarray(x, float), np.asarray(qa, float),
+                                           np.asarray(qd, float))
+    ik = inv_cond(Jd) if kind == "lpjts" else inv_cond(A / mechanism.x_weights)
     return float(sigma_blend(ik, eps))
 
 
-def branch_at(model, qa, x_prev, qd_prev):
+def branch_at(mechanism, qa, x_prev, qd_prev):
     """(x, qd): the branch at joints ``qa`` continuing (x_prev, qd_prev) — the DGM branch
     nearest x_prev and its passive branch nearest qd_prev (the previous values are kept when
     qa cannot be assembled)."""
     try:
-        x, q_used = model.dgm_consistent(np.asarray(qa, float), np.asarray(x_prev, float))
+        x, q_used = mechanism.dgm_consistent(np.asarray(qa, float), np.asarray(x_prev, float))
     except ValueError:
         return np.asarray(x_prev, float), np.asarray(qd_prev, float)
     qd = np.asarray(qd_prev, float)
-    if model.n_d:
+    if mechanism.n_d:
         try:
-            qd = model.passive_nearest(x, q_used, qd_prev)
+            qd = mechanism.passive_nearest(x, q_used, qd_prev)
         except ValueError:
             pass
     return np.asarray(x, float), qd
 
 
-def stop_outcome(rec, filled, k_stop, kind, model, limit, x_branch, qd_branch, T,
+def stop_outcome(rec, filled, k_stop, kind, mechanism, limit, x_branch, qd_branch, T,
                  rest_speed=0.01, rest_time=0.05) -> dict:
     """How a stop ended (plain data): ``at_rest`` (every joint slower than ``rest_speed``,
     joint units/s, over the last ``rest_time`` s), ``in_observed_mode`` (the plant in the
@@ -1069,13 +1069,13 @@ def stop_outcome(rec, filled, k_stop, kind, model, limit, x_branch, qd_branch, T
     in_mode = None
     try:
         if kind == "lpjts" and rec.get("qd") is not None:
-            cands = model.passive_branches(x, qa)
+            cands = mechanism.passive_branches(x, qa)
             dist = [_angle_distance(c, rec["qd"][f - 1]) for c in cands]
             mine = [_angle_distance(c, qd_branch) for c in cands]
         else:
-            cands = model.dgm_branches(qa)
-            dist = [model.branch_distance(c, x) for c in cands]
-            mine = [model.branch_distance(c, x_branch) for c in cands]
+            cands = mechanism.dgm_branches(qa)
+            dist = [mechanism.branch_distance(c, x) for c in cands]
+            mine = [mechanism.branch_distance(c, x_branch) for c in cands]
         if len(cands):
             in_mode = bool(int(np.argmin(dist)) == int(np.argmin(mine)))
     except ValueError:
@@ -1109,8 +1109,8 @@ class ObserverDGMEstimator(DGMEstimator):
 
     name = "dgm-observed"
 
-    def __init__(self, model, eps=0.1):
-        super().__init__(model, eps)
+    def __init__(self, mechanism, eps=0.1):
+        super().__init__(mechanism, eps)
         self.follow(None)
 
     def follow(self, decision):

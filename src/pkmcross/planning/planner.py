@@ -121,10 +121,10 @@ _BOUNDS = dict(f_in=(1.0, 4.0), f_out=(1.0, 4.0), f_arc=(0.05, 0.6), beta=3.0, t
 _K_STRAIGHT = 50.0                # a straight leg may last up to 50 reference durations
 
 
-def _unit(mech) -> str:
+def _unit(mechanism) -> str:
     """Unit of the actuator efforts: N·m (revolute), N (prismatic), or both."""
     u = {"rad": "N·m", "m": "N"}
-    units = sorted({u.get(j, "N·m") for j in mech.joint_units})
+    units = sorted({u.get(j, "N·m") for j in mechanism.joint_units})
     return units[0] if len(units) == 1 else "N or N·m"
 
 
@@ -271,8 +271,8 @@ class PlanResult:
 
 # ------------------------------------------------------------------ predicted torque
 
-def _controller(mech, reference, eps, eps_s):
-    return SingularityCTC(mech, reference, kp=900.0, kd=60.0, eps=eps, eps_s=eps_s)
+def _controller(mechanism, reference, eps, eps_s):
+    return SingularityCTC(mechanism, reference, kp=900.0, kd=60.0, eps=eps, eps_s=eps_s)
 
 
 def _torque_on(ctrl, t, qa, qa_dot, scale=1.0, sigma_s=None):
@@ -320,36 +320,36 @@ def predicted_torque(reference, *, rate_hz: float = 1000.0, eps: float = 0.1,
 
 # ------------------------------------------------------------------ locus geometry
 
-def _grad(mech, x, wm, h=1e-7):
+def _grad(mechanism, x, wm, h=1e-7):
     """∇s (n,) of the type 2 indicator at x, central differences, plain coordinates."""
-    n = mech.n_dof
+    n = mechanism.n_dof
     E = np.eye(n) * h
-    s = mech.singularity_indicator(np.vstack([x + E, x - E]), wm)
+    s = mechanism.singularity_indicator(np.vstack([x + E, x - E]), wm)
     return (s[:n] - s[n:]) / (2 * h)
 
 
-def _project(mech, x, wm, W, iters=12):
+def _project(mechanism, x, wm, W, iters=12):
     """Newton steps along the weighted gradient onto s = 0; None when that fails."""
     x = np.array(x, float)
     for _ in range(iters):
-        s = float(mech.singularity_indicator(x, wm))
+        s = float(mechanism.singularity_indicator(x, wm))
         if not np.isfinite(s):
             return None
         if abs(s) < 1e-12:
             return x
-        gw = _grad(mech, x, wm) / W                    # ∂s/∂(W x)
+        gw = _grad(mechanism, x, wm) / W                    # ∂s/∂(W x)
         g2 = gw @ gw
         if not np.isfinite(g2) or g2 == 0:
             return None
         x = x - (s * gw / g2) / W
-    s = float(mech.singularity_indicator(x, wm))
+    s = float(mechanism.singularity_indicator(x, wm))
     return x if np.isfinite(s) and abs(s) < 1e-9 else None
 
 
-def _frame(mech, x_s, wm, W):
+def _frame(mechanism, x_s, wm, W):
     """(n̂, T): unit locus normal in weighted coordinates (along ∇s) and an orthonormal
     basis T (n − 1, n) of the tangent space, weighted; (None, None) without a normal."""
-    gw = _grad(mech, x_s, wm) / W
+    gw = _grad(mechanism, x_s, wm) / W
     ng = np.linalg.norm(gw)
     if not np.isfinite(ng) or ng == 0:
         return None, None
@@ -357,16 +357,16 @@ def _frame(mech, x_s, wm, W):
     return nh, np.linalg.svd(nh[None, :])[2][1:]
 
 
-def _admissible(mech, x_s, xd_s, wm, W):
+def _admissible(mechanism, x_s, xd_s, wm, W):
     """(p, D): the accelerations satisfying the type 2 criterion at (x_s, ẋ_s) are
     W⁻¹(p + Dᵀβ) — p the one of least weighted norm, D (n − 1, n) an orthonormal basis of
     the plane's directions, both weighted — read off :func:`design_acceleration`."""
-    n = mech.n_dof
+    n = mechanism.n_dof
     mag = 10.0
     for _ in range(6):
         try:
-            a_plus = design_acceleration(mech, x_s, xd_s, mag, wm, hint=np.ones(n) / W) * W
-            a_minus = design_acceleration(mech, x_s, xd_s, mag, wm, hint=-np.ones(n) / W) * W
+            a_plus = design_acceleration(mechanism, x_s, xd_s, mag, wm, hint=np.ones(n) / W) * W
+            a_minus = design_acceleration(mechanism, x_s, xd_s, mag, wm, hint=-np.ones(n) / W) * W
             break
         except TrajectoryError as e:
             if "at least" not in str(e):
@@ -376,7 +376,7 @@ def _admissible(mech, x_s, xd_s, wm, W):
     dirs = []
     for h in [np.ones(n)] + list(np.eye(n)):
         try:
-            d = design_acceleration(mech, x_s, xd_s, mag, wm, hint=h / W) * W - p
+            d = design_acceleration(mechanism, x_s, xd_s, mag, wm, hint=h / W) * W - p
         except TrajectoryError:
             continue
         for e in dirs:
@@ -388,13 +388,13 @@ def _admissible(mech, x_s, xd_s, wm, W):
     return p, np.array(dirs).reshape(len(dirs), n)
 
 
-def _friction(mech, qa_dot):
+def _friction(mechanism, qa_dot):
     """Actuator friction of each row of qa_dot (N, n) → (N, n)."""
-    qa_dot = np.asarray(qa_dot, float).reshape(-1, mech.n_dof)
-    return np.array([mech.friction(q) for q in qa_dot]).reshape(qa_dot.shape)
+    qa_dot = np.asarray(qa_dot, float).reshape(-1, mechanism.n_dof)
+    return np.array([mechanism.friction(q) for q in qa_dot]).reshape(qa_dot.shape)
 
 
-def friction_floor(mech, poses, working_mode=None):
+def friction_floor(mechanism, poses, working_mode=None):
     """A lower bound on the peak actuator effort of any rest-to-rest motion through
     ``poses`` (consecutive legs), from the actuators' friction alone — cheap, before any
     search. Returns (bound, joint index) or (0.0, None) when it does not apply.
@@ -407,27 +407,28 @@ def friction_floor(mech, poses, working_mode=None):
     differs between consecutive poses). It holds for the plant in closed loop (its smoothed
     Coulomb sign takes less only below its regularising velocity) and for the model's
     torque outside the singular zone; it is a floor, far below what a crossing needs."""
-    n = mech.n_dof
-    wm = tuple(mech.working_mode_default if working_mode is None else working_mode)
+    n = mechanism.n_dof
+    wm = tuple(mechanism.working_mode_default if working_mode is None else working_mode)
     z = np.zeros(n)
     fs, off = np.empty(n), np.empty(n)
     for j in range(n):                          # ±e and ±2e: the viscous part cancels
         e = np.zeros(n)
         e[j] = 1e-9
-        f1 = np.asarray(mech.friction(e))[j] - np.asarray(mech.friction(-e))[j]
-        f2 = np.asarray(mech.friction(2 * e))[j] - np.asarray(mech.friction(-2 * e))[j]
+        f1 = np.asarray(mechanism.friction(e))[j] - np.asarray(mechanism.friction(-e))[j]
+        f2 = np.asarray(mechanism.friction(2 * e))[j] - np.asarray(mechanism.friction(-2 * e))[j]
         fs[j] = f1 - 0.5 * f2
-        off[j] = 0.5 * (np.asarray(mech.friction(e))[j] + np.asarray(mech.friction(-e))[j])
-    qs = [np.asarray(mech.igm(np.asarray(x, float), wm), float) for x in poses]
+        off[j] = 0.5 * (np.asarray(mechanism.friction(e))[j]
+                        + np.asarray(mechanism.friction(-e))[j])
+    qs = [np.asarray(mechanism.igm(np.asarray(x, float), wm), float) for x in poses]
     for x, q in zip(poses, qs):                  # a static load (gravity): no bound
-        st = mech.state(np.asarray(x, float), q)
-        h = joint_space_classical(mech.kinematics(st), mech.dynamics(st), n)[1]
-        if np.max(np.abs(h - np.asarray(mech.friction(z)))) > 1e-9 * (1.0 + np.max(fs)):
+        st = mechanism.state(np.asarray(x, float), q)
+        h = joint_space_classical(mechanism.kinematics(st), mechanism.dynamics(st), n)[1]
+        if np.max(np.abs(h - np.asarray(mechanism.friction(z)))) > 1e-9 * (1.0 + np.max(fs)):
             return 0.0, None
     moving = np.zeros(n, bool)
     for q0, q1 in zip(qs, qs[1:]):
         d = q1 - q0
-        rev = np.array([u != "m" for u in mech.joint_units])
+        rev = np.array([u != "m" for u in mechanism.joint_units])
         d[rev] = np.angle(np.exp(1j * d[rev]))
         moving |= np.abs(d) > 1e-9
     if not np.any(moving):
@@ -626,9 +627,9 @@ class _Leg:
 class _Planner:
     """Options, the mechanism-level helpers and the per-candidate work of a plan."""
 
-    def __init__(self, mech, wm, **opt):
-        self.mech, self.wm, self.n = mech, wm, mech.n_dof
-        self.W = np.asarray(mech.x_weights, float)
+    def __init__(self, mechanism, wm, **opt):
+        self.mech, self.wm, self.n = mechanism, wm, mechanism.n_dof
+        self.W = np.asarray(mechanism.x_weights, float)
         self.__dict__.update(opt)
         self.target = None if self.torque_limit is None else \
             self.torque_limit * (1.0 - self.torque_margin)
@@ -1612,12 +1613,12 @@ def _spec(seg):
                 xdd_s=seg.xdd_s, t0=seg.t0, t_si=seg.t_si, t_s=seg.t_s, t_so=seg.t_so, tf=seg.tf)
 
 
-def _assemble(mech, wm, legs, chosen, specs, type1_tol, tangent_tol, criterion_tol):
+def _assemble(mechanism, wm, legs, chosen, specs, type1_tol, tangent_tol, criterion_tol):
     """The CrossingTrajectory of the chosen legs: :func:`plan_crossing` when every leg
     crosses; otherwise the same segments with the crossing legs checked as plan_crossing
     does and the straight legs checked for workspace, type 1 and a constant aspect."""
     if all(leg.crossing for leg in legs):
-        return plan_crossing(mech, specs, wm, type1_tol=type1_tol, tangent_tol=tangent_tol,
+        return plan_crossing(mechanism, specs, wm, type1_tol=type1_tol, tangent_tol=tangent_tol,
                              criterion_tol=criterion_tol, name="planned")
     segs, crossings = [], []
     for k, ((leg, _, _), spec) in enumerate(zip(chosen, specs)):
@@ -1626,19 +1627,19 @@ def _assemble(mech, wm, legs, chosen, specs, type1_tol, tangent_tol, criterion_t
                               spec["xdd_s"])
         segs.append(seg)
         if leg.crossing:
-            crossings.append(_check_segment(mech, seg, wm, k, criterion_tol, type1_tol,
+            crossings.append(_check_segment(mechanism, seg, wm, k, criterion_tol, type1_tol,
                                             tangent_tol))
             continue
         t = np.linspace(seg.t0, seg.tf, 701)
         x = seg.evaluate(t)[0]
-        check_path(mech, t, x, wm, f"segment {k}", type1_tol)
-        s = mech.singularity_indicator(x, wm)
+        check_path(mechanism, t, x, wm, f"segment {k}", type1_tol)
+        s = mechanism.singularity_indicator(x, wm)
         if sign_changes(s) or np.any(s == 0.0):
             raise TrajectoryError(f"segment {k}: the straight path meets the type 2 locus "
                                   "(it changes assembly mode or touches the singularity)")
     config = {"snap": False, "design": False, "criterion_tol": criterion_tol,
               "type1_tol": type1_tol, "tangent_tol": tangent_tol}
-    return CrossingTrajectory(mech, tuple(segs), wm, tuple(crossings), "planned", config)
+    return CrossingTrajectory(mechanism, tuple(segs), wm, tuple(crossings), "planned", config)
 
 
 def plan_crossing_auto(mechanism: Mechanism, start, end, *, working_mode=None,

@@ -19,14 +19,14 @@ class PinocchioFiveBarDyad(PinocchioFiveBar):
     joints q31 (absolute) and q32 (relative); the dyad tip is pinned to A13 (the origin of
     the five-bar's A13 joint). State z = (q11, q12, q13, q22', q31, q32, velocities).
     ``lpjts_indicator`` is sin q32 (the dyad elbow the LPJTS reference flips).
-    Parameters as :class:`PinocchioFiveBar`; ``mech`` gives the true dyad too.
+    Parameters as :class:`PinocchioFiveBar`; ``mechanism`` gives the true dyad too.
     """
 
     n_d = 2
 
-    def __init__(self, mech: FiveBarDyad, **kw):
-        self.mech = mech
-        super().__init__(mech.five_bar, **kw)
+    def __init__(self, mechanism: FiveBarDyad, **kw):
+        self.mech = mechanism
+        super().__init__(mechanism.five_bar, **kw)
 
     def describe(self) -> dict:
         d = super().describe()

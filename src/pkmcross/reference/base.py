@@ -234,16 +234,16 @@ class Reference(abc.ABC):
                 for s in self.segments]
 
 
-def check_path(mech, t, x, working_mode, label, type1_tol, each=None):
+def check_path(mechanism, t, x, working_mode, label, type1_tol, each=None):
     """Refuse a sampled path (t (N,), x (N, n)) that leaves the workspace or meets a type 1
     singularity; ``each(t, x, qa)`` may add a check of its own per sample."""
     for ti, xi in zip(t, x):
         try:
-            q = mech.igm(xi, working_mode)
+            q = mechanism.igm(xi, working_mode)
         except ValueError:
             raise TrajectoryError(f"{label}: the path leaves the workspace at t={ti:.4f} s, "
                                   f"x={xi.tolist()}") from None
-        m = mech.type1_margin(xi, q)
+        m = mechanism.type1_margin(xi, q)
         if m < type1_tol:
             raise TrajectoryError(f"{label}: type 1 singularity on the path at t={ti:.4f} s, "
                                   f"x={xi.tolist()} (margin {m:.3g} < {type1_tol:g})")

@@ -37,13 +37,13 @@ __all__ = ["ContactSegment", "ContactTrajectory", "plan_contact", "required_phi_
            "passive_effort"]
 
 
-def required_phi_ddot(mech: FiveBarDyad, r_ddot: float, r_dddot: float) -> float:
+def required_phi_ddot(mechanism: FiveBarDyad, r_ddot: float, r_dddot: float) -> float:
     """φ̈ at the stretched contact that meets the LPJTS criterion, for a radial profile with
     r̈ (< 0) and r⃛ there (derivation in :mod:`~pkmcross.model.robots.five_bar_dyad.model`)."""
     if not r_ddot < 0:
         raise InputError(f"the path must curve away from the stretched circle: r̈ < 0, got {r_ddot!r}")
-    L, l1, l2 = mech.L, mech.l31, mech.l32
-    M = mech.dyad_inertia(0.0)
+    L, l1, l2 = mechanism.L, mechanism.l31, mechanism.l32
+    M = mechanism.dyad_inertia(0.0)
     omega = np.sqrt(-r_ddot * L / (l1 * l2))
     q32dd = omega * r_dddot / (3 * r_ddot)
     a = l2 * M[0, 0] - L * M[0, 1]
@@ -225,19 +225,19 @@ def _contact_residual(traj: ContactTrajectory, t, scale):
     return abs(passive_effort(traj, t)[0]) / scale if scale > 0 else 0.0
 
 
-def plan_contact(mech: FiveBarDyad, segments, working_mode=None, *, criterion_tol=1e-4,
+def plan_contact(mechanism: FiveBarDyad, segments, working_mode=None, *, criterion_tol=1e-4,
                  type1_tol=2e-2, type2_margin=0.3, name="custom-lpjts") -> ContactTrajectory:
     """Build and check an LPJTS-crossing reference.
 
     segments : dicts with ``t0``, ``tf`` (s), ``phi0``, ``phi1`` (rad), ``depth`` (m),
     optional ``phi_bump`` (rad); consecutive segments share clock and end point; the dyad
-    elbow mode starts at ``mech.leg_mode_default`` and flips at every contact.
+    elbow mode starts at ``mechanism.leg_mode_default`` and flips at every contact.
     type2_margin : smallest 1/κ(A) of the five-bar accepted along the path.
 
     Raises ``TrajectoryError`` naming the offending value.
     """
-    wm = tuple(mech.working_mode_default if working_mode is None else working_mode)
-    segs, lam = [], mech.leg_mode_default
+    wm = tuple(mechanism.working_mode_default if working_mode is None else working_mode)
+    segs, lam = [], mechanism.leg_mode_default
     for k, spec in enumerate(segments):
         missing = {"t0", "tf", "phi0", "phi1", "depth"} - set(spec)
         if missing:
@@ -248,12 +248,13 @@ def plan_contact(mech: FiveBarDyad, segments, working_mode=None, *, criterion_to
         if not spec["t0"] < spec["tf"]:
             raise TrajectoryError(f"segment {k}: times must be ordered t0 < tf, got "
                                   f"t0={spec['t0']}, tf={spec['tf']}")
-        if not (0 < spec["depth"] < mech.L - abs(mech.l31 - mech.l32)):
+        if not (0 < spec["depth"] < mechanism.L - abs(mechanism.l31 - mechanism.l32)):
             raise TrajectoryError(f"segment {k}: depth={spec['depth']} m must lie in (0, "
-                                  f"{mech.L - abs(mech.l31 - mech.l32):g}) m")
-        seg = ContactSegment(tuple(mech.C), mech.L, mech.l31, mech.l32, float(spec["t0"]),
-                             float(spec["tf"]), float(spec["phi0"]), float(spec["phi1"]),
-                             float(spec["depth"]), lam, float(spec.get("phi_bump", 0.0)))
+                                  f"{mechanism.L - abs(mechanism.l31 - mechanism.l32):g}) m")
+        seg = ContactSegment(tuple(mechanism.C), mechanism.L, mechanism.l31, mechanism.l32,
+                             float(spec["t0"]), float(spec["tf"]), float(spec["phi0"]),
+                             float(spec["phi1"]), float(spec["depth"]), lam,
+                             float(spec.get("phi_bump", 0.0)))
         if segs:
             if abs(seg.t0 - segs[-1].tf) > 1e-12:
                 raise TrajectoryError(f"segment {k}: t0={seg.t0} must equal the previous tf={segs[-1].tf}")
@@ -264,10 +265,10 @@ def plan_contact(mech: FiveBarDyad, segments, working_mode=None, *, criterion_to
                                       f"previous one ends ({xa.tolist()} m)")
         segs.append(seg)
         lam = -lam
-    traj = ContactTrajectory(mech, tuple(segs), wm, (), name)
+    traj = ContactTrajectory(mechanism, tuple(segs), wm, (), name)
     for k, seg in enumerate(segs):
         def away_from_type2(ti, xi, q, k=k):
-            A, _, _, _, _ = mech.first_order(xi, q, np.zeros(2))
+            A, _, _, _, _ = mechanism.first_order(xi, q, np.zeros(2))
             ik = inv_cond(A)
             if ik < type2_margin:
                 raise TrajectoryError(f"segment {k}: the five-bar comes near its type 2 "
@@ -276,7 +277,8 @@ def plan_contact(mech: FiveBarDyad, segments, working_mode=None, *, criterion_to
                                       "must not coincide with a type 2 one")
 
         t = np.linspace(seg.t0, seg.tf, 401)
-        check_path(mech, t, seg.cartesian(t)[0], wm, f"segment {k}", type1_tol, away_from_type2)
+        check_path(mechanism, t, seg.cartesian(t)[0], wm, f"segment {k}", type1_tol,
+                   away_from_type2)
     crossings = []
     for k, seg in enumerate(segs):
         # τ_d vanishes at a criterion-respecting contact: normalise by the segment's largest |τ_d|
@@ -289,6 +291,6 @@ def plan_contact(mech: FiveBarDyad, segments, working_mode=None, *, criterion_to
                 f"(phi_bump={seg.phi_bump} makes φ̈(t_c) ≠ 0)")
         xc = seg.cartesian(np.array([seg.t_c]))[0][0]
         crossings.append(Crossing(seg.t_c, xc, res, seg.lam0, -seg.lam0, k))
-    return ContactTrajectory(mech, tuple(segs), wm, tuple(crossings), name,
+    return ContactTrajectory(mechanism, tuple(segs), wm, tuple(crossings), name,
                            {"criterion_tol": criterion_tol, "type1_tol": type1_tol,
                             "type2_margin": type2_margin})

@@ -142,18 +142,18 @@ class CrossingSegment:
         return x, v, a
 
 
-def criterion_at(mech: Mechanism, x, x_dot, x_ddot, working_mode) -> float:
+def criterion_at(mechanism: Mechanism, x, x_dot, x_ddot, working_mode) -> float:
     """Normalised type 2 criterion residual for (x, ẋ, ẍ) in ``working_mode``."""
-    qa = mech.igm(x, working_mode)
-    return mech.criterion_residual(mech.state(x, qa, x_dot=x_dot), x_ddot)
+    qa = mechanism.igm(x, working_mode)
+    return mechanism.criterion_residual(mechanism.state(x, qa, x_dot=x_dot), x_ddot)
 
 
-def _criterion_affine(mech, x_s, xd_s, working_mode):
+def _criterion_affine(mechanism, x_s, xd_s, working_mode):
     """ẋ_sᵀ w_d is affine in ẍ at (x_s, ẋ_s): return (g, g0) with ẋ_sᵀw_d = g·ẍ + g0."""
-    qa = mech.igm(x_s, working_mode)
-    s = mech.state(x_s, qa, x_dot=xd_s)
-    kin, dyn = mech.kinematics(s), mech.dynamics(s)
-    M_ax, N_ax, c_ax = platform_dynamics(kin, dyn, mech.n_dof)
+    qa = mechanism.igm(x_s, working_mode)
+    s = mechanism.state(x_s, qa, x_dot=xd_s)
+    kin, dyn = mechanism.kinematics(s), mechanism.dynamics(s)
+    M_ax, N_ax, c_ax = platform_dynamics(kin, dyn, mechanism.n_dof)
     k = kernel_direction(kin.A)
     BinvA = np.linalg.solve(kin.B, kin.A)
     Binvb = np.linalg.solve(kin.B, kin.b)
@@ -161,7 +161,7 @@ def _criterion_affine(mech, x_s, xd_s, working_mode):
     return k @ (M_ax - N_ax @ BinvA), float(k @ (c_ax - N_ax @ Binvb))
 
 
-def design_acceleration(mech: Mechanism, x_s, xd_s, magnitude, working_mode, hint=None):
+def design_acceleration(mechanism: Mechanism, x_s, xd_s, magnitude, working_mode, hint=None):
     """Platform acceleration of norm ``magnitude`` satisfying the type 2 criterion at
     (x_s, ẋ_s) exactly (Table 1), the one closest in direction to ``hint``.
 
@@ -171,12 +171,12 @@ def design_acceleration(mech: Mechanism, x_s, xd_s, magnitude, working_mode, hin
     directions are taken in the weighted coordinates W x (``Mechanism.x_weights``: m/s²
     for positions, L_c·rad/s² for angles), so they do not depend on the unit of an angle.
     """
-    x_s = check_finite("x_s", x_s, (mech.n_dof,))
-    xd_s = check_finite("xd_s", xd_s, (mech.n_dof,))
+    x_s = check_finite("x_s", x_s, (mechanism.n_dof,))
+    xd_s = check_finite("xd_s", xd_s, (mechanism.n_dof,))
     if not np.isfinite(magnitude) or magnitude <= 0:
         raise TrajectoryError(f"acceleration magnitude must be > 0, got {magnitude!r}")
-    W = np.asarray(mech.x_weights, float)
-    g, g0 = _criterion_affine(mech, x_s, xd_s, working_mode)
+    W = np.asarray(mechanism.x_weights, float)
+    g, g0 = _criterion_affine(mechanism, x_s, xd_s, working_mode)
     g = g / W                                            # g·ẍ = (g/W)·(W ẍ)
     gn = np.linalg.norm(g)
     ghat = g / gn
@@ -184,7 +184,8 @@ def design_acceleration(mech: Mechanism, x_s, xd_s, magnitude, working_mode, hin
     if np.linalg.norm(p) > magnitude:
         raise TrajectoryError(f"no acceleration of norm {magnitude:g} satisfies the "
                               f"criterion here: at least {np.linalg.norm(p):.4g} is needed")
-    h = np.ones(mech.n_dof) if hint is None else check_finite("hint", hint, (mech.n_dof,)) * W
+    h = (np.ones(mechanism.n_dof) if hint is None
+         else check_finite("hint", hint, (mechanism.n_dof,)) * W)
     d = h - (h @ ghat) * ghat                            # hint projected on the admissible plane
     if np.linalg.norm(d) < 1e-12:
         raise TrajectoryError(f"hint {(h / W).tolist()} is normal to the admissible "
@@ -194,23 +195,24 @@ def design_acceleration(mech: Mechanism, x_s, xd_s, magnitude, working_mode, hin
     return (p + along * d) / W
 
 
-def _locate_crossings(mech, seg: CrossingSegment, working_mode, k_seg, n=2001):
+def _locate_crossings(mechanism, seg: CrossingSegment, working_mode, k_seg, n=2001):
     t = np.linspace(seg.t0, seg.tf, n)
     x, _, _ = seg.evaluate(t)
-    s = mech.singularity_indicator(x, working_mode)
+    s = mechanism.singularity_indicator(x, working_mode)
     out = []
     # sign changes across exact zeros: a crossing time on a sample of this grid makes the
     # indicator exactly 0.0 there on some machines (issue 20)
     for ch in sign_changes(s):
         def f(tt):
-            return float(mech.singularity_indicator(seg.evaluate(np.array([tt]))[0][0], working_mode))
+            return float(mechanism.singularity_indicator(seg.evaluate(np.array([tt]))[0][0],
+                                                         working_mode))
         zeros = np.flatnonzero(s[ch.i + 1:ch.j] == 0.0)
         if zeros.size:                       # the sample itself is the root
             tc = float(t[ch.i + 1 + zeros[zeros.size // 2]])
         else:
             tc = brentq(f, t[ch.i], t[ch.j], xtol=1e-14)
         xc, vc, ac = (arr[0] for arr in seg.evaluate(np.array([tc])))
-        res = criterion_at(mech, xc, vc, ac, working_mode)
+        res = criterion_at(mechanism, xc, vc, ac, working_mode)
         out.append(Crossing(float(tc), xc, res, ch.before, ch.after, k_seg))
     return out, t, x, s
 
@@ -314,21 +316,21 @@ class CrossingTrajectory(Reference):
                 "crossings": [c.to_json() for c in self.crossings], "config": self.config}
 
 
-def _units(mech, suffix=""):
+def _units(mechanism, suffix=""):
     """' m/s' for a planar point, ' (m/s, m/s, rad/s)' when coordinates differ in unit."""
-    u = tuple(getattr(mech, "coordinate_units", ("m",) * mech.n_dof))
+    u = tuple(getattr(mechanism, "coordinate_units", ("m",) * mechanism.n_dof))
     if len(set(u)) == 1:
         return f" {u[0]}{suffix}"
     return " (" + ", ".join(f"{v}{suffix}" for v in u) + ")"
 
 
-def _check_segment(mech, seg, working_mode, k, criterion_tol, type1_tol, tangent_tol):
+def _check_segment(mechanism, seg, working_mode, k, criterion_tol, type1_tol, tangent_tol):
     label = f"segment {k}"
-    pu, vu, au = _units(mech), _units(mech, "/s"), _units(mech, "/s²")
+    pu, vu, au = _units(mechanism), _units(mechanism, "/s"), _units(mechanism, "/s²")
     for name in ("x_start", "x_end", "x_s"):
         p = getattr(seg, name)
         try:
-            mech.igm(p, working_mode)
+            mechanism.igm(p, working_mode)
         except ValueError as e:
             raise TrajectoryError(f"{label}: {name}={p.tolist()}{pu} is not reachable: {e}") from None
     if np.linalg.norm(seg.xd_s) < 1e-9:
@@ -336,10 +338,10 @@ def _check_segment(mech, seg, working_mode, k, criterion_tol, type1_tol, tangent
                               "a type 2 singularity is crossed with non-zero velocity")
     # transversality: ẋ_s must not be tangent to the locus (∇s · ẋ_s ≠ 0)
     h = 1e-7
-    grad = np.array([(mech.singularity_indicator(seg.x_s + h * e, working_mode)
-                      - mech.singularity_indicator(seg.x_s - h * e, working_mode)) / (2 * h)
-                     for e in np.eye(mech.n_dof)])
-    W = np.asarray(mech.x_weights, float)
+    grad = np.array([(mechanism.singularity_indicator(seg.x_s + h * e, working_mode)
+                      - mechanism.singularity_indicator(seg.x_s - h * e, working_mode)) / (2 * h)
+                     for e in np.eye(mechanism.n_dof)])
+    W = np.asarray(mechanism.x_weights, float)
     if np.all(np.isfinite(grad)) and np.linalg.norm(grad) > 0:
         gw, vw = grad / W, seg.xd_s * W                  # in weighted coordinates
         c = abs(gw @ vw) / (np.linalg.norm(gw) * np.linalg.norm(vw))
@@ -348,8 +350,8 @@ def _check_segment(mech, seg, working_mode, k, criterion_tol, type1_tol, tangent
                 f"{label}: crossing velocity xd_s={seg.xd_s.tolist()}{vu} is tangent to the type 2 "
                 f"locus at x_s (|cos| to its normal = {c:.3g} < {tangent_tol:g})")
     t = np.linspace(seg.t0, seg.tf, 701)
-    check_path(mech, t, seg.evaluate(t)[0], working_mode, label, type1_tol)
-    crossings, _, _, s = _locate_crossings(mech, seg, working_mode, k)
+    check_path(mechanism, t, seg.evaluate(t)[0], working_mode, label, type1_tol)
+    crossings, _, _, s = _locate_crossings(mechanism, seg, working_mode, k)
     first, last = end_sides(s)
     if first == last or len(crossings) != 1:
         raise TrajectoryError(
@@ -371,14 +373,14 @@ def _check_segment(mech, seg, working_mode, k, criterion_tol, type1_tol, tangent
     return c
 
 
-def plan_crossing(mech: Mechanism, segments, working_mode=None, *, snap=False,
+def plan_crossing(mechanism: Mechanism, segments, working_mode=None, *, snap=False,
                   design=False, criterion_tol=1e-2, type1_tol=2e-2, tangent_tol=0.05,
                   name="custom") -> CrossingTrajectory:
     """Build and check a crossing trajectory.
 
     Parameters
     ----------
-    mech : the mechanism.
+    mechanism : the mechanism.
     segments : sequence of dicts with keys ``x_start``, ``x_end``, ``x_s`` (m), ``xd_s``
         (m/s), ``xdd_s`` (m/s², or its magnitude when ``design``), ``t0``, ``t_si``,
         ``t_s``, ``t_so``, ``tf`` (s). Consecutive segments must share the clock
@@ -396,7 +398,8 @@ def plan_crossing(mech: Mechanism, segments, working_mode=None, *, snap=False,
     ------
     TrajectoryError naming the offending value, before anything is simulated.
     """
-    wm = tuple(getattr(mech, "working_mode_default", None) if working_mode is None else working_mode)
+    wm = tuple(getattr(mechanism, "working_mode_default", None) if working_mode is None
+               else working_mode)
     segs = []
     for k, spec in enumerate(segments):
         spec = dict(spec)
@@ -412,21 +415,21 @@ def plan_crossing(mech: Mechanism, segments, working_mode=None, *, snap=False,
                 raise TrajectoryError(f"segment {k}: x_start={spec['x_start']} must equal the "
                                       f"previous x_end={prev.x_end.tolist()}")
         try:
-            xs = check_finite(f"segment {k} x_s", spec["x_s"], (mech.n_dof,))
+            xs = check_finite(f"segment {k} x_s", spec["x_s"], (mechanism.n_dof,))
         except ValueError as e:
             raise TrajectoryError(str(e)) from None
         if snap:
-            xs, _ = mech.nearest_singular(xs, wm)
+            xs, _ = mechanism.nearest_singular(xs, wm)
         xdd = np.asarray(spec["xdd_s"], float)
         if design:
             mag = float(np.linalg.norm(xdd)) if xdd.ndim else float(xdd)
             hint = xdd if xdd.ndim else None
-            xdd = design_acceleration(mech, xs, spec["xd_s"], mag, wm, hint)
+            xdd = design_acceleration(mechanism, xs, spec["xd_s"], mag, wm, hint)
         seg = CrossingSegment(spec["t0"], spec["t_si"], spec["t_s"], spec["t_so"], spec["tf"],
                               spec["x_start"], spec["x_end"], xs, spec["xd_s"], xdd)
         segs.append(seg)
-    crossings = tuple(_check_segment(mech, s, wm, k, criterion_tol, type1_tol, tangent_tol)
+    crossings = tuple(_check_segment(mechanism, s, wm, k, criterion_tol, type1_tol, tangent_tol)
                       for k, s in enumerate(segs))
     config = {"snap": snap, "design": design, "criterion_tol": criterion_tol,
               "type1_tol": type1_tol, "tangent_tol": tangent_tol}
-    return CrossingTrajectory(mech, tuple(segs), wm, crossings, name, config)
+    return CrossingTrajectory(mechanism, tuple(segs), wm, crossings, name, config)

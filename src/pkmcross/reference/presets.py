@@ -107,7 +107,7 @@ TABLE2 = (
 )
 
 
-def paper_table2(mech: FiveBar | None = None, *, snap=False, A=(0.0, 0.15), B=(0.0, 0.02),
+def paper_table2(mechanism: FiveBar | None = None, *, snap=False, A=(0.0, 0.15), B=(0.0, 0.02),
                  S=(-0.048, 0.067), **kwargs):
     """Preset ``paper-table2``: the A→B→A round trip of Table 2 through S, one clock.
 
@@ -117,49 +117,49 @@ def paper_table2(mech: FiveBar | None = None, *, snap=False, A=(0.0, 0.15), B=(0
     nearest point of the type 2 locus and both accelerations are redesigned with their
     printed norms so that the criterion holds exactly there.
     """
-    mech = FiveBar.ls2n() if mech is None else mech
-    return _cached(_plan_paper_table2, mech, snap=snap, A=A, B=B, S=S, **kwargs)
+    mechanism = FiveBar.ls2n() if mechanism is None else mechanism
+    return _cached(_plan_paper_table2, mechanism, snap=snap, A=A, B=B, S=S, **kwargs)
 
 
-def _plan_paper_table2(mech, *, snap, A, B, S, **kwargs):
+def _plan_paper_table2(mechanism, *, snap, A, B, S, **kwargs):
     specs = []
     for k, row in enumerate(TABLE2):
         spec = dict(row)
         spec.update(x_start=A if k == 0 else B, x_end=B if k == 0 else A, x_s=S)
         specs.append(spec)
-    return plan_crossing(mech, specs, snap=snap, design=snap,
+    return plan_crossing(mechanism, specs, snap=snap, design=snap,
                          name="paper-table2" + ("-snapped" if snap else ""), **kwargs)
 
 
-def lpjts_demo(mech: FiveBarDyad | None = None, T: float = 0.6, depth: float = 0.015,
+def lpjts_demo(mechanism: FiveBarDyad | None = None, T: float = 0.6, depth: float = 0.015,
                half_angle: float = 0.25):
     """Preset ``lpjts-demo``: a round trip under C that touches the stretched circle at
     (0, 0.13) m twice — left to right on [0, T], back on [T, 2T] — flipping the dyad elbow
     at each contact (t = T/2 and 3T/2)."""
-    mech = FiveBarDyad.lpjts_demo() if mech is None else mech
-    return _cached(_plan_lpjts_demo, mech, T, depth, half_angle)
+    mechanism = FiveBarDyad.lpjts_demo() if mechanism is None else mechanism
+    return _cached(_plan_lpjts_demo, mechanism, T, depth, half_angle)
 
 
-def _plan_lpjts_demo(mech, T, depth, half_angle):
+def _plan_lpjts_demo(mechanism, T, depth, half_angle):
     a, b = -np.pi / 2 - half_angle, -np.pi / 2 + half_angle
-    return plan_contact(mech, [dict(t0=0.0, tf=T, phi0=a, phi1=b, depth=depth),
-                               dict(t0=T, tf=2 * T, phi0=b, phi1=a, depth=depth)],
+    return plan_contact(mechanism, [dict(t0=0.0, tf=T, phi0=a, phi1=b, depth=depth),
+                                    dict(t0=T, tf=2 * T, phi0=b, phi1=a, depth=depth)],
                         name="lpjts-demo")
 
 
-def type2_normal(mech, x_s, working_mode, h: float = 1e-6) -> np.ndarray:
+def type2_normal(mechanism, x_s, working_mode, h: float = 1e-6) -> np.ndarray:
     """Unit normal of the type 2 locus at x_s in the weighted coordinates W x, returned in
     plain coordinates (so that W·d is a unit vector): the direction of steepest change of
     the type 2 indicator."""
-    W = np.asarray(mech.x_weights, float)
-    g = np.array([(mech.singularity_indicator(x_s + h * e, working_mode)
-                   - mech.singularity_indicator(x_s - h * e, working_mode)) / (2 * h)
-                  for e in np.eye(mech.n_dof)])
+    W = np.asarray(mechanism.x_weights, float)
+    g = np.array([(mechanism.singularity_indicator(x_s + h * e, working_mode)
+                   - mechanism.singularity_indicator(x_s - h * e, working_mode)) / (2 * h)
+                  for e in np.eye(mechanism.n_dof)])
     gw = g / W
     return gw / np.linalg.norm(gw) / W
 
 
-def rpr_crossing(mech: ThreeRPR | None = None, *, guess=(0.0811, 0.1223, 0.3),
+def rpr_crossing(mechanism: ThreeRPR | None = None, *, guess=(0.0811, 0.1223, 0.3),
                  span: float = 0.06, speed: float = 0.3, accel: float = 0.2):
     """Preset ``rpr-crossing``: a round trip of the IPC 3-RPR between two assembly modes
     through a type 2 singularity, crossing it twice.
@@ -175,21 +175,21 @@ def rpr_crossing(mech: ThreeRPR | None = None, *, guess=(0.0811, 0.1223, 0.3),
     geometry is poorly conditioned here), which is why the 3-RPR case uses
     ε = ε_s = 0.05 (ε = 0.1 would keep the extended model on for the whole motion).
     """
-    mech = ThreeRPR.ipc() if mech is None else mech
-    return _cached(_plan_rpr_crossing, mech, guess=guess, span=span, speed=speed, accel=accel)
+    mechanism = ThreeRPR.ipc() if mechanism is None else mechanism
+    return _cached(_plan_rpr_crossing, mechanism, guess=guess, span=span, speed=speed, accel=accel)
 
 
-def _plan_rpr_crossing(mech, *, guess, span, speed, accel):
-    wm = mech.working_mode_default
-    x_s, _ = mech.nearest_singular(np.asarray(guess, float), wm)
-    d = type2_normal(mech, x_s, wm)
+def _plan_rpr_crossing(mechanism, *, guess, span, speed, accel):
+    wm = mechanism.working_mode_default
+    x_s, _ = mechanism.nearest_singular(np.asarray(guess, float), wm)
+    d = type2_normal(mechanism, x_s, wm)
     a, b = x_s - span * d, x_s + span * d
     hint = d
     specs = [dict(x_start=a, x_end=b, x_s=x_s, xd_s=speed * d, xdd_s=accel * hint, t0=0.0,
                   t_si=0.3, t_s=0.4, t_so=0.5, tf=0.8),
              dict(x_start=b, x_end=a, x_s=x_s, xd_s=-speed * d, xdd_s=-accel * hint, t0=0.8,
                   t_si=1.1, t_s=1.2, t_so=1.3, tf=1.6)]
-    return plan_crossing(mech, specs, design=True, name="rpr-crossing")
+    return plan_crossing(mechanism, specs, design=True, name="rpr-crossing")
 
 
 #: preset name → builder(mechanism=None) -> Reference

@@ -15,15 +15,15 @@ ENCODERS = SensorModel(counts_per_rev=2**17, noise_std=2e-5, velocity="differenc
 IDENTIFIED = ("zz11", "zz21", "m3", "fs11", "fs21", "foff11")
 
 
-def true_params(model: FiveBar, scales: dict) -> FiveBar:
+def true_params(mechanism: FiveBar, scales: dict) -> FiveBar:
     """The model with its platform mass and proximal inertias scaled, plus optional distal
     links of ``distal_mass`` kg each (uniform bars: centre at mid-length, inertia m l²/12)."""
     m = scales.get("distal_mass", 0.0)
-    return model.replace(m3=model.m3 * scales.get("m3", 1.0),
-                         zz11=model.zz11 * scales.get("zz", 1.0),
-                         zz21=model.zz21 * scales.get("zz", 1.0), m12=m, m22=m,
-                         c12=model.l12 / 2, c22=model.l22 / 2, I12=m * model.l12**2 / 12,
-                         I22=m * model.l22**2 / 12)
+    return mechanism.replace(m3=mechanism.m3 * scales.get("m3", 1.0),
+                             zz11=mechanism.zz11 * scales.get("zz", 1.0),
+                             zz21=mechanism.zz21 * scales.get("zz", 1.0), m12=m, m22=m,
+                             c12=mechanism.l12 / 2, c22=mechanism.l22 / 2,
+                             I12=m * mechanism.l12**2 / 12, I22=m * mechanism.l22**2 / 12)
 
 
 def _pinocchio(params, dt, backend):

@@ -11,10 +11,10 @@ from pkmcross.robots.five_bar import ENCODERS, IDENTIFIED
 from pkmcross.robots.five_bar import true_params as _five_bar_true_params
 
 
-def true_params(model: FiveBarDyad, scales: dict) -> FiveBarDyad:
+def true_params(mechanism: FiveBarDyad, scales: dict) -> FiveBarDyad:
     """The dyad with its five-bar's parameters scaled (the five-bar's distal links stay
     massless: the dyad carries the passive dynamics)."""
-    return model.replace(five_bar=_five_bar_true_params(model.five_bar, scales))
+    return mechanism.replace(five_bar=_five_bar_true_params(mechanism.five_bar, scales))
 
 
 def _pinocchio(params, dt, backend):

@@ -15,11 +15,11 @@ from pkmcross.robots.registry import Robot, register
 LINEAR_SCALES = SensorModel(resolution=1e-6, noise_std=1e-6, velocity="difference")
 
 
-def true_params(model: ThreeRPR, scales: dict) -> ThreeRPR:
+def true_params(mechanism: ThreeRPR, scales: dict) -> ThreeRPR:
     """The model with its platform mass and inertia scaled (``m3`` and ``zz``)."""
     if scales.get("distal_mass"):
         raise InputError("true_distal_mass applies to the five-bar cases only")
-    return model.scaled({"m": scales.get("m3", 1.0), "Izz": scales.get("zz", 1.0)})
+    return mechanism.scaled({"m": scales.get("m3", 1.0), "Izz": scales.get("zz", 1.0)})
 
 
 def _pinocchio(params, dt, backend):

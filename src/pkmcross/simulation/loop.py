@@ -477,7 +477,7 @@ class _Watch:
         gain = self.stop.setdefault("brake_gain", BRAKE_GAIN)
         return brake_torque(self.model, self._x, self._qd, q, v, gain, self.brake_lim)
 
-    def report(self, rec, filled, model, lim):
+    def report(self, rec, filled, mechanism, lim):
         """The stop's outcome: at rest, in the observed mode, within the limit."""
         return Metrics({**{k: (v.tolist() if isinstance(v, np.ndarray) else v)
                            for k, v in self.stop.items()},

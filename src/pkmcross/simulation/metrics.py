@@ -166,23 +166,23 @@ def locate_crossings(t, ind, n):
     return [CrossingEvent(tc, c.before, c.after) for tc, c, _ in crossing_times(t[:n], ind[:n])]
 
 
-def _branch_ok(res: Result, model, kind, k):
+def _branch_ok(res: Result, mechanism, kind, k):
     """Whether the plant at sample k is in the branch the reference plans (None when the
     model admits no branch at the plant's joints, e.g. under a geometry error)."""
-    if model is None:
+    if mechanism is None:
         return None
     qa = res.qa[k]
     if kind == "lpjts":
         if res.qd is None or res.qd_des is None:
             return None
-        cands = model.passive_branches(res.x[k], qa)
+        cands = mechanism.passive_branches(res.x[k], qa)
 
         def dist(c, q):
             return float(np.linalg.norm(np.angle(np.exp(1j * (c - q)))))
         plant, plan = res.qd[k], res.qd_des[k]
     else:
-        cands = model.dgm_branches(qa)
-        dist = model.branch_distance
+        cands = mechanism.dgm_branches(qa)
+        dist = mechanism.branch_distance
         plant, plan = res.x[k], res.x_des[k]
     if len(cands) == 0:
         return None
@@ -191,7 +191,7 @@ def _branch_ok(res: Result, model, kind, k):
     return i_plant == i_plan
 
 
-def crossing_success(res: Result, window: float, model=None, kind="type2"):
+def crossing_success(res: Result, window: float, mechanism=None, kind="type2"):
     """Per planned crossing: located time, modes on either side, branch after it, success
     (see the module docstring)."""
     n = res.n_valid
@@ -208,7 +208,7 @@ def crossing_success(res: Result, window: float, model=None, kind="type2"):
         k_hi = min(int(np.searchsorted(t, hi)), n - 1) if ok_range else 0
         before = int(mode[k_lo]) if ok_range else 0
         after = int(mode[k_hi]) if ok_range else 0
-        branch = _branch_ok(res, model, kind, k_hi) if ok_range else False
+        branch = _branch_ok(res, mechanism, kind, k_hi) if ok_range else False
         actual = [e for e in res.crossings if lo <= e.t <= hi]
         out.append({"t_planned": c["t"], "t": actual[0].t if actual else None,
                     "mode_before": before, "mode_after": after,
@@ -220,8 +220,8 @@ def crossing_success(res: Result, window: float, model=None, kind="type2"):
     return out
 
 
-def compute_metrics(res: Result, near: float, model=None, kind="type2", window: float = 0.1):
-    """Plain-data metrics of a run (JSON-ready, a :class:`Metrics`); ``model`` classifies
+def compute_metrics(res: Result, near: float, mechanism=None, kind="type2", window: float = 0.1):
+    """Plain-data metrics of a run (JSON-ready, a :class:`Metrics`); ``mechanism`` classifies
     branches. ``units`` gives the unit of each (:func:`metric_units`): per-joint efforts
     and errors are in the actuated joints' units (N·m and rad for a revolute joint, N and m
     for a prismatic one)."""
@@ -234,14 +234,14 @@ def compute_metrics(res: Result, near: float, model=None, kind="type2", window: 
     near_mask = np.zeros(len(tmid), bool)
     for c in res.planned_crossings:
         near_mask |= np.abs(tmid - c["t"]) <= near
-    crossings = crossing_success(res, window, model, kind)
+    crossings = crossing_success(res, window, mechanism, kind)
     fin = n - 1
     names = tuple(res.config.get("coordinate_names") or range(res.x.shape[1]))
     units = tuple(res.config.get("coordinate_units") or ("m",) * res.x.shape[1])
     pos = [j for j, u in enumerate(units) if u == "m"]       # positions only: no m + rad norm
     flags = res.ctrl_flags[:n].astype(int)
     ju = res.config.get("joint_units") or ("rad",) * res.qa.shape[1]
-    eu = res.config.get("effort_units") or getattr(model, "effort_units", None)
+    eu = res.config.get("effort_units") or getattr(mechanism, "effort_units", None)
     return Metrics({
         "status": res.status,
         "crossings": [{k: c[k] for k in ("t", "t_planned", "mode_before", "mode_after",
@@ -270,7 +270,7 @@ def compute_metrics(res: Result, near: float, model=None, kind="type2", window: 
                              "estimate_projected": int(np.sum(flags & 2 > 0)),
                              "torque_clipped": int(np.sum(flags & 4 > 0))},
         "n_samples": n,
-        **({"observer": observer_metrics(res, model, kind)} if res.observed_mode is not None
+        **({"observer": observer_metrics(res, mechanism, kind)} if res.observed_mode is not None
            else {}),
         **({"stop": Metrics(res.stop)} if res.stop is not None else {}),
         "units": metric_units(ju, eu, names, units, observer=res.observed_mode is not None,
@@ -278,25 +278,26 @@ def compute_metrics(res: Result, near: float, model=None, kind="type2", window: 
     })
 
 
-def _zone_sigma(res: Result, model, kind, eps: float = 0.1):
+def _zone_sigma(res: Result, mechanism, kind, eps: float = 0.1):
     """σ (N,) of the singular zone: the controller's (σ of eq. 39, or σ_p of eq. 42 for an
     LPJTS reference) or, when it recorded none, the blend of 1/κ at the desired state."""
     n = res.n_valid
     sig = (res.sigma_p if kind == "lpjts" else res.sigma)[:n]
     # a controller that blends records σ < 1 somewhere; one that does not (classic, PD, or
     # a σ always 1) gets the zone of the desired state
-    if model is None or (np.any(np.isfinite(sig)) and np.nanmin(sig) < 1.0):
+    if mechanism is None or (np.any(np.isfinite(sig)) and np.nanmin(sig) < 1.0):
         return np.where(np.isfinite(sig), sig, 1.0)
     out = np.ones(n)
     for k in range(n):
-        qd = res.qd_des[k] if res.qd_des is not None else model.passive(res.x_des[k], res.qa_des[k])
-        A, _, _, _, Jd = model.first_order(res.x_des[k], res.qa_des[k], qd)
-        ik = inv_cond(Jd) if kind == "lpjts" else inv_cond(A / model.x_weights)
+        qd = (res.qd_des[k] if res.qd_des is not None
+              else mechanism.passive(res.x_des[k], res.qa_des[k]))
+        A, _, _, _, Jd = mechanism.first_order(res.x_des[k], res.qa_des[k], qd)
+        ik = inv_cond(Jd) if kind == "lpjts" else inv_cond(A / mechanism.x_weights)
         out[k] = min(1.0, max(0.0, ik / eps - 1.0))
     return out
 
 
-def robot_sigma(res: Result, model, kind="type2", eps: float = 0.1):
+def robot_sigma(res: Result, mechanism, kind="type2", eps: float = 0.1):
     """σ (N,) at the plant's own pose — the record's ``x`` (and ``qd``): where the *robot*
     is near the singularity, which is where the hypotheses of an observer coincide. The blend
     of eq. (39) (type 2, 1/κ of the weighted A) or eq. (42) (LPJTS, 1/κ(J_d)) with ``eps``;
@@ -308,24 +309,24 @@ def robot_sigma(res: Result, model, kind="type2", eps: float = 0.1):
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(qa))):
             continue
         try:
-            qd = res.qd[k] if res.qd is not None else model.passive(x, qa)
-            A, _, _, _, Jd = model.first_order(x, qa, qd)
+            qd = res.qd[k] if res.qd is not None else mechanism.passive(x, qa)
+            A, _, _, _, Jd = mechanism.first_order(x, qa, qd)
         except (ValueError, np.linalg.LinAlgError):
             out[k] = 0.0              # the pose cannot be assembled: at the singularity
             continue
-        ik = inv_cond(Jd) if kind == "lpjts" else inv_cond(A / model.x_weights)
+        ik = inv_cond(Jd) if kind == "lpjts" else inv_cond(A / mechanism.x_weights)
         out[k] = min(1.0, max(0.0, ik / eps - 1.0))
     return out
 
 
-def singular_zones(res: Result, model=None, kind="type2", sig=None):
+def singular_zones(res: Result, mechanism=None, kind="type2", sig=None):
     """(start, end) sample indices of the σ < 1 zone around each planned crossing (end: the
     first sample with σ = 1 again; (k, k) when the run has no σ < 1 sample near it). σ is the
     controller's (or ``sig``)."""
     n = res.n_valid
     if sig is None:
         eps = float(res.config.get("observer", {}).get("zone_eps") or 0.1)
-        sig = _zone_sigma(res, model, kind, eps)
+        sig = _zone_sigma(res, mechanism, kind, eps)
     below = sig < 1.0
     runs, k = [], 0
     while k < n:
@@ -354,24 +355,24 @@ def singular_zones(res: Result, model=None, kind="type2", sig=None):
     return out
 
 
-def _plant_branch_matches(res, model, k_obs, k_plant, kind):
+def _plant_branch_matches(res, mechanism, k_obs, k_plant, kind):
     """Whether the observer's decided pose at sample k_obs names the branch the plant is in
     at sample k_plant (None when the model admits no branch there)."""
-    if model is None or not np.all(np.isfinite(res.observed_x[k_obs])):
+    if mechanism is None or not np.all(np.isfinite(res.observed_x[k_obs])):
         return None
     qa = res.qa[k_plant]
     try:
-        cands = model.dgm_branches(qa)
+        cands = mechanism.dgm_branches(qa)
     except ValueError:
         return None
     if len(cands) == 0:
         return None
-    i_plant = int(np.argmin([model.branch_distance(c, res.x[k_plant]) for c in cands]))
-    i_obs = int(np.argmin([model.branch_distance(c, res.observed_x[k_obs]) for c in cands]))
+    i_plant = int(np.argmin([mechanism.branch_distance(c, res.x[k_plant]) for c in cands]))
+    i_obs = int(np.argmin([mechanism.branch_distance(c, res.observed_x[k_obs]) for c in cands]))
     return i_plant == i_obs
 
 
-def observer_metrics(res: Result, model=None, kind="type2", deadline=OBSERVER_DEADLINE_S,
+def observer_metrics(res: Result, mechanism=None, kind="type2", deadline=OBSERVER_DEADLINE_S,
                      eps=None):
     """The observer's scores (plain data).
 
@@ -401,22 +402,22 @@ def observer_metrics(res: Result, model=None, kind="type2", deadline=OBSERVER_DE
     lagged = np.concatenate([truth[:1].repeat(min(lag, n)), truth[: max(n - lag, 0)]])[:n]
     wrong = (obs != 0) & (obs != lagged)
     multi = False
-    if model is not None and kind != "lpjts" and n:
+    if mechanism is not None and kind != "lpjts" and n:
         try:
-            multi = len(model.dgm_branches(res.qa[0])) > 2
+            multi = len(mechanism.dgm_branches(res.qa[0])) > 2
         except ValueError:
             multi = False
     if multi:           # several branches per label: check the branch itself, every 10 ms
         step = max(1, int(round(0.01 * rate)))
         for k in range(lag, n, step):
             if obs[k] != 0 and not wrong[k]:
-                ok = _plant_branch_matches(res, model, k, k - lag, kind)
+                ok = _plant_branch_matches(res, mechanism, k, k - lag, kind)
                 if ok is False:
                     wrong[k] = True
-    zones = singular_zones(res, model, kind)
+    zones = singular_zones(res, mechanism, kind)
     if eps is None:
         eps = float(cfg.get("zone_eps") or 0.1)
-    rsig = robot_sigma(res, model, kind, eps) if model is not None else None
+    rsig = robot_sigma(res, mechanism, kind, eps) if mechanism is not None else None
 
     def verdict(z, hi):
         """(decision sample, mode named, truth, delay, correct) counted from sample z."""
@@ -428,7 +429,7 @@ def observer_metrics(res: Result, model=None, kind="type2", deadline=OBSERVER_DE
         delay = None if kd is None else float((kd - z) / rate)
         correct = bool(kd is not None and delay <= deadline + 1e-12 and after == true_after)
         if correct and multi:
-            correct = bool(_plant_branch_matches(res, model, kd, kt, kind))
+            correct = bool(_plant_branch_matches(res, mechanism, kd, kt, kind))
         return kd, after, true_after, delay, correct
 
     out = []

@@ -58,10 +58,10 @@ def _error_scale(unit: str):
     return (MM, "mm") if unit == "m" else (180 / np.pi, "deg")
 
 
-def _is_rpr(robot) -> bool:
+def _is_rpr(mechanism) -> bool:
     """Whether the platform pose has an orientation (x, y, φ): such robots are drawn as
     the projection of a platform point on (x, y) over a workspace slice at one φ."""
-    return len(getattr(robot, "coordinate_names", ())) > 2
+    return len(getattr(mechanism, "coordinate_names", ())) > 2
 
 
 def _entry(robot_or_name):
@@ -184,28 +184,28 @@ def draw_workspace(ax, wmap, label_points=True, legend=True):
     return ax
 
 
-def _base_names(robot, k):
-    if _is_rpr(robot):
+def _base_names(mechanism, k):
+    if _is_rpr(mechanism):
         return [f"A{i+1}" for i in range(k)]
     if k == 2:                                   # the five-bar's A11, A21
         return [f"A{i+1}1" for i in range(k)]
     return [f"A{i+1}" for i in range(k)]
 
 
-def draw_base(ax, robot):
-    """The base joints (``robot.fixed_points()``) as triangles, named."""
-    P = np.asarray(robot.fixed_points(), float)
-    for name, b in zip(_base_names(robot, len(P)), P):
+def draw_base(ax, mechanism):
+    """The base joints (``mechanism.fixed_points()``) as triangles, named."""
+    P = np.asarray(mechanism.fixed_points(), float)
+    for name, b in zip(_base_names(mechanism, len(P)), P):
         ax.plot(b[0] * MM, b[1] * MM, "^", color="k", ms=8, zorder=5)
         ax.annotate(name, (b[0] * MM, b[1] * MM), textcoords="offset points",
                     xytext=(-6, -14), fontsize=8)
 
 
-def draw_robot(ax, robot, x, qa, qd=None, color="k", lw=2.0, alpha=1.0):
-    """The links at configuration (x, qa[, qd]) (``robot.link_polylines``), to scale; a
+def draw_robot(ax, mechanism, x, qa, qd=None, color="k", lw=2.0, alpha=1.0):
+    """The links at configuration (x, qa[, qd]) (``mechanism.link_polylines``), to scale; a
     closed polyline (a platform) is also filled. Returns the line artists."""
     arts = []
-    for pts in robot.link_polylines(x, qa, qd):
+    for pts in mechanism.link_polylines(x, qa, qd):
         pts = np.asarray(pts, float) * MM
         (ln,) = ax.plot(pts[:, 0], pts[:, 1], "-o", color=color, lw=lw, ms=4, alpha=alpha)
         arts.append(ln)
@@ -214,22 +214,22 @@ def draw_robot(ax, robot, x, qa, qd=None, color="k", lw=2.0, alpha=1.0):
     return arts
 
 
-def _central_pose(robot, wmap):
+def _central_pose(mechanism, wmap):
     """A pose of the slice for illustration: B1 at the reachable grid point whose legs are
     nearest mid-stroke (None if the slice is empty)."""
     ok = wmap.aspect != 0
     if not ok.any():
         return None
     P = np.stack([wmap.X[ok], wmap.Y[ok], np.full(ok.sum(), wmap.phi)], -1)
-    rho = robot.leg_lengths(P)
-    mid = 0.5 * (robot.rho_min + robot.rho_max)
+    rho = mechanism.leg_lengths(P)
+    mid = 0.5 * (mechanism.rho_min + mechanism.rho_max)
     k = int(np.argmin(np.max(np.abs(rho - mid), axis=1)))
     return P[k]
 
 
-def _label_platform(ax, robot, x):
+def _label_platform(ax, mechanism, x):
     """Name the platform joints B1, B2, B3 of the 3-RPR at pose x, outside the triangle."""
-    P = robot.platform_points(np.asarray(x, float)) * MM
+    P = mechanism.platform_points(np.asarray(x, float)) * MM
     g = P.mean(0)
     for i, p in enumerate(P):
         d = p - g
@@ -238,31 +238,31 @@ def _label_platform(ax, robot, x):
                     fontsize=8, color="0.2")
 
 
-def workspace_figure(wmap, robot, path, title=None):
+def workspace_figure(wmap, mechanism, path, title=None):
     """Write the workspace map to ``path`` (PNG)."""
     fig, ax = plt.subplots(figsize=(7.5, 7))
     if getattr(wmap, "is_slice", False):
-        x = _central_pose(robot, wmap)
+        x = _central_pose(mechanism, wmap)
         if x is not None:     # drawn first so that the legend of draw_workspace lists it
-            arts = draw_robot(ax, robot, x, robot.igm(x, wmap.working_mode), color="0.35",
+            arts = draw_robot(ax, mechanism, x, mechanism.igm(x, wmap.working_mode), color="0.35",
                               lw=1.2, alpha=0.7)
             arts[0].set_label("the 3-RPR at one pose of the slice (legs, platform B1 B2 B3)")
-            _label_platform(ax, robot, x)
+            _label_platform(ax, mechanism, x)
         draw_workspace(ax, wmap)
-        draw_base(ax, robot)
+        draw_base(ax, mechanism)
         phi = wmap.phi
         ax.set_title(title or f"3-RPR workspace slice at φ = {phi:.3f} rad ({np.degrees(phi):.1f}°): "
                      f"positions of B1 with every leg\nin its stroke "
-                     f"[{robot.rho_min * MM:.0f}, {robot.rho_max * MM:.0f}] mm, "
+                     f"[{mechanism.rho_min * MM:.0f}, {mechanism.rho_max * MM:.0f}] mm, "
                      "shaded by the sign of det A; red: type 2 curves of the slice",
                      fontsize=10)
     else:
         draw_workspace(ax, wmap)
-        draw_base(ax, robot)
+        draw_base(ax, mechanism)
         for name in ("A", "B"):
             if name in wmap.points:
                 p = wmap.points[name]
-                draw_robot(ax, robot, p["x"], p["qa"], color="0.35", lw=1.2, alpha=0.7)
+                draw_robot(ax, mechanism, p["x"], p["qa"], color="0.35", lw=1.2, alpha=0.7)
         ax.set_title(title or f"Five-bar workspace, working mode {wmap.working_mode}: "
                      "A and B lie in different aspects,\nseparated by the type 2 curve through S",
                      fontsize=10)
@@ -297,27 +297,27 @@ def _limits(points, margin=0.2):
     return (lo[0] - m, hi[0] + m), (lo[1] - m, hi[1] + m)
 
 
-def _view_points(robot, reference, wmap, xy, show_links=False):
+def _view_points(mechanism, reference, wmap, xy, show_links=False):
     """What a path figure must hold: the base joints, the path, the crossings, the type 2
     curve crossed and (``show_links``) the mechanism at the crossing pose."""
-    pts = [np.asarray(robot.fixed_points(), float), xy]
+    pts = [np.asarray(mechanism.fixed_points(), float), xy]
     cps = [np.asarray(c.point, float) for c in reference.crossings]
     pts += [p[None, :2] for p in cps] + _crossed_curves(wmap, cps)
     if show_links:
         for c in reference.crossings[:1]:
             s = reference.state(c.t_s)
-            pts += [np.asarray(p, float) for p in robot.link_polylines(s.x, s.qa, s.qd)]
+            pts += [np.asarray(p, float) for p in mechanism.link_polylines(s.x, s.qa, s.qd)]
     return pts
 
 
-def _draw_crossing_pose(ax, robot, reference):
+def _draw_crossing_pose(ax, mechanism, reference):
     """The mechanism (faint) at the first crossing pose of the reference."""
     c = reference.crossings[0]
     s = reference.state(c.t_s)
-    arts = draw_robot(ax, robot, s.x, s.qa, s.qd, color="0.3", lw=1.0, alpha=0.6)
+    arts = draw_robot(ax, mechanism, s.x, s.qa, s.qd, color="0.3", lw=1.0, alpha=0.6)
     arts[0].set_label("the mechanism at the crossing pose")
-    if _is_rpr(robot):
-        _label_platform(ax, robot, s.x)
+    if _is_rpr(mechanism):
+        _label_platform(ax, mechanism, s.x)
 
 
 def _slice_note(reference, phi):
@@ -354,10 +354,10 @@ def _phi_panel(ax, reference, results=None, phi_slice=None, n=1401):
                  fontsize=9)
 
 
-def trajectory_path_figure(traj, wmap, robot, path, title=None):
+def trajectory_path_figure(traj, wmap, mechanism, path, title=None):
     """The Cartesian path to scale over the workspace with the type 2 curve (cf. Fig. 4);
     for the 3-RPR: the projection on (x, y) over the slice at the crossing's φ, and φ(t)."""
-    rpr = _is_rpr(robot)
+    rpr = _is_rpr(mechanism)
     if rpr:
         fig = plt.figure(figsize=(12, 7))
         gs = fig.add_gridspec(2, 2, width_ratios=[1.35, 1], height_ratios=[1, 1])
@@ -368,13 +368,13 @@ def trajectory_path_figure(traj, wmap, robot, path, title=None):
     draw_workspace(ax, wmap, legend=False)
     lpjts = getattr(traj, "kind", "type2") == "lpjts"
     if lpjts:
-        draw_dyad_circle(ax, robot)
-    base = getattr(robot, "five_bar", robot)
+        draw_dyad_circle(ax, mechanism)
+    base = getattr(mechanism, "five_bar", mechanism)
     draw_base(ax, base)
     t = np.linspace(traj.t_start, traj.t_end, 1401)
     x, _, _ = traj.cartesian(t)
     if rpr:
-        _draw_crossing_pose(ax, robot, traj)
+        _draw_crossing_pose(ax, mechanism, traj)
     ax.plot(x[:, 0] * MM, x[:, 1] * MM, color="k", lw=1.6,
             label="reference path of B1, projected on (x, y)" if rpr else "reference path")
     for c in traj.crossings:
@@ -391,7 +391,7 @@ def trajectory_path_figure(traj, wmap, robot, path, title=None):
                 d = v / np.linalg.norm(v) * 6
                 ax.annotate("", xy=(p[0] * MM + d[0], p[1] * MM + d[1]), xytext=(p[0] * MM, p[1] * MM),
                             arrowprops=dict(arrowstyle="->", color="k", lw=1.5))
-    (x0, x1), (y0, y1) = _limits(_view_points(robot, traj, wmap, x[:, :2], show_links=rpr))
+    (x0, x1), (y0, y1) = _limits(_view_points(mechanism, traj, wmap, x[:, :2], show_links=rpr))
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
     handles, labels = ax.get_legend_handles_labels()
@@ -497,11 +497,11 @@ def _style(name, kind):
     return (LPJTS_STYLE if kind == "lpjts" else CTRL_STYLE).get(name, ("tab:gray", name))
 
 
-def draw_dyad_circle(ax, mech):
+def draw_dyad_circle(ax, mechanism):
     """The dyad's stretched circle |x − C| = l31 + l32 (LPJTS locus of the platform) and C."""
     phi = np.linspace(0, 2 * np.pi, 721)
-    c = np.asarray(mech.C)
-    ax.plot((c[0] + mech.L * np.cos(phi)) * MM, (c[1] + mech.L * np.sin(phi)) * MM,
+    c = np.asarray(mechanism.C)
+    ax.plot((c[0] + mechanism.L * np.cos(phi)) * MM, (c[1] + mechanism.L * np.sin(phi)) * MM,
             color="darkorange", lw=2.0, label="LPJTS: dyad stretched (|x − C| = l31 + l32)")
     ax.plot(c[0] * MM, c[1] * MM, "^", color="darkorange", ms=8, mec="k", zorder=5)
     ax.annotate("C", (c[0] * MM, c[1] * MM), textcoords="offset points", xytext=(6, 4), fontsize=8)
@@ -530,14 +530,14 @@ def _zoom_image(ax, zoom_map):
               vmax=1.5, interpolation="nearest", aspect="equal", zorder=0)
 
 
-def fig4_path(results, reference, wmap, robot, path, zoom_map=None, zoom_half=None):
+def fig4_path(results, reference, wmap, mechanism, path, zoom_map=None, zoom_half=None):
     """Desired and tracked paths to scale with the type 2 curve, A, B, S (cf. Fig. 4).
 
     For the 3-RPR: the projection on (x, y) of B1's paths over the workspace slice at the
     crossing's φ (``wmap``), a zoom on the crossing (half-width ``zoom_half`` m, default
     :func:`crossing_zoom_half`) and φ(t) desired vs tracked."""
     kind = getattr(reference, "kind", "type2")
-    rpr = _is_rpr(robot)
+    rpr = _is_rpr(mechanism)
     t = np.linspace(reference.t_start, reference.t_end, 1401)
     xd, _, _ = reference.cartesian(t)
     if rpr:
@@ -550,9 +550,9 @@ def fig4_path(results, reference, wmap, robot, path, zoom_map=None, zoom_half=No
     for k, ax in enumerate(axes):
         draw_workspace(ax, wmap, legend=False, label_points=(k == 0 and kind == "type2" and not rpr))
         if kind == "lpjts":
-            draw_dyad_circle(ax, robot)
+            draw_dyad_circle(ax, mechanism)
         if rpr and k == 0:
-            _draw_crossing_pose(ax, robot, reference)
+            _draw_crossing_pose(ax, mechanism, reference)
         ax.plot(xd[:, 0] * MM, xd[:, 1] * MM, color="k", lw=2.2,
                 label="desired path of B1 (x, y)" if rpr else "desired path")
         for name, res in results.items():
@@ -562,9 +562,9 @@ def fig4_path(results, reference, wmap, robot, path, zoom_map=None, zoom_half=No
                     label=f"tracked: {lab} [{res.status}]")
         for c in reference.crossings:
             ax.plot(c.point[0] * MM, c.point[1] * MM, "x", color="crimson", ms=10, mew=2)
-    base = getattr(robot, "five_bar", robot)
+    base = getattr(mechanism, "five_bar", mechanism)
     draw_base(axes[0], base)
-    vis = _view_points(robot, reference, wmap, xd[:, :2], show_links=rpr)
+    vis = _view_points(mechanism, reference, wmap, xd[:, :2], show_links=rpr)
     (x0, x1), (y0, y1) = _limits(vis)
     axes[0].set_xlim(x0, x1)
     axes[0].set_ylim(y0, y1)
@@ -576,7 +576,7 @@ def fig4_path(results, reference, wmap, robot, path, zoom_map=None, zoom_half=No
         axes[0].set_title("Paths to scale over the workspace (aspects shaded)", fontsize=10)
     S = reference.crossings[0].point * MM
     if zoom_half is None:
-        entry = _entry(robot)
+        entry = _entry(mechanism)
         zoom_half = (entry.zoom_half if entry is not None and entry.zoom_half is not None
                      else crossing_zoom_half(reference))
     zh = zoom_half * MM
@@ -786,12 +786,12 @@ def _square_limits(points, margin=0.08, pad=0.008, top=0.0, bottom=0.0):
     return (c[0] - half, c[0] + half), (c[1] - half, c[1] + half)
 
 
-def crossing_animation(res, robot, wmap, path, fps=20, t_window=None, progress=None):
+def crossing_animation(res, mechanism, wmap, path, fps=20, t_window=None, progress=None):
     """GIF of the mechanism (links to scale) moving through the crossings, aspects shaded,
     the current assembly mode and σ written on each frame.
 
     The axes hold the whole mechanism (base joints, every link of
-    ``robot.link_polylines`` and the platform point) over the whole run, with a margin, at
+    ``mechanism.link_polylines`` and the platform point) over the whole run, with a margin, at
     equal aspect, so no frame clips a link. For the 3-RPR the background is the workspace
     slice at the crossing's φ (``wmap``; the title says so) and the leg lines are drawn
     through the frame (concurrent at a type 2 singularity). ``progress(fraction)`` is
@@ -811,16 +811,16 @@ def crossing_animation(res, robot, wmap, path, fps=20, t_window=None, progress=N
     step = max(1, int(round(len(frames) / target))) if target > 0 else 1
     frames = frames[::step]
     kind = res.config.get("kind", "type2")
-    rpr = _is_rpr(robot)
-    five = getattr(robot, "five_bar", robot)
+    rpr = _is_rpr(mechanism)
+    five = getattr(mechanism, "five_bar", mechanism)
     dyad_run = kind == "lpjts" and res.qd is not None
     qd = res.qd if dyad_run else None
 
     def links(k):
-        return robot.link_polylines(res.x[k], res.qa[k], None if qd is None else qd[k])
+        return mechanism.link_polylines(res.x[k], res.qa[k], None if qd is None else qd[k])
 
-    n_main = len(five.link_polylines(res.x[0], res.qa[0])) if five is not robot else None
-    extent = [np.asarray(robot.fixed_points(), float) if dyad_run else
+    n_main = len(five.link_polylines(res.x[0], res.qa[0])) if five is not mechanism else None
+    extent = [np.asarray(mechanism.fixed_points(), float) if dyad_run else
               np.asarray(five.fixed_points(), float), res.x[:n, :2], res.x_des[:n, :2]]
     for k in range(n):
         extent += [np.asarray(p, float) for p in links(k)]
@@ -848,7 +848,7 @@ def crossing_animation(res, robot, wmap, path, fps=20, t_window=None, progress=N
     txt = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top", fontsize=9,
                   bbox=dict(fc="white", ec="0.6", alpha=0.9), zorder=10)
     if dyad_run:
-        draw_dyad_circle(ax, robot)
+        draw_dyad_circle(ax, mechanism)
         txt.set_position((0.02, 0.03))
         txt.set_va("bottom")
     ax.set_xlim(x0 * MM, x1 * MM)
@@ -883,9 +883,9 @@ def crossing_animation(res, robot, wmap, path, fps=20, t_window=None, progress=N
             txt.set_text(f"t = {t[k]:.3f} s   dyad elbow mode {res.assembly_mode[k]:+d}\n"
                          f"σ_p = {res.sigma_p[k]:.2f}   |e| = {e:.2f}{emax}")
         elif rpr:
-            P = robot.platform_points(x) * MM
+            P = mechanism.platform_points(x) * MM
             platform.set_xy(P)
-            for i, (ln, a) in enumerate(zip(legs, robot.fixed_points() * MM)):
+            for i, (ln, a) in enumerate(zip(legs, mechanism.fixed_points() * MM)):
                 u = P[i] - a
                 u = u / (np.linalg.norm(u) or 1.0)
                 ln.set_data([a[0] - L * u[0], a[0] + L * u[0]], [a[1] - L * u[1], a[1] + L * u[1]])

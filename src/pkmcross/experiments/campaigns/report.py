@@ -883,9 +883,9 @@ def _drawn_figures(out, key) -> list | None:
     return figs
 
 
-def _param_value(model, name):
+def _param_value(mechanism, name):
     """Nominal value of a dynamic parameter (for the note on zero parameters)."""
     try:
-        return 0.0 if model.scaled({name: 2.0}) == model else 1.0
+        return 0.0 if mechanism.scaled({name: 2.0}) == mechanism else 1.0
     except Exception:
         return None

@@ -185,10 +185,11 @@ def _effective(values: dict, ctx: TrialContext) -> dict:
             "quantum": float(quantum)}
 
 
-def _true_mechanism(model, draw: TrialDraw, distal_mass: float):
+def _true_mechanism(mechanism, draw: TrialDraw, distal_mass: float):
     """Plant parameters: geometry shifted, distal links given a mass (uniform bars on the
     shifted lengths), then every dynamic parameter scaled by 1 + δ."""
-    true = model.shifted(draw.geometry_errors) if any(draw.geometry_errors.values()) else model
+    true = (mechanism.shifted(draw.geometry_errors) if any(draw.geometry_errors.values())
+            else mechanism)
     if distal_mass:
         true = true.replace(m12=distal_mass, m22=distal_mass, c12=true.l12 / 2,
                             c22=true.l22 / 2, I12=distal_mass * true.l12**2 / 12,
