@@ -14,6 +14,7 @@ import numpy as np
 
 from pkmcross import robots
 from pkmcross.cli.common import OUT_HELP, UsageError, integer, preset_robot, real, run_directory
+from pkmcross.core.deprecation import renamed_kwargs
 
 MECHANISMS = robots.cli_names()
 OBJECTIVES = {"peak-torque": "peak_torque", "duration": "duration"}
@@ -118,6 +119,7 @@ def check(args):
                          "there is nothing to plan")
 
 
+@renamed_kwargs(mech="mechanism")
 def closed_loop_verifier(mechanism, *, eps=0.1, eps_s=None, kp=900.0, kd=60.0, torque_limit=None,
                          rate_hz=1000.0, settle_s=0.2):
     """A ``verify`` for :func:`~pkmcross.planning.planner.plan_crossing_search`: track the

@@ -9,6 +9,7 @@ import numpy as np
 
 from pkmcross import robots
 from pkmcross.cli.common import OUT_HELP, UsageError, integer, preset_robot, real, run_directory
+from pkmcross.core.deprecation import renamed_kwargs
 
 PRESETS = robots.case_names()
 #: the --mechanism each preset is planned on (a robot reached through its case only, the
@@ -178,6 +179,7 @@ def _flags_named(message: str) -> str:
     return message
 
 
+@renamed_kwargs(robot="mechanism")
 def build(args, mechanism):
     """The reference the flags ask for (after :func:`check`); a crossing the library refuses
     raises UsageError with the library's reason, naming the flags."""

@@ -38,6 +38,7 @@ from pkmcross.control.diagnostics import (BRANCHES, FLAG_ESTIMATE_PROJECTED, FLA
                                           FLAG_TORQUE_LIMIT, Diagnostics)
 from pkmcross.control.estimators import DesiredEstimator, DGMEstimator, make_estimator
 from pkmcross.core.checks import real, real_array
+from pkmcross.core.deprecation import renamed_kwargs
 from pkmcross.core.errors import InputError, InputTypeError, NumericalError, refusal
 from pkmcross.core.grid import MAX_SAMPLES
 from pkmcross.model.idm import (inv_cond_sv, joint_space_classical, joint_space_lpjts,
@@ -98,6 +99,7 @@ class JointController:
 
     name = "controller"
 
+    @renamed_kwargs(model="mechanism")
     def __init__(self, mechanism: Mechanism, reference, estimator="desired", on_bad_input="raise",
                  torque_limit=None, backend=None):
         if not isinstance(mechanism, Mechanism):
@@ -119,6 +121,12 @@ class JointController:
         self.backend = compiled.choose_backend(self, backend)
         self._fast = compiled.make_impl(self) if self.backend == "compiled" else None
         self.reset()
+
+    @property
+    def mechanism(self):
+        """The controller's mechanism model: the object held as ``model`` (its older name, still
+        there)."""
+        return self.model
 
     def reset(self):
         """Forget everything from previous runs (estimator state, last torque)."""
@@ -293,6 +301,7 @@ class SingularityCTC(JointController):
 
     name = "singular"
 
+    @renamed_kwargs(model="mechanism")
     def __init__(self, mechanism, reference, kp, kd, eps=0.1, eps_s=0.1, eps_p=0.1, eps_sp=None,
                  estimator="desired", overconstraint=None, on_bad_input="raise",
                  row_scale="paper", lpjts_form="eq20", torque_limit=None, backend=None):
@@ -381,6 +390,7 @@ class ClassicalCTC(JointController):
 
     name = "classic"
 
+    @renamed_kwargs(model="mechanism")
     def __init__(self, mechanism, reference, kp, kd, estimator="desired", rcond=1e-12,
                  on_bad_input="raise", torque_limit=None, backend=None):
         if not isinstance(mechanism, Mechanism):
@@ -422,6 +432,7 @@ class PDFriction(JointController):
 
     name = "pd"
 
+    @renamed_kwargs(model="mechanism")
     def __init__(self, mechanism, reference, kp, kd, on_bad_input="raise", torque_limit=None,
                  backend=None):
         if not isinstance(mechanism, Mechanism):

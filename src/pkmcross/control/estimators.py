@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pkmcross.core.deprecation import renamed_kwargs
 from pkmcross.core.errors import InputError
 from pkmcross.model.idm import sigma_blend
 from pkmcross.model.mechanism import Mechanism, State, inv_cond, kernel_direction
@@ -42,8 +43,15 @@ class DesiredEstimator:
     name = "desired"
     flag = 0
 
+    @renamed_kwargs(model="mechanism")
     def __init__(self, mechanism: Mechanism):
         self.model = mechanism
+
+    @property
+    def mechanism(self):
+        """The estimator's mechanism model: the object held as ``model`` (its older name, still
+        there)."""
+        return self.model
 
     def reset(self):
         pass
@@ -67,10 +75,17 @@ class DGMEstimator:
 
     name = "dgm"
 
+    @renamed_kwargs(model="mechanism")
     def __init__(self, mechanism: Mechanism, eps: float = 0.1):
         self.model = mechanism
         self.eps = float(eps)
         self.reset()
+
+    @property
+    def mechanism(self):
+        """The estimator's mechanism model: the object held as ``model`` (its older name, still
+        there)."""
+        return self.model
 
     def reset(self):
         self._x = None
@@ -141,6 +156,7 @@ class DGMEstimator:
         return State(qa, qd, x, np.asarray(qa_dot, float), qdd, xd)
 
 
+@renamed_kwargs(model="mechanism")
 def make_estimator(spec, mechanism):
     """``"desired"``, ``"dgm"`` or an object with ``reset()`` and
     ``estimate(t, qa, qa_dot, desired_state)``."""

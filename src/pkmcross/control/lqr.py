@@ -111,6 +111,7 @@ from pkmcross.control.controllers import JointController, SingularityCTC, gain_m
 from pkmcross.control.diagnostics import Diagnostics
 from pkmcross.control.estimators import DesiredEstimator, DGMEstimator
 from pkmcross.core.checks import real, real_array
+from pkmcross.core.deprecation import renamed_kwargs
 from pkmcross.core.errors import InputError, InputTypeError, NumericalError
 from pkmcross.core.grid import control_grid
 from pkmcross.model import mechanism_nb as mk
@@ -270,6 +271,7 @@ class SingularityLQR(JointController):
 
     name = "lqr"
 
+    @renamed_kwargs(model="mechanism")
     def __init__(self, mechanism, reference, *, rate_hz=1000.0, omega=30.0, position_errors=None,
                  rate_errors=None, torque_scale=None, Q=None, R=None, terminal="dare",
                  horizon=None, feedforward="zoh", eps=0.1, eps_s=None, estimator="desired",

@@ -14,6 +14,7 @@ from pkmcross import robots
 from pkmcross.control import ClassicalCTC, PDFriction, SingularityCTC
 from pkmcross.control.lqr import SingularityLQR
 from pkmcross.core.checks import real
+from pkmcross.core.deprecation import renamed_kwargs
 from pkmcross.experiments.batch import TrialSpec, run_batch
 from pkmcross.model.idm import joint_space_classical
 from pkmcross.observer.observer import ModeObserver, position_noise
@@ -133,6 +134,7 @@ class ExperimentConfig:
         return asdict(self)
 
 
+@renamed_kwargs(model="mechanism")
 def true_params(mechanism, cfg: ExperimentConfig):
     """The plant's physical parameters: the model with the config's scalings applied by its
     robot's entry (five-bar: platform mass m3, proximal inertias zz11 and zz21, optional
@@ -143,12 +145,14 @@ def true_params(mechanism, cfg: ExperimentConfig):
     return robots.for_mechanism(mechanism).true_params(mechanism, scales)
 
 
+@renamed_kwargs(model="mechanism")
 def plant_params(mechanism, cfg: ExperimentConfig, base=None):
     """True parameters for the plant of the case: the model (or ``base``, e.g. a perturbed
     copy) with the config's scalings (see :func:`true_params`)."""
     return true_params(mechanism if base is None else base, cfg)
 
 
+@renamed_kwargs(model="mechanism")
 def perturbed_plant_params(mechanism, rng, rel: float = 0.1, names=None):
     """Plant parameters with each parameter of ``names`` (default: the case's identified
     ones) multiplied by 1 + δ, δ ~ U(−rel, rel) independently, drawn in that order.
@@ -182,6 +186,7 @@ def observer_window(cfg: "ExperimentConfig", settings: dict | None = None) -> in
     return max(2, int(round(float(window_s) * cfg.rate_hz)))
 
 
+@renamed_kwargs(model="mechanism")
 def make_observer(mechanism, ref, cfg: "ExperimentConfig", sensor: SensorModel | None = None,
                   settings: dict | None = None):
     """The assembly-mode observer of a case (:class:`~pkmcross.observer.observer.ModeObserver`):
@@ -198,6 +203,7 @@ def make_observer(mechanism, ref, cfg: "ExperimentConfig", sensor: SensorModel |
                         noise_std=noise, parameters=CASES[cfg.case].trial_parameters, **kw)
 
 
+@renamed_kwargs(model="mechanism")
 def make_controller(name: str, mechanism, reference, cfg: ExperimentConfig):
     """``singular`` (eq. 18 for type 2; eqs. 20–21 form for LPJTS), ``singular-eq24`` (the
     paper's LPJTS form), ``classic`` (eq. 12), ``pd`` or ``lqr`` (the singularity-robust LQR

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pkmcross.core.deprecation import renamed_kwargs
 from pkmcross.core.errors import InputError, InputTypeError
 from pkmcross.model.robots.five_bar.model import FiveBar
 from pkmcross.model.robots.three_rpr.model import ThreeRPR
@@ -92,6 +93,7 @@ class WorkspaceMap:
         return float((self.X[0, 1] - self.X[0, 0]) * (self.Y[1, 0] - self.Y[0, 0]))
 
 
+@renamed_kwargs(robot="mechanism")
 def workspace_map(mechanism, working_mode=None, points=None, n: int = 400,
                   bounds=None, phi=None) -> WorkspaceMap:
     """Reachable workspace of ``working_mode`` with its two aspects and singularity curves.
@@ -158,6 +160,7 @@ def _rpr_slice(mechanism: ThreeRPR, phi, points, n, bounds) -> WorkspaceMap:
                         fixed=mechanism.fixed_points())
 
 
+@renamed_kwargs(robot="mechanism")
 def stroke_limit_curves(mechanism: ThreeRPR, phi: float, n: int = 2000):
     """Stroke-limit curves of the 3-RPR slice at orientation ``phi`` (rad).
 

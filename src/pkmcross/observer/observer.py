@@ -70,6 +70,7 @@ import numpy as np
 
 from pkmcross.control.estimators import DGMEstimator
 from pkmcross.core.checks import positive_int, real
+from pkmcross.core.deprecation import renamed_kwargs
 from pkmcross.core.errors import InputError, InputTypeError
 from pkmcross.core.sensors import SensorModel
 from pkmcross.model import mechanism_nb as mk
@@ -122,6 +123,7 @@ class ModeDecision:
     held: bool = False
 
 
+@renamed_kwargs(model="mechanism")
 def has_passive_branches(mechanism) -> bool:
     """Whether the passive joints of ``mechanism`` have branches of their own (more than one
     ``qd`` closing the loops at a pose: the dyad's elbow), i.e. an LPJTS mode to observe;
@@ -337,6 +339,7 @@ class ModeObserver:
     Raises ``ValueError`` naming the value at construction.
     """
 
+    @renamed_kwargs(model="mechanism")
     def __init__(self, mechanism, rate_hz, *, kind="type2", sensor=None, noise_std=None,
                  parameters=None, rel=0.1, window_s=0.25, min_window_s=0.01, threshold=10.0,
                  merge_distance=2e-3, merge_angle=0.02, velocity_halfwidth=3,
@@ -423,6 +426,12 @@ class ModeObserver:
             self._P = np.ascontiguousarray([mk.spec(c)[1] for c in self.copies], dtype=float)
             self._W = np.ascontiguousarray(mechanism.x_weights, dtype=float)
         self.reset()
+
+    @property
+    def mechanism(self):
+        """The observer's mechanism model: the object held as ``model`` (its older name, still
+        there)."""
+        return self.model
 
     # ---- state --------------------------------------------------------------------------
     def reset(self):
@@ -978,6 +987,7 @@ def replay(observer: ModeObserver, t, qa, qa_dot, tau_prev, n_valid=None) -> dic
 
 # ---- after a failed crossing: stop in the observed branch ---------------------------------------
 
+@renamed_kwargs(model="mechanism")
 def brake_torque(mechanism, x, qd, qa, qa_dot, gain, limit=None):
     """Torque that brings the joints to rest in the branch (x, qd), within ``limit``.
 
@@ -1001,6 +1011,7 @@ def brake_torque(mechanism, x, qd, qa, qa_dot, gain, limit=None):
     return tau
 
 
+@renamed_kwargs(model="mechanism")
 def branch_spread(mechanism, x, qa, qd):
     """(‖W A⁻¹B‖_F, ‖J_d⁻¹(J_x A⁻¹B + J_a)‖_F) at a branch: how far a unit error of the
     joint readings moves the branch's platform pose (weighted coordinates, m) and its
@@ -1017,6 +1028,7 @@ def branch_spread(mechanism, x, qa, qd):
     return sx, sd
 
 
+@renamed_kwargs(model="mechanism")
 def branch_inv_kappa(mechanism, x, qa, qd, kind="type2") -> float:
     """1/κ at a branch: of A in weighted coordinates (type 2) or of J_d (LPJTS)."""
     A, _, _, _, Jd = mechanism.first_order(np.asarray(x, float), np.asarray(qa, float),
@@ -1024,6 +1036,7 @@ def branch_inv_kappa(mechanism, x, qa, qd, kind="type2") -> float:
     return float(inv_cond(Jd) if kind == "lpjts" else inv_cond(A / mechanism.x_weights))
 
 
+@renamed_kwargs(model="mechanism")
 def branch_sigma(mechanism, x, qa, qd, kind="type2", eps=0.1) -> float:
     """σ of eq. (39) (type 2: 1/κ(A) in weighted coordinates) or eq. (42) (LPJTS: 1/κ(J_d))
     at a branch (x, qd) of joints qa: 1 away from the singularity, < 1 near it."""
@@ -1033,6 +1046,7 @@ def branch_sigma(mechanism, x, qa, qd, kind="type2", eps=0.1) -> float:
     return float(sigma_blend(ik, eps))
 
 
+@renamed_kwargs(model="mechanism")
 def branch_at(mechanism, qa, x_prev, qd_prev):
     """(x, qd): the branch at joints ``qa`` continuing (x_prev, qd_prev) — the DGM branch
     nearest x_prev and its passive branch nearest qd_prev (the previous values are kept when
@@ -1050,6 +1064,7 @@ def branch_at(mechanism, qa, x_prev, qd_prev):
     return np.asarray(x, float), qd
 
 
+@renamed_kwargs(model="mechanism")
 def stop_outcome(rec, filled, k_stop, kind, mechanism, limit, x_branch, qd_branch, T,
                  rest_speed=0.01, rest_time=0.05) -> dict:
     """How a stop ended (plain data): ``at_rest`` (every joint slower than ``rest_speed``,
@@ -1109,6 +1124,7 @@ class ObserverDGMEstimator(DGMEstimator):
 
     name = "dgm-observed"
 
+    @renamed_kwargs(model="mechanism")
     def __init__(self, mechanism, eps=0.1):
         super().__init__(mechanism, eps)
         self.follow(None)

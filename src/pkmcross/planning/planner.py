@@ -95,6 +95,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from pkmcross.control import SingularityCTC
+from pkmcross.core.deprecation import renamed_kwargs
 from pkmcross.core.errors import InputError, InputTypeError, NumericalError
 from pkmcross.core.signs import sign_changes
 from pkmcross.model.idm import joint_space_classical
@@ -394,6 +395,7 @@ def _friction(mechanism, qa_dot):
     return np.array([mechanism.friction(q) for q in qa_dot]).reshape(qa_dot.shape)
 
 
+@renamed_kwargs(mech="mechanism")
 def friction_floor(mechanism, poses, working_mode=None):
     """A lower bound on the peak actuator effort of any rest-to-rest motion through
     ``poses`` (consecutive legs), from the actuators' friction alone — cheap, before any

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from pkmcross.core.deprecation import renamed_kwargs
 from pkmcross.model.robots.five_bar_dyad.model import FiveBarDyad
 from pkmcross.plants.pinocchio_five_bar import PinocchioFiveBar
 
@@ -24,6 +25,7 @@ class PinocchioFiveBarDyad(PinocchioFiveBar):
 
     n_d = 2
 
+    @renamed_kwargs(mech="mechanism")
     def __init__(self, mechanism: FiveBarDyad, **kw):
         self.mech = mechanism
         super().__init__(mechanism.five_bar, **kw)

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pkmcross.core.deprecation import renamed_kwargs
 from pkmcross.core.errors import InputError
 from pkmcross.model.mechanism import Mechanism, State
 
@@ -234,6 +235,7 @@ class Reference(abc.ABC):
                 for s in self.segments]
 
 
+@renamed_kwargs(mech="mechanism")
 def check_path(mechanism, t, x, working_mode, label, type1_tol, each=None):
     """Refuse a sampled path (t (N,), x (N, n)) that leaves the workspace or meets a type 1
     singularity; ``each(t, x, qa)`` may add a check of its own per sample."""

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pkmcross.core.deprecation import renamed_kwargs
 from pkmcross.core.errors import InputError
 from pkmcross.model.mechanism import inv_cond, kernel_direction
 from pkmcross.model.robots.five_bar_dyad.model import FiveBarDyad
@@ -37,6 +38,7 @@ __all__ = ["ContactSegment", "ContactTrajectory", "plan_contact", "required_phi_
            "passive_effort"]
 
 
+@renamed_kwargs(mech="mechanism")
 def required_phi_ddot(mechanism: FiveBarDyad, r_ddot: float, r_dddot: float) -> float:
     """φ̈ at the stretched contact that meets the LPJTS criterion, for a radial profile with
     r̈ (< 0) and r⃛ there (derivation in :mod:`~pkmcross.model.robots.five_bar_dyad.model`)."""
@@ -225,6 +227,7 @@ def _contact_residual(traj: ContactTrajectory, t, scale):
     return abs(passive_effort(traj, t)[0]) / scale if scale > 0 else 0.0
 
 
+@renamed_kwargs(mech="mechanism")
 def plan_contact(mechanism: FiveBarDyad, segments, working_mode=None, *, criterion_tol=1e-4,
                  type1_tol=2e-2, type2_margin=0.3, name="custom-lpjts") -> ContactTrajectory:
     """Build and check an LPJTS-crossing reference.

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import brentq
 
+from pkmcross.core.deprecation import renamed_kwargs
 from pkmcross.core.errors import InputError
 from pkmcross.core.signs import end_sides, side_labels, sign_changes
 from pkmcross.model import mechanism_nb as mk
@@ -142,6 +143,7 @@ class CrossingSegment:
         return x, v, a
 
 
+@renamed_kwargs(mech="mechanism")
 def criterion_at(mechanism: Mechanism, x, x_dot, x_ddot, working_mode) -> float:
     """Normalised type 2 criterion residual for (x, ẋ, ẍ) in ``working_mode``."""
     qa = mechanism.igm(x, working_mode)
@@ -161,6 +163,7 @@ def _criterion_affine(mechanism, x_s, xd_s, working_mode):
     return k @ (M_ax - N_ax @ BinvA), float(k @ (c_ax - N_ax @ Binvb))
 
 
+@renamed_kwargs(mech="mechanism")
 def design_acceleration(mechanism: Mechanism, x_s, xd_s, magnitude, working_mode, hint=None):
     """Platform acceleration of norm ``magnitude`` satisfying the type 2 criterion at
     (x_s, ẋ_s) exactly (Table 1), the one closest in direction to ``hint``.
@@ -373,6 +376,7 @@ def _check_segment(mechanism, seg, working_mode, k, criterion_tol, type1_tol, ta
     return c
 
 
+@renamed_kwargs(mech="mechanism")
 def plan_crossing(mechanism: Mechanism, segments, working_mode=None, *, snap=False,
                   design=False, criterion_tol=1e-2, type1_tol=2e-2, tangent_tol=0.05,
                   name="custom") -> CrossingTrajectory:

@@ -19,6 +19,7 @@ import functools
 
 import numpy as np
 
+from pkmcross.core.deprecation import renamed_kwargs
 from pkmcross.model.robots.five_bar.model import FiveBar
 from pkmcross.model.robots.five_bar_dyad.model import FiveBarDyad
 from pkmcross.model.robots.three_rpr.model import ThreeRPR
@@ -107,6 +108,7 @@ TABLE2 = (
 )
 
 
+@renamed_kwargs(mech="mechanism")
 def paper_table2(mechanism: FiveBar | None = None, *, snap=False, A=(0.0, 0.15), B=(0.0, 0.02),
                  S=(-0.048, 0.067), **kwargs):
     """Preset ``paper-table2``: the A→B→A round trip of Table 2 through S, one clock.
@@ -131,6 +133,7 @@ def _plan_paper_table2(mechanism, *, snap, A, B, S, **kwargs):
                          name="paper-table2" + ("-snapped" if snap else ""), **kwargs)
 
 
+@renamed_kwargs(mech="mechanism")
 def lpjts_demo(mechanism: FiveBarDyad | None = None, T: float = 0.6, depth: float = 0.015,
                half_angle: float = 0.25):
     """Preset ``lpjts-demo``: a round trip under C that touches the stretched circle at
@@ -147,6 +150,7 @@ def _plan_lpjts_demo(mechanism, T, depth, half_angle):
                         name="lpjts-demo")
 
 
+@renamed_kwargs(mech="mechanism")
 def type2_normal(mechanism, x_s, working_mode, h: float = 1e-6) -> np.ndarray:
     """Unit normal of the type 2 locus at x_s in the weighted coordinates W x, returned in
     plain coordinates (so that W·d is a unit vector): the direction of steepest change of
@@ -159,6 +163,7 @@ def type2_normal(mechanism, x_s, working_mode, h: float = 1e-6) -> np.ndarray:
     return gw / np.linalg.norm(gw) / W
 
 
+@renamed_kwargs(mech="mechanism")
 def rpr_crossing(mechanism: ThreeRPR | None = None, *, guess=(0.0811, 0.1223, 0.3),
                  span: float = 0.06, speed: float = 0.3, accel: float = 0.2):
     """Preset ``rpr-crossing``: a round trip of the IPC 3-RPR between two assembly modes

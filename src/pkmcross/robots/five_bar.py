@@ -3,6 +3,7 @@ paper's robot: case ``paper-table2`` (Table 2's path A→B→A through S twice).
 
 from __future__ import annotations
 
+from pkmcross.core.deprecation import renamed_kwargs
 from pkmcross.core.sensors import SensorModel
 from pkmcross.model.robots.five_bar.model import FiveBar
 from pkmcross.plants.kkt import kkt_plant
@@ -15,6 +16,7 @@ ENCODERS = SensorModel(counts_per_rev=2**17, noise_std=2e-5, velocity="differenc
 IDENTIFIED = ("zz11", "zz21", "m3", "fs11", "fs21", "foff11")
 
 
+@renamed_kwargs(model="mechanism")
 def true_params(mechanism: FiveBar, scales: dict) -> FiveBar:
     """The model with its platform mass and proximal inertias scaled, plus optional distal
     links of ``distal_mass`` kg each (uniform bars: centre at mid-length, inertia m l²/12)."""

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from pkmcross.core.deprecation import renamed_kwargs
 from pkmcross.model.robots.five_bar_dyad.model import FiveBarDyad
 from pkmcross.plants.kkt import kkt_plant
 from pkmcross.reference.presets import lpjts_demo
@@ -11,6 +12,7 @@ from pkmcross.robots.five_bar import ENCODERS, IDENTIFIED
 from pkmcross.robots.five_bar import true_params as _five_bar_true_params
 
 
+@renamed_kwargs(model="mechanism")
 def true_params(mechanism: FiveBarDyad, scales: dict) -> FiveBarDyad:
     """The dyad with its five-bar's parameters scaled (the five-bar's distal links stay
     massless: the dyad carries the passive dynamics)."""

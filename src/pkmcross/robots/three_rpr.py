@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from pkmcross.core.deprecation import renamed_kwargs
 from pkmcross.core.errors import InputError
 from pkmcross.core.sensors import SensorModel
 from pkmcross.model.robots.three_rpr.model import ThreeRPR
@@ -15,6 +16,7 @@ from pkmcross.robots.registry import Robot, register
 LINEAR_SCALES = SensorModel(resolution=1e-6, noise_std=1e-6, velocity="difference")
 
 
+@renamed_kwargs(model="mechanism")
 def true_params(mechanism: ThreeRPR, scales: dict) -> ThreeRPR:
     """The model with its platform mass and inertia scaled (``m3`` and ``zz``)."""
     if scales.get("distal_mass"):

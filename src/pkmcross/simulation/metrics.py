@@ -21,6 +21,7 @@ import warnings
 
 import numpy as np
 
+from pkmcross.core.deprecation import renamed_kwargs
 from pkmcross.core.signs import crossing_times
 from pkmcross.model.mechanism import EFFORT_UNITS, inv_cond
 from pkmcross.simulation.result import CrossingEvent, Result
@@ -191,6 +192,7 @@ def _branch_ok(res: Result, mechanism, kind, k):
     return i_plant == i_plan
 
 
+@renamed_kwargs(model="mechanism")
 def crossing_success(res: Result, window: float, mechanism=None, kind="type2"):
     """Per planned crossing: located time, modes on either side, branch after it, success
     (see the module docstring)."""
@@ -220,6 +222,7 @@ def crossing_success(res: Result, window: float, mechanism=None, kind="type2"):
     return out
 
 
+@renamed_kwargs(model="mechanism")
 def compute_metrics(res: Result, near: float, mechanism=None, kind="type2", window: float = 0.1):
     """Plain-data metrics of a run (JSON-ready, a :class:`Metrics`); ``mechanism`` classifies
     branches. ``units`` gives the unit of each (:func:`metric_units`): per-joint efforts
@@ -297,6 +300,7 @@ def _zone_sigma(res: Result, mechanism, kind, eps: float = 0.1):
     return out
 
 
+@renamed_kwargs(model="mechanism")
 def robot_sigma(res: Result, mechanism, kind="type2", eps: float = 0.1):
     """σ (N,) at the plant's own pose — the record's ``x`` (and ``qd``): where the *robot*
     is near the singularity, which is where the hypotheses of an observer coincide. The blend
@@ -319,6 +323,7 @@ def robot_sigma(res: Result, mechanism, kind="type2", eps: float = 0.1):
     return out
 
 
+@renamed_kwargs(model="mechanism")
 def singular_zones(res: Result, mechanism=None, kind="type2", sig=None):
     """(start, end) sample indices of the σ < 1 zone around each planned crossing (end: the
     first sample with σ = 1 again; (k, k) when the run has no σ < 1 sample near it). σ is the
@@ -372,6 +377,7 @@ def _plant_branch_matches(res, mechanism, k_obs, k_plant, kind):
     return i_plant == i_obs
 
 
+@renamed_kwargs(model="mechanism")
 def observer_metrics(res: Result, mechanism=None, kind="type2", deadline=OBSERVER_DEADLINE_S,
                      eps=None):
     """The observer's scores (plain data).

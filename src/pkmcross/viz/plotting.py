@@ -19,6 +19,7 @@ import numpy as np  # noqa: E402
 from matplotlib.colors import ListedColormap  # noqa: E402
 
 from pkmcross import robots
+from pkmcross.core.deprecation import renamed_kwargs
 
 MM = 1e3
 ASPECT_COLORS = {1: "#cfe3f7", -1: "#f9dcc4"}
@@ -192,6 +193,7 @@ def _base_names(mechanism, k):
     return [f"A{i+1}" for i in range(k)]
 
 
+@renamed_kwargs(robot="mechanism")
 def draw_base(ax, mechanism):
     """The base joints (``mechanism.fixed_points()``) as triangles, named."""
     P = np.asarray(mechanism.fixed_points(), float)
@@ -201,6 +203,7 @@ def draw_base(ax, mechanism):
                     xytext=(-6, -14), fontsize=8)
 
 
+@renamed_kwargs(robot="mechanism")
 def draw_robot(ax, mechanism, x, qa, qd=None, color="k", lw=2.0, alpha=1.0):
     """The links at configuration (x, qa[, qd]) (``mechanism.link_polylines``), to scale; a
     closed polyline (a platform) is also filled. Returns the line artists."""
@@ -238,6 +241,7 @@ def _label_platform(ax, mechanism, x):
                     fontsize=8, color="0.2")
 
 
+@renamed_kwargs(robot="mechanism")
 def workspace_figure(wmap, mechanism, path, title=None):
     """Write the workspace map to ``path`` (PNG)."""
     fig, ax = plt.subplots(figsize=(7.5, 7))
@@ -354,6 +358,7 @@ def _phi_panel(ax, reference, results=None, phi_slice=None, n=1401):
                  fontsize=9)
 
 
+@renamed_kwargs(robot="mechanism")
 def trajectory_path_figure(traj, wmap, mechanism, path, title=None):
     """The Cartesian path to scale over the workspace with the type 2 curve (cf. Fig. 4);
     for the 3-RPR: the projection on (x, y) over the slice at the crossing's φ, and φ(t)."""
@@ -497,6 +502,7 @@ def _style(name, kind):
     return (LPJTS_STYLE if kind == "lpjts" else CTRL_STYLE).get(name, ("tab:gray", name))
 
 
+@renamed_kwargs(mech="mechanism")
 def draw_dyad_circle(ax, mechanism):
     """The dyad's stretched circle |x − C| = l31 + l32 (LPJTS locus of the platform) and C."""
     phi = np.linspace(0, 2 * np.pi, 721)
@@ -530,6 +536,7 @@ def _zoom_image(ax, zoom_map):
               vmax=1.5, interpolation="nearest", aspect="equal", zorder=0)
 
 
+@renamed_kwargs(robot="mechanism")
 def fig4_path(results, reference, wmap, mechanism, path, zoom_map=None, zoom_half=None):
     """Desired and tracked paths to scale with the type 2 curve, A, B, S (cf. Fig. 4).
 
@@ -786,6 +793,7 @@ def _square_limits(points, margin=0.08, pad=0.008, top=0.0, bottom=0.0):
     return (c[0] - half, c[0] + half), (c[1] - half, c[1] + half)
 
 
+@renamed_kwargs(robot="mechanism")
 def crossing_animation(res, mechanism, wmap, path, fps=20, t_window=None, progress=None):
     """GIF of the mechanism (links to scale) moving through the crossings, aspects shaded,
     the current assembly mode and σ written on each frame.
