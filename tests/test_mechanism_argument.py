@@ -193,6 +193,11 @@ EXCEPTIONS = {
     ("robots/registry.py", "register", "robot"): "a Robot registry entry, not a Mechanism",
     ("model/robots/five_bar_dyad/model_nb.py", "params", "mech"):
         "beside the compiled kernels: editing an *_nb.py file invalidates their cache",
+    # a robot *declaration* (pkmcross.model.declaration.Robot) — what a Mechanism is made
+    # from — not a Mechanism
+    **{("model/derive.py", f, "robot"): "a declaration, not a Mechanism"
+       for f in ("Terms.__init__", "symbolic_terms", "cache_key", "Derived.__init__", "derive")},
+    ("model/declaration.py", "evaluate", "robot"): "a declaration, not a Mechanism",
 }
 
 
