@@ -401,7 +401,7 @@ def test_tabulated_grid_path_equals_numpy(kernels):
     a = SingularityCTC(ROBOT, _ref(), 900, 60, backend="numpy")
     b = SingularityCTC(ROBOT, _ref(), 900, 60, backend="compiled")
     grid = control_grid(_ref(), 1000.0)
-    b._fast.tabulate(_ref().tabulate(grid), 1000.0)
+    b.prepare(1000.0)                     # the public on-grid path
     rng = np.random.default_rng(8)
     for t in list(grid[::7]) + list(rng.uniform(0, 1.4, 60)):
         q, qd, _ = _ref().joint(t)

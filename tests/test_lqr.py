@@ -77,7 +77,7 @@ def test_tangent_bases_span_the_kernel_and_are_continuous(lqr, ref):
     independent check of the polarisation for G), is orthonormal in the Bryson-scaled
     coordinates, and moves continuously along the trajectory (Procrustes)."""
     for k in (0, 200, _k(ref.crossings[0].t_s), 700, _k(ref.crossings[1].t_s)):
-        z = lqr._z[k]
+        z = lqr.gains(k)[3]
         F0 = lqr.constraint(z)
         assert np.max(np.abs(F0)) < 1e-10
         for j in range(4):
@@ -158,7 +158,7 @@ def test_dgm_step_never_non_finite_near_the_crossing(snapped, dq, w):
     ref, _, cd = snapped
     k = _k(ref.crossings[0].t_s)
     cd.reset()
-    tau = cd.step(float(cd.times()[k]), cd._z[k][:2] + np.asarray(dq), np.asarray(w))
+    tau = cd.step(float(cd.times()[k]), cd.gains(k)[3][:2] + np.asarray(dq), np.asarray(w))
     assert np.all(np.isfinite(tau))
 
 
@@ -227,10 +227,10 @@ def test_torque_limit_clips_and_flags(kernels, lqr, ref):
     c = SingularityLQR(ROBOT, ref, horizon=0.05, torque_limit=0.2, table=None)
     k = 10
     t = float(c.times()[k])
-    qa = c._z[k][:2] + 0.05                                 # a 3° error: far above 0.2 N·m
-    tau, d = c.step_diag(t, qa, c._z[k][6:8])
+    qa = c.gains(k)[3][:2] + 0.05                                 # a 3° error: far above 0.2 N·m
+    tau, d = c.step_diag(t, qa, c.gains(k)[3][6:8])
     assert np.abs(tau).max() <= 0.2 and d.torque_clipped and d.flags & FLAG_TORQUE_LIMIT
-    np.testing.assert_array_equal(c.step(t, qa, c._z[k][6:8]), tau)
+    np.testing.assert_array_equal(c.step(t, qa, c.gains(k)[3][6:8]), tau)
 
 
 def test_refuses_bad_options(kernels, lqr, ref):
@@ -243,7 +243,7 @@ def test_refuses_bad_options(kernels, lqr, ref):
     with pytest.raises(InputTypeError, match="mechanism must be a Mechanism"):
         SingularityLQR("five-bar", ref)
     with pytest.raises(InputTypeError, match="t must be a real number"):
-        lqr.step("0.1", lqr._z[0][:2], lqr._z[0][6:8])
+        lqr.step("0.1", lqr.gains(0)[3][:2], lqr.gains(0)[3][6:8])
 
 
 def test_numerical_failures_raise_numerical_error(lqr):
@@ -356,7 +356,7 @@ def test_compiled_twin_and_loop_match_the_numpy_law(lqr, ref):
     rng = np.random.default_rng(5)
     for k in rng.integers(0, lqr.N, 40):
         t = float(lqr.times()[k])
-        z = lqr._z[k]
+        z = lqr.gains(k)[3]
         qa, w = z[:2] + rng.normal(size=2) * 2e-3, z[6:8] + rng.normal(size=2) * 2e-2
         np.testing.assert_allclose(lqr.step(t, qa, w), slow.step(t, qa, w), rtol=0, atol=1e-12)
         (ta, da), (tb, db) = lqr.step_diag(t, qa, w), slow.step_diag(t, qa, w)
