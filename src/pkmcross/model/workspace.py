@@ -22,7 +22,7 @@ from pkmcross.core.errors import InputError, InputTypeError
 from pkmcross.model.robots.five_bar.model import FiveBar
 from pkmcross.model.robots.three_rpr.model import ThreeRPR
 
-__all__ = ["WorkspaceMap", "workspace_map", "PAPER_POINTS", "stroke_limit_curves"]
+__all__ = ["WorkspaceMap", "workspace_map", "PAPER_POINTS", "stroke_limit_curves", "zero_contours"]
 
 #: Points of paper sec. 4.2 (m): start A, end B, singular point S.
 PAPER_POINTS = {"A": (0.0, 0.15), "B": (0.0, 0.02), "S": (-0.048, 0.067)}
@@ -107,6 +107,8 @@ def workspace_map(mechanism, working_mode=None, points=None, n: int = 400,
     """
     if isinstance(mechanism, ThreeRPR):
         return _rpr_slice(mechanism, phi, points, n, bounds)
+    if not isinstance(getattr(mechanism, "five_bar", mechanism), FiveBar):
+        return _generic_map(mechanism, working_mode, phi, points, n, bounds)
     if phi is not None:
         raise InputError(f"phi is the orientation of a 3-RPR slice; a {type(mechanism).__name__} "
                         "has no platform orientation")
@@ -157,6 +159,72 @@ def _rpr_slice(mechanism: ThreeRPR, phi, points, n, bounds) -> WorkspaceMap:
     arcs, labels = stroke_limit_curves(mechanism, phi)
     return WorkspaceMap(wm, X, Y, aspect, arcs, mechanism.type2_curves(phi, n), located,
                         mechanism=type(mechanism).__name__, phi=phi, type1_labels=tuple(labels),
+                        fixed=mechanism.fixed_points())
+
+
+def zero_contours(X, Y, S) -> list:
+    """The zero level of ``S`` on the grid (X, Y) as short segments (marching squares, the
+    crossing points on cell edges by linear interpolation; NaN cells skipped): a list of
+    (2, 2) arrays, m. Pure numpy, for mechanisms whose locus has no closed form."""
+    S = np.asarray(S, float)
+    out = []
+    xs, ys = X[0], Y[:, 0]
+    for i in range(S.shape[0] - 1):
+        for j in range(S.shape[1] - 1):
+            c = (S[i, j], S[i, j + 1], S[i + 1, j + 1], S[i + 1, j])
+            if not all(np.isfinite(c)):
+                continue
+            P = ((xs[j], ys[i]), (xs[j + 1], ys[i]), (xs[j + 1], ys[i + 1]), (xs[j], ys[i + 1]))
+            pts = []
+            for k in range(4):
+                a, b = c[k], c[(k + 1) % 4]
+                if (a < 0) != (b < 0):
+                    w = a / (a - b)
+                    pts.append((P[k][0] + w * (P[(k + 1) % 4][0] - P[k][0]),
+                                P[k][1] + w * (P[(k + 1) % 4][1] - P[k][1])))
+            for k in range(0, len(pts) - 1, 2):
+                out.append(np.array([pts[k], pts[k + 1]]))
+    return out
+
+
+def _generic_map(mechanism, working_mode, phi, points, n, bounds) -> WorkspaceMap:
+    """The map of any other mechanism, from its interface only: the grid over ``bounds``
+    (default the mechanism's ``bounding_box()``), at orientation ``phi`` when its pose has
+    one; aspect the sign of its singularity indicator, the type 2 locus the indicator's
+    zero level (:func:`zero_contours`); no type 1 curves (the shading's edge is the
+    workspace boundary)."""
+    k = len(mechanism.coordinate_names)
+    if k > 2 and phi is None:
+        raise InputError(f"a {type(mechanism).__name__} workspace map is a slice at one "
+                         "platform orientation: give phi (rad)")
+    if k == 2 and phi is not None:
+        raise InputError(f"phi is the orientation of a slice; a {type(mechanism).__name__} "
+                         "has no platform orientation")
+    if phi is not None:
+        phi = float(phi)
+        if not np.isfinite(phi):
+            raise InputError(f"phi must be a finite orientation in rad, got {phi!r}")
+    if bounds is None:
+        if not hasattr(mechanism, "bounding_box"):
+            raise InputTypeError(f"no workspace map for a {type(mechanism).__name__}: it has "
+                                 "no bounding_box(); give bounds")
+        bounds = mechanism.bounding_box()
+    wm = tuple(np.atleast_1d(mechanism.working_mode_default if working_mode is None
+                             else working_mode))
+    x0, x1, y0, y1 = bounds
+    X, Y = np.meshgrid(np.linspace(x0, x1, n), np.linspace(y0, y1, n))
+    grid = np.stack([X, Y] + ([np.full_like(X, phi)] if k > 2 else []), -1)
+    s = mechanism.singularity_indicator(grid, wm)
+    aspect = np.where(np.isfinite(s), np.where(s >= 0, 1, -1), 0)
+    located = {}
+    for name, p in ({} if points is None else points).items():
+        p = np.asarray(p, float)
+        x = np.array([p[0], p[1], phi]) if (k > 2 and p.shape == (2,)) else p
+        qa = mechanism.igm(x, wm)
+        located[name] = {"x": x, "qa": qa, "assembly_mode": mechanism.assembly_mode(x, qa),
+                         "working_mode": list(np.atleast_1d(mechanism.working_mode(x, qa)))}
+    return WorkspaceMap(wm, X, Y, aspect, [], zero_contours(X, Y, s), located,
+                        mechanism=type(mechanism).__name__, phi=phi,
                         fixed=mechanism.fixed_points())
 
 
