@@ -15,6 +15,9 @@ A :class:`Robot` is data plus three functions of symbols, in the paper's formula
   (``part="platform"``). Their Lagrangian gives eqs. (3)–(5), (9)–(11);
 * actuator friction (:class:`Friction`, eq. 58): Coulomb (sign, regularised as tanh(q̇/v_c)
   by plants), viscous and offset terms, each a dynamic parameter's name.
+* optionally ``legs`` (:class:`Leg`, :class:`LegJoint`): the same tree as serial chains —
+  joint positions and types, the bodies each link carries, the tip pinned to the platform —
+  for the Pinocchio plant built from the declaration (the derived model does not read them).
 
 In the three functions ``s`` is the symbolic backend (:class:`Ops`: ``sin``, ``cos``,
 ``sqrt`` and planar-vector helpers), ``p`` the parameters by name (``p.l11``) and ``x``,
@@ -40,7 +43,8 @@ from typing import Any, Callable
 from pkmcross.core.errors import InputError
 
 __all__ = ["DeclarationError", "Parameter", "Coordinate", "Joint", "Body", "Friction", "Robot",
-           "Ops", "Named", "evaluate", "KINDS", "JOINT_UNITS", "COORDINATE_UNITS"]
+           "Ops", "Named", "evaluate", "KINDS", "JOINT_UNITS", "COORDINATE_UNITS",
+           "Leg", "LegJoint", "LEG_JOINT_TYPES"]
 
 #: parameter kinds
 KINDS = ("geometric", "dynamic")
@@ -116,6 +120,106 @@ class Friction:
     offset: str | None = None
 
 
+
+# ====================================================================== legs (optional)
+# The virtual tree's legs as serial chains, for the Pinocchio plant built from the declaration
+# (issue 22, item 3; pkmcross.plants.pinocchio_declared). Optional: a declaration without
+# ``legs`` is derived exactly as before, and the derived model never reads them.
+#: the joint types a leg may have (revolute about z, prismatic along the link's x axis)
+LEG_JOINT_TYPES = ("revolute", "prismatic")
+
+
+@dataclass(frozen=True)
+class LegJoint:
+    """A joint of a leg's serial chain. ``name``: a declared ``qa`` or ``qd`` coordinate
+    (the chain's joint coordinate *is* that coordinate) or a new name for a passive joint
+    the model does not keep (e.g. the angle of a massless link); ``type`` "revolute"
+    (about z, relative to the previous link) | "prismatic" (along the previous link's x
+    axis); ``at``: the joint's position in the previous link's frame (in the world for a
+    leg's first joint), two entries each a number (m) or a parameter's name; ``bodies``:
+    the names of the declared bodies rigidly carried by the link this joint moves."""
+
+    name: str
+    type: str
+    at: tuple = (0, 0)
+    bodies: tuple = ()
+
+
+@dataclass(frozen=True)
+class Leg:
+    """A leg of the virtual tree: ``joints`` from the base to the platform (LegJoint); its
+    ``tip`` (a point of the last link's frame) is pinned (a pivot) to ``on_platform``, the
+    same point in the platform frame — origin (x[0], x[1]), angle x[2] when n_dof = 3.
+    Points: two entries, each a number (m) or a parameter's name."""
+
+    name: str
+    joints: tuple
+    tip: tuple = (0, 0)
+    on_platform: tuple = (0, 0)
+
+
+def _check_legs(robot) -> None:
+    """Refuse legs that do not fit the declaration (names, types, points, coverage)."""
+    if not robot.legs:
+        return
+    params = set(robot.parameter_names)
+    coords = {j.name: j for j in robot.qa + robot.qd}
+    taken = params | set(robot.x_names)
+    seen_legs, seen_joints, seen_bodies = set(), {}, {}
+
+    def point(where, v):
+        v = tuple(v) if isinstance(v, (tuple, list)) else v
+        if not (isinstance(v, tuple) and len(v) == 2):
+            raise robot.refuse(f"{where} is {v!r}; expected two entries (x, y)")
+        for e in v:
+            ok = (e in params if isinstance(e, str) else
+                  isinstance(e, (int, float)) and not isinstance(e, bool) and math.isfinite(e))
+            if not ok:
+                raise robot.refuse(f"{where} holds {e!r}; expected a finite number (m) or one "
+                                   f"of the parameters {tuple(sorted(params))}")
+
+    for leg in robot.legs:
+        if not isinstance(leg, Leg):
+            raise robot.refuse(f"legs holds {leg!r}: expected a Leg")
+        if not (isinstance(leg.name, str) and leg.name.isidentifier()) or leg.name in seen_legs:
+            raise robot.refuse(f"leg name {leg.name!r}: expected a unique identifier")
+        seen_legs.add(leg.name)
+        joints = tuple(leg.joints)
+        if not joints:
+            raise robot.refuse(f"leg {leg.name!r} has no joint; expected at least one LegJoint")
+        for j in joints:
+            if not isinstance(j, LegJoint):
+                raise robot.refuse(f"leg {leg.name!r} holds {j!r}: expected a LegJoint")
+            if not (isinstance(j.name, str) and j.name.isidentifier()):
+                raise robot.refuse(f"leg {leg.name!r}: joint name {j.name!r}; expected an "
+                                   "identifier")
+            if j.name in seen_joints:
+                raise robot.refuse(f"joint {j.name!r} is in legs {seen_joints[j.name]!r} and "
+                                   f"{leg.name!r}; expected each joint in one leg")
+            seen_joints[j.name] = leg.name
+            if j.name in taken:
+                raise robot.refuse(f"leg {leg.name!r}: joint {j.name!r} is also a parameter or "
+                                   "a platform coordinate; expected a qa/qd name or a new one")
+            if j.type not in LEG_JOINT_TYPES:
+                raise robot.refuse(f"leg {leg.name!r}: joint {j.name!r} has type {j.type!r}; "
+                                   f"expected one of {LEG_JOINT_TYPES}")
+            if j.name in coords and coords[j.name].type != j.type:
+                raise robot.refuse(f"leg {leg.name!r}: joint {j.name!r} is {j.type} but the "
+                                   f"declared coordinate is {coords[j.name].type}")
+            point(f"leg {leg.name!r}, joint {j.name!r}: at", j.at)
+            for b in tuple(j.bodies):
+                if not isinstance(b, str) or b in seen_bodies:
+                    raise robot.refuse(f"leg {leg.name!r}, joint {j.name!r}: body {b!r}; "
+                                       "expected the unique name of a declared body")
+                seen_bodies[b] = j.name
+        point(f"leg {leg.name!r}: tip", leg.tip)
+        point(f"leg {leg.name!r}: on_platform", leg.on_platform)
+    missing = [n for n in coords if n not in seen_joints]
+    if missing:
+        raise robot.refuse(f"the joint coordinates {missing} are in no leg; expected every qa "
+                           "and qd coordinate as a LegJoint when legs are declared")
+# ====================================================================== end of legs
+
 def _source_of(fn) -> str:
     try:
         return inspect.getsourcefile(fn) or "<unknown file>"
@@ -139,6 +243,8 @@ class Robot:
     friction: tuple = ()
     doc: str = ""
     source: str = field(default="")
+    #: the legs as serial chains, for the Pinocchio plant (optional; see ``Leg``)
+    legs: tuple = ()
 
     # ------------------------------------------------------------------ checks of the data
     def refuse(self, what: str) -> DeclarationError:
@@ -151,7 +257,7 @@ class Robot:
         if not (isinstance(self.name, str) and self.name.isidentifier()):
             raise DeclarationError(f"robot name {self.name!r} ({self.source}): expected an "
                                    "identifier")
-        for attr in ("parameters", "x", "qa", "qd", "friction"):
+        for attr in ("parameters", "x", "qa", "qd", "friction", "legs"):
             object.__setattr__(self, attr, tuple(getattr(self, attr)))
         seen = {}
         for group, cls in (("parameters", Parameter), ("x", Coordinate), ("qa", Joint),
@@ -228,6 +334,7 @@ class Robot:
                 if names[pn].kind != "dynamic":
                     raise self.refuse(f"friction {term} of {f.joint!r} uses {pn!r}, a "
                                       f"{names[pn].kind} parameter; expected a dynamic one")
+        _check_legs(self)
 
     # ------------------------------------------------------------------ views
     @property

@@ -19,7 +19,8 @@ five-bar (geometry as inferred in DESIGN.md, base parameters of sec. 4.1).
 
 from __future__ import annotations
 
-from pkmcross.model.declaration import Body, Coordinate, Friction, Joint, Parameter, Robot
+from pkmcross.model.declaration import (Body, Coordinate, Friction, Joint, Leg, LegJoint,
+                                        Parameter, Robot)
 
 __all__ = ["DECLARATION"]
 
@@ -95,4 +96,11 @@ DECLARATION = Robot(
     h=h, h_a=h_a, bodies=bodies,
     friction=(Friction("q11", coulomb="fs11", viscous="fv11", offset="foff11"),
               Friction("q21", coulomb="fs21", viscous="fv21", offset="foff21")),
+    # the legs as chains for the Pinocchio plant: each distal tip pivots on the platform point
+    legs=(Leg("leg1", (LegJoint("q11", "revolute", at=("A11x", "A11y"), bodies=("proximal1",)),
+                       LegJoint("q12", "revolute", at=("l11", 0), bodies=("distal1",))),
+              tip=("l12", 0)),
+          Leg("leg2", (LegJoint("q21", "revolute", at=("A21x", "A21y"), bodies=("proximal2",)),
+                       LegJoint("q22", "revolute", at=("l21", 0), bodies=("distal2",))),
+              tip=("l22", 0))),
 )

@@ -18,7 +18,7 @@ LS2N five-bar, C = (0, 0.23) m, l31 = l32 = 0.05 m, 0.05 kg bars with I = m l²/
 
 from __future__ import annotations
 
-from pkmcross.model.declaration import Body, Coordinate, Joint, Parameter, Robot
+from pkmcross.model.declaration import Body, Coordinate, Joint, Leg, LegJoint, Parameter, Robot
 from pkmcross.model.robots.five_bar import declaration as five_bar
 
 __all__ = ["DECLARATION"]
@@ -72,4 +72,13 @@ DECLARATION = Robot(
     qd=(Joint("q31", "rad", "revolute"), Joint("q32", "rad", "revolute")),
     h=h, h_a=h_a, bodies=bodies,
     friction=five_bar.DECLARATION.friction,
+    # the legs as chains for the Pinocchio plant; the five-bar's massless distal links keep
+    # their angles q12, q22 there (joints the model eliminates)
+    legs=(Leg("leg1", (LegJoint("q11", "revolute", at=("A11x", "A11y"), bodies=("proximal1",)),
+                       LegJoint("q12", "revolute", at=("l11", 0))), tip=("l12", 0)),
+          Leg("leg2", (LegJoint("q21", "revolute", at=("A21x", "A21y"), bodies=("proximal2",)),
+                       LegJoint("q22", "revolute", at=("l21", 0))), tip=("l22", 0)),
+          Leg("dyad", (LegJoint("q31", "revolute", at=("Cx", "Cy"), bodies=("dyad31",)),
+                       LegJoint("q32", "revolute", at=("l31", 0), bodies=("dyad32",))),
+              tip=("l32", 0))),
 )

@@ -21,7 +21,8 @@ c the centroid, Izz = m (a² + b² + c²)/36).
 
 from __future__ import annotations
 
-from pkmcross.model.declaration import Body, Coordinate, Friction, Joint, Parameter, Robot
+from pkmcross.model.declaration import (Body, Coordinate, Friction, Joint, Leg, LegJoint,
+                                        Parameter, Robot)
 
 __all__ = ["DECLARATION"]
 
@@ -92,4 +93,10 @@ DECLARATION = Robot(
     qd=tuple(Joint(f"theta{i}", "rad", "revolute") for i in (1, 2, 3)),
     h=h, h_a=h_a, bodies=bodies,
     friction=tuple(Friction(f"rho{i}", coulomb=f"fs{i}", viscous=f"fv{i}") for i in (1, 2, 3)),
+    # the legs as chains for the Pinocchio plant: θ_i at A_i, ρ_i along the leg, the slider's
+    # end pivoting on the platform at b_i
+    legs=tuple(Leg(f"leg{i}", (LegJoint(f"theta{i}", "revolute", at=(f"A{i}x", f"A{i}y"),
+                                        bodies=(f"stator{i}",)),
+                               LegJoint(f"rho{i}", "prismatic", bodies=(f"slider{i}",))),
+                   on_platform=(0, 0) if i == 1 else (f"b{i}x", f"b{i}y")) for i in (1, 2, 3)),
 )
