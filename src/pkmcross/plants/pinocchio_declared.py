@@ -399,8 +399,8 @@ class PinocchioDeclared(Plant):
                 if not any(np.abs(qq[unknown] - f[unknown]).max() < 1e-7 for f in found):
                     found.append(qq)
         if not found:
-            raise InputError(f"{given} leave leg {leg['name']!r} no assembly: its tip cannot "
-                             "reach its platform point")
+            raise InputError(f"{given} do not close leg {leg['name']!r}: no value of its "
+                             "other joints puts its tip on its platform point")
         return found
 
     def initial_state(self, x, qa, x_dot=None, qa_dot=None, qd=None, qd_dot=None) -> np.ndarray:
