@@ -4,8 +4,8 @@ Pinocchio plants, over the three declared robots.
 Both are Pinocchio's constrained dynamics of the same bodies, built differently (here one
 chain per leg and a free platform with every tip pinned; there a single chain or the platform
 on leg 1, anchor masses pinned to the ground): they agree to rounding. Measured worst over
-the states below: 1.4e-12 relative in (q̈a, ẍ) (the dyad at its default parameters, its singular states included), and over
-the 0.5 s open-loop runs 1.5e-12 in qa and x.
+the states below: 1.4e-12 relative in (q̈a, ẍ) (the dyad at its default parameters, its
+singular states included), and over the 0.5 s open-loop runs 1.5e-12 in qa and x.
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ def states(name, robot):
 
 def pair(P, H, name, s):
     """The same state in both plants (the hand-written five-bar takes no qd)."""
-    kw = {} if name == "five_bar" else dict(qd=s.qd, qd_dot=s.qd_dot)
+    kw = {} if name == "five_bar" else {"qd": s.qd, "qd_dot": s.qd_dot}
     return (P.initial_state(s.x, s.qa, s.x_dot, s.qa_dot, qd=s.qd, qd_dot=s.qd_dot),
             H.initial_state(s.x, s.qa, s.x_dot, s.qa_dot, **kw))
 
@@ -98,7 +98,7 @@ def test_open_loop_run_equals_the_hand_written_plant(name):
     least one singularity: qa and x equal the hand-written plant's to 1e-6 (m, rad), and
     the loops drift by less than 1e-9 m (measured ≤ 2.1e-10, the dyad crossing its LPJTS
     singularity three times; the hand-written plant drifts as much there)."""
-    import pkmcross.reference as reference
+    from pkmcross import reference
     preset, kind, amp, crossing = PRESETS[name]
     ref = getattr(reference, preset)()
     robot = DEFAULT[name]
@@ -191,6 +191,8 @@ def test_bad_declarations_and_values_are_refused_naming_what_is_wrong():
     with pytest.raises(InputError, match="bodies \\['elbow'\\] that bodies\\(\\) does not"):
         PinocchioDeclared(_replace_leg(fb, 0, joints=(
             leg1.joints[0], dataclasses.replace(leg1.joints[1], bodies=("distal1", "elbow")))))
+    with pytest.raises(DeclarationError, match="legs use parameter 'l99', which is not"):
+        PinocchioDeclared(_replace_leg(fb, 0, tip=("l99", 0)))
     with pytest.raises(InputError, match="the platform's bodies have no mass"):
         PinocchioDeclared(fb, {"m3": 0.0})
     from pkmcross.model.declaration import Coordinate
@@ -206,7 +208,7 @@ MASSIVE_FB = PARAMS["five_bar"](MASSIVE["five_bar"])
     ((Leg("leg1", (LegJoint("q11", "revolute"), LegJoint("q12", "revolute"))),),
      r"coordinates \['q21', 'q22'\] are in no leg"),
     ((Leg("leg1", (LegJoint("q11", "prismatic"),)),), "'q11' is prismatic but the declared"),
-    ((Leg("leg1", (LegJoint("q11", "revolute", at=("l99", 0)),)),), "holds 'l99'"),
+    ((Leg("leg1", (LegJoint("q11", "revolute", at=("1x", 0)),)),), "holds '1x'"),
     ((Leg("leg1", (LegJoint("q11", "revolute"),)), Leg("leg2", (LegJoint("q11", "revolute"),))),
      "joint 'q11' is in legs 'leg1' and 'leg2'"),
     ((Leg("leg1", ()),), "has no joint"),

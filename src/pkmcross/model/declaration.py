@@ -171,12 +171,13 @@ def _check_legs(robot) -> None:
         v = tuple(v) if isinstance(v, (tuple, list)) else v
         if not (isinstance(v, tuple) and len(v) == 2):
             raise robot.refuse(f"{where} is {v!r}; expected two entries (x, y)")
-        for e in v:
-            ok = (e in params if isinstance(e, str) else
+        for e in v:     # a name's existence is checked where the values are bound (a
+            # declaration missing a parameter is refused when loaded, naming it)
+            ok = (e.isidentifier() if isinstance(e, str) else
                   isinstance(e, (int, float)) and not isinstance(e, bool) and math.isfinite(e))
             if not ok:
-                raise robot.refuse(f"{where} holds {e!r}; expected a finite number (m) or one "
-                                   f"of the parameters {tuple(sorted(params))}")
+                raise robot.refuse(f"{where} holds {e!r}; expected a finite number (m) or a "
+                                   "parameter's name")
 
     for leg in robot.legs:
         if not isinstance(leg, Leg):

@@ -169,6 +169,11 @@ class PinocchioDeclared(Plant):
         return vals
 
     def _point(self, spec):
+        for e in spec:
+            if isinstance(e, str) and e not in self.values:
+                r = self.robot
+                raise r.refuse(f"legs use parameter {e!r}, which is not declared; expected one "
+                               f"of {r.parameter_names}")
         return np.array([self.values[e] if isinstance(e, str) else float(e) for e in spec]
                         + [0.0])
 
@@ -240,7 +245,9 @@ class PinocchioDeclared(Plant):
         self.L_c = lc if lc > 0 else 1.0
         self._xw = np.array([1.0 if c.unit == "m" else self.L_c for c in r.x])
         fr = {f.joint: f for f in r.friction}
-        get = lambda f, t: self.values[getattr(f, t)] if f is not None and getattr(f, t) else 0.0  # noqa: E731
+        def get(f, term):
+            name = None if f is None else getattr(f, term)
+            return self.values[name] if name else 0.0
         self._fs, self._fv, self._foff = (np.array([get(fr.get(n), t) for n in r.qa_names])
                                           for t in ("coulomb", "viscous", "offset"))
 

@@ -19,8 +19,16 @@ five-bar (geometry as inferred in DESIGN.md, base parameters of sec. 4.1).
 
 from __future__ import annotations
 
-from pkmcross.model.declaration import (Body, Coordinate, Friction, Joint, Leg, LegJoint,
-                                        Parameter, Robot)
+from pkmcross.model.declaration import (
+    Body,
+    Coordinate,
+    Friction,
+    Joint,
+    Leg,
+    LegJoint,
+    Parameter,
+    Robot,
+)
 
 __all__ = ["DECLARATION"]
 

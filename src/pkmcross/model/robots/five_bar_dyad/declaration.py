@@ -18,7 +18,15 @@ LS2N five-bar, C = (0, 0.23) m, l31 = l32 = 0.05 m, 0.05 kg bars with I = m l²/
 
 from __future__ import annotations
 
-from pkmcross.model.declaration import Body, Coordinate, Joint, Leg, LegJoint, Parameter, Robot
+from pkmcross.model.declaration import (
+    Body,
+    Coordinate,
+    Joint,
+    Leg,
+    LegJoint,
+    Parameter,
+    Robot,
+)
 from pkmcross.model.robots.five_bar import declaration as five_bar
 
 __all__ = ["DECLARATION"]

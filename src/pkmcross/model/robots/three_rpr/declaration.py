@@ -21,8 +21,16 @@ c the centroid, Izz = m (a² + b² + c²)/36).
 
 from __future__ import annotations
 
-from pkmcross.model.declaration import (Body, Coordinate, Friction, Joint, Leg, LegJoint,
-                                        Parameter, Robot)
+from pkmcross.model.declaration import (
+    Body,
+    Coordinate,
+    Friction,
+    Joint,
+    Leg,
+    LegJoint,
+    Parameter,
+    Robot,
+)
 
 __all__ = ["DECLARATION"]
 
