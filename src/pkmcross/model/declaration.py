@@ -89,6 +89,10 @@ class Joint:
     unit: str
     type: str
     doc: str = ""
+    #: optional stroke (lo, hi) of the joint coordinate, each a parameter's name or a number
+    #: (in the joint's unit); None = unlimited. Used by the geometric models
+    #: (:mod:`pkmcross.model.declared`): an IGM outside it is no solution, in_workspace false.
+    limits: tuple | None = None
 
 
 @dataclass(frozen=True)
@@ -139,6 +143,34 @@ class Robot:
     friction: tuple = ()
     doc: str = ""
     source: str = field(default="")
+    # ---- optional geometric facts (all default to "not declared"; see
+    # :mod:`pkmcross.model.declared`, which solves the geometric models numerically):
+    #: ``working_modes(s, p, x, qa)`` → expressions whose signs (+1 where ≥ 0) are the
+    #: working-mode label; None = one working mode, labelled (1,) * n_dof
+    working_modes: Callable | None = None
+    #: the working-mode label presets and the CLI use; None = all +1
+    working_mode_default: tuple | None = None
+    #: ``passive_modes(s, p, x, qa, qd)`` → expressions whose signs label a branch of the
+    #: passive joints (e.g. a dyad's elbow); None = no label
+    passive_modes: Callable | None = None
+    #: the passive-branch label :meth:`passive` returns; None = all +1
+    passive_mode_default: tuple | None = None
+    #: ``passive_valid(s, p, x, qa, qd)`` → expressions that are > 0 on every real
+    #: configuration: discards solutions of h_a that the robot cannot take (e.g. a link
+    #: pointing away from the joint it reaches: h_a = r·u⊥(θ) also vanishes at θ + π)
+    passive_valid: Callable | None = None
+    #: ``links(s, p, x, qa, qd)`` → polylines (sequences of (x, y) points) of the links,
+    #: one per leg from its base joint, then any other (a platform outline); for figures
+    links: Callable | None = None
+    #: ``characteristic_length(s, p)`` → the length (m) weighting angle coordinates
+    #: (Mechanism.x_weights); None = the platform's radius of gyration
+    characteristic_length: Callable | None = None
+    #: optional closed forms, numeric, with ``p`` the parameter values by attribute:
+    #: ``igm(p, x, working_mode)`` → qa; ``dgm(p, qa)`` → (k, n_dof) every real branch;
+    #: ``passive(p, x, qa)`` → (k, n_d) every branch. None = solved numerically.
+    igm: Callable | None = None
+    dgm: Callable | None = None
+    passive: Callable | None = None
 
     # ------------------------------------------------------------------ checks of the data
     def refuse(self, what: str) -> DeclarationError:
@@ -207,6 +239,7 @@ class Robot:
             if not callable(getattr(self, fn)):
                 raise self.refuse(f"{fn} is {getattr(self, fn)!r}; expected a function")
         names = {p.name: p for p in self.parameters}
+        self._check_geometry(names)
         done = set()
         for f in self.friction:
             if not isinstance(f, Friction):
@@ -228,6 +261,37 @@ class Robot:
                 if names[pn].kind != "dynamic":
                     raise self.refuse(f"friction {term} of {f.joint!r} uses {pn!r}, a "
                                       f"{names[pn].kind} parameter; expected a dynamic one")
+
+    def _check_geometry(self, names):
+        for fn in ("working_modes", "passive_modes", "passive_valid", "links",
+                   "characteristic_length", "igm", "dgm", "passive"):
+            v = getattr(self, fn)
+            if v is not None and not callable(v):
+                raise self.refuse(f"{fn} is {v!r}; expected a function or None")
+        for attr in ("working_mode_default", "passive_mode_default"):
+            v = getattr(self, attr)
+            if v is None:
+                continue
+            try:
+                ok = len(v) > 0 and all(int(e) == e and e in (-1, 1) for e in v)
+            except TypeError:
+                ok = False
+            if not ok:
+                raise self.refuse(f"{attr} is {v!r}; expected a tuple of +1/-1")
+            object.__setattr__(self, attr, tuple(int(e) for e in v))
+        for group in ("qa", "qd"):
+            for j in getattr(self, group):
+                if j.limits is None:
+                    continue
+                ok = isinstance(j.limits, tuple) and len(j.limits) == 2
+                for b in (j.limits if ok else ()):
+                    if isinstance(b, str):
+                        ok = ok and b in names
+                    else:
+                        ok = ok and isinstance(b, (int, float)) and math.isfinite(b)
+                if not ok:
+                    raise self.refuse(f"joint {j.name!r} has limits {j.limits!r}; expected "
+                                      "(lo, hi), each a declared parameter's name or a number")
 
     # ------------------------------------------------------------------ views
     @property

@@ -58,6 +58,24 @@ def bodies(s, p, x, qa, qd):
     ]
 
 
+def working_modes(s, p, x, qa):
+    """ρ_i = sign((x − A_i1) × (A_i2 − A_i1)): the elbow of leg i left (+1) or right (−1) of
+    the line from its base to the end-effector."""
+    return [s.cross(s.sub(x, base), s.sub(elbow, base)) for base, elbow in _legs(s, p, qa)]
+
+
+def passive_valid(s, p, x, qa, qd):
+    """The distal link points from its elbow to the end-effector (h_a also vanishes at
+    θ_i + π)."""
+    thetas = (qa.q11 + qd.q12, qa.q21 + qd.q22)
+    return [s.dot(s.sub(x, elbow), s.u(th)) for (_, elbow), th in zip(_legs(s, p, qa), thetas)]
+
+
+def links(s, p, x, qa, qd):
+    """Each leg: base joint → elbow → end-effector."""
+    return [(base, elbow, (x.x, x.y)) for base, elbow in _legs(s, p, qa)]
+
+
 G, D = "geometric", "dynamic"
 DECLARATION = Robot(
     name="five_bar",
@@ -95,4 +113,6 @@ DECLARATION = Robot(
     h=h, h_a=h_a, bodies=bodies,
     friction=(Friction("q11", coulomb="fs11", viscous="fv11", offset="foff11"),
               Friction("q21", coulomb="fs21", viscous="fv21", offset="foff21")),
+    working_modes=working_modes, working_mode_default=(1, -1), passive_valid=passive_valid,
+    links=links,
 )

@@ -51,6 +51,19 @@ def bodies(s, p, x, qa, qd):
     ]
 
 
+def passive_modes(s, p, x, qa, qd):
+    """The dyad's elbow mode λ = sign(sin q32)."""
+    return [s.sin(qd.q32)]
+
+
+def links(s, p, x, qa, qd):
+    """The five-bar's legs, then the dyad C → elbow → tip."""
+    C = (p.Cx, p.Cy)
+    elbow = s.add(C, s.scale(p.l31, s.u(qd.q31)))
+    tip = s.add(elbow, s.scale(p.l32, s.u(qd.q31 + qd.q32)))
+    return five_bar.links(s, p, x, qa, qd) + [(C, elbow, tip)]
+
+
 G, D = "geometric", "dynamic"
 DECLARATION = Robot(
     name="five_bar_dyad",
@@ -72,4 +85,6 @@ DECLARATION = Robot(
     qd=(Joint("q31", "rad", "revolute"), Joint("q32", "rad", "revolute")),
     h=h, h_a=h_a, bodies=bodies,
     friction=five_bar.DECLARATION.friction,
+    working_modes=five_bar.working_modes, working_mode_default=(1, -1),
+    passive_modes=passive_modes, passive_mode_default=(1,), links=links,
 )

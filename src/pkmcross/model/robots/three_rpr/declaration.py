@@ -55,6 +55,26 @@ def bodies(s, p, x, qa, qd):
     return out
 
 
+def passive_valid(s, p, x, qa, qd):
+    """Each leg points from its base joint to its platform joint (h_a also vanishes at
+    θ_i + π)."""
+    return [s.dot(e, s.u(th)) for e, th in zip(_leg_vectors(s, p, x), qd)]
+
+
+def links(s, p, x, qa, qd):
+    """The three legs A_i → p_i, then the platform triangle p1 p2 p3 p1."""
+    A = ((p.A1x, p.A1y), (p.A2x, p.A2y), (p.A3x, p.A3y))
+    pts = [s.add(e, Ai) for e, Ai in zip(_leg_vectors(s, p, x), A)]
+    return [(Ai, pi) for Ai, pi in zip(A, pts)] + [tuple(pts) + (pts[0],)]
+
+
+def characteristic_length(s, p):
+    """L_c: the RMS distance of the platform joints from the centroid of B1 B2 B3."""
+    b = ((0, 0), (p.b2x, p.b2y), (p.b3x, p.b3y))
+    g = s.scale(1 / 3, s.add(*b))
+    return s.sqrt(sum(s.dot(s.sub(bi, g), s.sub(bi, g)) for bi in b) / 3)
+
+
 _B2, _B3 = (0.1704, 0.0), (0.13236, 0.16097)
 _SIDES2 = (_B2[0]**2 + _B2[1]**2 + (_B3[0] - _B2[0])**2 + (_B3[1] - _B2[1])**2
            + _B3[0]**2 + _B3[1]**2)
@@ -88,8 +108,10 @@ DECLARATION = Robot(
           for i in (1, 2, 3)),
     ),
     x=(Coordinate("x", "m"), Coordinate("y", "m"), Coordinate("phi", "rad")),
-    qa=tuple(Joint(f"rho{i}", "m", "prismatic") for i in (1, 2, 3)),
+    qa=tuple(Joint(f"rho{i}", "m", "prismatic", limits=("rho_min", "rho_max"))
+             for i in (1, 2, 3)),
     qd=tuple(Joint(f"theta{i}", "rad", "revolute") for i in (1, 2, 3)),
     h=h, h_a=h_a, bodies=bodies,
     friction=tuple(Friction(f"rho{i}", coulomb=f"fs{i}", viscous=f"fv{i}") for i in (1, 2, 3)),
+    passive_valid=passive_valid, links=links, characteristic_length=characteristic_length,
 )
