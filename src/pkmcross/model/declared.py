@@ -292,15 +292,20 @@ class DeclaredMechanism(Mechanism):
             blocks.append((rows, cols, kind, deg))
         return blocks
 
-    def _block_fn(self, group, x, qa, qd, col):
-        """F(t): the closures of ``group`` with joint ``col`` set to t (..., K)."""
+    def _block_fn(self, group, x, qa, qd, cols):
+        """F(t): the closures of ``group`` with joints ``cols`` set to t (..., K) (all of
+        them) or (..., K, len(cols)) (each its own)."""
+        cols = list(np.atleast_1d(cols))
+
         def F(t):
             t = np.asarray(t)
+            if t.ndim == 0 or t.shape[-1] != len(cols) or t.ndim < 3:
+                t = np.repeat(t[..., None], len(cols), -1)
             base = qa if group == "qa" else qd
-            shape = np.broadcast_shapes(base.shape[:-1] + (1,), t.shape)
+            shape = np.broadcast_shapes(base.shape[:-1] + (1,), t.shape[:-1])
             q = np.broadcast_to(base[..., None, :], shape + base.shape[-1:]).astype(
                 np.result_type(t, float)).copy()
-            q[..., col] = t
+            q[..., cols] = t
             if group == "qa":
                 return self._h(x[..., None, :], q)
             return self._ha(x[..., None, :], qa[..., None, :], q)
@@ -361,18 +366,24 @@ class DeclaredMechanism(Mechanism):
         return np.real(vals) @ np.linalg.inv(V).T
 
     # ------------------------------------------------------------------ 1-D roots
-    def _roots_1d(self, F, row, kind, deg):
-        """Every real root (N, 2·deg, NaN padded) of closure ``row`` of F(t) (N, K, m) in its
-        1-D block (see the module docstring)."""
+    def _roots_1d(self, F, rows, kind, deg):
+        """Every real root (N, 2·deg, len(rows), NaN padded) of the closures ``rows`` of F,
+        each in its own 1-D block (see the module docstring): F(t) with t (N, K, len(rows))
+        sets each block's joint."""
+        nb = len(rows)
+        nodes = self._rev_nodes() if kind == "rev" else self._pri_nodes()
+        vals = np.moveaxis(F(np.repeat(nodes[None, :, None], nb, -1))[..., rows], -1, 1)
+        N = vals.shape[0]
+        vals = vals.reshape(N * nb, -1)
         if kind == "rev":
-            c = self._trig_coeffs(F(self._rev_nodes()[None, :])[..., row])      # (N, 15)
+            c = self._trig_coeffs(vals)                                          # (M, 15)
             P = c[:, 7 + deg:7 - deg - 1 if 7 - deg - 1 >= 0 else None:-1]     # c_d … c_-d
         else:
-            c = self._poly_coeffs(F(self._pri_nodes()[None, :])[..., row])      # (N, 5)
+            c = self._poly_coeffs(vals)                                          # (M, 5)
             P = c[:, _K_PRI - 1 - deg:]
-        N, m = P.shape[0], P.shape[1] - 1
+        M, m = P.shape[0], P.shape[1] - 1
         scale = np.abs(P).max(axis=1)
-        z = np.full((N, m), np.nan + 0j)
+        z = np.full((M, m), np.nan + 0j)
         ok = np.abs(P[:, 0]) > 1e-12 * scale
         if np.any(ok):
             Cm = np.zeros((int(ok.sum()), m, m), complex)
@@ -387,28 +398,41 @@ class DeclaredMechanism(Mechanism):
             t = np.where(np.abs(np.abs(z) - 1) < 1e-6, np.angle(z), np.nan)
         else:
             t = np.where(np.abs(z.imag) < 1e-6 * self._S, z.real, np.nan)
-        t = np.real(t)
+        t = np.real(t).reshape(N, nb, m)
         fin = np.isfinite(t)
         tt = np.where(fin, t, 0.0)
         h = _CS * (1.0 if kind == "rev" else self._S)
-        for _ in range(3):                                    # Newton polish (complex step)
-            v = F(tt + 1j * h)[..., row]
+        cap = 0.1 if kind == "rev" else 0.1 * self._S
+        for it in range(3):                                   # Newton polish (complex step)
+            v = np.moveaxis(F(np.moveaxis(tt + 1j * h, 1, -1))[..., rows], -1, 1)
             d = v.imag / h
             with np.errstate(divide="ignore", invalid="ignore"):
                 step = np.where(np.abs(d) > 0, v.real / d, 0.0)
-            step = np.where(np.abs(step) < (0.1 if kind == "rev" else 0.1 * self._S), step, 0.0)
-            tt = tt - step
-        res = np.abs(F(tt)[..., row].real)
-        good = fin & (res <= 1e-9 * np.maximum(scale, 1e-300)[:, None])
+            tt = tt - np.where(np.abs(step) < cap, step, 0.0)
+        res = np.abs(v.real)                 # at the last iterate but one: converged roots
+        good = fin & (res <= 1e-9 * np.maximum(scale, 1e-300).reshape(N, nb)[..., None])
         if kind == "rev":
             tt = _wrap(tt)
         t = np.where(good, tt, np.nan)
         # a double root (a fold) found twice: keep one
         for a in range(m):
             for b in range(a + 1, m):
-                dup = np.abs(_wrap(t[:, a] - t[:, b]) if kind == "rev" else t[:, a] - t[:, b])
-                t[:, b] = np.where(dup < 1e-7 * (1 if kind == "rev" else self._S), np.nan, t[:, b])
-        return t
+                dd = t[..., a] - t[..., b]
+                dup = np.abs(_wrap(dd) if kind == "rev" else dd)
+                t[..., b] = np.where(dup < 1e-7 * (1 if kind == "rev" else self._S), np.nan,
+                                     t[..., b])
+        return np.moveaxis(t, 1, -1)                                         # (N, m, nb)
+
+    def _one_d_roots(self, group, x, qa, qd, blocks):
+        """[(cols, roots (N, R, 1))] of the 1-D blocks, solved together per (kind, degree)."""
+        out = []
+        kinds = sorted({(kind, deg) for _, _, kind, deg in blocks if kind in ("rev", "pri")})
+        for kind, deg in kinds:
+            bl = [b for b in blocks if (b[2], b[3]) == (kind, deg)]
+            rows, cols = [b[0][0] for b in bl], [b[1][0] for b in bl]
+            t = self._roots_1d(self._block_fn(group, x, qa, qd, cols), rows, kind, deg)
+            out += [([c], t[..., i:i + 1]) for i, c in enumerate(cols)]
+        return out
 
     # ------------------------------------------------------------------ multi-start LM
     def _lm(self, F, z0, W, iters=60, tol=0.0):
@@ -432,7 +456,10 @@ class DeclaredMechanism(Mechanism):
             g = (JT @ fa[..., None])[..., 0]
             D = np.einsum("...ii->...i", H) + 1e-300
             Hd = H + (lam[act, None] * D)[..., None] * eye
-            dy = -np.linalg.solve(Hd + 1e-300 * eye, g[..., None])[..., 0]
+            try:
+                dy = -np.linalg.solve(Hd, g[..., None])[..., 0]
+            except np.linalg.LinAlgError:       # a zero Jacobian somewhere: least squares
+                dy = -(np.linalg.pinv(Hd) @ g[..., None])[..., 0]
             zn = za + dy / W
             fn = F(zn).real
             cn = np.sum(fn * fn, -1)
@@ -475,12 +502,10 @@ class DeclaredMechanism(Mechanism):
         N = x.shape[0]
         out = []
         zero = np.zeros((N, self.n_dof))
-        for rows, cols, kind, deg in self._igm_blocks:
-            if kind in ("rev", "pri"):
-                F = self._block_fn("qa", x, zero, None, cols[0])
-                t = self._roots_1d(F, rows[0], kind, deg)[..., None]
-            else:
-                t = self._multi_igm(x, rows, cols)
+        blocks = self._one_d_roots("qa", x, zero, None, self._igm_blocks)
+        blocks += [(cols, self._multi_igm(x, rows, cols)) for rows, cols, kind, _ in
+                   self._igm_blocks if kind == "multi"]
+        for cols, t in blocks:
             if limits:
                 lo = self._lim[0, cols] + (margin if self.robot.qa[cols[0]].unit == "m" else 0)
                 hi = self._lim[1, cols] - (margin if self.robot.qa[cols[0]].unit == "m" else 0)
@@ -577,12 +602,9 @@ class DeclaredMechanism(Mechanism):
         """Valid passive candidates (C, N, n_d) at points X, Q (N, n_dof), NaN rows where a
         candidate is not a solution or not valid."""
         r = self.robot
-        per = []
+        per = self._one_d_roots("qd", X, Q, np.zeros((len(X), self.n_d)), self._pas_blocks)
         for rows, cols, kind, deg in self._pas_blocks:
-            if kind in ("rev", "pri"):
-                F = self._block_fn("qd", X, Q, np.zeros((len(X), self.n_d)), cols[0])
-                per.append((cols, self._roots_1d(F, rows[0], kind, deg)[..., None]))
-            else:
+            if kind == "multi":
                 sols = [self._multi_passive(x, q, rows, cols) for x, q in zip(X, Q)]
                 R = max(len(t) for t in sols)
                 t = np.full((len(X), R, len(cols)), np.nan)
@@ -630,7 +652,8 @@ class DeclaredMechanism(Mechanism):
             q[..., cols] = z
             return self._ha(x, qa, q)[..., rows]
         tol = (1e-9 * self._S) ** 2
-        z, c = self._lm(F, starts, W, tol=tol * 1e-8)
+        # a double root (an LPJTS configuration) converges linearly: iterate far below tol
+        z, c = self._lm(F, starts, W, tol=tol * 1e-20)
         good = z[c <= tol]
         sols = self._dedupe(good, rad, W, 1e-7)
         t = np.full((max(len(sols), 1), k), np.nan)
@@ -757,6 +780,19 @@ class DeclaredMechanism(Mechanism):
         qa = check_finite("qa", qa, (self.n_dof,))
         return float(self._type2(x, qa))
 
+    def lpjts_indicator(self, x, qa, qd) -> float:
+        """Signed, normalised det J_d: det J_d / Π‖column‖ ∈ [−1, 1] (1 when n_d = 0), zero
+        at an LPJTS singularity. Columns, not rows (the base class): a column is one passive
+        joint's effect and stays finite, while a row of J_d can vanish with det J_d (the
+        dyad's stretched configuration), where the row-normalised det does not go to 0."""
+        if self.n_d == 0:
+            return 1.0
+        Jd = self.first_order(check_finite("x", x, (self.n_dof,)),
+                              check_finite("qa", qa, (self.n_dof,)),
+                              check_finite("qd", qd, (self.n_d,)))[4]
+        nc = np.prod(np.linalg.norm(Jd, axis=0))
+        return float(np.linalg.det(Jd) / nc) if nc > 0 else 0.0
+
     def _indicator(self, x, working_mode, limits=True):
         x = np.asarray(x, float)
         q = self.igm_array(x, working_mode, limits=limits)
@@ -861,12 +897,16 @@ class DeclaredMechanism(Mechanism):
         return ok
 
     def _passive_exists(self, x, qa):
-        """Whether the coupled passive blocks close (a coarse multi-start first)."""
+        """Whether the passive joints close at (x, qa): a coarse multi-start (4 starts per
+        joint) first, the full solve only when validity must be checked."""
         for rows, cols, kind, deg in self._pas_blocks:
             if kind == "multi":
                 t = self._multi_passive(x, qa, rows, cols, per_axis=4)
                 if not np.any(np.isfinite(t)):
                     return False
+        if self.robot.passive_valid is None and all(
+                kind == "multi" for _, _, kind, _ in self._pas_blocks):
+            return True
         return len(self._passive_all(x, qa)[0]) > 0
 
     def in_workspace(self, x, margin: float = 0.0) -> np.ndarray:
