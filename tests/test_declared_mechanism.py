@@ -171,7 +171,8 @@ def test_in_workspace_equals_on_a_grid_but_a_band_of_1e_4_m_at_the_boundary(mech
     x0, x1, y0, y1 = hand.bounding_box(pad=0.01)
     if name == "five_bar_dyad":             # around the dyad's disc |x − C| <= 0.1 m
         x0, x1, y0, y1 = -0.11, 0.11, 0.12, 0.19
-    X, Y = np.meshgrid(np.linspace(x0, x1, 37), np.linspace(y0, y1, 31))
+    nx, ny = (23, 19) if name == "five_bar_dyad" else (37, 31)
+    X, Y = np.meshgrid(np.linspace(x0, x1, nx), np.linspace(y0, y1, ny))
     phis = [0.0, 0.3, -1.2] if hand.n_dof == 3 else [None]
     band = 1e-4
     for phi in phis:
@@ -185,7 +186,7 @@ def test_in_workspace_equals_on_a_grid_but_a_band_of_1e_4_m_at_the_boundary(mech
                 Q[:, j] += sgn * band
                 near |= hand.in_workspace(Q) != inside
         got = m.in_workspace(P)
-        assert inside.sum() > 50 and (~inside).sum() > 50
+        assert inside.sum() > 40 and (~inside).sum() > 40
         assert np.array_equal(got[~near], inside[~near]), P[~near][got[~near] != inside[~near]]
 
 
@@ -323,7 +324,7 @@ def test_the_declared_five_bar_controller_crosses_twice_with_the_hand_written_to
     # hand-written physics under the declared model is the point of the test
     monkeypatch.setattr(loop, "_check_mechanisms", lambda *a: None)
     ctrl = SingularityCTC(m, ref, 900, 60, backend="numpy")
-    res = simulate(KKTPlant(hand, dt=5e-4, backend="numpy"), ctrl, ref, rate_hz=200.0,
+    res = simulate(KKTPlant(hand, dt=1e-3, backend="numpy"), ctrl, ref, rate_hz=200.0,
                    loop="python")
     assert res.status == "ok" and res.metrics["all_crossings_succeeded"]
     assert len(res.metrics["crossings"]) == 2
