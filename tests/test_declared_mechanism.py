@@ -332,3 +332,17 @@ def test_the_declared_five_bar_controller_crosses_twice_with_the_hand_written_to
     k = np.arange(res.n_valid)
     tau = np.array([twin.step(res.t[i], res.qa[i], res.qa_dot[i]) for i in k])
     assert np.max(np.abs(tau - res.tau_cmd[k])) <= 1e-9
+
+
+def test_the_coupled_block_solver_agrees_with_the_polynomial_one(mech):
+    """The multi-start path (used for a closure that is not a polynomial in one joint, like
+    the dyad's), forced on the five-bar's legs, finds the same IGM and passive joints."""
+    hand = HAND["five_bar"]
+    m = DeclaredMechanism(DECLARED["five_bar"], PARAMS["five_bar"](hand))
+    object.__setattr__(m, "_igm_blocks", [([0, 1], [0, 1], "multi", 0)])
+    object.__setattr__(m, "_pas_blocks", [([0, 1], [0, 1], "multi", 0)])
+    for x in reachable_points("five_bar", 2, seed=7):
+        for wm in MODES["five_bar"]:
+            assert np.max(np.abs(wrapped(m.igm(x, wm) - hand.igm(x, wm)))) <= 1e-10
+        qa = hand.igm(x, (1, -1))
+        assert np.max(np.abs(wrapped(m.passive(x, qa) - hand.passive(x, qa)))) <= 1e-10
