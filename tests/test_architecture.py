@@ -30,7 +30,7 @@ BELOW = {
     "observer": {"core", "model", "reference", "control", "planning"},
     "plants": {"core", "model"},
     "simulation": {"core", "model", "reference", "control", "planning", "observer", "plants"},
-    "robots": {"core", "model", "reference", "plants"},
+    "robots": {"core", "model", "reference", "control", "planning", "plants"},
     "experiments": {"core", "model", "reference", "control", "planning", "observer", "plants",
                     "simulation", "robots"},
     "viz": {"core", "model", "reference", "control", "planning", "observer", "plants",

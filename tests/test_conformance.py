@@ -27,9 +27,10 @@ IDS = [r.name for r in ENTRIES]
 #: finite differences in time: five-point central stencils, step H (s) — truncation
 #: O(H⁴ ω⁴) ≈ 1e-9 for the presets' paths, rounding O(1e-16 / H²) ≈ 4e-10 for ẍ
 H = 5e-4
-#: relations (1)–(2) and (26)–(27), relative to the size of their terms: measured worst
-#: 1.2e-8 (first order, five-bar at its crossing) and 1.5e-7 (second order, the dyad)
-TOL_1, TOL_2 = 1e-7, 1e-6
+#: relations (1)–(2) and (26)–(27), relative to the size of their terms, sampled off the
+#: segments' knots (a quintic blend's jerk jumps there): measured worst 4.7e-9 (first order,
+#: five-bar) and 5.1e-9 (second order, the dyad) over the four robots
+TOL_1, TOL_2 = 1e-7, 1e-7
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +69,7 @@ def _residuals(m, kin, v, a):
 @pytest.mark.parametrize("r", ENTRIES, ids=IDS)
 def test_first_and_second_order_relations_hold_along_the_preset(r, planned):
     m, ref = planned[r.name]
-    ts = np.linspace(ref.t_start, ref.t_end, 41)[1:-1]
+    ts = np.linspace(ref.t_start, ref.t_end, 41)[1:-1] + 0.003   # off the segments' knots
     rows = []
     for t0 in ts:
         x, qa, qd = _geometric_path(m, ref, t0 + H * np.arange(-2.0, 3.0))

@@ -31,9 +31,11 @@ def test_names_get_and_lookups_agree():
 
 
 @pytest.mark.parametrize("call, arg, match", [
-    (robots.get, "delta", r"robot must be one of \['five-bar', 'five-bar-dyad', '3rpr'\], got 'delta'"),
-    (robots.by_case, "3rrr", r"case must be one of .*rpr-crossing.*got '3rrr'"),
-    (robots.by_cli_name, "five-bar-dyad", r"--mechanism must be one of \['five-bar', '3rpr'\]"),
+    (robots.get, "delta", r"robot must be one of \['five-bar', 'five-bar-dyad', '3rpr', '3rrr'\], "
+                          r"got 'delta'"),
+    (robots.by_case, "delta", r"case must be one of .*rpr-crossing.*got 'delta'"),
+    (robots.by_cli_name, "five-bar-dyad",
+     r"--mechanism must be one of \['five-bar', '3rpr', '3rrr'\]"),
     (robots.for_mechanism, object(), r"no registered robot is a object"),
 ])
 def test_an_unknown_name_is_refused_naming_what_exists(call, arg, match):
@@ -85,8 +87,8 @@ def test_the_preset_crosses_what_the_entry_says(r):
     s = ref.state(ref.t_start)
     kin = m.kinematics(s)
     from pkmcross.model.mechanism import inv_cond
-    M = kin.A if r.kind == "type2" else kin.Jd
-    assert inv_cond(M) > r.eps
+    M = kin.A / m.x_weights if r.kind == "type2" else kin.Jd   # σ's weighted coordinates
+    assert inv_cond(M) > 2 * r.eps        # beyond the blend: the controller starts classical
 
 
 @pytest.mark.parametrize("r", ENTRIES, ids=IDS)

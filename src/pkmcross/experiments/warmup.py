@@ -121,7 +121,8 @@ def _case_runs():
     """Every registered robot's case with its singularity-robust controller: its model's
     kernels, its plant's and its reference's, in the signatures its commands use."""
     return [lambda case=case: run_case(ExperimentConfig(case=case, rate_hz=1000.0),
-                                       ("singular",)) for case in CASES]
+                                       ("singular",))
+            for case, c in CASES.items() if mk.spec(c.model()) is not None]   # has kernels
 
 
 # ---- the first run of a command: only its kernels, on both cores ------------------------

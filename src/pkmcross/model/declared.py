@@ -1013,7 +1013,9 @@ class DeclaredMechanism(Mechanism):
         if unknown:
             raise InputError(f"robot {self.robot.name!r} has no parameter(s) {unknown}; "
                              f"expected some of {self.robot.parameter_names}")
-        return DeclaredMechanism(self.robot, dict(self._vals, **changes), wm)
+        new = object.__new__(type(self))       # a robot's own subclass stays itself
+        DeclaredMechanism.__init__(new, self.robot, dict(self._vals, **changes), wm)
+        return new
 
     def _changed(self, what, allowed, changes, op):
         unknown = sorted(set(changes) - set(allowed))
@@ -1041,7 +1043,7 @@ class DeclaredMechanism(Mechanism):
                              lambda a, d: a + d)
 
     def __eq__(self, other):
-        return (type(other) is DeclaredMechanism and other.robot is self.robot
+        return (type(other) is type(self) and other.robot is self.robot
                 and other.values == self.values
                 and other.working_mode_default == self.working_mode_default)
 

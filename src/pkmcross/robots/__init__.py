@@ -3,7 +3,7 @@ above the model use.
 
 >>> from pkmcross import robots
 >>> robots.names()
-('five-bar', 'five-bar-dyad', '3rpr')
+('five-bar', 'five-bar-dyad', '3rpr', '3rrr')
 >>> robots.get("3rpr").eps
 0.05
 
@@ -27,6 +27,7 @@ from pkmcross.robots.registry import (Robot, UnknownRobot, by_case, by_cli_name,
 
 # the entries, in the order commands list them: one line per robot
 from pkmcross.robots import five_bar, five_bar_dyad, three_rpr  # noqa: E402,F401,I001
+from pkmcross.robots import three_rrr  # noqa: E402,F401,I001  (declared: no hand-written model)
 
 __all__ = ["Robot", "register", "names", "get", "entries", "for_mechanism", "by_case",
            "by_cli_name", "cli_names", "case_names", "UnknownRobot"]

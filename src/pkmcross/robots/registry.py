@@ -92,34 +92,44 @@ class Robot:
                              f"{self.title}, got {kind!r}")
         return self.plant_builders[kind](params, dt, backend)
 
+    def _names(self, what: str) -> tuple:
+        """The model's coordinate/joint names or units (class attributes of a hand-written
+        robot; a declared robot's come from its declaration, read off its default model)."""
+        v = getattr(self.mechanism_class, what, None)
+        if isinstance(v, (tuple, list)):
+            return tuple(v)
+        if self.name not in _DEFAULT_MODEL:
+            _DEFAULT_MODEL[self.name] = self.build()
+        return tuple(getattr(_DEFAULT_MODEL[self.name], what))
+
     @property
     def pose_names(self) -> tuple:
         """The platform coordinates as the CLI spells a pose's values (X, Y[, PHI])."""
-        return tuple(c.upper() for c in self.mechanism_class.coordinate_names)
+        return tuple(c.upper() for c in self._names("coordinate_names"))
 
     @property
     def pose_units(self) -> str:
         """Their units, "m" when all agree, else listed ("m, m, rad")."""
-        u = tuple(self.mechanism_class.coordinate_units)
+        u = self._names("coordinate_units")
         return u[0] if len(set(u)) == 1 else ", ".join(u)
 
     @property
     def effort_unit(self) -> str:
         """The unit of its actuator efforts: N·m for revolute actuators, N for prismatic
         ones, both when mixed."""
-        u = {"N·m" if j == "rad" else "N" for j in self.mechanism_class.joint_units}
+        u = {"N·m" if j == "rad" else "N" for j in self._names("joint_units")}
         return u.pop() if len(u) == 1 else "N or N·m"
 
     @property
     def has_orientation(self) -> bool:
         """Whether its platform pose has an orientation (workspace maps are then slices at
         one orientation, and figures show the platform)."""
-        return len(self.mechanism_class.coordinate_names) > 2
+        return len(self._names("coordinate_names")) > 2
 
     @property
     def prismatic(self) -> bool:
         """Whether its actuated joints are prismatic (lengths in m)."""
-        return all(j == "m" for j in self.mechanism_class.joint_units)
+        return all(j == "m" for j in self._names("joint_units"))
 
     def describe(self, mechanism=None) -> str:
         """One line for reports: its title, how its default model is built and, for a
@@ -139,6 +149,8 @@ class Robot:
 
 
 _REGISTRY: dict[str, Robot] = {}
+#: default models of declared robots, built on first need (their names and units)
+_DEFAULT_MODEL: dict = {}
 
 
 def register(robot: Robot) -> Robot:

@@ -395,7 +395,7 @@ def _simulate_python(plant, controller, reference, run, near_crossing_s, initial
             with np.errstate(all="ignore"):
                 try:
                     z = plant.step(z, tau, T)
-                except (np.linalg.LinAlgError, FloatingPointError, ValueError):
+                except (np.linalg.LinAlgError, ArithmeticError, ValueError):
                     z = np.full_like(z, np.nan)   # the plant cannot go on: plant_failure
         if progress is not None and (k % max(1, N // 50) == 0 or k == N - 1):
             progress((k + 1) / N)

@@ -26,10 +26,11 @@ from __future__ import annotations
 
 import math
 
+from pkmcross.model.declared import DeclaredMechanism
 from pkmcross.model.declaration import (Body, Coordinate, Friction, Joint, Leg, LegJoint,
                                         Parameter, Robot)
 
-__all__ = ["DECLARATION", "ALPHA"]
+__all__ = ["DECLARATION", "ALPHA", "ThreeRRR"]
 
 #: the legs' angles on the base and platform circles, rad
 ALPHA = (math.pi / 2, 7 * math.pi / 6, 11 * math.pi / 6)
@@ -73,6 +74,24 @@ def bodies(s, p, x, qa, qd):
     return out
 
 
+def working_modes(s, p, x, qa):
+    """ρ_i = sign((P_i − A_i) × (E_i − A_i)): the elbow of leg i left (+1) or right (−1) of
+    the line from its base to its platform joint."""
+    return [s.cross(s.sub(P, A), s.sub(E, A)) for A, E, P in _legs(s, p, x, qa)]
+
+
+def passive_valid(s, p, x, qa, qd):
+    """The distal link points from its elbow to the platform joint (h_a also vanishes at
+    θ_i + π)."""
+    return [s.dot(s.sub(P, E), s.u(q1 + q2)) for (_, E, P), q1, q2 in zip(_legs(s, p, x, qa), qa, qd)]
+
+
+def links(s, p, x, qa, qd):
+    """Each leg: base joint → elbow → platform joint; then the platform's triangle."""
+    legs = _legs(s, p, x, qa)
+    return [(A, E, P) for A, E, P in legs] + [tuple(P for _, _, P in legs) + (legs[0][2],)]
+
+
 G, D = "geometric", "dynamic"
 
 
@@ -110,9 +129,19 @@ DECLARATION = Robot(
     qd=tuple(Joint(f"q{i}2", "rad", "revolute") for i in (1, 2, 3)),
     h=h, h_a=h_a, bodies=bodies,
     friction=tuple(Friction(f"q{i}1", coulomb=f"fs{i}", viscous=f"fv{i}") for i in (1, 2, 3)),
+    working_modes=working_modes, working_mode_default=(1, 1, -1), passive_valid=passive_valid,
+    links=links,
     legs=tuple(Leg(f"leg{i}", (LegJoint(f"q{i}1", "revolute", at=(f"A{i}x", f"A{i}y"),
                                         bodies=(f"proximal{i}",)),
                                LegJoint(f"q{i}2", "revolute", at=(f"l{i}1", 0),
                                         bodies=(f"distal{i}",))),
                    tip=(f"l{i}2", 0), on_platform=(f"b{i}x", f"b{i}y")) for i in (1, 2, 3)),
 )
+
+
+class ThreeRRR(DeclaredMechanism):
+    """The 3-RRR from its declaration alone (:class:`~pkmcross.model.declared.DeclaredMechanism`):
+    ``ThreeRRR()`` the robot of the declaration's defaults, ``ThreeRRR(values={...})`` another."""
+
+    def __init__(self, values=None, working_mode_default=None):
+        super().__init__(DECLARATION, values, working_mode_default)
