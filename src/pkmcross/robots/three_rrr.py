@@ -72,7 +72,8 @@ ROBOT = register(Robot(
     controllers=("singular", "classic", "pd"), plants=("kkt", "pinocchio"),
     trial_parameters=("zz11", "zz21", "zz31", "m", "Izz", "fs1", "fs2", "fs3"),
     eps=0.1, trial_sensor=ENCODERS,
-    observer=dict(window_s=0.15),
+    # its DGM is solved numerically (≈ 25 ms): the observer continues the branches in between
+    observer=dict(window_s=0.15, dgm_every=10),
     plant_builders={"kkt": lambda p, dt, backend: kkt_plant(p, dt=dt, backend="numpy"),
                     "pinocchio": _pinocchio},
     true_params=true_params, slice_phi=0.0))
