@@ -132,20 +132,30 @@ def add_parser(sub):
 
 
 def _units(metrics) -> dict:
-    """Display units of a run's metrics (five-bar defaults when metrics.json has none)."""
+    """Display units of a run's metrics (five-bar defaults when metrics.json has none).
+
+    ``rpr``: prismatic actuators (forces, leg lengths); ``oriented``: the pose has an
+    orientation φ (final errors of the pose point and of φ); ``pose_point``: what the
+    position (x, y) of the pose is (the registry's ``pose_point``)."""
     u = metrics.get("units") or {}
     ju = (u.get("joints") or {}).get("units") or ["rad", "rad"]
+    cn = (u.get("coordinates") or {}).get("names") or ["x", "y"]
     prismatic = ju[0] == "m"
+    try:
+        pp = robots.by_case(metrics.get("case")).pose_point
+    except (robots.UnknownRobot, TypeError):
+        pp = "B1" if prismatic else "the end effector"
     return {"effort": "N" if prismatic else "N·m", "what": "force" if prismatic else "tau",
             "err": "mm" if prismatic else "deg", "err_scale": 1e3 if prismatic else 180 / np.pi,
-            "joint": "leg" if prismatic else "joint", "rpr": prismatic}
+            "joint": "leg" if prismatic else "joint", "rpr": prismatic,
+            "oriented": prismatic or "phi" in cn, "pose_point": pp}
 
 
 def _table(controllers: dict, units=None) -> list:
     u = units or _units({})
-    rpr = u["rpr"]
-    final = ("final B1 position error [mm] | final orientation error [mrad]" if rpr
-             else "final pos. error [mm]")
+    rpr = u["oriented"]
+    final = (f"final {u['pose_point']} position error [mm] | final orientation error [mrad]"
+             if rpr else "final pos. error [mm]")
     rows = [f"| controller | status | crossings ok (modes after) | peak abs {u['what']} "
             f"[{u['effort']}] | max step near crossing [{u['effort']}] | peak error [{u['err']}] | "
             f"RMS error [{u['err']}] | {final} | loop drift per loop [m] | time σ or σ_p < 1 [s] |",
@@ -184,7 +194,12 @@ def comparison_md(metrics, cfg):
     if cfg.eps == case_eps and cfg.eps_s == case_eps:
         eps += f" (the case's, set by `{cfg.case}`)"
     lim = f"{cfg.torque_limit:g} {u['effort']}" if cfg.torque_limit else "none"
-    if u["rpr"]:
+    scales = robots.by_case(cfg.case).scales_meaning
+    if scales:
+        plant_vs = ("Plant vs model: " + scales.format(m3=cfg.true_m3_scale, zz=cfg.true_zz_scale)
+                    + ".\n")
+        limit = "force limit" if u["rpr"] else "torque limit"
+    elif u["rpr"]:
         plant_vs = (f"Plant vs model: platform mass × {cfg.true_m3_scale:g}, platform inertia "
                     f"Izz × {cfg.true_zz_scale:g} (legs massless in both).\n")
         limit = "force limit"
@@ -198,6 +213,12 @@ def comparison_md(metrics, cfg):
             f"`{cfg.estimator}`, plant `{cfg.plant}` (RK4, {cfg.plant_dt:g} s), {limit} "
             f"{lim}, seed {cfg.seed}.\n" + plant_vs + "\n")
     out = head + "\n".join(rows) + "\n"
+    if u["oriented"] and not u["rpr"]:
+        out += ("\nEfforts are torques in N·m, errors joint-angle errors in deg (metrics.json "
+                "keeps SI values, N·m and rad; its `units` says which). Modes are the sign of "
+                "det A (planned after each crossing: "
+                + ", ".join(f"{c.get('assembly_mode_after', 0):+d}"
+                            for c in metrics.get("reference_crossings", [])) + ").\n")
     if u["rpr"]:
         out += ("\nThe 3-RPR's actuated joints are its leg lengths ρ1, ρ2, ρ3: efforts are "
                 "forces in N, errors leg-length errors in mm (metrics.json keeps SI values, N "
@@ -570,7 +591,7 @@ def run(args) -> int:
         ok = sum(c["success"] for c in m["crossings"])
         err = max(m["peak_error"]) * u["err_scale"]
         fe = m.get("final_error_per_coordinate")
-        final = (f"final B1 {np.hypot(fe['x'], fe['y']) * 1e3:.3f} mm, φ {fe['phi'] * 1e3:.3f} mrad"
+        final = (f"final {u['pose_point']} {np.hypot(fe['x'], fe['y']) * 1e3:.3f} mm, φ {fe['phi'] * 1e3:.3f} mrad"
                  if fe and "phi" in fe else f"final {m['final_position_error']*1e3:.3f} mm")
         print(f"  {n:<13s} {m['status']:<13s} crossings {ok}/{len(m['crossings'])}  "
               f"{_peak_text(m, sym, u['effort'], cfg.torque_limit)}  step@crossing "

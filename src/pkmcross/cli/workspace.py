@@ -69,10 +69,17 @@ def check(args):
     real("--phi", args.phi, lo=-math.pi, hi=math.pi, unit="rad",
          why="the slice's platform orientation in radians, not degrees")
     robot = entry.build()
-    _, _, S = robot.workspace_slice(args.phi, 200)
-    if not np.any(np.isfinite(S)):
+    if hasattr(robot, "workspace_slice"):
+        _, _, S = robot.workspace_slice(args.phi, 200)
+        reachable = np.any(np.isfinite(S))
+        how = "every leg within its stroke"
+    else:                       # any other oriented robot: a coarse map of its interface
+        from pkmcross.model.workspace import workspace_map
+        reachable = np.any(workspace_map(robot, n=40, phi=args.phi).aspect != 0)
+        how = f"in its working mode {tuple(robot.working_mode_default)}"
+    if not reachable:
         raise UsageError(f"--phi {args.phi:g} rad: no position of the {entry.label} is reachable at "
-                         "this orientation (every leg within its stroke); choose another --phi")
+                         f"this orientation ({how}); choose another --phi")
 
 
 def run(args) -> int:
@@ -94,6 +101,9 @@ def run(args) -> int:
         data = wmap.to_json()
         data["robot"] = entry.describe(robot)
         data["grid"] = args.grid
+        if rpr:             # what the map's (x, y) is, in the registry's words
+            data["slice"]["coordinates"] = (f"position (x, y) of {entry.pose_point} at "
+                                            "platform orientation phi")
         rd.write_json("workspace.json", data)
         rd.finish()
     out = rd.path
@@ -103,7 +113,8 @@ def run(args) -> int:
         print(f"  slice at phi = {args._phi:g} rad ({np.degrees(args._phi):.2f} deg): reachable "
               f"area {data['reachable_area_m2'] * 1e4:.1f} cm^2 (det A > 0: {a['+1'] * 1e4:.1f}, "
               f"det A < 0: {a['-1'] * 1e4:.1f}), {len(wmap.type2)} type 2 curve(s), "
-              f"{len(wmap.type1)} stroke-limit arc(s)")
+              + (f"{len(wmap.type1)} stroke-limit arc(s)" if wmap.type1_labels else
+                 "no type 1 curve traced (the shading's edge is the workspace boundary)"))
     for k, p in wmap.points.items():
         print(f"  {k}: x = ({p['x'][0]:+.3f}, {p['x'][1]:+.3f}) m, "
               f"qa = ({np.degrees(p['qa'][0]):.2f}, {np.degrees(p['qa'][1]):.2f}) deg, "

@@ -73,14 +73,19 @@ class WorkspaceMap:
             },
         }
         if self.is_slice:
+            strokes = bool(self.type1_labels)
             out.update({
                 "mechanism": self.mechanism,
-                "slice": {"phi_rad": self.phi, "coordinates": "position (x, y) of B1 at "
-                          "platform orientation phi"},
+                "slice": {"phi_rad": self.phi, "coordinates": "position (x, y) of "
+                          + ("B1" if strokes else "the pose") + " at platform orientation phi"},
                 "aspect_meaning": "sign of the normalised det A (type 2 indicator) at "
-                                  "(x, y, phi); 0 where a leg is out of its stroke",
-                "type1_curves_meaning": "stroke limits: arcs of the circles rho_i = rho_min "
-                                        "and rho_i = rho_max bounding the slice",
+                                  "(x, y, phi); 0 where "
+                                  + ("a leg is out of its stroke" if strokes else
+                                     "the pose is not reachable in the working mode"),
+                "type1_curves_meaning": ("stroke limits: arcs of the circles rho_i = rho_min "
+                                         "and rho_i = rho_max bounding the slice" if strokes else
+                                         "none traced: the edge of the reachable region is "
+                                         "the workspace boundary"),
                 "type1_labels": [dict(d) for d in self.type1_labels],
                 "reachable_area_m2": float(np.sum(self.aspect != 0) * self._cell()),
                 "grid_extent_m": [float(self.X[0, 0]), float(self.X[0, -1]),

@@ -55,6 +55,14 @@ class Robot:
         case takes (``--eps-p``, ``--study``, ``--true-distal-mass``, ``--snap``).
     slice_phi : rad, the default orientation of its workspace slice (robots whose pose has
         an orientation; None otherwise).
+    pose_point : what the position part (x, y) of its pose is, as figures name it ("B1" on
+        the 3-RPR, "the platform centre" on the 3-RRR; "the end effector" by default).
+    pose_mark : the short name of that point written on animation frames (default: the
+        pose point).
+    scales_meaning : what ``--true-m3-scale`` and ``--true-zz-scale`` multiply on its plant,
+        a format string with {m3} and {zz} (None: the five-bar's or 3-RPR's own wording).
+    platform_joints : the letter figures name the platform's joints with ("B": B1, B2, B3),
+        the vertices of the last closed polyline of ``link_polylines``.
     """
 
     name: str
@@ -84,6 +92,10 @@ class Robot:
     kind: str = "type2"
     reproduce_options: tuple = ()
     slice_phi: float | None = None
+    pose_point: str = "the end effector"
+    pose_mark: str | None = None
+    platform_joints: str = "B"
+    scales_meaning: str | None = None
 
     def plant(self, kind: str, params, dt: float = 1e-4, backend=None):
         """Its plant ``kind`` (one of :attr:`plants`) with true parameters ``params``."""

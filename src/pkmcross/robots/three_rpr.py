@@ -44,4 +44,5 @@ ROBOT = register(Robot(
     plant_builders={"kkt": lambda p, dt, backend: kkt_plant(p, dt=dt, backend=backend),
                     "pinocchio": _pinocchio},
     true_params=true_params,
-    slice_phi=0.3))          # the rpr-crossing preset crosses at φ ≈ 0.3
+    slice_phi=0.3,           # the rpr-crossing preset crosses at φ ≈ 0.3
+    pose_point="B1", platform_joints="B"))

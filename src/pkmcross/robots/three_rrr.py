@@ -76,4 +76,7 @@ ROBOT = register(Robot(
     observer=dict(window_s=0.15, dgm_every=10),
     plant_builders={"kkt": lambda p, dt, backend: kkt_plant(p, dt=dt, backend="numpy"),
                     "pinocchio": _pinocchio},
-    true_params=true_params, slice_phi=0.0))
+    true_params=true_params, slice_phi=0.0,
+    pose_point="the platform centre", pose_mark="C", platform_joints="P",
+    scales_meaning="platform mass × {m3:g}, proximal inertias zz11, zz21, zz31 × {zz:g} "
+                   "(distal links' masses modelled in both)"))

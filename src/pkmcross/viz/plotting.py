@@ -74,6 +74,38 @@ def _entry(robot_or_name):
     return None
 
 
+def _pose_point(mechanism) -> str:
+    """What the (x, y) of the pose is ("B1", "the platform centre"; registry ``pose_point``)."""
+    r = _entry(mechanism)
+    return r.pose_point if r is not None else "the end effector"
+
+
+def _pose_mark(mechanism) -> str:
+    """The short name of that point on animation frames."""
+    r = _entry(mechanism)
+    if r is None:
+        return "x"
+    return r.pose_mark or r.pose_point
+
+
+def _closed(pts) -> bool:
+    pts = np.asarray(pts, float)
+    return len(pts) > 3 and np.allclose(pts[0], pts[-1])
+
+
+def _platform(lines):
+    """The platform's joints: the vertices of the last polyline of ``link_polylines`` when
+    it is closed ((k, 2) m), else None (the mechanism draws no platform)."""
+    if not lines or not _closed(lines[-1]):
+        return None
+    return np.asarray(lines[-1], float)[:-1]
+
+
+def _legs(lines):
+    """The polylines of ``link_polylines`` that are not the platform."""
+    return list(lines[:-1]) if _platform(lines) is not None else list(lines)
+
+
 def _mech_name(robot_or_name) -> str:
     r = _entry(robot_or_name)
     if r is not None:
@@ -177,8 +209,9 @@ def draw_workspace(ax, wmap, label_points=True, legend=True):
                         fontsize=8, zorder=6,
                         bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="0.6", alpha=0.85))
     ax.set_aspect("equal")
-    ax.set_xlabel("x of B1 [mm]" if sl else "x [mm]")
-    ax.set_ylabel("y of B1 [mm]" if sl else "y [mm]")
+    pp = _pose_point(wmap.mechanism)
+    ax.set_xlabel(f"x of {pp} [mm]" if sl else "x [mm]")
+    ax.set_ylabel(f"y of {pp} [mm]" if sl else "y [mm]")
     if legend:
         ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=2,
                   fontsize=8, framealpha=0.9)
@@ -218,26 +251,47 @@ def draw_robot(ax, mechanism, x, qa, qd=None, color="k", lw=2.0, alpha=1.0):
 
 
 def _central_pose(mechanism, wmap):
-    """A pose of the slice for illustration: B1 at the reachable grid point whose legs are
-    nearest mid-stroke (None if the slice is empty)."""
+    """A pose of the slice for illustration (None if the slice is empty): for a robot with
+    strokes the reachable grid point whose legs are nearest mid-stroke; otherwise the
+    reachable grid point farthest from the slice's edge and its type 2 curves."""
     ok = wmap.aspect != 0
     if not ok.any():
         return None
     P = np.stack([wmap.X[ok], wmap.Y[ok], np.full(ok.sum(), wmap.phi)], -1)
-    rho = mechanism.leg_lengths(P)
-    mid = 0.5 * (mechanism.rho_min + mechanism.rho_max)
-    k = int(np.argmin(np.max(np.abs(rho - mid), axis=1)))
-    return P[k]
+    if hasattr(mechanism, "leg_lengths") and hasattr(mechanism, "rho_min"):
+        rho = mechanism.leg_lengths(P)
+        mid = 0.5 * (mechanism.rho_min + mechanism.rho_max)
+        k = int(np.argmin(np.max(np.abs(rho - mid), axis=1)))
+        return P[k]
+    from scipy.ndimage import distance_transform_edt
+    inner = ok.copy()                 # off the edge of the slice and of each aspect
+    inner[:-1] &= wmap.aspect[:-1] == wmap.aspect[1:]
+    inner[1:] &= wmap.aspect[1:] == wmap.aspect[:-1]
+    inner[:, :-1] &= wmap.aspect[:, :-1] == wmap.aspect[:, 1:]
+    inner[:, 1:] &= wmap.aspect[:, 1:] == wmap.aspect[:, :-1]
+    d = distance_transform_edt(np.pad(inner, 1))[1:-1, 1:-1]
+    i, j = np.unravel_index(int(np.argmax(d)), d.shape)
+    return np.array([wmap.X[i, j], wmap.Y[i, j], wmap.phi])
 
 
-def _label_platform(ax, mechanism, x):
-    """Name the platform joints B1, B2, B3 of the 3-RPR at pose x, outside the triangle."""
-    P = mechanism.platform_points(np.asarray(x, float)) * MM
+def _platform_letter(mechanism) -> str:
+    r = _entry(mechanism)
+    return r.platform_joints if r is not None else "B"
+
+
+def _label_platform(ax, mechanism, x, qa, qd=None):
+    """Name the platform's joints (B1, B2, B3 on the 3-RPR; the registry's
+    ``platform_joints`` letter) at pose x, outside the platform."""
+    P = _platform(mechanism.link_polylines(x, qa, qd))
+    if P is None:
+        return
+    P = P * MM
+    letter = _platform_letter(mechanism)
     g = P.mean(0)
     for i, p in enumerate(P):
         d = p - g
         d = d / (np.linalg.norm(d) or 1.0)
-        ax.annotate(f"B{i+1}", tuple(p), textcoords="offset points", xytext=tuple(9 * d - [4, 3]),
+        ax.annotate(f"{letter}{i+1}", tuple(p), textcoords="offset points", xytext=tuple(9 * d - [4, 3]),
                     fontsize=8, color="0.2")
 
 
@@ -247,17 +301,27 @@ def workspace_figure(wmap, mechanism, path, title=None):
     fig, ax = plt.subplots(figsize=(7.5, 7))
     if getattr(wmap, "is_slice", False):
         x = _central_pose(mechanism, wmap)
+        name, pp = _mech_name(mechanism), _pose_point(mechanism)
         if x is not None:     # drawn first so that the legend of draw_workspace lists it
-            arts = draw_robot(ax, mechanism, x, mechanism.igm(x, wmap.working_mode), color="0.35",
-                              lw=1.2, alpha=0.7)
-            arts[0].set_label("the 3-RPR at one pose of the slice (legs, platform B1 B2 B3)")
-            _label_platform(ax, mechanism, x)
+            qa = mechanism.igm(x, wmap.working_mode)
+            arts = draw_robot(ax, mechanism, x, qa, color="0.35", lw=1.2, alpha=0.7)
+            P = _platform(mechanism.link_polylines(x, qa))
+            letter = _platform_letter(mechanism)
+            plat = ("" if P is None else ", platform "
+                    + " ".join(f"{letter}{i+1}" for i in range(len(P))))
+            arts[0].set_label(f"the {name} at one pose of the slice (legs{plat})")
+            _label_platform(ax, mechanism, x, qa)
         draw_workspace(ax, wmap)
         draw_base(ax, mechanism)
         phi = wmap.phi
-        ax.set_title(title or f"3-RPR workspace slice at φ = {phi:.3f} rad ({np.degrees(phi):.1f}°): "
-                     f"positions of B1 with every leg\nin its stroke "
-                     f"[{mechanism.rho_min * MM:.0f}, {mechanism.rho_max * MM:.0f}] mm, "
+        if hasattr(mechanism, "rho_min") and hasattr(mechanism, "rho_max"):
+            where = (f"with every leg\nin its stroke [{mechanism.rho_min * MM:.0f}, "
+                     f"{mechanism.rho_max * MM:.0f}] mm, ")
+        else:
+            wm = ", ".join(f"{int(v):+d}" for v in wmap.working_mode)
+            where = f"reachable\nin working mode ({wm}), "
+        ax.set_title(title or f"{name} workspace slice at φ = {phi:.3f} rad ({np.degrees(phi):.1f}°): "
+                     f"positions of {pp} {where}"
                      "shaded by the sign of det A; red: type 2 curves of the slice",
                      fontsize=10)
     else:
@@ -321,7 +385,7 @@ def _draw_crossing_pose(ax, mechanism, reference):
     arts = draw_robot(ax, mechanism, s.x, s.qa, s.qd, color="0.3", lw=1.0, alpha=0.6)
     arts[0].set_label("the mechanism at the crossing pose")
     if _is_rpr(mechanism):
-        _label_platform(ax, mechanism, s.x)
+        _label_platform(ax, mechanism, s.x, s.qa, s.qd)
 
 
 def _slice_note(reference, phi):
@@ -330,7 +394,7 @@ def _slice_note(reference, phi):
     x, _, _ = reference.cartesian(t)
     j = list(reference.mechanism.coordinate_names).index("phi")
     ts = ", ".join(f"{c.t_s:.3f}" for c in reference.crossings)
-    return (f"The 3-RPR's pose is (x, y, φ). The map is the slice at φ = {phi:.3f} rad only:\n"
+    return (f"The {_mech_name(reference.mechanism)}'s pose is (x, y, φ). The map is the slice at φ = {phi:.3f} rad only:\n"
             f"along the path φ runs over [{x[:, j].min():.2f}, {x[:, j].max():.2f}] rad, so the "
             f"shading and\nthe red curve hold where the path has that φ — at the crossings "
             f"(t = {ts} s).")
@@ -381,7 +445,8 @@ def trajectory_path_figure(traj, wmap, mechanism, path, title=None):
     if rpr:
         _draw_crossing_pose(ax, mechanism, traj)
     ax.plot(x[:, 0] * MM, x[:, 1] * MM, color="k", lw=1.6,
-            label="reference path of B1, projected on (x, y)" if rpr else "reference path")
+            label=f"reference path of {_pose_point(mechanism)}, projected on (x, y)" if rpr
+            else "reference path")
     for c in traj.crossings:
         ax.plot(c.point[0] * MM, c.point[1] * MM, "x", color="crimson", ms=10, mew=2.5,
                 label="crossing" if c is traj.crossings[0] else None)
@@ -407,7 +472,8 @@ def trajectory_path_figure(traj, wmap, mechanism, path, title=None):
         axl.legend(handles, labels, loc="upper center", ncol=1, fontsize=8.5, framealpha=0.9)
         axl.text(0.5, 0.42, _slice_note(traj, wmap.phi), transform=axl.transAxes, ha="center",
                  va="top", fontsize=8.5, color="0.2", wrap=True)
-        ax.set_title(title or f"Reference '{traj.name}' (3-RPR): path of B1 projected on (x, y), "
+        ax.set_title(title or f"Reference '{traj.name}' ({_mech_name(mechanism)}): path of "
+                     f"{_pose_point(mechanism)} projected on (x, y), "
                      f"to scale,\nover the workspace slice at the crossing's φ = {wmap.phi:.3f} rad "
                      "(aspects shaded)", fontsize=10)
     else:
@@ -479,7 +545,8 @@ def trajectory_time_figure(traj, path, n=1401):
     else:
         for col, (what, (idx, sym, u)) in enumerate(cols):
             if what == "x":
-                axes[0, col].set_title("Cartesian reference: position of B1" if u == "m"
+                axes[0, col].set_title(f"Cartesian reference: position of {_pose_point(m)}"
+                                       if u == "m"
                                        else "Cartesian reference: platform orientation")
     axes[0, -1].set_title("joint-space image (IGM; eqs. 1, 26 solved with B)")
     what = "LPJTS contacts (dyad elbow flips)" if lpjts else "type 2 crossings"
@@ -561,7 +628,7 @@ def fig4_path(results, reference, wmap, mechanism, path, zoom_map=None, zoom_hal
         if rpr and k == 0:
             _draw_crossing_pose(ax, mechanism, reference)
         ax.plot(xd[:, 0] * MM, xd[:, 1] * MM, color="k", lw=2.2,
-                label="desired path of B1 (x, y)" if rpr else "desired path")
+                label=f"desired path of {_pose_point(mechanism)} (x, y)" if rpr else "desired path")
         for name, res in results.items():
             col, lab = _style(name, kind)
             n = res.n_valid
@@ -600,7 +667,8 @@ def fig4_path(results, reference, wmap, mechanism, path, zoom_map=None, zoom_hal
     if rpr:
         _phi_panel(axphi, reference, results, phi_slice=wmap.phi)
         fig.legend(h, lab, loc="lower center", ncol=3, fontsize=8.5, frameon=True)
-        fig.suptitle(f"Fig. 4 — '{reference.name}' (3-RPR): desired and tracked paths of B1 "
+        fig.suptitle(f"Fig. 4 — '{reference.name}' ({_mech_name(mechanism)}): desired and "
+                     f"tracked paths of {_pose_point(mechanism)} "
                      "projected on (x, y); red curve = type 2 singularity of the slice at the "
                      "crossing's φ, × = crossing", fontsize=11)
         rect = (0, 0.10, 1, 0.96)
@@ -845,14 +913,18 @@ def crossing_animation(res, mechanism, wmap, path, fps=20, t_window=None, progre
     lines = [ax.plot([], [], "-o", color=c, lw=2.5, ms=5)[0] for c in colors]
     platform = None
     legs = []
+    plat0 = _platform(poly0) if rpr else None
+    rpr = rpr and plat0 is not None          # an oriented robot drawn with its platform
     if rpr:
         from matplotlib.patches import Polygon
-        platform = Polygon(np.zeros((3, 2)), closed=True, fc="0.5", alpha=0.35, ec="none",
-                           zorder=3)
+        platform = Polygon(np.zeros((len(plat0), 2)), closed=True, fc="0.5", alpha=0.35,
+                           ec="none", zorder=3)
         ax.add_patch(platform)
-        legs = [ax.plot([], [], ":", color="0.2", lw=0.9, zorder=2)[0] for _ in range(3)]
-        b1 = ax.annotate("B1", (0, 0), textcoords="offset points", xytext=(6, -12), fontsize=8,
-                         color="tab:green", zorder=9)
+        # the line of each leg's last link (the leg on the 3-RPR, the distal link on the
+        # 3-RRR): concurrent at a type 2 singularity
+        legs = [ax.plot([], [], ":", color="0.2", lw=0.9, zorder=2)[0] for _ in _legs(poly0)]
+        b1 = ax.annotate(_pose_mark(mechanism), (0, 0), textcoords="offset points",
+                         xytext=(6, -12), fontsize=8, color="tab:green", zorder=9)
     txt = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top", fontsize=9,
                   bbox=dict(fc="white", ec="0.6", alpha=0.9), zorder=10)
     if dyad_run:
@@ -869,7 +941,9 @@ def crossing_animation(res, mechanism, wmap, path, fps=20, t_window=None, progre
         ax.set_title("Five-bar with a passive dyad (orange) crossing the dyad's LPJTS\n"
                      "singularity (stretched circle), to scale; the dyad elbow flips", fontsize=9)
     elif rpr:
-        ax.set_title("3-RPR crossing its type 2 singularity, to scale; dotted: the leg lines,\n"
+        what = "leg" if all(len(p) == 2 for p in _legs(poly0)) else "distal link"
+        ax.set_title(f"{_mech_name(mechanism)} crossing its type 2 singularity, to scale; "
+                     f"dotted: the {what} lines,\n"
                      "concurrent (or parallel) at the singularity. Background: the slice at the\n"
                      f"crossing's φ = {wmap.phi:.3f} rad (aspects, red type 2 curve), not at "
                      "the current φ", fontsize=8.5)
@@ -891,13 +965,14 @@ def crossing_animation(res, mechanism, wmap, path, fps=20, t_window=None, progre
             txt.set_text(f"t = {t[k]:.3f} s   dyad elbow mode {res.assembly_mode[k]:+d}\n"
                          f"σ_p = {res.sigma_p[k]:.2f}   |e| = {e:.2f}{emax}")
         elif rpr:
-            P = mechanism.platform_points(x) * MM
-            platform.set_xy(P)
-            for i, (ln, a) in enumerate(zip(legs, mechanism.fixed_points() * MM)):
-                u = P[i] - a
+            polys = links(k)
+            platform.set_xy(_platform(polys) * MM)
+            for ln, leg in zip(legs, _legs(polys)):
+                a, b = np.asarray(leg[-2], float) * MM, np.asarray(leg[-1], float) * MM
+                u = b - a
                 u = u / (np.linalg.norm(u) or 1.0)
                 ln.set_data([a[0] - L * u[0], a[0] + L * u[0]], [a[1] - L * u[1], a[1] + L * u[1]])
-            b1.xy = (P[0, 0], P[0, 1])
+            b1.xy = (x[0] * MM, x[1] * MM)
             txt.set_text(f"t = {t[k]:.3f} s   assembly mode {res.assembly_mode[k]:+d} "
                          f"(sign of det A)\nφ = {x[jphi]:.3f} rad   σ = {res.sigma[k]:.2f}, "
                          f"σ_s = {res.sigma_s[k]:.2f}   |e| = {e:.2f}{emax}")
