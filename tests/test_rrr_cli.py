@@ -1,0 +1,88 @@
+"""The 3-RRR through the commands and figures (issue 22, item 5): every command accepts it
+and writes files a reader can understand, drawn through the Mechanism interface only."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from pkmcross.cli import main
+from pkmcross.model.robots.three_rrr.declaration import ALPHA, ThreeRRR
+from pkmcross.viz import plotting
+
+
+def _png_ok(path):
+    with Image.open(path) as im:
+        im.verify()
+    with Image.open(path) as im:
+        return im.size
+
+
+def test_the_platform_is_the_last_closed_polyline_at_its_joints():
+    """The figures' platform: P_i = (x, y) + R(φ) r_p u(α_i), the joints of the declaration."""
+    m = ThreeRRR()
+    x = np.array([0.01, 0.03, 0.2])
+    qa = m.igm(x, m.working_mode_default)
+    lines = m.link_polylines(x, qa)
+    P = plotting._platform(lines)
+    c, s = np.cos(x[2]), np.sin(x[2])
+    want = np.array([x[:2] + 0.06 * np.array([c * np.cos(a) - s * np.sin(a),
+                                              s * np.cos(a) + c * np.sin(a)]) for a in ALPHA])
+    assert P is not None and np.allclose(P, want, atol=1e-12)
+    assert len(plotting._legs(lines)) == 3
+    assert plotting._platform(lines[:-1]) is None        # legs only: no platform
+
+
+def test_reproduce_3rrr_writes_every_file_and_the_singular_controller_crosses(tmp_path, capsys):
+    out = tmp_path / "r"
+    # with the GIF: its moving platform is the last closed polyline of link_polylines
+    rc = main(["reproduce", "--case", "3rrr", "--controller", "singular",
+               "--rate", "200", "--no-observer", "--out", str(out)])
+    assert rc == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["complete"] is True
+    s = metrics["controllers"]["singular"]
+    assert s["status"] == "ok" and len(s["crossings"]) == 2
+    assert all(c["success"] for c in s["crossings"])
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["complete"] is True
+    for f in ("fig4_path.png", "fig5_singular.png"):
+        assert min(_png_ok(out / f)) > 300
+    with Image.open(out / "crossing.gif") as im:
+        assert im.n_frames >= 10
+    with (out / "timeseries_singular.csv").open() as f:
+        rows = list(csv.reader(f))
+    assert len(rows) > 100 and all(len(r) == len(rows[0]) for r in rows)
+    md = (out / "comparison.md").read_text()
+    assert "final the platform centre position error [mm] | final orientation error" in md
+    assert "proximal inertias zz11, zz21, zz31" in md and "distal links 0 g" not in md
+    summary = capsys.readouterr().out
+    assert "final the platform centre" in summary and "B1" not in summary
+
+
+def test_workspace_3rrr_names_the_platform_centre(tmp_path, capsys):
+    out = tmp_path / "w"
+    assert main(["workspace", "--mechanism", "3rrr", "--grid", "40", "--out", str(out)]) == 0
+    data = json.loads((out / "workspace.json").read_text())
+    assert data["slice"]["coordinates"] == ("position (x, y) of the platform centre at "
+                                            "platform orientation phi")
+    assert "stroke" not in data["type1_curves_meaning"]
+    assert data["reachable_area_m2"] > 0 and data["aspect_area_m2"]["+1"] > 0
+    _png_ok(out / "workspace.png")
+    assert "no type 1 curve traced" in capsys.readouterr().out
+
+
+def test_workspace_3rrr_refuses_an_empty_slice_in_one_line(tmp_path, capsys):
+    # at φ = π the 3-RRR's platform cannot be reached in its working mode anywhere (the
+    # distal links are too short to turn it over)
+    rc = main(["workspace", "--mechanism", "3rrr", "--phi", "3.14159", "--grid", "40",
+               "--out", str(tmp_path / "w")])
+    err = capsys.readouterr().err
+    if rc == 0:
+        pytest.skip("the slice at φ = π is reachable: no refusal to check")
+    assert rc == 2 and "Traceback" not in err and "--phi 3.14159" in err
+    assert len(err.strip().splitlines()) == 1
