@@ -346,3 +346,30 @@ def test_the_coupled_block_solver_agrees_with_the_polynomial_one(mech):
             assert np.max(np.abs(wrapped(m.igm(x, wm) - hand.igm(x, wm)))) <= 1e-10
         qa = hand.igm(x, (1, -1))
         assert np.max(np.abs(wrapped(m.passive(x, qa) - hand.passive(x, qa)))) <= 1e-10
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_type1_margin_without_the_passive_solve(mech, name):
+    """The declared type 1 margin takes B = ∂h/∂qa without solving the passive joints (h
+    does not depend on them): equal to the base class's 1/κ(B) at the solved state, at poses
+    along the hand-written robot's preset; and check_path, which maps a declared robot's
+    path with its vectorised IGM, refuses a point out of reach as it does for the
+    hand-written robot."""
+    from pkmcross.model.mechanism import Mechanism
+    from pkmcross.reference import lpjts_demo, rpr_crossing
+    from pkmcross.reference.base import check_path
+    m, h = mech[name], HAND[name]
+    r = {"five_bar": paper_table2, "five_bar_dyad": lpjts_demo, "three_rpr": rpr_crossing}[name](h)
+    t = np.linspace(r.t_start, r.t_end, 60)
+    xs = r.cartesian(t)[0]
+    wm = r.working_mode
+    for xi in xs[::6]:
+        q = m.igm(xi, wm)
+        assert m.type1_margin(xi, q) == pytest.approx(Mechanism.type1_margin(m, xi, q),
+                                                      rel=1e-12, abs=1e-15)
+    check_path(m, t, xs, wm, "path", 1e-3)              # reachable everywhere on both
+    far = xs.copy()
+    far[30] = xs[30] + 10.0                             # 10 m away: out of reach
+    for mm in (m, h):
+        with pytest.raises(ValueError, match=r"path: the path leaves the workspace at t="):
+            check_path(mm, t, far, wm, "path", 1e-3)

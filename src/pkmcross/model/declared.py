@@ -591,6 +591,16 @@ class DeclaredMechanism(Mechanism):
                              "IGM solution within the joint limits)")
         return q
 
+    def type1_margin(self, x, qa) -> float:
+        """1/κ(B) at (x, qa), as the base class: B = ∂h/∂qa does not depend on the passive
+        joints, so they are not solved for."""
+        x = check_finite("x", x, (self.n_dof,))
+        qa = check_finite("qa", qa, (self.n_dof,))
+        z, zd = np.zeros(self.n_dof), np.zeros(self.n_d)
+        B = self.kinematics(State(qa, zd, x, z, zd, z)).B
+        e = np.linalg.svd(B, compute_uv=False)
+        return float(e[-1] / e[0]) if e[0] > 0 else 0.0
+
     def working_mode(self, x, qa):
         """The working-mode label: signs of the declared ``working_modes`` (+1 where ≥ 0)."""
         x = check_finite("x", x, (self.n_dof,))

@@ -239,9 +239,15 @@ class Reference(abc.ABC):
 def check_path(mechanism, t, x, working_mode, label, type1_tol, each=None):
     """Refuse a sampled path (t (N,), x (N, n)) that leaves the workspace or meets a type 1
     singularity; ``each(t, x, qa)`` may add a check of its own per sample."""
-    for ti, xi in zip(t, x):
+    # a mechanism with a vectorised IGM (a declared robot's, solved numerically) maps the
+    # whole path at once; a sample it cannot reach is refused below by its own igm
+    Q = None
+    if hasattr(mechanism, "igm_array"):
+        Q = np.asarray(mechanism.igm_array(np.asarray(x, float), working_mode), float)
+    for i, (ti, xi) in enumerate(zip(t, x)):
         try:
-            q = mechanism.igm(xi, working_mode)
+            q = Q[i] if Q is not None and np.all(np.isfinite(Q[i])) else \
+                mechanism.igm(xi, working_mode)
         except ValueError:
             raise TrajectoryError(f"{label}: the path leaves the workspace at t={ti:.4f} s, "
                                   f"x={xi.tolist()}") from None
