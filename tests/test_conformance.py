@@ -11,7 +11,7 @@ robot's own Jacobians — so a new robot passes it by being right, not by being 
 * type 2: at the robot's nearest singular pose A loses rank and the indicator vanishes,
   and the indicator changes sign across it;
 * physics: the KKT plant and the Pinocchio plant from the preset's start, 0.1 s open loop;
-* one closed-loop crossing of its preset with the singularity-robust controller.
+* one closed-loop crossing of its preset with the singularity-robust controller (250 Hz).
 """
 
 from __future__ import annotations
@@ -173,7 +173,11 @@ def test_its_kkt_and_pinocchio_plants_agree_over_a_tenth_of_a_second(r, planned)
 def test_its_preset_is_crossed_in_closed_loop(r, planned, kernels):
     from pkmcross.experiments.cases import ExperimentConfig, run_case
     m, ref = planned[r.name]
-    cfg = ExperimentConfig(case=r.case, rate_hz=500.0)
+    # the compiled KKT plant where the robot has one; otherwise Pinocchio (its physics is
+    # not the model's, and on the numpy path it is the faster of the two: 2.3 s against
+    # 5.1 s for the 3-RRR at 250 Hz)
+    plant = "kkt" if r.plant("kkt", m).compiled() is not None else "pinocchio"
+    cfg = ExperimentConfig(case=r.case, rate_hz=250.0, plant=plant)
     _, _, res = run_case(cfg, ("singular",), planned=(m, ref))
     out = res["singular"]
     assert out.status == "ok" and out.metrics["all_crossings_succeeded"], out.metrics
