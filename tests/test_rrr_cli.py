@@ -40,8 +40,9 @@ def test_the_platform_is_the_last_closed_polyline_at_its_joints():
 def test_reproduce_3rrr_writes_every_file_and_the_singular_controller_crosses(tmp_path, capsys):
     out = tmp_path / "r"
     # with the GIF: its moving platform is the last closed polyline of link_polylines
-    rc = main(["reproduce", "--case", "3rrr", "--controller", "singular",
-               "--rate", "200", "--no-observer", "--out", str(out)])
+    # on the Pinocchio plant built from the declaration (on the numpy path the faster one)
+    rc = main(["reproduce", "--case", "3rrr", "--controller", "singular", "--plant",
+               "pinocchio", "--rate", "200", "--no-observer", "--out", str(out)])
     assert rc == 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["complete"] is True
@@ -58,10 +59,10 @@ def test_reproduce_3rrr_writes_every_file_and_the_singular_controller_crosses(tm
         rows = list(csv.reader(f))
     assert len(rows) > 100 and all(len(r) == len(rows[0]) for r in rows)
     md = (out / "comparison.md").read_text()
-    assert "final the platform centre position error [mm] | final orientation error" in md
+    assert "final platform centre position error [mm] | final orientation error" in md
     assert "proximal inertias zz11, zz21, zz31" in md and "distal links 0 g" not in md
     summary = capsys.readouterr().out
-    assert "final the platform centre" in summary and "B1" not in summary
+    assert "final platform centre" in summary and "B1" not in summary
 
 
 def test_workspace_3rrr_names_the_platform_centre(tmp_path, capsys):

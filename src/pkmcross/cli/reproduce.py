@@ -154,7 +154,7 @@ def _units(metrics) -> dict:
 def _table(controllers: dict, units=None) -> list:
     u = units or _units({})
     rpr = u["oriented"]
-    final = (f"final {u['pose_point']} position error [mm] | final orientation error [mrad]"
+    final = (f"final {u['pose_point'].removeprefix('the ')} position error [mm] | final orientation error [mrad]"
              if rpr else "final pos. error [mm]")
     rows = [f"| controller | status | crossings ok (modes after) | peak abs {u['what']} "
             f"[{u['effort']}] | max step near crossing [{u['effort']}] | peak error [{u['err']}] | "
@@ -591,7 +591,7 @@ def run(args) -> int:
         ok = sum(c["success"] for c in m["crossings"])
         err = max(m["peak_error"]) * u["err_scale"]
         fe = m.get("final_error_per_coordinate")
-        final = (f"final {u['pose_point']} {np.hypot(fe['x'], fe['y']) * 1e3:.3f} mm, φ {fe['phi'] * 1e3:.3f} mrad"
+        final = (f"final {u['pose_point'].removeprefix('the ')} {np.hypot(fe['x'], fe['y']) * 1e3:.3f} mm, φ {fe['phi'] * 1e3:.3f} mrad"
                  if fe and "phi" in fe else f"final {m['final_position_error']*1e3:.3f} mm")
         print(f"  {n:<13s} {m['status']:<13s} crossings {ok}/{len(m['crossings'])}  "
               f"{_peak_text(m, sym, u['effort'], cfg.torque_limit)}  step@crossing "

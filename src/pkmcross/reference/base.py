@@ -188,8 +188,11 @@ class Reference(abc.ABC):
         passing the IGM's ±π cut is unwrapped, see :meth:`unwrap_joints`)."""
         m = self.mechanism
         q, qdot, qddot = np.empty_like(x), np.empty_like(x), np.empty_like(x)
+        fast = getattr(m, "igm_array", None)        # a declared robot's vectorised IGM
+        Q = np.asarray(fast(x, self.working_mode), float) if fast is not None else None
         for i in range(x.shape[0]):
-            q[i] = m.igm(x[i], self.working_mode)
+            q[i] = Q[i] if Q is not None and np.all(np.isfinite(Q[i])) else \
+                m.igm(x[i], self.working_mode)
             qd_i = m.passive(x[i], q[i]) if qd is None else qd[i]
             A, B, _, _, _ = m.first_order(x[i], q[i], qd_i)
             qdot[i] = -np.linalg.solve(B, A @ v[i])
