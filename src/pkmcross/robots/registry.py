@@ -110,6 +110,11 @@ class Robot:
         v = getattr(self.mechanism_class, what, None)
         if isinstance(v, (tuple, list)):
             return tuple(v)
+        decl = getattr(self.mechanism_class, "declaration", None)
+        if decl is not None:          # read off the declaration: nothing derived at import
+            return {"coordinate_names": decl.x_names, "joint_names": decl.qa_names,
+                    "coordinate_units": tuple(c.unit for c in decl.x),
+                    "joint_units": tuple(j.unit for j in decl.qa)}[what]
         if self.name not in _DEFAULT_MODEL:
             _DEFAULT_MODEL[self.name] = self.build()
         return tuple(getattr(_DEFAULT_MODEL[self.name], what))

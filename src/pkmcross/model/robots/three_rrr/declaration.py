@@ -143,5 +143,8 @@ class ThreeRRR(DeclaredMechanism):
     """The 3-RRR from its declaration alone (:class:`~pkmcross.model.declared.DeclaredMechanism`):
     ``ThreeRRR()`` the robot of the declaration's defaults, ``ThreeRRR(values={...})`` another."""
 
+    #: the declaration (what the registry reads names and units from, without deriving)
+    declaration = DECLARATION
+
     def __init__(self, values=None, working_mode_default=None):
         super().__init__(DECLARATION, values, working_mode_default)
