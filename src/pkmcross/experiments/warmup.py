@@ -138,7 +138,7 @@ def _case_runs():
 
 #: what the first run's compilation takes, said on screen before it starts (measured with
 #: ``benchmarks/bench_first_run.py`` on a 2-core machine of the project's kind)
-FIRST_RUN_ESTIMATE = "60–75 s on 2 cores"
+FIRST_RUN_ESTIMATE = "about 45 s on 2 cores"
 
 
 def kernels_ready() -> bool:
