@@ -35,6 +35,9 @@ A, B = (0.0, 0.15), (0.0, 0.02)
 #: 3-RPR and the closed-loop check below — each asserts what the plan it returns keeps,
 #: not how near the optimum it is)
 QUICK = dict(n_seeds=6, maxfev=10)
+#: a smaller one still (3 locus seeds, one 4-step Nelder–Mead start) where the test is about
+#: what is reported or written, not about the plan's torque: it still plans the crossing
+TINY = dict(n_seeds=3, maxfev=4, n_refine=1)
 EXAMPLE_03 = Path(__file__).parent.parent / "examples" / "03_planned_crossing.py"
 
 
@@ -195,15 +198,15 @@ def test_same_seed_same_plan_and_seed_matters(kernels):
     """Deterministic for a seed (every candidate tried, and the plan, also through
     plan_crossing_auto); another seed draws other candidates."""
     # 3 locus seeds (2 shortest paths and 1 seeded draw) and one 4-step Nelder–Mead start
-    # with a seeded simplex: the seed reaches both, which is all this needs
-    tiny = dict(n_seeds=3, maxfev=4, n_refine=1)
-    a = plan_crossing_search(ROBOT, A, B, seed=3, **tiny)
-    b = plan_crossing_search(ROBOT, A, B, seed=3, **tiny)
-    c = plan_crossing_auto(ROBOT, A, B, seed=3, **tiny)
+    # with a seeded simplex: the seed reaches both, which is all this needs. The two runs
+    # with seed 3 are one through each entry point (plan_crossing_auto is the search with
+    # the same arguments): the same candidates from both is the determinism check too
+    a = plan_crossing_search(ROBOT, A, B, seed=3, **TINY)
+    c = plan_crossing_auto(ROBOT, A, B, seed=3, **TINY)
     assert type(c) is type(a) is PlanResult             # one result type for both
-    d = plan_crossing_search(ROBOT, A, B, seed=4, **tiny)
+    d = plan_crossing_search(ROBOT, A, B, seed=4, **TINY)
     xs = lambda r: np.array([cand.x_s for cand in r.candidates])  # noqa: E731
-    np.testing.assert_array_equal(xs(a), xs(b))
+    np.testing.assert_array_equal(xs(a), xs(c))
     for f in ("t0", "t_si", "t_s", "t_so", "tf", "x_s", "xd_s", "xdd_s"):
         np.testing.assert_array_equal(getattr(a.reference.segments[0], f),
                                       getattr(c.reference.segments[0], f))
@@ -373,10 +376,10 @@ def test_refusal_names_the_smallest_duration_that_works(kernels):
     the search found, and that duration (+2 %) plans."""
     with pytest.raises(TrajectoryError, match="smallest duration that would work") as e:
         plan_crossing_auto(ROBOT, A, B, torque_limit=2.0, duration=0.05, objective="duration",
-                           **QUICK)
+                           **TINY)
     need = float(re.search(r"would work is ([0-9.]+) s", str(e.value)).group(1))
     ref = plan_crossing_auto(ROBOT, A, B, torque_limit=2.0, duration=1.02 * need,
-                             objective="duration", **QUICK).reference
+                             objective="duration", **TINY).reference
     assert ref.t_end - ref.t_start <= 1.02 * need + 1e-9
 
 
@@ -463,9 +466,9 @@ def test_cli_refuses_before_writing(argv, says, tmp_path):
 
 def test_cli_writes_the_plan_and_its_candidates(tmp_path, kernels, monkeypatch):
     """What the command writes and prints; its search is the library's (above), here with
-    QUICK's settings (the command imports plan_crossing_search from the planner when run)."""
+    TINY's settings (the command imports plan_crossing_search from the planner when run)."""
     monkeypatch.setattr(planner, "plan_crossing_search",
-                        functools.partial(plan_crossing_search, **QUICK))
+                        functools.partial(plan_crossing_search, **TINY))
     out = tmp_path / "run"
     code, stdout, _ = run_cli(["--start", "0", "0.15", "--end", "0", "0.02", "--seed", "1",
                                "--out", str(out)])
