@@ -4,13 +4,15 @@ factors and code, and the SHA-256 of each figure), and a run plans its row schem
 configuration (the same schema as one built from a fresh trial context).
 
 The campaign is the tiny one of test_campaigns (2 cells × 2 trials at 250 Hz), run on an
-in-process cluster.
+in-process cluster. Drawing the figures is what these tests spend their time on: the first
+report of the 3-trial directory is drawn once (``drawn``) and each test starts from a copy.
 """
 
 from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import pytest
 from test_campaigns import cli, same_row, tiny
@@ -50,26 +52,51 @@ def partial(kernels, tmp_path_factory, client):
     return cfg, path, out
 
 
+@pytest.fixture(scope="module")
+def drawn(partial, tmp_path_factory):
+    """(directory, write_report's result): a copy of ``partial`` with its first report
+    drawn. Tests work on a copy of the directory."""
+    out = tmp_path_factory.mktemp("report_drawn") / "out"
+    shutil.copytree(partial[2], out)
+    return out, write_report(out)
+
+
+def _unrendered(monkeypatch):
+    """Figures built but not rendered to PNG (rendering is most of a redraw's time): each
+    file holds its name and figure size. For the tests of when a redraw happens; the
+    rendered bytes are checked by test_a_run_that_adds_rows_redraws."""
+    def save(fig, path):
+        w, h = fig.get_size_inches()
+        path = Path(path)
+        path.write_bytes(f"{path.name} {w:.3f}x{h:.3f}\n".encode())
+        report_mod._plt().close(fig)
+
+    monkeypatch.setattr(report_mod, "_save", save)
+
+
 def figures(out) -> dict:
     """name → (bytes, mtime_ns) of the figures in ``out``."""
     return {f: ((out / f).read_bytes(), (out / f).stat().st_mtime_ns)
             for f in FIGURES if (out / f).is_file()}
 
 
-def test_a_run_that_adds_rows_redraws(partial, tmp_path, client, capsys):
-    cfg, path, src = partial
+def test_a_run_that_adds_rows_redraws(partial, drawn, tmp_path, client, capsys):
+    cfg, path, _ = partial
     out = tmp_path / "out"
-    shutil.copytree(src, out)
-    first = write_report(out)
+    shutil.copytree(drawn[0], out)
+    first = drawn[1]                   # the first report of the 3 trials, drawn from nothing
     assert first["figures_redrawn"] and (out / REPORT_STATE).is_file()
     drawn = figures(out)
     assert set(drawn) == {f.name for f in first["figures"]} and len(drawn) >= 3
-    summary = (out / "summary.md").read_text()
     assert "3/3 trials" in first["headline"] and "1 of 4 not run yet" in first["headline"]
     # the same rows again: the figures are kept as they are, the summary is the same text
+    # (the summary names its directory: compared between two reports of the copy)
     again = write_report(out)
     assert not again["figures_redrawn"]
-    assert again["figures"] == first["figures"]
+    assert again["figures"] == [out / f.name for f in first["figures"]]
+    assert figures(out) == drawn
+    summary = (out / "summary.md").read_text()
+    assert not write_report(out)["figures_redrawn"]
     assert figures(out) == drawn
     assert (out / "summary.md").read_text() == summary
     # ... and they are what drawing them again gives, byte for byte
@@ -98,12 +125,13 @@ def test_a_run_that_adds_rows_redraws(partial, tmp_path, client, capsys):
 
 @pytest.mark.parametrize("change", ["chunk bytes", "chunk removed", "figure removed",
                                     "figure edited", "state edited", "heatmap", "format"])
-def test_anything_the_figures_depend_on_redraws(partial, tmp_path, change, monkeypatch):
-    _, _, src = partial
+def test_anything_the_figures_depend_on_redraws(drawn, tmp_path, change, monkeypatch):
     out = tmp_path / "out"
-    shutil.copytree(src, out)
-    assert write_report(out)["figures_redrawn"]
+    shutil.copytree(drawn[0], out)            # drawn: the copy's report vouches for it
+    assert drawn[1]["figures_redrawn"]
     assert not write_report(out)["figures_redrawn"]
+    if change != "heatmap":                   # the only test that renders the heatmaps
+        _unrendered(monkeypatch)
     heatmap = None
     chunks = CampaignStore(out).part_files()
     if change == "chunk bytes":          # the same rows, written again: other bytes
@@ -131,11 +159,11 @@ def test_anything_the_figures_depend_on_redraws(partial, tmp_path, change, monke
     assert not write_report(out, heatmap=heatmap)["figures_redrawn"]
 
 
-def test_a_report_killed_while_drawing_vouches_for_nothing(partial, tmp_path, monkeypatch):
-    _, _, src = partial
+def test_a_report_killed_while_drawing_vouches_for_nothing(drawn, tmp_path, monkeypatch):
     out = tmp_path / "out"
-    shutil.copytree(src, out)
-    write_report(out)
+    shutil.copytree(drawn[0], out)            # a drawn report: report.json is there
+    assert (out / REPORT_STATE).is_file()
+    _unrendered(monkeypatch)
     real = report_mod._hist
 
     def dies(*a, **k):
@@ -150,6 +178,7 @@ def test_a_report_killed_while_drawing_vouches_for_nothing(partial, tmp_path, mo
     assert not (out / REPORT_STATE).exists()
     monkeypatch.setattr(report_mod, "_hist", real)
     assert write_report(out)["figures_redrawn"]
+    assert (out / REPORT_STATE).is_file()
 
 
 def test_the_digest_covers_what_is_read(partial, tmp_path):
