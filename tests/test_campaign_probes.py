@@ -22,7 +22,7 @@ import threading
 import time
 
 import pytest
-from test_campaigns import ENV, cli, expected_ids, tiny
+from test_campaigns import ENV, cli, expected_ids, tiny, unrendered
 
 from pkmcross.experiments.campaigns import (CampaignStore, parse_config, plan,
                                             run_campaign)
@@ -142,7 +142,9 @@ def test_sigterm_while_the_cluster_starts_ends_the_run_and_its_workers(kernels, 
     out = tmp_path / "out"
     log_path = tmp_path / "run.log"
     slow = tmp_path / "slow_start.py"           # workers that take long to start
-    slow.write_text("import time\n\ndef dask_setup(worker):\n    time.sleep(30)\n")
+    started = tmp_path / "in_preload"           # ... and say when one is in its preload
+    slow.write_text("import pathlib, time\n\ndef dask_setup(worker):\n"
+                    f"    pathlib.Path({str(started)!r}).touch()\n    time.sleep(30)\n")
     env = {**ENV, "DASK_DISTRIBUTED__WORKER__PRELOAD": json.dumps([str(slow)])}
     with open(log_path, "w") as log:
         p = subprocess.Popen([sys.executable, "-m", "pkmcross.cli.campaign", "run",
@@ -152,10 +154,10 @@ def test_sigterm_while_the_cluster_starts_ends_the_run_and_its_workers(kernels, 
                              env=env)
     try:
         deadline = time.monotonic() + 60
-        while _spawned_workers(p.pid) < 1:          # worker processes are being started
+        while not started.exists():                 # a worker process is in its preload
             assert p.poll() is None and time.monotonic() < deadline, log_path.read_text()
-            time.sleep(0.05)                        # each look reads all of /proc
-        time.sleep(1.0)                             # ... and in their preload
+            time.sleep(0.02)
+        assert _spawned_workers(p.pid) >= 1         # ... a spawned child of the driver
         p.send_signal(signal.SIGTERM)
         try:
             rc = p.wait(timeout=25)
@@ -237,12 +239,12 @@ def test_scheduler_that_is_not_dask_times_out_with_a_message(tmp_path, capsys, k
     out = tmp_path / "out"
     try:
         rc, text = _cli_bounded(capsys, "run", tiny(tmp_path), "--out", out, "--scheduler",
-                                f"tcp://127.0.0.1:{port}", "--connect-timeout", "1")
+                                f"tcp://127.0.0.1:{port}", "--connect-timeout", "0.4")
     finally:
         if srv:
             srv.close()
     assert rc == 2, text
-    assert "not a Dask scheduler" in text and "within 1 s" in text, text
+    assert "not a Dask scheduler" in text and "within 0.4 s" in text, text
     assert "Traceback" not in text
     assert not out.exists()
 
@@ -293,7 +295,7 @@ def test_timeouts_refused_when_not_positive(tmp_path, capsys, flag, value):
 
 def test_cluster_without_workers_fails_with_a_message(kernels, tmp_path, monkeypatch):
     from distributed import Client, LocalCluster
-    monkeypatch.setattr(run_mod, "NO_WORKER_TIMEOUT_S", 0.5, raising=False)
+    monkeypatch.setattr(run_mod, "NO_WORKER_TIMEOUT_S", 0.2, raising=False)
     cfg = parse_config(tiny(tmp_path).read_text())
     out = tmp_path / "out"
     cluster = LocalCluster(n_workers=0, processes=False, dashboard_address=None,
@@ -306,7 +308,7 @@ def test_cluster_without_workers_fails_with_a_message(kernels, tmp_path, monkeyp
         cluster.close()
     assert isinstance(box.get("error"), CampaignError), box
     msg = str(box["error"])
-    assert "no worker for 0.5 s" in msg and "0/4 trials stored" in msg, msg
+    assert "no worker for 0.2 s" in msg and "0/4 trials stored" in msg, msg
     meta = json.loads((out / "campaign.json").read_text())
     assert meta["runs"][-1]["status"] == "failed" and "no worker" in meta["runs"][-1]["error"]
 
@@ -314,7 +316,7 @@ def test_cluster_without_workers_fails_with_a_message(kernels, tmp_path, monkeyp
 def test_last_worker_gone_fails_keeps_chunks_and_resume_completes(kernels, tmp_path,
                                                                   monkeypatch, inproc_cluster):
     client, cluster = inproc_cluster
-    monkeypatch.setattr(run_mod, "NO_WORKER_TIMEOUT_S", 0.5, raising=False)
+    monkeypatch.setattr(run_mod, "NO_WORKER_TIMEOUT_S", 0.2, raising=False)
     cfg = parse_config(tiny(tmp_path, trials=4).read_text())
     out = tmp_path / "out"
     seen = []
@@ -482,8 +484,9 @@ def _fake_killed(out, trials_run):
 
 
 def test_a_killed_run_is_shown_as_interrupted_with_the_stored_count(kernels, tmp_path, capsys,
-                                                                   shared_client):
+                                                                   shared_client, monkeypatch):
     client = shared_client
+    unrendered(monkeypatch)                     # what the report says, not its pixels
     cfg_path = tiny(tmp_path)                   # four trials: three stored, then the last
     cfg = parse_config(cfg_path.read_text())
     out = tmp_path / "out"
@@ -518,8 +521,10 @@ def test_a_killed_run_is_shown_as_interrupted_with_the_stored_count(kernels, tmp
 
 def test_corrupt_chunk_named_with_what_to_do_and_report_shows_the_rest(kernels, tmp_path,
                                                                        capsys,
-                                                                       shared_client):
+                                                                       shared_client,
+                                                                       monkeypatch):
     client = shared_client
+    unrendered(monkeypatch)                     # what the report says, not its pixels
     cfg_path = tiny(tmp_path, trials=2)
     cfg = parse_config(cfg_path.read_text())
     out = tmp_path / "out"

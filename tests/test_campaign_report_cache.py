@@ -12,10 +12,9 @@ from __future__ import annotations
 
 import json
 import shutil
-from pathlib import Path
 
 import pytest
-from test_campaigns import cli, same_row, tiny
+from test_campaigns import cli, same_row, tiny, unrendered
 
 from pkmcross.experiments.campaigns import (
     CampaignStore,
@@ -59,19 +58,6 @@ def drawn(partial, tmp_path_factory):
     out = tmp_path_factory.mktemp("report_drawn") / "out"
     shutil.copytree(partial[2], out)
     return out, write_report(out)
-
-
-def _unrendered(monkeypatch):
-    """Figures built but not rendered to PNG (rendering is most of a redraw's time): each
-    file holds its name and figure size. For the tests of when a redraw happens; the
-    rendered bytes are checked by test_a_run_that_adds_rows_redraws."""
-    def save(fig, path):
-        w, h = fig.get_size_inches()
-        path = Path(path)
-        path.write_bytes(f"{path.name} {w:.3f}x{h:.3f}\n".encode())
-        report_mod._plt().close(fig)
-
-    monkeypatch.setattr(report_mod, "_save", save)
 
 
 def figures(out) -> dict:
@@ -131,7 +117,7 @@ def test_anything_the_figures_depend_on_redraws(drawn, tmp_path, change, monkeyp
     assert drawn[1]["figures_redrawn"]
     assert not write_report(out)["figures_redrawn"]
     if change != "heatmap":                   # the only test that renders the heatmaps
-        _unrendered(monkeypatch)
+        unrendered(monkeypatch)
     heatmap = None
     chunks = CampaignStore(out).part_files()
     if change == "chunk bytes":          # the same rows, written again: other bytes
@@ -163,7 +149,7 @@ def test_a_report_killed_while_drawing_vouches_for_nothing(drawn, tmp_path, monk
     out = tmp_path / "out"
     shutil.copytree(drawn[0], out)            # a drawn report: report.json is there
     assert (out / REPORT_STATE).is_file()
-    _unrendered(monkeypatch)
+    unrendered(monkeypatch)
     real = report_mod._hist
 
     def dies(*a, **k):

@@ -16,6 +16,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -88,6 +89,23 @@ def same_row(a: dict, b: dict):
 def stored_rows(out):
     table = CampaignStore(out).read()
     return {r["trial_id"]: r for r in table.to_pylist()}
+
+
+def unrendered(monkeypatch):
+    """The campaign report's figures built but not rendered to PNG (rendering is most of a
+    report's time): each file holds its name and figure size. For tests that check what the
+    report says, not its pixels (the rendered figures are checked by
+    test_resume_after_sigkill_stores_every_trial_exactly_once and
+    test_campaign_report_cache.test_a_run_that_adds_rows_redraws)."""
+    from pkmcross.experiments.campaigns import report as report_mod
+
+    def save(fig, path):
+        w, h = fig.get_size_inches()
+        path = Path(path)
+        path.write_bytes(f"{path.name} {w:.3f}x{h:.3f}\n".encode())
+        report_mod._plt().close(fig)
+
+    monkeypatch.setattr(report_mod, "_save", save)
 
 
 # --------------------------------------------------------------------------- config
@@ -523,11 +541,12 @@ def test_parquet_columns_carry_no_units_and_the_metadata_has_them(stored_tiny):
 
 
 def test_old_named_store_reports_replays_and_resumes(kernels, tmp_path, capsys, stored_tiny,
-                                                     inproc_client):
+                                                     inproc_client, monkeypatch):
     """A store written before the renaming reads under the new names: the report is the
     same as the new store's (plus a warning that says so), a replay reproduces its rows, and
     --resume adds new-named chunks beside the old ones."""
     import shutil
+    unrendered(monkeypatch)                     # what the report says, not its pixels
     cfg, new, _ = stored_tiny
     old = tmp_path / "old"
     shutil.copytree(new, old)
