@@ -87,3 +87,13 @@ def test_workspace_3rrr_refuses_an_empty_slice_in_one_line(tmp_path, capsys):
         pytest.skip("the slice at φ = π is reachable: no refusal to check")
     assert rc == 2 and "Traceback" not in err and "--phi 3.14159" in err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_plan_says_before_a_slow_search_on_a_robot_without_kernels():
+    """The automatic planner on the 3-RRR runs on the numpy path (488 s measured for a round
+    trip): the command says so before it starts; on the five-bar (compiled) it says nothing."""
+    from pkmcross import robots
+    from pkmcross.cli.plan import slow_note
+    note = slow_note(robots.get("3rrr").build())
+    assert note is not None and "3-RRR has no compiled kernels" in note and "minutes" in note
+    assert slow_note(robots.get("five-bar").build()) is None

@@ -152,14 +152,31 @@ def closed_loop_verifier(mechanism, *, eps=0.1, eps_s=None, kp=900.0, kd=60.0, t
     return verify
 
 
+def slow_note(mechanism):
+    """What to say before planning on a robot without compiled kernels (a declared robot:
+    its models are solved numerically and its closed-loop checks run on the numpy path),
+    else None."""
+    from pkmcross.model.mechanism_nb import spec
+    if spec(mechanism) is not None:
+        return None
+    return (f"note: the {robots.for_mechanism(mechanism).label} has no compiled kernels yet: its "
+            "plan is searched on the numpy path and takes minutes (a round trip: about 8 "
+            "minutes here); Ctrl-C stops it")
+
+
 def plan(args):
     """The :class:`~pkmcross.planning.planner.PlanResult` the flags ask for (after
     :func:`check`); a plan the library refuses raises UsageError with its reason."""
+    import sys
+
     from pkmcross.planning.planner import plan_crossing_search
     from pkmcross.reference import TrajectoryError
 
     spec = _MECH[args.mechanism]
     robot = preset_robot(args.mechanism)
+    note = slow_note(robot)
+    if note:
+        print(note, file=sys.stderr)
     verify = None if args.no_verify else closed_loop_verifier(
         robot, eps=spec["eps"], torque_limit=args.torque_limit)
     try:
