@@ -430,6 +430,26 @@ class Robot:
         """Parameter name → default value."""
         return {p.name: float(p.default) for p in self.parameters}
 
+    def values(self, given=None) -> dict:
+        """Every parameter's value: the defaults with ``given`` (name → value, SI) applied;
+        an unknown name or a value that is not a finite number is refused, named."""
+        vals = self.defaults()
+        given = dict(given or {})
+        unknown = sorted(set(given) - set(vals))
+        if unknown:
+            raise InputError(f"robot {self.name!r} has no parameter(s) {unknown}; expected "
+                             f"some of {self.parameter_names}")
+        for k, v in given.items():
+            try:
+                f = float(v)
+            except (TypeError, ValueError):
+                f = float("nan")
+            if not math.isfinite(f):
+                raise InputError(f"parameter {k}={v!r} of robot {self.name!r}: expected a "
+                                 "finite number")
+            vals[k] = f
+        return vals
+
     def fingerprint(self) -> str:
         """Text that changes whenever the declaration does: its data, and the source of the
         module(s) that define its functions (read by :mod:`inspect`, no other I/O)."""

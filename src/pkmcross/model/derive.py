@@ -340,21 +340,7 @@ class Derived:
 
     def bind(self, values: dict | None = None, **more) -> "DerivedModel":
         """The model at parameter values (name → value, SI; defaults for the rest)."""
-        vals = self.robot.defaults()
-        given = dict(values or {}, **more)
-        unknown = sorted(set(given) - set(vals))
-        if unknown:
-            raise InputError(f"robot {self.robot.name!r} has no parameter(s) {unknown}; "
-                             f"expected some of {self.robot.parameter_names}")
-        for k, v in given.items():
-            try:
-                f = float(v)
-            except (TypeError, ValueError):
-                f = float("nan")
-            if not np.isfinite(f):
-                raise InputError(f"parameter {k}={v!r} of robot {self.robot.name!r}: expected "
-                                 "a finite number")
-            vals[k] = f
+        vals = self.robot.values(dict(values or {}, **more))
         return DerivedModel(self, [vals[n] for n in self.robot.parameter_names])
 
 

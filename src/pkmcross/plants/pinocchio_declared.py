@@ -52,21 +52,13 @@ import pinocchio as pin
 
 from pkmcross.core.errors import InputError, InputTypeError, NumericalError
 from pkmcross.model.declaration import Named, Ops, Robot, evaluate
+from pkmcross.model.mechanism import check_finite
 from pkmcross.plants.base import Plant, coulomb
 
 __all__ = ["PinocchioDeclared"]
 
 _TINY = 1e-12      # rotational inertia about x and y: irrelevant in the plane, kept PD
 _RIGID_TOL = 1e-9  # a body's pose in its link frame, between two configurations (m, rad)
-
-
-def _finite(name, value, shape):
-    arr = np.asarray(value, dtype=float)
-    if arr.shape != shape:
-        raise InputError(f"{name} must have shape {shape}, got shape {arr.shape} ({value!r})")
-    if not np.all(np.isfinite(arr)):
-        raise InputError(f"{name} must be finite, got {value!r}")
-    return arr
 
 
 def _wrap(a):
@@ -136,7 +128,7 @@ class PinocchioDeclared(Plant):
         self.dt = float(dt)
         self.v_c = float(coulomb_velocity)
         self.mu, self.iterations = float(mu), int(iterations)
-        self.baumgarte = tuple(float(v) for v in _finite("baumgarte", baumgarte, (2,)))
+        self.baumgarte = tuple(float(v) for v in check_finite("baumgarte", baumgarte, (2,)))
         self.anchor_fraction = float(anchor_fraction)
         self.n_dof, self.n_d = r.n_dof, r.n_d
         self._P = _Values(self.values)
@@ -147,26 +139,12 @@ class PinocchioDeclared(Plant):
     # --------------------------------------------------------------- parameters
     def _bind(self, params):
         r = self.robot
-        vals = r.defaults()
         if params is None:
             params = {}
         if not isinstance(params, dict):
             raise InputTypeError(f"params must be a dict of parameter values, got "
                                  f"{type(params).__name__}")
-        unknown = sorted(set(params) - set(vals))
-        if unknown:
-            raise InputError(f"robot {r.name!r} has no parameter(s) {unknown}; expected some "
-                             f"of {r.parameter_names}")
-        for k, v in params.items():
-            try:
-                f = float(v)
-            except (TypeError, ValueError):
-                f = float("nan")
-            if not math.isfinite(f):
-                raise InputError(f"parameter {k}={v!r} of robot {r.name!r}: expected a finite "
-                                 "number")
-            vals[k] = f
-        return vals
+        return r.values(params)
 
     def _point(self, spec):
         for e in spec:
@@ -422,15 +400,15 @@ class PinocchioDeclared(Plant):
         the given ones contradict each other).
         """
         r = self.robot
-        x = _finite("x", x, (r.n_dof,))
-        qa = _finite("qa", qa, (r.n_dof,))
+        x = check_finite("x", x, (r.n_dof,))
+        qa = check_finite("qa", qa, (r.n_dof,))
         q = np.zeros(self.nq)
         known = np.zeros(self.nq, bool)
         q[self._ix], q[self._iqa] = x, qa
         known[self._ix] = known[self._iqa] = True
         given = f"x={x.tolist()}, qa={qa.tolist()}"
         if qd is not None and r.n_d:
-            qd = _finite("qd", qd, (r.n_d,))
+            qd = check_finite("qd", qd, (r.n_d,))
             q[self._iqd] = qd
             known[self._iqd] = True
             given += f", qd={qd.tolist()}"
@@ -451,7 +429,7 @@ class PinocchioDeclared(Plant):
                                   ("qa_dot", qa_dot, self._iqa, r.n_dof),
                                   ("qd_dot", qd_dot, self._iqd, r.n_d)):
             if val is not None and n:
-                v[idx] = _finite(name, val, (n,))
+                v[idx] = check_finite(name, val, (n,))
                 vk[idx] = True
         C = np.vstack([Jt - Jo for _, _, Jt, Jo in self._points(q, jacobians=True)])
         u = np.flatnonzero(~vk)
@@ -538,7 +516,7 @@ class PinocchioDeclared(Plant):
     def generalized_force(self, z, tau):
         """τ − (fs S(q̇a) + fv q̇a + f_off) on the actuated coordinates (eq. 58), S = tanh(q̇/v_c)
         (sign if v_c = 0); zero on the others."""
-        tau = _finite("tau", tau, (self.n_dof,))
+        tau = check_finite("tau", tau, (self.n_dof,))
         _, v = self._split(z)
         w = v[self._iqa]
         Q = np.zeros(self.nq)

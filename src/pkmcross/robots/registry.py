@@ -105,19 +105,15 @@ class Robot:
         return self.plant_builders[kind](params, dt, backend)
 
     def _names(self, what: str) -> tuple:
-        """The model's coordinate/joint names or units (class attributes of a hand-written
-        robot; a declared robot's come from its declaration, read off its default model)."""
+        """The model's coordinate/joint names or units: class attributes of a hand-written
+        robot, read off the declaration of a declared one (nothing is derived for it)."""
         v = getattr(self.mechanism_class, what, None)
         if isinstance(v, (tuple, list)):
             return tuple(v)
-        decl = getattr(self.mechanism_class, "declaration", None)
-        if decl is not None:          # read off the declaration: nothing derived at import
-            return {"coordinate_names": decl.x_names, "joint_names": decl.qa_names,
-                    "coordinate_units": tuple(c.unit for c in decl.x),
-                    "joint_units": tuple(j.unit for j in decl.qa)}[what]
-        if self.name not in _DEFAULT_MODEL:
-            _DEFAULT_MODEL[self.name] = self.build()
-        return tuple(getattr(_DEFAULT_MODEL[self.name], what))
+        decl = self.mechanism_class.declaration
+        return {"coordinate_names": decl.x_names, "joint_names": decl.qa_names,
+                "coordinate_units": tuple(c.unit for c in decl.x),
+                "joint_units": tuple(j.unit for j in decl.qa)}[what]
 
     @property
     def pose_names(self) -> tuple:
@@ -166,8 +162,6 @@ class Robot:
 
 
 _REGISTRY: dict[str, Robot] = {}
-#: default models of declared robots, built on first need (their names and units)
-_DEFAULT_MODEL: dict = {}
 
 
 def register(robot: Robot) -> Robot:
