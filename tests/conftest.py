@@ -5,8 +5,18 @@ import sys
 import time
 from pathlib import Path
 
-import matplotlib
-import pytest
+import tempfile
+
+# PYTHONDONTWRITEBYTECODE=1 (set on some machines of this kind) makes every xdist worker
+# parse and assertion-rewrite all test modules anew (~2.7 s of CPU per worker, issue 20);
+# the rewritten modules are then cached outside the source tree, which such a setting keeps
+# clean (Python's own sys.pycache_prefix, honoured by pytest's rewriting).
+if sys.dont_write_bytecode and not sys.pycache_prefix:
+    sys.pycache_prefix = os.path.join(tempfile.gettempdir(), "pkmcross-test-pycache")
+    sys.dont_write_bytecode = False
+
+import matplotlib  # noqa: E402
+import pytest  # noqa: E402
 
 matplotlib.use("Agg")
 sys.path.insert(0, str(Path(__file__).parent))

@@ -103,12 +103,20 @@ def _edges():
     return edges
 
 
-EDGES = _edges()
+#: the import edges, parsed on first use (not at collection: every xdist worker collects)
+EDGES = None
+
+
+def _all_edges():
+    global EDGES
+    if EDGES is None:
+        EDGES = _edges()
+    return EDGES
 
 
 def test_every_import_goes_down_the_layers():
     bad = []
-    for mod, imps in EDGES.items():
+    for mod, imps in _all_edges().items():
         if mod in ROOT_MODULES:
             continue
         here = _layer(mod)
@@ -130,7 +138,7 @@ def test_no_file_cycles():
     graph = {m: {t for t, _, _ in imps if t in MODULES and t != m and t not in ROOT_MODULES
                  # a package's __init__ re-exporting its own modules is not a cycle
                  and not t.startswith(m + ".")}
-             for m, imps in EDGES.items()}
+             for m, imps in _all_edges().items()}
     index, low, stack, on, cycles, counter = {}, {}, [], set(), [], [0]
 
     def strong(v):
@@ -166,7 +174,7 @@ def test_imports_inside_functions_only_for_heavy_dependencies():
     answer at once; everywhere else a pkmcross import inside a function is of a module on
     an optional heavy dependency (HEAVY_MODULES) or a deprecated alias only."""
     bad = []
-    for mod, imps in EDGES.items():
+    for mod, imps in _all_edges().items():
         if _layer(mod) == "cli":
             continue
         for t, ln, in_func in imps:
@@ -179,7 +187,7 @@ def test_imports_inside_functions_only_for_heavy_dependencies():
 @pytest.mark.parametrize("case", ["upward", "cycle"])
 def test_the_checks_catch_what_they_name(case, monkeypatch):
     """The two checks fail on a planted upward import and a planted cycle."""
-    edges = {m: list(v) for m, v in EDGES.items()}
+    edges = {m: list(v) for m, v in _all_edges().items()}
     if case == "upward":
         edges["pkmcross.core.checks"].append(("pkmcross.viz.plotting", 1, False))
         monkeypatch.setitem(globals(), "EDGES", edges)

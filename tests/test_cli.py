@@ -20,6 +20,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -500,7 +501,7 @@ def test_sigint_is_one_line_exit_130_and_marks_the_run(tmp_path, kernels):
     assert m["status"] == "interrupted"
 
 
-def test_user_errors_never_show_a_traceback(tmp_path):
+def test_user_errors_never_show_a_traceback(tmp_path, capsys, monkeypatch):
     f = tmp_path / "file"
     f.write_text("x")
     cases = [
@@ -512,20 +513,18 @@ def test_user_errors_never_show_a_traceback(tmp_path):
         (["trajectory", "--out", str(f / "sub")], "trajectory", "is a file, not a directory"),
         (["workspace", "--grid", "0"], "workspace", "--grid must be an integer in [10, 2000]"),
     ]
-    procs = [subprocess.Popen([sys.executable, "-m", "pkmcross.cli", *args], cwd=tmp_path,
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
-             for args, _, _ in cases]
-    outputs = []
-    try:
-        for p in procs:
-            outputs.append(p.communicate(timeout=120))
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-            p.communicate()
-    for p, (out, err), (args, command, fragment) in zip(procs, outputs, cases):
-        assert p.returncode == 2, (args, err)
+    # in this process (one import, not seven): what a terminal would show is what main()
+    # writes to stdout/stderr plus any warning (shown on stderr outside pytest); an
+    # exception escaping main() would fail the test as a traceback would show.
+    # `python -m pkmcross.cli` itself: test_python_dash_m_runs_the_cli.
+    monkeypatch.chdir(tmp_path)
+    for args, command, fragment in cases:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            rc = main(list(args))
+        out, err = capsys.readouterr()
+        assert rc == 2, (args, err)
+        assert not caught, (args, [str(w.message) for w in caught])
         assert "Traceback" not in err and out == ""
         assert err.count("\n") == 1 and err.startswith(f"pkmcross {command}: error: "), err
         assert fragment in err, (args, err)
