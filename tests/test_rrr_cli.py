@@ -97,3 +97,45 @@ def test_plan_says_before_a_slow_search_on_a_robot_without_kernels():
     note = slow_note(robots.get("3rrr").build())
     assert note is not None and "3-RRR has no compiled kernels" in note and "minutes" in note
     assert slow_note(robots.get("five-bar").build()) is None
+
+
+_RRR_CAMPAIGN = """
+[campaign]
+name = "rrr"
+case = "rrr-crossing"
+trials_per_cell = 1
+seed = 5
+
+[plant]
+model = "kkt"
+dt_s = 1e-3
+
+[loop]
+rate_hz = 200.0
+{backend}
+[plant_error_fraction]
+all = 0.05
+"""
+
+
+def test_a_campaign_trial_on_the_3rrr_runs_its_numpy_path_and_crosses():
+    """The 3-RRR has no compiled kernels: a campaign's loop.backend defaults to numpy for it
+    (it defaulted to "compiled", so that every trial raised), "compiled" is refused when the
+    file is read, naming the robot; one trial with ±5 % plant error crosses both times."""
+    from pkmcross.experiments.campaigns.config import parse_config
+    from pkmcross.experiments.campaigns.trial import run_trial
+    with pytest.raises(ValueError, match="loop.backend") as e:
+        parse_config(_RRR_CAMPAIGN.format(backend='backend = "compiled"'))
+    assert "numpy" in str(e.value)
+    cfg = parse_config(_RRR_CAMPAIGN.format(backend=""))
+    row = run_trial(cfg, 0, 0)
+    assert row["loop.backend"] == "numpy"
+    assert row["status"] == "ok", row["error"]
+    assert row["crossings_ok"] and row["crossings_ok_count"] == 2
+
+
+def test_the_observer_study_has_a_3rrr_family_out_of_the_default_mix():
+    from pkmcross.experiments.observer_study import StudyConfig, plan_trials
+    specs = plan_trials(StudyConfig(trials=3, seed=1, families=("rrr-crossing",)))
+    assert [s["case"] for s in specs] == ["rrr-crossing"] * 3
+    assert "rrr-crossing" not in StudyConfig().families

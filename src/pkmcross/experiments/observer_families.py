@@ -33,4 +33,9 @@ FAMILIES = {f.name: f for f in (
            "default mix: ask for it with --families)"),
     Family("lpjts-contacts", "lpjts-demo", 0.16, "LPJTS demo contacts, plant error ±10 %"),
     Family("rpr-crossing", "rpr-crossing", 0.04, "3-RPR round trip, plant error ±10 %"),
+    # on the numpy path (no compiled kernels yet): ~75 s a trial at 1 kHz (measured), out
+    # of the default mix
+    Family("rrr-crossing", "rrr-crossing", 0.0,
+           "3-RRR round trip, plant error ±10 % (its numpy path: slow; not in the default "
+           "mix: ask for it with --families)"),
 )}

@@ -59,6 +59,7 @@ import numpy as np
 from pkmcross import robots
 from pkmcross.core.errors import InputError
 from pkmcross.experiments.cases import CASES, ExperimentConfig, case_model_and_reference
+from pkmcross.model.mechanism_nb import spec as kernel_spec
 from pkmcross.simulation.loop import MAX_SAMPLES
 
 __all__ = ["ConfigError", "Key", "Factor", "CampaignConfig", "schema", "load_config",
@@ -212,6 +213,7 @@ def schema(case: str) -> dict:
     c = CASES[case]
     J, E, model = _case_units(case)
     rev = J == "rad"
+    compiled = kernel_spec(model) is not None
     keys = [
         Key("plant", "model", "str", "kkt", choices=tuple(c.plants),
             doc="plant: kkt (the KKT closed chain, compiled) or pinocchio (slow)"),
@@ -246,8 +248,12 @@ def schema(case: str) -> dict:
             doc="weight of the criterion row of eqs. (35)/(40)"),
         Key("loop", "rate_hz", "float", 1000.0, lo=RATE_RANGE[0], hi=RATE_RANGE[1], unit="Hz",
             doc="control rate"),
-        Key("loop", "backend", "str", "compiled", choices=("compiled", "numpy"),
-            doc="compiled controller, plant and loop, or the readable numpy path (slow)"),
+        # a robot without compiled kernels (a declared one, the 3-RRR) runs the numpy path:
+        # its default, and its only choice (the others' default, and so their hashes, stay)
+        Key("loop", "backend", "str", "compiled" if compiled else "numpy",
+            choices=("compiled", "numpy") if compiled else ("numpy",),
+            doc="compiled controller, plant and loop, or the readable numpy path (slow)"
+                + ("" if compiled else f"; the {c.robot.label} has no compiled kernels yet")),
         Key("loop", f"torque_limit_{E}", "float", None, lo=0.0, hi=1e6, lo_open=True,
             optional=True, unit="N·m" if rev else "N",
             doc="actuator saturation applied by the loop (none: no limit)"),
