@@ -849,7 +849,9 @@ class DeclaredMechanism(Mechanism):
             dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
         lo, hi = self._box()
         R = float(np.linalg.norm(np.where(np.isfinite(hi - lo), hi - lo, 0) * W))
-        t = np.linspace(0.0, R, 300)
+        # 100 samples a ray (was 300: 2.4 → 1.1 s for the 3-RRR's preset, the same x_s to
+        # 3e-12 m): the brackets only seed brentq and SLSQP, which find the nearest point
+        t = np.linspace(0.0, R, 100)
         S = self._indicator(p + t[None, :, None] * dirs[:, None, :] / W, wm, limits=False)
         brackets = []                       # (distance, i, k): first sign change per ray
         for k in range(len(dirs)):
