@@ -165,3 +165,27 @@ def test_trials_use_a_linear_scale(kernels):
     assert s["resolution"] == 1e-6 and s["counts_per_rev"] is None
     assert tr["successes"] == 2
     assert max(d["max"] for d in tr["spread"]["peak_abs_effort"]) < 25.0  # 11–20 N measured
+
+
+def test_the_encoder_only_estimator_keeps_the_branch_through_both_crossings(kernels):
+    """Issue 25, item 4. Replayed on the plant's encoders of a run with the desired
+    estimator, the DGM estimate (numpy, the oracle) stays on the robot's branch through both
+    type 2 crossings of rpr-crossing: the branch is chosen by the line through the last two
+    estimates (x + ẋΔt, ẋ from the extended eq. 1, kept the old branch for 0.1 s after each
+    crossing, 0.17 weighted from the robot). In closed loop the controller with that
+    estimator crosses both (before: the plant failed after the second at 6.8e6 N)."""
+    from pkmcross.control.estimators import DGMEstimator
+    from pkmcross.experiments.cases import ExperimentConfig, run_case
+    m, ref, res = run_case(ExperimentConfig(case="rpr-crossing"), ["singular"])
+    r = res["singular"]
+    est = DGMEstimator(m, eps=0.05)
+    worst = 0.0
+    for j in range(r.n_valid):
+        s = est.estimate(r.t[j], r.qa[j], r.qa_dot[j], ref.state(r.t[j]))
+        worst = max(worst, float(np.linalg.norm((s.x - r.x[j]) * m.x_weights)))
+        assert m.assembly_mode(s.x, s.qa) == r.assembly_mode[j] or abs(r.sigma[j]) < 1
+    assert worst < 1e-6
+    _, _, res = run_case(ExperimentConfig(case="rpr-crossing", estimator="dgm"), ["singular"])
+    d = res["singular"]
+    assert d.status == "ok" and [c["success"] for c in d.metrics["crossings"]] == [True, True]
+    assert np.abs(d.tau_cmd[:d.n_valid]).max() < 50.0

@@ -91,9 +91,26 @@ class DGMEstimator:
         self._x = None
         self._xd = None
         self._t = None
+        self._x_prev = None
+        self._t_prev = None
         self._qd = None
         self._qdd = None
         self.flag = 0
+
+    def _prediction(self, t, desired):
+        """(platform prediction the branch is chosen by, ẋ prior). The desired pose at the
+        first call; x + ẋ Δt at the second; then the line through the last two estimates,
+        which stays on the branch the robot is on through a type 2 crossing, where the ẋ of
+        the first-order equation (extended with the prior along A's kernel) drifts: with it
+        the 3-RPR's estimate kept the old branch for 0.1 s after each crossing of
+        rpr-crossing, 0.17 (weighted) from the robot, and the closed loop failed."""
+        if self._x is None:
+            return np.asarray(desired.x, float), np.zeros(self.model.n_dof)
+        if self._x_prev is not None and self._t > self._t_prev:
+            v = (self._x - self._x_prev) / (self._t - self._t_prev)
+        else:
+            v = self._xd
+        return self._x + v * (t - self._t), self._xd
 
     def _platform(self, qa, pred):
         """(x, qa_used, flag): the DGM branch nearest ``pred`` at qa, or a consistent
@@ -109,12 +126,7 @@ class DGMEstimator:
     def estimate(self, t, qa, qa_dot, desired: State) -> State:
         m = self.model
         W = m.x_weights
-        if self._x is None:
-            pred = np.asarray(desired.x, float)
-            xd_prior = np.zeros(m.n_dof)
-        else:
-            pred = self._x + self._xd * (t - self._t)
-            xd_prior = self._xd
+        pred, xd_prior = self._prediction(t, desired)
         x, qa, flag = self._platform(np.asarray(qa, float), pred)
         prev_d = (np.asarray(desired.qd, float) if self._qd is None else
                   self._qd + self._qdd * (t - self._t))
@@ -150,6 +162,8 @@ class DGMEstimator:
                 qdd += (1 - sp) * np.linalg.lstsq(np.vstack([Jd, kd]),
                                                   np.concatenate([rhs_d, [kd @ qdd_prior]]),
                                                   rcond=None)[0]
+        if self._x is not None:
+            self._x_prev, self._t_prev = self._x, self._t
         self._x, self._xd, self._t = x, xd, float(t)
         self._qd, self._qdd = qd, qdd
         self.flag = flag

@@ -13,8 +13,9 @@ from pkmcross.model.idm_nb import _pinv, inv_cond_sv, sigma_blend
 
 @kernel
 def est_size(n, nd):
-    """DGM estimator state: initialised flag, t, x (n), ẋ (n), qd (n_d), q̇d (n_d)."""
-    return 2 + 2 * n + 2 * nd
+    """DGM estimator state: estimates so far (0, 1, 2 = two or more), t, x (n), ẋ (n),
+    qd (n_d), q̇d (n_d), then the estimate before: t_prev, x_prev (n)."""
+    return 3 + 3 * n + 2 * nd
 
 
 # ---- estimator (estimators.DGMEstimator) ------------------------------------------------
@@ -26,10 +27,16 @@ def dgm_estimate(mid, p, n, nd, W, eps, t, qa_meas, qad, des, est, x, q, qd, xd,
         pred = des[0:n].copy()
         xd_prior = np.zeros(n)
     else:
+        # (DGMEstimator._prediction) x + ẋ Δt at the second call, then the line through
+        # the last two estimates
         dt = t - est[1]
+        o = 2 + 2 * n + 2 * nd                      # t_prev, x_prev
+        two = est[0] >= 2.0 and est[1] > est[o]
         pred = np.empty(n)
         for i in range(n):
-            pred[i] = est[2 + i] + est[2 + n + i] * dt
+            v = ((est[2 + i] - est[o + 1 + i]) / (est[1] - est[o]) if two
+                 else est[2 + n + i])
+            pred[i] = est[2 + i] + v * dt
         xd_prior = est[2 + n:2 + 2 * n].copy()
     st = mk.dgm_consistent(mid, p, qa_meas, pred, x, q)
     flag = 0
@@ -175,7 +182,12 @@ def dgm_estimate(mid, p, n, nd, W, eps, t, qa_meas, qad, des, est, x, q, qd, xd,
             matvec(Jep, bd, sol)
             for i in range(nd):
                 qdd[i] += (1 - sp) * sol[i]
-    est[0] = 1.0
+    o = 2 + 2 * n + 2 * nd
+    if est[0] != 0.0:                               # the estimate before this one
+        est[o] = est[1]
+        for i in range(n):
+            est[o + 1 + i] = est[2 + i]
+    est[0] = 2.0 if est[0] != 0.0 else 1.0
     est[1] = t
     for i in range(n):
         est[2 + i] = x[i]
