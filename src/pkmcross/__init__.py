@@ -12,6 +12,7 @@ _moved.install()           # the old module names, for one release (pkmcross._mo
 from pkmcross.core.errors import InputError, InputTypeError, NumericalError, PkmcrossError
 from pkmcross.model import Dynamics, FiveBar, FiveBarDyad, Kinematics, Mechanism, State, ThreeRPR
 
+#: the package version (PEP 440), as in pyproject.toml
 __version__ = "0.1.0"
 
 __all__ = ["Mechanism", "State", "Kinematics", "Dynamics", "FiveBar", "FiveBarDyad", "ThreeRPR",

@@ -39,6 +39,8 @@ class _Terminated(KeyboardInterrupt):
 
 
 def build_parser() -> Parser:
+    """The ``pkmcross`` argument parser with every command's subparser (the CLI reference
+    of the documentation is generated from it)."""
     p = Parser(prog="pkmcross", description=__doc__,
                formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")

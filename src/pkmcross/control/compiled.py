@@ -42,6 +42,11 @@ def kernels_available(ctrl) -> bool:
 
 
 def choose_backend(ctrl, backend):
+    """The backend a controller runs on: ``backend`` when it can (``"compiled"`` needs
+    kernels for the controller's mechanism and estimator), ``"compiled"`` where available
+    for None, else ``"numpy"``.
+
+    Raises ``InputError`` for an unknown backend or a compiled one without kernels."""
     if backend not in (None, "numpy", "compiled"):
         raise InputError(f"backend must be 'numpy', 'compiled' or None, got {backend!r}")
     avail = kernels_available(ctrl)
@@ -52,6 +57,7 @@ def choose_backend(ctrl, backend):
 
 
 def make_impl(ctrl):
+    """The compiled implementation of controller ``ctrl`` (a :class:`CompiledController`)."""
     return CompiledController(ctrl)
 
 
@@ -143,6 +149,7 @@ class CompiledController:
 
     # ------------------------------------------------------------------ state
     def reset(self):
+        """Forget the previous step (estimator state and held torque)."""
         self.F[self._est] = 0.0
         self._last = np.zeros(self.n)
 
@@ -216,6 +223,9 @@ class CompiledController:
         return self._last.copy(), Diagnostics(t=t, flags=FLAG_HELD, branch="hold", reason=reason)
 
     def step(self, t, qa, qa_dot, desired=None):
+        """Joint torques τ (n_dof,) of one step, as the owner's
+        :meth:`~pkmcross.control.controllers.JointController.step`: the kernel on valid input,
+        the checked path (:meth:`step_diag`) otherwise."""
         if not self._fast_ok(t, qa, qa_dot):
             return self.step_diag(t, qa, qa_dot, desired)[0]
         st = self._call(t, qa, qa_dot, desired)
@@ -226,6 +236,8 @@ class CompiledController:
         return self.step_diag(t, qa, qa_dot, desired)[0]
 
     def step_diag(self, t, qa, qa_dot, desired=None):
+        """``(τ, Diagnostics)`` of one step, as the owner's ``step_diag``: invalid input raises
+        ``InputError`` or holds the previous torque (``on_bad_input``)."""
         owner = self.owner
         t_, qa_, qad_, problems = owner._check(t, qa, qa_dot)
         if problems:
@@ -305,6 +317,7 @@ class CompiledLQR(CompiledController):
         return rows, k
 
     def reset(self):
+        """Forget the held torque."""
         self._last = np.zeros(self.n)
 
     def tabulate(self, table, rate_hz):
@@ -338,6 +351,8 @@ class CompiledLQR(CompiledController):
                               row[self._width:], True, self._tau, self._dg, self._empty)
 
     def step(self, t, qa, qa_dot, desired=None):
+        """Joint torques τ (n_dof,) of one step of the tabulated LQR; off its grids the numpy
+        law (see :meth:`step_diag`)."""
         if not self._fast_ok(t, qa, qa_dot) or not np.isfinite(t):
             return self.step_diag(t, qa, qa_dot, desired)[0]
         if self._call(t, qa, qa_dot) == 0:
@@ -347,6 +362,8 @@ class CompiledLQR(CompiledController):
         return self.step_diag(t, qa, qa_dot, desired)[0]
 
     def step_diag(self, t, qa, qa_dot, desired=None):
+        """``(τ, Diagnostics)`` of one LQR step: the tabulated gains at or before ``t``; invalid
+        input raises ``InputError`` or holds the previous torque (``on_bad_input``)."""
         owner = self.owner
         t_, qa_, qad_, problems = owner._check(t, qa, qa_dot)
         if problems:

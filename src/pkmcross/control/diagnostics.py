@@ -15,7 +15,9 @@ __all__ = ["Diagnostics", "FLAG_HELD", "FLAG_ESTIMATE_PROJECTED", "FLAG_TORQUE_L
 
 #: Diagnostics.flags bits
 FLAG_HELD = 1                 # the step returned the previous torque (invalid input)
+#: bit of ``Diagnostics.flags``: the estimator could not use the reading as is
 FLAG_ESTIMATE_PROJECTED = 2   # the estimator could not use the reading as is (see estimators)
+#: bit of ``Diagnostics.flags``: the controller's own torque limit clipped τ
 FLAG_TORQUE_LIMIT = 4         # the controller's own torque limit clipped τ
 #: Diagnostics.branch codes
 BRANCHES = {0: "hold", 1: "type2", 2: "lpjts", 3: "classical", 4: "pd", 5: "lqr"}
@@ -60,22 +62,27 @@ class Diagnostics:
 
     @property
     def held(self) -> bool:
+        """Whether the step returned the previous torque (invalid input, ``FLAG_HELD``)."""
         return bool(self.flags & FLAG_HELD)
 
     @property
     def estimate_projected(self) -> bool:
+        """Whether the estimator could not use the reading as is (``FLAG_ESTIMATE_PROJECTED``)."""
         return bool(self.flags & FLAG_ESTIMATE_PROJECTED)
 
     @property
     def torque_clipped(self) -> bool:
+        """Whether the controller's own torque limit clipped τ (``FLAG_TORQUE_LIMIT``)."""
         return bool(self.flags & FLAG_TORQUE_LIMIT)
 
     @property
     def kappa_A(self) -> float:
+        """κ(A) in the 2-norm (inf on the type 2 singularity)."""
         return 1.0 / self.inv_kappa_A if self.inv_kappa_A > 0 else float("inf")
 
     @property
     def kappa_Jd(self) -> float:
+        """κ(J_d) in the 2-norm (inf on the LPJTS singularity)."""
         return 1.0 / self.inv_kappa_Jd if self.inv_kappa_Jd > 0 else float("inf")
 
 

@@ -54,6 +54,7 @@ class DesiredEstimator:
         return self.model
 
     def reset(self):
+        """Nothing to forget: this estimator keeps no state."""
         pass
 
     def estimate(self, t, qa, qa_dot, desired: State) -> State:
@@ -88,6 +89,7 @@ class DGMEstimator:
         return self.model
 
     def reset(self):
+        """Forget the previous estimate (the next call starts from the reference's pose)."""
         self._x = None
         self._xd = None
         self._t = None
@@ -107,6 +109,22 @@ class DGMEstimator:
         return x, q_used, flag
 
     def estimate(self, t, qa, qa_dot, desired: State) -> State:
+        """The platform state (a :class:`~pkmcross.model.mechanism.State`) from the encoder
+        readings alone: the DGM branch nearest the previous estimate predicted to ``t`` (the
+        reference's pose at the first call), ẋ from eq. (1) extended with the previous estimate
+        near the singularity.
+
+        Parameters
+        ----------
+        t : float
+            Time, s.
+        qa, qa_dot : (n_dof,) arrays
+            Encoder readings, rad and rad/s (m, m/s for prismatic joints).
+        desired : State
+            The reference sample at ``t`` (used only as the first prediction).
+
+        The estimate's projection onto the reachable set (when a reading has no DGM solution)
+        is flagged in ``flag`` (``FLAG_ESTIMATE_PROJECTED``)."""
         m = self.model
         W = m.x_weights
         if self._x is None:

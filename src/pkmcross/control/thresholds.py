@@ -786,6 +786,8 @@ def predict_thresholds(mechanism, reference, eps=0.1, eps_s=None, eps_p=0.1, eps
 
 
 # ----------------------------------------------------------------------------- the rule
+#: the assumptions of the threshold rule, in words (printed by ``pkmcross tune-eps`` and
+#: stored in its JSON)
 ASSUMPTIONS = (
     "the controller evaluates its model at the reference state (estimator 'desired', as in "
     "the paper's experiment); the state error's own effect on the dynamics is neglected "

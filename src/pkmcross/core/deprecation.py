@@ -39,9 +39,13 @@ def _display_name(func) -> str:
 def renamed_kwargs(**renames: str):
     """Decorator: the old keyword names (``old="new"``) of a function keep working.
 
+    The wrapped function, called with an old keyword, warns (DeprecationWarning, attributed
+    to the caller) and is called with the new one; called with both the old and the new
+    keyword, it raises :class:`~pkmcross.core.errors.InputTypeError` naming both.
+
     Parameters
     ----------
-    **renames : str
+    renames : str, keyword arguments
         ``old=new`` for each renamed parameter; ``new`` must be a parameter of the wrapped
         function and ``old`` must not be.
 
@@ -51,9 +55,6 @@ def renamed_kwargs(**renames: str):
         At decoration, when a new name is not a parameter of the function or an old one
         still is (a misuse of the decorator, not a caller's error).
 
-    The wrapped function, called with an old keyword, warns (DeprecationWarning, attributed
-    to the caller) and is called with the new one; called with both the old and the new
-    keyword, it raises :class:`~pkmcross.core.errors.InputTypeError` naming both.
     """
     for old, new in renames.items():
         if not isinstance(new, str) or not new.isidentifier():

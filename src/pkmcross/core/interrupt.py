@@ -28,6 +28,7 @@ def clear() -> None:
 
 
 def pending() -> BaseException | None:
+    """The interrupt noted by :func:`note` and not yet raised or cleared, or None."""
     return _pending
 
 

@@ -69,6 +69,9 @@ class SensorModel:
         return 0.0 if self.counts_per_rev is None else 2 * np.pi / self.counts_per_rev
 
     def offset_vector(self, n: int) -> np.ndarray:
+        """The calibration offset as an (n,) array in joint units (rad or m).
+
+        Raises ``InputError`` when ``offset`` is neither a scalar nor of shape (n,)."""
         off = np.atleast_1d(np.asarray(self.offset, float))
         if off.size == 1:
             return np.full(n, off[0])
@@ -77,6 +80,8 @@ class SensorModel:
         return off
 
     def quantise(self, q):
+        """Positions ``q`` (any shape, joint units) rounded to the encoder step (unchanged for an
+        ideal encoder, step 0)."""
         step = self.step
         return q if step == 0 else np.round(q / step) * step
 

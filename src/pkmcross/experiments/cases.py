@@ -49,6 +49,7 @@ def _case(r) -> Case:
                 r.plants, r.trial_parameters, eps=r.eps, trial_sensor=r.trial_sensor, robot=r)
 
 
+#: the experiment cases, one per registered robot: case name → :class:`Case`
 CASES = {r.case: _case(r) for r in robots.entries()}
 #: kept for callers of the first versions
 CONTROLLERS = CASES["paper-table2"].controllers
@@ -128,9 +129,11 @@ class ExperimentConfig:
 
     @property
     def controllers(self) -> tuple:
+        """The controllers the case compares (``CASES[case].controllers``)."""
         return CASES[self.case].controllers
 
     def to_json(self):
+        """Plain-data form of the configuration (stored in ``manifest.json``)."""
         return asdict(self)
 
 

@@ -19,6 +19,7 @@ class Family:
     description: str
 
 
+#: the observer study's families of runs: name → :class:`Family`
 FAMILIES = {f.name: f for f in (
     Family("paper-nominal", "paper-table2", 0.05,
            "paper round trip (Table 2), plant error ±10 %"),

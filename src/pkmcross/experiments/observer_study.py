@@ -101,6 +101,7 @@ class StudyConfig:
             positive_int("workers", self.workers)
 
     def to_json(self):
+        """Plain-data form of the configuration (stored in ``observer_study.json``)."""
         return asdict(self)
 
 

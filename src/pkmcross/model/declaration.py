@@ -281,6 +281,7 @@ class Robot:
 
     # ------------------------------------------------------------------ checks of the data
     def refuse(self, what: str) -> DeclarationError:
+        """A :class:`DeclarationError` naming this robot and its source file, for ``what``."""
         return DeclarationError(f"robot {self.name!r} ({self.source}): {what}")
 
     def __post_init__(self):
@@ -404,26 +405,32 @@ class Robot:
     # ------------------------------------------------------------------ views
     @property
     def n_dof(self) -> int:
+        """Number of actuated joints (= platform coordinates)."""
         return len(self.qa)
 
     @property
     def n_d(self) -> int:
+        """Number of passive joints with dynamics."""
         return len(self.qd)
 
     @property
     def parameter_names(self) -> tuple:
+        """Names of the declared parameters, in declaration order."""
         return tuple(p.name for p in self.parameters)
 
     @property
     def x_names(self) -> tuple:
+        """Names of the platform coordinates, in order."""
         return tuple(c.name for c in self.x)
 
     @property
     def qa_names(self) -> tuple:
+        """Names of the actuated joints, in order."""
         return tuple(j.name for j in self.qa)
 
     @property
     def qd_names(self) -> tuple:
+        """Names of the passive joints, in order."""
         return tuple(j.name for j in self.qd)
 
     def defaults(self) -> dict:
@@ -537,22 +544,27 @@ class Ops:
 
     @staticmethod
     def add(*vs):
+        """Sum of 2-vectors given as (x, y) pairs."""
         return (sum(v[0] for v in vs), sum(v[1] for v in vs))
 
     @staticmethod
     def sub(a, b):
+        """Difference a − b of two (x, y) pairs."""
         return (a[0] - b[0], a[1] - b[1])
 
     @staticmethod
     def scale(k, v):
+        """The (x, y) pair ``v`` scaled by ``k``."""
         return (k * v[0], k * v[1])
 
     @staticmethod
     def dot(a, b):
+        """Dot product of two (x, y) pairs."""
         return a[0] * b[0] + a[1] * b[1]
 
     @staticmethod
     def cross(a, b):
+        """Planar cross product a_x b_y − a_y b_x of two (x, y) pairs (a scalar)."""
         return a[0] * b[1] - a[1] * b[0]
 
 

@@ -60,6 +60,9 @@ class WorkspaceMap:
         return self.phi is not None
 
     def to_json(self) -> dict:
+        """Plain-data form written to ``workspace.json``: the working mode, the type 1 and type 2
+        curves (lists of points, m), the labelled points, each aspect's area (m²) and, for a
+        slice, its orientation (rad)."""
         out = {
             "working_mode": list(self.working_mode),
             "units": "m, rad",

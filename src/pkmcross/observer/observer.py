@@ -84,6 +84,7 @@ __all__ = ["ModeObserver", "ModeDecision", "hypothesis_terms", "window_fit", "re
            "ObserverDGMEstimator", "has_passive_branches",
            "position_noise", "BACKENDS", "BRAKE_GAIN", "STOP_GRACE_S", "GN_TOL"]
 
+#: the observer's backends: the readable numpy path and its compiled twin
 BACKENDS = ("numpy", "compiled")
 #: gain of :func:`brake_torque` in a stop, 1/s (joint rates decay as exp(−gain·t) until the
 #: torque limit or the friction takes over)
@@ -1134,6 +1135,9 @@ class ObserverDGMEstimator(DGMEstimator):
         self._follow = decision if decision is not None and decision.decided else None
 
     def estimate(self, t, qa, qa_dot, desired):
+        """As :meth:`DGMEstimator.estimate
+        <pkmcross.control.estimators.DGMEstimator.estimate>`, but on the branch the observer
+        decided (see :meth:`follow`) when it has decided."""
         d = self._follow
         if d is not None:
             m = self.model

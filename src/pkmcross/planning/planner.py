@@ -173,6 +173,9 @@ class Candidate:
     stage: str = "seed"
 
     def to_json(self) -> dict:
+        """Plain-data form (``candidates.json``): the candidate's leg, pose (m), direction,
+        parameters, status and reason, objective, peak torque (N·m), duration (s), speed and
+        lost friction; non-finite numbers become null."""
         def f(v):
             return float(v) if np.isfinite(v) else None
         return {"leg": self.leg, "crossing": self.crossing, "x_s": np.asarray(self.x_s).tolist(),

@@ -78,6 +78,8 @@ class Plant(abc.ABC):
         return 1.0
 
     def describe(self) -> dict:
+        """Plain-data description of the plant (its class, step ``dt`` in s and the parameters
+        that differ from the controller's model), stored in ``manifest.json`` and results."""
         return {"plant": type(self).__name__, "dt": self.dt}
 
     def compiled(self):

@@ -145,6 +145,8 @@ class KKTFiveBar(_CompiledStep, Plant):
         return float((r1[0] * r2[1] - r1[1] * r2[0]) / (np.linalg.norm(r1) * np.linalg.norm(r2)))
 
     def joint_acceleration(self, z, tau):
+        """q̈a (2,) rad/s² of the KKT forward dynamics at state ``z`` (8,) under torques ``tau``
+        (2,) N·m."""
         return kkt_forward(self.p, z[:2], z[2:4], z[4:6], z[6:8], tau, self.v_c)
 
     def compiled(self):

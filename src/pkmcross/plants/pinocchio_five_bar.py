@@ -212,6 +212,8 @@ class PinocchioFiveBar(Plant):
         return Q.copy()
 
     def acceleration(self, z, tau):
+        """Generalised accelerations of Pinocchio's tree (``constraintDynamics``) at state ``z``
+        under torques ``tau`` (2,) N·m."""
         q, v = self._qv(z)
         return pin.constraintDynamics(self.model, self.data, q, v, self.generalized_force(z, tau),
                                       self.cmodels, self.cdatas, self.settings)

@@ -46,6 +46,8 @@ class Crossing:
     segment: int
 
     def to_json(self) -> dict:
+        """Plain-data form (``trajectory.json``): instant (s), point (m), criterion residual
+        (and as an angle, deg), the assembly modes before and after, the segment index."""
         return {"t_s": self.t_s, "point": np.asarray(self.point).tolist(),
                 "criterion_residual": self.criterion_residual,
                 "criterion_residual_deg": float(np.degrees(np.arcsin(min(1.0, self.criterion_residual)))),
@@ -110,11 +112,13 @@ class Reference(abc.ABC):
 
     @property
     @abc.abstractmethod
-    def t_start(self) -> float: ...
+    def t_start(self) -> float:
+        """Start of the reference, s."""
 
     @property
     @abc.abstractmethod
-    def t_end(self) -> float: ...
+    def t_end(self) -> float:
+        """End of the reference, s."""
 
     @abc.abstractmethod
     def cartesian(self, t):

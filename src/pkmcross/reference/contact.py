@@ -76,6 +76,7 @@ class ContactSegment:
 
     @property
     def t_c(self) -> float:
+        """Contact instant, s: the middle of the segment."""
         return 0.5 * (self.t0 + self.tf)
 
     def _polar(self, t, clamp=True):
@@ -106,6 +107,8 @@ class ContactSegment:
         return gap, self.L - gap, r1 * z, r2 * z, phi, phi1 * z, phi2 * z
 
     def cartesian(self, t):
+        """Platform position, velocity and acceleration at the times ``t`` ((N,) array, s):
+        three (N, 2) arrays in m, m/s, m/s²."""
         gap, r, r1, r2, phi, p1, p2 = self._polar(np.asarray(t, float))
         e = np.stack([np.cos(phi), np.sin(phi)], -1)
         n = np.stack([-np.sin(phi), np.cos(phi)], -1)
@@ -147,10 +150,12 @@ class ContactTrajectory(Reference):
 
     @property
     def t_start(self):
+        """Start of the first segment, s."""
         return self.segments[0].t0
 
     @property
     def t_end(self):
+        """End of the last segment, s."""
         return self.segments[-1].tf
 
     def _which(self, t):
@@ -203,6 +208,8 @@ class ContactTrajectory(Reference):
     leg_mode = planned_mode
 
     def to_json(self):
+        """Plain-data form (``trajectory.json``): name, kind, working mode, times (s), each
+        segment's parameters and contact instant, the located contacts and the configuration."""
         return {"name": self.name, "kind": self.kind, "working_mode": list(self.working_mode),
                 "t_start": self.t_start, "t_end": self.t_end,
                 "segments": [{k: getattr(s, k) for k in ("t0", "tf", "phi0", "phi1", "depth",

@@ -237,10 +237,12 @@ class CrossingTrajectory(Reference):
 
     @property
     def t_start(self) -> float:
+        """Start of the first segment, s."""
         return self.segments[0].t0
 
     @property
     def t_end(self) -> float:
+        """End of the last segment, s."""
         return self.segments[-1].tf
 
     def cartesian(self, t):
@@ -311,6 +313,9 @@ class CrossingTrajectory(Reference):
         return np.asarray(breaks), np.asarray(coefs), np.asarray(rest, float)
 
     def to_json(self) -> dict:
+        """Plain-data form (``trajectory.json``): name, kind, working mode, times (s), each
+        segment's timing (s) and boundary conditions (m, m/s, m/s²), the located crossings and
+        the configuration the reference was built from."""
         return {"name": self.name, "kind": self.kind, "working_mode": list(self.working_mode),
                 "t_start": self.t_start, "t_end": self.t_end,
                 "segments": [{k: (np.asarray(getattr(s, k)).tolist()) for k in

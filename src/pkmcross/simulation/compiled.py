@@ -25,6 +25,12 @@ def can_run(plant, controller) -> bool:
 
 
 def simulate_compiled(plant, controller, reference, run, near_crossing_s, initial_state, progress):
+    """Run the closed loop in the compiled kernels (called by
+    :func:`~pkmcross.simulation.loop.simulate`, which checks the inputs and builds ``run``:
+    the control grid, the tabulated reference and the rate); returns the same
+    :class:`~pkmcross.simulation.result.Result` as the interpreted loop.
+
+    Raises ``InputError`` when the plant or the controller has no compiled twin."""
     cc = _compiled_controller(controller)
     spec = plant.compiled()
     if cc is None or spec is None:

@@ -15,6 +15,8 @@ __all__ = ["empty_record", "measured_stream", "finish_result"]
 
 
 def empty_record(N, n, n_d, n_loops):
+    """The per-sample arrays of a run of ``N`` samples, filled with NaN: joint arrays (N, n),
+    scalars (N,), loop drifts (N, n_loops), passive joints (N, n_d) or None."""
     nan = lambda *s: np.full(s, np.nan)  # noqa: E731
     rec = {k: nan(N, n) for k in ("qa", "qa_dot", "x", "x_est", "tau_cmd", "tau")}
     for k in ("sigma", "sigma_s", "sigma_p", "sigma_sp", "inv_kappa_A", "inv_kappa_Jd",

@@ -103,6 +103,8 @@ class ConfigError(InputError):
         return f"{where}{self.key}: {self.reason}" if self.key else f"{where}{self.reason}"
 
     def located(self, line, source):
+        """The same error with the TOML line and source file attached (a line already known
+        is kept)."""
         return ConfigError(self.key, self.reason, line if self.line is None else self.line,
                            source)
 
@@ -136,6 +138,7 @@ class Key:
 
     @property
     def path(self) -> str:
+        """``section.name``: the key as the normalised configuration names it."""
         return f"{self.section}.{self.name}"
 
     def expected(self) -> str:
@@ -307,9 +310,11 @@ class Factor:
 
     @property
     def random(self) -> bool:
+        """Whether the factor is drawn per trial (uniform, normal or choice)."""
         return self.mode in ("uniform", "normal", "choice")
 
     def to_dict(self) -> dict:
+        """Plain-data form: ``{mode: value or values}`` (and ``clip``)."""
         d = {self.mode: self.values[0] if self.mode == "value" else list(self.values)}
         if self.clip is not None:
             d["clip"] = list(self.clip)
@@ -444,23 +449,28 @@ class CampaignConfig:
 
     # ---- factors -----------------------------------------------------------------
     def factor(self, key) -> Factor | None:
+        """The factor of key ``key`` (``section.name``), or None."""
         return next((f for f in self.factors if f.key == key), None)
 
     @property
     def grid_factors(self) -> tuple:
+        """The gridded factors, in schema order (the cells' cartesian product)."""
         return tuple(f for f in self.factors if f.mode == "grid")
 
     @property
     def random_factors(self) -> tuple:
+        """The factors drawn per trial, in schema order."""
         return tuple(f for f in self.factors if f.random)
 
     @property
     def n_cells(self) -> int:
+        """Number of cells: the product of the grids' lengths (1 without a grid)."""
         return int(np.prod([len(f.values) for f in self.grid_factors])) if self.grid_factors \
             else 1
 
     @property
     def n_trials(self) -> int:
+        """Number of trials: cells × trials per cell."""
         return self.n_cells * self.trials_per_cell
 
     def cell_values(self, cell: int) -> dict:
@@ -493,6 +503,9 @@ class CampaignConfig:
 
     @classmethod
     def from_dict(cls, d) -> "CampaignConfig":
+        """The configuration from its normalised form (:meth:`to_dict`).
+
+        Raises :class:`ConfigError` when ``d`` is not of format :data:`FORMAT`."""
         if not isinstance(d, dict) or d.get("format") != FORMAT:
             raise ConfigError(None, f"not a normalised campaign configuration of format "
                               f"{FORMAT}")
@@ -522,6 +535,7 @@ class CampaignConfig:
 
     @property
     def campaign_id(self) -> str:
+        """``<name>-<first 10 hex digits of the configuration hash>``."""
         return f"{self.name}-{self.config_hash[:10]}"
 
 

@@ -42,6 +42,7 @@ __all__ = ["wilson", "write_report", "load", "check_heatmap", "failure_associati
            "error_association", "FIGURES", "REPORT_STATE"]
 
 Z95 = 1.959963984540054
+#: the figures a report may write, in its output directory
 FIGURES = ("success_heatmap.png", "peak_tau_heatmap.png", "peak_error_heatmap.png",
            "success_by_factor.png",
            "hist_peak_tau.png", "hist_peak_error.png", "failure_factors.png")

@@ -37,7 +37,9 @@ from pkmcross.simulation.metrics import RENAMED_METRICS
 
 __all__ = ["CampaignStore", "StoreError", "arrow_schema", "legacy_column", "META", "TRIALS"]
 
+#: the campaign's metadata file in its output directory
 META = "campaign.json"
+#: the folder of the finished chunks (Parquet) in the output directory
 TRIALS = "trials"
 
 
@@ -167,6 +169,9 @@ class CampaignStore:
 
     # ---- the lock --------------------------------------------------------------------
     def lock(self):
+        """Take the output directory's exclusive lock (created if needed).
+
+        Raises :class:`StoreError` when another run holds it."""
         import fcntl
         self.path.mkdir(parents=True, exist_ok=True)
         fd = os.open(self.path, os.O_RDONLY)
@@ -179,6 +184,7 @@ class CampaignStore:
         self._fd = fd
 
     def unlock(self):
+        """Release the lock (no-op when not held)."""
         if self._fd is not None:
             os.close(self._fd)
             self._fd = None
@@ -198,9 +204,12 @@ class CampaignStore:
 
     # ---- description -----------------------------------------------------------------
     def write_meta(self, meta: dict):
+        """Write ``campaign.json`` atomically."""
         write_json(self.path / META, meta)
 
     def new_meta(self, cfg, toml_text=None, source=None) -> dict:
+        """The ``campaign.json`` content of a new campaign of configuration ``cfg`` (the TOML
+        text and its source path kept with it)."""
         return {"tool": "pkmcross", "kind": "campaign", "format": 1,
                 "campaign_id": cfg.campaign_id, "config_hash": cfg.config_hash,
                 "config": cfg.to_dict(), "source": source, "toml": toml_text,
@@ -209,6 +218,7 @@ class CampaignStore:
 
     # ---- the dataset -----------------------------------------------------------------
     def part_files(self) -> list:
+        """The finished chunks (Parquet files), sorted; partial files are left out."""
         if not self.trials.is_dir():
             return []
         return sorted(f for f in self.trials.iterdir()

@@ -91,6 +91,7 @@ class TrialContext:
         return ctrl
 
     def table(self, rate_hz: float):
+        """The reference tabulated on the control grid of ``rate_hz`` (Hz), cached per rate."""
         if rate_hz not in self._tables:
             if len(self._tables) > 16:
                 self._tables.clear()

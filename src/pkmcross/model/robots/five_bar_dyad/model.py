@@ -123,6 +123,8 @@ class FiveBarDyad(Mechanism):
                                    **{k: getattr(self, k) * float(v) for k, v in own.items()})
 
     def replace(self, **changes) -> "FiveBarDyad":
+        """A copy with the given parameters changed (``dataclasses.replace``; the same checks
+        as the constructor)."""
         import dataclasses
         return dataclasses.replace(self, **changes)
 
