@@ -13,7 +13,7 @@
 from __future__ import annotations
 
 import argparse
-import ast
+import functools
 import importlib
 import inspect
 import os
@@ -23,7 +23,6 @@ from docutils import nodes
 from docutils.parsers.rst import Directive, directives
 from docutils.statemachine import StringList
 from sphinx.errors import ExtensionError
-from sphinx.pycode import ModuleAnalyzer
 
 #: the modules of the API reference, in reading order; their ``__all__`` is the public API.
 #: Not listed: the compiled twins (``*_nb``, held to the numpy path by the tests), the CLI
@@ -70,13 +69,39 @@ GROUPS = (
 )
 
 
-def _attr_docs(modname: str) -> dict:
-    """``#:`` comments and string literals after module-level assignments: name → text."""
+@functools.lru_cache(maxsize=None)
+def _source(modname: str) -> str:
+    """A module's source text ("" without source)."""
     try:
-        found = ModuleAnalyzer.for_module(modname).find_attr_docs()
-    except Exception:  # no source (a compiled module): nothing to read
-        return {}
-    return {name: "\n".join(lines).strip() for (scope, name), lines in found.items() if scope == ""}
+        return inspect.getsource(importlib.import_module(modname))
+    except (OSError, TypeError):
+        return ""
+
+
+_ASSIGN = re.compile(r"^([A-Za-z_]\w*)\s*(?::[^=]*)?=(?!=)")
+_IMPORT = re.compile(r"^from\s+([\w.]+)\s+import\s+(\([^)]*\)|[^\n]*)", re.M)
+
+
+@functools.lru_cache(maxsize=None)
+def _attr_docs(modname: str) -> dict:
+    """Documented module-level assignments: name → the ``#:`` comment lines above it (or
+    after it on its line), as autodoc reads them."""
+    lines = _source(modname).split("\n")
+    docs = {}
+    for i, line in enumerate(lines):
+        m = _ASSIGN.match(line)
+        if not m:
+            continue
+        above = []
+        k = i - 1
+        while k >= 0 and lines[k].startswith("#:"):
+            above.insert(0, lines[k][2:].strip())
+            k -= 1
+        inline = line.split("#:", 1)[1].strip() if "#:" in line else ""
+        text = " ".join(above) or inline
+        if text:
+            docs[m.group(1)] = text
+    return docs
 
 
 def _is_documentable(obj) -> bool:
@@ -113,16 +138,14 @@ def constant_home(modname: str, name: str, _seen=()) -> str:
     """The module whose source assigns the constant ``modname.name``: follows
     ``from X import name`` lines (the module itself when it assigns it, or when the source
     cannot be read)."""
-    mod = importlib.import_module(modname)
-    try:
-        tree = ast.parse(inspect.getsource(mod))
-    except (OSError, TypeError):
-        return modname
-    for node in tree.body:
-        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            for a in node.names:
-                if (a.asname or a.name) == name and node.module not in _seen:
-                    return constant_home(node.module, a.name, _seen + (modname,))
+    for m in _IMPORT.finditer(_source(modname)):
+        for item in m.group(2).strip("()").replace("\n", " ").split(","):
+            parts = item.split("#")[0].split()
+            if not parts:
+                continue
+            orig, alias = parts[0], (parts[2] if len(parts) == 3 and parts[1] == "as" else parts[0])
+            if alias == name and m.group(1) not in _seen:
+                return constant_home(m.group(1), orig, _seen + (modname,))
     return modname
 
 
@@ -457,9 +480,28 @@ def _on_docstring(app, what, name, obj, options, lines):
     lines[:] = name_lists(escape_bars(lines))
 
 
+class CampaignMetaDirective(Directive):
+    """``.. campaign-meta::`` — the ``[campaign]`` table's keys (``META_KEYS``)."""
+
+    def run(self):
+        from pkmcross.experiments.campaigns.config import META_KEYS
+        from pkmcross.experiments.cases import CASES
+        lines = [".. list-table::", "   :header-rows: 1", "   :widths: 22 8 10 60", "",
+                 "   * - key", "     - kind", "     - required", "     - allowed"]
+        for name, (kind, required, expected) in META_KEYS.items():
+            if expected is None:
+                expected = "one of " + ", ".join(f"``{c}``" for c in CASES)
+            lines += [f"   * - ``[campaign] {name}``", f"     - {kind}",
+                      f"     - {'yes' if required else 'no'}", f"     - {expected}"]
+        node = nodes.container()
+        self.state.nested_parse(StringList(lines, source="campaign-meta"), self.content_offset, node)
+        return node.children
+
+
 def setup(app):
     app.connect("builder-inited", _on_builder_inited)
     app.connect("autodoc-process-docstring", _on_docstring)
     directives.register_directive("pkmcross-cli", CliDirective)
     directives.register_directive("campaign-schema", CampaignSchemaDirective)
+    directives.register_directive("campaign-meta", CampaignMetaDirective)
     return {"parallel_read_safe": True, "parallel_write_safe": True, "version": "1"}

@@ -13,7 +13,7 @@ import numpy as np
 __all__ = ["Diagnostics", "FLAG_HELD", "FLAG_ESTIMATE_PROJECTED", "FLAG_TORQUE_LIMIT",
            "BRANCHES"]
 
-#: Diagnostics.flags bits
+#: bit of ``Diagnostics.flags``: the step returned the previous torque (invalid input)
 FLAG_HELD = 1                 # the step returned the previous torque (invalid input)
 #: bit of ``Diagnostics.flags``: the estimator could not use the reading as is
 FLAG_ESTIMATE_PROJECTED = 2   # the estimator could not use the reading as is (see estimators)
