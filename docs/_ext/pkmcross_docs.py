@@ -238,7 +238,7 @@ def api_rst(modname: str, canon: dict) -> str:
             # a constant: its #: comment where it is assigned, its value when short
             doc = _attr_docs(constant_home(modname, name)).get(name, "")
             value = repr(obj)
-            out += [f".. py:data:: {modname}.{name}"]
+            out += [f".. py:data:: {name}", f"   :module: {modname}"]
             if len(value) <= 70 and "\n" not in value:
                 out += [f"   :value: {value}"]
             out += [""] + ["   " + line for line in escape_bars(doc.split("\n"))] + [""]
@@ -335,20 +335,31 @@ def _option_rows(parser):
     return rows
 
 
+def cli_sections(parser, name="pkmcross"):
+    """Every command under ``parser`` as nested plain data: ``(title, summary, usage,
+    description, option rows, children)`` — what ``.. pkmcross-cli::`` renders."""
+    out = []
+    for sub_name, sub, summary in _subcommands(parser):
+        title = f"{name} {sub_name}"
+        out.append((title, summary, sub.format_usage().strip(), (sub.description or "").strip(),
+                    _option_rows(sub), cli_sections(sub, title)))
+    return out
+
+
 class CliDirective(Directive):
     """``.. pkmcross-cli::`` — every command of ``pkmcross`` from its argparse parser."""
 
     has_content = False
 
-    def _section(self, name, parser, summary, level_id):
-        sec = nodes.section(ids=[level_id])
-        sec += nodes.title(text=name)
+    def _section(self, entry):
+        title, summary, usage, description, rows, children = entry
+        sec = nodes.section(ids=[nodes.make_id("cli " + title)])
+        sec += nodes.title(text=title)
         if summary:
             sec += nodes.paragraph(text=summary)
-        sec += nodes.literal_block(text=parser.format_usage().strip())
-        if parser.description:
-            sec += nodes.literal_block(text=parser.description.strip())
-        rows = _option_rows(parser)
+        sec += nodes.literal_block(text=usage)
+        if description:
+            sec += nodes.literal_block(text=description)
         if rows:
             table = nodes.table(classes=["cli-options"])
             tg = nodes.tgroup(cols=4)
@@ -365,9 +376,9 @@ class CliDirective(Directive):
             head += hrow
             body = nodes.tbody()
             tg += body
-            for flag, help_text, choices, default in rows:
+            for row in rows:
                 r = nodes.row()
-                for i, cell in enumerate((flag, help_text, choices, default)):
+                for i, cell in enumerate(row):
                     e = nodes.entry()
                     p = nodes.paragraph()
                     p += nodes.literal(text=cell) if i in (0, 3) and cell else nodes.Text(cell)
@@ -375,18 +386,13 @@ class CliDirective(Directive):
                     r += e
                 body += r
             sec += table
-        for sub_name, sub, sub_help in _subcommands(parser):
-            sec += self._section(f"{name} {sub_name}", sub, sub_help,
-                                 f"{level_id}-{sub_name}")
+        for child in children:
+            sec += self._section(child)
         return sec
 
     def run(self):
         from pkmcross.cli import build_parser
-        parser = build_parser()
-        out = []
-        for name, sub, summary in _subcommands(parser):
-            out.append(self._section(f"pkmcross {name}", sub, summary, f"cli-{name}"))
-        return out
+        return [self._section(e) for e in cli_sections(build_parser())]
 
 
 class CampaignSchemaDirective(Directive):
