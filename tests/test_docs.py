@@ -25,7 +25,7 @@ sys.path.insert(0, str(DOCS / "_ext"))
 sys.path.insert(0, str(DOCS))
 
 import make_figures  # noqa: E402
-import pkmcross_docs  # noqa: E402
+import pkmcross_api  # noqa: E402  (Sphinx-free: the test extra has no Sphinx)
 
 SKIP = re.compile(r"<!--\s*docs-test:\s*skip\s*\((?P<reason>[^)]+)\)\s*-->\s*$")
 FENCE = re.compile(r"^```python\s*$")
@@ -78,8 +78,8 @@ def test_page_code_runs(page, tmp_path, monkeypatch, kernels):
 
 
 def test_every_public_name_is_documented():
-    """The same check the Sphinx build fails on (docs/_ext/pkmcross_docs.py)."""
-    assert pkmcross_docs.undocumented() == []
+    """The same check the Sphinx build fails on (docs/_ext/pkmcross_api.py)."""
+    assert pkmcross_api.undocumented() == []
 
 
 def _fake_module(name, doc, **attrs):
@@ -114,7 +114,7 @@ def test_undocumented_check_names_what_is_missing(monkeypatch):
     _fake_module("_docs_fake_a", "A module.", documented=documented, bare=bare, Thing=Thing,
                  LIMIT=3)
     _fake_module("_docs_fake_b", None, documented=documented)
-    found = pkmcross_docs.undocumented(("_docs_fake_a", "_docs_fake_b"))
+    found = pkmcross_api.undocumented(("_docs_fake_a", "_docs_fake_b"))
     assert set(found) == {"_docs_fake_a.bare", "_docs_fake_a.Thing.method",
                           "_docs_fake_a.LIMIT", "_docs_fake_b"}
     sys.modules.pop("_docs_fake_a")
@@ -123,9 +123,9 @@ def test_undocumented_check_names_what_is_missing(monkeypatch):
 
 def test_constants_documented_where_assigned():
     """A re-exported constant is found in the module that assigns it, with its #: text."""
-    home = pkmcross_docs.constant_home("pkmcross.control", "FLAG_HELD")
+    home = pkmcross_api.constant_home("pkmcross.control", "FLAG_HELD")
     assert home == "pkmcross.control.diagnostics"
-    assert "previous torque" in pkmcross_docs._attr_docs(home)["FLAG_HELD"]
+    assert "previous torque" in pkmcross_api._attr_docs(home)["FLAG_HELD"]
 
 
 def test_cli_reference_follows_the_parser():
@@ -151,7 +151,7 @@ def test_cli_reference_follows_the_parser():
                     yield title, flags
                     yield from parser_commands(sub, title)
 
-    sections = {t: rows for t, rows in walk(pkmcross_docs.cli_sections(parser))}
+    sections = {t: rows for t, rows in walk(pkmcross_api.cli_sections(parser))}
     expected = dict(parser_commands(parser))
     assert set(sections) == set(expected)
     assert "pkmcross campaign run" in sections
@@ -162,7 +162,7 @@ def test_cli_reference_follows_the_parser():
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     new = sub.add_parser("export", help="a command added later", description="Exports.")
     new.add_argument("--format", choices=("c", "json"), default="json", help="what to write")
-    entry = next(e for e in pkmcross_docs.cli_sections(parser) if e[0] == "pkmcross export")
+    entry = next(e for e in pkmcross_api.cli_sections(parser) if e[0] == "pkmcross export")
     assert entry[1] == "a command added later"
     assert ("--format {c,json}", "what to write", "c, json", "json") in entry[4]
 
@@ -170,11 +170,11 @@ def test_cli_reference_follows_the_parser():
 def test_docstring_bars_and_name_lists():
     """|x| in a docstring is escaped for reST except in literals; ``name : text`` lists
     become bullets with their continuation lines."""
-    assert pkmcross_docs.escape_bars(["peak |τ| here", "``a|b``", "| line block"]) == [
+    assert pkmcross_api.escape_bars(["peak |τ| here", "``a|b``", "| line block"]) == [
         "peak \\|τ\\| here", "``a|b``", "| line block"]
-    assert pkmcross_docs.escape_bars(["Example::", "", "    |x|", "after |y|"]) == [
+    assert pkmcross_api.escape_bars(["Example::", "", "    |x|", "after |y|"]) == [
         "Example::", "", "    |x|", "after \\|y\\|"]
-    assert pkmcross_docs.name_lists(["Text.", "qa : joints,", "    rad.", "x : pose."]) == [
+    assert pkmcross_api.name_lists(["Text.", "qa : joints,", "    rad.", "x : pose."]) == [
         "Text.", "", "* **qa** — joints,", "  rad.", "* **x** — pose."]
 
 
