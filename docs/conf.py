@@ -51,3 +51,4 @@ pygments_style = "sphinx"
 # docstring types such as "(n_dof,) array, rad" name sizes, not objects: their words match
 # several attributes called n_dof; an ambiguous match is no error in a type
 suppress_warnings = ["ref.python"]
+smartquotes_action = "qe"        # quotes and ellipses only: "--flag" must stay two hyphens

@@ -164,7 +164,7 @@ def test_cli_reference_follows_the_parser():
     new.add_argument("--format", choices=("c", "json"), default="json", help="what to write")
     entry = next(e for e in pkmcross_api.cli_sections(parser) if e[0] == "pkmcross export")
     assert entry[1] == "a command added later"
-    assert ("--format {c,json}", "what to write", "c, json", "json") in entry[4]
+    assert ("--format FORMAT", "what to write", "c, json", "json") in entry[4]
 
 
 def test_docstring_bars_and_name_lists():
@@ -183,7 +183,7 @@ def test_figures_are_made_by_the_commands_their_pages_show():
     command written on it; every listed image exists."""
     shown = {}
     for page in PAGES:
-        for img in re.findall(r"!\[[^\]]*\]\((?:\.\./)*images/([^)]+)\)",
+        for img in re.findall(r"(?:!\[[^\]]*\]\(|```{figure} )(?:\.\./)*images/([^)\s]+)",
                               page.read_text(encoding="utf-8")):
             shown.setdefault(img, set()).add(str(page.relative_to(DOCS)))
     assert shown, "no figure found: the pattern is wrong"

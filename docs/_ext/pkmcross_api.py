@@ -7,6 +7,7 @@ docstrings written for the source reader. ``pkmcross_docs`` is the Sphinx extens
 from __future__ import annotations
 
 import argparse
+import copy
 import functools
 import importlib
 import inspect
@@ -296,7 +297,9 @@ def _option_rows(parser):
             metavar = ""
             if a.nargs != 0:
                 fmt = argparse.HelpFormatter("x")
-                metavar = " " + fmt._format_args(a, a.dest.upper())
+                shown = copy.copy(a)
+                shown.choices = None            # the choices have their own column
+                metavar = " " + fmt._format_args(shown, a.dest.upper())
             flag = ", ".join(a.option_strings) + metavar
         else:
             flag = a.metavar if isinstance(a.metavar, str) else a.dest

@@ -42,9 +42,12 @@ class CliDirective(Directive):
         sec += nodes.title(text=title)
         if summary:
             sec += nodes.paragraph(text=summary)
-        sec += nodes.literal_block(text=usage)
-        if description:
-            sec += nodes.literal_block(text=description)
+        usage_block = nodes.literal_block(text=usage)
+        usage_block["language"] = "text"          # no highlighting guessed from the words
+        sec += usage_block
+        for para in description.split("\n\n"):
+            if para.strip():
+                sec += nodes.paragraph(text=" ".join(para.split()))
         if rows:
             table = nodes.table(classes=["cli-options"])
             tg = nodes.tgroup(cols=4)
