@@ -19,15 +19,20 @@ from docutils import nodes
 from docutils.parsers.rst import Directive, directives
 from docutils.statemachine import StringList
 from sphinx.errors import ExtensionError
+from sphinx.util import logging
 
 from pkmcross_api import cli_sections, escape_bars, name_lists, undocumented, write_api_pages
+
+logger = logging.getLogger(__name__)
 
 
 def _on_builder_inited(app):
     missing = undocumented()
-    if missing:
-        raise ExtensionError("undocumented public names (give each a docstring, or a #: "
-                             "comment for a constant): " + ", ".join(missing))
+    for name in missing:       # one line each; with -W (the documented build) the first fails it
+        logger.warning("undocumented public name %s: give it a docstring (a #: comment for a "
+                       "constant)", name, type="pkmcross", subtype="undocumented")
+    if missing and not app.warningiserror:
+        raise ExtensionError(f"{len(missing)} undocumented public names (listed above)")
     write_api_pages(app.srcdir)
 
 
@@ -83,6 +88,17 @@ class CliDirective(Directive):
         return [self._section(e) for e in cli_sections(build_parser())]
 
 
+def _toml(v) -> str:
+    """A default as it is written in a campaign file."""
+    if v is None:
+        return '"none"'
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return f'"{v}"'
+    return repr(v)
+
+
 class CampaignSchemaDirective(Directive):
     """``.. campaign-schema:: CASE`` — the campaign file's factor keys for CASE."""
 
@@ -94,7 +110,7 @@ class CampaignSchemaDirective(Directive):
         lines = [".. list-table::", "   :header-rows: 1", "   :widths: 22 8 20 30 40", "",
                  "   * - key", "     - kind", "     - default", "     - allowed", "     - what"]
         for k in keys:
-            default = "none" if k.default is None else repr(k.default)
+            default = _toml(k.default)
             lines += [f"   * - ``[{k.section}] {k.name}``", f"     - {k.kind}",
                       f"     - ``{default}``", f"     - {k.expected()}",
                       f"     - {k.doc or ''}"]
