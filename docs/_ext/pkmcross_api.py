@@ -202,8 +202,9 @@ def undocumented(modules=PUBLIC_MODULES) -> list:
 
 
 def _summary(obj) -> str:
+    """The first paragraph of an object's docstring, on one line."""
     doc = inspect.getdoc(obj) or ""
-    return doc.strip().split("\n\n")[0].replace("\n", " ")
+    return " ".join(doc.strip().split("\n\n")[0].split())
 
 
 def api_rst(modname: str, canon: dict) -> str:
@@ -233,11 +234,16 @@ def api_rst(modname: str, canon: dict) -> str:
                 out += [f"   :value: {value}"]
             out += [""] + ["   " + line for line in escape_bars(doc.split("\n"))] + [""]
     if elsewhere:
-        out += [".. rubric:: Also exported here", ""]
+        out += [".. rubric:: " + ("Exported here" if len(elsewhere) == len(mod.__all__)
+                                  else "Also exported here"), ""]
         for name, home in elsewhere:
             obj = getattr(mod, name)
             role = "class" if inspect.isclass(obj) else ("func" if _is_documentable(obj) else "data")
-            out.append(f"* :py:{role}:`{name} <{home}.{name}>` — documented in :mod:`{home}`")
+            what = (_summary(obj) if _is_documentable(obj)
+                    else _attr_docs(constant_home(modname, name)).get(name, ""))
+            what = escape_bars([what])[0] if what else ""
+            out.append(f"* :py:{role}:`{name} <{home}.{name}>` — {what + ' ' if what else ''}"
+                       f"(:mod:`{home}`)")
         out.append("")
     return "\n".join(out)
 
