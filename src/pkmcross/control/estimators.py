@@ -71,7 +71,8 @@ class DGMEstimator:
     eps : threshold of the σ blend used for the extended first-order equation.
 
     The branch at the first call is the one nearest the desired pose (the robot starts on
-    its reference); after that, the one nearest the prediction x + ẋ Δt.
+    its reference); after that, the one nearest the prediction (``_prediction``: the line
+    through the last two estimates).
     """
 
     name = "dgm"
