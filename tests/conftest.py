@@ -7,6 +7,12 @@ from pathlib import Path
 
 import tempfile
 
+# One BLAS thread per test process (before numpy is first imported; a value the user set is
+# kept): the two xdist workers already fill both cores, and OpenBLAS's second thread per
+# worker only spins beside them — 11 % of CPU (user + sys) on four of the slower test files,
+# medians of 4 paired runs (farm-bench). The results do not depend on it (issue 20, item 2).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 # PYTHONDONTWRITEBYTECODE=1 (set on some machines of this kind) makes every xdist worker
 # parse and assertion-rewrite all test modules anew (~2.7 s of CPU per worker, issue 20);
 # the rewritten modules are then cached outside the source tree, which such a setting keeps
