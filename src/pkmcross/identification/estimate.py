@@ -1,0 +1,306 @@
+"""IDIM-LS (Gautier): identify a robot's base dynamic parameters from a recording (issue 24).
+
+1. **Filter** (:func:`filtered`). The positions are low-passed by a zero-phase Butterworth
+   filter (``scipy.signal.filtfilt``, order 4, cut-off f_c), then differentiated — central
+   differences of the *filtered* positions, twice: q̇ = D q_f, q̈ = D² q_f — so the noise
+   is not differentiated. The torques go through the same filter (the parallel filter
+   that keeps τ and W(q, q̇, q̈) on the same band), every row then is decimated by
+   d = ⌊f_s / (10 f_c)⌋ and 3/f_c seconds are cut at each end (the filter's edges).
+2. **Stack** (:class:`~pkmcross.identification.regressor.Regressor`): Y = τ_f − τ₀ and
+   W over the samples kept.
+3. **Reject** samples near a singularity — 1/κ(A) or 1/κ(J_d) below ``eps`` (the model of
+   eq. 12 divides by A and J_d there and amplifies every error) — and the rows of a joint
+   moving slower than ``min_speed`` (the sign of its Coulomb friction is ambiguous there,
+   and a plant's regularised friction differs from sign(q̇)).
+4. **Weighted least squares** with Gautier's standard deviations: an ordinary solution
+   χ̂₀ gives each joint's error variance σ_j² = ‖Y_j − W_j χ̂₀‖² / (r_j − b) (r_j rows of
+   joint j, b parameters); its rows are divided by σ_j and the weighted system solved,
+   χ̂ = W_w⁺ Y_w, with σ² = ‖Y_w − W_w χ̂‖² / (r − b), C = σ² (W_wᵀ W_w)⁻¹,
+   σ_χk = √C_kk and the relative standard deviation σ_χk / |χ̂_k|.
+5. **Refuse** a poor excitation: a parameter whose column is (numerically) a combination
+   of the others, or a condition number of the column-normalised W_w above
+   ``max_condition``, is named; and **check physical consistency**: masses and inertias
+   (units kg, kg·m²) must come out > 0 and Coulomb and viscous friction ≥ 0 — otherwise
+   no model is returned (the error names the parameter, its value and interval).
+
+Supported recordings: one assembly mode (the DGM branch of ``assembly_mode``, tracked by
+continuity), away from type 2 singularities — samples within ``eps`` are rejected. A
+recording that crosses a type 2 singularity is not supported: from qa alone the branch
+after the crossing is not known.
+
+Math only: no I/O.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pkmcross.core.errors import InputError, NumericalError
+from pkmcross.identification.recording import Recording
+from pkmcross.identification.regressor import Regressor, base_parameters, random_states
+
+__all__ = ["IdentificationError", "Identification", "filtered", "identify", "METHOD",
+           "DEFAULTS", "MAX_CONDITION"]
+
+METHOD = ("IDIM-LS (Gautier): inverse dynamic model of eq. (12), linear in the base "
+          "parameters; zero-phase Butterworth low-pass (filtfilt, order 4) of positions and "
+          "torques, central differences of the filtered positions, decimation; samples near "
+          "singularities and slow joints rejected; weighted least squares with Gautier's "
+          "standard deviations")
+#: the column-normalised weighted regressor's condition number beyond which an excitation
+#: is refused as too poor
+MAX_CONDITION = 1000.0
+#: the identification's defaults (recorded in its config)
+DEFAULTS = dict(cutoff_hz=20.0, order=4, decimation=None, edge_s=None, eps=0.05,
+                min_speed=0.05, max_condition=MAX_CONDITION, assembly_mode=1)
+
+
+class IdentificationError(InputError):
+    """A recording from which no trustworthy model can be identified; the message names
+    the parameter (or the samples) at fault."""
+
+
+@dataclass
+class Identification:
+    """What :func:`identify` found. ``parameters``, ``std``, ``relative_std``: name → value
+    (SI), σ, σ/|value|; ``condition_number`` of the column-normalised weighted regressor;
+    ``residual_rms`` (n,) per joint (N·m or N); ``samples_used`` (equations = rows kept);
+    ``rejected``: counts by reason; ``config``: every setting; for figures ``t`` (K,),
+    ``tau`` (K, n) the filtered measured torque, ``tau_model`` (K, n) the identified
+    model's, ``used`` (K, n) bool the rows kept; ``base`` / ``regrouped`` the QR analysis."""
+
+    robot: str
+    names: tuple
+    parameters: dict
+    std: dict
+    relative_std: dict
+    condition_number: float
+    residual_rms: list
+    samples_used: int
+    rejected: dict
+    config: dict
+    t: np.ndarray
+    tau: np.ndarray
+    tau_model: np.ndarray
+    used: np.ndarray
+    units: dict = field(default_factory=dict)
+    base: list = field(default_factory=list)
+    regrouped: dict = field(default_factory=dict)
+    method: str = METHOD
+
+    def to_json(self) -> dict:
+        """identified.json (issue 24's keys, then the details)."""
+        return {"robot": self.robot, "parameters": dict(self.parameters),
+                "relative_std": dict(self.relative_std),
+                "condition_number": self.condition_number,
+                "residual_rms": list(self.residual_rms), "samples_used": self.samples_used,
+                "method": self.method, "config": dict(self.config),
+                "std": dict(self.std), "units": dict(self.units),
+                "interval_95": {k: [self.parameters[k] - 1.96 * self.std[k],
+                                    self.parameters[k] + 1.96 * self.std[k]]
+                                for k in self.names},
+                "rejected": dict(self.rejected),
+                "base_parameters": {"base": list(self.base), "regrouped": self.regrouped}}
+
+
+def filtered(t, qa, tau, cutoff_hz: float, order: int = 4, decimation=None, edge_s=None,
+             filter_torque: bool = False):
+    """(t, q, q̇, q̈, τ) low-passed, differentiated, decimated and trimmed (step 1 of the
+    module docstring), plus the indices of the raw samples kept."""
+    from scipy.signal import butter, filtfilt
+    t = np.asarray(t, float)
+    dt = float(np.median(np.diff(t)))
+    fs = 1.0 / dt
+    if not (0 < cutoff_hz < 0.5 * fs):
+        raise InputError(f"cutoff_hz must lie in (0, {0.5 * fs:g}) Hz (below the recording's "
+                         f"Nyquist frequency), got {cutoff_hz!r}")
+    d = max(1, int(fs // (2.5 * cutoff_hz))) if decimation is None else int(decimation)
+    edge = 3.0 / cutoff_hz if edge_s is None else float(edge_s)
+    b, a = butter(order, cutoff_hz / (0.5 * fs))
+    padlen = min(3 * max(len(a), len(b)) * 10, len(t) - 1)
+    qf = filtfilt(b, a, qa, axis=0, padlen=padlen)
+    tf = filtfilt(b, a, tau, axis=0, padlen=padlen) if filter_torque else np.asarray(tau, float)
+    v = np.gradient(qf, dt, axis=0)
+    acc = np.gradient(v, dt, axis=0)
+    m = int(np.ceil(edge * fs))
+    idx = np.arange(m, len(t) - m, d)
+    return t[idx], qf[idx], v[idx], acc[idx], tf[idx], idx
+
+
+def identify(recording: Recording, mechanism, parameters=None, *, assembly_mode: int = 1,
+             cutoff_hz: float = DEFAULTS["cutoff_hz"], order: int = DEFAULTS["order"],
+             decimation=None, edge_s=None, eps: float = DEFAULTS["eps"],
+             min_speed: float = DEFAULTS["min_speed"],
+             max_condition: float = DEFAULTS["max_condition"], seed: int = 0,
+             filter_torque: bool = False, reversal_s=None, torque_hold: bool = True,
+             robot_name: str | None = None) -> Identification:
+    """Identify the dynamic parameters ``parameters`` (declared names; default the
+    declaration's base set) of ``mechanism`` (its geometry and other parameters are taken
+    as known) from ``recording`` by IDIM-LS (see the module docstring). ``seed`` draws the
+    random states of the base-parameter QR. Raises :class:`IdentificationError` for a
+    recording too short or too poor, and for a physically inconsistent result."""
+    reg = Regressor(mechanism, parameters)
+    n, p = reg.n, len(reg.names)
+    if recording.n != n:
+        raise IdentificationError(f"{recording.source}: {recording.n} joints; robot "
+                                  f"{reg.declaration.name!r} has {n}")
+    if assembly_mode not in (-1, 1):
+        raise InputError(f"assembly_mode must be +1 or -1, got {assembly_mode!r}")
+    for name, v, lo in (("eps", eps, 0.0), ("min_speed", min_speed, 0.0)):
+        if not (np.isfinite(v) and lo <= v < (1.0 if name == "eps" else np.inf)):
+            raise InputError(f"{name} must be a finite number in [0, {1 if name == 'eps' else 'inf'}), "
+                             f"got {v!r}")
+    rng = np.random.default_rng(np.random.SeedSequence(seed))
+    # structural: linear and base on random states (independent of the recording)
+    states = random_states(reg, max(30, 4 * p), rng)
+    reg.check_linear(states[:3], rng)
+    base, regrouped = base_parameters(reg, states)
+    if len(base) < p:
+        k = next(nm for nm in reg.names if nm not in base)
+        grp = " + ".join(f"{b:.6g}·{nm}" for nm, b in regrouped[k].items()) or "0"
+        raise IdentificationError(
+            f"parameter {k!r} is not a base parameter of robot {reg.declaration.name!r}: on "
+            f"every state its regressor column is {grp} (structurally not identifiable); "
+            f"leave it out of --parameters, it regroups into the others")
+    # the recording; a held torque (applied from its sample to the next) acts on both
+    # half-periods around a sample's centred acceleration: (τ_{k−1} + τ_k) / 2
+    tau_in = np.asarray(recording.tau, float)
+    if torque_hold:
+        tau_in = np.vstack([tau_in[:1], 0.5 * (tau_in[1:] + tau_in[:-1])])
+    t, q, v, a, tau, idx = filtered(recording.t, recording.qa, tau_in, cutoff_hz,
+                                    order, decimation, edge_s, filter_torque)
+    lines = recording.lines[idx] if recording.lines is not None else None
+    if len(t) < 2 * p:
+        raise IdentificationError(f"{recording.source}: {len(t)} samples left after the filter's "
+                                  f"edges and decimation; expected at least {2 * p}: record "
+                                  "longer")
+    W, T0, X, ikA, ikJ = reg.stack(q, v, a, assembly_mode, rows_of=lines)
+    near = (ikA < eps) | (ikJ < eps)
+    slow = np.abs(v) < min_speed                                    # (K, n)
+    if reversal_s is None:
+        reversal_s = 1.0 / cutoff_hz
+    slow |= _near_reversal(t, v, reversal_s)
+    used = ~near[:, None] & ~slow
+    r_j = used.sum(axis=0)
+    if np.any(r_j <= p):
+        j = int(np.argmin(r_j))
+        raise IdentificationError(
+            f"{recording.source}: only {int(r_j[j])} equations of joint {j + 1} are usable "
+            f"({int(near.sum())} samples near a singularity (1/κ < {eps:g}), "
+            f"{int(slow[:, j].sum())} with |q̇{j + 1}| < {min_speed:g}); expected more than "
+            f"{p}: excite the robot away from singularities, faster")
+    Y = tau - T0
+    rows_W = [W[used[:, j], j, :] for j in range(n)]
+    rows_Y = [Y[used[:, j], j] for j in range(n)]
+    Wall, Yall = np.vstack(rows_W), np.concatenate(rows_Y)
+    chi0 = _solve(Wall, Yall, reg.names, recording.source)
+    sig_j = np.array([np.linalg.norm(rows_Y[j] - rows_W[j] @ chi0) / np.sqrt(r_j[j] - p)
+                      for j in range(n)])
+    sig_j = np.where(sig_j > 0, sig_j, max(sig_j.max(), 1e-300))
+    Ww = np.vstack([rows_W[j] / sig_j[j] for j in range(n)])
+    Yw = np.concatenate([rows_Y[j] / sig_j[j] for j in range(n)])
+    chi = _solve(Ww, Yw, reg.names, recording.source)
+    cnum = _condition(Ww)
+    if cnum > max_condition:
+        _, _, Vt = np.linalg.svd(Ww / np.linalg.norm(Ww, axis=0), full_matrices=False)
+        k = int(np.argmax(np.abs(Vt[-1])))
+        raise IdentificationError(
+            f"{recording.source}: the excitation is too poor: condition number {cnum:.4g} of "
+            f"the (column-normalised) regressor exceeds {max_condition:g}; parameter "
+            f"{reg.names[k]!r} is the worst determined — design a richer excitation "
+            f"(pkmcross excite)")
+    r = len(Yw)
+    sigma2 = float(np.sum((Yw - Ww @ chi) ** 2) / (r - p))
+    C = sigma2 * np.linalg.inv(Ww.T @ Ww)
+    std = np.sqrt(np.clip(np.diag(C), 0.0, None))
+    params = {k: float(c) for k, c in zip(reg.names, chi)}
+    stds = {k: float(s) for k, s in zip(reg.names, std)}
+    rel = {k: (float(stds[k] / abs(params[k])) if params[k] != 0 else float("inf"))
+           for k in reg.names}
+    _check_consistent(reg, params, stds, recording.source)
+    tau_model = np.einsum("knp,p->kn", W, chi) + T0
+    res = [float(np.sqrt(np.mean((tau[used[:, j], j] - tau_model[used[:, j], j]) ** 2)))
+           for j in range(n)]
+    config = dict(assembly_mode=int(assembly_mode), cutoff_hz=float(cutoff_hz), order=int(order),
+                  decimation=int(max(1, round(np.median(np.diff(idx))))) if len(idx) > 1 else 1,
+                  edge_s=float(3.0 / cutoff_hz if edge_s is None else edge_s), eps=float(eps),
+                  min_speed=float(min_speed), reversal_s=float(reversal_s),
+                  filter_torque=bool(filter_torque), torque_hold=bool(torque_hold),
+                  max_condition=float(max_condition), seed=int(seed),
+                  parameters=list(reg.names), rate_hz=recording.rate_hz,
+                  samples_in_file=int(len(recording.t)), held=dict(
+                      {k: reg.values[k] for k in reg.values if k not in reg.names}))
+    return Identification(
+        robot=robot_name or reg.declaration.name, names=reg.names, parameters=params, std=stds,
+        relative_std=rel, condition_number=cnum, residual_rms=res,
+        samples_used=int(used.sum()),
+        rejected={"samples_near_singularity": int(near.sum()),
+                  "rows_slow_joint": int((~near[:, None] & slow).sum()),
+                  "samples_after_filter": int(len(t))},
+        config=config, t=t, tau=tau, tau_model=tau_model, used=used,
+        units={k: reg.units[k] for k in reg.names}, base=list(base), regrouped=regrouped)
+
+
+def _near_reversal(t, v, window) -> np.ndarray:
+    """(K, n) bool: samples within ``window`` s of a sign change of the joint rate."""
+    out = np.zeros(v.shape, bool)
+    if window <= 0:
+        return out
+    for j in range(v.shape[1]):
+        sgn = np.sign(v[:, j])
+        flips = t[1:][sgn[1:] * sgn[:-1] < 0]
+        if flips.size:
+            k = np.searchsorted(flips, t)
+            lo = np.abs(t - flips[np.clip(k - 1, 0, flips.size - 1)])
+            hi = np.abs(flips[np.clip(k, 0, flips.size - 1)] - t)
+            out[:, j] = np.minimum(lo, hi) < window
+    return out
+
+
+def _condition(Wm) -> float:
+    norms = np.linalg.norm(Wm, axis=0)
+    e = np.linalg.svd(Wm / np.where(norms > 0, norms, 1.0), compute_uv=False)
+    return float(e[0] / e[-1]) if e[-1] > 0 else float("inf")
+
+
+def _solve(Wm, Y, names, source):
+    """Least squares; a column that is zero or a combination of the others is named."""
+    norms = np.linalg.norm(Wm, axis=0)
+    for k, nv in enumerate(norms):
+        if nv == 0:
+            raise IdentificationError(f"{source}: parameter {names[k]!r} is not excited by this "
+                                      "recording (its regressor column is zero)")
+    Wn = Wm / norms
+    R = np.linalg.qr(Wn, mode="r")
+    d = np.abs(np.diag(R))
+    bad = np.flatnonzero(d < 1e-10 * d.max())
+    if bad.size:
+        raise IdentificationError(f"{source}: the recording does not separate parameter "
+                                  f"{names[int(bad[0])]!r} from the others (rank-deficient "
+                                  "regressor); design a richer excitation (pkmcross excite)")
+    sol, *_ = np.linalg.lstsq(Wn, Y, rcond=None)
+    out = sol / norms
+    if not np.all(np.isfinite(out)):
+        raise NumericalError(f"{source}: the least-squares solution is not finite")
+    return out
+
+
+def _check_consistent(reg, params, stds, source):
+    """Masses and inertias > 0, Coulomb and viscous friction ≥ 0 (see module docstring)."""
+    decl = reg.declaration
+    nonneg = {f.coulomb for f in decl.friction} | {f.viscous for f in decl.friction}
+    for k in reg.names:
+        unit = reg.units[k]
+        v, s = params[k], stds[k]
+        if unit in ("kg", "kg·m²") and not v > 0:
+            raise IdentificationError(
+                f"{source}: parameter {k!r} = {v:.6g} {unit} (95 % interval ± {1.96 * s:.3g}) is "
+                "not physically consistent: a mass or inertia must be > 0; no model is given — "
+                "check the recording's units and signs, or excite the robot more")
+        if k in nonneg and v < 0:
+            raise IdentificationError(
+                f"{source}: parameter {k!r} = {v:.6g} {unit} (95 % interval ± {1.96 * s:.3g}) is "
+                "not physically consistent: friction must be ≥ 0; no model is given — check "
+                "the torque signs, or excite the robot more")
