@@ -5,7 +5,7 @@ Read from the source with ``ast`` (nothing is imported): every ``import`` and ``
 import`` of a pkmcross module, at the top of a file or inside a function, is an edge.
 
     core → model → reference → control → planning → observer → simulation → robots
-         → experiments → viz → cli, with plants (core and model only) under simulation
+         → identification → experiments → viz → cli, with plants (core and model only) under simulation
          and robots (the registry: core, model, reference and plants) under experiments
 
 A module may import its own layer and the layers it stands on; ``plants`` stands on core and
@@ -31,12 +31,16 @@ BELOW = {
     "plants": {"core", "model"},
     "simulation": {"core", "model", "reference", "control", "planning", "observer", "plants"},
     "robots": {"core", "model", "reference", "control", "planning", "plants"},
+    # identification: the recording → model step (issue 24); its simulated recordings use
+    # the registry's plants and the closed loop
+    "identification": {"core", "model", "reference", "control", "planning", "observer",
+                       "plants", "simulation", "robots"},
     "experiments": {"core", "model", "reference", "control", "planning", "observer", "plants",
-                    "simulation", "robots"},
+                    "simulation", "robots", "identification"},
     "viz": {"core", "model", "reference", "control", "planning", "observer", "plants",
-            "simulation", "robots", "experiments"},
+            "simulation", "robots", "identification", "experiments"},
     "cli": {"core", "model", "reference", "control", "planning", "observer", "plants",
-            "simulation", "robots", "experiments", "viz"},
+            "simulation", "robots", "identification", "experiments", "viz"},
 }
 #: the package root re-exports the model and installs the old names' aliases
 ROOT_MODULES = {"pkmcross", "pkmcross._moved"}

@@ -16,7 +16,11 @@ import time
 from pkmcross.core.errors import InputError
 
 __all__ = ["UsageError", "ParseError", "Parser", "real", "integer", "finite_pair",
-           "run_directory", "requested", "Progress", "OUT_HELP"]
+           "run_directory", "requested", "Progress", "OUT_HELP", "add_model_option",
+           "model_from_file", "MODEL_HELP"]
+
+MODEL_HELP = ("a model file (identified.json of `pkmcross identify`): the controller uses its "
+              "dynamic parameters, the plant keeps its own (default: the robot's defaults)")
 
 OUT_HELP = ("output directory (default: out); created if missing. It must be new, empty or "
             "hold a previous pkmcross run (its manifest.json), whose files are then removed "
@@ -164,3 +168,24 @@ class Progress:
         with self._lock:
             self.stream.write(f"  {text}\n")
             self.stream.flush()
+
+
+def add_model_option(parser):
+    """``--model FILE``: the dynamic parameters the controller uses (:func:`model_from_file`)."""
+    parser.add_argument("--model", default=None, metavar="FILE", help=MODEL_HELP)
+
+
+def model_from_file(args, mechanism, robot_names=()):
+    """``mechanism`` with the dynamic parameters of ``args.model`` (unchanged without
+    --model); a file that is missing, not JSON, of another robot or with a parameter that is
+    unknown, not finite or not physical is refused (UsageError naming --model)."""
+    path = getattr(args, "model", None)
+    if path is None:
+        return mechanism
+    from pkmcross.identification.params import declaration_of, with_values
+    from pkmcross.model.model_file import load_model_file
+    try:
+        values = load_model_file(path, declaration_of(mechanism), robot_names)
+        return with_values(mechanism, values)
+    except InputError as e:
+        raise UsageError(f"--model {e}") from None

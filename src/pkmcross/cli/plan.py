@@ -13,7 +13,8 @@ import math
 import numpy as np
 
 from pkmcross import robots
-from pkmcross.cli.common import OUT_HELP, UsageError, integer, preset_robot, real, run_directory
+from pkmcross.cli.common import (OUT_HELP, UsageError, add_model_option, integer, model_from_file,
+                                 preset_robot, real, run_directory)
 from pkmcross.core.deprecation import renamed_kwargs
 
 MECHANISMS = robots.cli_names()
@@ -83,6 +84,7 @@ def add_parser(sub):
                    help=f"rows of trajectory.csv, in [{SAMPLES_RANGE[0]}, {SAMPLES_RANGE[1]}] "
                    "(default 1401)")
     p.add_argument("--out", default="out", metavar="DIR", help=OUT_HELP)
+    add_model_option(p)
     p.set_defaults(func=run)
     return p
 
@@ -114,6 +116,9 @@ def check(args):
     if args.objective == "duration" and args.torque_limit is None:
         raise UsageError("--objective duration minimises the duration under a torque limit: "
                          "give --torque-limit NM")
+    if args.model is not None:           # the model file is refused before any work
+        model_from_file(args, preset_robot(args.mechanism),
+                        (robots.by_cli_name(args.mechanism).name,))
     if all(abs(a - b) < 1e-12 for a, b in zip(args.start, args.end)):
         raise UsageError(f"--start and --end are the same pose ({' '.join(f'{v:g}' for v in args.start)}): "
                          "there is nothing to plan")
@@ -121,18 +126,20 @@ def check(args):
 
 @renamed_kwargs(mech="mechanism")
 def closed_loop_verifier(mechanism, *, eps=0.1, eps_s=None, kp=900.0, kd=60.0, torque_limit=None,
-                         rate_hz=1000.0, settle_s=0.2):
+                         rate_hz=1000.0, settle_s=0.2, plant_mechanism=None):
     """A ``verify`` for :func:`~pkmcross.planning.planner.plan_crossing_search`: track the
     leg with :class:`~pkmcross.control.SingularityCTC` (kp, kd, ε, ε_s) on the KKT plant of
     the controller's own model (:func:`~pkmcross.plants.kkt_plant`: KKTFiveBar for a
     five-bar with massless distal links, else KKTPlant) at ``rate_hz``, ``settle_s`` past the leg's end.
     The leg passes when the run ends ``ok``, every planned crossing succeeds and the peak
-    |τ| stays within ``torque_limit`` (when given). Returns (ok, peak, detail)."""
+    |τ| stays within ``torque_limit`` (when given). ``plant_mechanism``: the plant's own
+    parameters when they differ from the controller's (``--model``). Returns (ok, peak,
+    detail)."""
     from pkmcross.control import SingularityCTC
     from pkmcross.plants import kkt_plant
     from pkmcross.simulation import simulate
 
-    plant = kkt_plant(mechanism)
+    plant = kkt_plant(mechanism if plant_mechanism is None else plant_mechanism)
     eps_s = eps if eps_s is None else eps_s
 
     def verify(ref):
@@ -173,12 +180,14 @@ def plan(args):
     from pkmcross.reference import TrajectoryError
 
     spec = _MECH[args.mechanism]
-    robot = preset_robot(args.mechanism)
+    plant_robot = preset_robot(args.mechanism)
+    # the controller's model (--model: identified parameters); the plant keeps its own
+    robot = model_from_file(args, plant_robot, (robots.by_cli_name(args.mechanism).name,))
     note = slow_note(robot)
     if note:
         print(note, file=sys.stderr)
     verify = None if args.no_verify else closed_loop_verifier(
-        robot, eps=spec["eps"], torque_limit=args.torque_limit)
+        robot, eps=spec["eps"], torque_limit=args.torque_limit, plant_mechanism=plant_robot)
     try:
         return plan_crossing_search(robot, args.start, args.end, torque_limit=args.torque_limit,
                                     duration=args.duration, objective=OBJECTIVES[args.objective],

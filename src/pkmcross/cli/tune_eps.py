@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from pkmcross import robots
-from pkmcross.cli.common import OUT_HELP, UsageError, integer, real, run_directory
+from pkmcross.cli.common import (OUT_HELP, UsageError, add_model_option, integer, model_from_file,
+                                 real, run_directory)
 
 __all__ = ["add_parser", "run", "load_reference", "PRESETS", "FILES"]
 
@@ -86,6 +87,7 @@ def add_parser(sub):
                    help="fewest control periods a blend ramp ε < 1/κ < 2ε must span, in [1, 1000] "
                    "(default 4)")
     p.add_argument("--json", action="store_true", help="print the JSON result on stdout")
+    add_model_option(p)
     p.add_argument("--out", default="out", metavar="DIR", help=OUT_HELP)
     p.set_defaults(func=run)
     return p
@@ -260,6 +262,8 @@ def run(args) -> int:
         mech = entry.build()
         ref = entry.preset(mech)
         name = preset
+    # the controller's model: the reference stays planned on the robot's geometry
+    mech = model_from_file(args, mech, (robots.for_mechanism(mech).name,))
     rd = run_directory(args, FILES)
     from pkmcross.control.thresholds import choose_thresholds
     from pkmcross.viz.thresholds import trade_off_figure

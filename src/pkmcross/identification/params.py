@@ -16,6 +16,7 @@ import numpy as np
 
 from pkmcross.core.errors import InputError
 from pkmcross.model.declaration import Robot as Declaration
+from pkmcross.model.robots.declared import DECLARED
 
 __all__ = ["declaration_of", "declared_values", "with_values"]
 
@@ -29,7 +30,6 @@ def declaration_of(mechanism) -> Declaration:
     decl = getattr(type(mechanism), "declaration", None)
     if isinstance(decl, Declaration):
         return decl
-    from pkmcross.model.robots.declared import DECLARED
     name = _HAND_WRITTEN.get(type(mechanism).__name__)
     if name is None:
         raise InputError(f"no declaration is known for a {type(mechanism).__name__}; expected "

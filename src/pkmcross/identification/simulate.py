@@ -15,8 +15,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from pkmcross.control.controllers import SingularityCTC
 from pkmcross.core.errors import InputError
 from pkmcross.identification.params import declaration_of, declared_values, with_values
+from pkmcross.simulation import simulate
 
 __all__ = ["perturbed_parameters", "simulate_recording"]
 
@@ -45,8 +47,6 @@ def simulate_recording(entry, mechanism, reference, *, plant: str = "pinocchio",
     ``plant`` whose dynamic parameters are :func:`perturbed_parameters` (``truth``, name →
     value); the joints read by ``sensor`` (default the robot's trial encoders) with the
     run's seed. The torque of a row is the one applied from that sample to the next."""
-    from pkmcross.control.controllers import SingularityCTC
-    from pkmcross.simulation import simulate
     ss = np.random.SeedSequence(seed)
     r_plant, r_loop, r_enc = (np.random.default_rng(s) for s in ss.spawn(3))
     truth = perturbed_parameters(mechanism, plant_error_fraction, r_plant)

@@ -1,0 +1,173 @@
+"""Validation of the identification (issue 24, item 5) against a truth it is not given.
+
+Run: python benchmarks/study_identify.py [--seeds N] [--duration S] [--out DIR]
+
+For each seed s = 0 … N−1 (the LS2N five-bar):
+
+1. the plant's truth: every non-zero dynamic parameter of the model times 1 + U(−0.3, 0.3)
+   (:func:`pkmcross.identification.simulate.perturbed_parameters`, seed s);
+2. the recording: one excitation (designed once, seed 0, ``--duration`` s, 5 harmonics) run
+   at 1 kHz by the computed torque of eq. (18) on the nominal model, on the Pinocchio plant
+   with that truth, read by the trial encoders (17 bits, 2e-5 rad noise, seed s);
+3. ``identify`` with its defaults: the identified values, their Gautier σ and whether the
+   95 % interval ±1.96 σ covers the truth;
+4. the Table 2 round trip (paper_table2) on the same Pinocchio plant with the trial
+   encoders, driven by the singularity-robust CTC (eq. 18) with (a) the true model, (b) the
+   identified model, (c) the nominal (default) model: peak joint error and whether both
+   crossings succeed.
+
+Writes DIR/study_identify.json (every number, per seed, with the settings) and the figures
+DIR/identify_errors.png (relative error per parameter and seed, with the 2 % / 5 % targets)
+and DIR/identify_roundtrip.png (peak error of the round trip, identified vs true model).
+Targets (issue 24): inertial parameters within 2 %, friction within 5 %, coverage ≥ 90 %,
+identified-model peak error within 10 % of the true model's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pkmcross import robots
+from pkmcross.control.controllers import SingularityCTC
+from pkmcross.identification.estimate import identify
+from pkmcross.identification.excitation import design_excitation
+from pkmcross.identification.params import with_values
+from pkmcross.identification.recording import Recording
+from pkmcross.identification.simulate import simulate_recording
+from pkmcross.reference.presets import paper_table2
+from pkmcross.simulation import simulate
+
+INERTIAL = ("kg", "kg·m²")
+
+
+def round_trip(entry, model, truth_mech, ref, seed):
+    """(peak error (rad), both crossings ok) of Table 2 driven by ``model``."""
+    plant = entry.plant("pinocchio", truth_mech, dt=1e-4)
+    ctrl = SingularityCTC(model, ref, 30.0**2, 2 * 30.0, eps=entry.eps, eps_s=entry.eps)
+    res = simulate(plant, ctrl, ref, rate_hz=1000.0, sensor=entry.trial_sensor,
+                   rng=np.random.default_rng(np.random.SeedSequence([seed, 7])))
+    m = res.metrics
+    pe = m["peak_error"]
+    return float(max(pe)) if pe else float("nan"), bool(m["all_crossings_succeeded"])
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--out", default="docs/images/identify")
+    a = ap.parse_args(argv)
+    entry = robots.get("five-bar")
+    mech = entry.build()
+    t0 = time.perf_counter()
+    design = design_excitation(mech, a.duration, seed=0)
+    ref_x = design.reference
+    ref_t2 = paper_table2(mech)
+    rows = []
+    for s in range(a.seeds):
+        ts = time.perf_counter()
+        t, qm, tau, truth, _ = simulate_recording(entry, mech, ref_x, plant="pinocchio",
+                                                  plant_error_fraction=0.3, seed=s)
+        idn = identify(Recording(t=t, qa=qm, tau=tau, lines=np.arange(len(t)) + 2), mech)
+        true_mech = with_values(mech, truth)
+        id_mech = with_values(mech, idn.parameters)
+        row = {"seed": s, "truth": truth, "identified": idn.parameters, "std": idn.std,
+               "condition_number": idn.condition_number, "residual_rms": idn.residual_rms,
+               "samples_used": idn.samples_used, "error": {}, "covered": {}}
+        for k in idn.names:
+            tv = truth.get(k, 0.0)
+            err = idn.parameters[k] - tv
+            row["error"][k] = err / abs(tv) if tv else err          # relative, or N·m at 0
+            row["covered"][k] = bool(abs(err) <= 1.96 * idn.std[k])
+        for label, model in (("true", true_mech), ("identified", id_mech), ("nominal", mech)):
+            pe, ok = round_trip(entry, model, true_mech, ref_t2, s)
+            row[f"peak_error_{label}"] = pe
+            row[f"crossings_ok_{label}"] = ok
+        row["seconds"] = time.perf_counter() - ts
+        rows.append(row)
+        print(f"seed {s}: max |rel err| inertial "
+              f"{max(abs(row['error'][k]) for k in idn.names if idn.units[k] in INERTIAL):.3%}"
+              f", friction {max(abs(row['error'][k]) for k in idn.names if idn.units[k] not in INERTIAL and truth.get(k, 0)):.3%}"
+              f", covered {sum(row['covered'].values())}/{len(idn.names)}, peak error "
+              f"true {np.degrees(row['peak_error_true']):.3f}° identified "
+              f"{np.degrees(row['peak_error_identified']):.3f}° nominal "
+              f"{np.degrees(row['peak_error_nominal']):.3f}°, crossings "
+              f"{row['crossings_ok_true']}/{row['crossings_ok_identified']}/"
+              f"{row['crossings_ok_nominal']} ({row['seconds']:.0f} s)", flush=True)
+    names = list(rows[0]["identified"])
+    units = {k: u for k, u in zip(names, [identify.__module__] * 0)} or None
+    summary = {"seeds": a.seeds, "duration_s": a.duration,
+               "excitation_condition_number": design.condition_number,
+               "seconds": time.perf_counter() - t0, "per_parameter": {}}
+    from pkmcross.identification.regressor import Regressor
+    unit = Regressor(mech).units
+    for k in names:
+        e = np.array([r["error"][k] for r in rows])
+        summary["per_parameter"][k] = {
+            "unit": unit[k], "relative": bool(rows[0]["truth"].get(k, 0.0)),
+            "max_abs_error": float(np.max(np.abs(e))), "median_abs_error": float(np.median(np.abs(e))),
+            "coverage": float(np.mean([r["covered"][k] for r in rows]))}
+    cov_all = float(np.mean([v for r in rows for v in r["covered"].values()]))
+    ratio = np.array([r["peak_error_identified"] / r["peak_error_true"] for r in rows])
+    summary.update(coverage_all=cov_all, peak_ratio_max=float(ratio.max()),
+                   peak_ratio_median=float(np.median(ratio)),
+                   crossings_ok={lab: int(sum(r[f"crossings_ok_{lab}"] for r in rows))
+                                 for lab in ("true", "identified", "nominal")})
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "study_identify.json").write_text(json.dumps({"summary": summary, "rows": rows,
+                                                         "excitation": design.config},
+                                                        indent=1))
+    figures(rows, names, unit, out)
+    print(json.dumps(summary, indent=1))
+
+
+def figures(rows, names, unit, out):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(9, 4))
+    rel = [k for k in names if rows[0]["truth"].get(k, 0.0)]
+    for i, k in enumerate(rel):
+        e = np.array([r["error"][k] for r in rows]) * 100
+        ax.plot(np.full(e.size, i) + np.linspace(-0.2, 0.2, e.size), e, "o", ms=4,
+                color="C0" if unit[k] in INERTIAL else "C1")
+    ax.axhspan(-2, 2, color="C0", alpha=0.08, label="±2 % (inertial target)")
+    ax.axhline(5, color="C1", ls="--", lw=0.8, label="±5 % (friction target)")
+    ax.axhline(-5, color="C1", ls="--", lw=0.8)
+    ax.set_xticks(range(len(rel)))
+    ax.set_xticklabels([f"{k}\n({unit[k]})" for k in rel])
+    ax.set_ylabel("identified − true (% of true)")
+    ax.set_title(f"identification error over {len(rows)} seeds (Pinocchio plant, ±30 % "
+                 "parameters, 17-bit encoders)", fontsize=10)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "identify_errors.png", dpi=120)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    pt = np.degrees([r["peak_error_true"] for r in rows])
+    pi = np.degrees([r["peak_error_identified"] for r in rows])
+    pn = np.degrees([r["peak_error_nominal"] for r in rows])
+    ax.plot(pt, pi, "o", label="identified model")
+    ax.plot(pt, pn, "x", color="C3", label="nominal (default) model")
+    lo, hi = 0, max(pt.max(), pi.max(), pn.max()) * 1.05
+    ax.plot([lo, hi], [lo, hi], "k-", lw=0.8, label="= true model")
+    ax.plot([lo, hi], [lo, 1.1 * hi], "k--", lw=0.8, label="+10 %")
+    ax.set_xlabel("peak joint error with the true model (deg)")
+    ax.set_ylabel("peak joint error (deg)")
+    ax.set_title("Table 2 round trip on the Pinocchio plant", fontsize=10)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "identify_roundtrip.png", dpi=120)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,70 @@
+"""Model files (issue 24, item 4): ``load_model_file`` validates an identified.json against
+the robot's declaration; ``--model`` gives the controller those parameters, the plant keeps
+its own; every bad file is refused naming the file and the fault."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from pkmcross import robots
+from pkmcross.cli import main
+from pkmcross.cli.common import UsageError, model_from_file
+from pkmcross.identification.params import declaration_of, declared_values
+from pkmcross.model.model_file import ModelFileError, load_model_file
+
+
+def _file(tmp_path, data, name="identified.json"):
+    p = tmp_path / name
+    p.write_text(data if isinstance(data, str) else json.dumps(data))
+    return p
+
+
+def test_a_model_file_sets_the_controllers_parameters(tmp_path):
+    m = robots.get("five-bar").build()
+    p = _file(tmp_path, {"robot": "five-bar", "parameters": {"zz11": 0.02, "m3": 0.6,
+                                                            "foff21": 0.01}})
+    vals = load_model_file(p, declaration_of(m), ("five-bar",))
+    assert vals == {"zz11": 0.02, "m3": 0.6, "foff21": 0.01}
+
+    class Args:
+        model = str(p)
+    got = declared_values(model_from_file(Args, m, ("five-bar",)))
+    want = dict(declared_values(m), zz11=0.02, m3=0.6, foff21=0.01)
+    assert got == want                         # foff21 was 0: set, not scaled
+
+
+@pytest.mark.parametrize("data, match", [
+    ("{", "is not JSON"),
+    ([1, 2], "expected a JSON object"),
+    ({"parameters": {"zz11": 0.1}}, "no 'robot' key"),
+    ({"robot": "3rpr", "parameters": {"zz11": 0.1}}, "robot '3rpr' is not this robot"),
+    ({"robot": "five-bar", "parameters": {}}, "non-empty object"),
+    ({"robot": "five-bar", "parameters": {"l11": 0.1}}, "parameters.l11 is not a dynamic"),
+    ({"robot": "five-bar", "parameters": {"zz11": "0.1"}}, "parameters.zz11 = '0.1'"),
+    ({"robot": "five-bar", "parameters": {"m3": -0.5}}, "m3 = -0.5 kg; a mass or inertia"),
+    ({"robot": "five-bar", "parameters": {"fs11": -0.1}}, "friction must be >= 0"),
+], ids=["json", "list", "robot", "other", "empty", "geometric", "text", "mass", "friction"])
+def test_a_bad_model_file_is_refused_naming_the_fault(tmp_path, data, match):
+    m = robots.get("five-bar").build()
+    p = _file(tmp_path, data)
+    with pytest.raises(ModelFileError, match=match):
+        load_model_file(p, declaration_of(m), ("five-bar",))
+    with pytest.raises(ModelFileError, match="no such file"):
+        load_model_file(tmp_path / "missing.json", declaration_of(m))
+
+
+def test_plan_and_tune_eps_refuse_a_bad_model_before_any_file(tmp_path, capsys):
+    p = _file(tmp_path, {"robot": "five-bar", "parameters": {"m3": float("nan")}})
+    out = tmp_path / "out"
+    for argv in (["plan", "--start", "0", "0.15", "--end", "0", "0.02"],
+                 ["tune-eps"]):
+        assert main([*argv, "--model", str(p), "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert "--model" in err and "parameters.m3" in err and "Traceback" not in err
+        assert not out.exists()
+    with pytest.raises(UsageError):
+        class Args:
+            model = str(tmp_path / "none.json")
+        model_from_file(Args, robots.get("five-bar").build())
