@@ -15,6 +15,7 @@ from pkmcross.cli import main
 from pkmcross.identification import (IdentificationError, Recording, RecordingError, Regressor,
                                      base_parameters, design_excitation, filtered, identify,
                                      parse_recording, random_states)
+from pkmcross.identification.estimate import weighted_least_squares
 from pkmcross.identification.recording import recording_text
 from pkmcross.identification.simulate import simulate_recording
 from pkmcross.model.idm import torque_classical
@@ -78,6 +79,24 @@ def test_filtered_derivatives_follow_the_analytic_ones():
     assert np.abs(v[:, 0] - 0.3 * w * np.cos(w * tt)).max() < 5e-3 * 0.3 * w
     assert np.abs(a[:, 0] + 0.3 * w**2 * np.sin(w * tt)).max() < 5e-3 * 0.3 * w**2
     assert tt[0] >= 3 / 20.0 and np.all(np.diff(idx) == int(1000 // 50))
+
+
+def test_gautier_standard_deviations_match_the_spread_of_the_estimates():
+    """Monte Carlo: equations with known noise (σ = 0.01 on joint 1, 0.05 on joint 2); over
+    400 draws the spread of χ̂ equals the mean σ of Gautier's formula within 10 % (the
+    sampling error of a std from 400 draws is 3.5 %), and χ̂ is unbiased."""
+    rng = np.random.default_rng(7)
+    W = [rng.normal(size=(150, 3)), rng.normal(size=(150, 3)) * [1, 3, 0.5]]
+    chi = np.array([0.5, -1.0, 2.0])
+    est, sig = [], []
+    for _ in range(400):
+        Y = [W[0] @ chi + rng.normal(0, 0.01, 150), W[1] @ chi + rng.normal(0, 0.05, 150)]
+        c, s, cnum, _ = weighted_least_squares(W, Y, ("a", "b", "c"))
+        est.append(c)
+        sig.append(s)
+    est, sig = np.array(est), np.array(sig)
+    assert np.allclose(est.std(axis=0) / sig.mean(axis=0), 1.0, atol=0.10)
+    assert np.all(np.abs(est.mean(axis=0) - chi) < 4 * est.std(axis=0) / np.sqrt(400))
 
 
 # ---------------------------------------------------------------- the whole chain

@@ -159,10 +159,12 @@ def torque_figure(idn, joints, entry, path):
         ax.plot(idn.t, idn.tau_model[:, j], color="C3", lw=1.0, label="identified model")
         ax.set_ylabel(f"τ {joints[j]} ({entry.effort_unit})")
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(loc="upper right", fontsize=8, ncol=3)
+    h, lab = axes[0, 0].get_legend_handles_labels()
     axes[-1, 0].set_xlabel("t (s)")
     fig.suptitle(f"{entry.title}: measured and identified-model torques", fontsize=11)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.93))
+    fig.legend(h, lab, loc="upper center", bbox_to_anchor=(0.5, 0.95), ncol=3, fontsize=8,
+               frameon=False)
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
@@ -205,6 +207,10 @@ def parameter_figure(idn, mech, path, truth=None):
     if truth is not None:
         tv = np.array([truth.get(k, 0.0) for k in names]) / ref
         ax.plot(x, tv, "r_", ms=18, mew=2, label="truth")
+    for i, k in enumerate(names):
+        rel = idn.relative_std[k]
+        ax.annotate(f"σ/|v| {rel:.2%}" if math.isfinite(rel) else "σ/|v| inf", (i, max(v[i], 0)),
+                    xytext=(0, 4), textcoords="offset points", ha="center", fontsize=7)
     ax.axhline(1.0, color="0.5", lw=0.8, ls="--")
     ax.set_xticks(x)
     ax.set_xticklabels([f"{k}\n({idn.units[k]})" for k in names], fontsize=8)

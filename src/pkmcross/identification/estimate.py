@@ -3,15 +3,26 @@
 1. **Filter** (:func:`filtered`). The positions are low-passed by a zero-phase Butterworth
    filter (``scipy.signal.filtfilt``, order 4, cut-off f_c), then differentiated — central
    differences of the *filtered* positions, twice: q̇ = D q_f, q̈ = D² q_f — so the noise
-   is not differentiated. The torques go through the same filter (the parallel filter
-   that keeps τ and W(q, q̇, q̈) on the same band), every row then is decimated by
-   d = ⌊f_s / (10 f_c)⌋ and 3/f_c seconds are cut at each end (the filter's edges).
+   is not differentiated. Every row is then decimated by d = ⌊f_s / (2.5 f_c)⌋ (the rows
+   kept are about one filter time-constant apart, so their errors are nearly independent,
+   which Gautier's σ assumes) and 3/f_c seconds are cut at each end (the filter's edges).
+   The torques are decimated with the rows but not low-passed (``filter_torque=False``): the
+   regressor is not filtered either, and a low-pass of τ smears the Coulomb steps that
+   sign(q̇_f) keeps sharp — measured on a KKT-plant recording, a 20 Hz filter of τ biased
+   zz21 by −20 %. A torque held from its sample to the next (a drive's command,
+   ``torque_hold=True``) acts on the half-periods on both sides of a sample's centred
+   acceleration: it is taken as (τ_{k−1} + τ_k) / 2.
 2. **Stack** (:class:`~pkmcross.identification.regressor.Regressor`): Y = τ_f − τ₀ and
    W over the samples kept.
 3. **Reject** samples near a singularity — 1/κ(A) or 1/κ(J_d) below ``eps`` (the model of
    eq. 12 divides by A and J_d there and amplifies every error) — and the rows of a joint
-   moving slower than ``min_speed`` (the sign of its Coulomb friction is ambiguous there,
-   and a plant's regularised friction differs from sign(q̇)).
+   moving slower than ``min_speed`` or within ``reversal_s`` (default 2/f_c) of a reversal
+   of its rate: the sign of its Coulomb friction is ambiguous there, and the drive's
+   stick and the closed loop's response to the friction step make the acceleration jump
+   faster than the filter can follow (measured: residuals 30× larger within 0.1 rad/s of
+   a reversal; zz21 biased by +4 % when those rows are kept; with a window of 1/f_c the
+   95 % intervals covered the truth in 17 of 21 cases, with 2/f_c in 21 of 21 — three
+   tuning recordings, not the validation's).
 4. **Weighted least squares** with Gautier's standard deviations: an ordinary solution
    χ̂₀ gives each joint's error variance σ_j² = ‖Y_j − W_j χ̂₀‖² / (r_j − b) (r_j rows of
    joint j, b parameters); its rows are divided by σ_j and the weighted system solved,
@@ -180,7 +191,7 @@ def identify(recording: Recording, mechanism, parameters=None, *, assembly_mode:
     near = (ikA < eps) | (ikJ < eps)
     slow = np.abs(v) < min_speed                                    # (K, n)
     if reversal_s is None:
-        reversal_s = 1.0 / cutoff_hz
+        reversal_s = 2.0 / cutoff_hz
     slow |= _near_reversal(t, v, reversal_s)
     used = ~near[:, None] & ~slow
     r_j = used.sum(axis=0)
@@ -194,15 +205,7 @@ def identify(recording: Recording, mechanism, parameters=None, *, assembly_mode:
     Y = tau - T0
     rows_W = [W[used[:, j], j, :] for j in range(n)]
     rows_Y = [Y[used[:, j], j] for j in range(n)]
-    Wall, Yall = np.vstack(rows_W), np.concatenate(rows_Y)
-    chi0 = _solve(Wall, Yall, reg.names, recording.source)
-    sig_j = np.array([np.linalg.norm(rows_Y[j] - rows_W[j] @ chi0) / np.sqrt(r_j[j] - p)
-                      for j in range(n)])
-    sig_j = np.where(sig_j > 0, sig_j, max(sig_j.max(), 1e-300))
-    Ww = np.vstack([rows_W[j] / sig_j[j] for j in range(n)])
-    Yw = np.concatenate([rows_Y[j] / sig_j[j] for j in range(n)])
-    chi = _solve(Ww, Yw, reg.names, recording.source)
-    cnum = _condition(Ww)
+    chi, std, cnum, Ww = weighted_least_squares(rows_W, rows_Y, reg.names, recording.source)
     if cnum > max_condition:
         _, _, Vt = np.linalg.svd(Ww / np.linalg.norm(Ww, axis=0), full_matrices=False)
         k = int(np.argmax(np.abs(Vt[-1])))
@@ -211,10 +214,6 @@ def identify(recording: Recording, mechanism, parameters=None, *, assembly_mode:
             f"the (column-normalised) regressor exceeds {max_condition:g}; parameter "
             f"{reg.names[k]!r} is the worst determined — design a richer excitation "
             f"(pkmcross excite)")
-    r = len(Yw)
-    sigma2 = float(np.sum((Yw - Ww @ chi) ** 2) / (r - p))
-    C = sigma2 * np.linalg.inv(Ww.T @ Ww)
-    std = np.sqrt(np.clip(np.diag(C), 0.0, None))
     params = {k: float(c) for k, c in zip(reg.names, chi)}
     stds = {k: float(s) for k, s in zip(reg.names, std)}
     rel = {k: (float(stds[k] / abs(params[k])) if params[k] != 0 else float("inf"))
@@ -259,6 +258,25 @@ def _near_reversal(t, v, window) -> np.ndarray:
     return out
 
 
+def weighted_least_squares(rows_W, rows_Y, names, source="<recording>"):
+    """Gautier's weighted least squares (step 4 of the module docstring) over the joints'
+    equations ``rows_W[j]`` (r_j, b), ``rows_Y[j]`` (r_j,): returns (χ̂ (b,), σ_χ (b,), the
+    condition number of the column-normalised weighted regressor, W_w)."""
+    n, p = len(rows_W), len(names)
+    r_j = np.array([len(y) for y in rows_Y])
+    Wall, Yall = np.vstack(rows_W), np.concatenate(rows_Y)
+    chi0 = _solve(Wall, Yall, names, source)
+    sig_j = np.array([np.linalg.norm(rows_Y[j] - rows_W[j] @ chi0) / np.sqrt(r_j[j] - p)
+                      for j in range(n)])
+    sig_j = np.where(sig_j > 0, sig_j, max(sig_j.max(), 1e-300))
+    Ww = np.vstack([rows_W[j] / sig_j[j] for j in range(n)])
+    Yw = np.concatenate([rows_Y[j] / sig_j[j] for j in range(n)])
+    chi = _solve(Ww, Yw, names, source)
+    sigma2 = float(np.sum((Yw - Ww @ chi) ** 2) / (len(Yw) - p))
+    C = sigma2 * np.linalg.inv(Ww.T @ Ww)
+    return chi, np.sqrt(np.clip(np.diag(C), 0.0, None)), _condition(Ww), Ww
+
+
 def _condition(Wm) -> float:
     norms = np.linalg.norm(Wm, axis=0)
     e = np.linalg.svd(Wm / np.where(norms > 0, norms, 1.0), compute_uv=False)
@@ -291,7 +309,14 @@ def _check_consistent(reg, params, stds, source):
     """Masses and inertias > 0, Coulomb and viscous friction ≥ 0 (see module docstring)."""
     decl = reg.declaration
     nonneg = {f.coulomb for f in decl.friction} | {f.viscous for f in decl.friction}
+    # a base parameter that absorbs a regrouped one with a negative coefficient is a
+    # difference (e.g. m_slider1 − m_slider3 on the 3-RPR): its sign says nothing physical,
+    # it is not checked (with positive coefficients it is a sum of positive terms: checked)
+    grouped = {b for rel in getattr(reg, "regrouped", {}).values() for b, beta in rel.items()
+               if beta < 0}
     for k in reg.names:
+        if k in grouped:
+            continue
         unit = reg.units[k]
         v, s = params[k], stds[k]
         if unit in ("kg", "kg·m²") and not v > 0:

@@ -60,7 +60,7 @@ class FourierReference(Reference):
     kind = "type2"
 
     def __init__(self, mechanism, q0, a, b, period, duration, fade=0.5, assembly_mode=1,
-                 working_mode=None, name="excitation", guide_dt=2e-3):
+                 working_mode=None, name="excitation", guide_dt=2e-3, x0=None):
         self.mechanism = mechanism
         self.q0 = np.asarray(q0, float)
         self.a = np.atleast_2d(np.asarray(a, float))
@@ -84,7 +84,9 @@ class FourierReference(Reference):
         tg = np.arange(0.0, self.duration + guide_dt / 2, guide_dt)
         qg = self.joint(tg)[0]
         xg = np.empty_like(qg)
-        prev = None
+        #: the pose at q0 (the branch of the assembly mode nearest it, when it has several)
+        self.x0 = None if x0 is None else np.asarray(x0, float)
+        prev = self.x0
         for i, q in enumerate(qg):
             try:
                 xg[i] = mechanism.dgm(q, assembly_mode=self.assembly_mode, previous=prev)
@@ -158,6 +160,7 @@ class FourierReference(Reference):
                 "a": self.a.tolist(), "b": self.b.tolist(), "period": self.period,
                 "duration": self.duration, "fade": self.fade,
                 "assembly_mode": self.assembly_mode, "working_mode": list(self.working_mode),
+                "x0": None if self.x0 is None else self.x0.tolist(),
                 "units": {"q0": list(self.mechanism.joint_units), "period": "s",
                           "duration": "s", "fade": "s"}}
 
@@ -165,7 +168,8 @@ class FourierReference(Reference):
     def from_json(cls, mechanism, data: dict) -> "FourierReference":
         return cls(mechanism, data["q0"], data["a"], data["b"], data["period"],
                    data["duration"], data.get("fade", 0.5), data.get("assembly_mode", 1),
-                   data.get("working_mode"), data.get("name", "excitation"))
+                   data.get("working_mode"), data.get("name", "excitation"),
+                   x0=data.get("x0"))
 
 
 @dataclass
@@ -180,19 +184,20 @@ class Design:
 
 
 def check_excitation(reg: Regressor, q, qdot, qddot, assembly_mode, min_inv_kappa,
-                     min_type1_margin):
+                     min_type1_margin, x0=None):
     """(condition number of the column-normalised regressor, margins) along samples
-    (N, n); the condition number is inf when the DGM fails or a margin is not met."""
+    (N, n) from the pose ``x0``; the condition number is inf when the DGM fails, the pose
+    jumps (another branch) or a margin is not met."""
     m = reg.mechanism
     rows, ik, t1 = [], [], []
-    prev = None
+    prev = x0
     for i in range(len(q)):
         try:
             s, kin, xdd, qdd, ikA, ikJ = reg.complete(q[i], qdot[i], qddot[i], assembly_mode,
                                                       prev)
         except (InputError, ValueError, np.linalg.LinAlgError):
             return np.inf, {"assembled": False}
-        if prev is not None and np.linalg.norm((s.x - prev) / m.x_weights) > 0.02:
+        if prev is not None and np.linalg.norm((s.x - prev) * m.x_weights) > 0.05:
             return np.inf, {"assembled": False, "jump": True}
         prev = s.x
         ik.append(min(ikA, ikJ))
@@ -234,7 +239,7 @@ def _centre(reg, rng, assembly_mode, tries=400):
             continue
         sc = min(st[4], st[5], m.type1_margin(x, qa))
         if sc > score:
-            best, score = qa, sc
+            best, score = (qa, x), sc
     if best is None:
         raise NumericalError(f"no regular pose found in assembly mode {assembly_mode:+d}")
     return best
@@ -266,7 +271,7 @@ def design_excitation(mechanism, duration: float, *, parameters=None, assembly_m
         np.asarray(max_rate, float), (n,))
     T = min(5.0, duration - 2 * fade) if period is None else float(period)
     K = int(harmonics)
-    q0 = _centre(reg, rng, assembly_mode)
+    q0, x0 = _centre(reg, rng, assembly_mode)
     tt = np.linspace(0.0, T, samples, endpoint=False)
     k = np.arange(1, K + 1) * 2 * np.pi / T
     S, C = np.sin(np.outer(tt, k)), np.cos(np.outer(tt, k))
@@ -286,7 +291,7 @@ def design_excitation(mechanism, duration: float, *, parameters=None, assembly_m
             return 1e6 * over
         # 10 % stricter on the design grid, so that the whole run, sampled finer, meets them
         c, _ = check_excitation(reg, q, qd, qdd, assembly_mode, 1.1 * min_inv_kappa,
-                                1.1 * min_type1_margin)
+                                1.1 * min_type1_margin, x0)
         return c if np.isfinite(c) else 1e6
 
     best, best_c = None, np.inf
@@ -317,12 +322,12 @@ def design_excitation(mechanism, duration: float, *, parameters=None, assembly_m
         if r.fun < best_c:
             best, best_c = r.x, float(r.fun)
     a, b, *_ = series(best)
-    ref = FourierReference(m, q0, a, b, T, duration, fade, assembly_mode)
+    ref = FourierReference(m, q0, a, b, T, duration, fade, assembly_mode, x0=x0)
     # the whole run (the fades too) must meet the margins
     t_all = np.linspace(0.0, duration, max(200, int(duration * samples / T)))
     q, qd, qdd = ref.joint(t_all)
     c_all, margins = check_excitation(reg, q, qd, qdd, assembly_mode, min_inv_kappa,
-                                      min_type1_margin)
+                                      min_type1_margin, x0)
     if not np.isfinite(c_all):
         raise NumericalError(f"the designed excitation leaves the margins over the whole run "
                              f"({margins}); try another --seed")

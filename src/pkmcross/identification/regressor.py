@@ -48,7 +48,8 @@ def _inv_cond(M: np.ndarray) -> float:
 
 def default_parameters(decl) -> list:
     """The parameters identified by default: the declaration's base set (``base=True``),
-    else its dynamic parameters that are not lengths (masses, inertias, friction)."""
+    else its dynamic parameters that are not lengths (masses, inertias, friction) — of
+    which :class:`Regressor` keeps the base parameters (QR on random states)."""
     base = [p.name for p in decl.parameters if p.base]
     return base or [p.name for p in decl.parameters if p.kind == "dynamic" and p.unit != "m"]
 
@@ -65,6 +66,7 @@ class Regressor:
         self.declaration = decl = declaration_of(mechanism)
         self.values = declared_values(mechanism)
         dynamic = [p.name for p in decl.parameters if p.kind == "dynamic"]
+        reduce = parameters is None and not any(p.base for p in decl.parameters)
         if parameters is None:
             parameters = default_parameters(decl)
         parameters = list(parameters)
@@ -83,6 +85,13 @@ class Regressor:
         self.n = decl.n_dof
         self._derived = derive(decl)
         self._models = self._bind(dict.fromkeys(self.names, 0.0))
+        if reduce:      # no declared base set: the base parameters of the candidates (QR)
+            rng = np.random.default_rng(0)
+            base, self.regrouped = base_parameters(self, random_states(self, 4 * len(self.names), rng))
+            self.names = tuple(base)
+            self._models = self._bind(dict.fromkeys(self.names, 0.0))
+        else:
+            self.regrouped = {}
 
     # ------------------------------------------------------------------ models
     def _bind(self, chi: dict):
