@@ -1,6 +1,7 @@
 """Validation of the identification (issue 24, item 5) against a truth it is not given.
 
 Run: python benchmarks/study_identify.py [--seeds N] [--duration S] [--out DIR]
+     python benchmarks/study_identify.py --replot DIR/study_identify.json
 
 For each seed s = 0 … N−1 (the LS2N five-bar):
 
@@ -61,7 +62,11 @@ def main(argv=None):
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--out", default="docs/images/identify")
+    ap.add_argument("--replot", metavar="JSON", help="only redraw the figures of a finished "
+                    "study (its study_identify.json)")
     a = ap.parse_args(argv)
+    if a.replot:
+        return replot(a.replot)
     entry = robots.get("five-bar")
     mech = entry.build()
     t0 = time.perf_counter()
@@ -100,7 +105,6 @@ def main(argv=None):
               f"{row['crossings_ok_true']}/{row['crossings_ok_identified']}/"
               f"{row['crossings_ok_nominal']} ({row['seconds']:.0f} s)", flush=True)
     names = list(rows[0]["identified"])
-    units = {k: u for k, u in zip(names, [identify.__module__] * 0)} or None
     summary = {"seeds": a.seeds, "duration_s": a.duration,
                "excitation_condition_number": design.condition_number,
                "seconds": time.perf_counter() - t0, "per_parameter": {}}
@@ -131,42 +135,66 @@ def figures(rows, names, unit, out):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(9, 4))
     rel = [k for k in names if rows[0]["truth"].get(k, 0.0)]
-    for i, k in enumerate(rel):
-        e = np.array([r["error"][k] for r in rows]) * 100
-        ax.plot(np.full(e.size, i) + np.linspace(-0.2, 0.2, e.size), e, "o", ms=4,
-                color="C0" if unit[k] in INERTIAL else "C1")
-    ax.axhspan(-2, 2, color="C0", alpha=0.08, label="±2 % (inertial target)")
-    ax.axhline(5, color="C1", ls="--", lw=0.8, label="±5 % (friction target)")
-    ax.axhline(-5, color="C1", ls="--", lw=0.8)
-    ax.set_xticks(range(len(rel)))
-    ax.set_xticklabels([f"{k}\n({unit[k]})" for k in rel])
-    ax.set_ylabel("identified − true (% of true)")
-    ax.set_title(f"identification error over {len(rows)} seeds (Pinocchio plant, ±30 % "
-                 "parameters, 17-bit encoders)", fontsize=10)
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4), gridspec_kw={"width_ratios": [1, 2]})
+    for ax, zoom in zip(axes, (False, True)):
+        for i, k in enumerate(rel):
+            e = np.array([r["error"][k] for r in rows]) * 100
+            ax.plot(np.full(e.size, i) + np.linspace(-0.25, 0.25, e.size), e, "o", ms=3.5,
+                    color="C0" if unit[k] in INERTIAL else "C1")
+        ax.set_xticks(range(len(rel)))
+        ax.set_xticklabels([f"{k}\n({unit[k]})" for k in rel], fontsize=8)
+        ax.grid(alpha=0.3)
+        ax.axhline(0, color="0.5", lw=0.8)
+        if not zoom:
+            ax.axhspan(-2, 2, color="C0", alpha=0.10, label="±2 % (inertial target)")
+            ax.axhline(5, color="C1", ls="--", lw=0.8, label="±5 % (friction target)")
+            ax.axhline(-5, color="C1", ls="--", lw=0.8)
+            ax.set_ylim(-6, 6)
+            ax.set_ylabel("identified − true (% of true)")
+            ax.legend(fontsize=7, loc="lower left")
+            ax.set_title("against the targets", fontsize=9)
+        else:
+            ax.set_title("zoomed on the errors (blue: inertial, orange: friction)", fontsize=9)
+            ax.set_ylabel("identified − true (% of true)")
+    fig.suptitle(f"identification error over {len(rows)} seeds (Pinocchio plant, every "
+                 "parameter off by up to ±30 %, 17-bit encoders, 20 s at 1 kHz)", fontsize=10)
     fig.tight_layout()
     fig.savefig(out / "identify_errors.png", dpi=120)
     plt.close(fig)
-    fig, ax = plt.subplots(figsize=(6, 4.5))
     pt = np.degrees([r["peak_error_true"] for r in rows])
     pi = np.degrees([r["peak_error_identified"] for r in rows])
     pn = np.degrees([r["peak_error_nominal"] for r in rows])
-    ax.plot(pt, pi, "o", label="identified model")
-    ax.plot(pt, pn, "x", color="C3", label="nominal (default) model")
-    lo, hi = 0, max(pt.max(), pi.max(), pn.max()) * 1.05
-    ax.plot([lo, hi], [lo, hi], "k-", lw=0.8, label="= true model")
-    ax.plot([lo, hi], [lo, 1.1 * hi], "k--", lw=0.8, label="+10 %")
-    ax.set_xlabel("peak joint error with the true model (deg)")
-    ax.set_ylabel("peak joint error (deg)")
-    ax.set_title("Table 2 round trip on the Pinocchio plant", fontsize=10)
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    for ax, y, what, mk, col in ((axes[0], pi, "identified model", "o", "C0"),
+                                 (axes[1], pn, "nominal (default) model", "x", "C3")):
+        lo, hi = 0.95 * pt.min(), 1.05 * pt.max()
+        ax.plot(pt, y, mk, color=col, label=what)
+        ax.plot([lo, hi], [lo, hi], "k-", lw=0.8, label="= true model")
+        ax.plot([lo, hi], [1.1 * lo, 1.1 * hi], "k--", lw=0.8, label="+10 %")
+        ax.set_xlim(lo, hi)
+        ax.set_xlabel("peak joint error with the true model (deg)")
+        ax.set_ylabel("peak joint error (deg)")
+        ax.set_title(f"controller on the {what}", fontsize=9)
+        if y is pn:                             # room above the points for the legend
+            ax.set_ylim(0, 1.3 * y.max())
+        ax.legend(fontsize=8, loc="upper left" if y is pi else "upper center",
+                  ncol=1 if y is pi else 3)
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"Table 2 round trip on the Pinocchio plant (the truth), {len(rows)} seeds",
+                 fontsize=10)
     fig.tight_layout()
     fig.savefig(out / "identify_roundtrip.png", dpi=120)
     plt.close(fig)
+
+
+def replot(path):
+    """Redraw the figures from a study_identify.json."""
+    from pkmcross.identification.regressor import Regressor
+    d = json.loads(Path(path).read_text())
+    rows = d["rows"]
+    unit = Regressor(robots.get("five-bar").build()).units
+    figures(rows, list(rows[0]["identified"]), unit, Path(path).parent)
 
 
 if __name__ == "__main__":
