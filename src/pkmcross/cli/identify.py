@@ -38,9 +38,10 @@ def add_parser(sub):
                    help="the recording's assembly mode (sign of det A; default +1)")
     p.add_argument("--cutoff", type=float, default=20.0, metavar="HZ",
                    help="low-pass cut-off of the positions, Hz (default 20)")
-    p.add_argument("--min-speed", type=float, default=0.05, metavar="V",
+    p.add_argument("--min-speed", type=float, default=None, metavar="V",
                    help="reject a joint's equations where it moves slower than V (rad/s or "
-                   "m/s; default 0.05): the sign of its Coulomb friction is ambiguous there")
+                   "m/s; default 0.05 rad/s for a revolute joint, 0.005 m/s for a prismatic "
+                   "one): the sign of its Coulomb friction is ambiguous there")
     p.add_argument("--torque-sampled", action="store_true",
                    help="the torques are sampled at their row's time (a current sensor); "
                    "default: each row's torque is held until the next row (a drive's command)")

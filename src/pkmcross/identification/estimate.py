@@ -16,7 +16,7 @@
    W over the samples kept.
 3. **Reject** samples near a singularity — 1/κ(A) or 1/κ(J_d) below ``eps`` (the model of
    eq. 12 divides by A and J_d there and amplifies every error) — and the rows of a joint
-   moving slower than ``min_speed`` or within ``reversal_s`` (default 2/f_c) of a reversal
+   moving slower than ``min_speed`` (default 0.05 rad/s, 0.005 m/s) or within ``reversal_s`` (default 2/f_c) of a reversal
    of its rate: the sign of its Coulomb friction is ambiguous there, and the drive's
    stick and the closed loop's response to the friction step make the acceleration jump
    faster than the filter can follow (measured: residuals 30× larger within 0.1 rad/s of
@@ -65,7 +65,9 @@ METHOD = ("IDIM-LS (Gautier): inverse dynamic model of eq. (12), linear in the b
 MAX_CONDITION = 1000.0
 #: the identification's defaults (recorded in its config)
 DEFAULTS = dict(cutoff_hz=20.0, order=4, decimation=None, edge_s=None, eps=0.05,
-                min_speed=0.05, max_condition=MAX_CONDITION, assembly_mode=1)
+                min_speed=None, max_condition=MAX_CONDITION, assembly_mode=1)
+#: the default ``min_speed`` per joint unit: rad/s for a revolute joint, m/s for a prismatic one
+MIN_SPEED = {"rad": 0.05, "m": 0.005}
 
 
 class IdentificationError(InputError):
@@ -143,7 +145,7 @@ def filtered(t, qa, tau, cutoff_hz: float, order: int = 4, decimation=None, edge
 def identify(recording: Recording, mechanism, parameters=None, *, assembly_mode: int = 1,
              cutoff_hz: float = DEFAULTS["cutoff_hz"], order: int = DEFAULTS["order"],
              decimation=None, edge_s=None, eps: float = DEFAULTS["eps"],
-             min_speed: float = DEFAULTS["min_speed"],
+             min_speed=None,
              max_condition: float = DEFAULTS["max_condition"], seed: int = 0,
              filter_torque: bool = False, reversal_s=None, torque_hold: bool = True,
              robot_name: str | None = None) -> Identification:
@@ -159,10 +161,13 @@ def identify(recording: Recording, mechanism, parameters=None, *, assembly_mode:
                                   f"{reg.declaration.name!r} has {n}")
     if assembly_mode not in (-1, 1):
         raise InputError(f"assembly_mode must be +1 or -1, got {assembly_mode!r}")
-    for name, v, lo in (("eps", eps, 0.0), ("min_speed", min_speed, 0.0)):
-        if not (np.isfinite(v) and lo <= v < (1.0 if name == "eps" else np.inf)):
-            raise InputError(f"{name} must be a finite number in [0, {1 if name == 'eps' else 'inf'}), "
-                             f"got {v!r}")
+    if not (np.isfinite(eps) and 0 <= eps < 1):
+        raise InputError(f"eps must be a finite number in [0, 1), got {eps!r}")
+    if min_speed is None:
+        min_speed = [MIN_SPEED.get(u, 0.05) for u in mechanism.joint_units]
+    min_speed = np.broadcast_to(np.asarray(min_speed, float), (n,)).copy()
+    if not np.all(np.isfinite(min_speed) & (min_speed >= 0)):
+        raise InputError(f"min_speed must be finite numbers >= 0, got {min_speed.tolist()}")
     rng = np.random.default_rng(np.random.SeedSequence(seed))
     # structural: linear and base on random states (independent of the recording)
     states = random_states(reg, max(30, 4 * p), rng)
@@ -200,7 +205,8 @@ def identify(recording: Recording, mechanism, parameters=None, *, assembly_mode:
         raise IdentificationError(
             f"{recording.source}: only {int(r_j[j])} equations of joint {j + 1} are usable "
             f"({int(near.sum())} samples near a singularity (1/κ < {eps:g}), "
-            f"{int(slow[:, j].sum())} with |q̇{j + 1}| < {min_speed:g}); expected more than "
+            f"{int(slow[:, j].sum())} with |q̇{j + 1}| < {min_speed[j]:g} or near a reversal); "
+            f"expected more than "
             f"{p}: excite the robot away from singularities, faster")
     Y = tau - T0
     rows_W = [W[used[:, j], j, :] for j in range(n)]
@@ -225,7 +231,7 @@ def identify(recording: Recording, mechanism, parameters=None, *, assembly_mode:
     config = dict(assembly_mode=int(assembly_mode), cutoff_hz=float(cutoff_hz), order=int(order),
                   decimation=int(max(1, round(np.median(np.diff(idx))))) if len(idx) > 1 else 1,
                   edge_s=float(3.0 / cutoff_hz if edge_s is None else edge_s), eps=float(eps),
-                  min_speed=float(min_speed), reversal_s=float(reversal_s),
+                  min_speed=min_speed.tolist(), reversal_s=float(reversal_s),
                   filter_torque=bool(filter_torque), torque_hold=bool(torque_hold),
                   max_condition=float(max_condition), seed=int(seed),
                   parameters=list(reg.names), rate_hz=recording.rate_hz,
