@@ -55,11 +55,11 @@ def test_a_bad_model_file_is_refused_naming_the_fault(tmp_path, data, match):
         load_model_file(tmp_path / "missing.json", declaration_of(m))
 
 
-def test_plan_and_tune_eps_refuse_a_bad_model_before_any_file(tmp_path, capsys):
+def test_plan_tune_eps_and_reproduce_refuse_a_bad_model_before_any_file(tmp_path, capsys):
     p = _file(tmp_path, {"robot": "five-bar", "parameters": {"m3": float("nan")}})
     out = tmp_path / "out"
     for argv in (["plan", "--start", "0", "0.15", "--end", "0", "0.02"],
-                 ["tune-eps"]):
+                 ["tune-eps"], ["reproduce", "--controller", "singular", "--no-gif"]):
         assert main([*argv, "--model", str(p), "--out", str(out)]) == 2
         err = capsys.readouterr().err
         assert "--model" in err and "parameters.m3" in err and "Traceback" not in err
@@ -68,3 +68,36 @@ def test_plan_and_tune_eps_refuse_a_bad_model_before_any_file(tmp_path, capsys):
         class Args:
             model = str(tmp_path / "none.json")
         model_from_file(Args, robots.get("five-bar").build())
+
+
+CAMPAIGN = """[campaign]
+name = "identified"
+case = "paper-table2"
+trials_per_cell = 2
+
+[plant_error_fraction]
+all = 0.1
+"""
+
+
+def test_a_campaign_model_table_sets_the_controller_not_the_plant(tmp_path):
+    """``[model]`` (inline or a model file next to the campaign): the trials' controller has
+    those parameters, the plant's truth is still drawn around the case's defaults; a
+    campaign without it keeps its hash."""
+    from pkmcross.experiments.campaigns.config import ConfigError, load_config, parse_config
+    from pkmcross.experiments.campaigns.trial import TrialContext
+    plain = parse_config(CAMPAIGN)
+    assert "model" not in plain.to_dict()
+    _file(tmp_path, {"robot": "five-bar", "parameters": {"zz11": 0.02, "m3": 0.6}})
+    (tmp_path / "c.toml").write_text(CAMPAIGN + '\n[model]\nfile = "identified.json"\n')
+    cfg, _ = load_config(tmp_path / "c.toml")
+    inline = parse_config(CAMPAIGN + "\n[model]\nparameters = {zz11 = 0.02, m3 = 0.6}\n")
+    assert cfg.model == inline.model == (("m3", 0.6), ("zz11", 0.02))
+    assert cfg.config_hash == inline.config_hash != plain.config_hash
+    ctx = TrialContext(cfg)
+    assert (ctx.controller_model.zz11, ctx.controller_model.m3) == (0.02, 0.6)
+    assert (ctx.model.zz11, ctx.model.m3) == (0.0133, 0.537)      # the plant's nominal
+    with pytest.raises(ConfigError, match=r"model\.parameters.*m3 = -1"):
+        parse_config(CAMPAIGN + "\n[model]\nparameters = {m3 = -1.0}\n")
+    with pytest.raises(ConfigError, match=r"model\.file.*no such file"):
+        parse_config(CAMPAIGN + '\n[model]\nfile = "none.json"\n', str(tmp_path / "c.toml"))

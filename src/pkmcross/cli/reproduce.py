@@ -9,7 +9,8 @@ import time
 import numpy as np
 
 from pkmcross import robots
-from pkmcross.cli.common import OUT_HELP, Progress, UsageError, integer, real, run_directory
+from pkmcross.cli.common import (OUT_HELP, Progress, UsageError, add_model_option, integer,
+                                 model_from_file, real, run_directory)
 from pkmcross.simulation.loop import MAX_OBSERVER_WORK
 
 __all__ = ["add_parser", "run", "Progress", "comparison_md", "RATE_RANGE", "MAX_TRIALS",
@@ -127,6 +128,7 @@ def add_parser(sub):
                    "rest within the torque limit, and report it (metrics 'stop', status "
                    "'stopped'); 'continue' (default) goes on with the planned model")
     p.add_argument("--no-gif", action="store_true", help="skip crossing.gif")
+    add_model_option(p)
     p.set_defaults(func=run)
     return p
 
@@ -323,6 +325,8 @@ def check(args):
                            eps_p=DEFAULT_EPS_P if args.eps_p is None else args.eps_p,
                            row_scale=args.row_scale)
     names = CASES[case].controllers if args.controller == "all" else (args.controller,)
+    if args.model is not None:         # the model file is refused before any work
+        model_from_file(args, entry.build(), (entry.name,))
     if args.on_failed_crossing == "stop" and args.no_observer:
         raise UsageError("--on-failed-crossing stop needs the observer (it tells that a "
                          "crossing failed); leave out --no-observer")
@@ -488,6 +492,8 @@ def run(args) -> int:
     from pkmcross.experiments.cases import case_model_and_reference, run_case, run_trials
     planned = case_model_and_reference(cfg)               # the one planning of the run
     n = check_size(args, cfg, names, planned[1])          # and before the directory exists
+    # --model: the controllers use its parameters, the plant keeps the case's own
+    cmodel = model_from_file(args, planned[0], (robots.by_case(cfg.case).name,))
     from pkmcross.model.workspace import workspace_map
     from pkmcross.viz import plotting
 
@@ -506,12 +512,16 @@ def run(args) -> int:
         rd.stage("simulating")
         model, ref, results = run_case(cfg, names, progress=bar, observe=not args.no_observer,
                                        on_failed_crossing=args.on_failed_crossing,
-                                       planned=planned)
+                                       planned=planned, controller_model=cmodel)
         pending = ((["eps_p_study"] if args.study else []) + (["trials"] if args.trials else [])
                    + ["comparison.md"] + ([] if args.no_gif else ["crossing.gif"]))
         metrics = {"case": ref.name, "complete": False, "pending": pending,
                    "requested": rd.requested, "control_rate_hz": cfg.rate_hz,
                    "config": cfg.to_json(),
+                   "controller_model": (None if args.model is None else
+                                        {"file": str(args.model),
+                                         "note": "the controllers' dynamic parameters; the "
+                                                 "plant keeps the case's own"}),
                    "reference_crossings": [c.to_json() for c in ref.crossings],
                    "controllers": {n: r.metrics
                                    for n, r in results.items()},
@@ -553,7 +563,8 @@ def run(args) -> int:
             for ep in STUDY_EPS_P:
                 c2 = dataclasses.replace(cfg, eps_p=ep)
                 _, _, rr = run_case(c2, STUDY_CONTROLLERS,
-                                    progress=lambda n, f, ep=ep: bar(f"{n} ε_p={ep}"[:12], f))
+                                    progress=lambda n, f, ep=ep: bar(f"{n} ε_p={ep}"[:12], f),
+                                    controller_model=cmodel)
                 study[str(ep)] = {n: r.metrics for n, r in rr.items()}
             metrics["eps_p_study"] = study
             rd.write_json("eps_p_study.json", study)
@@ -563,7 +574,7 @@ def run(args) -> int:
             nt = args.trials
             bar("trials", 0, f"0/{nt}")
             tr = run_trials(cfg, nt, progress=lambda f: bar("trials", f, f"{round(f * nt)}/{nt}"),
-                            planned=planned)
+                            planned=planned, controller_model=cmodel)
             metrics["trials"] = tr
             rd.write_json("trials.json", tr)
             done("trials")

@@ -269,7 +269,7 @@ def case_model_and_reference(cfg: ExperimentConfig):
 
 
 def run_case(cfg: ExperimentConfig, controllers=None, progress=None, observe=False,
-             on_failed_crossing="continue", planned=None):
+             on_failed_crossing="continue", planned=None, controller_model=None):
     """Run the case's reference with each controller on the same plant.
 
     Returns (model, reference, {name: Result}). ``controllers`` defaults to the case's
@@ -280,6 +280,8 @@ def run_case(cfg: ExperimentConfig, controllers=None, progress=None, observe=Fal
     ``on_failed_crossing="stop"`` (needs ``observe``) stops a run whose crossing the
     observer sees fail (see :func:`pkmcross.simulation.simulate`). ``planned``: the
     (model, reference) :func:`case_model_and_reference` gave for this ``cfg``, to reuse.
+    ``controller_model``: the model the controllers (and observers) use when it is not the
+    plant's (e.g. identified parameters, ``--model``); the plant is built from ``model``.
     """
     import dataclasses
     if on_failed_crossing not in ("continue", "stop"):
@@ -291,14 +293,15 @@ def run_case(cfg: ExperimentConfig, controllers=None, progress=None, observe=Fal
     controllers = CASES[cfg.case].controllers if controllers is None else controllers
     model, ref = case_model_and_reference(cfg) if planned is None else planned
     params = plant_params(model, cfg)
+    cm = model if controller_model is None else controller_model
     table = ref.tabulate(control_grid(ref, cfg.rate_hz))      # one sampling for every run
     results = {}
     for name in controllers:
-        ctrl = make_controller(name, model, ref, cfg)
-        obs = make_observer(model, ref, cfg, cfg.sensor) if observe else None
+        ctrl = make_controller(name, cm, ref, cfg)
+        obs = make_observer(cm, ref, cfg, cfg.sensor) if observe else None
         if obs is not None and getattr(getattr(ctrl, "estimator", None), "name", None) == "dgm" \
                 and getattr(ctrl, "_fast", None) is not None:
-            ctrl = make_controller(name, model, ref, dataclasses.replace(cfg, backend="numpy"))
+            ctrl = make_controller(name, cm, ref, dataclasses.replace(cfg, backend="numpy"))
         cb = (lambda f, n=name: progress(n, f)) if progress else None
         # the observer replayed after a compiled run: its own bar (it can take longer)
         ocb = (lambda f, n=name: progress(f"{n} observer", f)) if progress and obs else None
@@ -318,7 +321,7 @@ def run_case(cfg: ExperimentConfig, controllers=None, progress=None, observe=Fal
 
 def run_trials(cfg: ExperimentConfig, n: int, rel: float = 0.1, sensor: SensorModel | None = None,
                controller: str = "singular", progress=None, workers: int | None = None,
-               planned=None) -> dict:
+               planned=None, controller_model=None) -> dict:
     """Repeated trials: each draws plant-parameter errors (±``rel``, uniform, on the case's
     identified parameters) and sensor noise from its own child of
     ``SeedSequence(cfg.seed).spawn(n)``; runs through :func:`pkmcross.experiments.batch.run_batch`.
@@ -329,7 +332,8 @@ def run_trials(cfg: ExperimentConfig, n: int, rel: float = 0.1, sensor: SensorMo
     :func:`pkmcross.simulation.metrics.metric_units`). The metric keys of earlier releases
     still read in the trial rows and the spread, with a DeprecationWarning.
     ``planned``: the (model, reference) :func:`case_model_and_reference` gave for this
-    ``cfg``, to reuse.
+    ``cfg``, to reuse. ``controller_model``: the controller's model when it is not the one
+    the plants are drawn around (``--model``).
     """
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise ValueError(f"number of trials must be a positive integer, got {n!r}")
@@ -345,7 +349,8 @@ def run_trials(cfg: ExperimentConfig, n: int, rel: float = 0.1, sensor: SensorMo
         specs.append(TrialSpec(index=i, params=plant_params(model, cfg, base=perturbed), rng=rng,
                                info={"trial": i, "seed_entropy": ss.entropy,
                                      "spawn_key": list(ss.spawn_key), "parameter_errors": deltas}))
-    rows = run_batch(ref, specs, lambda: make_controller(controller, model, ref, cfg),
+    cm = model if controller_model is None else controller_model
+    rows = run_batch(ref, specs, lambda: make_controller(controller, cm, ref, cfg),
                      lambda params: make_plant(params, cfg), rate_hz=cfg.rate_hz, sensor=sensor,
                      torque_limit=cfg.torque_limit, progress=progress, workers=workers)
     keys = ("status", "peak_abs_effort", "peak_error", "rms_error",

@@ -26,6 +26,14 @@ tables of *factors* — every setting of a trial that may vary::
     [geometry_error_m]                # absolute, m: δ ~ U(-level, level)
     all = 5e-4
 
+An optional ``[model]`` table gives the *controller* other dynamic parameters than the
+case's defaults (e.g. identified ones, issue 24) — the plant's truth is still drawn around
+the case's mechanism::
+
+    [model]
+    file = "ident/identified.json"    # a model file (relative to the campaign file), or
+    # parameters = {zz11 = 0.0135, m3 = 0.55}
+
 A factor's value is a constant (``eps = 0.1``), a grid (``{grid = [...]}``: the cells of the
 campaign are the cartesian product of every gridded factor, in schema order), or a
 distribution drawn per trial: ``{uniform = [lo, hi]}``, ``{normal = [mean, std]}`` (with
@@ -53,12 +61,15 @@ import json
 import math
 import re
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from pkmcross import robots
 from pkmcross.core.errors import InputError
 from pkmcross.experiments.cases import CASES, ExperimentConfig, case_model_and_reference
+from pkmcross.identification.params import declaration_of
+from pkmcross.model.model_file import check_model_data
 from pkmcross.simulation.loop import MAX_SAMPLES
 
 __all__ = ["ConfigError", "Key", "Factor", "CampaignConfig", "schema", "load_config",
@@ -419,6 +430,9 @@ class CampaignConfig:
     description: str = ""
     #: keys the file set explicitly (the rest are defaults); used for cross-key checks
     given: frozenset = field(default_factory=frozenset)
+    #: the controller's dynamic parameters ((name, value), sorted) of a ``[model]`` table;
+    #: empty: the case's defaults
+    model: tuple = ()
 
     def __post_init__(self):
         meta = {"name": self.name, "case": self.case, "trials_per_cell": self.trials_per_cell,
@@ -440,6 +454,7 @@ class CampaignConfig:
         ordered = tuple(by_key[p] for p in sch if p in by_key)
         object.__setattr__(self, "factors", ordered)
         object.__setattr__(self, "given", frozenset(self.given) & frozenset(by_key))
+        object.__setattr__(self, "model", _check_model(dict(self.model), self.case))
         _cross_checks(self, CASES[self.case])
 
     # ---- factors -----------------------------------------------------------------
@@ -482,8 +497,11 @@ class CampaignConfig:
 
     # ---- plain data ----------------------------------------------------------------
     def to_dict(self) -> dict:
-        """The normalised form (JSON-ready; :meth:`from_dict` reads it back)."""
-        return {"format": FORMAT,
+        """The normalised form (JSON-ready; :meth:`from_dict` reads it back). A ``model``
+        entry only when the campaign has a ``[model]`` table (so the hash of a campaign
+        without one is unchanged)."""
+        extra = {"model": dict(self.model)} if self.model else {}
+        return {"format": FORMAT, **extra,
                 "campaign": {"name": self.name, "case": self.case,
                              "description": self.description, "seed": self.seed,
                              "trials_per_cell": self.trials_per_cell,
@@ -500,7 +518,8 @@ class CampaignConfig:
         factors = tuple(Factor.from_dict(k, v) for k, v in d["factors"].items())
         return cls(name=c["name"], case=c["case"], trials_per_cell=c["trials_per_cell"],
                    factors=factors, seed=c["seed"], chunk_size=c["chunk_size"],
-                   description=c["description"], given=frozenset(d.get("given", ())))
+                   description=c["description"], given=frozenset(d.get("given", ())),
+                   model=tuple(sorted((d.get("model") or {}).items())))
 
     def hashed_dict(self) -> dict:
         """What the rows depend on: the normalised form without the execution setting
@@ -523,6 +542,49 @@ class CampaignConfig:
     @property
     def campaign_id(self) -> str:
         return f"{self.name}-{self.config_hash[:10]}"
+
+
+def _check_model(params: dict, case: str) -> tuple:
+    """The ``[model]`` parameters, validated against the case's robot declaration (a model
+    file's rules: known dynamic parameters, finite, masses > 0, friction ≥ 0)."""
+    if not params:
+        return ()
+    entry = robots.by_case(case)
+    try:
+        vals = check_model_data({"robot": entry.name, "parameters": params},
+                                declaration_of(CASES[case].model()), (entry.name,),
+                                source="[model]")
+    except InputError as e:
+        raise ConfigError("model.parameters", str(e)) from None
+    return tuple(sorted(vals.items()))
+
+
+def _model_table(body, source) -> dict:
+    """The parameters of a ``[model]`` table: ``parameters = {…}`` or ``file = "…"`` (a
+    model file, relative to the campaign file's directory)."""
+    keys = set(body)
+    if keys - {"file", "parameters"} or len(keys) != 1:
+        raise ConfigError("model", f"[model] takes one of file = \"identified.json\" or "
+                          f"parameters = {{name = value}}; got {sorted(keys)}")
+    if "parameters" in body:
+        if not isinstance(body["parameters"], dict):
+            raise ConfigError("model.parameters", "expected a table {name = value}")
+        return dict(body["parameters"])
+    f = body["file"]
+    if not isinstance(f, str):
+        raise ConfigError("model.file", f"expected a path, got {_fmt(f)}")
+    p = Path(f)
+    if not p.is_absolute() and source not in (None, "<config>"):
+        p = Path(source).parent / p
+    try:
+        data = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError("model.file", f"{p}: no such file") from None
+    except (OSError, ValueError) as e:
+        raise ConfigError("model.file", f"{p} cannot be read as JSON: {e}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("parameters"), dict):
+        raise ConfigError("model.file", f"{p}: expected a model file with 'parameters'")
+    return dict(data["parameters"])
 
 
 def _level_key(path) -> bool:
@@ -673,10 +735,11 @@ def parse_config(text: str, source: str = "<config>") -> CampaignConfig:
         return ConfigError(key, message, _line_of(lines, sec, name or None) if key else None,
                            source)
 
+    model_body = data.pop("model", None)
     for sec, body in data.items():
         if sec not in SECTIONS:
             near = difflib.get_close_matches(sec, SECTIONS, n=1)
-            tables = ", ".join(f"[{s}]" for s in SECTIONS)
+            tables = ", ".join(f"[{s}]" for s in SECTIONS) + ", [model]"
             raise fail(sec, f"unknown table [{sec}]; expected {tables}"
                        + (f"; did you mean [{near[0]}]?" if near else ""))
         if not isinstance(body, dict):
@@ -719,8 +782,17 @@ def parse_config(text: str, source: str = "<config>") -> CampaignConfig:
             except ConfigError as e:
                 raise e.located(_line_of(lines, sec, name), source) from None
     given = frozenset(f.key for f in factors)
+    model = ()
+    if model_body is not None:
+        if not isinstance(model_body, dict):
+            raise fail("model", f"expected a table [model], got {_fmt(model_body)}")
+        try:
+            model = tuple(sorted(_model_table(model_body, source).items()))
+            model = _check_model(dict(model), case)
+        except ConfigError as e:
+            raise e.located(_line_of(lines, "model", None), source) from None
     try:
-        return CampaignConfig(name=meta["name"], case=case,
+        return CampaignConfig(name=meta["name"], case=case, model=model,
                               trials_per_cell=meta["trials_per_cell"], factors=tuple(factors),
                               seed=meta.get("seed", 0), chunk_size=meta.get("chunk_size", 20),
                               description=meta.get("description", ""), given=given)

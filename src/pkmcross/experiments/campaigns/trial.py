@@ -32,6 +32,7 @@ from pkmcross.control import ThresholdWarning
 from pkmcross.experiments.campaigns.config import CampaignConfig, schema
 from pkmcross.experiments.cases import (ExperimentConfig, case_model_and_reference,
                                         make_controller, make_plant)
+from pkmcross.identification.params import with_values
 from pkmcross.simulation import SensorModel, simulate
 from pkmcross.simulation.loop import control_grid
 
@@ -63,6 +64,10 @@ class TrialContext:
         self.cfg = cfg
         self.model, self.reference = case_model_and_reference(ExperimentConfig(case=cfg.case))
         m = self.model
+        #: the controller's model: the case's, or with the ``[model]`` table's parameters
+        #: (identified ones); the plant's truth is still drawn around ``model``
+        self.controller_model = (with_values(m, dict(cfg.model)) if getattr(cfg, "model", ())
+                                 else m)
         self.joint_names = tuple(m.joint_names)
         # J, E: the unit suffixes of the configuration's keys (sensor.noise_std_{J},
         # loop.torque_limit_{E}); the metric columns carry none (metric_units)
@@ -82,7 +87,7 @@ class TrialContext:
         proto = self._controllers.get(key)
         if proto is not None:
             return proto.copy()
-        ctrl = make_controller(name, self.model, self.reference, ecfg)
+        ctrl = make_controller(name, self.controller_model, self.reference, ecfg)
         if callable(getattr(ctrl, "copy", None)):
             if len(self._controllers) > 16:
                 self._controllers.clear()
