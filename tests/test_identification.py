@@ -24,9 +24,10 @@ from pkmcross.model.robots.three_rpr.model import ThreeRPR
 
 #: τ = W χ + τ₀ against the hand-written eq. (12): rounding only (measured ≤ 1e-15)
 RTOL_REGRESSOR = 1e-12
-#: a 4 s excitation on the KKT plant (no model error but the regularised Coulomb friction
-#: and the zero-order hold), 17-bit encoders: measured errors ≤ 0.4 % (inertial), 0.03 %
-#: (friction); the targets of the 20 s validation are 2 % and 5 %
+#: a 3 s excitation on the KKT plant (no model error but the regularised Coulomb friction
+#: and the zero-order hold), 17-bit encoders: measured errors ≤ 0.33 % (inertial), 0.10 %
+#: (friction), foff21 (0 in the plant) 1.2e-4 N·m; the targets of the 20 s validation are
+#: 2 % and 5 %
 TOL_INERTIAL, TOL_FRICTION = 0.02, 0.01
 
 
@@ -102,10 +103,10 @@ def test_gautier_standard_deviations_match_the_spread_of_the_estimates():
 # ---------------------------------------------------------------- the whole chain
 @pytest.fixture(scope="module")
 def recorded():
-    """A 4 s excitation run on the KKT plant with ±30 % parameters, 17-bit encoders."""
+    """A 3 s excitation run on the KKT plant with ±30 % parameters, 17-bit encoders."""
     entry = robots.get("five-bar")
     m = entry.build()
-    d = design_excitation(m, 4.0, seed=0, candidates=8, polish=0, samples=40, period=3.0)
+    d = design_excitation(m, 3.0, seed=0, candidates=8, polish=0, samples=40, period=2.0)
     t, qm, tau, truth, _ = simulate_recording(entry, m, d.reference, plant="kkt", seed=5,
                                               plant_error_fraction=0.3)
     return m, d, t, qm, tau, truth
