@@ -19,10 +19,11 @@
    moving slower than ``min_speed`` (default 0.05 rad/s, 0.005 m/s) or within ``reversal_s`` (default 2/f_c) of a reversal
    of its rate: the sign of its Coulomb friction is ambiguous there, and the drive's
    stick and the closed loop's response to the friction step make the acceleration jump
-   faster than the filter can follow (measured: residuals 30× larger within 0.1 rad/s of
-   a reversal; zz21 biased by +4 % when those rows are kept; with a window of 1/f_c the
-   95 % intervals covered the truth in 17 of 21 cases, with 2/f_c in 21 of 21 — three
-   tuning recordings, not the validation's).
+   faster than the filter can follow (measured on a KKT-plant recording: residuals 10–36×
+   larger within 0.1 rad/s of a reversal than above 1 rad/s, zz21 biased by +3.9 % when
+   those rows are kept; on three Pinocchio-plant tuning recordings, not the validation's:
+   with a window of 1/f_c the 95 % intervals covered the truth in 17 of 21 cases, with
+   2/f_c in 21 of 21).
 4. **Weighted least squares** with Gautier's standard deviations: an ordinary solution
    χ̂₀ gives each joint's error variance σ_j² = ‖Y_j − W_j χ̂₀‖² / (r_j − b) (r_j rows of
    joint j, b parameters); its rows are divided by σ_j and the weighted system solved,
