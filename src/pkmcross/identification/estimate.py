@@ -8,8 +8,9 @@
    which Gautier's σ assumes) and 3/f_c seconds are cut at each end (the filter's edges).
    The torques are decimated with the rows but not low-passed (``filter_torque=False``): the
    regressor is not filtered either, and a low-pass of τ smears the Coulomb steps that
-   sign(q̇_f) keeps sharp — measured on a KKT-plant recording, a 20 Hz filter of τ biased
-   zz21 by −20 %. A torque held from its sample to the next (a drive's command,
+   sign(q̇_f) keeps sharp — measured on a KKT-plant recording with the rows near reversals
+   kept, a 20 Hz filter of τ biased zz21 by −20 % (+3.9 % unfiltered); with them rejected
+   (step 3) both stay within 0.05 %. A torque held from its sample to the next (a drive's command,
    ``torque_hold=True``) acts on the half-periods on both sides of a sample's centred
    acceleration: it is taken as (τ_{k−1} + τ_k) / 2.
 2. **Stack** (:class:`~pkmcross.identification.regressor.Regressor`): Y = τ_f − τ₀ and
