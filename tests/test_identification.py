@@ -12,9 +12,18 @@ import pytest
 
 from pkmcross import robots
 from pkmcross.cli import main
-from pkmcross.identification import (IdentificationError, Recording, RecordingError, Regressor,
-                                     base_parameters, design_excitation, filtered, identify,
-                                     parse_recording, random_states)
+from pkmcross.identification import (
+    IdentificationError,
+    Recording,
+    RecordingError,
+    Regressor,
+    base_parameters,
+    design_excitation,
+    filtered,
+    identify,
+    parse_recording,
+    random_states,
+)
 from pkmcross.identification.estimate import weighted_least_squares
 from pkmcross.identification.recording import recording_text
 from pkmcross.identification.simulate import simulate_recording

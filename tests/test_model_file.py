@@ -84,7 +84,11 @@ def test_a_campaign_model_table_sets_the_controller_not_the_plant(tmp_path):
     """``[model]`` (inline or a model file next to the campaign): the trials' controller has
     those parameters, the plant's truth is still drawn around the case's defaults; a
     campaign without it keeps its hash."""
-    from pkmcross.experiments.campaigns.config import ConfigError, load_config, parse_config
+    from pkmcross.experiments.campaigns.config import (
+        ConfigError,
+        load_config,
+        parse_config,
+    )
     from pkmcross.experiments.campaigns.trial import TrialContext
     plain = parse_config(CAMPAIGN)
     assert "model" not in plain.to_dict()

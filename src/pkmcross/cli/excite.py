@@ -7,7 +7,14 @@ from __future__ import annotations
 import numpy as np
 
 from pkmcross import robots
-from pkmcross.cli.common import OUT_HELP, Progress, UsageError, integer, real, run_directory
+from pkmcross.cli.common import (
+    OUT_HELP,
+    Progress,
+    UsageError,
+    integer,
+    real,
+    run_directory,
+)
 
 FILES = ("excitation.json", "trajectory.csv", "excitation.png", "DATA.csv", "truth.json")
 ROBOTS = robots.names()

@@ -13,14 +13,31 @@
 Math only: no I/O (the CLI reads and writes the files).
 """
 
-from pkmcross.identification.estimate import (Identification, IdentificationError, filtered,
-                                              identify)
+from pkmcross.identification.estimate import (
+                                              Identification,
+                                              IdentificationError,
+                                              filtered,
+                                              identify,
+)
 from pkmcross.identification.excitation import FourierReference, design_excitation
 from pkmcross.identification.params import declaration_of, declared_values, with_values
 from pkmcross.identification.recording import Recording, RecordingError, parse_recording
 from pkmcross.identification.regressor import Regressor, base_parameters, random_states
 
-__all__ = ["Identification", "IdentificationError", "filtered", "identify", "FourierReference",
-           "design_excitation", "declaration_of", "declared_values", "with_values",
-           "Recording", "RecordingError", "parse_recording", "Regressor", "base_parameters",
-           "random_states"]
+__all__ = [
+                                              "FourierReference",
+                                              "Identification",
+                                              "IdentificationError",
+                                              "Recording",
+                                              "RecordingError",
+                                              "Regressor",
+                                              "base_parameters",
+                                              "declaration_of",
+                                              "declared_values",
+                                              "design_excitation",
+                                              "filtered",
+                                              "identify",
+                                              "parse_recording",
+                                              "random_states",
+                                              "with_values",
+]

@@ -54,8 +54,15 @@ from pkmcross.core.errors import InputError, NumericalError
 from pkmcross.identification.recording import Recording
 from pkmcross.identification.regressor import Regressor, base_parameters, random_states
 
-__all__ = ["IdentificationError", "Identification", "filtered", "identify", "METHOD",
-           "DEFAULTS", "MAX_CONDITION"]
+__all__ = [
+    "DEFAULTS",
+    "MAX_CONDITION",
+    "METHOD",
+    "Identification",
+    "IdentificationError",
+    "filtered",
+    "identify",
+]
 
 METHOD = ("IDIM-LS (Gautier): inverse dynamic model of eq. (12), linear in the base "
           "parameters; zero-phase Butterworth low-pass (filtfilt, order 4) of positions and "

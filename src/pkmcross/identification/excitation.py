@@ -31,7 +31,7 @@ from pkmcross.identification.regressor import Regressor
 from pkmcross.model.mechanism import State
 from pkmcross.reference.base import Reference
 
-__all__ = ["FourierReference", "design_excitation", "Design", "check_excitation"]
+__all__ = ["Design", "FourierReference", "check_excitation", "design_excitation"]
 
 
 def _fade(t, T, fade):
@@ -165,7 +165,7 @@ class FourierReference(Reference):
                           "duration": "s", "fade": "s"}}
 
     @classmethod
-    def from_json(cls, mechanism, data: dict) -> "FourierReference":
+    def from_json(cls, mechanism, data: dict) -> FourierReference:
         return cls(mechanism, data["q0"], data["a"], data["b"], data["period"],
                    data["duration"], data.get("fade", 0.5), data.get("assembly_mode", 1),
                    data.get("working_mode"), data.get("name", "excitation"),

@@ -71,7 +71,7 @@ _READERS = {"FiveBar": _five_bar, "FiveBarDyad": _dyad, "ThreeRPR": _three_rpr}
 
 def declared_values(mechanism) -> dict:
     """Every declared parameter of ``mechanism``'s robot → its value in the model (SI)."""
-    if hasattr(mechanism, "parameters") and isinstance(getattr(mechanism, "parameters"), dict):
+    if hasattr(mechanism, "parameters") and isinstance(mechanism.parameters, dict):
         return {k: float(v) for k, v in mechanism.parameters.items()}
     reader = _READERS.get(type(mechanism).__name__)
     if reader is None:

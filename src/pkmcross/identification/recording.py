@@ -17,8 +17,14 @@ import numpy as np
 
 from pkmcross.core.errors import InputError
 
-__all__ = ["Recording", "RecordingError", "parse_recording", "recording_text", "MIN_SAMPLES",
-           "PERIOD_TOL"]
+__all__ = [
+    "MIN_SAMPLES",
+    "PERIOD_TOL",
+    "Recording",
+    "RecordingError",
+    "parse_recording",
+    "recording_text",
+]
 
 #: fewest rows a recording may have (the filter's edges alone take 2 × 3/f_c seconds)
 MIN_SAMPLES = 200

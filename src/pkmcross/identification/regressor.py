@@ -32,7 +32,7 @@ from pkmcross.model.derive import derive
 from pkmcross.model.idm import torque_classical
 from pkmcross.model.mechanism import State
 
-__all__ = ["Regressor", "default_parameters", "base_parameters", "random_states", "BASE_TOL"]
+__all__ = ["BASE_TOL", "Regressor", "base_parameters", "default_parameters", "random_states"]
 
 #: a column of the (column-normalised) random-state regressor whose pivot |R_kk| is below
 #: this fraction of the first one is a combination of the others (rounding gives ~1e-15)

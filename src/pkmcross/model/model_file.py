@@ -18,7 +18,7 @@ from pathlib import Path
 from pkmcross.core.errors import InputError
 from pkmcross.model.declaration import Robot as Declaration
 
-__all__ = ["ModelFileError", "load_model_file", "check_model_data"]
+__all__ = ["ModelFileError", "check_model_data", "load_model_file"]
 
 #: units whose parameters must be > 0 (masses, inertias), and the friction kinds ≥ 0
 POSITIVE_UNITS = ("kg", "kg·m²")
