@@ -39,7 +39,36 @@ FIGURES = {
                             "pkmcross reproduce --case lpjts --out out/lpjts", "fig4_path.png"),
     "observer_study.png": ("explanation/observer.md", "pkmcross observer-study --out out/study",
                            "observer_study.png"),
+    # a chain (a tuple of lines): run in order, as written, in one working directory, the
+    # output file relative to it
+    "identify/torques.png": ("identify.md", (
+        "pkmcross excite   --robot five-bar --duration 20 --out exc --simulate --seed 0",
+        "pkmcross identify exc/DATA.csv --robot five-bar --out ident"), "ident/torques.png"),
+    "identify/identify_errors.png": ("identify.md", (
+        "python benchmarks/study_identify.py --seeds 20",),
+        "docs/images/identify/identify_errors.png"),
+    "identify/identify_roundtrip.png": ("identify.md", (
+        "python benchmarks/study_identify.py --seeds 20",),
+        "docs/images/identify/identify_roundtrip.png"),
 }
+
+
+def _chain(lines: tuple, cwd: Path) -> None:
+    """Run each line as written in ``cwd``: ``pkmcross ...`` through this Python, ``python
+    X.py ...`` with X relative to the project's root."""
+    cwd.mkdir(parents=True, exist_ok=True)
+    for line in lines:
+        argv = shlex.split(line)
+        if argv[0] == "pkmcross":
+            cmd = [sys.executable, "-m", "pkmcross.cli", *argv[1:]]
+        elif argv[0] == "python":
+            cmd = [sys.executable, str(DOCS.parent / argv[1]), *argv[2:]]
+        else:
+            raise SystemExit(f"cannot run {line!r}")
+        print("+", " ".join(cmd), flush=True)
+        rc = subprocess.run(cmd, cwd=cwd).returncode
+        if rc not in (0, 1):
+            raise SystemExit(f"{line!r} exited {rc}")
 
 
 def _run(command: str, out: Path) -> None:
@@ -62,7 +91,8 @@ def main(argv=None) -> int:
     names = args.only or sorted(FIGURES)
     if args.list:
         for n in names:
-            print(f"{n}: {FIGURES[n][1]}  ({FIGURES[n][0]})")
+            c = FIGURES[n][1]
+            print(f"{n}: {' && '.join(c) if isinstance(c, tuple) else c}  ({FIGURES[n][0]})")
         return 0
     done = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -70,7 +100,10 @@ def main(argv=None) -> int:
             page, command, produced = FIGURES[n]
             if command not in done:
                 done[command] = Path(tmp) / f"run{len(done)}"
-                _run(command, done[command])
+                if isinstance(command, tuple):
+                    _chain(command, done[command])
+                else:
+                    _run(command, done[command])
             src = done[command] / produced
             if not src.exists():
                 raise SystemExit(f"{command!r} wrote no {produced}")

@@ -192,6 +192,7 @@ def test_figures_are_made_by_the_commands_their_pages_show():
     for img, (page, command, _) in make_figures.FIGURES.items():
         assert (DOCS / "images" / img).exists(), img
         text = (DOCS / page).read_text(encoding="utf-8")
-        assert command in text, f"{page} does not show {command!r}, which makes {img}"
+        for line in (command if isinstance(command, tuple) else (command,)):
+            assert line in text, f"{page} does not show {line!r}, which makes {img}"
         if img in shown:
             assert page in shown[img], f"{img} is listed for {page}, shown on {shown[img]}"
