@@ -119,10 +119,10 @@ def run(args) -> int:
     return 0
 
 
-def summary(idn, mech, entry) -> str:
+def summary(idn, mechanism, entry) -> str:
     """The identification's table for the screen."""
     from pkmcross.identification.params import declared_values
-    default = declared_values(mech)
+    default = declared_values(mechanism)
     lines = [f"identified {len(idn.names)} parameters of the {entry.title} from "
              f"{idn.samples_used} equations ({idn.rejected['samples_near_singularity']} samples "
              f"near a singularity and {idn.rejected['rows_slow_joint']} slow-joint rows "
@@ -137,7 +137,7 @@ def summary(idn, mech, entry) -> str:
                      f"[{v - 1.96 * s:11.5g}, {v + 1.96 * s:11.5g}] {default[k]:10.4g}")
     unit = entry.effort_unit
     lines.append("  residual rms per joint: " + ", ".join(
-        f"{j} {r:.3g} {unit}" for j, r in zip(mech.joint_names, idn.residual_rms)))
+        f"{j} {r:.3g} {unit}" for j, r in zip(mechanism.joint_names, idn.residual_rms)))
     return "\n".join(lines)
 
 
@@ -191,12 +191,12 @@ def residual_figure(idn, joints, entry, path):
     plt.close(fig)
 
 
-def parameter_figure(idn, mech, path, truth=None):
+def parameter_figure(idn, mechanism, path, truth=None):
     """Each identified parameter relative to the robot's default value, with its 95 %
     interval (and the truth when known)."""
     from pkmcross.identification.params import declared_values
     plt = _plt()
-    default = declared_values(mech)
+    default = declared_values(mechanism)
     names = list(idn.names)
     ref = np.array([default[k] if default[k] != 0 else 1.0 for k in names])
     v = np.array([idn.parameters[k] for k in names]) / ref

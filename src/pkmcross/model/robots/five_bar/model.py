@@ -32,6 +32,7 @@ import numpy as np
 
 from pkmcross.core.checks import real, real_array
 from pkmcross.core.errors import InputError
+from pkmcross.model.robots.five_bar.declaration import DECLARATION
 from pkmcross.model.mechanism import (Dynamics, Kinematics, Mechanism, State, check_finite,
                                       kernel_direction)
 
@@ -173,6 +174,31 @@ class FiveBar(Mechanism):
 
     #: base joint coordinates and link lengths, m
     geometry_parameter_names = ("A11x", "A11y", "A21x", "A21y", "l11", "l12", "l21", "l22")
+
+    #: the same robot declared (model/robots/five_bar/declaration.py), its parameters named
+    #: one by one (fs11, fs21 for the vector fs): the names identification and model files use
+    declaration = DECLARATION
+
+    def declared_values(self) -> dict:
+        """Every declared parameter → its value here (SI)."""
+        return dict(A11x=self.A11[0], A11y=self.A11[1], A21x=self.A21[0], A21y=self.A21[1],
+                    l11=self.l11, l12=self.l12, l21=self.l21, l22=self.l22, zz11=self.zz11,
+                    zz21=self.zz21, m3=self.m3, fs11=self.fs[0], fs21=self.fs[1],
+                    foff11=self.foff[0], foff21=self.foff[1], fv11=self.fv[0], fv21=self.fv[1],
+                    m12=self.m12, m22=self.m22, c12=self.c12, c22=self.c22, I12=self.I12,
+                    I22=self.I22)
+
+    def with_declared_values(self, values: dict) -> "FiveBar":
+        """A copy with the declared parameters ``values`` (name → SI value) set."""
+        ch: dict = {}
+        for k, v in values.items():
+            if k[:-2] in ("fs", "foff", "fv") and k[-2:] in ("11", "21"):
+                vec = list(ch.get(k[:-2], getattr(self, k[:-2])))
+                vec[0 if k[-2:] == "11" else 1] = float(v)
+                ch[k[:-2]] = tuple(vec)
+            else:
+                ch[k] = float(v)
+        return self.replace(**ch)
 
     def shifted(self, deltas: dict) -> "FiveBar":
         """A copy with geometric values shifted by ``deltas`` (name → m)."""

@@ -40,6 +40,7 @@ from pkmcross.core.checks import real, real_array
 from pkmcross.core.errors import InputError, InputTypeError
 from pkmcross.model.mechanism import Dynamics, Kinematics, Mechanism, State, check_finite
 from pkmcross.model.robots.five_bar.model import FiveBar, _sign_pm
+from pkmcross.model.robots.five_bar_dyad.declaration import DECLARATION
 
 __all__ = ["FiveBarDyad"]
 
@@ -114,6 +115,25 @@ class FiveBarDyad(Mechanism):
     def dynamic_parameter_names(self):
         """The five-bar's (the actuated part), then the dyad's m31, m32, I31, I32."""
         return self.five_bar.dynamic_parameter_names + ("m31", "m32", "I31", "I32")
+
+    #: the same robot declared (model/robots/five_bar_dyad/declaration.py)
+    declaration = DECLARATION
+
+    def declared_values(self) -> dict:
+        """Every declared parameter → its value here (SI): the five-bar's (massless distal
+        links in this declaration) and the dyad's."""
+        fb = self.five_bar.declared_values()
+        for k in ("m12", "m22", "c12", "c22", "I12", "I22"):
+            del fb[k]
+        return dict(fb, Cx=self.C[0], Cy=self.C[1], l31=self.l31, l32=self.l32, m31=self.m31,
+                    m32=self.m32, I31=self.I31, I32=self.I32)
+
+    def with_declared_values(self, values: dict) -> "FiveBarDyad":
+        """A copy with the declared parameters ``values`` (name → SI value) set."""
+        own = {k: float(v) for k, v in values.items() if k in ("m31", "m32", "I31", "I32")}
+        fb = self.five_bar.with_declared_values({k: v for k, v in values.items()
+                                                 if k not in own})
+        return self.replace(five_bar=fb, **own)
 
     def scaled(self, factors: dict) -> "FiveBarDyad":
         import dataclasses

@@ -39,6 +39,7 @@ import numpy as np
 
 from pkmcross.core.errors import InputError
 from pkmcross.model.mechanism import Dynamics, Kinematics, Mechanism, State, check_finite
+from pkmcross.model.robots.three_rpr.declaration import DECLARATION
 
 __all__ = ["ThreeRPR"]
 
@@ -287,6 +288,37 @@ class ThreeRPR(Mechanism):
                  b3=(0.13236, 0.16097), rho_min=0.10, rho_max=0.40)
         p.update(overrides)
         return cls(**p)
+
+    #: the same robot declared (model/robots/three_rpr/declaration.py), its vectors' entries
+    #: named one by one (fs1, fs2, fs3, ...)
+    declaration: ClassVar = DECLARATION
+
+    def declared_values(self) -> dict:
+        """Every declared parameter → its value here (SI)."""
+        p = dict(A1x=self.A1[0], A1y=self.A1[1], A2x=self.A2[0], A2y=self.A2[1], A3x=self.A3[0],
+                 A3y=self.A3[1], b2x=self.b2[0], b2y=self.b2[1], b3x=self.b3[0],
+                 b3y=self.b3[1], rho_min=self.rho_min, rho_max=self.rho_max, m=self.m,
+                 cx=self._cm[0], cy=self._cm[1], Izz=self._Izz)
+        for i in range(3):
+            p.update({f"fs{i + 1}": self.fs[i], f"fv{i + 1}": self.fv[i],
+                      f"I_leg{i + 1}": self.I_leg[i], f"m_slider{i + 1}": self.m_slider[i]})
+        return p
+
+    def with_declared_values(self, values: dict) -> "ThreeRPR":
+        """A copy with the declared parameters ``values`` (name → SI value) set."""
+        ch: dict = {}
+        for k, v in values.items():
+            if k[-1:].isdigit() and k[:-1] in ("fs", "fv", "I_leg", "m_slider"):
+                vec = list(ch.get(k[:-1], getattr(self, k[:-1])))
+                vec[int(k[-1]) - 1] = float(v)
+                ch[k[:-1]] = tuple(vec)
+            elif k in ("cx", "cy"):
+                vec = list(ch.get("c", self._cm))
+                vec[0 if k == "cx" else 1] = float(v)
+                ch["c"] = tuple(vec)
+            else:
+                ch[k] = float(v)
+        return self.replace(**ch)
 
     def replace(self, **changes) -> "ThreeRPR":
         """A copy with some fields changed (e.g. a perturbed model)."""
