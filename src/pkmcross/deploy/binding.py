@@ -1,0 +1,134 @@
+"""The C library from Python, through ``ctypes`` (stdlib).
+
+:class:`CController` opens a controller file (or its bytes) in a library built by
+:func:`~pkmcross.deploy.build.build_library` and calls ``pkm_step`` /
+``pkm_step_desired`` with preallocated C arrays (no numpy per call), so that one step from
+Python costs what ``benchmarks/bench_c.py`` measures."""
+
+from __future__ import annotations
+
+import ctypes
+from pathlib import Path
+
+import numpy as np
+
+from pkmcross.core.errors import InputError
+
+__all__ = ["Library", "CController", "N_DIAG", "CODES"]
+
+N_DIAG = 9
+#: pkm_step codes
+CODES = {0: "ok", 1: "bad reading", 2: "bad time", 3: "numerical", 4: "bad desired sample",
+         -1: "NULL"}
+_D = ctypes.POINTER(ctypes.c_double)
+
+
+class Library:
+    """A loaded ``libpkmcross.so`` with its functions typed."""
+
+    _cache: dict = {}
+
+    def __init__(self, path):
+        self.path = Path(path)
+        lib = ctypes.CDLL(str(self.path))
+        vp, sz, cp = ctypes.c_void_p, ctypes.c_size_t, ctypes.c_char_p
+        for name, res, args in (
+                ("pkm_open", vp, [cp, cp, sz]), ("pkm_open_buffer", vp, [vp, sz, cp, sz]),
+                ("pkm_n_dof", ctypes.c_int, [vp]), ("pkm_n_d", ctypes.c_int, [vp]),
+                ("pkm_reset", None, [vp]), ("pkm_close", None, [vp]),
+                ("pkm_step", ctypes.c_int, [vp, ctypes.c_double, _D, _D, _D]),
+                ("pkm_step_desired", ctypes.c_int, [vp, ctypes.c_double, _D, _D, _D, _D]),
+                ("pkm_sample", ctypes.c_int, [vp, ctypes.c_double, _D]),
+                ("pkm_sample_size", ctypes.c_int, [vp]),
+                ("pkm_t_start", ctypes.c_double, [vp]), ("pkm_t_end", ctypes.c_double, [vp]),
+                ("pkm_rate", ctypes.c_double, [vp]), ("pkm_diagnostics", None, [vp, _D]),
+                ("pkm_strerror", cp, [ctypes.c_int])):
+            f = getattr(lib, name)
+            f.restype, f.argtypes = res, args
+        self.lib = lib
+
+    @classmethod
+    def load(cls, path) -> "Library":
+        key = str(path)
+        if key not in cls._cache:
+            cls._cache[key] = cls(path)
+        return cls._cache[key]
+
+
+class CController:
+    """One ``pkm_controller``: ``step(t, qa, qa_dot) -> (code, tau)`` and
+    ``step_desired(t, qa, qa_dot, sample) -> (code, tau)``; closed when collected."""
+
+    def __init__(self, library: Library, path=None, data: bytes | None = None):
+        self._lib = library.lib
+        err = ctypes.create_string_buffer(512)
+        if data is not None:
+            self._buf = ctypes.create_string_buffer(bytes(data), len(data))
+            h = self._lib.pkm_open_buffer(self._buf, len(data), err, len(err))
+        else:
+            h = self._lib.pkm_open(str(path).encode(), err, len(err))
+        if not h:
+            raise InputError(f"pkm_open refused the controller: {err.value.decode()}")
+        self._h = ctypes.c_void_p(h)
+        self.n = self._lib.pkm_n_dof(self._h)
+        self.nd = self._lib.pkm_n_d(self._h)
+        self.sample_size = self._lib.pkm_sample_size(self._h)
+        arr = ctypes.c_double * max(self.n, 1)
+        self._qa, self._qd, self._tau = arr(), arr(), arr()
+        self._sample = (ctypes.c_double * self.sample_size)()
+        self._diag = (ctypes.c_double * N_DIAG)()
+        self._step = self._lib.pkm_step
+        self._step_desired = self._lib.pkm_step_desired
+
+    @property
+    def t_start(self):
+        return self._lib.pkm_t_start(self._h)
+
+    @property
+    def t_end(self):
+        return self._lib.pkm_t_end(self._h)
+
+    def reset(self):
+        self._lib.pkm_reset(self._h)
+
+    def _load(self, qa, qa_dot):
+        q, d = self._qa, self._qd
+        for i in range(self.n):
+            q[i] = qa[i]
+            d[i] = qa_dot[i]
+
+    def step(self, t, qa, qa_dot):
+        """(code, τ (n,)) of pkm_step."""
+        self._load(qa, qa_dot)
+        code = self._step(self._h, float(t), self._qa, self._qd, self._tau)
+        return code, np.array(self._tau[:self.n])
+
+    def step_desired(self, t, qa, qa_dot, sample):
+        """(code, τ) of pkm_step_desired with a reference sample (the file's row layout)."""
+        self._load(qa, qa_dot)
+        s = self._sample
+        for i, v in enumerate(sample):
+            s[i] = v
+        code = self._step_desired(self._h, float(t), self._qa, self._qd, s, self._tau)
+        return code, np.array(self._tau[:self.n])
+
+    def sample(self, t):
+        """(code, sample) of pkm_sample."""
+        code = self._lib.pkm_sample(self._h, float(t), self._sample)
+        return code, np.array(self._sample[:])
+
+    def diagnostics(self) -> np.ndarray:
+        """sigma, sigma_s, sigma_p, sigma_sp, 1/κ(A), 1/κ(J_d), branch, flags, code."""
+        self._lib.pkm_diagnostics(self._h, self._diag)
+        return np.array(self._diag[:])
+
+    def close(self):
+        if getattr(self, "_h", None):
+            self._lib.pkm_close(self._h)
+            self._h = None
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:       # interpreter shutdown
+            pass

@@ -1,0 +1,556 @@
+/* pkm_control.c: controller file, reference, estimators and control laws of pkmcross.h.
+
+   The laws are the C twins of pkmcross.control.controllers (SingularityCTC, ClassicalCTC,
+   PDFriction) and the estimators of pkmcross.control.estimators (desired, dgm), written once
+   over the generated terms of pkm_model.h. The file format is documented in docs/deploy.md
+   and written by pkmcross.deploy.file. */
+#include <float.h>
+#include <math.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include "pkmcross.h"
+#include "pkm_model.h"
+#include "pkm_idm.h"
+#include "pkm_linalg.h"
+
+#define N_ PKM_MAX_N
+#define ND_ PKM_MAX_ND
+
+/* the models compiled into this library (pkm_models.c, generated), NULL-terminated */
+extern const pkm_model *const pkm_models[];
+
+enum { LAW_SINGULAR = 0, LAW_CLASSIC = 1, LAW_PD = 2 };
+enum { EST_DESIRED = 0, EST_DGM = 1 };
+enum { FORM_EQ20 = 0, FORM_EQ24 = 1 };
+enum { BR_TYPE2 = 0, BR_LPJTS = 1, BR_CLASSICAL = 2, BR_PD = 3, BR_HOLD = 4 };
+
+#define PKM_MAGIC "PKMCTRL"
+#define PKM_VERSION 1u
+#define HEADER_BYTES 208u
+/* a time is on the grid when within this many sample periods of a grid point */
+#define GRID_TOL 1e-6
+
+struct pkm_controller {
+    const pkm_model *m;
+    int n, nd, np, law, est, form, row_scale, has_limit, has_v, n_rows, ss;
+    double rate, t0, eps, eps_s, eps_p, eps_sp, eps_dgm, rcond, vc;
+    double W[N_], Kp[N_ * N_], Kd[N_ * N_], limit[N_], v[N_];
+    const double *p, *rows;              /* into the block allocated by pkm_open */
+    /* state */
+    double last_tau[N_], diag[PKM_N_DIAG];
+    int have_est;
+    double est_x[N_], est_xd[N_], est_t, est_qd[ND_], est_qdd[ND_];
+    unsigned char *block;
+};
+
+/* ------------------------------------------------------------------ file */
+static uint32_t crc32_bytes(const unsigned char *b, size_t n) {
+    uint32_t c = 0xFFFFFFFFu;
+    for (size_t i = 0; i < n; i++) {
+        c ^= b[i];
+        for (int k = 0; k < 8; k++) c = (c >> 1) ^ (0xEDB88320u & (0u - (c & 1u)));
+    }
+    return c ^ 0xFFFFFFFFu;
+}
+
+static uint32_t rd_u32(const unsigned char *b) {
+    return (uint32_t)b[0] | ((uint32_t)b[1] << 8) | ((uint32_t)b[2] << 16) | ((uint32_t)b[3] << 24);
+}
+static int32_t rd_i32(const unsigned char *b) { return (int32_t)rd_u32(b); }
+static uint64_t rd_u64(const unsigned char *b) { return (uint64_t)rd_u32(b) | ((uint64_t)rd_u32(b + 4) << 32); }
+static double rd_f64(const unsigned char *b) {
+    uint64_t u = rd_u64(b);
+    double d;
+    memcpy(&d, &u, sizeof d);
+    return d;
+}
+
+static void set_err(char *err, size_t len, const char *msg, const char *path) {
+    if (err && len) snprintf(err, len, "%s%s%s", path ? path : "", path ? ": " : "", msg);
+}
+
+static int all_finite(int n, const double *v) {
+    for (int i = 0; i < n; i++) if (!isfinite(v[i])) return 0;
+    return 1;
+}
+
+/* parse and check the file in b (len bytes, owned by the caller); NULL + err on failure */
+static pkm_controller *parse(const unsigned char *b, size_t len, char *err, size_t err_len,
+                             const char *path) {
+    char msg[256];
+    if (sizeof(double) != 8 || sizeof(uint64_t) != 8) { set_err(err, err_len, "doubles are not 64-bit on this platform", path); return NULL; }
+    if (len < 16 || memcmp(b, PKM_MAGIC, 8) != 0) {
+        set_err(err, err_len, "not a pkmcross controller file (no PKMCTRL magic at its start)", path);
+        return NULL;
+    }
+    uint32_t ver = rd_u32(b + 8);
+    if (ver != PKM_VERSION) {
+        snprintf(msg, sizeof msg, "controller file version %u; this library reads version %u "
+                 "(re-export it with this pkmcross)", (unsigned)ver, (unsigned)PKM_VERSION);
+        set_err(err, err_len, msg, path);
+        return NULL;
+    }
+    if (len < HEADER_BYTES + 4) {
+        snprintf(msg, sizeof msg, "truncated: %zu bytes, shorter than the %u-byte header", len, HEADER_BYTES + 4);
+        set_err(err, err_len, msg, path);
+        return NULL;
+    }
+    uint64_t total = rd_u64(b + 16);
+    if (total != (uint64_t)len) {
+        snprintf(msg, sizeof msg, "%s: %zu bytes, the header says %llu",
+                 (uint64_t)len < total ? "truncated" : "trailing bytes", len, (unsigned long long)total);
+        set_err(err, err_len, msg, path);
+        return NULL;
+    }
+    uint32_t crc = rd_u32(b + len - 4), got = crc32_bytes(b, len - 4);
+    if (crc != got) {
+        snprintf(msg, sizeof msg, "corrupted: checksum %08x, the file says %08x", (unsigned)got, (unsigned)crc);
+        set_err(err, err_len, msg, path);
+        return NULL;
+    }
+    char robot[33], key[25];
+    memcpy(robot, b + 24, 32); robot[32] = 0;
+    memcpy(key, b + 56, 24); key[24] = 0;
+    const pkm_model *m = NULL;
+    for (int i = 0; pkm_models[i]; i++) if (strcmp(pkm_models[i]->name, robot) == 0) m = pkm_models[i];
+    if (!m) {
+        snprintf(msg, sizeof msg, "robot '%.32s' is not compiled into this library", robot);
+        set_err(err, err_len, msg, path);
+        return NULL;
+    }
+    if (strcmp(m->key, key) != 0) {
+        snprintf(msg, sizeof msg, "robot '%.32s' was exported with model key %.24s, this library "
+                 "has %s (export and library from different declarations)", robot, key, m->key);
+        set_err(err, err_len, msg, path);
+        return NULL;
+    }
+    int32_t I[12];
+    for (int i = 0; i < 12; i++) I[i] = rd_i32(b + 80 + 4 * i);
+    int law = I[0], est = I[1], form = I[2], rs = I[3], n = I[4], nd = I[5], np = I[6];
+    int has_limit = I[7], has_v = I[8], n_rows = I[9], ss = I[10];
+    if (n != m->n_dof || nd != m->n_d || np != m->n_p) {
+        snprintf(msg, sizeof msg, "sizes n_dof=%d n_d=%d n_p=%d; robot '%s' has %d, %d, %d",
+                 n, nd, np, m->name, m->n_dof, m->n_d, m->n_p);
+        set_err(err, err_len, msg, path);
+        return NULL;
+    }
+    if (law < 0 || law > 2 || est < 0 || est > 1 || form < 0 || form > 1 || rs < 0 || rs > 1
+        || (has_limit != 0 && has_limit != 1) || (has_v != 0 && has_v != 1)) {
+        snprintf(msg, sizeof msg, "unknown option codes law=%d estimator=%d form=%d row_scale=%d",
+                 law, est, form, rs);
+        set_err(err, err_len, msg, path);
+        return NULL;
+    }
+    if (ss != 6 * n + 3 * nd || n_rows < 1) {
+        snprintf(msg, sizeof msg, "reference of %d rows of %d values; expected >= 1 rows of %d",
+                 n_rows, ss, 6 * n + 3 * nd);
+        set_err(err, err_len, msg, path);
+        return NULL;
+    }
+    if (law == LAW_SINGULAR && nd != n) {
+        set_err(err, err_len, "the singularity-crossing law needs n_d = n_dof (eq. 40)", path);
+        return NULL;
+    }
+    size_t n_data = (size_t)np + (size_t)(3 * n + 2 * n * n) + (size_t)n_rows * (size_t)ss;
+    if ((uint64_t)len != (uint64_t)HEADER_BYTES + 8u * n_data + 4u) {
+        snprintf(msg, sizeof msg, "%zu bytes; its sizes need %llu", len,
+                 (unsigned long long)(HEADER_BYTES + 8u * n_data + 4u));
+        set_err(err, err_len, msg, path);
+        return NULL;
+    }
+    unsigned char *block = malloc(sizeof(pkm_controller) + 8u * n_data + 16u);
+    if (!block) { set_err(err, err_len, "out of memory", path); return NULL; }
+    pkm_controller *c = (pkm_controller *)block;
+    memset(c, 0, sizeof *c);
+    double *data = (double *)(block + ((sizeof(pkm_controller) + 15u) & ~(size_t)15u));
+    for (size_t i = 0; i < n_data; i++) data[i] = rd_f64(b + HEADER_BYTES + 8u * i);
+    c->block = block;
+    c->m = m; c->n = n; c->nd = nd; c->np = np; c->law = law; c->est = est; c->form = form;
+    c->row_scale = rs; c->has_limit = has_limit; c->has_v = has_v; c->n_rows = n_rows; c->ss = ss;
+    double *D[10] = {&c->rate, &c->t0, &c->eps, &c->eps_s, &c->eps_p, &c->eps_sp, &c->eps_dgm,
+                     &c->rcond, &c->vc, NULL};
+    for (int i = 0; i < 9; i++) *D[i] = rd_f64(b + 128 + 8 * i);
+    const double *q = data;
+    c->p = q; q += np;
+    memcpy(c->W, q, sizeof(double) * (size_t)n); q += n;
+    memcpy(c->Kp, q, sizeof(double) * (size_t)(n * n)); q += n * n;
+    memcpy(c->Kd, q, sizeof(double) * (size_t)(n * n)); q += n * n;
+    memcpy(c->limit, q, sizeof(double) * (size_t)n); q += n;
+    memcpy(c->v, q, sizeof(double) * (size_t)n); q += n;
+    c->rows = q;
+    const char *bad = NULL;
+    if (!(c->rate > 0) || !isfinite(c->rate) || !isfinite(c->t0)) bad = "rate or t0 not finite and > 0";
+    else if (!all_finite(np, c->p)) bad = "a parameter is not finite";
+    else if (!all_finite(n, c->W) || !all_finite(n * n, c->Kp) || !all_finite(n * n, c->Kd)
+             || !all_finite(n, c->limit) || !all_finite(n, c->v)) bad = "a gain, weight, limit or v is not finite";
+    else if (!all_finite(n_rows * ss, c->rows)) bad = "the reference holds NaN or Inf";
+    else {
+        for (int i = 0; i < n; i++) if (!(c->W[i] > 0)) bad = "a platform weight is <= 0";
+        double th[4] = {c->eps, c->eps_s, c->eps_p, c->eps_sp};
+        for (int i = 0; i < 4; i++) if (!(th[i] > 0 && th[i] < 0.5)) bad = "a threshold is outside (0, 0.5)";
+        if (!(c->eps_dgm > 0 && c->eps_dgm < 0.5)) bad = "the DGM threshold is outside (0, 0.5)";
+        if (!(c->rcond > 0 && c->rcond < 1)) bad = "rcond is outside (0, 1)";
+        if (!(c->vc >= 0) || !isfinite(c->vc)) bad = "the Coulomb velocity is negative or not finite";
+        if (has_limit) for (int i = 0; i < n; i++) if (!(c->limit[i] > 0)) bad = "a torque limit is <= 0";
+    }
+    if (bad) {
+        set_err(err, err_len, bad, path);
+        free(block);
+        return NULL;
+    }
+    pkm_reset(c);
+    return c;
+}
+
+pkm_controller *pkm_open_buffer(const void *data, size_t len, char *err, size_t err_len) {
+    if (!data) { set_err(err, err_len, "no data", NULL); return NULL; }
+    return parse((const unsigned char *)data, len, err, err_len, NULL);
+}
+
+pkm_controller *pkm_open(const char *path, char *err, size_t err_len) {
+    if (!path) { set_err(err, err_len, "no path", NULL); return NULL; }
+    FILE *f = fopen(path, "rb");
+    if (!f) { set_err(err, err_len, "cannot be opened (missing or unreadable)", path); return NULL; }
+    long len = -1;
+    if (fseek(f, 0, SEEK_END) == 0) len = ftell(f);
+    if (len < 0 || fseek(f, 0, SEEK_SET) != 0) { fclose(f); set_err(err, err_len, "cannot be read", path); return NULL; }
+    unsigned char *buf = malloc((size_t)len + 1u);
+    if (!buf) { fclose(f); set_err(err, err_len, "out of memory", path); return NULL; }
+    size_t got = fread(buf, 1, (size_t)len, f);
+    fclose(f);
+    pkm_controller *c = NULL;
+    if (got != (size_t)len) set_err(err, err_len, "read error", path);
+    else c = parse(buf, (size_t)len, err, err_len, path);
+    free(buf);
+    return c;
+}
+
+void pkm_close(pkm_controller *c) { if (c) free(c->block); }
+int pkm_n_dof(const pkm_controller *c) { return c ? c->n : PKM_NULL; }
+int pkm_n_d(const pkm_controller *c) { return c ? c->nd : PKM_NULL; }
+int pkm_sample_size(const pkm_controller *c) { return c ? c->ss : PKM_NULL; }
+double pkm_t_start(const pkm_controller *c) { return c ? c->t0 : NAN; }
+double pkm_t_end(const pkm_controller *c) { return c ? c->t0 + (c->n_rows - 1) / c->rate : NAN; }
+double pkm_rate(const pkm_controller *c) { return c ? c->rate : NAN; }
+
+void pkm_reset(pkm_controller *c) {
+    if (!c) return;
+    memset(c->last_tau, 0, sizeof c->last_tau);
+    memset(c->diag, 0, sizeof c->diag);
+    c->have_est = 0;
+}
+
+void pkm_diagnostics(const pkm_controller *c, double *out) {
+    if (c && out) memcpy(out, c->diag, sizeof c->diag);
+}
+
+const char *pkm_strerror(int code) {
+    switch (code) {
+    case PKM_OK: return "computed";
+    case PKM_BAD_READING: return "encoder reading holds NaN or Inf; previous torque held";
+    case PKM_BAD_TIME: return "time not finite or outside the reference; previous torque held";
+    case PKM_NUMERICAL: return "model could not be evaluated; previous torque held";
+    case PKM_BAD_DESIRED: return "given reference sample holds NaN or Inf; previous torque held";
+    case PKM_NULL: return "NULL controller or array";
+    default: return "unknown code";
+    }
+}
+
+/* ------------------------------------------------------------------ reference */
+static double hermite(double p0, double d0, double p1, double d1, double s, double h) {
+    /* cubic Hermite on [0, 1] of values p and derivatives d (per second, h s per sample) */
+    double s2 = s * s, s3 = s2 * s;
+    return (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * h * d0
+           + (-2 * s3 + 3 * s2) * p1 + (s3 - s2) * h * d1;
+}
+
+int pkm_sample(const pkm_controller *c, double t, double *out) {
+    if (!c || !out) return PKM_NULL;
+    if (!isfinite(t)) return PKM_BAD_TIME;
+    double s = (t - c->t0) * c->rate;
+    double last = (double)(c->n_rows - 1);
+    if (s < -GRID_TOL || s > last + GRID_TOL) return PKM_BAD_TIME;
+    double k = floor(s + 0.5);
+    if (fabs(s - k) <= GRID_TOL) {
+        memcpy(out, c->rows + (size_t)k * (size_t)c->ss, sizeof(double) * (size_t)c->ss);
+        return PKM_OK;
+    }
+    int k0 = (int)floor(s);
+    const double *r0 = c->rows + (size_t)k0 * (size_t)c->ss, *r1 = r0 + c->ss;
+    double f = s - k0, h = 1.0 / c->rate;
+    int n = c->n, nd = c->nd;
+    /* blocks (value, derivative): qa|qa_dot, qa_dot|qa_ddot, x|x_dot, x_dot|x_ddot,
+       qd|qd_dot, qd_dot|qd_ddot; accelerations (derivative unknown) linear */
+    int off[3] = {0, 3 * n, 6 * n}, len[3] = {n, n, nd};
+    for (int g = 0; g < 3; g++) {
+        int a = off[g], m = len[g];
+        for (int i = 0; i < m; i++) {
+            out[a + i] = hermite(r0[a + i], r0[a + m + i], r1[a + i], r1[a + m + i], f, h);
+            out[a + m + i] = hermite(r0[a + m + i], r0[a + 2 * m + i], r1[a + m + i],
+                                     r1[a + 2 * m + i], f, h);
+            out[a + 2 * m + i] = (1 - f) * r0[a + 2 * m + i] + f * r1[a + 2 * m + i];
+        }
+    }
+    return PKM_OK;
+}
+
+/* ------------------------------------------------------------------ estimators */
+typedef struct { double qa[N_], qd[ND_], x[N_], qa_dot[N_], qd_dot[ND_], x_dot[N_]; } state;
+
+static void eval_kin(const pkm_controller *c, const state *s, pkm_kin *k) {
+    c->m->kinematics(s->x, s->qa, s->qd, s->x_dot, s->qa_dot, s->qd_dot, c->p, k);
+}
+
+/* Newton on the closures h(x, qa) = 0 in x from x (in place); 0 when converged */
+static int dgm_newton(const pkm_controller *c, const double *qa, double *x, const double *qd) {
+    int n = c->n, nd = c->nd;
+    double h[N_], ha[ND_], dx[N_], zero[N_ + ND_] = {0};
+    pkm_kin k;
+    for (int it = 0; it < 40; it++) {
+        c->m->closures(x, qa, qd, c->p, h, ha);
+        c->m->kinematics(x, qa, qd, zero, zero, zero, c->p, &k);
+        if (!all_finite(n, h)) return 1;
+        if (pkm_solve(n, k.A, 1, h, dx)) {
+            double P[N_ * N_];
+            pkm_pinv(n, n, k.A, 1e-12, P);
+            pkm_mv(n, n, P, h, dx);
+        }
+        double step = 0.0;
+        for (int i = 0; i < n; i++) { x[i] -= dx[i]; step = fmax(step, fabs(dx[i]) / c->W[i]); }
+        if (!all_finite(n, x)) return 1;
+        if (step <= 1e-14) return 0;
+    }
+    return 2;
+}
+
+/* Newton on h_a(x, qa, qd) = 0 in qd (Jd = -dh_a/dqd) from qd (in place) */
+static int passive_newton(const pkm_controller *c, const double *x, const double *qa, double *qd) {
+    int nd = c->nd;
+    double h[N_], ha[ND_], dq[ND_], zero[N_ + ND_] = {0};
+    pkm_kin k;
+    for (int it = 0; it < 40; it++) {
+        c->m->closures(x, qa, qd, c->p, h, ha);
+        c->m->kinematics(x, qa, qd, zero, zero, zero, c->p, &k);
+        if (!all_finite(nd, ha)) return 1;
+        if (pkm_solve(nd, k.Jd, 1, ha, dq)) return 1;
+        double step = 0.0;
+        for (int i = 0; i < nd; i++) { qd[i] += dq[i]; step = fmax(step, fabs(dq[i])); }
+        if (!all_finite(nd, qd)) return 1;
+        if (step <= 1e-14) return 0;
+    }
+    return 2;
+}
+
+/* the least-squares solution of [M (m, n); k^T] y = [r; k.prior] (numpy lstsq, rcond eps) */
+static void extended_lstsq(int n, const double *M, const double *k, const double *r,
+                           double kprior, double *y) {
+    double E[(PKM_LA_MAX) * PKM_LA_MAX], rhs[PKM_LA_MAX], P[PKM_LA_MAX * PKM_LA_MAX];
+    memcpy(E, M, sizeof(double) * (size_t)(n * n));
+    memcpy(E + n * n, k, sizeof(double) * (size_t)n);
+    memcpy(rhs, r, sizeof(double) * (size_t)n);
+    rhs[n] = kprior;
+    pkm_pinv(n + 1, n, E, DBL_EPSILON * (n + 1), P);
+    pkm_mv(n, n + 1, P, rhs, y);
+}
+
+/* DGMEstimator.estimate: 0, or 1 when the estimate was projected (flag) */
+static int estimate_dgm(pkm_controller *c, double t, const double *qa, const double *qa_dot,
+                        const state *des, state *s) {
+    int n = c->n, nd = c->nd, flag = 0;
+    double pred[N_], xd_prior[N_], prev_d[ND_], zero[N_ + ND_] = {0};
+    if (!c->have_est) {
+        memcpy(pred, des->x, sizeof pred);
+        memset(xd_prior, 0, sizeof xd_prior);
+        memcpy(prev_d, des->qd, sizeof prev_d);
+    } else {
+        double dt = t - c->est_t;
+        for (int i = 0; i < n; i++) { pred[i] = c->est_x[i] + c->est_xd[i] * dt; xd_prior[i] = c->est_xd[i]; }
+        for (int i = 0; i < nd; i++) prev_d[i] = c->est_qd[i] + c->est_qdd[i] * dt;
+    }
+    memset(s, 0, sizeof *s);
+    memcpy(s->qa, qa, sizeof(double) * (size_t)n);
+    memcpy(s->qa_dot, qa_dot, sizeof(double) * (size_t)n);
+    memcpy(s->x, pred, sizeof(double) * (size_t)n);
+    if (dgm_newton(c, qa, s->x, prev_d)) { memcpy(s->x, pred, sizeof pred); flag = 1; }
+    memcpy(s->qd, prev_d, sizeof(double) * (size_t)nd);
+    if (nd && passive_newton(c, s->x, qa, s->qd)) { memcpy(s->qd, prev_d, sizeof prev_d); flag = 1; }
+    pkm_kin k;
+    c->m->kinematics(s->x, qa, s->qd, zero, zero, zero, c->p, &k);
+    double Aw[N_ * N_], kv[N_], rhs[N_], y[N_];
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < n; j++) Aw[i * n + j] = k.A[i * n + j] / c->W[j];
+    double sig = pkm_sigma_blend(pkm_inv_cond(n, n, Aw, kv), c->eps_dgm);
+    pkm_mv(n, n, k.B, qa_dot, rhs);
+    for (int i = 0; i < n; i++) rhs[i] = -rhs[i];
+    if (sig > 0 && pkm_solve(n, k.A, 1, rhs, y) == 0)
+        for (int i = 0; i < n; i++) s->x_dot[i] += sig * y[i];
+    else if (sig > 0) flag = 1;
+    if (sig < 1) {
+        double nk = 0.0, kp = 0.0;
+        for (int i = 0; i < n; i++) { kv[i] /= c->W[i]; nk += kv[i] * kv[i]; }
+        nk = sqrt(nk);
+        for (int i = 0; i < n; i++) { kv[i] /= nk; kp += kv[i] * xd_prior[i]; }
+        extended_lstsq(n, k.A, kv, rhs, kp, y);
+        for (int i = 0; i < n; i++) s->x_dot[i] += (1 - sig) * y[i];
+    }
+    if (!all_finite(n, s->x_dot)) { memcpy(s->x_dot, xd_prior, sizeof xd_prior); flag = 1; }
+    if (nd) {
+        double kd[ND_], rd[ND_], yd[ND_], qdd_prior[ND_] = {0};
+        if (c->have_est) memcpy(qdd_prior, c->est_qdd, sizeof qdd_prior);
+        double sp = pkm_sigma_blend(pkm_inv_cond(nd, nd, k.Jd, kd), c->eps_dgm);
+        pkm_mv(nd, n, k.Jx, s->x_dot, rd);
+        pkm_mv(nd, n, k.Ja, qa_dot, yd);
+        for (int i = 0; i < nd; i++) rd[i] -= yd[i];
+        if (sp > 0 && pkm_solve(nd, k.Jd, 1, rd, yd) == 0)
+            for (int i = 0; i < nd; i++) s->qd_dot[i] += sp * yd[i];
+        if (sp < 1) {
+            double kp = 0.0;
+            for (int i = 0; i < nd; i++) kp += kd[i] * qdd_prior[i];
+            extended_lstsq(nd, k.Jd, kd, rd, kp, yd);
+            for (int i = 0; i < nd; i++) s->qd_dot[i] += (1 - sp) * yd[i];
+        }
+    }
+    memcpy(c->est_x, s->x, sizeof c->est_x);
+    memcpy(c->est_xd, s->x_dot, sizeof c->est_xd);
+    memcpy(c->est_qd, s->qd, sizeof c->est_qd);
+    memcpy(c->est_qdd, s->qd_dot, sizeof c->est_qdd);
+    c->est_t = t;
+    c->have_est = 1;
+    return flag;
+}
+
+/* ------------------------------------------------------------------ the step */
+static void desired_state(const pkm_controller *c, const double *r, state *s, double *qa_ddot) {
+    int n = c->n, nd = c->nd;
+    memset(s, 0, sizeof *s);
+    memcpy(s->qa, r, sizeof(double) * (size_t)n);
+    memcpy(s->qa_dot, r + n, sizeof(double) * (size_t)n);
+    memcpy(qa_ddot, r + 2 * n, sizeof(double) * (size_t)n);
+    memcpy(s->x, r + 3 * n, sizeof(double) * (size_t)n);
+    memcpy(s->x_dot, r + 4 * n, sizeof(double) * (size_t)n);
+    memcpy(s->qd, r + 6 * n, sizeof(double) * (size_t)nd);
+    memcpy(s->qd_dot, r + 6 * n + nd, sizeof(double) * (size_t)nd);
+}
+
+/* tau of the law at the reference sample r; 0, or PKM_NUMERICAL */
+static int compute(pkm_controller *c, double t, const double *qa, const double *qa_dot,
+                   const double *r, double *tau) {
+    int n = c->n, nd = c->nd;
+    state des, s;
+    double qtdd[N_], u[N_], e[N_], ed[N_], Mm[N_ * N_], h[N_];
+    pkm_kin k;
+    pkm_dyn d;
+    desired_state(c, r, &des, qtdd);
+    for (int i = 0; i < n; i++) { e[i] = des.qa[i] - qa[i]; ed[i] = des.qa_dot[i] - qa_dot[i]; }
+    double *dg = c->diag;
+    for (int i = 0; i < PKM_N_DIAG; i++) dg[i] = 0.0;
+    if (c->law == LAW_PD) {
+        c->m->dynamics(des.x, des.qa, des.qd, des.x_dot, des.qa_dot, des.qd_dot, c->p, c->vc, &d);
+        double a[N_], b[N_];
+        pkm_mv(n, n, c->Kp, e, a);
+        pkm_mv(n, n, c->Kd, ed, b);
+        for (int i = 0; i < n; i++) tau[i] = a[i] + b[i] + d.ca[i];
+        dg[6] = BR_PD;
+        return all_finite(n, tau) ? PKM_OK : PKM_NUMERICAL;
+    }
+    /* u = q_t'' + Kd (q_t' - qa') + Kp (q_t - qa), eq. (55) */
+    pkm_mv(n, n, c->Kd, ed, u);
+    pkm_mv(n, n, c->Kp, e, h);
+    for (int i = 0; i < n; i++) u[i] += qtdd[i] + h[i];
+    if (c->est == EST_DGM) {
+        if (estimate_dgm(c, t, qa, qa_dot, &des, &s)) dg[7] = 1;
+    } else {
+        s = des;
+    }
+    eval_kin(c, &s, &k);
+    c->m->dynamics(s.x, s.qa, s.qd, s.x_dot, s.qa_dot, s.qd_dot, c->p, c->vc, &d);
+    pkm_weight_terms(&k, &d, n, nd, c->W);
+    if (!all_finite(n * n, k.A) || !all_finite(n * n, k.B) || !all_finite(nd * nd, k.Jd))
+        return PKM_NUMERICAL;
+    double vn[N_], vd[ND_];
+    double ikA = pkm_inv_cond(n, n, k.A, vn);
+    double ikJ = nd ? pkm_inv_cond(nd, nd, k.Jd, vd) : 1.0;
+    dg[4] = ikA; dg[5] = ikJ;
+    if (c->law == LAW_CLASSIC) {
+        if (pkm_joint_space_classical(&k, &d, n, nd, c->rcond, Mm, h)) return PKM_NUMERICAL;
+        pkm_mv(n, n, Mm, u, tau);
+        double big = DBL_MAX / 1e10;
+        for (int i = 0; i < n; i++) {
+            tau[i] += h[i];
+            if (tau[i] > big) tau[i] = big;
+            if (tau[i] < -big) tau[i] = -big;
+        }
+        dg[6] = BR_CLASSICAL;
+        return all_finite(n, tau) ? PKM_OK : PKM_NUMERICAL;
+    }
+    double sg = pkm_sigma_blend(ikA, c->eps), sgs = pkm_sigma_blend(ikA, c->eps_s);
+    double sp = pkm_sigma_blend(ikJ, c->eps_p), sps = pkm_sigma_blend(ikJ, c->eps_sp);
+    dg[0] = sg; dg[1] = sgs; dg[2] = sp; dg[3] = sps;
+    double pinv[N_ * ND_], JTt[ND_ * N_];
+    int have_kernel = 1, rc;
+    if (sp < 1.0 && c->form == FORM_EQ20) {
+        rc = pkm_joint_space_lpjts_lambda(&k, &d, n, nd, sp, sps, 1e-13, c->row_scale, Mm, h);
+        have_kernel = 0;
+        dg[6] = BR_LPJTS;
+    } else if (sp < 1.0) {
+        rc = pkm_joint_space_lpjts(&k, &d, n, nd, sp, sps, 1e-13, c->row_scale, Mm, h, pinv, JTt);
+        dg[6] = BR_LPJTS;
+    } else {
+        rc = pkm_joint_space_type2(&k, &d, n, nd, sg, sgs, 1e-13, c->row_scale, vn, Mm, h, pinv, JTt);
+        dg[6] = BR_TYPE2;
+    }
+    if (rc) return PKM_NUMERICAL;
+    if (c->has_v && have_kernel) {                 /* h += (I - pinv JTt) v, eq. (19) */
+        double PJ[N_ * N_], w[N_];
+        int m2 = (dg[6] == BR_TYPE2) ? n : nd;
+        pkm_mm(n, m2, n, pinv, JTt, PJ);
+        for (int i = 0; i < n; i++) PJ[i * n + i] -= 1.0;
+        pkm_mv(n, n, PJ, c->v, w);
+        for (int i = 0; i < n; i++) h[i] -= w[i];
+    }
+    pkm_mv(n, n, Mm, u, tau);
+    for (int i = 0; i < n; i++) tau[i] += h[i];
+    return all_finite(n, tau) ? PKM_OK : PKM_NUMERICAL;
+}
+
+static int hold(pkm_controller *c, int code, double *tau) {
+    memcpy(tau, c->last_tau, sizeof(double) * (size_t)c->n);
+    for (int i = 0; i < PKM_N_DIAG; i++) c->diag[i] = 0.0;
+    c->diag[6] = BR_HOLD;
+    c->diag[8] = code;
+    return code;
+}
+
+int pkm_step_desired(pkm_controller *c, double t, const double *qa, const double *qa_dot,
+                     const double *sample, double *tau) {
+    if (!c || !qa || !qa_dot || !sample || !tau) return PKM_NULL;
+    int n = c->n;
+    if (!isfinite(t)) return hold(c, PKM_BAD_TIME, tau);
+    if (!all_finite(n, qa) || !all_finite(n, qa_dot)) return hold(c, PKM_BAD_READING, tau);
+    if (!all_finite(c->ss, sample)) return hold(c, PKM_BAD_DESIRED, tau);
+    double out[N_];
+    int rc = compute(c, t, qa, qa_dot, sample, out);
+    if (rc != PKM_OK) return hold(c, rc, tau);
+    int limited = 0;
+    if (c->has_limit) {
+        for (int i = 0; i < n; i++) {
+            double l = c->limit[i];
+            if (out[i] > l || out[i] < -l) { out[i] = out[i] > l ? l : -l; limited = 1; }
+        }
+    }
+    if (limited) c->diag[7] += 2;
+    memcpy(c->last_tau, out, sizeof(double) * (size_t)n);
+    memcpy(tau, out, sizeof(double) * (size_t)n);
+    return PKM_OK;
+}
+
+int pkm_step(pkm_controller *c, double t, const double *qa, const double *qa_dot, double *tau) {
+    if (!c || !qa || !qa_dot || !tau) return PKM_NULL;
+    double r[6 * N_ + 3 * ND_];
+    if (!isfinite(t)) return hold(c, PKM_BAD_TIME, tau);
+    if (!all_finite(c->n, qa) || !all_finite(c->n, qa_dot)) return hold(c, PKM_BAD_READING, tau);
+    if (pkm_sample(c, t, r) != PKM_OK) return hold(c, PKM_BAD_TIME, tau);
+    return pkm_step_desired(c, t, qa, qa_dot, r, tau);
+}

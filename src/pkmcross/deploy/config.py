@@ -1,0 +1,138 @@
+"""A configured controller as the data of a controller file.
+
+Read by attribute (duck typing: this layer sits under ``control``, which it must not
+import): the law (``ctrl.name``: ``singular``, ``classic``, ``pd``), gains ``Kp``/``Kd``,
+thresholds, LPJTS form, row scale, overconstraint ``v``, torque limit, estimator
+(``desired`` or ``dgm`` and its ε) and the controller's own mechanism as a robot
+declaration plus its parameter vector (:func:`model_of`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pkmcross.core.errors import InputError
+from pkmcross.model.declaration import Robot
+
+__all__ = ["ControllerData", "model_of", "controller_data", "LAWS", "ESTIMATORS"]
+
+#: law codes of the file
+LAWS = {"singular": 0, "classic": 1, "pd": 2}
+#: estimator codes of the file
+ESTIMATORS = {"desired": 0, "dgm": 1}
+
+
+@dataclass
+class ControllerData:
+    """Everything of a controller but its reference, in the file's units (SI)."""
+
+    robot: Robot
+    p: np.ndarray                  # parameter values, in robot.parameter_names order
+    law: str
+    estimator: str
+    Kp: np.ndarray
+    Kd: np.ndarray
+    W: np.ndarray
+    eps: float = 0.1
+    eps_s: float = 0.1
+    eps_p: float = 0.1
+    eps_sp: float = 0.1
+    eps_dgm: float = 0.1
+    rcond: float = 1e-12
+    lpjts_form: str = "eq20"
+    row_scale: str = "paper"
+    torque_limit: np.ndarray | None = None
+    v: np.ndarray | None = None
+    coulomb_velocity: float = 0.0
+
+
+def _declared(name):
+    from pkmcross.model.robots.declared import DECLARED
+    if name == "three_rrr":
+        from pkmcross.model.robots.three_rrr.declaration import DECLARATION
+        return DECLARATION
+    return DECLARED[name]
+
+
+def _five_bar_values(r) -> dict:
+    return dict(A11x=r.A11[0], A11y=r.A11[1], A21x=r.A21[0], A21y=r.A21[1], l11=r.l11,
+                l12=r.l12, l21=r.l21, l22=r.l22, zz11=r.zz11, zz21=r.zz21, m3=r.m3,
+                fs11=r.fs[0], fs21=r.fs[1], foff11=r.foff[0], foff21=r.foff[1], fv11=r.fv[0],
+                fv21=r.fv[1], m12=r.m12, m22=r.m22, c12=r.c12, c22=r.c22, I12=r.I12, I22=r.I22)
+
+
+def _dyad_values(r) -> dict:
+    v = _five_bar_values(r.five_bar)
+    for k in ("m12", "m22", "c12", "c22", "I12", "I22"):
+        del v[k]
+    return dict(v, Cx=r.C[0], Cy=r.C[1], l31=r.l31, l32=r.l32, m31=r.m31, m32=r.m32,
+                I31=r.I31, I32=r.I32)
+
+
+def _three_rpr_values(r) -> dict:
+    v = dict(A1x=r.A1[0], A1y=r.A1[1], A2x=r.A2[0], A2y=r.A2[1], A3x=r.A3[0], A3y=r.A3[1],
+             b2x=r.b2[0], b2y=r.b2[1], b3x=r.b3[0], b3y=r.b3[1], rho_min=r.rho_min,
+             rho_max=r.rho_max, m=r.m, cx=r._cm[0], cy=r._cm[1], Izz=r._Izz)
+    for i in range(3):
+        v.update({f"fs{i + 1}": r.fs[i], f"fv{i + 1}": r.fv[i], f"I_leg{i + 1}": r.I_leg[i],
+                  f"m_slider{i + 1}": r.m_slider[i]})
+    return v
+
+
+#: hand-written mechanism class → (its declaration's name, its parameter values)
+_HAND_WRITTEN = {"FiveBar": ("five_bar", _five_bar_values),
+                 "FiveBarDyad": ("five_bar_dyad", _dyad_values),
+                 "ThreeRPR": ("three_rpr", _three_rpr_values)}
+
+
+def model_of(mechanism, parameters: dict | None = None):
+    """``(Robot, p)``: the declaration of ``mechanism`` and its parameter vector (in the
+    declaration's order), with ``parameters`` (name → SI value) overriding."""
+    robot = getattr(mechanism, "robot", None)
+    if isinstance(robot, Robot):                       # a DeclaredMechanism
+        values = dict(mechanism.values)
+    else:
+        entry = _HAND_WRITTEN.get(type(mechanism).__name__)
+        if entry is None:
+            raise InputError(f"no declaration for a {type(mechanism).__name__}; the C library "
+                             f"needs one of {sorted(_HAND_WRITTEN)} or a DeclaredMechanism")
+        robot = _declared(entry[0])
+        values = entry[1](mechanism)
+    if parameters:
+        unknown = sorted(set(parameters) - set(robot.parameter_names))
+        if unknown:
+            raise InputError(f"unknown parameter(s) {unknown} for robot {robot.name!r}; "
+                             f"expected some of {list(robot.parameter_names)}")
+        values.update({k: float(v) for k, v in parameters.items()})
+    vals = robot.values(values)
+    return robot, np.array([float(vals[n]) for n in robot.parameter_names])
+
+
+def controller_data(ctrl, parameters: dict | None = None) -> ControllerData:
+    """The file data of a configured controller (SingularityCTC, ClassicalCTC, PDFriction)."""
+    law = {"singular": "singular", "classical": "classic", "pd": "pd"}.get(
+        getattr(ctrl, "compiled_kind", None))
+    if law not in LAWS:
+        raise InputError(f"the C library has the laws {sorted(LAWS)}; got a controller "
+                         f"{type(ctrl).__name__} (kind {getattr(ctrl, 'compiled_kind', None)!r}) — lqr's online step is not in it")
+    est = getattr(getattr(ctrl, "estimator", None), "name", None)
+    if est not in ESTIMATORS:
+        raise InputError(f"the C library has the estimators {sorted(ESTIMATORS)}; got "
+                         f"{type(ctrl.estimator).__name__}")
+    robot, p = model_of(ctrl.model, parameters)
+    n = ctrl.model.n_dof
+    d = ControllerData(robot=robot, p=p, law=law, estimator=est,
+                       Kp=np.asarray(ctrl.Kp, float), Kd=np.asarray(ctrl.Kd, float),
+                       W=np.asarray(ctrl.model.x_weights, float),
+                       eps_dgm=float(getattr(ctrl.estimator, "eps", 0.1)),
+                       torque_limit=None if ctrl.torque_limit is None else
+                       np.asarray(ctrl.torque_limit, float))
+    if law == "singular":
+        d.eps, d.eps_s, d.eps_p, d.eps_sp = ctrl.eps, ctrl.eps_s, ctrl.eps_p, ctrl.eps_sp
+        d.lpjts_form, d.row_scale = ctrl.lpjts_form, ctrl.row_scale
+        d.v = None if ctrl.v is None else np.asarray(ctrl.v, float).reshape(n)
+    elif law == "classic":
+        d.rcond = float(ctrl.rcond)
+    return d
