@@ -7,6 +7,7 @@
 ``pkmcross tune-eps``    a formal choice of the thresholds ε, ε_s (ε_p, ε_sp) along a reference
 ``pkmcross campaign``    robustness campaigns (TOML → Dask → Parquet), their reports and replays
 ``pkmcross observer-study``  score the assembly-mode observer on crossings that succeed and fail
+``pkmcross export``      the controller of a preset as a dependency-free C library + real-time loop
 
 Every flag and the output directory are checked before any work or file; a refused input
 prints one line, ``pkmcross <command>: error: ...``, and exits 2. Each command writes its
@@ -31,7 +32,7 @@ from pkmcross.cli.common import ParseError, Parser
 __all__ = ["main", "build_parser"]
 
 COMMANDS = ("workspace", "trajectory", "plan", "reproduce", "campaign", "tune-eps",
-            "observer-study")
+            "observer-study", "export")
 
 
 class _Terminated(KeyboardInterrupt):
@@ -42,8 +43,8 @@ def build_parser() -> Parser:
     p = Parser(prog="pkmcross", description=__doc__,
                formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    from pkmcross.cli import (campaign, observer_study, plan, reproduce, trajectory, tune_eps,
-                              workspace)
+    from pkmcross.cli import (campaign, export, observer_study, plan, reproduce, trajectory,
+                              tune_eps, workspace)
     workspace.add_parser(sub)
     trajectory.add_parser(sub)
     plan.add_parser(sub)
@@ -51,6 +52,7 @@ def build_parser() -> Parser:
     campaign.add_parser(sub)
     tune_eps.add_parser(sub)
     observer_study.add_parser(sub)
+    export.add_parser(sub)
     return p
 
 
