@@ -6,7 +6,8 @@ import`` of a pkmcross module, at the top of a file or inside a function, is an 
 
     core → model → reference → control → planning → observer → simulation → robots
          → experiments → viz → cli, with plants (core and model only) under simulation
-         and robots (the registry: core, model, reference and plants) under experiments
+         and robots (the registry: core, model, reference and plants) under experiments,
+         and deploy (the C library: core and model only) under control
 
 A module may import its own layer and the layers it stands on; ``plants`` stands on core and
 model only (the plants are the independent physics: they never see a controller)."""
@@ -25,17 +26,18 @@ BELOW = {
     "core": set(),
     "model": {"core"},
     "reference": {"core", "model"},
-    "control": {"core", "model", "reference"},
-    "planning": {"core", "model", "reference", "control"},
-    "observer": {"core", "model", "reference", "control", "planning"},
+    "deploy": {"core", "model"},
+    "control": {"core", "model", "reference", "deploy"},
+    "planning": {"core", "model", "reference", "control", "deploy"},
+    "observer": {"core", "model", "reference", "control", "deploy", "planning"},
     "plants": {"core", "model"},
-    "simulation": {"core", "model", "reference", "control", "planning", "observer", "plants"},
-    "robots": {"core", "model", "reference", "control", "planning", "plants"},
-    "experiments": {"core", "model", "reference", "control", "planning", "observer", "plants",
+    "simulation": {"core", "model", "reference", "control", "deploy", "planning", "observer", "plants"},
+    "robots": {"core", "model", "reference", "control", "deploy", "planning", "plants"},
+    "experiments": {"core", "model", "reference", "control", "deploy", "planning", "observer", "plants",
                     "simulation", "robots"},
-    "viz": {"core", "model", "reference", "control", "planning", "observer", "plants",
+    "viz": {"core", "model", "reference", "control", "deploy", "planning", "observer", "plants",
             "simulation", "robots", "experiments"},
-    "cli": {"core", "model", "reference", "control", "planning", "observer", "plants",
+    "cli": {"core", "model", "reference", "control", "deploy", "planning", "observer", "plants",
             "simulation", "robots", "experiments", "viz"},
 }
 #: the package root re-exports the model and installs the old names' aliases

@@ -17,7 +17,9 @@ called without it, the controller samples its reference itself. Diagnostics are 
 Every controller has two backends with the same constructor arguments and the same
 results: ``"numpy"`` (the readable path, one function per equation, the oracle) and
 ``"compiled"`` (numba kernels of :mod:`pkmcross.control.compiled`, for the mechanisms that
-provide kernels). The default is ``"compiled"`` where available.
+provide kernels). The default is ``"compiled"`` where available. ``backend="c"`` runs the
+step in the C library of :mod:`pkmcross.deploy` (compiled with the system C compiler at
+first use; the laws singular, classic and pd, the estimators desired and dgm).
 
 A real-time loop calls :meth:`JointController.prepare` once with its rate (and its start
 time): the compiled backend then tabulates the reference on that grid (and, for
@@ -41,6 +43,7 @@ from pkmcross.core.checks import real, real_array
 from pkmcross.core.deprecation import renamed_kwargs
 from pkmcross.core.errors import InputError, InputTypeError, NumericalError, refusal
 from pkmcross.core.grid import MAX_SAMPLES
+from pkmcross.deploy.backend import CStep
 from pkmcross.model.idm import (inv_cond_sv, joint_space_classical, joint_space_lpjts,
                                 joint_space_lpjts_lambda, joint_space_type2, sigma_blend,
                                 weighted_terms)
@@ -118,8 +121,13 @@ class JointController:
         self.torque_limit = _torque_limit(torque_limit, self.n)
         self._W = np.asarray(mechanism.x_weights, float)
         self._weighted = not np.all(self._W == 1.0)
-        self.backend = compiled.choose_backend(self, backend)
-        self._fast = compiled.make_impl(self) if self.backend == "compiled" else None
+        if backend == "c":          # the C library (pkmcross.deploy), built on first use
+            self.backend = "c"
+            self._fast = CStep(self, Diagnostics, (FLAG_HELD, FLAG_ESTIMATE_PROJECTED,
+                                                   FLAG_TORQUE_LIMIT))
+        else:
+            self.backend = compiled.choose_backend(self, backend)
+            self._fast = compiled.make_impl(self) if self.backend == "compiled" else None
         self.reset()
 
     @property
@@ -284,7 +292,8 @@ class SingularityCTC(JointController):
     on_bad_input : ``"raise"`` or ``"hold"`` (see :meth:`step`).
     torque_limit : optional actuator limit (scalar or (n,)), applied by the controller
         itself and flagged (FLAG_TORQUE_LIMIT) when it clips.
-    backend : ``"numpy"``, ``"compiled"`` or None (compiled where the model has kernels).
+    backend : ``"numpy"``, ``"compiled"``, ``"c"`` (the C library) or None (compiled where
+        the model has kernels).
 
     Real time: ``ctrl.prepare(rate_hz, t0=...)`` once, then ``ctrl.step(t, qa, qa_dot)`` at
     t = t0 + k/rate_hz reads the reference sample and, with the ``desired`` estimator, M

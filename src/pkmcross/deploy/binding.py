@@ -42,6 +42,7 @@ class Library:
                 ("pkm_sample_size", ctypes.c_int, [vp]),
                 ("pkm_t_start", ctypes.c_double, [vp]), ("pkm_t_end", ctypes.c_double, [vp]),
                 ("pkm_rate", ctypes.c_double, [vp]), ("pkm_diagnostics", None, [vp, _D]),
+                ("pkm_estimate", None, [vp, _D, _D]),
                 ("pkm_strerror", cp, [ctypes.c_int])):
             f = getattr(lib, name)
             f.restype, f.argtypes = res, args
@@ -121,6 +122,12 @@ class CController:
         """sigma, sigma_s, sigma_p, sigma_sp, 1/κ(A), 1/κ(J_d), branch, flags, code."""
         self._lib.pkm_diagnostics(self._h, self._diag)
         return np.array(self._diag[:])
+
+    def estimate(self):
+        """(x, x_dot) the last computed step used (pkm_estimate)."""
+        x, xd = (ctypes.c_double * self.n)(), (ctypes.c_double * self.n)()
+        self._lib.pkm_estimate(self._h, x, xd)
+        return np.array(x[:]), np.array(xd[:])
 
     def close(self):
         if getattr(self, "_h", None):

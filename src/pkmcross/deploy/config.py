@@ -15,6 +15,7 @@ import numpy as np
 
 from pkmcross.core.errors import InputError
 from pkmcross.model.declaration import Robot
+from pkmcross.model.robots.declared import DECLARED
 
 __all__ = ["ControllerData", "model_of", "controller_data", "LAWS", "ESTIMATORS"]
 
@@ -46,14 +47,6 @@ class ControllerData:
     torque_limit: np.ndarray | None = None
     v: np.ndarray | None = None
     coulomb_velocity: float = 0.0
-
-
-def _declared(name):
-    from pkmcross.model.robots.declared import DECLARED
-    if name == "three_rrr":
-        from pkmcross.model.robots.three_rrr.declaration import DECLARATION
-        return DECLARATION
-    return DECLARED[name]
 
 
 def _five_bar_values(r) -> dict:
@@ -98,7 +91,7 @@ def model_of(mechanism, parameters: dict | None = None):
         if entry is None:
             raise InputError(f"no declaration for a {type(mechanism).__name__}; the C library "
                              f"needs one of {sorted(_HAND_WRITTEN)} or a DeclaredMechanism")
-        robot = _declared(entry[0])
+        robot = DECLARED[entry[0]]
         values = entry[1](mechanism)
     if parameters:
         unknown = sorted(set(parameters) - set(robot.parameter_names))

@@ -57,7 +57,7 @@ def sources_hash(sources: dict, extra: str = "") -> str:
 MAKEFILE = """# Built by `make` (no arguments): libpkmcross.a, libpkmcross.so and examples/rt_loop.
 CC ?= cc
 CFLAGS ?= -O2
-CFLAGS += -std=c99 -Wall -Wextra -fPIC -Iinclude -Isrc
+override CFLAGS += -std=c99 -Wall -Wextra -fPIC -Iinclude -Isrc
 SRC := $(wildcard src/*.c)
 OBJ := $(SRC:.c=.o)
 

@@ -25,6 +25,7 @@ never committed; ``python -m pkmcross.model.derive_c NAME... --out DIR`` writes 
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 import os
 import sys
@@ -34,6 +35,11 @@ from pathlib import Path
 from pkmcross.core.errors import InputError
 from pkmcross.model.declaration import Named, Ops, Robot
 from pkmcross.model.derive import CACHE_ENV, DYN_TERMS, KIN_TERMS, cache_key, symbolic_terms
+from pkmcross.model.robots.declared import DECLARED
+from pkmcross.model.robots.three_rrr.declaration import DECLARATION as THREE_RRR
+
+#: the robots ``python -m pkmcross.model.derive_c`` knows: the declared ones and the 3-RRR
+ROBOTS = dict(DECLARED, three_rrr=THREE_RRR)
 
 __all__ = ["c_source", "generate_c", "MODEL_H", "MAX_N", "MAX_ND", "c_key", "main"]
 
@@ -250,22 +256,20 @@ def c_source(robot: Robot) -> str:
 
 def main(argv=None) -> int:
     """``python -m pkmcross.model.derive_c [NAME ...] --out DIR``: write the C sources."""
-    import argparse
-    from pkmcross.model.robots.declared import DECLARED
     ap = argparse.ArgumentParser(prog="python -m pkmcross.model.derive_c",
                                  description="Write the generated C model terms of declared robots.")
-    ap.add_argument("names", nargs="*", help=f"robots (default: all of {sorted(DECLARED)})")
+    ap.add_argument("names", nargs="*", help=f"robots (default: all of {sorted(ROBOTS)})")
     ap.add_argument("--out", required=True, help="directory for pkm_model.h and pkm_model_NAME.c")
     a = ap.parse_args(argv)
-    bad = [n for n in a.names if n not in DECLARED]
+    bad = [n for n in a.names if n not in ROBOTS]
     if bad:
-        print(f"unknown robot(s) {bad}; expected some of {sorted(DECLARED)}", file=sys.stderr)
+        print(f"unknown robot(s) {bad}; expected some of {sorted(ROBOTS)}", file=sys.stderr)
         return 2
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "pkm_model.h").write_text(MODEL_H)
-    for n in a.names or sorted(DECLARED):
-        (out / f"pkm_model_{n}.c").write_text(c_source(DECLARED[n]))
+    for n in a.names or sorted(ROBOTS):
+        (out / f"pkm_model_{n}.c").write_text(c_source(ROBOTS[n]))
         print(out / f"pkm_model_{n}.c")
     return 0
 

@@ -39,7 +39,7 @@ struct pkm_controller {
     double W[N_], Kp[N_ * N_], Kd[N_ * N_], limit[N_], v[N_];
     const double *p, *rows;              /* into the block allocated by pkm_open */
     /* state */
-    double last_tau[N_], diag[PKM_N_DIAG];
+    double last_tau[N_], diag[PKM_N_DIAG], last_x[N_], last_xd[N_];
     int have_est;
     double est_x[N_], est_xd[N_], est_t, est_qd[ND_], est_qdd[ND_];
     unsigned char *block;
@@ -246,6 +246,12 @@ void pkm_diagnostics(const pkm_controller *c, double *out) {
     if (c && out) memcpy(out, c->diag, sizeof c->diag);
 }
 
+void pkm_estimate(const pkm_controller *c, double *x, double *x_dot) {
+    if (!c) return;
+    if (x) memcpy(x, c->last_x, sizeof(double) * (size_t)c->n);
+    if (x_dot) memcpy(x_dot, c->last_xd, sizeof(double) * (size_t)c->n);
+}
+
 const char *pkm_strerror(int code) {
     switch (code) {
     case PKM_OK: return "computed";
@@ -287,10 +293,12 @@ int pkm_sample(const pkm_controller *c, double t, double *out) {
     for (int g = 0; g < 3; g++) {
         int a = off[g], m = len[g];
         for (int i = 0; i < m; i++) {
+            int j = a + 2 * m + i;
             out[a + i] = hermite(r0[a + i], r0[a + m + i], r1[a + i], r1[a + m + i], f, h);
-            out[a + m + i] = hermite(r0[a + m + i], r0[a + 2 * m + i], r1[a + m + i],
-                                     r1[a + 2 * m + i], f, h);
-            out[a + 2 * m + i] = (1 - f) * r0[a + 2 * m + i] + f * r1[a + 2 * m + i];
+            out[a + m + i] = hermite(r0[a + m + i], r0[j], r1[a + m + i], r1[j], f, h);
+            /* accelerations linear: the reference's jerk is not tabulated, and it jumps
+               where its segments meet (a slope from neighbours would overshoot there) */
+            out[j] = (1 - f) * r0[j] + f * r1[j];
         }
     }
     return PKM_OK;
@@ -452,6 +460,7 @@ static int compute(pkm_controller *c, double t, const double *qa, const double *
         pkm_mv(n, n, c->Kp, e, a);
         pkm_mv(n, n, c->Kd, ed, b);
         for (int i = 0; i < n; i++) tau[i] = a[i] + b[i] + d.ca[i];
+        dg[0] = dg[1] = dg[2] = dg[3] = dg[4] = dg[5] = 1.0;
         dg[6] = BR_PD;
         return all_finite(n, tau) ? PKM_OK : PKM_NUMERICAL;
     }
@@ -464,6 +473,8 @@ static int compute(pkm_controller *c, double t, const double *qa, const double *
     } else {
         s = des;
     }
+    memcpy(c->last_x, s.x, sizeof c->last_x);
+    memcpy(c->last_xd, s.x_dot, sizeof c->last_xd);
     eval_kin(c, &s, &k);
     c->m->dynamics(s.x, s.qa, s.qd, s.x_dot, s.qa_dot, s.qd_dot, c->p, c->vc, &d);
     pkm_weight_terms(&k, &d, n, nd, c->W);
@@ -482,6 +493,7 @@ static int compute(pkm_controller *c, double t, const double *qa, const double *
             if (tau[i] > big) tau[i] = big;
             if (tau[i] < -big) tau[i] = -big;
         }
+        dg[0] = dg[1] = dg[2] = dg[3] = 1.0;
         dg[6] = BR_CLASSICAL;
         return all_finite(n, tau) ? PKM_OK : PKM_NUMERICAL;
     }

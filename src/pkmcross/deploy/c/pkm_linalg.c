@@ -72,6 +72,19 @@ int pkm_solve(int n, const double *A, int nrhs, const double *B, double *X) {
     return 0;
 }
 
+/* v -= its projection on the first j columns of U (m, n), twice; returns |v|^2 */
+static double gram_schmidt(int m, int n, int j, const double *U, double *v) {
+    for (int rep = 0; rep < 2; rep++)
+        for (int l = 0; l < j; l++) {
+            double d = 0.0;
+            for (int i = 0; i < m; i++) d += U[i * n + l] * v[i];
+            for (int i = 0; i < m; i++) v[i] -= d * U[i * n + l];
+        }
+    double s = 0.0;
+    for (int i = 0; i < m; i++) s += v[i] * v[i];
+    return s;
+}
+
 void pkm_svd(int m, int n, const double *A, double *U, double *e, double *V) {
     /* one-sided Jacobi (Hestenes): rotate column pairs of U = A until orthogonal,
        accumulating the rotations in V; e_j = |U_j|. Converges quadratically; 30 sweeps
@@ -121,9 +134,31 @@ void pkm_svd(int m, int n, const double *A, double *U, double *e, double *V) {
             for (int i = 0; i < n; i++) { t = V[i * n + j]; V[i * n + j] = V[i * n + best]; V[i * n + best] = t; }
         }
     }
+    /* U_j = A v_j / e_j; for a singular value at rounding level (e_j <= m eps e_0) that
+       direction is noise: it is made orthogonal to U_0..U_j-1 (Gram-Schmidt) and, when little
+       is left of it, replaced by the canonical vector with the largest such residual, so that
+       U is orthonormal like LAPACK's */
+    double tiny = (double)m * 2.220446049250313e-16 * e[0];
     for (int j = 0; j < n; j++) {
-        double inv = e[j] > 0.0 ? 1.0 / e[j] : 0.0;
-        for (int i = 0; i < m; i++) U[i * n + j] *= inv;
+        if (e[j] > tiny) {
+            for (int i = 0; i < m; i++) U[i * n + j] /= e[j];
+            continue;
+        }
+        double col[PKM_LA_MAX], best[PKM_LA_MAX], before = 0.0, after, bn = -1.0;
+        for (int i = 0; i < m; i++) { col[i] = U[i * n + j]; before += col[i] * col[i]; }
+        after = gram_schmidt(m, n, j, U, col);
+        if (!(before > 0.0) || after < 0.25 * before) {
+            for (int c = 0; c < m; c++) {
+                double v[PKM_LA_MAX];
+                for (int i = 0; i < m; i++) v[i] = (i == c) ? 1.0 : 0.0;
+                double r = gram_schmidt(m, n, j, U, v);
+                if (r > bn) { bn = r; memcpy(best, v, sizeof(double) * (size_t)m); }
+            }
+            memcpy(col, best, sizeof(double) * (size_t)m);
+            after = bn;
+        }
+        double nrm = sqrt(after);
+        for (int i = 0; i < m; i++) U[i * n + j] = nrm > 0.0 ? col[i] / nrm : 0.0;
     }
 }
 

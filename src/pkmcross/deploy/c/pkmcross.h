@@ -58,6 +58,9 @@ int  pkm_step_desired(pkm_controller *c, double t, const double *qa, const doubl
    (1: the DGM estimate was projected, 2: torque limited), code of the step. */
 #define PKM_N_DIAG 9
 void pkm_diagnostics(const pkm_controller *c, double *out);
+/* The platform pose x and velocity x_dot (n_dof each) the last computed step used: the
+   reference's (desired estimator) or the DGM estimate. */
+void pkm_estimate(const pkm_controller *c, double *x, double *x_dot);
 
 #ifdef __cplusplus
 }

@@ -1,0 +1,113 @@
+"""The controllers' ``backend="c"``: a configured controller's step run by the C library.
+
+:class:`CStep` is built by :class:`~pkmcross.control.JointController` for
+``backend="c"`` (duck-typed: it reads the controller's attributes, see
+:mod:`pkmcross.deploy.config`). The library is compiled on first use
+(:func:`~pkmcross.deploy.build.build_library`; a clear error when there is no C compiler)
+and the controller file is made in memory. A step at a control instant after
+``ctrl.prepare(rate_hz)`` reads the C table (``pkm_step``); any other step — and every step
+the loop hands a reference sample to — passes that sample (``pkm_step_desired``), so the
+C backend gives the numpy torques at every time, not only on the grid.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pkmcross.core.errors import NumericalError, refusal
+from pkmcross.deploy import file as F
+from pkmcross.deploy.binding import CController, Library
+from pkmcross.deploy.build import build_library
+from pkmcross.deploy.config import controller_data
+
+__all__ = ["CStep", "BRANCH_NAMES"]
+
+#: pkm_diagnostics branch codes → the controllers' branch names
+BRANCH_NAMES = {0: "type2", 1: "lpjts", 2: "classical", 3: "pd", 4: "hold"}
+#: a time on the control grid: within this many periods of a grid point (as the C library)
+GRID_TOL = 1e-6
+
+
+class CStep:
+    """The C twin of a configured controller (``step``, ``step_diag``, ``reset``,
+    ``tabulate``); ``make_diag(**fields)`` builds the controller's Diagnostics and
+    ``flags`` = (held, projected, limited) their bits."""
+
+    def __init__(self, owner, make_diag, flags):
+        self.owner = owner
+        self.make_diag, (self.F_HELD, self.F_PROJ, self.F_LIM) = make_diag, flags
+        self.data = controller_data(owner)
+        self.lib = Library.load(build_library([self.data.robot]))
+        self.n, self.nd = owner.model.n_dof, owner.model.n_d
+        ref = owner.reference
+        t0 = float(getattr(ref, "t_start", 0.0))
+        # without prepare(): a one-row table; every step passes its sample
+        self._open(1.0, t0, self._row(*ref.sample(t0)))
+        self._grid = None
+
+    def _open(self, rate, t0, rows):
+        self.c = CController(self.lib, data=F.encode(self.data, rate, t0,
+                                                     np.atleast_2d(rows)))
+
+    def _row(self, s, qa_ddot):
+        n, nd = self.n, self.nd
+        r = np.zeros(6 * n + 3 * nd)
+        r[0:n], r[n:2 * n], r[2 * n:3 * n] = s.qa, s.qa_dot, qa_ddot
+        r[3 * n:4 * n], r[4 * n:5 * n] = s.x, s.x_dot
+        r[6 * n:6 * n + nd], r[6 * n + nd:6 * n + 2 * nd] = s.qd, s.qd_dot
+        return r
+
+    def tabulate(self, table, rate_hz):
+        """Load the reference table of ``prepare`` (rows at t0 + k/rate_hz)."""
+        self._open(rate_hz, float(table.t[0]), F.table_rows(table))
+        self._grid = (float(table.t[0]), float(rate_hz), len(table.t))
+
+    def reset(self):
+        self.c.reset()
+
+    def _on_grid(self, t):
+        g = self._grid
+        if g is None:
+            return False
+        s = (t - g[0]) * g[1]
+        k = round(s)
+        return abs(s - k) <= GRID_TOL and 0 <= k < g[2]
+
+    def _call(self, t, qa, qa_dot, desired):
+        try:
+            tf = float(t)
+        except (TypeError, ValueError):
+            tf = float("nan")
+        if desired is None and self._on_grid(tf):
+            code, tau = self.c.step(tf, qa, qa_dot)
+        else:
+            if desired is None and np.isfinite(tf):
+                desired = self.owner.reference.sample(tf)
+            row = self._row(*desired) if desired is not None else np.full(6 * self.n + 3 * self.nd, np.nan)
+            code, tau = self.c.step_desired(tf, np.ravel(qa), np.ravel(qa_dot), row)
+        return code, tau
+
+    def step(self, t, qa, qa_dot, desired=None):
+        code, tau = self._call(t, qa, qa_dot, desired)
+        if code != 0:
+            return self._refused(code, t, qa, qa_dot, tau)[0]
+        return tau
+
+    def _refused(self, code, t, qa, qa_dot, tau):
+        o = self.owner
+        _, _, _, problems = o._check(t, qa, qa_dot)
+        reason = "; ".join(map(str, problems)) or f"C step code {code}"
+        if o.on_bad_input == "raise":
+            raise refusal(problems) if problems else NumericalError(reason)
+        return tau, self.make_diag(t=float("nan"), flags=self.F_HELD, branch="hold",
+                                   reason=reason)
+
+    def step_diag(self, t, qa, qa_dot, desired=None):
+        code, tau = self._call(t, qa, qa_dot, desired)
+        if code != 0:
+            return self._refused(code, t, qa, qa_dot, tau)
+        g = self.c.diagnostics()
+        flags = (self.F_PROJ if int(g[7]) & 1 else 0) | (self.F_LIM if int(g[7]) & 2 else 0)
+        return tau, self.make_diag(t=float(t), sigma=g[0], sigma_s=g[1], sigma_p=g[2],
+                                   sigma_sp=g[3], inv_kappa_A=g[4], inv_kappa_Jd=g[5],
+                                   branch=BRANCH_NAMES[int(g[6])], flags=flags)

@@ -1,0 +1,520 @@
+"""The C library of the control step (issue 23) held to the numpy oracle.
+
+* linear algebra: the C SVD, pseudo-inverse, floored inverse and solve against numpy's
+  LAPACK on seeded random and rank-deficient matrices;
+* the controllers' ``backend="c"`` = ``backend="numpy"`` on every control sample of the
+  presets paper-table2 (singular both LPJTS forms, classic, pd; desired and dgm), lpjts-demo
+  (singular both forms) and rpr-crossing (singular), on seeded random consistent states and
+  on the exactly singular samples the presets hold;
+* off-grid steps (the C library interpolates its table) against the numpy step at that time;
+* bad input: NaN/Inf readings, times outside the reference, missing/truncated/corrupted/
+  wrong-version controller files; no allocation after ``pkm_open`` (malloc wrapped at link
+  time); two controllers in one process are independent; the export builds with ``make``.
+
+Tolerances. 1e-10 relative (2-norm of τ), or, where the law itself is ill-conditioned,
+``KAPPA_FACTOR · u · κ``: both sides are backward-stable computations of the same formula, so
+their difference is bounded by the rounding unit u times the condition number κ of the
+matrices inverted (κ = 1/min(1/κ(A), 1/κ(J_d)) from the numpy diagnostics; measured
+worst ratio |Δτ|/(u κ |τ|) below 2 on these runs). The classical law on an exactly singular
+matrix (1/κ below its floor rcond) is compared only as "both huge": the sign of its null
+singular pair is set by rounding in both implementations.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import struct
+import subprocess
+import zlib
+
+import numpy as np
+import pytest
+
+from pkmcross import robots
+from pkmcross.control import ClassicalCTC, PDFriction, SingularityCTC
+from pkmcross.core.errors import InputError
+from pkmcross.deploy import build as B
+from pkmcross.deploy import file as F
+from pkmcross.deploy.binding import CController, Library
+from pkmcross.deploy.config import controller_data
+from pkmcross.deploy.export import reference_rows, run_text, write_export
+from pkmcross.model.mechanism import State
+from pkmcross.model.robots.declared import DECLARED
+
+RTOL = 1e-10
+KAPPA_FACTOR = 100.0
+U = np.finfo(float).eps
+KP, KD = 900.0, 60.0
+RATE = 1000.0
+
+
+# ------------------------------------------------------------------ fixtures
+@pytest.fixture(scope="session")
+def lib():
+    """The library with the three declared robots, built once (cached across sessions)."""
+    return Library.load(B.build_library([DECLARED[n] for n in
+                                         ("five_bar", "five_bar_dyad", "three_rpr")]))
+
+
+_CASES = {}
+
+
+def case(name):
+    if name not in _CASES:
+        entry = robots.by_case(name)
+        m = entry.build()
+        ref = entry.preset(m)
+        t0, rows, t = reference_rows(ref, RATE)
+        _CASES[name] = (entry, m, ref, t, ref.tabulate(t))
+    return _CASES[name]
+
+
+def make(law, m, ref, backend, **kw):
+    if law == "pd":
+        return PDFriction(m, ref, 0.02 * KP, 0.02 * KD, backend=backend, **kw)
+    if law == "classic":
+        return ClassicalCTC(m, ref, KP, KD, backend=backend, **kw)
+    form = "eq24" if law == "singular-eq24" else "eq20"
+    return SingularityCTC(m, ref, KP, KD, eps=kw.pop("eps", 0.1), lpjts_form=form,
+                          backend=backend, **kw)
+
+
+def close(a, b, kappa):
+    tol = max(RTOL, KAPPA_FACTOR * U * kappa)
+    return np.linalg.norm(a - b) <= tol * max(np.linalg.norm(a), 1e-300), tol
+
+
+def _kappa(d):
+    return 1.0 / max(min(d.inv_kappa_A, d.inv_kappa_Jd), 1e-300)
+
+
+# ------------------------------------------------------------------ linear algebra
+def _la(lib):
+    L = lib.lib
+    D = ctypes.POINTER(ctypes.c_double)
+    L.pkm_svd.argtypes = [ctypes.c_int, ctypes.c_int, D, D, D, D]
+    L.pkm_pinv.argtypes = [ctypes.c_int, ctypes.c_int, D, ctypes.c_double, D]
+    L.pkm_floored_inverse.argtypes = [ctypes.c_int, D, ctypes.c_double, D]
+    L.pkm_solve.argtypes = [ctypes.c_int, D, ctypes.c_int, D, D]
+    L.pkm_solve.restype = ctypes.c_int
+    return L
+
+
+def _p(a):
+    return np.ascontiguousarray(a, float).ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+
+
+def _matrices(rng):
+    for m, n in ((2, 2), (3, 3), (3, 2), (4, 3), (5, 4)):
+        for _ in range(20):
+            yield rng.normal(size=(m, n)) * 10.0 ** rng.uniform(-3, 2)
+        A = rng.normal(size=(m, n - 1))                   # exactly rank-deficient
+        yield np.hstack([A, A @ rng.normal(size=(n - 1, 1))])
+
+
+def test_c_svd_pinv_solve_match_numpy(lib):
+    """Singular values to 1e-13·e_max, pseudo-inverse (rcond 1e-13) and floored inverse
+    (rcond 1e-12) to 1e-10 (κ-scaled), solve to 1e-12·κ, on 106 seeded matrices."""
+    L = _la(lib)
+    rng = np.random.default_rng(7)
+    for A in _matrices(rng):
+        m, n = A.shape
+        Uc, e, V = np.zeros((m, n)), np.zeros(n), np.zeros((n, n))
+        L.pkm_svd(m, n, _p(A), _p(Uc), _p(e), _p(V))
+        e_np = np.linalg.svd(A, compute_uv=False)
+        assert np.allclose(e, e_np, rtol=0, atol=1e-13 * e_np[0]), (A, e, e_np)
+        assert np.allclose((Uc * e) @ V.T, A, atol=1e-13 * e_np[0])
+        assert np.allclose(Uc.T @ Uc, np.eye(n), atol=1e-12)          # orthonormal, even
+        P = np.zeros((n, m))                                          # for rank-deficient A
+        L.pkm_pinv(m, n, _p(A), 1e-13, _p(P))
+        Pn = np.linalg.pinv(A, rcond=1e-13)
+        kappa = e_np[0] / e_np[e_np > 1e-13 * e_np[0]][-1]
+        assert np.linalg.norm(P - Pn) <= max(1e-10, 100 * U * kappa) * np.linalg.norm(Pn)
+        if m == n:
+            X, b = np.zeros((n, 2)), rng.normal(size=(n, 2))
+            singular = L.pkm_solve(n, _p(A), 2, _p(b), _p(X))
+            if e_np[-1] > 1e-12 * e_np[0]:
+                assert singular == 0
+                k = e_np[0] / e_np[-1]
+                assert np.linalg.norm(X - np.linalg.solve(A, b)) <= 1e-12 * k * np.linalg.norm(X)
+            Fi = np.zeros((n, n))
+            L.pkm_floored_inverse(n, _p(A), 1e-12, _p(Fi))
+            Uu, ee, Vt = np.linalg.svd(A)
+            ef = np.maximum(ee, 1e-12 * ee[0])
+            Fn = (Vt.T / ef) @ Uu.T
+            if e_np[-1] > 1e-12 * e_np[0]:         # else the null pair's sign is rounding's
+                assert np.linalg.norm(Fi - Fn) <= max(1e-10, 100 * U * ee[0] / ef[-1]) * \
+                    np.linalg.norm(Fn)
+
+
+# ------------------------------------------------------------------ C = numpy oracle
+#: (preset, law, estimator, stride): the singularity-crossing law on every control sample of
+#: the paper's presets (type 2: paper-table2; LPJTS: lpjts-demo, both forms); the other
+#: laws, the dgm estimator and the 3-RPR on every 4th (test-time budget)
+ORACLE = [("paper-table2", "singular", "desired", 1), ("lpjts-demo", "singular", "desired", 1),
+          ("lpjts-demo", "singular-eq24", "desired", 1),
+          ("paper-table2", "classic", "desired", 4), ("paper-table2", "pd", "desired", 4),
+          ("paper-table2", "singular", "dgm", 4), ("rpr-crossing", "singular", "desired", 4)]
+
+
+@pytest.mark.parametrize("preset,law,est,stride", ORACLE)
+def test_c_backend_equals_numpy_on_every_sample(lib, preset, law, est, stride):
+    """Control samples of the preset, readings = reference + seeded noise (none for dgm: its
+    branch tracking is compared where the readings can be assembled), through the prepared C
+    table (pkm_step) and through pkm_step_desired (the loop's sample)."""
+    entry, m, ref, t, tab = case(preset)
+    kw = {} if law == "pd" else {"estimator": est}
+    cn, cc = make(law, m, ref, "numpy", **kw), make(law, m, ref, "c", **kw)
+    if preset == "paper-table2" and law == "singular" and est == "desired":
+        cc.prepare(RATE)                        # the public path, once
+    else:
+        cc._fast.tabulate(tab, RATE)            # the same table, without tabulating again
+    cd = make(law, m, ref, "c", **kw)           # not prepared: the sample is handed over
+    rng = np.random.default_rng(3)
+    noise = 0.0 if est == "dgm" else 1.0
+    for k in range(0, len(t), stride):
+        qa = tab.qa[k] + noise * rng.normal(0, 1e-4, m.n_dof)
+        qd = tab.qa_dot[k] + noise * rng.normal(0, 1e-3, m.n_dof)
+        a, d = cn.step_diag(t[k], qa, qd, desired=tab.sample(k))
+        b = cc.step(t[k], qa, qd)
+        c = cd.step(t[k], qa, qd, desired=tab.sample(k))
+        kappa = 1.0 if law == "pd" else _kappa(d)
+        if law == "classic" and kappa > 1e12:              # floored: both huge, see module doc
+            assert min(np.abs(a).max(), np.abs(b).max()) > 1e6
+            continue
+        for got in (b, c):
+            ok, tol = close(a, got, kappa)
+            assert ok, (k, t[k], a, got, kappa)
+
+
+def _random_states(m, ref, tab, rng, n_states):
+    """Consistent states near the reference path (x + 5 mm, random velocities through
+    eqs. 1, 2 and accelerations through eq. 26)."""
+    out = []
+    ks = rng.integers(0, len(tab.t), n_states)
+    for k in ks:
+        x = tab.x[k] + rng.normal(0, 0.005, m.n_dof) * m.x_weights
+        try:
+            qa = m.igm(x, ref.working_mode)
+            qd = m.passive(x, qa)
+        except ValueError:
+            continue
+        A, Bm, Jx, Ja, Jd = m.first_order(x, qa, qd)
+        xd = rng.normal(0, 0.2, m.n_dof) * m.x_weights
+        qad = -np.linalg.solve(Bm, A @ xd)
+        qdd = np.linalg.solve(Jd, Jx @ xd - Ja @ qad)
+        out.append((State(qa, qd, x, qad, qdd, xd), rng.normal(0, 5, m.n_dof)))
+    return out
+
+
+@pytest.mark.parametrize("preset,law", [("paper-table2", "singular"),
+                                        ("paper-table2", "classic"),
+                                        ("lpjts-demo", "singular-eq24"),
+                                        ("rpr-crossing", "singular")])
+def test_c_equals_numpy_on_seeded_random_states(lib, preset, law):
+    entry, m, ref, t, tab = case(preset)
+    rng = np.random.default_rng(11)
+    cn, cc = make(law, m, ref, "numpy"), make(law, m, ref, "c")
+    states = _random_states(m, ref, tab, rng, 60)
+    assert len(states) >= 40
+    for s, qdd in states:
+        qa = s.qa + rng.normal(0, 1e-3, m.n_dof)
+        qd = s.qa_dot + rng.normal(0, 1e-2, m.n_dof)
+        a, d = cn.step_diag(0.5, qa, qd, desired=(s, qdd))
+        b, db = cc.step_diag(0.5, qa, qd, desired=(s, qdd))
+        ok, tol = close(a, b, _kappa(d))
+        assert ok, (s, a, b)
+        assert db.branch == d.branch and abs(db.sigma - d.sigma) <= 1e-9
+
+
+_SINGULAR = {}
+
+
+def _singular_states(preset, m, rng):
+    """Exactly singular states: type 2 from each robot's nearest_singular (A singular to
+    rounding) and, on the dyad, the LPJTS contact |x − C| = l31 + l32 (J_d singular)."""
+    if preset not in _SINGULAR:
+        _SINGULAR[preset] = _make_singular_states(preset, m, rng)
+    return _SINGULAR[preset]
+
+
+def _make_singular_states(preset, m, rng):
+    out = []
+    if preset == "rpr-crossing":
+        for guess in ((0.0811, 0.1223, 0.3), (0.05, 0.10, 0.0), (0.10, 0.15, 0.6)):
+            xs, _ = m.nearest_singular(np.asarray(guess), m.working_mode_default)
+            qa = m.leg_lengths(xs)
+            assert abs(m.type2_indicator(xs, qa)) < 1e-10
+            out.append(m.state(xs, qa, x_dot=rng.normal(0, 0.1, 3) * m.x_weights))
+        return out
+    wm = m.working_mode_default if preset == "paper-table2" else (-1, 1)
+    points = (((-0.048, 0.067), (0.03, 0.06), (-0.01, 0.08)) if preset == "paper-table2"
+              else ((-0.03, 0.15), (0.0, 0.16), (0.035, 0.15)))
+    for p in points:
+        xs, _ = m.nearest_singular(np.asarray(p), wm)
+        qa = m.igm(xs, wm)
+        assert abs(m.type2_indicator(xs, qa)) < 1e-9
+        out.append(m.state(xs, qa, x_dot=rng.normal(0, 0.5, 2)))
+    if preset == "lpjts-demo":
+        for phi in (-np.pi / 2, -np.pi / 2 - 0.2, -np.pi / 2 + 0.15):
+            x = np.asarray(m.C) + m.L * np.array([np.cos(phi), np.sin(phi)])
+            qa, qd = m.igm(x, wm), m.dyad_joints(x)
+            assert m.lpjts_indicator(x, qa, qd) == 0.0
+            out.append(m.state(x, qa, x_dot=rng.normal(0, 0.5, 2), qd=qd))
+    return out
+
+
+@pytest.mark.parametrize("preset,law", [("paper-table2", "singular"),
+                                        ("lpjts-demo", "singular"),
+                                        ("lpjts-demo", "singular-eq24"),
+                                        ("rpr-crossing", "singular"),
+                                        ("paper-table2", "classic")])
+def test_c_equals_numpy_on_exactly_singular_states(lib, preset, law):
+    """κ ≥ 1e9 on every state here (asserted): the singular law's torques are bounded and
+    agree to the u·κ-scaled tolerance; the classical law's are huge (its floored inverse) on
+    both sides."""
+    entry, m, ref, t, tab = case(preset)
+    rng = np.random.default_rng(5)
+    cn, cc = make(law, m, ref, "numpy"), make(law, m, ref, "c")
+    states = _singular_states(preset, m, rng)
+    for s in states:
+        qdd = rng.normal(0, 5, m.n_dof)
+        qa = s.qa + rng.normal(0, 1e-4, m.n_dof)
+        a, d = cn.step_diag(0.5, qa, s.qa_dot, desired=(s, qdd))
+        b, db = cc.step_diag(0.5, qa, s.qa_dot, desired=(s, qdd))
+        kappa = _kappa(d)
+        assert kappa >= 1e9, kappa
+        assert np.all(np.isfinite(b)) and db.branch == d.branch
+        if law == "classic":
+            assert min(np.abs(a).max(), np.abs(b).max()) > 1e3 * np.abs(qdd).max()
+            continue
+        ok, tol = close(a, b, kappa)
+        assert ok, (s, a, b, kappa)
+
+
+def test_dgm_c_equals_numpy_on_the_recorded_noisy_readings_until_a_projection(lib):
+    """The DGM estimator on encoder-like readings (17-bit quantisation, 2e-5 rad noise):
+    equal to the numpy one on every step until the first reading that cannot be assembled
+    (both then flag it; numpy projects onto the model with the five-bar's own rule, C keeps
+    the prediction — see docs/deploy.md), which on this run is after the first crossing."""
+    entry, m, ref, t, tab = case("paper-table2")
+    sensor = entry.trial_sensor
+    rng = np.random.default_rng(0)
+    cn = make("singular", m, ref, "numpy", estimator="dgm")
+    cc = make("singular", m, ref, "c", estimator="dgm")
+    prev = None
+    n_cmp = 0
+    for k in range(300, len(t)):               # from 0.3 s: the approach to the crossing
+        q = sensor.quantise(tab.qa[k] + rng.normal(0, 2e-5, 2))
+        qd = np.zeros(2) if prev is None else (q - prev) * RATE
+        prev = q
+        a, d = cn.step_diag(t[k], q, qd)
+        b, db = cc.step_diag(t[k], q, qd)
+        if d.flags or db.flags:
+            assert d.flags and db.flags, (k, d.flags, db.flags)
+            break
+        ok, tol = close(a, b, _kappa(d))
+        assert ok, (k, a, b)
+        n_cmp += 1
+    assert n_cmp > 30             # the approach to the singularity is compared
+
+
+#: off-grid torque vs the numpy step at that time, relative; measured at 1 kHz on
+#: paper-table2 (every 7th period, +0.43 period): median 4.9e-5, worst 2.9e-3 (1.8 ms from
+#: a crossing, where the model's sensitivity to the state is κ-amplified)
+OFF_GRID_RTOL, OFF_GRID_MEDIAN = 5e-3, 2e-4
+
+
+def test_off_grid_steps_interpolate_the_table(lib):
+    """Between grid points the C library interpolates its table: cubic Hermite on positions
+    and velocities with their tabulated derivatives, linear on accelerations."""
+    entry, m, ref, t, tab = case("paper-table2")
+    cn, cc = make("singular", m, ref, "numpy"), make("singular", m, ref, "c")
+    cc.prepare(RATE)
+    errs = []
+    for k in range(0, len(t) - 1, 7):
+        tk = t[k] + 0.43 / RATE
+        a = cn.step(tk, tab.qa[k], tab.qa_dot[k])
+        code, b = cc._fast.c.step(tk, tab.qa[k], tab.qa_dot[k])
+        assert code == 0
+        errs.append(np.linalg.norm(a - b) / np.linalg.norm(a))
+    assert max(errs) <= OFF_GRID_RTOL and np.median(errs) <= OFF_GRID_MEDIAN, \
+        (max(errs), np.median(errs))
+
+
+# ------------------------------------------------------------------ bad input
+def _controller(lib, preset="paper-table2", law="singular", est="desired"):
+    entry, m, ref, t, tab = case(preset)
+    ctrl = make(law, m, ref, "numpy", estimator=est)
+    t0, rows, _ = reference_rows(ref, RATE)
+    return CController(lib, data=F.encode(controller_data(ctrl), RATE, t0, rows)), tab
+
+
+def test_bad_readings_and_times_hold_the_previous_torque(lib):
+    c, tab = _controller(lib)
+    code, tau = c.step(0.1, tab.qa[100], tab.qa_dot[100])
+    assert code == 0 and np.all(np.isfinite(tau))
+    for t, qa, qd, want in ((0.101, [np.nan, 0.0], tab.qa_dot[101], 1),
+                            (0.101, tab.qa[101], [0.0, np.inf], 1),
+                            (np.nan, tab.qa[101], tab.qa_dot[101], 2),
+                            (-0.01, tab.qa[0], tab.qa_dot[0], 2),
+                            (1.4 + 2e-3, tab.qa[-1], tab.qa_dot[-1], 2)):
+        code2, held = c.step(t, qa, qd)
+        assert code2 == want and np.array_equal(held, tau), (t, code2, held, tau)
+        assert c.diagnostics()[6] == 4                       # branch "held"
+    assert c.step(1.4, tab.qa[-1], tab.qa_dot[-1])[0] == 0    # the last sample is inside
+
+
+def test_backend_c_refuses_or_holds_like_numpy(lib):
+    entry, m, ref, t, tab = case("paper-table2")
+    raising = make("singular", m, ref, "c")
+    with pytest.raises(InputError, match="qa"):
+        raising.step(0.1, [np.nan, 0.0], [0.0, 0.0])
+    holding = make("singular", m, ref, "c", on_bad_input="hold")
+    tau = holding.step(0.1, tab.qa[100], tab.qa_dot[100])
+    tau2, d = holding.step_diag(0.101, [0.0, np.inf], [0.0, 0.0])
+    assert np.array_equal(tau, tau2) and d.branch == "hold" and d.flags & 1
+
+
+def _file(lib):
+    entry, m, ref, t, tab = case("paper-table2")
+    ctrl = make("singular", m, ref, "numpy")
+    t0, rows, _ = reference_rows(ref, RATE)
+    return F.encode(controller_data(ctrl), RATE, t0, rows)
+
+
+def _recrc(b):
+    b = bytearray(b)
+    b[-4:] = struct.pack("<I", zlib.crc32(bytes(b[:-4])) & 0xFFFFFFFF)
+    return bytes(b)
+
+
+def test_pkm_open_refuses_bad_files_with_a_message(lib, tmp_path):
+    good = _file(lib)
+    p = tmp_path / "c.pkm"
+    p.write_bytes(good)
+    CController(lib, path=p).close()
+    ver = bytearray(good)
+    ver[8:12] = struct.pack("<I", 2)
+    key = bytearray(good)
+    key[56:60] = b"dead"
+    cases = {"missing": (None, "cannot be opened"),
+             "truncated": (good[:-100], "truncated"),
+             "corrupted": (good[:3000] + bytes([good[3000] ^ 1]) + good[3001:], "corrupted"),
+             "version": (bytes(ver), "version 2"),
+             "magic": (b"NOTAPKM!" + good[8:], "PKMCTRL"),
+             "key": (_recrc(key), "model key")}
+    for name, (data, msg) in cases.items():
+        q = tmp_path / f"{name}.pkm"
+        if data is not None:
+            q.write_bytes(data)
+        with pytest.raises(InputError, match=msg):
+            CController(lib, path=q)
+    assert F.decode(good)["rows"].shape == (1401, 18)     # 6 n + 3 n_d
+    with pytest.raises(F.FileError, match="corrupted"):
+        F.decode(cases["corrupted"][0])
+
+
+def test_two_controllers_in_one_process_are_independent(lib):
+    """Interleaved steps of two dgm controllers (state: the previous estimate) give each the
+    torques it gives alone."""
+    c1, tab = _controller(lib, est="dgm")
+    c2, _ = _controller(lib, est="dgm")
+    alone, _ = _controller(lib, est="dgm")
+    for k in range(0, 400, 3):
+        t = k / RATE
+        a = c1.step(t, tab.qa[k], tab.qa_dot[k])[1]
+        c2.step(t, tab.qa[-1 - k], tab.qa_dot[-1 - k])           # another motion
+        assert np.array_equal(a, alone.step(t, tab.qa[k], tab.qa_dot[k])[1])
+
+
+def test_no_compiler_is_said_clearly(monkeypatch):
+    monkeypatch.delenv("CC", raising=False)
+    monkeypatch.setattr(B.shutil, "which", lambda name: None)
+    with pytest.raises(B.CompilerMissing, match="C99 compiler"):
+        B.find_compiler()
+
+
+# ------------------------------------------------------------------ export, make, malloc
+_WRAP = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include <math.h>
+#include "pkmcross.h"
+static long calls;
+void *__real_malloc(size_t); void *__real_calloc(size_t, size_t);
+void *__real_realloc(void *, size_t); void __real_free(void *);
+void *__wrap_malloc(size_t n) { calls++; return __real_malloc(n); }
+void *__wrap_calloc(size_t a, size_t b) { calls++; return __real_calloc(a, b); }
+void *__wrap_realloc(void *p, size_t n) { calls++; return __real_realloc(p, n); }
+void __wrap_free(void *p) { calls++; __real_free(p); }
+int main(int argc, char **argv) {
+    char err[256];
+    pkm_controller *c = pkm_open(argv[1], err, sizeof err);
+    if (!c) { printf("open failed %s\n", err); return 1; }
+    long after_open = calls;
+    double qa[2] = {1.8, 1.3}, qd[2] = {0.1, -0.2}, tau[2], bad[2] = {NAN, 0};
+    int codes = 0;
+    for (int k = 0; k < 3000; k++) {
+        double t = k * 0.0005;                            /* on and off the grid */
+        codes += pkm_step(c, t, k % 97 ? qa : bad, qd, tau) != 0;
+    }
+    pkm_reset(c);
+    long steps = calls - after_open;
+    pkm_close(c);
+    printf("%ld %ld %d\n", after_open, steps, codes);
+    return 0;
+}
+"""
+
+
+def test_export_builds_with_make_runs_and_allocates_nothing_after_open(lib, tmp_path):
+    entry, m, ref, t, tab = case("paper-table2")
+    ctrl = make("singular", m, ref, "numpy", estimator="dgm")
+    t0, rows, tt = reference_rows(ref, RATE)
+    run = run_text(tt[:200], tab.qa[:200], tab.qa_dot[:200])
+    out = write_export(tmp_path / "exp", controller_data(ctrl), RATE, t0, rows, run=run)
+    for f in ("include/pkmcross.h", "src/pkm_model_five_bar.c", "Makefile", "CMakeLists.txt",
+              "controller.pkm", "examples/rt_loop.c", "examples/run.txt", "export.json"):
+        assert (out / f).is_file(), f
+    cc = B.find_compiler()
+    r = subprocess.run(["make", "-C", str(out), f"CC={cc}", "CFLAGS=-O0"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert (out / "libpkmcross.a").is_file() and (out / "libpkmcross.so").is_file()
+    r = subprocess.run([str(out / "examples/rt_loop"), str(out / "controller.pkm"),
+                        str(out / "examples/run.txt"), "300", "5000"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "p99.9" in r.stdout and "deadline misses" in r.stdout
+    (tmp_path / "wrap.c").write_text(_WRAP)
+    exe = tmp_path / "wrap"
+    r = subprocess.run([cc, "-std=c99", "-O1", "-I", str(out / "include"), str(tmp_path / "wrap.c"),
+                        str(out / "libpkmcross.a"), "-lm", "-o", str(exe),
+                        "-Wl,--wrap=malloc,--wrap=calloc,--wrap=realloc,--wrap=free"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    after_open, steps, refused = map(int, subprocess.run(
+        [str(exe), str(out / "controller.pkm")], capture_output=True, text=True,
+        check=True).stdout.split())
+    assert after_open >= 1            # the counter counts: pkm_open allocates
+    assert steps == 0                 # 3000 steps (dgm, on/off grid, bad readings), reset
+    assert refused >= 3000 // 97      # the NaN readings were refused
+    # a second export onto the first replaces it whole; a foreign directory is refused
+    write_export(out, controller_data(ctrl), RATE, t0, rows)
+    assert not (out / "examples/run.txt").exists()
+    (tmp_path / "foreign").mkdir()
+    (tmp_path / "foreign" / "notes.txt").write_text("mine")
+    with pytest.raises(InputError, match="no pkmcross export.json"):
+        write_export(tmp_path / "foreign", controller_data(ctrl), RATE, t0, rows)
+
+
+def test_cli_refuses_bad_flags_before_writing(tmp_path):
+    from pkmcross.cli import main
+    (tmp_path / "afile").write_text("x")
+    for argv, msg in ((["--rate", "0"], "--rate"), (["--eps", "0.7"], "--eps"),
+                      (["--cycles", "5"], "--rt-check"), (["--preset", "nope"], "--preset")):
+        out = tmp_path / "x"
+        assert main(["export", *argv, "--out", str(out)]) == 2
+        assert not out.exists(), argv
+    assert main(["export", "--out", str(tmp_path / "afile")]) == 2
