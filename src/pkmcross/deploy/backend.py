@@ -44,6 +44,7 @@ class CStep:
         # without prepare(): a one-row table; every step passes its sample
         self._open(1.0, t0, self._row(*ref.sample(t0)))
         self._grid = None
+        self._nan_row = np.full(6 * self.n + 3 * self.nd, np.nan)
 
     def _open(self, rate, t0, rows):
         self.c = CController(self.lib, data=F.encode(self.data, rate, t0,
@@ -65,27 +66,21 @@ class CStep:
     def reset(self):
         self.c.reset()
 
-    def _on_grid(self, t):
-        g = self._grid
-        if g is None:
-            return False
-        s = (t - g[0]) * g[1]
-        k = round(s)
-        return abs(s - k) <= GRID_TOL and 0 <= k < g[2]
-
     def _call(self, t, qa, qa_dot, desired):
         try:
             tf = float(t)
         except (TypeError, ValueError):
             tf = float("nan")
-        if desired is None and self._on_grid(tf):
-            code, tau = self.c.step(tf, qa, qa_dot)
-        else:
-            if desired is None and np.isfinite(tf):
-                desired = self.owner.reference.sample(tf)
-            row = self._row(*desired) if desired is not None else np.full(6 * self.n + 3 * self.nd, np.nan)
-            code, tau = self.c.step_desired(tf, np.ravel(qa), np.ravel(qa_dot), row)
-        return code, tau
+        g = self._grid
+        if desired is None and g is not None:
+            s = (tf - g[0]) * g[1]
+            k = round(s) if s == s and abs(s) < 1e15 else -1
+            if 0 <= k < g[2] and abs(s - k) <= GRID_TOL:       # on the grid: the C table
+                return self.c.step(tf, qa, qa_dot)
+        if desired is None and np.isfinite(tf):
+            desired = self.owner.reference.sample(tf)
+        row = self._row(*desired) if desired is not None else self._nan_row
+        return self.c.step_desired(tf, np.ravel(qa), np.ravel(qa_dot), row)
 
     def step(self, t, qa, qa_dot, desired=None):
         code, tau = self._call(t, qa, qa_dot, desired)

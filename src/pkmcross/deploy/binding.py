@@ -1,14 +1,22 @@
-"""The C library from Python, through ``ctypes`` (stdlib).
+"""The C library from Python, through ``ctypes`` (stdlib), and ``cffi`` for the two step
+calls when it is installed (the ``c`` extra).
 
 :class:`CController` opens a controller file (or its bytes) in a library built by
 :func:`~pkmcross.deploy.build.build_library` and calls ``pkm_step`` /
-``pkm_step_desired`` with preallocated C arrays (no numpy per call), so that one step from
-Python costs what ``benchmarks/bench_c.py`` measures."""
+``pkm_step_desired`` on preallocated numpy buffers whose pointers are made once.
+``benchmarks/bench_c.py`` measures the call: a ctypes call costs about 1 µs more than a cffi
+(ABI mode) one, which is what the 3 µs target needs (measured here: ctypes 2.49 µs,
+cffi 1.45 µs per raw pkm_step call, the step itself included)."""
 
 from __future__ import annotations
 
 import ctypes
 from pathlib import Path
+
+try:                                   # optional: the faster per-call binding
+    import cffi as _cffi
+except ImportError:                    # pragma: no cover - depends on the install
+    _cffi = None
 
 import numpy as np
 
@@ -47,6 +55,13 @@ class Library:
             f = getattr(lib, name)
             f.restype, f.argtypes = res, args
         self.lib = lib
+        self.ffi = self.fast = None
+        if _cffi is not None:
+            self.ffi = _cffi.FFI()
+            self.ffi.cdef("int pkm_step(void *c, double t, const double *qa, const double *qd, "
+                          "double *tau); int pkm_step_desired(void *c, double t, const double *qa,"
+                          " const double *qd, const double *s, double *tau);")
+            self.fast = self.ffi.dlopen(str(self.path))
 
     @classmethod
     def load(cls, path) -> "Library":
@@ -74,12 +89,26 @@ class CController:
         self.n = self._lib.pkm_n_dof(self._h)
         self.nd = self._lib.pkm_n_d(self._h)
         self.sample_size = self._lib.pkm_sample_size(self._h)
-        arr = ctypes.c_double * max(self.n, 1)
-        self._qa, self._qd, self._tau = arr(), arr(), arr()
-        self._sample = (ctypes.c_double * self.sample_size)()
-        self._diag = (ctypes.c_double * N_DIAG)()
+        # numpy buffers the C calls read and write, their pointers made once
+        self._qa, self._qd, self._tau = np.zeros(self.n), np.zeros(self.n), np.zeros(self.n)
+        self._sample = np.zeros(self.sample_size)
+        self._diag = np.zeros(N_DIAG)
+        ptr = lambda a: a.ctypes.data_as(_D)  # noqa: E731
+        self._pqa, self._pqd, self._ptau = ptr(self._qa), ptr(self._qd), ptr(self._tau)
+        self._psample, self._pdiag = ptr(self._sample), ptr(self._diag)
         self._step = self._lib.pkm_step
         self._step_desired = self._lib.pkm_step_desired
+        self._hs = self._h
+        if library.fast is not None:           # the same calls through cffi
+            ffi = library.ffi
+            fp = lambda a: ffi.cast("double *", a.ctypes.data)  # noqa: E731
+            self._pqa, self._pqd, self._ptau = fp(self._qa), fp(self._qd), fp(self._tau)
+            self._psample_s = fp(self._sample)
+            self._hs = ffi.cast("void *", self._h.value)
+            self._step, self._step_desired = library.fast.pkm_step, library.fast.pkm_step_desired
+        else:
+            self._psample_s = self._psample
+        self.binding = "cffi" if library.fast is not None else "ctypes"
 
     @property
     def t_start(self):
@@ -92,36 +121,30 @@ class CController:
     def reset(self):
         self._lib.pkm_reset(self._h)
 
-    def _load(self, qa, qa_dot):
-        q, d = self._qa, self._qd
-        for i in range(self.n):
-            q[i] = qa[i]
-            d[i] = qa_dot[i]
-
     def step(self, t, qa, qa_dot):
         """(code, τ (n,)) of pkm_step."""
-        self._load(qa, qa_dot)
-        code = self._step(self._h, float(t), self._qa, self._qd, self._tau)
-        return code, np.array(self._tau[:self.n])
+        self._qa[:] = qa
+        self._qd[:] = qa_dot
+        code = self._step(self._hs, t, self._pqa, self._pqd, self._ptau)
+        return code, self._tau.copy()
 
     def step_desired(self, t, qa, qa_dot, sample):
         """(code, τ) of pkm_step_desired with a reference sample (the file's row layout)."""
-        self._load(qa, qa_dot)
-        s = self._sample
-        for i, v in enumerate(sample):
-            s[i] = v
-        code = self._step_desired(self._h, float(t), self._qa, self._qd, s, self._tau)
-        return code, np.array(self._tau[:self.n])
+        self._qa[:] = qa
+        self._qd[:] = qa_dot
+        self._sample[:] = sample
+        code = self._step_desired(self._hs, t, self._pqa, self._pqd, self._psample_s, self._ptau)
+        return code, self._tau.copy()
 
     def sample(self, t):
         """(code, sample) of pkm_sample."""
-        code = self._lib.pkm_sample(self._h, float(t), self._sample)
-        return code, np.array(self._sample[:])
+        code = self._lib.pkm_sample(self._h, float(t), self._psample)
+        return code, self._sample.copy()
 
     def diagnostics(self) -> np.ndarray:
         """sigma, sigma_s, sigma_p, sigma_sp, 1/κ(A), 1/κ(J_d), branch, flags, code."""
-        self._lib.pkm_diagnostics(self._h, self._diag)
-        return np.array(self._diag[:])
+        self._lib.pkm_diagnostics(self._h, self._pdiag)
+        return self._diag.copy()
 
     def estimate(self):
         """(x, x_dot) the last computed step used (pkm_estimate)."""
