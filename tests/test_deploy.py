@@ -114,7 +114,7 @@ def _matrices(rng):
 
 def test_c_svd_pinv_solve_match_numpy(lib):
     """Singular values to 1e-13·e_max, pseudo-inverse (rcond 1e-13) and floored inverse
-    (rcond 1e-12) to 1e-10 (κ-scaled), solve to 1e-12·κ, on 106 seeded matrices."""
+    (rcond 1e-12) to 1e-10 (κ-scaled), solve to 1e-12·κ, on 105 seeded matrices."""
     L = _la(lib)
     rng = np.random.default_rng(7)
     for A in _matrices(rng):
@@ -428,6 +428,20 @@ def test_two_controllers_in_one_process_are_independent(lib):
         assert np.array_equal(a, alone.step(t, tab.qa[k], tab.qa_dot[k])[1])
 
 
+def test_ctypes_and_cffi_bindings_give_the_same_steps(lib):
+    """The step through ctypes (the fallback) equals the step through cffi (when installed)."""
+    import copy
+    c_fast, tab = _controller(lib)
+    plain = copy.copy(lib)
+    plain.fast = None
+    c_plain = CController(plain, data=_file(lib))
+    assert c_plain.binding == "ctypes"
+    for k in range(0, 1401, 50):
+        a, b = c_fast.step(k / RATE, tab.qa[k], tab.qa_dot[k]), c_plain.step(k / RATE, tab.qa[k],
+                                                                             tab.qa_dot[k])
+        assert a[0] == b[0] == 0 and np.array_equal(a[1], b[1])
+
+
 def test_no_compiler_is_said_clearly(monkeypatch):
     monkeypatch.delenv("CC", raising=False)
     monkeypatch.setattr(B.shutil, "which", lambda name: None)
@@ -468,6 +482,21 @@ int main(int argc, char **argv) {
 """
 
 
+_CPP = r"""
+#include "pkmcross.h"
+#include <cstdio>
+int main(int, char **argv) {
+    char err[256];
+    pkm_controller *a = pkm_open(argv[1], err, sizeof err), *b = pkm_open(argv[1], err, sizeof err);
+    double qa[2] = {1.8, 1.3}, qd[2] = {0, 0}, ta[2], tb[2];
+    int ra = pkm_step(a, 0.5, qa, qd, ta), rb = pkm_step(b, 0.5, qa, qd, tb);
+    std::printf("%d %d %.17g %.17g\n", ra, rb, ta[0], tb[0]);
+    pkm_close(a);
+    pkm_close(b);
+}
+"""
+
+
 def test_export_builds_with_make_runs_and_allocates_nothing_after_open(lib, tmp_path):
     entry, m, ref, t, tab = case("paper-table2")
     ctrl = make("singular", m, ref, "numpy", estimator="dgm")
@@ -500,6 +529,18 @@ def test_export_builds_with_make_runs_and_allocates_nothing_after_open(lib, tmp_
     assert after_open >= 1            # the counter counts: pkm_open allocates
     assert steps == 0                 # 3000 steps (dgm, on/off grid, bad readings), reset
     assert refused >= 3000 // 97      # the NaN readings were refused
+    # usable from C++ (extern "C"), two controllers in one program
+    cxx = next((c for c in ("c++", "g++", "clang++") if B.shutil.which(c)), None)
+    if cxx:
+        (tmp_path / "use.cpp").write_text(_CPP)
+        r = subprocess.run([cxx, "-std=c++11", "-O0", "-I", str(out / "include"),
+                            str(tmp_path / "use.cpp"), str(out / "libpkmcross.a"), "-lm", "-o",
+                            str(tmp_path / "use")], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        ra, rb, ta, tb = subprocess.run([str(tmp_path / "use"), str(out / "controller.pkm")],
+                                        capture_output=True, text=True,
+                                        check=True).stdout.split()
+        assert ra == rb == "0" and ta == tb
     # a second export onto the first replaces it whole; a foreign directory is refused
     write_export(out, controller_data(ctrl), RATE, t0, rows)
     assert not (out / "examples/run.txt").exists()
