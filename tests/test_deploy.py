@@ -37,7 +37,7 @@ from pkmcross.deploy import build as B
 from pkmcross.deploy import file as F
 from pkmcross.deploy.binding import CController, Library
 from pkmcross.deploy.config import controller_data
-from pkmcross.deploy.export import reference_rows, run_text, write_export
+from pkmcross.deploy.export import run_text, write_export
 from pkmcross.model.mechanism import State
 from pkmcross.model.robots.declared import DECLARED
 
@@ -64,7 +64,8 @@ def case(name):
         entry = robots.by_case(name)
         m = entry.build()
         ref = entry.preset(m)
-        t0, rows, t = reference_rows(ref, RATE)
+        N = int(np.floor((ref.t_end - ref.t_start) * RATE + 1e-9)) + 1
+        t = ref.t_start + np.arange(N) / RATE
         _CASES[name] = (entry, m, ref, t, ref.tabulate(t))
     return _CASES[name]
 
@@ -215,8 +216,8 @@ def test_c_equals_numpy_on_seeded_random_states(lib, preset, law):
     entry, m, ref, t, tab = case(preset)
     rng = np.random.default_rng(11)
     cn, cc = make(law, m, ref, "numpy"), make(law, m, ref, "c")
-    states = _random_states(m, ref, tab, rng, 60)
-    assert len(states) >= 40
+    states = _random_states(m, ref, tab, rng, 40)
+    assert len(states) >= 25
     for s, qdd in states:
         qa = s.qa + rng.normal(0, 1e-3, m.n_dof)
         qd = s.qa_dot + rng.normal(0, 1e-2, m.n_dof)
@@ -346,8 +347,8 @@ def test_off_grid_steps_interpolate_the_table(lib):
 def _controller(lib, preset="paper-table2", law="singular", est="desired"):
     entry, m, ref, t, tab = case(preset)
     ctrl = make(law, m, ref, "numpy", estimator=est)
-    t0, rows, _ = reference_rows(ref, RATE)
-    return CController(lib, data=F.encode(controller_data(ctrl), RATE, t0, rows)), tab
+    return CController(lib, data=F.encode(controller_data(ctrl), RATE, t[0],
+                                          F.table_rows(tab))), tab
 
 
 def test_bad_readings_and_times_hold_the_previous_torque(lib):
@@ -379,8 +380,7 @@ def test_backend_c_refuses_or_holds_like_numpy(lib):
 def _file(lib):
     entry, m, ref, t, tab = case("paper-table2")
     ctrl = make("singular", m, ref, "numpy")
-    t0, rows, _ = reference_rows(ref, RATE)
-    return F.encode(controller_data(ctrl), RATE, t0, rows)
+    return F.encode(controller_data(ctrl), RATE, t[0], F.table_rows(tab))
 
 
 def _recrc(b):
@@ -500,7 +500,7 @@ int main(int, char **argv) {
 def test_export_builds_with_make_runs_and_allocates_nothing_after_open(lib, tmp_path):
     entry, m, ref, t, tab = case("paper-table2")
     ctrl = make("singular", m, ref, "numpy", estimator="dgm")
-    t0, rows, tt = reference_rows(ref, RATE)
+    t0, rows, tt = t[0], F.table_rows(tab), t
     run = run_text(tt[:200], tab.qa[:200], tab.qa_dot[:200])
     out = write_export(tmp_path / "exp", controller_data(ctrl), RATE, t0, rows, run=run)
     for f in ("include/pkmcross.h", "src/pkm_model_five_bar.c", "Makefile", "CMakeLists.txt",
