@@ -293,31 +293,42 @@ def test_c_equals_numpy_on_exactly_singular_states(lib, preset, law):
         assert ok, (s, a, b, kappa)
 
 
-def test_dgm_c_equals_numpy_on_the_recorded_noisy_readings_until_a_projection(lib):
-    """The DGM estimator on encoder-like readings (17-bit quantisation, 2e-5 rad noise):
-    equal to the numpy one on every step until the first reading that cannot be assembled
-    (both then flag it; numpy projects onto the model with the five-bar's own rule, C keeps
-    the prediction — see docs/deploy.md), which on this run is after the first crossing."""
+#: the DGM estimator on encoder readings after a projected one (below): the estimates part by
+#: what the two projections do differently and meet again; measured worst 4.3e-9 relative
+#: torque on the samples after one (decaying to 1e-11 within 25 periods), 1.1e-5 m in x (on a
+#: projected sample; the two branches are millimetres apart there)
+DGM_AFTER_PROJECTION_RTOL, DGM_X_TOL = 1e-7, 5e-5
+
+
+def test_dgm_c_tracks_numpy_through_a_crossing_on_encoder_readings(lib):
+    """The DGM estimator on 17-bit, 2e-5 rad encoder readings of paper-table2 through its first
+    crossing (0.3–0.5 s): the same samples are flagged as projected (readings that cannot be
+    assembled), the estimates stay on the same branch (x within DGM_X_TOL: C's projection,
+    damped Gauss–Newton to the edge of the assemblable set, lands where the five-bar's own
+    touching rule does), the torques agree on every other sample, and are finite on the
+    projected ones (where the two rules move qa differently)."""
     entry, m, ref, t, tab = case("paper-table2")
     sensor = entry.trial_sensor
     rng = np.random.default_rng(0)
     cn = make("singular", m, ref, "numpy", estimator="dgm")
     cc = make("singular", m, ref, "c", estimator="dgm")
-    prev = None
-    n_cmp = 0
-    for k in range(300, len(t)):               # from 0.3 s: the approach to the crossing
+    prev, flagged = None, 0
+    for k in range(300, 500):
         q = sensor.quantise(tab.qa[k] + rng.normal(0, 2e-5, 2))
         qd = np.zeros(2) if prev is None else (q - prev) * RATE
         prev = q
-        a, d = cn.step_diag(t[k], q, qd)
-        b, db = cc.step_diag(t[k], q, qd)
-        if d.flags or db.flags:
-            assert d.flags and db.flags, (k, d.flags, db.flags)
-            break
+        a, d = cn.step_diag(t[k], q, qd, desired=tab.sample(k))
+        b, db = cc.step_diag(t[k], q, qd, desired=tab.sample(k))
+        assert bool(d.flags) == bool(db.flags), k
+        assert np.abs(cc._fast.c.estimate()[0] - d.x_est).max() <= DGM_X_TOL, k
+        if d.flags:
+            flagged += 1
+            assert np.all(np.isfinite(b))
+            continue
         ok, tol = close(a, b, _kappa(d))
-        assert ok, (k, a, b)
-        n_cmp += 1
-    assert n_cmp > 30             # the approach to the singularity is compared
+        assert ok or np.linalg.norm(a - b) <= DGM_AFTER_PROJECTION_RTOL * np.linalg.norm(a), \
+            (k, a, b)
+    assert flagged >= 1           # the crossing's readings were projected: the case is covered
 
 
 #: off-grid torque vs the numpy step at that time, relative; measured at 1 kHz on

@@ -328,7 +328,70 @@ static int dgm_newton(const pkm_controller *c, const double *qa, double *x, cons
         double step = 0.0;
         for (int i = 0; i < n; i++) { x[i] -= dx[i]; step = fmax(step, fabs(dx[i]) / c->W[i]); }
         if (!all_finite(n, x)) return 1;
-        if (step <= 1e-14) return 0;
+        if (step <= 1e-14) {
+            /* a stationary point is a solution only if the closures vanish there (to 1e-10
+               of |A| times the pose's size, in the closures' own units) */
+            double amax = 0.0, xmax = 1e-3, hmax = 0.0;
+            c->m->closures(x, qa, qd, c->p, h, ha);
+            for (int i = 0; i < n * n; i++) amax = fmax(amax, fabs(k.A[i]));
+            for (int i = 0; i < n; i++) { xmax = fmax(xmax, fabs(x[i]) * c->W[i]); hmax = fmax(hmax, fabs(h[i])); }
+            return hmax <= 1e-10 * amax * xmax ? 0 : 3;
+        }
+    }
+    return 2;
+}
+
+/* a reading qa the closures cannot be assembled at: Gauss-Newton with minimum-norm steps on
+   h(x, qa') = 0 in (x, qa') from (x, qa), x scaled by PROJ_X (weighted coordinates) so that
+   the steps move x freely and qa as little as they can: it ends on the assemblable
+   configuration whose qa' is nearest the reading, at the edge of the assemblable set (the
+   type 2 configuration where the two branches meet, as the five-bar's own projection);
+   0 when converged (x, qa_used set) */
+#define PROJ_X 1e2
+static int dgm_project(const pkm_controller *c, const double *qa, double *x, double *qa_used,
+                       const double *qd) {
+    int n = c->n;
+    double h[N_], ha[ND_], zero[N_ + ND_] = {0}, Jt[2 * N_ * N_], P[N_ * 2 * N_], dz[2 * N_];
+    pkm_kin k;
+    memcpy(qa_used, qa, sizeof(double) * (size_t)n);
+    for (int it = 0; it < 100; it++) {
+        c->m->closures(x, qa_used, qd, c->p, h, ha);
+        c->m->kinematics(x, qa_used, qd, zero, zero, zero, c->p, &k);
+        if (!all_finite(n, h)) return 1;
+        for (int i = 0; i < n; i++)                    /* J^T (2n, n): [A W^-1, B]^T */
+            for (int j = 0; j < n; j++) {
+                Jt[j * n + i] = PROJ_X * k.A[i * n + j] / c->W[j];
+                Jt[(n + j) * n + i] = k.B[i * n + j];
+            }
+        double amax = 0.0, xmax = 1e-3, hmax = 0.0;
+        for (int i = 0; i < n * n; i++) amax = fmax(amax, fabs(k.A[i]) + fabs(k.B[i]));
+        for (int i = 0; i < n; i++) { xmax = fmax(xmax, fabs(x[i]) * c->W[i]); hmax = fmax(hmax, fabs(h[i])); }
+        if (hmax <= 1e-13 * amax * xmax) return 0;    /* on the closures, to rounding */
+        pkm_pinv(2 * n, n, Jt, 1e-12, P);            /* (J^T)^+ (n, 2n) = (J^+)^T */
+        double step = 0.0;
+        for (int j = 0; j < 2 * n; j++) {
+            double sum = 0.0;
+            for (int i = 0; i < n; i++) sum += P[i * 2 * n + j] * h[i];
+            dz[j] = -sum;
+            step = fmax(step, fabs(dz[j]));
+        }
+        /* damped: halve the step until the residual decreases (a fold makes full steps
+           overshoot) */
+        double x0[N_], q0[N_], lam = 1.0;
+        memcpy(x0, x, sizeof x0);
+        memcpy(q0, qa_used, sizeof q0);
+        for (int ls = 0; ls < 30; ls++, lam *= 0.5) {
+            double hn = 0.0;
+            for (int j = 0; j < n; j++) {
+                x[j] = x0[j] + lam * PROJ_X * dz[j] / c->W[j];
+                qa_used[j] = q0[j] + lam * dz[n + j];
+            }
+            c->m->closures(x, qa_used, qd, c->p, h, ha);
+            for (int j = 0; j < n; j++) hn = fmax(hn, fabs(h[j]));
+            if (hn < hmax) break;
+        }
+        if (!all_finite(n, x) || !all_finite(n, qa_used)) return 1;
+        (void)step;
     }
     return 2;
 }
@@ -381,11 +444,36 @@ static int estimate_dgm(pkm_controller *c, double t, const double *qa, const dou
     memcpy(s->qa, qa, sizeof(double) * (size_t)n);
     memcpy(s->qa_dot, qa_dot, sizeof(double) * (size_t)n);
     memcpy(s->x, pred, sizeof(double) * (size_t)n);
-    if (dgm_newton(c, qa, s->x, prev_d)) { memcpy(s->x, pred, sizeof pred); flag = 1; }
+    int rc_dgm = dgm_newton(c, qa, s->x, prev_d);
+    if (rc_dgm == 0) {
+        /* the branch nearest the prediction: Newton's basin near a fold can hold the other
+           branch, so also start from the first solution mirrored through the prediction
+           and keep the nearer solution (weighted distance), as DGMEstimator's nearest
+           branch */
+        double x2[N_], d1 = 0.0, d2 = 0.0;
+        for (int i = 0; i < n; i++) x2[i] = 2.0 * pred[i] - s->x[i];
+        if (dgm_newton(c, qa, x2, prev_d) == 0) {
+            for (int i = 0; i < n; i++) {
+                double a = (s->x[i] - pred[i]) * c->W[i], b = (x2[i] - pred[i]) * c->W[i];
+                d1 += a * a;
+                d2 += b * b;
+            }
+            if (d2 < d1) memcpy(s->x, x2, sizeof(double) * (size_t)n);
+        }
+    }
+    if (rc_dgm) {                                   /* not assemblable as read: project */
+        double qa_used[N_];
+        memcpy(s->x, pred, sizeof pred);
+        flag = 1;
+        if (dgm_project(c, qa, s->x, qa_used, prev_d) == 0)
+            memcpy(s->qa, qa_used, sizeof(double) * (size_t)n);
+        else
+            memcpy(s->x, pred, sizeof pred);           /* keep the prediction */
+    }
     memcpy(s->qd, prev_d, sizeof(double) * (size_t)nd);
-    if (nd && passive_newton(c, s->x, qa, s->qd)) { memcpy(s->qd, prev_d, sizeof prev_d); flag = 1; }
+    if (nd && passive_newton(c, s->x, s->qa, s->qd)) { memcpy(s->qd, prev_d, sizeof prev_d); flag = 1; }
     pkm_kin k;
-    c->m->kinematics(s->x, qa, s->qd, zero, zero, zero, c->p, &k);
+    c->m->kinematics(s->x, s->qa, s->qd, zero, zero, zero, c->p, &k);
     double Aw[N_ * N_], kv[N_], rhs[N_], y[N_];
     for (int i = 0; i < n; i++)
         for (int j = 0; j < n; j++) Aw[i * n + j] = k.A[i * n + j] / c->W[j];
