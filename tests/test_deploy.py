@@ -521,6 +521,7 @@ def test_export_builds_with_make_runs_and_allocates_nothing_after_open(lib, tmp_
     r = subprocess.run(["make", "-C", str(out), f"CC={cc}", "CFLAGS=-O0"],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
+    assert "warning" not in r.stderr, r.stderr          # -Wall -Wextra clean
     assert (out / "libpkmcross.a").is_file() and (out / "libpkmcross.so").is_file()
     r = subprocess.run([str(out / "examples/rt_loop"), str(out / "controller.pkm"),
                         str(out / "examples/run.txt"), "300", "5000"],

@@ -313,7 +313,7 @@ static void eval_kin(const pkm_controller *c, const state *s, pkm_kin *k) {
 
 /* Newton on the closures h(x, qa) = 0 in x from x (in place); 0 when converged */
 static int dgm_newton(const pkm_controller *c, const double *qa, double *x, const double *qd) {
-    int n = c->n, nd = c->nd;
+    int n = c->n;
     double h[N_], ha[ND_], dx[N_], zero[N_ + ND_] = {0};
     pkm_kin k;
     for (int it = 0; it < 40; it++) {
@@ -426,6 +426,10 @@ static void extended_lstsq(int n, const double *M, const double *k, const double
     pkm_mv(n, n + 1, P, rhs, y);
 }
 
+/* weighted distance (m) from the prediction below which the DGM solution is taken as the
+   nearest branch without a second Newton start */
+#define MIRROR_TOL 1e-5
+
 /* DGMEstimator.estimate: 0, or 1 when the estimate was projected (flag) */
 static int estimate_dgm(pkm_controller *c, double t, const double *qa, const double *qa_dot,
                         const state *des, state *s) {
@@ -451,11 +455,17 @@ static int estimate_dgm(pkm_controller *c, double t, const double *qa, const dou
            and keep the nearer solution (weighted distance), as DGMEstimator's nearest
            branch */
         double x2[N_], d1 = 0.0, d2 = 0.0;
-        for (int i = 0; i < n; i++) x2[i] = 2.0 * pred[i] - s->x[i];
-        if (dgm_newton(c, qa, x2, prev_d) == 0) {
+        for (int i = 0; i < n; i++) {
+            double a = (s->x[i] - pred[i]) * c->W[i];
+            d1 += a * a;
+            x2[i] = 2.0 * pred[i] - s->x[i];
+        }
+        /* a solution within MIRROR_TOL of the prediction is the nearest branch unless another
+           one is that close too, i.e. the pose is that close to a fold: the second start is
+           only needed beyond it */
+        if (d1 > MIRROR_TOL * MIRROR_TOL && dgm_newton(c, qa, x2, prev_d) == 0) {
             for (int i = 0; i < n; i++) {
-                double a = (s->x[i] - pred[i]) * c->W[i], b = (x2[i] - pred[i]) * c->W[i];
-                d1 += a * a;
+                double b = (x2[i] - pred[i]) * c->W[i];
                 d2 += b * b;
             }
             if (d2 < d1) memcpy(s->x, x2, sizeof(double) * (size_t)n);
