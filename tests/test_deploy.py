@@ -354,6 +354,37 @@ def test_off_grid_steps_interpolate_the_table(lib):
         (max(errs), np.median(errs))
 
 
+def test_lqr_online_step_in_c_equals_numpy(lib, kernels):
+    """SingularityLQR's online step from its tables in the controller file: every sample of
+    paper-table2 with noisy readings (desired; measured worst 1.8e-16), every 4th with the
+    dgm estimator on the reference's readings (measured 1.7e-12), and off the grid, where C
+    interpolates the reference state (within OFF_GRID_RTOL; measured 1.5e-7). The LQR designs
+    its tables on the compiled KKT plant: the ``kernels`` fixture waits for their warm-up."""
+    from pkmcross.control.lqr import SingularityLQR
+    entry, m, ref, t, tab = case("paper-table2")
+    rng = np.random.default_rng(3)
+    for est, stride in (("desired", 1), ("dgm", 4)):
+        ctrl = SingularityLQR(m, ref, rate_hz=RATE, omega=30.0, eps=0.1, estimator=est,
+                              backend="numpy")
+        c = CController(lib, data=F.encode(controller_data(ctrl), RATE, t[0], F.table_rows(tab)))
+        noise = 1.0 if est == "desired" else 0.0
+        for k in range(0, len(t), stride):
+            qa = tab.qa[k] + noise * rng.normal(0, 1e-4, 2)
+            qd = tab.qa_dot[k] + noise * rng.normal(0, 1e-3, 2)
+            a, d = ctrl.step_diag(t[k], qa, qd)
+            code, b = c.step(t[k], qa, qd)
+            assert code == 0 and c.diagnostics()[6] == 5          # branch "lqr"
+            assert np.linalg.norm(a - b) <= RTOL * np.linalg.norm(a), (est, k, a, b)
+        if est == "desired":
+            for k in range(0, len(t) - 1, 25):
+                tk = t[k] + 0.43 / RATE
+                a = ctrl.step(tk, tab.qa[k], tab.qa_dot[k])
+                code, b = c.step(tk, tab.qa[k], tab.qa_dot[k])
+                assert np.linalg.norm(a - b) <= OFF_GRID_RTOL * np.linalg.norm(a)
+    with pytest.raises(InputError, match="own grid"):         # another rate than its tables'
+        F.encode(controller_data(ctrl), 500.0, t[0], F.table_rows(tab)[::2])
+
+
 # ------------------------------------------------------------------ bad input
 def _controller(lib, preset="paper-table2", law="singular", est="desired"):
     entry, m, ref, t, tab = case(preset)

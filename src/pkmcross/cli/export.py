@@ -10,7 +10,7 @@ from pkmcross import robots
 from pkmcross.cli.common import UsageError, integer, real
 
 PRESETS = robots.case_names()
-CONTROLLERS = ("singular", "singular-eq24", "classic", "pd")
+CONTROLLERS = ("singular", "singular-eq24", "classic", "pd", "lqr")
 ESTIMATORS = ("desired", "dgm")
 #: export rate range, Hz: the reference table holds (t_end − t0)·rate + 1 rows
 RATE_RANGE = (1.0, 100_000.0)
@@ -36,7 +36,8 @@ def add_parser(sub):
                    help="the reference (default paper-table2); its robot is the preset's")
     p.add_argument("--controller", choices=CONTROLLERS, default="singular",
                    help="singular (eqs. 18, 20–21; default), singular-eq24 (LPJTS form of "
-                   "eq. 24), classic (eq. 12) or pd")
+                   "eq. 24), classic (eq. 12), pd or lqr (the singularity-robust LQR's online "
+                   "step, its tables designed at --rate)")
     p.add_argument("--estimator", choices=ESTIMATORS, default="desired",
                    help="platform and passive state from the reference (desired, default) or "
                    "from the encoders through the DGM (dgm)")

@@ -20,7 +20,7 @@ from pkmcross.model.robots.declared import DECLARED
 __all__ = ["ControllerData", "model_of", "controller_data", "LAWS", "ESTIMATORS"]
 
 #: law codes of the file
-LAWS = {"singular": 0, "classic": 1, "pd": 2}
+LAWS = {"singular": 0, "classic": 1, "pd": 2, "lqr": 3}
 #: estimator codes of the file
 ESTIMATORS = {"desired": 0, "dgm": 1}
 
@@ -47,6 +47,10 @@ class ControllerData:
     torque_limit: np.ndarray | None = None
     v: np.ndarray | None = None
     coulomb_velocity: float = 0.0
+    #: the LQR's online tables (N, n + 2n² + 2nm + m): ū, K, U, z* per control sample, and
+    #: the grid they are on (rate_hz, t0)
+    lqr_rows: np.ndarray | None = None
+    lqr_grid: tuple | None = None
 
 
 def _five_bar_values(r) -> dict:
@@ -107,17 +111,19 @@ def controller_data(ctrl, parameters: dict | None = None) -> ControllerData:
     """The file data of a configured controller (SingularityCTC, ClassicalCTC, PDFriction)."""
     law = {"singular": "singular", "classical": "classic", "pd": "pd"}.get(
         getattr(ctrl, "compiled_kind", None))
+    if law is None and hasattr(ctrl, "row_layout") and hasattr(ctrl, "table_rows"):
+        law = "lqr"                                    # SingularityLQR: its online step
     if law not in LAWS:
         raise InputError(f"the C library has the laws {sorted(LAWS)}; got a controller "
-                         f"{type(ctrl).__name__} (kind {getattr(ctrl, 'compiled_kind', None)!r}) — lqr's online step is not in it")
+                         f"{type(ctrl).__name__} (kind {getattr(ctrl, 'compiled_kind', None)!r})")
     est = getattr(getattr(ctrl, "estimator", None), "name", None)
     if est not in ESTIMATORS:
         raise InputError(f"the C library has the estimators {sorted(ESTIMATORS)}; got "
                          f"{type(ctrl.estimator).__name__}")
     robot, p = model_of(ctrl.model, parameters)
     n = ctrl.model.n_dof
-    d = ControllerData(robot=robot, p=p, law=law, estimator=est,
-                       Kp=np.asarray(ctrl.Kp, float), Kd=np.asarray(ctrl.Kd, float),
+    gain = (lambda nm: np.eye(n)) if law == "lqr" else (lambda nm: np.asarray(getattr(ctrl, nm), float))
+    d = ControllerData(robot=robot, p=p, law=law, estimator=est, Kp=gain("Kp"), Kd=gain("Kd"),
                        W=np.asarray(ctrl.model.x_weights, float),
                        eps_dgm=float(getattr(ctrl.estimator, "eps", 0.1)),
                        torque_limit=None if ctrl.torque_limit is None else
@@ -128,4 +134,7 @@ def controller_data(ctrl, parameters: dict | None = None) -> ControllerData:
         d.v = None if ctrl.v is None else np.asarray(ctrl.v, float).reshape(n)
     elif law == "classic":
         d.rcond = float(ctrl.rcond)
+    elif law == "lqr":
+        d.lqr_rows = np.ascontiguousarray(ctrl.table_rows(), float)
+        d.lqr_grid = (float(ctrl.rate_hz), float(ctrl.t0))
     return d

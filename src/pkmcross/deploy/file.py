@@ -57,17 +57,28 @@ def encode(d: ControllerData, rate_hz: float, t0: float, rows: np.ndarray) -> by
     key = c_key(r).encode()
     if len(name) > 31:
         raise InputError(f"robot name {r.name!r} is longer than 31 bytes")
+    lqr = np.zeros((rows.shape[0], 0)) if d.lqr_rows is None else np.asarray(d.lqr_rows, float)
+    if d.law == "lqr":
+        if d.lqr_rows is None or lqr.shape[0] != rows.shape[0] or not np.allclose(
+                d.lqr_grid, (rate_hz, t0), rtol=1e-12, atol=1e-12):
+            raise InputError(f"the LQR's tables are on its own grid {d.lqr_grid} with "
+                             f"{lqr.shape[0]} samples; export it at that rate and start "
+                             f"(got rate {rate_hz:g} Hz, t0 {t0:g} s, {rows.shape[0]} samples)")
+        if not np.all(np.isfinite(lqr)):
+            raise InputError("the LQR's tables hold NaN or Inf")
     lim = np.zeros(n) if d.torque_limit is None else np.broadcast_to(d.torque_limit, (n,))
     v = np.zeros(n) if d.v is None else np.asarray(d.v, float).reshape(n)
     data = np.concatenate([np.asarray(d.p, float).reshape(npar), np.asarray(d.W, float).reshape(n),
                            np.asarray(d.Kp, float).reshape(n * n),
-                           np.asarray(d.Kd, float).reshape(n * n), lim, v, rows.reshape(-1)])
+                           np.asarray(d.Kd, float).reshape(n * n), lim, v, rows.reshape(-1),
+                           lqr.reshape(-1)])
     total = HEADER_BYTES + 8 * data.size + 4
     head = bytearray(HEADER_BYTES)
     struct.pack_into("<8sIIQ32s24s", head, 0, MAGIC, VERSION, 0, total, name, key)
     struct.pack_into("<12i", head, 80, LAWS[d.law], ESTIMATORS[d.estimator],
                      FORMS[d.lpjts_form], ROW_SCALES[d.row_scale], n, nd, npar,
-                     int(d.torque_limit is not None), int(d.v is not None), rows.shape[0], ss, 0)
+                     int(d.torque_limit is not None), int(d.v is not None), rows.shape[0], ss,
+                     lqr.shape[1])
     struct.pack_into("<10d", head, 128, float(rate_hz), float(t0), d.eps, d.eps_s, d.eps_p,
                      d.eps_sp, d.eps_dgm, d.rcond, d.coulomb_velocity, 0.0)
     body = bytes(head) + data.astype("<f8").tobytes()
@@ -107,9 +118,11 @@ def decode(b: bytes) -> dict:
     out = {"robot": name.rstrip(b"\0").decode(), "key": key.rstrip(b"\0").decode(),
            "law": ints[0], "estimator": ints[1], "lpjts_form": ints[2], "row_scale": ints[3],
            "n_dof": n, "n_d": nd, "rate": dbl[0], "t0": dbl[1]}
+    lw = ints[11]
     for nm, size in (("p", npar), ("W", n), ("Kp", n * n), ("Kd", n * n), ("torque_limit", n),
-                     ("v", n), ("rows", n_rows * ss)):
+                     ("v", n), ("rows", n_rows * ss), ("lqr_rows", n_rows * lw)):
         out[nm] = data[k:k + size].copy()
         k += size
     out["rows"] = out["rows"].reshape(n_rows, ss)
+    out["lqr_rows"] = out["lqr_rows"].reshape(n_rows, lw)
     return out

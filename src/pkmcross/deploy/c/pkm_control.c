@@ -21,23 +21,24 @@
 /* the models compiled into this library (pkm_models.c, generated), NULL-terminated */
 extern const pkm_model *const pkm_models[];
 
-enum { LAW_SINGULAR = 0, LAW_CLASSIC = 1, LAW_PD = 2 };
+enum { LAW_SINGULAR = 0, LAW_CLASSIC = 1, LAW_PD = 2, LAW_LQR = 3 };
 enum { EST_DESIRED = 0, EST_DGM = 1 };
 enum { FORM_EQ20 = 0, FORM_EQ24 = 1 };
-enum { BR_TYPE2 = 0, BR_LPJTS = 1, BR_CLASSICAL = 2, BR_PD = 3, BR_HOLD = 4 };
+enum { BR_TYPE2 = 0, BR_LPJTS = 1, BR_CLASSICAL = 2, BR_PD = 3, BR_HOLD = 4, BR_LQR = 5 };
 
 #define PKM_MAGIC "PKMCTRL"
 #define PKM_VERSION 1u
 #define HEADER_BYTES 208u
 /* a time is on the grid when within this many sample periods of a grid point */
 #define GRID_TOL 1e-6
+#define M_PI_ 3.14159265358979323846
 
 struct pkm_controller {
     const pkm_model *m;
-    int n, nd, np, law, est, form, row_scale, has_limit, has_v, n_rows, ss;
+    int n, nd, np, law, est, form, row_scale, has_limit, has_v, n_rows, ss, lw;
     double rate, t0, eps, eps_s, eps_p, eps_sp, eps_dgm, rcond, vc;
     double W[N_], Kp[N_ * N_], Kd[N_ * N_], limit[N_], v[N_];
-    const double *p, *rows;              /* into the block allocated by pkm_open */
+    const double *p, *rows, *lqr;        /* into the block allocated by pkm_open */
     /* state */
     double last_tau[N_], diag[PKM_N_DIAG], last_x[N_], last_xd[N_];
     int have_est;
@@ -129,14 +130,14 @@ static pkm_controller *parse(const unsigned char *b, size_t len, char *err, size
     int32_t I[12];
     for (int i = 0; i < 12; i++) I[i] = rd_i32(b + 80 + 4 * i);
     int law = I[0], est = I[1], form = I[2], rs = I[3], n = I[4], nd = I[5], np = I[6];
-    int has_limit = I[7], has_v = I[8], n_rows = I[9], ss = I[10];
+    int has_limit = I[7], has_v = I[8], n_rows = I[9], ss = I[10], lw = I[11];
     if (n != m->n_dof || nd != m->n_d || np != m->n_p) {
         snprintf(msg, sizeof msg, "sizes n_dof=%d n_d=%d n_p=%d; robot '%s' has %d, %d, %d",
                  n, nd, np, m->name, m->n_dof, m->n_d, m->n_p);
         set_err(err, err_len, msg, path);
         return NULL;
     }
-    if (law < 0 || law > 2 || est < 0 || est > 1 || form < 0 || form > 1 || rs < 0 || rs > 1
+    if (law < 0 || law > 3 || est < 0 || est > 1 || form < 0 || form > 1 || rs < 0 || rs > 1
         || (has_limit != 0 && has_limit != 1) || (has_v != 0 && has_v != 1)) {
         snprintf(msg, sizeof msg, "unknown option codes law=%d estimator=%d form=%d row_scale=%d",
                  law, est, form, rs);
@@ -149,11 +150,18 @@ static pkm_controller *parse(const unsigned char *b, size_t len, char *err, size
         set_err(err, err_len, msg, path);
         return NULL;
     }
+    int m_lqr = 2 * (2 * n + nd), lw_want = n + 2 * n * n + 2 * n * m_lqr + m_lqr;
+    if ((law == LAW_LQR) ? lw != lw_want : lw != 0) {
+        snprintf(msg, sizeof msg, "LQR table rows of %d values; expected %d for law %d", lw,
+                 law == LAW_LQR ? lw_want : 0, law);
+        set_err(err, err_len, msg, path);
+        return NULL;
+    }
     if (law == LAW_SINGULAR && nd != n) {
         set_err(err, err_len, "the singularity-crossing law needs n_d = n_dof (eq. 40)", path);
         return NULL;
     }
-    size_t n_data = (size_t)np + (size_t)(3 * n + 2 * n * n) + (size_t)n_rows * (size_t)ss;
+    size_t n_data = (size_t)np + (size_t)(3 * n + 2 * n * n) + (size_t)n_rows * (size_t)(ss + lw);
     if ((uint64_t)len != (uint64_t)HEADER_BYTES + 8u * n_data + 4u) {
         snprintf(msg, sizeof msg, "%zu bytes; its sizes need %llu", len,
                  (unsigned long long)(HEADER_BYTES + 8u * n_data + 4u));
@@ -169,6 +177,7 @@ static pkm_controller *parse(const unsigned char *b, size_t len, char *err, size
     c->block = block;
     c->m = m; c->n = n; c->nd = nd; c->np = np; c->law = law; c->est = est; c->form = form;
     c->row_scale = rs; c->has_limit = has_limit; c->has_v = has_v; c->n_rows = n_rows; c->ss = ss;
+    c->lw = lw;
     double *D[10] = {&c->rate, &c->t0, &c->eps, &c->eps_s, &c->eps_p, &c->eps_sp, &c->eps_dgm,
                      &c->rcond, &c->vc, NULL};
     for (int i = 0; i < 9; i++) *D[i] = rd_f64(b + 128 + 8 * i);
@@ -180,12 +189,14 @@ static pkm_controller *parse(const unsigned char *b, size_t len, char *err, size
     memcpy(c->limit, q, sizeof(double) * (size_t)n); q += n;
     memcpy(c->v, q, sizeof(double) * (size_t)n); q += n;
     c->rows = q;
+    c->lqr = q + (size_t)n_rows * (size_t)ss;      /* (n_rows, lw): u_bar, K, U, z* */
     const char *bad = NULL;
     if (!(c->rate > 0) || !isfinite(c->rate) || !isfinite(c->t0)) bad = "rate or t0 not finite and > 0";
     else if (!all_finite(np, c->p)) bad = "a parameter is not finite";
     else if (!all_finite(n, c->W) || !all_finite(n * n, c->Kp) || !all_finite(n * n, c->Kd)
              || !all_finite(n, c->limit) || !all_finite(n, c->v)) bad = "a gain, weight, limit or v is not finite";
     else if (!all_finite(n_rows * ss, c->rows)) bad = "the reference holds NaN or Inf";
+    else if (!all_finite(n_rows * lw, c->lqr)) bad = "the LQR table holds NaN or Inf";
     else {
         for (int i = 0; i < n; i++) if (!(c->W[i] > 0)) bad = "a platform weight is <= 0";
         double th[4] = {c->eps, c->eps_s, c->eps_p, c->eps_sp};
@@ -540,6 +551,63 @@ static void desired_state(const pkm_controller *c, const double *r, state *s, do
     memcpy(s->qd_dot, r + 6 * n + nd, sizeof(double) * (size_t)nd);
 }
 
+/* The online step of the singularity-robust LQR (pkmcross.control.lqr.SingularityLQR):
+   tau = u_bar_k - K_k U_k^T (z_est - z*), k the sample at or before t (zero-order hold; within
+   GRID_TOL of a period counts as on it), z* the table's z*_k on the grid and the reference
+   sample's state off it; z = (qa, qd, x, qa_dot, qd_dot, x_dot), the estimate's error with the
+   passive angles wrapped to (-pi, pi]. Desired estimator: only the measured rows differ. */
+static int lqr_torque(pkm_controller *c, double t, const double *qa, const double *qa_dot,
+                      const state *des, double *tau) {
+    int n = c->n, nd = c->nd, mq = 2 * n + nd, m = 2 * mq, r = 2 * n;
+    double kf = (t - c->t0) * c->rate, kr = floor(kf + 0.5);
+    int on = fabs(kf - kr) <= GRID_TOL;
+    int k = (int)(on ? kr : floor(kf));
+    if (k < 0) k = 0;
+    if (k > c->n_rows - 1) k = c->n_rows - 1;
+    const double *row = c->lqr + (size_t)k * (size_t)c->lw;
+    const double *ubar = row, *K = row + n, *U = row + n + n * r, *zt = row + n + n * r + m * r;
+    double zs[2 * (2 * PKM_MAX_N + PKM_MAX_ND)], e[2 * (2 * PKM_MAX_N + PKM_MAX_ND)], y[2 * PKM_MAX_N];
+    if (on) memcpy(zs, zt, sizeof(double) * (size_t)m);
+    else {
+        memcpy(zs, des->qa, sizeof(double) * (size_t)n);
+        memcpy(zs + n, des->qd, sizeof(double) * (size_t)nd);
+        memcpy(zs + n + nd, des->x, sizeof(double) * (size_t)n);
+        memcpy(zs + mq, des->qa_dot, sizeof(double) * (size_t)n);
+        memcpy(zs + mq + n, des->qd_dot, sizeof(double) * (size_t)nd);
+        memcpy(zs + mq + n + nd, des->x_dot, sizeof(double) * (size_t)n);
+    }
+    memset(e, 0, sizeof e);
+    if (c->est == EST_DGM) {
+        state s, d0 = *des;
+        if (on) {                                  /* the table's sample k seeds the estimator */
+            const double *rk = c->rows + (size_t)k * (size_t)c->ss;
+            double qdd[PKM_MAX_N];
+            desired_state(c, rk, &d0, qdd);
+        }
+        if (estimate_dgm(c, t, qa, qa_dot, &d0, &s)) c->diag[7] = 1;
+        const double *parts[6] = {s.qa, s.qd, s.x, s.qa_dot, s.qd_dot, s.x_dot};
+        int lens[6] = {n, nd, n, n, nd, n}, o = 0;
+        for (int g = 0; g < 6; g++)
+            for (int i = 0; i < lens[g]; i++, o++) e[o] = parts[g][i] - zs[o];
+        for (int i = n; i < n + nd; i++)               /* passive angles wrapped */
+            e[i] = e[i] - 2.0 * M_PI_ * floor((e[i] + M_PI_) / (2.0 * M_PI_));
+        memcpy(c->last_x, s.x, sizeof c->last_x);
+        memcpy(c->last_xd, s.x_dot, sizeof c->last_xd);
+    } else {
+        for (int i = 0; i < n; i++) { e[i] = qa[i] - zs[i]; e[mq + i] = qa_dot[i] - zs[mq + i]; }
+        memcpy(c->last_x, zs + n + nd, sizeof(double) * (size_t)n);
+        memcpy(c->last_xd, zs + mq + n + nd, sizeof(double) * (size_t)n);
+    }
+    pkm_mtv(m, r, U, e, y);                             /* y = U^T e */
+    for (int i = 0; i < n; i++) {
+        double s2 = 0.0;
+        for (int j = 0; j < r; j++) s2 += K[i * r + j] * y[j];
+        tau[i] = ubar[i] - s2;
+    }
+    c->diag[6] = BR_LQR;
+    return all_finite(n, tau) ? PKM_OK : PKM_NUMERICAL;
+}
+
 /* tau of the law at the reference sample r; 0, or PKM_NUMERICAL */
 static int compute(pkm_controller *c, double t, const double *qa, const double *qa_dot,
                    const double *r, double *tau) {
@@ -552,6 +620,7 @@ static int compute(pkm_controller *c, double t, const double *qa, const double *
     for (int i = 0; i < n; i++) { e[i] = des.qa[i] - qa[i]; ed[i] = des.qa_dot[i] - qa_dot[i]; }
     double *dg = c->diag;
     for (int i = 0; i < PKM_N_DIAG; i++) dg[i] = 0.0;
+    if (c->law == LAW_LQR) return lqr_torque(c, t, qa, qa_dot, &des, tau);
     if (c->law == LAW_PD) {
         c->m->dynamics(des.x, des.qa, des.qd, des.x_dot, des.qa_dot, des.qd_dot, c->p, c->vc, &d);
         double a[N_], b[N_];
