@@ -388,7 +388,7 @@ def test_lqr_online_step_in_c_equals_numpy(lib, kernels):
 # ------------------------------------------------------------------ bad input
 def _controller(lib, preset="paper-table2", law="singular", est="desired"):
     entry, m, ref, t, tab = case(preset)
-    ctrl = make(law, m, ref, "numpy", estimator=est)
+    ctrl = make(law, m, ref, "numpy", **({} if law == "pd" else {"estimator": est}))
     return CController(lib, data=F.encode(controller_data(ctrl), RATE, t[0],
                                           F.table_rows(tab))), tab
 
@@ -406,6 +406,29 @@ def test_bad_readings_and_times_hold_the_previous_torque(lib):
         assert code2 == want and np.array_equal(held, tau), (t, code2, held, tau)
         assert c.diagnostics()[6] == 4                       # branch "held"
     assert c.step(1.4, tab.qa[-1], tab.qa_dot[-1])[0] == 0    # the last sample is inside
+
+
+def test_extreme_readings_never_give_nan_or_inf(lib):
+    """Seeded readings from 1e-300 to 1e300 (and huge times) on every law and both
+    estimators: each step returns a finite torque, or a code > 0 with the previous torque."""
+    rng = np.random.default_rng(13)
+    for law, est in (("singular", "desired"), ("singular", "dgm"), ("classic", "dgm"),
+                     ("pd", "desired")):
+        c, tab = _controller(lib, law=law, est=est)
+        held = np.zeros(2)
+        for i in range(300):
+            k = int(rng.integers(0, 1401))
+            scale = 10.0 ** rng.uniform(-300, 300)
+            qa = tab.qa[k] + rng.choice([0.0, 1.0]) * scale * rng.normal(size=2)
+            qd = tab.qa_dot[k] + rng.choice([0.0, 1.0]) * scale * rng.normal(size=2)
+            t = k / RATE if rng.random() < 0.9 else rng.choice([1e300, -1e300, 1.5, -0.5])
+            code, tau = c.step(t, qa, qd)
+            assert np.all(np.isfinite(tau)), (law, est, t, qa, qd, tau)
+            if code > 0:
+                assert np.array_equal(tau, held)
+            else:
+                assert code == 0
+                held = tau
 
 
 def test_backend_c_refuses_or_holds_like_numpy(lib):
