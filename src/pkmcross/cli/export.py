@@ -67,12 +67,16 @@ def check(args):
         integer("--cycles", args.cycles, lo=CYCLES_RANGE[0], hi=CYCLES_RANGE[1])
         if not args.rt_check:
             raise UsageError("--cycles needs --rt-check")
-    if args.controller == "singular-eq24" and args.preset != "lpjts-demo":
-        pass       # accepted: eq. (24) differs from eq. (20) only where σ_p < 1
     entry = robots.by_case(args.preset)
     if args.controller not in entry.controllers and args.controller != "singular-eq24":
         raise UsageError(f"--controller {args.controller} is not run on preset {args.preset}; "
                          f"expected one of {[c for c in entry.controllers if c in CONTROLLERS]}")
+    if args.rt_check:                 # what --rt-check needs, before anything is written
+        import shutil
+        from pkmcross.deploy.build import find_compiler
+        find_compiler()
+        if shutil.which("make") is None:
+            raise UsageError("--rt-check builds the export with make, and make is not on PATH")
     from pkmcross.deploy.export import check_out
     check_out(args.out)
     return entry
@@ -141,18 +145,18 @@ class _Recorder:
 
 def rt_check(path, cycles=None, out=None) -> str:
     """Build the export with make and run examples/rt_loop; its report (printed to ``out``)."""
-    from pkmcross.deploy.build import find_compiler
+    from pkmcross.deploy.build import BuildError, find_compiler
     out = sys.stdout if out is None else out
     cc = find_compiler()
     r = subprocess.run(["make", "-C", str(path), f"CC={cc}"], capture_output=True, text=True)
     if r.returncode != 0:
-        raise RuntimeError(f"make -C {path} failed:\n{r.stderr[-3000:]}")
+        raise BuildError(f"make -C {path} failed: {r.stderr.strip()[-2000:]}")
     cmd = [str(path / "examples" / "rt_loop"), str(path / "controller.pkm"),
            str(path / "examples" / "run.txt")] + ([str(cycles)] if cycles else [])
     r = subprocess.run(cmd, capture_output=True, text=True)
     print(r.stdout, end="", file=out)
     if r.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} exited {r.returncode}: {r.stderr.strip()}")
+        raise BuildError(f"{' '.join(cmd)} exited {r.returncode}: {r.stderr.strip()}")
     return r.stdout
 
 

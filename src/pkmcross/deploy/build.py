@@ -14,7 +14,7 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-from pkmcross.core.errors import InputError
+from pkmcross.core.errors import InputError, PkmcrossError
 from pkmcross.deploy.sources import library_sources, sources_hash
 
 __all__ = ["build_library", "find_compiler", "CompilerMissing", "BuildError", "CFLAGS",
@@ -29,8 +29,8 @@ class CompilerMissing(InputError):
     """No C compiler on this machine."""
 
 
-class BuildError(RuntimeError):
-    """The C compiler refused the sources (a bug of pkmcross: the message has its output)."""
+class BuildError(PkmcrossError, RuntimeError):
+    """The C compiler (or make, or the example loop) failed: the message has its output."""
 
 
 def find_compiler() -> str:
