@@ -359,13 +359,17 @@ static int dgm_newton(const pkm_controller *c, const double *qa, double *x, cons
    type 2 configuration where the two branches meet, as the five-bar's own projection);
    0 when converged (x, qa_used set) */
 #define PROJ_X 1e2
+/* iteration bounds: the step's worst case stays bounded (a reading that does not converge
+   keeps the prediction) */
+#define PROJ_ITERS 40
+#define PROJ_HALVINGS 12
 static int dgm_project(const pkm_controller *c, const double *qa, double *x, double *qa_used,
                        const double *qd) {
     int n = c->n;
     double h[N_], ha[ND_], zero[N_ + ND_] = {0}, Jt[2 * N_ * N_], P[N_ * 2 * N_], dz[2 * N_];
     pkm_kin k;
     memcpy(qa_used, qa, sizeof(double) * (size_t)n);
-    for (int it = 0; it < 100; it++) {
+    for (int it = 0; it < PROJ_ITERS; it++) {
         c->m->closures(x, qa_used, qd, c->p, h, ha);
         c->m->kinematics(x, qa_used, qd, zero, zero, zero, c->p, &k);
         if (!all_finite(n, h)) return 1;
@@ -391,7 +395,7 @@ static int dgm_project(const pkm_controller *c, const double *qa, double *x, dou
         double x0[N_], q0[N_], lam = 1.0;
         memcpy(x0, x, sizeof x0);
         memcpy(q0, qa_used, sizeof q0);
-        for (int ls = 0; ls < 30; ls++, lam *= 0.5) {
+        for (int ls = 0; ls < PROJ_HALVINGS; ls++, lam *= 0.5) {
             double hn = 0.0;
             for (int j = 0; j < n; j++) {
                 x[j] = x0[j] + lam * PROJ_X * dz[j] / c->W[j];
