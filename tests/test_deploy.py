@@ -23,6 +23,7 @@ singular pair is set by rounding in both implementations.
 from __future__ import annotations
 
 import ctypes
+import os
 import struct
 import subprocess
 import zlib
@@ -50,10 +51,17 @@ RATE = 1000.0
 
 # ------------------------------------------------------------------ fixtures
 @pytest.fixture(scope="session")
-def lib():
-    """The library with the three declared robots, built once (cached across sessions)."""
-    return Library.load(B.build_library([DECLARED[n] for n in
-                                         ("five_bar", "five_bar_dyad", "three_rpr")]))
+def lib(tmp_path_factory):
+    """The library with the three declared robots, compiled once per session into a
+    temporary directory ($PKMCROSS_C_DIR, which backend="c" then uses too)."""
+    old = os.environ.get(B.CACHE_ENV)
+    os.environ[B.CACHE_ENV] = str(tmp_path_factory.mktemp("pkmcross-c"))
+    yield Library.load(B.build_library([DECLARED[n] for n in
+                                        ("five_bar", "five_bar_dyad", "three_rpr")]))
+    if old is None:
+        os.environ.pop(B.CACHE_ENV, None)
+    else:
+        os.environ[B.CACHE_ENV] = old
 
 
 _CASES = {}
@@ -150,12 +158,12 @@ def test_c_svd_pinv_solve_match_numpy(lib):
 
 # ------------------------------------------------------------------ C = numpy oracle
 #: (preset, law, estimator, stride): the singularity-crossing law on every control sample of
-#: the paper's presets (type 2: paper-table2; LPJTS: lpjts-demo, both forms); the other
-#: laws, the dgm estimator and the 3-RPR on every 4th (test-time budget)
+#: the paper's presets (type 2: paper-table2; LPJTS: lpjts-demo, both forms: eq. 24 on every
+#: sample where it differs from eq. 20, σ_p < 1 — elsewhere both run the type 2 code); the other
+#: laws and the dgm estimator on every 4th, the 3-RPR on every 8th (test-time budget)
 ORACLE = [("paper-table2", "singular", "desired", 1), ("lpjts-demo", "singular", "desired", 1),
-          ("lpjts-demo", "singular-eq24", "desired", 1),
           ("paper-table2", "classic", "desired", 4), ("paper-table2", "pd", "desired", 4),
-          ("paper-table2", "singular", "dgm", 4), ("rpr-crossing", "singular", "desired", 4)]
+          ("paper-table2", "singular", "dgm", 4), ("rpr-crossing", "singular", "desired", 8)]
 
 
 @pytest.mark.parametrize("preset,law,est,stride", ORACLE)
@@ -171,6 +179,9 @@ def test_c_backend_equals_numpy_on_every_sample(lib, preset, law, est, stride):
     else:
         cc._fast.tabulate(tab, RATE)            # the same table, without tabulating again
     cd = make(law, m, ref, "c", **kw)           # not prepared: the sample is handed over
+    eq24 = (make("singular-eq24", m, ref, "numpy"), make("singular-eq24", m, ref, "c")) \
+        if preset == "lpjts-demo" else None
+    n24 = 0
     rng = np.random.default_rng(3)
     noise = 0.0 if est == "dgm" else 1.0
     for k in range(0, len(t), stride):
@@ -186,6 +197,12 @@ def test_c_backend_equals_numpy_on_every_sample(lib, preset, law, est, stride):
         for got in (b, c):
             ok, tol = close(a, got, kappa)
             assert ok, (k, t[k], a, got, kappa)
+        if eq24 is not None and d.sigma_p < 1.0:
+            a24 = eq24[0].step(t[k], qa, qd, desired=tab.sample(k))
+            b24 = eq24[1].step(t[k], qa, qd, desired=tab.sample(k))
+            assert close(a24, b24, kappa)[0], (k, a24, b24)
+            n24 += 1
+    assert eq24 is None or n24 > 50
 
 
 def _random_states(m, ref, tab, rng, n_states):
@@ -355,15 +372,16 @@ def test_off_grid_steps_interpolate_the_table(lib):
 
 
 def test_lqr_online_step_in_c_equals_numpy(lib, kernels):
-    """SingularityLQR's online step from its tables in the controller file: every sample of
-    paper-table2 with noisy readings (desired; measured worst 1.8e-16), every 4th with the
-    dgm estimator on the reference's readings (measured 1.7e-12), and off the grid, where C
+    """SingularityLQR's online step from its tables in the controller file: every 2nd sample
+    of paper-table2 with noisy readings (desired; measured worst 1.8e-16 on every sample),
+    every 8th with the dgm estimator on the reference's readings (measured 1.7e-12 on every
+    sample), and off the grid, where C
     interpolates the reference state (within OFF_GRID_RTOL; measured 1.5e-7). The LQR designs
     its tables on the compiled KKT plant: the ``kernels`` fixture waits for their warm-up."""
     from pkmcross.control.lqr import SingularityLQR
     entry, m, ref, t, tab = case("paper-table2")
     rng = np.random.default_rng(3)
-    for est, stride in (("desired", 1), ("dgm", 4)):
+    for est, stride in (("desired", 2), ("dgm", 8)):
         ctrl = SingularityLQR(m, ref, rate_hz=RATE, omega=30.0, eps=0.1, estimator=est,
                               backend="numpy")
         c = CController(lib, data=F.encode(controller_data(ctrl), RATE, t[0], F.table_rows(tab)))

@@ -1,8 +1,8 @@
 """Compile the C library with the system C compiler into a cached shared library.
 
 :func:`build_library` writes :func:`~pkmcross.deploy.sources.library_sources` into a cache
-directory keyed by their hash (``$PKMCROSS_C_DIR``, else ``~/.cache/pkmcross/c``, else a
-temporary directory) and runs ``$CC`` (else ``cc``, ``gcc``, ``clang``: the first found)
+directory keyed by their hash (``$PKMCROSS_C_DIR`` when set, and then only there; else
+``~/.cache/pkmcross/c``, else a temporary directory) and runs ``$CC`` (else ``cc``, ``gcc``, ``clang``: the first found)
 once; later calls return the built file. :class:`CompilerMissing` says so clearly when no
 compiler is there."""
 
@@ -45,9 +45,10 @@ def find_compiler() -> str:
 
 
 def _cache_dirs():
-    dirs = [Path(os.environ[CACHE_ENV])] if os.environ.get(CACHE_ENV) else []
-    return dirs + [Path.home() / ".cache" / "pkmcross" / "c",
-                   Path(tempfile.gettempdir()) / f"pkmcross-c-{os.getuid()}"]
+    if os.environ.get(CACHE_ENV):            # only there (a test session's own directory)
+        return [Path(os.environ[CACHE_ENV])]
+    return [Path.home() / ".cache" / "pkmcross" / "c",
+            Path(tempfile.gettempdir()) / f"pkmcross-c-{os.getuid()}"]
 
 
 def write_tree(root: Path, files: dict) -> None:
