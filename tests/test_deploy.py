@@ -590,7 +590,7 @@ def test_export_builds_with_make_runs_and_allocates_nothing_after_open(lib, tmp_
               "controller.pkm", "examples/rt_loop.c", "examples/run.txt", "export.json"):
         assert (out / f).is_file(), f
     cc = B.find_compiler()
-    r = subprocess.run(["make", "-C", str(out), f"CC={cc}", "CFLAGS=-O0"],
+    r = subprocess.run(["make", "-C", str(out), f"CC={cc}", "CFLAGS=-O0 -Wall -Wextra"],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert "warning" not in r.stderr, r.stderr          # -Wall -Wextra clean

@@ -30,7 +30,7 @@ import numpy as np
 from pkmcross.core.io import OutputError
 from pkmcross.deploy import file as F
 from pkmcross.deploy.config import ControllerData
-from pkmcross.deploy.sources import CMAKELISTS, MAKEFILE, RT_LOOP, library_sources
+from pkmcross.deploy.sources import CMAKELISTS, RT_LOOP, library_sources, makefile
 
 __all__ = ["reference_rows", "check_out", "write_export", "MARKER", "run_text"]
 
@@ -88,7 +88,7 @@ def write_export(out, data: ControllerData, rate_hz: float, t0: float, rows: np.
     try:
         tmp.mkdir()
         files = dict(library_sources([data.robot]))
-        files["Makefile"] = MAKEFILE
+        files["Makefile"] = makefile(files)
         files["CMakeLists.txt"] = CMAKELISTS
         files["examples/rt_loop.c"] = RT_LOOP.read_text()
         if run is not None:

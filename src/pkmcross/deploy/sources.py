@@ -15,7 +15,8 @@ from pkmcross.core.errors import InputError
 from pkmcross.model.declaration import Robot
 from pkmcross.model.derive_c import MODEL_H, c_source
 
-__all__ = ["C_DIR", "library_sources", "sources_hash", "MAKEFILE", "CMAKELISTS", "RT_LOOP"]
+__all__ = ["C_DIR", "library_sources", "sources_hash", "MAKEFILE", "makefile", "CMAKELISTS",
+           "RT_LOOP"]
 
 #: the hand-written C of the library
 C_DIR = Path(__file__).resolve().parent / "c"
@@ -53,18 +54,23 @@ def sources_hash(sources: dict, extra: str = "") -> str:
     return h.hexdigest()[:16]
 
 
-#: the export's Makefile: libpkmcross.a, libpkmcross.so and the example, any C99 compiler
+#: the export's Makefile (POSIX make: suffix rule, no GNU extensions): libpkmcross.a,
+#: libpkmcross.so and the example; {objects} is filled with the export's sources
 MAKEFILE = """# Built by `make` (no arguments): libpkmcross.a, libpkmcross.so and examples/rt_loop.
-CC ?= cc
-CFLAGS ?= -O2
-override CFLAGS += -std=c99 -Wall -Wextra -fPIC -Iinclude -Isrc
-SRC := $(wildcard src/*.c)
-OBJ := $(SRC:.c=.o)
+# CC and CFLAGS may be given on the command line (make CC=clang CFLAGS=-O3).
+CC = cc
+CFLAGS = -O2 -Wall -Wextra
+PKM_CFLAGS = -std=c99 -fPIC -Iinclude -Isrc
+OBJ = {objects}
+HDR = include/pkmcross.h src/pkm_model.h src/pkm_linalg.h src/pkm_idm.h
 
 all: libpkmcross.a libpkmcross.so examples/rt_loop
 
-src/%.o: src/%.c include/pkmcross.h $(wildcard src/*.h)
-\t$(CC) $(CFLAGS) -c $< -o $@
+.SUFFIXES: .c .o
+.c.o:
+\t$(CC) $(CFLAGS) $(PKM_CFLAGS) -c $< -o $@
+
+$(OBJ): $(HDR)
 
 libpkmcross.a: $(OBJ)
 \tar rcs $@ $(OBJ)
@@ -73,13 +79,18 @@ libpkmcross.so: $(OBJ)
 \t$(CC) -shared -o $@ $(OBJ) -lm
 
 examples/rt_loop: examples/rt_loop.c libpkmcross.a
-\t$(CC) $(CFLAGS) -D_GNU_SOURCE -o $@ examples/rt_loop.c libpkmcross.a -lm
+\t$(CC) $(CFLAGS) $(PKM_CFLAGS) -D_GNU_SOURCE -o $@ examples/rt_loop.c libpkmcross.a -lm
 
 clean:
-\trm -f src/*.o libpkmcross.a libpkmcross.so examples/rt_loop
-
-.PHONY: all clean
+\trm -f $(OBJ) libpkmcross.a libpkmcross.so examples/rt_loop
 """
+
+
+def makefile(sources: dict) -> str:
+    """The Makefile of an export holding ``sources`` (:func:`library_sources`)."""
+    objs = " ".join(sorted(k[:-2] + ".o" for k in sources if k.endswith(".c")))
+    return MAKEFILE.replace("{objects}", objs)
+
 
 #: the export's CMakeLists.txt: the same two libraries and the example
 CMAKELISTS = """cmake_minimum_required(VERSION 3.10)
