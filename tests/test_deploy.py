@@ -243,6 +243,7 @@ def test_c_equals_numpy_on_seeded_random_states(lib, preset, law):
         ok, tol = close(a, b, _kappa(d))
         assert ok, (s, a, b)
         assert db.branch == d.branch and abs(db.sigma - d.sigma) <= 1e-9
+        assert np.array_equal(db.x_est, d.x_est) and np.array_equal(db.x_dot_est, d.x_dot_est)
 
 
 _SINGULAR = {}

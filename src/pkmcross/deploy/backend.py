@@ -23,7 +23,7 @@ from pkmcross.deploy.config import controller_data
 __all__ = ["CStep", "BRANCH_NAMES"]
 
 #: pkm_diagnostics branch codes → the controllers' branch names
-BRANCH_NAMES = {0: "type2", 1: "lpjts", 2: "classical", 3: "pd", 4: "hold"}
+BRANCH_NAMES = {0: "type2", 1: "lpjts", 2: "classical", 3: "pd", 4: "hold", 5: "lqr"}
 #: a time on the control grid: within this many periods of a grid point (as the C library)
 GRID_TOL = 1e-6
 
@@ -102,7 +102,9 @@ class CStep:
         if code != 0:
             return self._refused(code, t, qa, qa_dot, tau)
         g = self.c.diagnostics()
+        x, xd = self.c.estimate()
         flags = (self.F_PROJ if int(g[7]) & 1 else 0) | (self.F_LIM if int(g[7]) & 2 else 0)
         return tau, self.make_diag(t=float(t), sigma=g[0], sigma_s=g[1], sigma_p=g[2],
                                    sigma_sp=g[3], inv_kappa_A=g[4], inv_kappa_Jd=g[5],
-                                   branch=BRANCH_NAMES[int(g[6])], flags=flags)
+                                   branch=BRANCH_NAMES[int(g[6])], flags=flags, x_est=x,
+                                   x_dot_est=xd)

@@ -633,6 +633,8 @@ static int compute(pkm_controller *c, double t, const double *qa, const double *
         for (int i = 0; i < n; i++) tau[i] = a[i] + b[i] + d.ca[i];
         dg[0] = dg[1] = dg[2] = dg[3] = dg[4] = dg[5] = 1.0;
         dg[6] = BR_PD;
+        memcpy(c->last_x, des.x, sizeof c->last_x);
+        memcpy(c->last_xd, des.x_dot, sizeof c->last_xd);
         return all_finite(n, tau) ? PKM_OK : PKM_NUMERICAL;
     }
     /* u = q_t'' + Kd (q_t' - qa') + Kp (q_t - qa), eq. (55) */
