@@ -5,8 +5,9 @@ Read from the source with ``ast`` (nothing is imported): every ``import`` and ``
 import`` of a pkmcross module, at the top of a file or inside a function, is an edge.
 
     core → model → reference → control → planning → observer → simulation → robots
-         → identification → experiments → viz → cli, with plants (core and model only) under simulation
-         and robots (the registry: core, model, reference and plants) under experiments
+         → identification → experiments → viz → cli, with plants (core and model only) under
+         simulation, robots (the registry: core, model, reference and plants) under experiments,
+         and deploy (the C library: core and model only) under control
 
 A module may import its own layer and the layers it stands on; ``plants`` stands on core and
 model only (the plants are the independent physics: they never see a controller)."""
@@ -25,21 +26,23 @@ BELOW = {
     "core": set(),
     "model": {"core"},
     "reference": {"core", "model"},
-    "control": {"core", "model", "reference"},
-    "planning": {"core", "model", "reference", "control"},
-    "observer": {"core", "model", "reference", "control", "planning"},
+    "deploy": {"core", "model"},
+    "control": {"core", "model", "reference", "deploy"},
+    "planning": {"core", "model", "reference", "control", "deploy"},
+    "observer": {"core", "model", "reference", "control", "deploy", "planning"},
     "plants": {"core", "model"},
-    "simulation": {"core", "model", "reference", "control", "planning", "observer", "plants"},
-    "robots": {"core", "model", "reference", "control", "planning", "plants"},
+    "simulation": {"core", "model", "reference", "control", "deploy", "planning", "observer",
+                   "plants"},
+    "robots": {"core", "model", "reference", "control", "deploy", "planning", "plants"},
     # identification: the recording → model step (issue 24); its simulated recordings use
     # the registry's plants and the closed loop
-    "identification": {"core", "model", "reference", "control", "planning", "observer",
-                       "plants", "simulation", "robots"},
-    "experiments": {"core", "model", "reference", "control", "planning", "observer", "plants",
-                    "simulation", "robots", "identification"},
-    "viz": {"core", "model", "reference", "control", "planning", "observer", "plants",
+    "identification": {"core", "model", "reference", "control", "deploy", "planning",
+                       "observer", "plants", "simulation", "robots"},
+    "experiments": {"core", "model", "reference", "control", "deploy", "planning", "observer",
+                    "plants", "simulation", "robots", "identification"},
+    "viz": {"core", "model", "reference", "control", "deploy", "planning", "observer", "plants",
             "simulation", "robots", "identification", "experiments"},
-    "cli": {"core", "model", "reference", "control", "planning", "observer", "plants",
+    "cli": {"core", "model", "reference", "control", "deploy", "planning", "observer", "plants",
             "simulation", "robots", "identification", "experiments", "viz"},
 }
 #: the package root re-exports the model and installs the old names' aliases

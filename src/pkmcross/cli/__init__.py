@@ -9,6 +9,7 @@
 ``pkmcross observer-study``  score the assembly-mode observer on crossings that succeed and fail
 ``pkmcross excite``      design an identification excitation (and simulate its recording)
 ``pkmcross identify``    identify the dynamic parameters from a recorded motion (IDIM-LS)
+``pkmcross export``      the controller of a preset as a dependency-free C library + real-time loop
 
 Every flag and the output directory are checked before any work or file; a refused input
 prints one line, ``pkmcross <command>: error: ...``, and exits 2. Each command writes its
@@ -33,7 +34,7 @@ from pkmcross.cli.common import ParseError, Parser
 __all__ = ["main", "build_parser"]
 
 COMMANDS = ("workspace", "trajectory", "plan", "reproduce", "campaign", "tune-eps",
-            "observer-study", "excite", "identify")
+            "observer-study", "excite", "identify", "export")
 
 
 class _Terminated(KeyboardInterrupt):
@@ -46,8 +47,8 @@ def build_parser() -> Parser:
     p = Parser(prog="pkmcross", description=__doc__,
                formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    from pkmcross.cli import (campaign, excite, identify, observer_study, plan, reproduce,
-                              trajectory, tune_eps, workspace)
+    from pkmcross.cli import (campaign, excite, export, identify, observer_study, plan,
+                              reproduce, trajectory, tune_eps, workspace)
     workspace.add_parser(sub)
     trajectory.add_parser(sub)
     plan.add_parser(sub)
@@ -57,6 +58,7 @@ def build_parser() -> Parser:
     observer_study.add_parser(sub)
     excite.add_parser(sub)
     identify.add_parser(sub)
+    export.add_parser(sub)
     return p
 
 
