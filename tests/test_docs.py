@@ -130,7 +130,7 @@ def test_constants_documented_where_assigned():
 
 def test_cli_reference_follows_the_parser():
     """Every command and nested command of build_parser() has a section with all its
-    options; a command added to the parser (as another helper's ``export`` would be)
+    options; a command added to the parser (as ``export``, ``identify`` were)
     appears without touching the docs."""
     from pkmcross.cli import build_parser
 
@@ -160,9 +160,9 @@ def test_cli_reference_follows_the_parser():
         assert flags <= shown, (title, flags - shown)
 
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    new = sub.add_parser("export", help="a command added later", description="Exports.")
+    new = sub.add_parser("frobnicate", help="a command added later", description="Frobs.")
     new.add_argument("--format", choices=("c", "json"), default="json", help="what to write")
-    entry = next(e for e in pkmcross_api.cli_sections(parser) if e[0] == "pkmcross export")
+    entry = next(e for e in pkmcross_api.cli_sections(parser) if e[0] == "pkmcross frobnicate")
     assert entry[1] == "a command added later"
     assert ("--format FORMAT", "what to write", "c, json", "json") in entry[4]
 

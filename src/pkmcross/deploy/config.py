@@ -15,7 +15,6 @@ import numpy as np
 
 from pkmcross.core.errors import InputError
 from pkmcross.model.declaration import Robot
-from pkmcross.model.robots.declared import DECLARED
 
 __all__ = ["ControllerData", "model_of", "controller_data", "LAWS", "ESTIMATORS"]
 
@@ -53,50 +52,18 @@ class ControllerData:
     lqr_grid: tuple | None = None
 
 
-def _five_bar_values(r) -> dict:
-    return dict(A11x=r.A11[0], A11y=r.A11[1], A21x=r.A21[0], A21y=r.A21[1], l11=r.l11,
-                l12=r.l12, l21=r.l21, l22=r.l22, zz11=r.zz11, zz21=r.zz21, m3=r.m3,
-                fs11=r.fs[0], fs21=r.fs[1], foff11=r.foff[0], foff21=r.foff[1], fv11=r.fv[0],
-                fv21=r.fv[1], m12=r.m12, m22=r.m22, c12=r.c12, c22=r.c22, I12=r.I12, I22=r.I22)
-
-
-def _dyad_values(r) -> dict:
-    v = _five_bar_values(r.five_bar)
-    for k in ("m12", "m22", "c12", "c22", "I12", "I22"):
-        del v[k]
-    return dict(v, Cx=r.C[0], Cy=r.C[1], l31=r.l31, l32=r.l32, m31=r.m31, m32=r.m32,
-                I31=r.I31, I32=r.I32)
-
-
-def _three_rpr_values(r) -> dict:
-    v = dict(A1x=r.A1[0], A1y=r.A1[1], A2x=r.A2[0], A2y=r.A2[1], A3x=r.A3[0], A3y=r.A3[1],
-             b2x=r.b2[0], b2y=r.b2[1], b3x=r.b3[0], b3y=r.b3[1], rho_min=r.rho_min,
-             rho_max=r.rho_max, m=r.m, cx=r._cm[0], cy=r._cm[1], Izz=r._Izz)
-    for i in range(3):
-        v.update({f"fs{i + 1}": r.fs[i], f"fv{i + 1}": r.fv[i], f"I_leg{i + 1}": r.I_leg[i],
-                  f"m_slider{i + 1}": r.m_slider[i]})
-    return v
-
-
-#: hand-written mechanism class → (its declaration's name, its parameter values)
-_HAND_WRITTEN = {"FiveBar": ("five_bar", _five_bar_values),
-                 "FiveBarDyad": ("five_bar_dyad", _dyad_values),
-                 "ThreeRPR": ("three_rpr", _three_rpr_values)}
-
-
 def model_of(mechanism, parameters: dict | None = None):
     """``(Robot, p)``: the declaration of ``mechanism`` and its parameter vector (in the
     declaration's order), with ``parameters`` (name → SI value) overriding."""
     robot = getattr(mechanism, "robot", None)
     if isinstance(robot, Robot):                       # a DeclaredMechanism
         values = dict(mechanism.values)
-    else:
-        entry = _HAND_WRITTEN.get(type(mechanism).__name__)
-        if entry is None:
+    else:                                              # a hand-written robot: its twin
+        robot = getattr(type(mechanism), "declaration", None)
+        if not isinstance(robot, Robot):
             raise InputError(f"no declaration for a {type(mechanism).__name__}; the C library "
-                             f"needs one of {sorted(_HAND_WRITTEN)} or a DeclaredMechanism")
-        robot = DECLARED[entry[0]]
-        values = entry[1](mechanism)
+                             f"needs a robot of the registry (pkmcross.robots)")
+        values = mechanism.declared_values()
     if parameters:
         unknown = sorted(set(parameters) - set(robot.parameter_names))
         if unknown:

@@ -43,6 +43,7 @@ struct pkm_controller {
     double last_tau[N_], diag[PKM_N_DIAG], last_x[N_], last_xd[N_];
     int have_est;
     double est_x[N_], est_xd[N_], est_t, est_qd[ND_], est_qdd[ND_];
+    double est_x_prev[N_], est_t_prev;   /* the estimate before (have_est == 2) */
     unsigned char *block;
 };
 
@@ -455,8 +456,16 @@ static int estimate_dgm(pkm_controller *c, double t, const double *qa, const dou
         memset(xd_prior, 0, sizeof xd_prior);
         memcpy(prev_d, des->qd, sizeof prev_d);
     } else {
+        /* DGMEstimator._prediction: x + xd dt at the second call, then the line through
+           the last two estimates (stays on the robot's branch through a type 2 crossing) */
         double dt = t - c->est_t;
-        for (int i = 0; i < n; i++) { pred[i] = c->est_x[i] + c->est_xd[i] * dt; xd_prior[i] = c->est_xd[i]; }
+        int two = c->have_est >= 2 && c->est_t > c->est_t_prev;
+        for (int i = 0; i < n; i++) {
+            double v = two ? (c->est_x[i] - c->est_x_prev[i]) / (c->est_t - c->est_t_prev)
+                           : c->est_xd[i];
+            pred[i] = c->est_x[i] + v * dt;
+            xd_prior[i] = c->est_xd[i];
+        }
         for (int i = 0; i < nd; i++) prev_d[i] = c->est_qd[i] + c->est_qdd[i] * dt;
     }
     memset(s, 0, sizeof *s);
@@ -533,12 +542,16 @@ static int estimate_dgm(pkm_controller *c, double t, const double *qa, const dou
             for (int i = 0; i < nd; i++) s->qd_dot[i] += (1 - sp) * yd[i];
         }
     }
+    if (c->have_est) {
+        memcpy(c->est_x_prev, c->est_x, sizeof c->est_x_prev);
+        c->est_t_prev = c->est_t;
+    }
     memcpy(c->est_x, s->x, sizeof c->est_x);
     memcpy(c->est_xd, s->x_dot, sizeof c->est_xd);
     memcpy(c->est_qd, s->qd, sizeof c->est_qd);
     memcpy(c->est_qdd, s->qd_dot, sizeof c->est_qdd);
     c->est_t = t;
-    c->have_est = 1;
+    c->have_est = c->have_est ? 2 : 1;
     return flag;
 }
 

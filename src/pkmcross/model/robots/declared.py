@@ -1,7 +1,9 @@
 """The declared robots (issue 22): name → :class:`~pkmcross.model.declaration.Robot`.
 
 ``python -m pkmcross.model.robots.declared [NAME ...]`` regenerates their numpy model terms
-(:func:`pkmcross.model.derive.regenerate`; all of them when no name is given).
+(:func:`pkmcross.model.derive.regenerate`; all of them when no name is given);
+``... --c DIR [NAME ...]`` writes their C model terms, the 3-RRR's too, to DIR
+(:func:`pkmcross.model.derive_c.write_c`).
 """
 
 from __future__ import annotations
@@ -10,23 +12,34 @@ import argparse
 import sys
 
 from pkmcross.model.derive import regenerate
+from pkmcross.model.derive_c import write_c
 from pkmcross.model.robots.five_bar.declaration import DECLARATION as FIVE_BAR
 from pkmcross.model.robots.five_bar_dyad.declaration import DECLARATION as FIVE_BAR_DYAD
 from pkmcross.model.robots.three_rpr.declaration import DECLARATION as THREE_RPR
+from pkmcross.model.robots.three_rrr.declaration import DECLARATION as THREE_RRR
 
-__all__ = ["DECLARED", "main"]
+__all__ = ["DECLARED", "ALL", "main"]
 
-#: the declared robots by name
+#: the declared robots with a hand-written twin, by name
 DECLARED = {r.name: r for r in (FIVE_BAR, FIVE_BAR_DYAD, THREE_RPR)}
+#: every declaration, the 3-RRR's (declared only) too
+ALL = dict(DECLARED, three_rrr=THREE_RRR)
 
 
 def main(argv=None) -> int:
-    """Regenerate the declared robots' modules; 0, or 2 for an unknown name."""
+    """Regenerate the declared robots' modules (or write their C); 0, or 2 for an unknown
+    name."""
     ap = argparse.ArgumentParser(prog="python -m pkmcross.model.robots.declared",
                                  description="Regenerate the numpy model terms of the declared "
                                              "robots (the cached generated modules).")
-    ap.add_argument("names", nargs="*", help=f"robots (default: all of {sorted(DECLARED)})")
-    return regenerate(DECLARED, ap.parse_args(argv).names)
+    ap.add_argument("names", nargs="*", help=f"robots (default: all of {sorted(DECLARED)}; "
+                                             f"with --c, all of {sorted(ALL)})")
+    ap.add_argument("--c", metavar="DIR", help="write the generated C model terms "
+                                               "(pkm_model.h, pkm_model_NAME.c) to DIR instead")
+    a = ap.parse_args(argv)
+    if a.c:
+        return write_c(ALL, a.names, a.c)
+    return regenerate(DECLARED, a.names)
 
 
 if __name__ == "__main__":
