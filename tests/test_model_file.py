@@ -105,3 +105,27 @@ def test_a_campaign_model_table_sets_the_controller_not_the_plant(tmp_path):
         parse_config(CAMPAIGN + "\n[model]\nparameters = {m3 = -1.0}\n")
     with pytest.raises(ConfigError, match=r"model\.file.*no such file"):
         parse_config(CAMPAIGN + '\n[model]\nfile = "none.json"\n', str(tmp_path / "c.toml"))
+
+
+def test_export_model_puts_the_files_parameters_in_the_controller_file(tmp_path):
+    """`pkmcross export --model FILE`: the controller file carries the model file's dynamic
+    parameters (in the declaration's order), the geometry and the rest stay the robot's."""
+    import json
+
+    from pkmcross import robots
+    from pkmcross.cli import main
+    from pkmcross.deploy.file import decode
+    from pkmcross.model.robots.five_bar.declaration import DECLARATION
+    values = {"zz11": 0.0168, "m3": 0.61, "fs21": 0.41}
+    f = tmp_path / "identified.json"
+    f.write_text(json.dumps({"robot": "five-bar", "parameters": values}))
+    assert main(["export", "--preset", "paper-table2", "--model", str(f),
+                 "--out", str(tmp_path / "e")]) == 0
+    p = dict(zip(DECLARATION.parameter_names, decode((tmp_path / "e" / "controller.pkm")
+                                                      .read_bytes())["p"]))
+    default = robots.get("five-bar").build().declared_values()
+    for k, v in p.items():
+        assert v == pytest.approx(values.get(k, default[k]), rel=1e-15), k
+    assert main(["export", "--preset", "paper-table2", "--model", str(tmp_path / "none.json"),
+                 "--out", str(tmp_path / "x")]) == 2
+    assert not (tmp_path / "x").exists()

@@ -7,7 +7,7 @@ import sys
 import time
 
 from pkmcross import robots
-from pkmcross.cli.common import UsageError, integer, real
+from pkmcross.cli.common import UsageError, add_model_option, integer, model_from_file, real
 
 PRESETS = robots.case_names()
 CONTROLLERS = ("singular", "singular-eq24", "classic", "pd", "lqr")
@@ -51,6 +51,7 @@ def add_parser(sub):
     p.add_argument("--cycles", type=int, default=None, metavar="N",
                    help=f"rt_loop periods with --rt-check, in [{CYCLES_RANGE[0]}, "
                    f"{CYCLES_RANGE[1]:,}] (default: the recorded run's length)")
+    add_model_option(p)
     p.add_argument("--out", required=True, metavar="DIR",
                    help="output directory: new, empty or a previous export (its export.json), "
                    "which is then replaced whole")
@@ -68,6 +69,13 @@ def check(args):
         if not args.rt_check:
             raise UsageError("--cycles needs --rt-check")
     entry = robots.by_case(args.preset)
+    # --model: the controller's parameters (the file's, by declared name); refused here
+    args._parameters = None
+    if getattr(args, "model", None) is not None:
+        from pkmcross.identification.params import declared_values
+        mech = model_from_file(args, entry.build(), (entry.name,))
+        base = declared_values(entry.build())
+        args._parameters = {k: v for k, v in declared_values(mech).items() if v != base[k]}
     if args.controller not in entry.controllers and args.controller != "singular-eq24":
         raise UsageError(f"--controller {args.controller} is not run on preset {args.preset}; "
                          f"expected one of {[c for c in entry.controllers if c in CONTROLLERS]}")
@@ -87,9 +95,10 @@ def export(preset: str, out, controller: str = "singular", estimator: str = "des
            record_run: bool = True, progress=None):
     """Export the ``controller`` of ``preset`` to ``out`` (library API of the command).
 
-    ``parameters``: overrides (name → SI value) of the controller's model parameters in the
-    controller file (e.g. from a model file); the reference is planned on the preset's
-    default model. Returns ``(path, info)``."""
+    ``parameters``: overrides (name → SI value, declared names) of the controller's model
+    parameters (e.g. from a model file, ``--model``): in the controller file, and the
+    controller of the recorded run; the reference is planned, and the recorded run's plant
+    built, on the preset's default model (the robot's own). Returns ``(path, info)``."""
     from pkmcross.deploy.config import controller_data
     from pkmcross.deploy.export import reference_rows, run_text, write_export
     from pkmcross.experiments.cases import ExperimentConfig, make_controller
@@ -101,7 +110,11 @@ def export(preset: str, out, controller: str = "singular", estimator: str = "des
     reference = entry.preset(mechanism)
     cfg = ExperimentConfig(case=preset, rate_hz=rate_hz, eps=eps, estimator=estimator,
                            backend="numpy")
-    ctrl = make_controller(controller, mechanism, reference, cfg)
+    cmodel = mechanism
+    if parameters:
+        from pkmcross.identification.params import with_values
+        cmodel = with_values(mechanism, parameters)
+    ctrl = make_controller(controller, cmodel, reference, cfg)
     data = controller_data(ctrl, parameters)       # refuses what the C library lacks
     say(f"tabulating the reference at {rate_hz:g} Hz")
     t0, rows, _ = reference_rows(reference, rate_hz)
@@ -164,7 +177,8 @@ def run(args) -> int:
     check(args)
     t0 = time.perf_counter()
     path, info = export(args.preset, args.out, args.controller, args.estimator, args.rate,
-                        args.eps, progress=lambda s: print(f"  {s}", file=sys.stderr))
+                        args.eps, parameters=getattr(args, "_parameters", None),
+                        progress=lambda s: print(f"  {s}", file=sys.stderr))
     run_info = info.get("recorded_run", {})
     print(f"wrote {path}/ (include/pkmcross.h, src/, Makefile, CMakeLists.txt, controller.pkm, "
           f"examples/rt_loop.c, examples/run.txt: {run_info.get('samples')} samples, run "
