@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pkmcross.core.errors import InputError, NumericalError
-from pkmcross.identification.regressor import Regressor
+from pkmcross.identification.regressor import Regressor, random_pose
 from pkmcross.model.mechanism import State
 from pkmcross.reference.base import Reference
 
@@ -219,17 +219,14 @@ def _centre(reg, rng, assembly_mode, tries=400):
     """A regular pose of the working mode in ``assembly_mode``: the best of random ones
     by min(1/κ(A), 1/κ(J_d), type 1 margin)."""
     m = reg.mechanism
-    x0, x1, y0, y1 = m.bounding_box(pad=0.0)
+    box = m.bounding_box(pad=0.0)
     best, score = None, -1.0
     for _ in range(tries):
-        x = [rng.uniform(x0, x1), rng.uniform(y0, y1)]
-        if m.n_dof == 3:
-            x.append(rng.uniform(-np.pi, np.pi))
-        x = np.array(x)
+        pose = random_pose(m, rng, box)
+        if pose is None:
+            continue
+        x, qa = pose
         try:
-            if not bool(np.all(m.in_workspace(x, margin=1e-3))):
-                continue
-            qa = m.igm(x, m.working_mode_default)
             if m.assembly_mode(x, qa) != assembly_mode:
                 continue
             st = reg.complete(qa, np.zeros(m.n_dof), np.zeros(m.n_dof), assembly_mode, x)

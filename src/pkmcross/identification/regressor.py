@@ -199,6 +199,24 @@ class Regressor:
                                      "identifiable this way)")
 
 
+def random_pose(mechanism, rng, box=None):
+    """``(x, qa)``: a pose drawn in ``mechanism``'s bounding box (``box``: its
+    ``bounding_box(pad=0)``; orientation in [−π, π] when it has one) and its IGM in the
+    default working mode, or None when the pose is outside the workspace (1 mm margin) or
+    the IGM refuses it."""
+    x0, x1, y0, y1 = mechanism.bounding_box(pad=0.0) if box is None else box
+    x = [rng.uniform(x0, x1), rng.uniform(y0, y1)]
+    if mechanism.n_dof == 3:
+        x.append(rng.uniform(-np.pi, np.pi))
+    x = np.array(x)
+    try:
+        if not bool(np.all(mechanism.in_workspace(x, margin=1e-3))):
+            return None
+        return x, mechanism.igm(x, mechanism.working_mode_default)
+    except (ValueError, InputError):
+        return None
+
+
 def random_states(reg: Regressor, n: int, rng, min_inv_kappa: float = 0.05,
                   assembly_mode=None):
     """``n`` completed random states [(s, kin, q̈a, ẍ, q̈d)] of the robot: poses drawn in its
@@ -206,23 +224,17 @@ def random_states(reg: Regressor, n: int, rng, min_inv_kappa: float = 0.05,
     working mode reaches them away from type 1 and type 2 singularities (1/κ(A) and
     1/κ(J_d) ≥ ``min_inv_kappa``); joint rates and accelerations normal, unit scale."""
     m = reg.mechanism
-    x0, x1, y0, y1 = m.bounding_box(pad=0.0)
+    box = m.bounding_box(pad=0.0)
     out, tries = [], 0
     while len(out) < n:
         tries += 1
         if tries > 200 * n + 1000:
             raise NumericalError(f"found only {len(out)} of {n} regular random states of "
                                  f"robot {reg.declaration.name!r}")
-        x = [rng.uniform(x0, x1), rng.uniform(y0, y1)]
-        if m.n_dof == 3:
-            x.append(rng.uniform(-np.pi, np.pi))
-        x = np.array(x)
-        try:
-            if not bool(np.all(m.in_workspace(x, margin=1e-3))):
-                continue
-            qa = m.igm(x, m.working_mode_default)
-        except (ValueError, InputError):
+        pose = random_pose(m, rng, box)
+        if pose is None:
             continue
+        x, qa = pose
         if m.type1_margin(x, qa) < 1e-2:
             continue
         mode = m.assembly_mode(x, qa)

@@ -40,8 +40,8 @@ from pkmcross.core.errors import InputError
 from pkmcross.model.declaration import Body, Ops, Robot, evaluate
 from pkmcross.model.mechanism import Dynamics, Kinematics, State
 
-__all__ = ["Terms", "Derived", "DerivedModel", "symbolic_terms", "generate_source", "derive",
-           "cached_module", "cache_key", "regenerate"]
+__all__ = ["Terms", "Derived", "DerivedModel", "symbolic_terms", "cse_terms", "generate_source",
+           "derive", "cached_module", "cache_key", "regenerate"]
 
 #: kinematic terms, in the order ``kinematics`` returns them (fields of Kinematics)
 KIN_TERMS = ("A", "B", "Jx", "Ja", "Jd", "b", "d")
@@ -208,6 +208,22 @@ def _coulomb(v, vc):
 '''
 
 
+def cse_terms(matrices):
+    """Common-subexpression elimination of the entries of ``matrices`` (sympy Matrices,
+    flattened in order): ``(temporaries [(symbol t<k>, expression)], the reduced entries,
+    the free symbols either uses)`` — for the numpy printer here and the C one
+    (:mod:`pkmcross.model.derive_c`)."""
+    sp = _sympy()
+    flat = [e for mat in matrices for e in mat]
+    repl, red = sp.cse(flat, symbols=sp.numbered_symbols("t"), order="none")
+    used = set()
+    for _, e in repl:
+        used |= e.free_symbols
+    for e in red:
+        used |= sp.sympify(e).free_symbols
+    return repl, red, used
+
+
 def _function(name, args, doc, outputs, unpack, pre=()):
     """Source of one function: unpack the inputs it uses, CSE temporaries, return the
     outputs (name, sympy Matrix, as_vector)."""
@@ -215,15 +231,7 @@ def _function(name, args, doc, outputs, unpack, pre=()):
     from sympy.printing.pycode import PythonCodePrinter
 
     pr = PythonCodePrinter({"fully_qualified_modules": True, "standard": "python3"})
-    flat = []
-    for _, mat, _ in outputs:
-        flat.extend(list(mat))
-    repl, red = sp.cse(flat, symbols=sp.numbered_symbols("t"), order="none")
-    used = set()
-    for _, e in repl:
-        used |= e.free_symbols
-    for e in red:
-        used |= sp.sympify(e).free_symbols
+    repl, red, used = cse_terms([mat for _, mat, _ in outputs])
     lines = [f"def {name}({', '.join(args)}):", f'    """{doc}"""']
     for src, syms in unpack:
         names = [s.name if s in used else "_" for s in syms]

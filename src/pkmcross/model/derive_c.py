@@ -34,7 +34,8 @@ from pathlib import Path
 
 from pkmcross.core.errors import InputError
 from pkmcross.model.declaration import Named, Ops, Robot
-from pkmcross.model.derive import CACHE_ENV, DYN_TERMS, KIN_TERMS, cache_key, symbolic_terms
+from pkmcross.model.derive import (CACHE_ENV, DYN_TERMS, KIN_TERMS, cache_key, cse_terms,
+                                   symbolic_terms)
 __all__ = ["c_source", "generate_c", "MODEL_H", "MAX_N", "MAX_ND", "c_key", "write_c"]
 
 #: the largest n_dof and n_d the C library's fixed-size work arrays hold
@@ -93,17 +94,8 @@ def _printer():
 def _body(outputs, unpack, pre=()):
     """Lines of a function body: unpack the inputs used, CSE temporaries, store outputs
     (C lvalue prefix, sympy Matrix)."""
-    import sympy as sp
     pr = _printer()
-    flat = []
-    for _, mat in outputs:
-        flat.extend(list(mat))
-    repl, red = sp.cse(flat, symbols=sp.numbered_symbols("t"), order="none")
-    used = set()
-    for _, e in repl:
-        used |= e.free_symbols
-    for e in red:
-        used |= sp.sympify(e).free_symbols
+    repl, red, used = cse_terms([mat for _, mat in outputs])
     lines = []
     for src, syms in unpack:
         for i, s in enumerate(syms):
