@@ -196,3 +196,25 @@ def test_figures_are_made_by_the_commands_their_pages_show():
             assert line in text, f"{page} does not show {line!r}, which makes {img}"
         if img in shown:
             assert page in shown[img], f"{img} is listed for {page}, shown on {shown[img]}"
+
+
+def test_every_module_with_a_public_api_is_in_the_reference():
+    """A module that declares ``__all__`` is in the API reference's PUBLIC_MODULES (so the
+    undocumented-name check covers it), unless it is a compiled twin (``*_nb``), a CLI
+    command's module (documented by its parser) or a shipped robot's declaration."""
+    import ast
+    src = ROOT / "src"
+    missing = []
+    for f in sorted((src / "pkmcross").rglob("*.py")):
+        mod = f.relative_to(src).with_suffix("").as_posix().replace("/", ".")
+        mod = mod[:-len(".__init__")] if mod.endswith(".__init__") else mod
+        if (mod.endswith("_nb") or mod.endswith(".declaration")
+                or (mod.startswith("pkmcross.cli.") and mod.count(".") == 2)):
+            continue
+        tree = ast.parse(f.read_text(encoding="utf-8"))
+        names = {t.id for n in tree.body if isinstance(n, (ast.Assign, ast.AnnAssign))
+                 for t in (n.targets if isinstance(n, ast.Assign) else [n.target])
+                 if isinstance(t, ast.Name)}
+        if "__all__" in names and mod not in pkmcross_api.PUBLIC_MODULES:
+            missing.append(mod)
+    assert not missing, f"public modules missing from docs/_ext/pkmcross_api.py: {missing}"

@@ -14,3 +14,5 @@
 
 Stands on ``core`` and ``model`` only.
 """
+
+__all__: list = []     # the modules above are the API

@@ -64,6 +64,7 @@ class CStep:
         self._grid = (float(table.t[0]), float(rate_hz), len(table.t))
 
     def reset(self):
+        """Reset the C controller (estimator state, last torque)."""
         self.c.reset()
 
     def _call(self, t, qa, qa_dot, desired):
@@ -83,6 +84,8 @@ class CStep:
         return self.c.step_desired(tf, np.ravel(qa), np.ravel(qa_dot), row)
 
     def step(self, t, qa, qa_dot, desired=None):
+        """The torques (n,) of the C step at time t (s) for the readings qa, q̇a (rad or m,
+        per s); a refused input is handled as the owner's ``on_bad_input`` says."""
         code, tau = self._call(t, qa, qa_dot, desired)
         if code != 0:
             return self._refused(code, t, qa, qa_dot, tau)[0]
@@ -98,6 +101,7 @@ class CStep:
                                    reason=reason)
 
     def step_diag(self, t, qa, qa_dot, desired=None):
+        """``(tau (n,), Diagnostics)`` of the C step, as the owner's ``step_diag``."""
         code, tau = self._call(t, qa, qa_dot, desired)
         if code != 0:
             return self._refused(code, t, qa, qa_dot, tau)

@@ -24,6 +24,7 @@ from pkmcross.core.errors import InputError
 
 __all__ = ["Library", "CController", "N_DIAG", "CODES"]
 
+#: the number of doubles pkm_diagnostics writes
 N_DIAG = 9
 #: pkm_step codes
 CODES = {0: "ok", 1: "bad reading", 2: "bad time", 3: "numerical", 4: "bad desired sample",
@@ -65,6 +66,8 @@ class Library:
 
     @classmethod
     def load(cls, path) -> "Library":
+        """The library at ``path`` (a built ``libpkmcross`` shared object), loaded once per
+        process and shared."""
         key = str(path)
         if key not in cls._cache:
             cls._cache[key] = cls(path)
@@ -112,13 +115,16 @@ class CController:
 
     @property
     def t_start(self):
+        """The first time (s) of the controller's reference table."""
         return self._lib.pkm_t_start(self._h)
 
     @property
     def t_end(self):
+        """The last time (s) of the controller's reference table."""
         return self._lib.pkm_t_end(self._h)
 
     def reset(self):
+        """``pkm_reset``: forget the estimator's state and the last torque."""
         self._lib.pkm_reset(self._h)
 
     def step(self, t, qa, qa_dot):
@@ -153,6 +159,7 @@ class CController:
         return np.array(x[:]), np.array(xd[:])
 
     def close(self):
+        """``pkm_close``: free the controller (idempotent)."""
         if getattr(self, "_h", None):
             self._lib.pkm_close(self._h)
             self._h = None

@@ -23,8 +23,11 @@ from pkmcross.model.derive_c import c_key
 __all__ = ["VERSION", "MAGIC", "HEADER_BYTES", "encode", "write", "decode", "table_rows",
            "FileError"]
 
+#: the controller file format's version (pkm_open refuses another)
 VERSION = 1
+#: the 8 bytes a controller file starts with
 MAGIC = b"PKMCTRL\0"
+#: the fixed header's size in bytes; the arrays follow it, the CRC-32 ends the file
 HEADER_BYTES = 208
 FORMS = {"eq20": 0, "eq24": 1}
 ROW_SCALES = {"paper": 0, "matched": 1}

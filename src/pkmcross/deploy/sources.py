@@ -48,6 +48,8 @@ def library_sources(robots) -> dict:
 
 
 def sources_hash(sources: dict, extra: str = "") -> str:
+    """A 16-hex-digit SHA-256 of ``sources`` (file name → text) and ``extra``: the key of a
+    built library."""
     h = hashlib.sha256(extra.encode())
     for k in sorted(sources):
         h.update(k.encode() + b"\0" + sources[k].encode() + b"\0")

@@ -64,6 +64,7 @@ __all__ = [
     "identify",
 ]
 
+#: the method's description written into identified.json
 METHOD = ("IDIM-LS (Gautier): inverse dynamic model of eq. (12), linear in the base "
           "parameters; zero-phase Butterworth low-pass (filtfilt, order 4) of positions and "
           "torques, central differences of the filtered positions, decimation; samples near "

@@ -166,6 +166,7 @@ class FourierReference(Reference):
 
     @classmethod
     def from_json(cls, mechanism, data: dict) -> FourierReference:
+        """The excitation of ``data`` (the dict of excitation.json) on ``mechanism``."""
         return cls(mechanism, data["q0"], data["a"], data["b"], data["period"],
                    data["duration"], data.get("fade", 0.5), data.get("assembly_mode", 1),
                    data.get("working_mode"), data.get("name", "excitation"),

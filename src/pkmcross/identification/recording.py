@@ -50,10 +50,12 @@ class Recording:
 
     @property
     def n(self) -> int:
+        """The number of actuated joints recorded."""
         return self.qa.shape[1]
 
     @property
     def rate_hz(self) -> float:
+        """The sampling rate (Hz): 1 / the median sample period."""
         return float(1.0 / np.median(np.diff(self.t)))
 
 

@@ -39,7 +39,10 @@ from pkmcross.model.derive import (CACHE_ENV, DYN_TERMS, KIN_TERMS, cache_key, c
 __all__ = ["c_source", "generate_c", "MODEL_H", "MAX_N", "MAX_ND", "c_key", "write_c"]
 
 #: the largest n_dof and n_d the C library's fixed-size work arrays hold
-MAX_N, MAX_ND = 3, 4
+#: the largest n_dof the C library's fixed-size arrays hold (its ``N_``)
+MAX_N = 3
+#: the largest n_d they hold (its ``ND_``)
+MAX_ND = 4
 
 #: the internal header every generated model and the control laws include
 MODEL_H = f"""/* pkm_model.h: the model interface of the pkmcross C library (generated terms).
