@@ -371,13 +371,17 @@ class DeclaredMechanism(Mechanism):
         each in its own 1-D block (see the module docstring): F(t) with t (N, K, len(rows))
         sets each block's joint."""
         nb = len(rows)
-        nodes = self._rev_nodes() if kind == "rev" else self._pri_nodes()
+        # a trigonometric polynomial of degree deg (the block's, found on 16 nodes when the
+        # mechanism was built) is sampled exactly by 2·deg + 1 equispaced nodes: the 3-RRR's
+        # closures (deg 1) cost 3 evaluations a point, not 16
+        K = 2 * deg + 1
+        nodes = 2 * np.pi * np.arange(K) / K if kind == "rev" else self._pri_nodes()
         vals = np.moveaxis(F(np.repeat(nodes[None, :, None], nb, -1))[..., rows], -1, 1)
         N = vals.shape[0]
         vals = vals.reshape(N * nb, -1)
         if kind == "rev":
-            c = self._trig_coeffs(vals)                                          # (M, 15)
-            P = c[:, 7 + deg:7 - deg - 1 if 7 - deg - 1 >= 0 else None:-1]     # c_d … c_-d
+            Fh = np.fft.fft(np.real(vals), axis=-1) / K
+            P = np.stack([Fh[:, k % K] for k in range(deg, -deg - 1, -1)], -1)  # c_d … c_-d
         else:
             c = self._poly_coeffs(vals)                                          # (M, 5)
             P = c[:, _K_PRI - 1 - deg:]
@@ -385,7 +389,15 @@ class DeclaredMechanism(Mechanism):
         scale = np.abs(P).max(axis=1)
         z = np.full((M, m), np.nan + 0j)
         ok = np.abs(P[:, 0]) > 1e-12 * scale
-        if np.any(ok):
+        if np.any(ok) and m == 2:             # a quadratic: its roots in closed form
+            a, b, c = P[ok, 0], P[ok, 1], P[ok, 2]
+            sq = np.sqrt(b * b - 4 * a * c + 0j)
+            sq = np.where(np.abs(b + sq) >= np.abs(b - sq), sq, -sq)
+            q = -(b + sq) / 2
+            with np.errstate(divide="ignore", invalid="ignore"):
+                z2 = np.where(q != 0, c / np.where(q != 0, q, 1), 0)
+            z[ok] = np.stack([q / a, z2], -1)
+        elif np.any(ok):
             Cm = np.zeros((int(ok.sum()), m, m), complex)
             Cm[:, 0, :] = -P[ok, 1:] / P[ok, :1]
             if m > 1:
