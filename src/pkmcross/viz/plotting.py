@@ -890,7 +890,9 @@ def crossing_animation(res, mechanism, wmap, path, fps=20, t_window=None, progre
     rpr = _is_rpr(mechanism)
     five = getattr(mechanism, "five_bar", mechanism)
     dyad_run = kind == "lpjts" and res.qd is not None
-    qd = res.qd if dyad_run else None
+    # the passive joints the run recorded (the plant's), else solved from (x, qa) per frame:
+    # a declared robot's are solved numerically, 281 times for the 3-RRR's extent at 200 Hz
+    qd = res.qd
 
     def links(k):
         return mechanism.link_polylines(res.x[k], res.qa[k], None if qd is None else qd[k])
