@@ -644,3 +644,26 @@ def test_cli_refuses_bad_flags_before_writing(tmp_path):
         assert main(["export", *argv, "--out", str(out)]) == 2
         assert not out.exists(), argv
     assert main(["export", "--out", str(tmp_path / "afile")]) == 2
+
+
+def test_lqr_backend_c_runs_the_closed_loop_with_the_numpy_torques(kernels):
+    """SingularityLQR(backend="c"): the C library's online step on the LQR's own tables, in
+    the closed loop of the paper's round trip (the python loop, on the LQR's grid): both
+    crossings, the numpy backend's torques to 1e-12 relative (measured 2.3e-16 at 1 kHz).
+    At 500 Hz: two LQR designs of half the samples."""
+    from pkmcross.control.lqr import SingularityLQR
+    from pkmcross.experiments.cases import ExperimentConfig, make_plant
+    from pkmcross.simulation import simulate
+    entry, m, ref, t, tab = case("paper-table2")
+    runs = {}
+    for b in ("numpy", "c"):
+        ctrl = SingularityLQR(m, ref, rate_hz=500.0, backend=b)
+        assert ctrl.backend == b
+        assert (type(ctrl._fast).__name__ == "CStep") == (b == "c")    # C steps, no fallback
+        runs[b] = simulate(make_plant(m, ExperimentConfig()), ctrl, ref, rate_hz=500.0,
+                           loop="python")
+    a, c = runs["numpy"], runs["c"]
+    assert c.status == "ok" and all(x["success"] for x in c.metrics["crossings"])
+    assert a.n_valid == c.n_valid
+    np.testing.assert_allclose(c.tau_cmd[:c.n_valid], a.tau_cmd[:a.n_valid], rtol=0,
+                               atol=1e-12 * np.abs(a.tau_cmd[:a.n_valid]).max())

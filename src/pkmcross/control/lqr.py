@@ -108,12 +108,14 @@ import numpy as np
 
 from pkmcross.control.compiled import CompiledLQR
 from pkmcross.control.controllers import JointController, SingularityCTC, gain_matrix
-from pkmcross.control.diagnostics import Diagnostics
+from pkmcross.control.diagnostics import (FLAG_ESTIMATE_PROJECTED, FLAG_HELD, FLAG_TORQUE_LIMIT,
+                                          Diagnostics)
 from pkmcross.control.estimators import DesiredEstimator, DGMEstimator
 from pkmcross.core.checks import real, real_array
 from pkmcross.core.deprecation import renamed_kwargs
 from pkmcross.core.errors import InputError, InputTypeError, NumericalError
 from pkmcross.core.grid import control_grid
+from pkmcross.deploy.backend import CStep
 from pkmcross.model import mechanism_nb as mk
 from pkmcross.model.forward import compiled_params
 from pkmcross.model.forward_nb import rk4
@@ -256,9 +258,10 @@ class SingularityLQR(JointController):
 
     Real time: the online tables exist from construction on, so every step on the grid
     already costs one row; :meth:`prepare` only checks its arguments.
-    backend : ``"numpy"``, ``"compiled"`` or None (compiled with the ``desired`` estimator:
-        :class:`~pkmcross.control.compiled.CompiledLQR` reads the same tables; the ``dgm``
-        estimator runs in numpy).
+    backend : ``"numpy"``, ``"compiled"``, ``"c"`` or None (compiled with the ``desired``
+        estimator: :class:`~pkmcross.control.compiled.CompiledLQR` reads the same tables; the
+        ``dgm`` estimator runs in numpy). ``"c"``: the C library's online step
+        (:class:`~pkmcross.deploy.backend.CStep`) on the same tables, either estimator.
 
     Raises
     ------
@@ -301,14 +304,18 @@ class SingularityLQR(JointController):
         self.nd = nd
         self.mq = mq = 2 * n + nd
         self.m = 2 * mq
-        if backend not in (None, "numpy", "compiled"):
-            raise InputError(f"backend must be 'numpy', 'compiled' or None, got {backend!r}")
+        if backend not in (None, "numpy", "compiled", "c"):
+            raise InputError(f"backend must be 'numpy', 'compiled', 'c' or None, got "
+                             f"{backend!r}")
         can = isinstance(self.estimator, DesiredEstimator)
         if backend == "compiled" and not can:
             raise InputError("backend='compiled' of the LQR needs estimator='desired' (its DGM "
                             "estimator runs in numpy); use backend='numpy'")
         self._build(table, horizon, position_errors, rate_errors, torque_scale, Q, R, terminal)
-        if (backend or ("compiled" if can else "numpy")) == "compiled":
+        if backend == "c":          # the C library's online step (pkmcross.deploy)
+            self._fast, self.backend = CStep(self, Diagnostics, (
+                FLAG_HELD, FLAG_ESTIMATE_PROJECTED, FLAG_TORQUE_LIMIT)), "c"
+        elif (backend or ("compiled" if can else "numpy")) == "compiled":
             self._fast, self.backend = CompiledLQR(self), "compiled"
 
     # ------------------------------------------------------------------ offline

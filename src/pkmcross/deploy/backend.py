@@ -41,9 +41,13 @@ class CStep:
         self.n, self.nd = owner.model.n_dof, owner.model.n_d
         ref = owner.reference
         t0 = float(getattr(ref, "t_start", 0.0))
-        # without prepare(): a one-row table; every step passes its sample
-        self._open(1.0, t0, self._row(*ref.sample(t0)))
         self._grid = None
+        if self.data.lqr_grid is not None:
+            # SingularityLQR: its online tables and its reference rows on its own grid
+            self.tabulate(owner.table, self.data.lqr_grid[0])
+        else:
+            # without prepare(): a one-row table; every step passes its sample
+            self._open(1.0, t0, self._row(*ref.sample(t0)))
         self._nan_row = np.full(6 * self.n + 3 * self.nd, np.nan)
 
     def _open(self, rate, t0, rows):
@@ -59,7 +63,11 @@ class CStep:
         return r
 
     def tabulate(self, table, rate_hz):
-        """Load the reference table of ``prepare`` (rows at t0 + k/rate_hz)."""
+        """Load the reference table of ``prepare`` (rows at t0 + k/rate_hz). The LQR's is
+        its own grid's, loaded once: a loop's table at another rate is not its (its steps
+        there pass their reference sample, as off any grid)."""
+        if self.data.lqr_grid is not None and self._grid is not None:
+            return
         self._open(rate_hz, float(table.t[0]), F.table_rows(table))
         self._grid = (float(table.t[0]), float(rate_hz), len(table.t))
 
@@ -68,6 +76,8 @@ class CStep:
         self.c.reset()
 
     def _call(self, t, qa, qa_dot, desired):
+        if desired is not None and desired[0] is None:       # the LQR's "no sample given"
+            desired = None
         try:
             tf = float(t)
         except (TypeError, ValueError):
