@@ -54,8 +54,16 @@ The observer is causal: the decision returned by ``update`` at sample k uses sam
 only. It lags by ``velocity_halfwidth`` samples: velocities for the predictions are central
 differences of the positions over ±that many samples.
 
-Two backends compute the same thing: ``"numpy"`` (the readable reference) and
-``"compiled"`` (numba, for mechanisms with kernels); tests hold them together. Math only:
+Two backends compute the same thing: ``"numpy"`` (the readable reference, the direct form
+above: Gauss–Newton from δ = 0 over the whole window at every sample) and ``"compiled"``
+(numba, for mechanisms with kernels); tests hold them together. The compiled backend fits
+the windows incrementally by default (``incremental=True``, see
+:mod:`~pkmcross.observer.observer_nb`): every record keeps its interval's accelerations and
+their δ-sensitivities at its chain's linearisation point δ*, a fit integrates those cached
+terms and takes one Gauss–Newton step from δ*, and δ* moves (every stale interval of the
+window recomputed exactly) only when that step moves some δ_k by ``GN_TOL`` or more; its
+costs and LLRs are held to the numpy reference within stated tolerances, its decisions
+equal. Math only:
 no I/O. Also here: :func:`brake_torque`, the law that brings the robot to rest in the
 observed branch after a failed crossing, and :class:`ObserverDGMEstimator`, the DGM
 estimator that follows the observer's branch.

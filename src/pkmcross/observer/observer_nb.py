@@ -9,6 +9,9 @@ recursion instead of the integration matrices, the initial state of each joint i
 out in closed form and only the friction impulses are orthonormalised (modified
 Gram–Schmidt). Tests hold the two paths together. The bookkeeping (branches, continuity,
 merges) stays in Python, shared by both backends.
+
+The incremental fit (:func:`_fit_lin`, the compiled default) is described where it is
+defined, below.
 """
 
 from __future__ import annotations
