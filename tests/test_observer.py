@@ -612,6 +612,11 @@ def test_bad_observer_settings_are_refused(kw, match):
         ModeObserver(ROBOT, kw.pop("rate_hz", 1000.0), **kw)
 
 
+def test_incremental_must_be_a_bool():
+    with pytest.raises(TypeError, match="incremental must be True or False, got 'yes'"):
+        ModeObserver(ROBOT, 1000.0, noise_std=2e-5, incremental="yes")
+
+
 def test_bad_stream_and_simulate_options_are_refused():
     obs = ModeObserver(ROBOT, 1000.0, noise_std=2e-5, backend="numpy")
     qa = ROBOT.igm([0.0, 0.15], ROBOT.working_mode_default)
