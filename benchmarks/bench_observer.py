@@ -1,10 +1,7 @@
-"""Per-sample cost of the assembly-mode observer (issues 12, 25): the numpy path and the
-compiled one — its direct window fit (``incremental=False``) and its incremental one (the
-default) — on the same recorded stream, measured in the same run (medians of repeated timings
-and their ratios), for the paper's round trip (two DGM branches) and the LPJTS demo (the
-dyad's two elbow modes on the five-bar's branch; the hypotheses counted at the timed samples
-are printed). The incremental rows also give the share of the integrated intervals that
-were recomputed exactly (relinearisations).
+"""Per-sample cost of the assembly-mode observer (issue 12): the numpy path and the compiled
+one on the same recorded stream, measured in the same run (medians of repeated timings and
+their ratio), for the paper's round trip (two DGM branches) and the LPJTS demo (the dyad's two elbow
+modes on the five-bar's branch; the hypotheses counted at the timed samples are printed).
 
 Run: python benchmarks/bench_observer.py [--repeat N] [--samples N] [--json FILE]
 
@@ -76,36 +73,26 @@ def main(argv=None):
         model, ref, names, t, qm, vm, tp = stream(case)
         kind = getattr(ref, "kind", "type2")
         row = {}
-        for name, backend, inc in (("numpy", "numpy", False), ("compiled_direct", "compiled",
-                                                                 False),
-                                   ("compiled", "compiled", True)):
+        for backend in ("numpy", "compiled"):
             obs = ModeObserver(model, 1000.0, kind=kind, sensor=TRIAL_SENSOR, parameters=names,
-                               backend=backend, incremental=inc)
+                               backend=backend)
             if backend == "compiled":          # compile / load the kernels
                 per_sample(obs, t, qm, vm, tp, 5, 5)
             reps = [per_sample(obs, t, qm, vm, tp, k0, args.samples)
                     for _ in range(args.repeat)]
-            row[name] = {"median_us_per_sample": statistics.median(reps) * 1e6,
-                         "runs_us": [r * 1e6 for r in reps]}
-            if inc:
-                fits, integrated, recomputed = (int(v) for v in obs.STATS)
-                row[name]["recomputed_share"] = recomputed / max(integrated, 1)
+            row[backend] = {"median_us_per_sample": statistics.median(reps) * 1e6,
+                            "runs_us": [r * 1e6 for r in reps]}
         row["ratio_numpy_over_compiled"] = (row["numpy"]["median_us_per_sample"]
                                             / row["compiled"]["median_us_per_sample"])
-        row["ratio_direct_over_incremental"] = (row["compiled_direct"]["median_us_per_sample"]
-                                                / row["compiled"]["median_us_per_sample"])
         row["hypotheses"] = int(ModeObserver(model, 1000.0, kind=kind, noise_std=2e-5,
                                              parameters=names, backend="numpy")
                                 .hypotheses(qm[k0]).__len__())
         out["cases"][case] = row
         print(f"{case}: {row['hypotheses']} hypotheses, window 0.25 s — numpy "
-              f"{row['numpy']['median_us_per_sample']:.0f} µs/sample, compiled direct "
-              f"{row['compiled_direct']['median_us_per_sample']:.0f}, compiled incremental "
-              f"{row['compiled']['median_us_per_sample']:.0f} µs/sample (numpy ×"
-              f"{row['ratio_numpy_over_compiled']:.1f}, direct ×"
-              f"{row['ratio_direct_over_incremental']:.2f}; "
-              f"{100 * row['compiled']['recomputed_share']:.0f} % of the integrated intervals "
-              f"recomputed); medians of {args.repeat} × {args.samples} samples")
+              f"{row['numpy']['median_us_per_sample']:.0f} µs/sample, compiled "
+              f"{row['compiled']['median_us_per_sample']:.0f} µs/sample "
+              f"(×{row['ratio_numpy_over_compiled']:.1f}); medians of {args.repeat} × "
+              f"{args.samples} samples")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=2)

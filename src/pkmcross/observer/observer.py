@@ -54,16 +54,8 @@ The observer is causal: the decision returned by ``update`` at sample k uses sam
 only. It lags by ``velocity_halfwidth`` samples: velocities for the predictions are central
 differences of the positions over ±that many samples.
 
-Two backends compute the same thing: ``"numpy"`` (the readable reference, the direct form
-above: Gauss–Newton from δ = 0 over the whole window at every sample) and ``"compiled"``
-(numba, for mechanisms with kernels); tests hold them together. The compiled backend fits
-the windows incrementally by default (``incremental=True``, see
-:mod:`~pkmcross.observer.observer_nb`): every record keeps its interval's accelerations and
-their δ-sensitivities at its chain's linearisation point δ*, a fit integrates those cached
-terms and takes one Gauss–Newton step from δ*, and δ* moves (every stale interval of the
-window recomputed exactly) only when that step moves some δ_k by ``GN_TOL`` or more; its
-costs and LLRs are held to the numpy reference within stated tolerances, its decisions
-equal. Math only:
+Two backends compute the same thing: ``"numpy"`` (the readable reference) and
+``"compiled"`` (numba, for mechanisms with kernels); tests hold them together. Math only:
 no I/O. Also here: :func:`brake_torque`, the law that brings the robot to rest in the
 observed branch after a failed crossing, and :class:`ObserverDGMEstimator`, the DGM
 estimator that follows the observer's branch.
@@ -344,11 +336,6 @@ class ModeObserver:
         robot can change branch) breaks the chains and refits at once.
     backend : ``"numpy"`` (reference), ``"compiled"`` (numba) or None (compiled where the
         model has kernels).
-    incremental : compiled backend only: fit the windows by the incremental form (interval
-        terms cached at a linearisation point per chain, see
-        :mod:`~pkmcross.observer.observer_nb`) instead of the direct one (Gauss–Newton from
-        δ = 0 over the window at every sample, the numpy reference's arithmetic). Default
-        True; tests hold it to the numpy path within ``INCREMENTAL_RTOL``.
 
     Raises ``ValueError`` naming the value at construction.
     """
@@ -360,8 +347,7 @@ class ModeObserver:
                  ambiguous_velocity=0.04, max_ambiguous=24, coulomb_velocity=0.01,
                  max_hypotheses=8, gauss_newton_steps=4, dgm_every=1, max_dispersion=4.0,
                  max_parameter_error=None, merge_noise=3.0, regular_inv_kappa=0.2,
-                 confirm_samples=5, refit_every=10, skip_llr=None, backend=None,
-                 incremental=True):
+                 confirm_samples=5, refit_every=10, skip_llr=None, backend=None):
         if not isinstance(mechanism, Mechanism):
             raise InputTypeError(f"mechanism must be a Mechanism (e.g. FiveBar.ls2n()), got "
                                  f"{type(mechanism).__name__}")
@@ -436,13 +422,6 @@ class ModeObserver:
             raise InputError(f"backend='compiled' needs kernels for {type(mechanism).__name__}; "
                             "use backend='numpy'")
         self.backend = backend or ("compiled" if spec is not None else "numpy")
-        if not isinstance(incremental, (bool, np.bool_)):
-            raise InputTypeError(f"incremental must be True or False, got {incremental!r}")
-        self.incremental = bool(incremental) and self.backend == "compiled"
-        #: the incremental fit follows a chain's linearisation point only while every
-        #: |δ_k| ≤ this (twice what a decided branch may need; beyond, the branch is never
-        #: decided and its cost is the linear model's from the last point)
-        self.relinearize_cap = 2.0 * self.max_parameter_error
         if self.backend == "compiled":
             self._mid = spec[0]
             self._P = np.ascontiguousarray([mk.spec(c)[1] for c in self.copies], dtype=float)
@@ -491,12 +470,6 @@ class ModeObserver:
             self.DAS = np.zeros((R, H, p, n))
             self.DAE = np.zeros((R, H, p, n))
             self._ok = np.zeros(H, np.bool_)
-            # the incremental fit: the δ* each cached interval was computed at (NaN: none
-            # yet) and each chain's current linearisation point, carried along the links
-            self.LIN = np.full((R, H, p), np.nan)
-            self.DSTAR = np.zeros((R, H, p))
-        # compiled fits: (fits, intervals integrated, intervals recomputed exactly)
-        self.STATS = np.zeros(3, np.int64)
         self.last = None
 
     # ---- hypotheses at one sample ---------------------------------------------------------
@@ -669,9 +642,6 @@ class ModeObserver:
         self.Q[s], self.V[s] = ql, v
         self.TAU[s] = self._tau[self._local(i)]
         self.LINK[s] = -1
-        if self.incremental:
-            self.LIN[s] = np.nan
-            self.DSTAR[s] = 0.0
         self.CERT[s] = False
         self.CONF[s] = 0
         if self.backend == "numpy":          # the compiled path labels in its kernel
@@ -729,13 +699,7 @@ class ModeObserver:
                 self.LINK[s, a] = fwd[a]
                 self.CERT[s, a] = self.CERT[ps, fwd[a]]
                 self.CONF[s, a] = self.CONF[ps, fwd[a]]
-        if self.incremental:
-            # the new interval is computed by the first fit, at its chain's δ*; a chain that
-            # restarts here starts from δ* = 0
-            lk = self.LINK[s, :H]
-            on = lk >= 0
-            self.DSTAR[s, :H][on] = self.DSTAR[ps, lk[on]]
-        elif self.backend == "compiled":
+        if self.backend == "compiled":
             OK.record_intervals(s, ps, self.NH, self.LINK, self.M0, self.H0, self.F0, self.MK,
                                 self.HK, self.FK, self.TAU, self.AMB, self.AS, self.AE,
                                 self.DAS, self.DAE)
@@ -977,8 +941,7 @@ class ModeObserver:
                 "max_parameter_error": self.max_parameter_error, "merge_noise": self.merge_noise,
                 "regular_inv_kappa": self.regular_inv_kappa, "confirm_samples": self.confirm,
                 "refit_every": self.refit_every, "skip_llr": self.skip_llr,
-                "backend": self.backend, "incremental": self.incremental,
-                "relinearize_cap": self.relinearize_cap}
+                "backend": self.backend}
 
 
 def _param_value(mechanism, name):

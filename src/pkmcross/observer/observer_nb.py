@@ -9,9 +9,6 @@ recursion instead of the integration matrices, the initial state of each joint i
 out in closed form and only the friction impulses are orthonormalised (modified
 Gram–Schmidt). Tests hold the two paths together. The bookkeeping (branches, continuity,
 merges) stays in Python, shared by both backends.
-
-The incremental fit (:func:`_fit_lin`, the compiled default) is described where it is
-defined, below.
 """
 
 from __future__ import annotations
@@ -28,7 +25,7 @@ from pkmcross.model import mechanism_nb as mk
 GN_TOL = 1e-3
 
 __all__ = ["hypothesis_terms", "record_terms", "record_intervals", "fit_window", "pairwise_llr",
-           "chain_fit", "fit_window_incremental"]
+           "chain_fit"]
 
 
 @kernel
@@ -629,9 +626,8 @@ def _chain_cost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS, 
 
 
 @kernel
-def _pairwise(rec, R, NH, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS, DAE, LIN,
-              DSTAR, STATS, incremental, window, min_window, max_amb, T, sigma, s_prior, steps,
-              cap, llr, Lab, fit, dmax):
+def _pairwise(rec, R, NH, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS, DAE, window,
+              min_window, max_amb, T, sigma, s_prior, steps, llr, Lab, fit, dmax):
     s = rec % R
     H = NH[s]
     n = Q.shape[1]
@@ -671,15 +667,8 @@ def _pairwise(rec, R, NH, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS
                         if cL[hh, c] < 0:
                             found = c
                             break
-                    if incremental:
-                        cst, nn, dm = _chain_cost_lin(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK,
-                                                      FK, AMB, AS, AE, DAS, DAE, LIN, DSTAR,
-                                                      STATS, hh, L, T, sigma, s_prior, steps,
-                                                      cap)
-                    else:
-                        cst, nn, dm = _chain_cost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK, FK,
-                                                  AMB, AS, AE, DAS, DAE, hh, L, T, sigma,
-                                                  s_prior, steps)
+                    cst, nn, dm = _chain_cost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB,
+                                              AS, AE, DAS, DAE, hh, L, T, sigma, s_prior, steps)
                     cL[hh, found] = L
                     cC[hh, found] = cst
                     cN[hh, found] = nn
@@ -706,428 +695,15 @@ def pairwise_llr(obs):
     fit = np.full((H, H), np.inf)
     dmax = np.full((H, H), np.inf)
     _pairwise(obs._rec, obs._R, obs.NH, obs.LINK, obs.Q, obs.TAU, obs.M0, obs.H0, obs.F0,
-              obs.MK, obs.HK, obs.FK, obs.AMB, obs.AS, obs.AE, obs.DAS, obs.DAE, obs.LIN,
-              obs.DSTAR, obs.STATS, np.bool_(obs.incremental), obs.window, obs.min_window, obs.max_amb,
-              obs.T, obs.sigma, obs.s_prior, obs.steps, obs.relinearize_cap, llr, Lab, fit,
-              dmax)
+              obs.MK, obs.HK, obs.FK, obs.AMB, obs.AS, obs.AE, obs.DAS, obs.DAE, obs.window,
+              obs.min_window, obs.max_amb, obs.T, obs.sigma, obs.s_prior, obs.steps, llr, Lab,
+              fit, dmax)
     return llr, Lab, fit, dmax
 
 
 def chain_fit(obs, a, L):
-    """(cost, n_nuisance, max |δ|) of hypothesis a of the newest record over its last L
-    intervals (the incremental form when the observer's ``incremental`` is set)."""
-    if obs.incremental:
-        c, nn, dm = _chain_cost_lin(obs._rec, obs._R, obs.LINK, obs.Q, obs.TAU, obs.M0, obs.H0,
-                                    obs.F0, obs.MK, obs.HK, obs.FK, obs.AMB, obs.AS, obs.AE,
-                                    obs.DAS, obs.DAE, obs.LIN, obs.DSTAR, obs.STATS, a, L, obs.T,
-                                    obs.sigma, obs.s_prior, obs.steps, obs.relinearize_cap)
-        return float(c), int(nn), float(dm)
-    c, nn, dm = _chain_cost(obs._rec, obs._R, obs.LINK, obs.Q, obs.TAU, obs.M0, obs.H0, obs.F0,
+    """(cost, n_nuisance) of hypothesis a of the newest record over its last L intervals."""
+    c, nn, _ = _chain_cost(obs._rec, obs._R, obs.LINK, obs.Q, obs.TAU, obs.M0, obs.H0, obs.F0,
                         obs.MK, obs.HK, obs.FK, obs.AMB, obs.AS, obs.AE, obs.DAS, obs.DAE, a, L,
                         obs.T, obs.sigma, obs.s_prior, obs.steps)
-    return float(c), int(nn), float(dm)
-
-
-# ---- the incremental fit: interval terms cached at a linearisation point per chain ---------------
-#
-# The direct fit above runs Gauss–Newton from δ = 0 over the whole window at every sample:
-# each step rebuilds M(δ)⁻¹ at every sample of the window, and the friction impulses are
-# orthonormalised column by column (modified Gram–Schmidt, O(K² N)). The incremental form
-# keeps, for every record of a chain, the accelerations of its interval and their
-# δ-sensitivities evaluated at the chain's linearisation point δ* (``LIN``: the δ* each cached
-# entry was computed at; ``DSTAR``: the chain's current δ*, carried along the links). A new
-# sample adds one interval; a sample leaving the window is simply no longer integrated. The
-# fit integrates the cached terms (no inverse), projects the nuisance columns out in
-# structured form (affine part in closed form; the impulse ramps through their K × K Gram
-# matrix, computed in closed form, and a refinement pass) and takes one Gauss–Newton step
-# from δ*. When that step moves some δ_k by GN_TOL or more, δ* moves there and every stale
-# entry of the window is recomputed exactly (the periodic exact recomputation: its cost is
-# one direct pass, it happens while δ̂ is still settling after a restart, and it bounds the
-# linearisation error to O(GN_TOL²)). The cost is the linear model's at δ̂ = δ* + Δ.
-
-
-@kernel
-def _interval_at(ps, b, s, a, delta, M0, H0, F0, MK, HK, FK, TAU, AMB, AS, AE, DAS, DAE, LIN):
-    """The cached terms of the interval from (slot ps, hypothesis b) to (s, a), at δ:
-    accelerations at both ends and their δ-sensitivities, −M(δ)⁻¹(M_k a + h_k + F_k)."""
-    n = TAU.shape[1]
-    p = MK.shape[2]
-    Ms = np.empty((n, n))
-    Me = np.empty((n, n))
-    Mi_s = np.empty((n, n))
-    Mi_e = np.empty((n, n))
-    LUs = np.empty((n, n))
-    pivs = np.empty(n, np.int64)
-    rs = np.empty(n)
-    re = np.empty(n)
-    for i in range(n):
-        kp = 0.0 if AMB[s, i] else 1.0
-        for j in range(n):
-            accs = M0[ps, b, i, j]
-            acce = M0[s, a, i, j]
-            for k in range(p):
-                accs += delta[k] * MK[ps, b, k, i, j]
-                acce += delta[k] * MK[s, a, k, i, j]
-            Ms[i, j] = accs
-            Me[i, j] = acce
-        hs = H0[ps, b, i] + F0[ps, b, i] * kp
-        he = H0[s, a, i] + F0[s, a, i] * kp
-        for k in range(p):
-            hs += delta[k] * (HK[ps, b, k, i] + FK[ps, b, k, i] * kp)
-            he += delta[k] * (HK[s, a, k, i] + FK[s, a, k, i] * kp)
-        rs[i] = TAU[s, i] - hs
-        re[i] = TAU[s, i] - he
-    _inverse(Ms, Mi_s, LUs, pivs)
-    _inverse(Me, Mi_e, LUs, pivs)
-    for i in range(n):
-        acc_s = 0.0
-        acc_e = 0.0
-        for j in range(n):
-            acc_s += Mi_s[i, j] * rs[j]
-            acc_e += Mi_e[i, j] * re[j]
-        AS[s, a, i] = acc_s
-        AE[s, a, i] = acc_e
-    for k in range(p):
-        for i in range(n):
-            kp = 0.0 if AMB[s, i] else 1.0
-            ts = HK[ps, b, k, i] + FK[ps, b, k, i] * kp
-            te = HK[s, a, k, i] + FK[s, a, k, i] * kp
-            for j in range(n):
-                ts += MK[ps, b, k, i, j] * AS[s, a, j]
-                te += MK[s, a, k, i, j] * AE[s, a, j]
-            rs[i] = ts
-            re[i] = te
-        for i in range(n):
-            ds = 0.0
-            de = 0.0
-            for j in range(n):
-                ds -= Mi_s[i, j] * rs[j]
-                de -= Mi_e[i, j] * re[j]
-            DAS[s, a, k, i] = ds
-            DAE[s, a, k, i] = de
-    for k in range(p):
-        LIN[s, a, k] = delta[k]
-
-
-@kernel
-def _ensure(sl, hy, delta, M0, H0, F0, MK, HK, FK, TAU, AMB, AS, AE, DAS, DAE, LIN):
-    """Recompute every interval of the chain whose cached terms are not at δ; their count."""
-    L = sl.shape[0] - 1
-    p = MK.shape[2]
-    redone = 0
-    for l in range(L):
-        s, a = sl[l + 1], hy[l + 1]
-        same = True
-        for k in range(p):
-            if LIN[s, a, k] != delta[k]:
-                same = False
-                break
-        if not same:
-            _interval_at(sl[l], hy[l], s, a, delta, M0, H0, F0, MK, HK, FK, TAU, AMB, AS, AE,
-                         DAS, DAE, LIN)
-            redone += 1
-    return redone
-
-
-@kernel
-def _ramp_sums(l0, l1, L, T):
-    """Σ over m = max(l0, l1)+1 … L of ρ_l0(m) ρ_l1(m), ρ_l(m) = T²(m − l − ½)."""
-    m0 = max(l0, l1) + 1
-    if m0 > L:
-        return 0.0
-    cnt = L - m0 + 1.0
-    s1 = 0.5 * (m0 + L) * cnt
-    s2 = (L * (L + 1.0) * (2.0 * L + 1.0) - (m0 - 1.0) * m0 * (2.0 * m0 - 1.0)) / 6.0
-    a = l0 + 0.5
-    b = l1 + 0.5
-    return T ** 4 * (s2 - (a + b) * s1 + a * b * cnt)
-
-
-@kernel
-def _impulse_setup(sl, hy, M0, AMB, L, T, lk, U, G):
-    """The friction impulses of the window (interval lk[k], direction U[k] = M0⁻¹ e_c at the
-    interval's start, as the direct fit's columns) and the Cholesky factor of their Gram
-    matrix after the affine projection, in place in G (lower triangle; a column the others
-    already span has a zero row). Returns K."""
-    n = AMB.shape[1]
-    K = 0
-    Minv0 = np.empty((n, n))
-    LUs = np.empty((n, n))
-    pivs = np.empty(n, np.int64)
-    for l in range(L):
-        for c in range(n):
-            if AMB[sl[l + 1], c]:
-                _inverse(M0[sl[l], hy[l]], Minv0, LUs, pivs)
-                lk[K] = l
-                for j in range(n):
-                    U[K, j] = Minv0[j, c]
-                K += 1
-    if K == 0:
-        return 0
-    # Σρ and Σ(m − m̄)ρ of every ramp (for its affine projection), in closed form
-    mbar = 0.5 * L
-    s2 = (L + 1.0) * L * (L + 2.0) / 12.0           # Σ (m − m̄)²
-    S0 = np.empty(K)
-    S1 = np.empty(K)
-    for k in range(K):
-        m0 = lk[k] + 1.0
-        cnt = L - m0 + 1.0
-        sm = 0.5 * (m0 + L) * cnt
-        smm = (L * (L + 1.0) * (2.0 * L + 1.0) - (m0 - 1.0) * m0 * (2.0 * m0 - 1.0)) / 6.0
-        a = lk[k] + 0.5
-        S0[k] = T * T * (sm - a * cnt)
-        S1[k] = T * T * (smm - a * sm) - mbar * S0[k]
-    for k in range(K):
-        for k2 in range(k + 1):
-            uu = 0.0
-            for j in range(n):
-                uu += U[k, j] * U[k2, j]
-            rr = (_ramp_sums(lk[k], lk[k2], L, T) - S0[k] * S0[k2] / (L + 1.0)
-                  - S1[k] * S1[k2] / s2)
-            G[k, k2] = uu * rr
-    # Cholesky, dropping a column (zero row) whose pivot is lost to rounding
-    for k in range(K):
-        d0 = G[k, k]
-        for j in range(k):
-            G[k, k] -= G[k, j] * G[k, j]
-        if G[k, k] <= 1e-10 * d0 or d0 <= 0.0:
-            for j in range(k + 1):
-                G[k, j] = 0.0
-            for i in range(k + 1, K):
-                G[i, k] = 0.0
-            continue
-        G[k, k] = math.sqrt(G[k, k])
-        for i in range(k + 1, K):
-            acc = G[i, k]
-            for j in range(k):
-                acc -= G[i, j] * G[k, j]
-            G[i, k] = acc / G[k, k]
-    return K
-
-
-@kernel
-def _impulse_project(v, L, n, K, lk, U, G, T, b, z):
-    """In place: remove from v (affine-free, (L+1)·n) its least-squares fit by the impulse
-    ramps (normal equations through G's factor, then one refinement pass on the residual).
-    b (K,), z ((L+1)·n,) : scratch."""
-    for rep in range(2):
-        # b_k = ⟨ρ_k ⊗ U_k, v⟩ from the suffix sums of v and m·v (v is affine-free, so the
-        # affine part of the ramp drops out)
-        A0 = np.zeros(n)
-        A1 = np.zeros(n)
-        k = K - 1
-        for m in range(L, -1, -1):
-            while k >= 0 and lk[k] >= m:
-                acc = 0.0
-                a = lk[k] + 0.5
-                for j in range(n):
-                    acc += U[k, j] * (A1[j] - a * A0[j])
-                b[k] = T * T * acc
-                k -= 1
-            for j in range(n):
-                A0[j] += v[m * n + j]
-                A1[j] += m * v[m * n + j]
-        while k >= 0:                    # (no interval starts below 0; kept for safety)
-            b[k] = 0.0
-            k -= 1
-        # G x = b (forward then backward through the factor; dropped columns: x = 0)
-        for i in range(K):
-            if G[i, i] == 0.0:
-                b[i] = 0.0
-                continue
-            acc = b[i]
-            for j in range(i):
-                acc -= G[i, j] * b[j]
-            b[i] = acc / G[i, i]
-        for i in range(K - 1, -1, -1):
-            if G[i, i] == 0.0:
-                b[i] = 0.0
-                continue
-            acc = b[i]
-            for j in range(i + 1, K):
-                acc -= G[j, i] * b[j]
-            b[i] = acc / G[i, i]
-        # z = Σ_k x_k ρ_k ⊗ U_k by a forward sweep, then its affine part removed
-        V0 = np.zeros(n)
-        V1 = np.zeros(n)
-        k = 0
-        for m in range(L + 1):
-            while k < K and lk[k] < m:        # the ramp of interval lk starts at m = lk + 1
-                a = lk[k] + 0.5
-                for j in range(n):
-                    V0[j] += b[k] * U[k, j]
-                    V1[j] += b[k] * a * U[k, j]
-                k += 1
-            for j in range(n):
-                z[m * n + j] = T * T * (m * V0[j] - V1[j])
-        _affine_project(z, L, n)
-        for i in range(v.shape[0]):
-            v[i] -= z[i]
-
-
-@kernel
-def _fit_lin(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS, DAE, LIN, dstar, T,
-             sigma, s_prior, steps, cap):
-    """(cost, n_nuisance, max |δ|, recomputed intervals) of the chain by the incremental
-    form (see above); ``dstar`` (p,) : the chain's linearisation point, moved in place when
-    the fit relinearises (at most ``steps`` − 1 times, and never to a point with some
-    |δ_k| > ``cap``)."""
-    L = sl.shape[0] - 1
-    n = TAU.shape[1]
-    p = MK.shape[2]
-    N = (L + 1) * n
-    lk = np.empty(max(L * n, 1), np.int64)
-    U = np.empty((max(L * n, 1), n))
-    Kmax = 0
-    for l in range(L):
-        for c in range(n):
-            if AMB[sl[l + 1], c]:
-                Kmax += 1
-    G = np.zeros((max(Kmax, 1), max(Kmax, 1)))
-    K = _impulse_setup(sl, hy, M0, AMB, L, T, lk, U, G)
-    bK = np.empty(max(K, 1))
-    z = np.empty(N)
-    pred = np.empty(N)
-    predJ = np.empty((p, N))
-    r = np.empty(N)
-    A = np.empty((p, p))
-    g = np.empty(p)
-    piv = np.empty(p, np.int64)
-    step = np.zeros(p)
-    isig2 = 1.0 / (sigma * sigma)
-    is2 = 1.0 / (s_prior * s_prior)
-    redone = 0
-    rr = 0.0
-    for it in range(steps):
-        redone += _ensure(sl, hy, dstar, M0, H0, F0, MK, HK, FK, TAU, AMB, AS, AE, DAS, DAE,
-                          LIN)
-        _integrate(sl, hy, AS, AE, DAS, DAE, T, pred, predJ)
-        for m in range(L + 1):
-            for j in range(n):
-                r[m * n + j] = Q[sl[m], j] - pred[m * n + j]
-        _affine_project(r, L, n)
-        if K:
-            _impulse_project(r, L, n, K, lk, U, G, T, bK, z)
-        for k in range(p):
-            _affine_project(predJ[k], L, n)
-            if K:
-                _impulse_project(predJ[k], L, n, K, lk, U, G, T, bK, z)
-        rr = 0.0
-        for i in range(N):
-            rr += r[i] * r[i]
-        for a in range(p):
-            Ja = predJ[a]
-            acc = 0.0
-            for i in range(N):
-                acc += Ja[i] * r[i]
-            g[a] = acc * isig2 - dstar[a] * is2
-            for b in range(a, p):
-                Jb = predJ[b]
-                acc = 0.0
-                for i in range(N):
-                    acc += Ja[i] * Jb[i]
-                A[a, b] = acc * isig2
-                A[b, a] = A[a, b]
-        for a in range(p):
-            step[a] = g[a]
-        LU = A.copy()
-        for a in range(p):
-            LU[a, a] += is2
-        lu_factor(LU, piv)
-        lu_solve(LU, piv, step)
-        big = 0.0
-        for a in range(p):
-            big = max(big, abs(step[a]))
-        if big < GN_TOL or it == steps - 1:
-            break
-        far = 0.0
-        for a in range(p):
-            far = max(far, abs(dstar[a] + step[a]))
-        if far > cap and it >= 1:
-            # a branch that needs parameter errors beyond ``cap`` (never decided: see
-            # max_parameter_error) is followed by one relinearisation per fit only: its
-            # cost is then the linear model's from there
-            big = 0.0
-            break
-        for a in range(p):                   # relinearise at the new point
-            dstar[a] += step[a]
-    if big >= GN_TOL:
-        # not settled within ``steps``: the cost is evaluated exactly at δ̂ (as the direct
-        # fit's last pass), the linear model being no longer trusted that far from δ*
-        for a in range(p):
-            dstar[a] += step[a]
-            step[a] = 0.0
-        redone += _ensure(sl, hy, dstar, M0, H0, F0, MK, HK, FK, TAU, AMB, AS, AE, DAS, DAE,
-                          LIN)
-        _integrate(sl, hy, AS, AE, DAS, DAE, T, pred, predJ)
-        for m in range(L + 1):
-            for j in range(n):
-                r[m * n + j] = Q[sl[m], j] - pred[m * n + j]
-        _affine_project(r, L, n)
-        if K:
-            _impulse_project(r, L, n, K, lk, U, G, T, bK, z)
-        rr = 0.0
-        for i in range(N):
-            rr += r[i] * r[i]
-    # the linear model's cost at δ̂ = δ* + Δ: |P(r − J Δ)|²/σ² + |δ̂|²/s² (Δ = 0 after an
-    # exact evaluation)
-    cost = rr
-    for a in range(p):
-        cost -= 2.0 * step[a] * (g[a] + dstar[a] * is2) / isig2
-        for b in range(p):
-            cost += step[a] * A[a, b] / isig2 * step[b]
-    cost *= isig2
-    dmax = 0.0
-    for a in range(p):
-        d = dstar[a] + step[a]
-        cost += d * d * is2
-        dmax = max(dmax, abs(d))
-    return cost, 2 * n + K, dmax, redone
-
-
-@kernel
-def _chain_cost_lin(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS, DAE, LIN,
-                    DSTAR, STATS, a, L, T, sigma, s_prior, steps, cap):
-    """:func:`_fit_lin` of hypothesis a's last L intervals; STATS (3,) int64 counts the fits,
-    the intervals integrated and the intervals recomputed (the exact recomputations)."""
-    sl = np.empty(L + 1, np.int64)
-    hy = np.empty(L + 1, np.int64)
-    _chain(rec, R, LINK, a, L, sl, hy)
-    s = rec % R
-    dstar = DSTAR[s, a].copy()
-    cost, nn, dmax, redone = _fit_lin(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS,
-                                      DAE, LIN, dstar, T, sigma, s_prior, steps, cap)
-    for k in range(dstar.shape[0]):
-        DSTAR[s, a, k] = dstar[k]
-    STATS[0] += 1
-    STATS[1] += L
-    STATS[2] += redone
-    return cost, nn, dmax
-
-
-def fit_window_incremental(q, tau, M0, h0, F0, Mk, hk, Fk, amb, T, sigma, s_prior, steps=4,
-                           cap=np.inf, state=None):
-    """(cost, n_nuisance, max |δ|, recomputed intervals) of the incremental fit on the
-    gathered arrays of :func:`pkmcross.observer.observer.window_fit` (for tests). ``state``:
-    a dict carried between calls on the same arrays (the cached interval terms and δ*) —
-    None starts afresh from δ* = 0 with nothing cached."""
-    c = np.ascontiguousarray
-    L, n = np.shape(tau)
-    p = np.shape(Mk)[1]
-    if state is None or "AS" not in state:
-        st = {} if state is None else state
-        st.update(AS=np.zeros((L + 1, 1, n)), AE=np.zeros((L + 1, 1, n)),
-                  DAS=np.zeros((L + 1, 1, p, n)), DAE=np.zeros((L + 1, 1, p, n)),
-                  LIN=np.full((L + 1, 1, p), np.nan), dstar=np.zeros(p))
-        state = st
-    TAU = np.zeros((L + 1, n))
-    AMB = np.zeros((L + 1, n), np.bool_)
-    TAU[1:], AMB[1:] = tau, amb
-    cost, nn, dm, redone = _fit_lin(
-        np.arange(L + 1), np.zeros(L + 1, np.int64), c(q, dtype=float), TAU,
-        c(M0, dtype=float).reshape(L + 1, 1, n, n), c(h0, dtype=float).reshape(L + 1, 1, n),
-        c(F0, dtype=float).reshape(L + 1, 1, n), c(Mk, dtype=float).reshape(L + 1, 1, p, n, n),
-        c(hk, dtype=float).reshape(L + 1, 1, p, n), c(Fk, dtype=float).reshape(L + 1, 1, p, n),
-        AMB, state["AS"], state["AE"], state["DAS"], state["DAE"], state["LIN"], state["dstar"],
-        float(T), float(sigma), float(s_prior), int(steps), float(cap))
-    return float(cost), int(nn), float(dm), int(redone)
+    return float(c), int(nn)
