@@ -221,3 +221,6 @@ def test_identify_cli_refuses_bad_input_in_one_line(tmp_path, capsys):
     assert main(["excite", "--robot", "five-bar", "--duration", "5", "--rate", "500",
                  "--out", str(out)]) == 2
     assert "only apply with --simulate" in capsys.readouterr().err
+    assert main(["excite", "--robot", "3rpr", "--duration", "5", "--min-inv-kappa", "0.5",
+                 "--out", str(out)]) == 2
+    assert "--min-inv-kappa must lie in (0, 0.5)" in capsys.readouterr().err

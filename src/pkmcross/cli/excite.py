@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from pkmcross import robots
+from pkmcross.core.errors import NumericalError
 from pkmcross.cli.common import (
     OUT_HELP,
     Progress,
@@ -40,6 +41,9 @@ def add_parser(sub):
     p.add_argument("--out", default="out", metavar="DIR", help=OUT_HELP)
     p.add_argument("--harmonics", type=int, default=5, metavar="K",
                    help="harmonics of the series, in [1, 20] (default 5)")
+    p.add_argument("--min-inv-kappa", type=float, default=0.2, metavar="K",
+                   help="the smallest 1/κ of A (and J_d) the excitation may reach, in (0, 0.5) "
+                        "(default 0.2; the 3-RPR's designs reach about 0.195: give 0.1)")
     p.add_argument("--assembly-mode", type=int, default=1, choices=(-1, 1),
                    help="assembly mode the excitation stays in (default +1)")
     p.add_argument("--seed", type=int, default=0, help="seed of the design and of the "
@@ -61,6 +65,7 @@ def add_parser(sub):
 def check(args):
     real("--duration", args.duration, lo=DURATION_RANGE[0], hi=DURATION_RANGE[1], unit="s")
     integer("--harmonics", args.harmonics, lo=1, hi=20)
+    real("--min-inv-kappa", args.min_inv_kappa, lo=0.0, hi=0.5, lo_open=True, hi_open=True)
     integer("--seed", args.seed, lo=0)
     real("--plant-error-fraction", args.plant_error_fraction, lo=0.0, hi=0.9)
     real("--rate", args.rate, lo=100.0, hi=10000.0, unit="Hz")
@@ -89,9 +94,14 @@ def run(args) -> int:
     bar = Progress()
     with rd.open():
         rd.stage("designing")
-        d = design_excitation(mech, args.duration, harmonics=args.harmonics,
-                              assembly_mode=args.assembly_mode, seed=args.seed,
-                              progress=lambda f: bar("design", f))
+        try:
+            d = design_excitation(mech, args.duration, harmonics=args.harmonics,
+                                  assembly_mode=args.assembly_mode, seed=args.seed,
+                                  min_inv_kappa=args.min_inv_kappa,
+                                  progress=lambda f: bar("design", f))
+        except NumericalError as e:
+            raise UsageError(f"{e} (--min-inv-kappa {args.min_inv_kappa:g}: give a smaller "
+                             "one, or fewer --harmonics)") from None
         ref = d.reference
         data = dict(ref.to_json(), robot=entry.name, condition_number=d.condition_number,
                     margins=d.margins, config=d.config)

@@ -307,7 +307,8 @@ def design_excitation(mechanism, duration: float, *, parameters=None, assembly_m
     if not np.isfinite(best_c) or best_c >= 1e6:
         raise NumericalError(f"no excitation met the constraints in {candidates} random draws "
                              f"(1/κ ≥ {min_inv_kappa:g}, type 1 margin ≥ {min_type1_margin:g}, "
-                             f"excursion ≤ {amp.tolist()}, rate ≤ {vmax.tolist()}); relax them")
+                             f"excursion ≤ {amp.tolist()}, rate ≤ {vmax.tolist()}); relax them "
+                             "(min_inv_kappa, min_type1_margin, amplitude, max_rate)")
     if polish:
         count = [0]
 
