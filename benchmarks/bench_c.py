@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import statistics
 import subprocess
 import tempfile
 import time
@@ -36,6 +35,8 @@ from pkmcross.control import SingularityCTC
 from pkmcross.deploy.build import find_compiler
 from pkmcross.deploy.config import controller_data
 from pkmcross.deploy.export import reference_rows, run_text, write_export
+
+from bench_speed import median  # noqa: E402  (beside this script: one timing helper)
 
 BENCH_C = r"""
 #define _GNU_SOURCE
@@ -85,13 +86,6 @@ int main(int argc, char **argv) {
 """
 
 
-def median_time(fn, repeat):
-    runs = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        runs.append(time.perf_counter() - t0)
-    return statistics.median(runs)
 
 
 def main(argv=None):
@@ -143,7 +137,7 @@ def main(argv=None):
                 ctrl.reset()
                 for k in range(len(t)):
                     ctrl.step(t[k], qa[k], qd[k])
-            out[f"python_{backend}_{est}_us"] = median_time(run, a.repeat if backend == "c"
+            out[f"python_{backend}_{est}_us"] = median(run, a.repeat if backend == "c"
                                                             else max(3, a.repeat // 5)) / len(t) * 1e6
         ctrl = SingularityCTC(m, ref, 900.0, 60.0, estimator=est, backend="c")
         ctrl.prepare(rate)
@@ -167,7 +161,7 @@ def main(argv=None):
             h.reset()
             for k in range(len(t)):
                 h.step(t[k], qa[k], qd[k])
-        out[f"python_binding_{est}_us"] = median_time(raw, a.repeat) / len(t) * 1e6
+        out[f"python_binding_{est}_us"] = median(raw, a.repeat) / len(t) * 1e6
     for est in ("desired", "dgm"):
         c = out[f"c_step_{est}"]
         print(f"pkm_step from C, {est:7s}: median {c['median_us']:.3f} µs, p99 {c['p99_us']:.3f}, "
