@@ -796,3 +796,91 @@ def test_cli_interrupt_ends_the_workers_at_once_and_marks_the_study(tmp_path, ke
     m = json.loads((d / "manifest.json").read_text())
     assert m["complete"] is False and m["status"] == "interrupted"
     assert not (d / "observer_study.json").exists()
+
+
+def test_observer_inv_kappa_is_the_plants_from_the_encoders_alone(limited_run):
+    """The observer's 1/κ at the measured joints (what "still singular" reads) is the
+    plant's own 1/κ(A) (weighted) at the sample the reading is about — the DGM of the noisy
+    encoders against the plant's true pose, an independent computation — to 2e-3 where the
+    robot is regular; and near_singular(ε) is on inside each σ < 1 zone of the plant."""
+    from pkmcross.model.mechanism import inv_cond
+    from pkmcross.simulation.metrics import robot_sigma, singular_zones
+    res = limited_run
+    model, _ = case_model_and_reference(ExperimentConfig(torque_limit=0.7))
+    D = res.config["observer"]["velocity_halfwidth"]
+    n = res.n_valid
+    oik = res.observed_inv_kappa[:n]
+    ks = np.arange(D + 50, n, 37)
+    truth = np.array([inv_cond(model.first_order(res.x[k - D], res.qa[k - D],
+                                                 model.passive(res.x[k - D], res.qa[k - D]))[0]
+                               / model.x_weights) for k in ks])
+    regular = truth > 0.3
+    assert regular.sum() > 20
+    np.testing.assert_allclose(oik[ks][regular], truth[regular], atol=2e-3)
+    rs = robot_sigma(res, model, "type2", 0.1)
+    for z0, z1 in singular_zones(res, model, "type2", sig=rs):
+        k = (z0 + z1) // 2 + D
+        assert oik[k] < 0.2, (k, oik[k])          # ε = 0.1: σ < 1 ⇔ 1/κ < 2ε
+
+
+def test_third_verdict_still_singular_is_scored_against_the_plant(limited_run):
+    """The verdict standing 50 ms after the planned zone: on limited_run both crossings are
+    named in time ("mode"). Made undecided after the first zone (observed_mode 0 for 80 ms)
+    with the encoders saying "singular" (observed 1/κ 0): "still singular" — correct when the
+    plant really lingers on the locus (its pose replaced by the one where it crossed), not
+    when it has left (the pose as recorded); with the encoders saying "regular": undecided,
+    not correct."""
+    import dataclasses
+    from pkmcross.simulation.metrics import observer_metrics
+    res = limited_run
+    model, _ = case_model_and_reference(ExperimentConfig(torque_limit=0.7))
+    om = res.metrics["observer"]["crossings"]
+    assert [c["verdict"] for c in om] == ["mode", "mode"]
+    assert all(c["verdict_correct"] for c in om)
+    n = res.n_valid
+    z1 = int(np.searchsorted(res.t[:n], om[0]["zone_end_t"]))
+    obs = res.observed_mode.copy()
+    obs[z1:z1 + 80] = 0
+    oik = res.observed_inv_kappa.copy()
+    oik[z1:z1 + 80] = 0.0
+    left = dataclasses.replace(res, observed_mode=obs, observed_inv_kappa=oik)
+    c = observer_metrics(left, model)["crossings"][0]
+    assert c["verdict"] == "still singular" and not c["verdict_correct"]
+    kc = int(np.searchsorted(res.t[:n], res.crossings[0].t))     # the plant on the locus
+    x, qa, qd = res.x.copy(), res.qa.copy(), res.qd
+    x[z1 - 5:z1 + 80], qa[z1 - 5:z1 + 80] = res.x[kc], res.qa[kc]
+    lingers = dataclasses.replace(left, x=x, qa=qa)
+    c = observer_metrics(lingers, model)["crossings"][0]
+    assert c["verdict"] == "still singular" and c["verdict_correct"]
+    assert c["verdict_delay"] == pytest.approx(0.003, abs=1e-12)   # from z1 + the lag
+    oik[z1:z1 + 80] = 1.0
+    c = observer_metrics(dataclasses.replace(lingers, observed_inv_kappa=oik),
+                         model)["crossings"][0]
+    assert c["verdict"] == "mode" and c["verdict_delay"] >= 0.08 and not c["verdict_correct"]
+
+
+def test_summary_counts_the_three_verdicts_and_the_strict_score():
+    """summarise() on hand-made crossings: a "still singular" verdict on a crossing that then
+    succeeded late is correct (scored against the plant) but not strictly (the issue's
+    wording: correct only when the crossing failed); the type 2 targets count both."""
+    from pkmcross.experiments.observer_study import summarise
+
+    def c(success, verdict, ok):
+        return {"t_planned": 0.35, "success": success, "zone_end_t": 0.4,
+                "decision_delay": 0.01 if verdict == "mode" else None,
+                "observed_mode_after": -1 if verdict == "mode" else 0, "true_mode_after": -1,
+                "planned_mode_after": -1, "correct": verdict == "mode" and ok,
+                "robot_zone_end_t": 0.4, "decision_delay_after_robot_zone": None,
+                "correct_after_robot_zone": False, "mode_at_segment_end": -1,
+                "crossed": success, "observed_crossed": None, "confident_wrong_samples": 0,
+                "verdict": verdict, "verdict_delay": 0.003, "verdict_correct": ok}
+    rows = [{"index": 0, "family": "paper-criterion", "case": "paper-table2",
+             "crossings": [c(True, "mode", True), c(True, "still singular", True)],
+             "confident_wrong_samples": 0, "stop": None, "would_stop_t": None},
+            {"index": 1, "family": "paper-criterion", "case": "paper-table2",
+             "crossings": [c(False, "still singular", True), c(False, "undecided", False)],
+             "confident_wrong_samples": 0, "stop": None, "would_stop_t": None}]
+    v = summarise(rows)["three_verdicts"]["type2"]
+    assert (v["correct"], v["strict_correct"], v["of"]) == (3, 2, 4)
+    assert (v["still_singular"], v["still_singular_then_succeeded"], v["undecided"]) == (2, 1, 1)
+    assert (v["succeeded"], v["failed"]) == (2, 2)

@@ -106,6 +106,15 @@ def run(args) -> int:
     for k, v in a["by_kind"].items():
         print(f"    {k:<6s} crossings: {v['correct']}/{v['of']} correct within 50 ms "
               f"({v['correct_after_robot_zone']} from the robot's exit)")
+    for k, v in summary["three_verdicts"].items():
+        if k == "note" or not v["of"]:
+            continue
+        print(f"    {k:<6s} three verdicts (mode, still singular, undecided): "
+              f"{v['correct']}/{v['of']} correct within 50 ms "
+              f"({v['named_a_mode']} named a mode, {v['still_singular']} still singular "
+              f"[{v['still_singular_then_succeeded']} then crossed late], "
+              f"{v['undecided']} undecided; strictly {v['strict_correct']}); "
+              f"{v['succeeded']} succeeded, {v['failed']} failed")
     print(f"  confident wrong decisions: {w['at_decision']} at a crossing, "
           f"{w['wrong_samples']} samples")
     print(f"  stop: {s['stopped']}/{s['runs_left_in_another_mode']} runs left in another mode "

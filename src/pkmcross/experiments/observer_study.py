@@ -263,7 +263,8 @@ def run_trial(spec, stop=True, observer_settings=None) -> dict:
                                                "observed_crossed", "confident_wrong_samples",
                                                "robot_zone_end_t",
                                                "decision_delay_after_robot_zone",
-                                               "correct_after_robot_zone")},
+                                               "correct_after_robot_zone", "verdict",
+                                               "verdict_delay", "verdict_correct")},
                           "mode_at_segment_end": int(res.assembly_mode[k_hi])})
     row = {"index": spec["index"], "family": spec["family"], "case": spec["case"],
            "settings": spec["settings"], "seed_entropy": spec["seed_entropy"],
@@ -357,6 +358,24 @@ def _stats(v):
             "max": float(v.max())}
 
 
+def _three_verdicts(cr) -> dict:
+    """Counts of the three verdicts (metrics.observer_metrics' ``verdict``) over crossings."""
+    ss = [c for c in cr if c.get("verdict") == "still singular"]
+    ok = sum(bool(c.get("verdict_correct")) for c in cr)
+    strict = sum(bool(c.get("verdict_correct")) and (c.get("verdict") != "still singular"
+                                                      or not c["success"]) for c in cr)
+    return {"correct": ok, "of": len(cr), "accuracy": ok / len(cr) if cr else None,
+            "strict_correct": strict,
+            "succeeded": sum(c["success"] for c in cr),
+            "failed": sum(not c["success"] for c in cr),
+            "named_a_mode": sum(c.get("verdict") == "mode" for c in cr),
+            "still_singular": len(ss),
+            "still_singular_then_succeeded": sum(c["success"] for c in ss),
+            "still_singular_wrong": sum(not c.get("verdict_correct") for c in ss),
+            "undecided": sum(c.get("verdict") == "undecided" for c in cr),
+            "verdict_delay": _stats([c.get("verdict_delay") for c in cr])}
+
+
 def summarise(rows, cfg: StudyConfig | None = None) -> dict:
     """The study's figures (plain data) from its rows: counts, confusion matrix, accuracy,
     decision delays, confident wrong decisions, stop outcomes, targets met."""
@@ -415,6 +434,9 @@ def summarise(rows, cfg: StudyConfig | None = None) -> dict:
     for c in cr:
         k = "lpjts" if case_of[c["trial"]] == "lpjts-demo" else "type2"
         by_kind.setdefault(k, []).append(c)
+    three = {k: _three_verdicts(v) for k, v in by_kind.items()}
+    three["all"] = _three_verdicts(cr)
+    t2 = three.get("type2", _three_verdicts([]))
     summary = {
         "seed": None if cfg is None else cfg.seed,
         "config": None if cfg is None else {
@@ -458,6 +480,13 @@ def summarise(rows, cfg: StudyConfig | None = None) -> dict:
                                              if succ else None),
                      "failed_crossings": (sum(c["correct"] for c in fail) / len(fail)
                                           if fail else None)},
+        "three_verdicts": {**three, "note": (
+            "issue 25: from the planned zone's end, the first of a confident branch decision "
+            "and 'still singular' (the encoders' σ < 1: the robot has not left the "
+            "singularity when the plan says it has), within the deadline; 'still singular' is "
+            "scored against the plant (its own σ < 1 at the sample the reading is about). "
+            "'strict' scores it as the issue words it — correct only when the crossing "
+            "failed — so a robot that lingers and then crosses late counts against it")},
         "decision_delays": {**_stats(delays), "over_deadline_or_never": len(late),
                             "never": sum(d is None for d in delays)},
         "confident_wrong_decisions": {"at_decision": len(wrong_decision),
@@ -498,6 +527,10 @@ def summarise(rows, cfg: StudyConfig | None = None) -> dict:
         "accuracy_at_least_99_percent_within_50_ms": acc >= 0.99,
         "accuracy_at_least_99_percent_within_50_ms_of_the_robot_leaving": acc_r >= 0.99,
         "no_confident_wrong_decision": len(wrong_decision) == 0 and len(runs_wrong) == 0,
+        "type2_at_least_200_succeeded_and_200_failed":
+            t2["succeeded"] >= 200 and t2["failed"] >= 200,
+        "type2_three_verdicts_at_least_99_percent_within_50_ms":
+            bool(t2["of"]) and t2["correct"] >= 0.99 * t2["of"],
         # None: no run was left in another mode, so there was nothing to stop
         "every_failed_run_stopped_at_rest_in_mode_within_limit":
             (len(ok_all) == len(left)) if left else None}

@@ -107,7 +107,11 @@ class ModeDecision:
     n_hypotheses : branches at the measured joints; window : samples in the shortest
     comparison window. held : the decision is carried over from an earlier confident one on
     the same branch (no branch has coincided with it since, so the robot cannot have left
-    it), the current window alone being inconclusive (e.g. at rest).
+    it), the current window alone being inconclusive (e.g. at rest). inv_kappa : 1/κ at the
+    evaluated sample's measured joints — of A in weighted coordinates (type 2) or of J_d
+    (LPJTS) — at the best hypothesis (the smallest over the hypotheses when there is no
+    best; 0 when the reading cannot be assembled or branches have just vanished: the robot
+    is at a fold); see :meth:`near_singular`.
     """
 
     t: float
@@ -122,6 +126,14 @@ class ModeDecision:
     window: int
     best_label: int = 0
     held: bool = False
+    inv_kappa: float = 1.0
+
+    def near_singular(self, eps: float) -> bool:
+        """Whether the encoders say the robot is next to the singularity: σ of eq. (39)
+        (type 2) or (42) (LPJTS) with threshold ``eps`` below 1 at the measured joints, i.e.
+        ``inv_kappa < 2 eps`` — from the readings alone, no velocity, no window. With the
+        plan, the third verdict: a robot still singular when the plan says it has left."""
+        return bool(self.inv_kappa < 2.0 * eps)
 
 
 @renamed_kwargs(model="mechanism")
@@ -820,12 +832,24 @@ class ModeObserver:
                 dmax[a, b], dmax[b, a] = da, db
         return llr, Lab, fit, dmax
 
+    def _inv_kappa(self, best=None) -> float:
+        """1/κ of the evaluated record (see ModeDecision.inv_kappa)."""
+        if self._rec < 0:
+            return 1.0                      # nothing evaluated yet: no evidence of a fold
+        s = self._rec % self._R
+        H = int(self.NH[s])
+        if H == 0 or self._quiet:
+            return 0.0
+        if best is not None:
+            return float(self.SPREAD[s, best, 2])
+        return float(np.min(self.SPREAD[s, :H, 2]))
+
     def _undecided(self, t, te, H):
         nan_x = np.full(self.model.n_dof, np.nan)
         nan_d = np.full(self.model.n_d, np.nan)
         return ModeDecision(t=t, t_evaluated=te, decided=False, mode=0, x=nan_x, qd=nan_d,
                             llr=0.0, posterior=0.0 if H == 0 else 1.0 / max(H, 1),
-                            n_hypotheses=H, window=0)
+                            n_hypotheses=H, window=0, inv_kappa=self._inv_kappa())
 
     def _decide(self, t):
         s = self._rec % self._R
@@ -839,7 +863,8 @@ class ModeObserver:
             d = self._undecided(t, te, 1)
             return ModeDecision(**{**d.__dict__, "x": self.X[s, 0].copy(),
                                    "qd": self.QD[s, 0].copy(),
-                                   "best_label": int(self.LAB[s, 0])})
+                                   "best_label": int(self.LAB[s, 0]),
+                                   "inv_kappa": self._inv_kappa(0)})
         if self._quiet:
             self.CERT[s] = False
             self._last = None
@@ -858,7 +883,8 @@ class ModeObserver:
                                     mode=lab if lp["decided"] else 0, x=self.X[s, best].copy(),
                                     qd=self.QD[s, best].copy(), llr=lp["llr"],
                                     posterior=lp["posterior"], n_hypotheses=H,
-                                    window=lp["window"], best_label=lab, held=lp["held"])
+                                    window=lp["window"], best_label=lab, held=lp["held"],
+                                    inv_kappa=self._inv_kappa(best))
         llr, Lab, fit, dmax = self.pairwise_llr()
         worst = np.array([min(llr[a, b] for b in range(H) if b != a) for a in range(H)])
         best = int(np.argmax(worst))
@@ -899,7 +925,8 @@ class ModeObserver:
         return ModeDecision(t=t, t_evaluated=te, decided=bool(decided),
                             mode=lab if decided else 0, x=self.X[s, best].copy(),
                             qd=self.QD[s, best].copy(), llr=lb, posterior=post,
-                            n_hypotheses=H, window=window, best_label=lab, held=held)
+                            n_hypotheses=H, window=window, best_label=lab, held=held,
+                            inv_kappa=self._inv_kappa(best))
 
     def contradicts(self, decision, x_planned, qd_planned=None, planned_mode=None) -> bool:
         """Whether a confident ``decision`` contradicts the plan: with ``planned_mode`` (the

@@ -115,7 +115,7 @@ def _replay_observer(observer, res, run, reference, near_crossing_s, zone_eps, p
         if progress is not None and (k % every == 0 or k == f - 1):
             progress((k + 1) / f)
     res.observed_mode, res.observer_llr = rec["observed_mode"], rec["observer_llr"]
-    res.observed_x = rec["observed_x"]
+    res.observed_x, res.observed_inv_kappa = rec["observed_x"], rec["observed_inv_kappa"]
     res.config["observer"] = _describe(observer, False, False, "replayed on the record", zone_eps)
     res.metrics = compute_metrics(res, near_crossing_s, reference.mechanism, res.config["kind"])
     return res

@@ -143,6 +143,7 @@ def metric_units(joint_units, effort_units=None, coordinate_names=(), coordinate
                                          "zone_end_t": "s", "decision_delay": "s",
                                          "robot_zone_end_t": "s",
                                          "decision_delay_after_robot_zone": "s",
+                                         "verdict_delay": "s",
                                          "confident_wrong_samples": "samples"},
                            "confident_wrong_samples": "samples", "decided_fraction": "1",
                            "deadline": "s", "lag_samples": "samples"}
@@ -398,6 +399,16 @@ def observer_metrics(res: Result, mechanism=None, kind="type2", deadline=OBSERVE
     planned ones when the robot has left with the plan). Without a model they are the same.
     Over the run: ``confident_wrong_samples`` — samples at which the observer is confident
     and names another mode (or branch, for mechanisms with more than two) than the plant's.
+
+    The third verdict (issue 25), the one standing ``deadline`` s after the planned zone's
+    end: ``"mode"`` when the observer named a branch by then (scored as ``correct``); else
+    ``"still singular"`` when its encoders say the robot is still next to the singularity
+    there (``observed_inv_kappa`` below 2 ``eps``: σ < 1 at the measured joints, a fold, or
+    branches that just vanished) — the crossing has not happened when the plan says it has,
+    scored against the plant: correct when the robot's own σ is < 1 at the sample the reading
+    is about; else ``"undecided"`` (or a ``"mode"`` named late: not correct). With
+    ``verdict_delay`` (s: when the standing verdict was first given) and ``verdict_correct``. Without a model, or a record without
+    ``observed_inv_kappa``, the verdict is the branch verdict alone.
     """
     n = res.n_valid
     cfg = res.config.get("observer", {})
@@ -424,6 +435,12 @@ def observer_metrics(res: Result, mechanism=None, kind="type2", deadline=OBSERVE
     if eps is None:
         eps = float(cfg.get("zone_eps") or 0.1)
     rsig = robot_sigma(res, mechanism, kind, eps) if mechanism is not None else None
+    oik = getattr(res, "observed_inv_kappa", None)
+    if oik is not None and rsig is not None:
+        with np.errstate(invalid="ignore"):
+            sing = np.asarray(oik[:n], float) < 2.0 * eps
+    else:
+        sing = np.zeros(n, dtype=bool)
 
     def verdict(z, hi):
         """(decision sample, mode named, truth, delay, correct) counted from sample z."""
@@ -438,6 +455,20 @@ def observer_metrics(res: Result, mechanism=None, kind="type2", deadline=OBSERVE
             correct = bool(_plant_branch_matches(res, mechanism, kd, kt, kind))
         return kd, after, true_after, delay, correct
 
+    def third(z, hi, branch):
+        """(verdict, delay, correct) standing at the deadline, counted from sample z."""
+        kd, _, _, delay, correct = branch
+        if kd is not None and delay <= deadline + 1e-12:
+            return "mode", delay, bool(correct)     # a branch named in time
+        kl = min(z + int(round(deadline * rate)), hi)
+        if sing[kl]:
+            k0 = kl                                  # named since the start of this run
+            while k0 - 1 >= z + lag and sing[k0 - 1]:
+                k0 -= 1
+            truth = bool(rsig[max(0, kl - lag)] < 1.0)
+            return "still singular", float((k0 - z) / rate), truth
+        return ("undecided" if kd is None else "mode"), delay, False
+
     out = []
     plan = res.planned_crossings
     for j, (c, (z0, z1)) in enumerate(zip(plan, zones)):
@@ -446,6 +477,7 @@ def observer_metrics(res: Result, mechanism=None, kind="type2", deadline=OBSERVE
             else n - 1
         hi = max(hi, z1)
         kd, after, true_after, delay, correct = verdict(z1, hi)
+        v3, v3_delay, v3_ok = third(z1, hi, (kd, after, true_after, delay, correct))
         zr = z1                       # the robot's own exit from its σ < 1 zone
         if rsig is not None:
             clear = np.flatnonzero(rsig[z1:hi + 1] >= 1.0)
@@ -461,6 +493,7 @@ def observer_metrics(res: Result, mechanism=None, kind="type2", deadline=OBSERVE
                     "correct_after_robot_zone": correct_r,
                     "crossed": true_after == c["mode_after"],
                     "observed_crossed": None if after == 0 else after == c["mode_after"],
+                    "verdict": v3, "verdict_delay": v3_delay, "verdict_correct": v3_ok,
                     "confident_wrong_samples": int(np.sum(wrong[z1:hi + 1]))}))
     return Metrics({"crossings": out, "confident_wrong_samples": int(np.sum(wrong)),
                     "decided_fraction": float(np.mean(obs != 0)) if n else 0.0,

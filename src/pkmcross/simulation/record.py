@@ -33,11 +33,13 @@ def _observer_record(rec, N, n):
     rec["observed_mode"] = np.zeros(N, dtype=int)
     rec["observer_llr"] = np.full(N, np.nan)
     rec["observed_x"] = np.full((N, n), np.nan)
+    rec["observed_inv_kappa"] = np.full(N, np.nan)
 
 
 def _observer_store(rec, k, d):
     rec["observed_mode"][k] = d.mode
     rec["observer_llr"][k] = d.llr
+    rec["observed_inv_kappa"][k] = d.inv_kappa
     if d.decided:
         rec["observed_x"][k] = d.x
 
@@ -74,7 +76,8 @@ def finish_result(name, status, filled, rec, hits, run, plant, reference, near_c
     # the side of the locus; a sample exactly on it keeps the side before (pkmcross.core.signs)
     mode = side_labels(ind)
     m = reference.mechanism
-    obs = {k: rec.pop(k) for k in ("observed_mode", "observer_llr", "observed_x", "stop")
+    obs = {k: rec.pop(k) for k in ("observed_mode", "observer_llr", "observed_x",
+                                  "observed_inv_kappa", "stop")
            if k in rec}
     res = Result(controller=name, status=status, n_valid=filled, t=run["t"], qa_des=tab.qa,
                  qa_dot_des=tab.qa_dot, x_des=tab.x, assembly_mode=mode,

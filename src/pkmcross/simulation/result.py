@@ -46,7 +46,9 @@ class Result:
     With an observer (``simulate(..., observer=...)``): observed_mode (N,) int, the
     observer's confident mode label per sample (0 = undecided), observer_llr (N,) its
     log-likelihood ratio, observed_x (N, n) the pose of the branch it decided (NaN when
-    undecided); ``stop`` reports a stop after a failed crossing (``on_failed_crossing=
+    undecided), observed_inv_kappa (N,) its 1/κ at the measured joints
+    (:attr:`~pkmcross.observer.ModeDecision.inv_kappa`: the third verdict, "still
+    singular", reads it); ``stop`` reports a stop after a failed crossing (``on_failed_crossing=
     "stop"``), None otherwise. All None without an observer.
 
     ``metrics`` (:func:`pkmcross.simulation.metrics.compute_metrics`): plain data with the
@@ -86,6 +88,7 @@ class Result:
     observed_mode: np.ndarray | None = None
     observer_llr: np.ndarray | None = None
     observed_x: np.ndarray | None = None
+    observed_inv_kappa: np.ndarray | None = None
     stop: dict | None = None
     crossings: list = field(default_factory=list)
     planned_crossings: list = field(default_factory=list)
@@ -136,4 +139,6 @@ class Result:
         if self.observed_mode is not None:
             cols["observed_mode"] = self.observed_mode
             cols["observer_llr"] = self.observer_llr
+            if self.observed_inv_kappa is not None:
+                cols["observed_inv_kappa"] = self.observed_inv_kappa
         return cols
