@@ -39,6 +39,11 @@ FIGURES = {
                             "pkmcross reproduce --case lpjts --out out/lpjts", "fig4_path.png"),
     "observer_study.png": ("explanation/observer.md", "pkmcross observer-study --out out/study",
                            "observer_study.png"),
+    "observer_study_type2.png": ("explanation/observer.md",
+                                 "pkmcross observer-study --trials 280 --seed 31 --families "
+                                 "paper-nominal,paper-torque-limit,paper-slow,paper-criterion,"
+                                 "rpr-crossing --workers 1 --out out/study-type2",
+                                 "observer_study.png"),
     # a chain (a tuple of lines): run in order, as written, in one working directory, the
     # output file relative to it
     "identify/torques.png": ("identify.md", (

@@ -613,7 +613,9 @@ def run(args) -> int:
             seen = ", ".join(
                 f"mode {c['observed_mode_after']:+d} (planned {c['planned_mode_after']:+d}) "
                 f"{c['decision_delay'] * 1e3:.0f} ms after the zone"
-                if c["observed_mode_after"] else "undecided" for c in om["crossings"])
+                if c["observed_mode_after"] else
+                "still singular 50 ms after the zone" if c.get("verdict") == "still singular"
+                else "undecided" for c in om["crossings"])
             print(f"  {'':<13s} observer after each crossing: {seen}; "
                   f"{om['confident_wrong_samples']} confident wrong samples")
         if m.get("stop"):

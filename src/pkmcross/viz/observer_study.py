@@ -26,8 +26,9 @@ def study_figure(summary, path, example=None):
                           hspace=0.62, wspace=0.35)
     # (a) verdicts per family, succeeded and failed crossings side by side
     ax = fig.add_subplot(gs[0, :2])
-    cats = [("correct within the deadline", "tab:green"), ("undecided or late", "0.72"),
-            ("wrong", "tab:red")]
+    cats = [("mode named correctly within the deadline", "tab:green"),
+            ("'still singular' at the deadline (true)", "tab:olive"),
+            ("undecided or late", "0.72"), ("wrong", "tab:red")]
     top = 1
     for i, f in enumerate(fams):
         for j, ok in enumerate((True, False)):
@@ -35,7 +36,9 @@ def study_figure(summary, path, example=None):
             wrong = [c for c in fc if c["observed_mode_after"] != 0
                      and c["observed_mode_after"] != c["true_mode_after"]]
             good = sum(c["correct"] for c in fc)
-            vals = [good, len(fc) - good - len(wrong), len(wrong)]
+            still = sum(c.get("verdict") == "still singular" and bool(c.get("verdict_correct"))
+                        for c in fc)
+            vals = [good, still, len(fc) - good - still - len(wrong), len(wrong)]
             x = i * 3 + j
             bottom = 0
             for (name, col), v in zip(cats, vals):
@@ -55,12 +58,15 @@ def study_figure(summary, path, example=None):
     a = summary["accuracy"]
     ar = a["after_robot_zone"]
     kinds = "; ".join(f"{k} {v['correct']}/{v['of']}" for k, v in a.get("by_kind", {}).items())
-    ax.set_title(f"(a) verdict per crossing (hatched: crossings that failed): {a['correct']}/"
-                 f"{a['of']} correct within {OBSERVER_DEADLINE_S * 1e3:.0f} ms after the "
-                 f"planned σ < 1 zone ({100 * a['correct_within_deadline']:.1f} %; {kinds});\n"
-                 f"{ar['correct']}/{ar['of']} counted from the robot's own exit from σ < 1",
+    tv = summary.get("three_verdicts", {})
+    three = "; ".join(f"{k} {v['correct']}/{v['of']}" for k, v in tv.items()
+                      if k not in ("note", "all") and v["of"])
+    ax.set_title(f"(a) verdict per crossing (hatched: failed), {OBSERVER_DEADLINE_S * 1e3:.0f} ms "
+                 f"after the planned σ < 1 zone: a mode named correctly {a['correct']}/{a['of']} "
+                 f"({kinds});\nwith 'still singular', {three}; a mode named correctly "
+                 f"from the robot's own exit from σ < 1: {ar['correct']}/{ar['of']}",
                  fontsize=10)
-    ax.legend(fontsize=8, loc="upper left", ncol=3, framealpha=0.9)
+    ax.legend(fontsize=8, loc="upper left", ncol=2, framealpha=0.9)
     # (b) confusion matrix
     ax = fig.add_subplot(gs[0, 2])
     cm = np.asarray(summary["confusion_matrix"]["counts"], float)
