@@ -667,3 +667,42 @@ def test_lqr_backend_c_runs_the_closed_loop_with_the_numpy_torques(kernels):
     assert a.n_valid == c.n_valid
     np.testing.assert_allclose(c.tau_cmd[:c.n_valid], a.tau_cmd[:a.n_valid], rtol=0,
                                atol=1e-12 * np.abs(a.tau_cmd[:a.n_valid]).max())
+
+
+_RT_LINES = {  # rt_loop's report lines: name → (pattern, number of figures)
+    "cycles": (r"^cycles (\d+) at ([\d.]+) Hz \(period ([\d.]+) us\)$", 3),
+    "latency": (r"^step latency us: p50 (\S+)  p99 (\S+)  p99\.9 (\S+)  max (\S+)$", 4),
+    "jitter": (r"^period jitter us \(wake-up - scheduled\): p50 (\S+)  p99 (\S+)  p99\.9 (\S+)"
+               r"  max (\S+)$", 4),
+    "misses": (r"^deadline misses (\d+) of (\d+) \(([\d.]+) %\); refused steps (\d+)$", 4)}
+
+
+def test_rt_check_builds_and_runs_the_loop_with_finite_percentiles(lib, tmp_path, capsys):
+    """What ``pkmcross export --rt-check`` runs after the export (``cli.export.rt_check``):
+    the export built with make and examples/rt_loop run for 2,000 periods at 1 kHz (2 s of
+    sleeping) on a recorded run (here the reference's first 300 samples, not the command's
+    closed-loop recording: 30 s of a test); every figure it prints parses and is finite, the
+    percentiles are ordered, and no step was refused. Not a timing target (a shared
+    machine): the figures' values are not checked."""
+    import re
+    from pkmcross.cli.export import rt_check
+    entry, m, ref, t, tab = case("paper-table2")
+    ctrl = make("singular", m, ref, "numpy")
+    out = write_export(tmp_path / "rt", controller_data(ctrl), RATE, t[0], F.table_rows(tab),
+                       run=run_text(t[:300], tab.qa[:300], tab.qa_dot[:300]))
+    printed = rt_check(out, 2000)
+    text = capsys.readouterr().out
+    assert text == printed                 # what it returns is what it printed
+    got = {}
+    for name, (pat, k) in _RT_LINES.items():
+        m = re.search(pat, text, re.MULTILINE)
+        assert m, (name, text)
+        got[name] = [float(g) for g in m.groups()]
+        assert len(got[name]) == k and all(np.isfinite(got[name])), (name, got[name])
+    assert got["cycles"][:2] == [2000.0, 1000.0]
+    for name in ("latency", "jitter"):
+        p50, p99, p999, mx = got[name]
+        assert 0 <= p50 <= p99 <= p999 <= mx, (name, got[name])
+    misses, cycles, pct, refused = got["misses"]
+    assert cycles == 2000 and 0 <= misses <= cycles and refused == 0
+    assert pct == pytest.approx(100 * misses / cycles, abs=1e-4)

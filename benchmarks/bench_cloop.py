@@ -1,0 +1,244 @@
+"""Can the compiled (numba) loop call the C step at the speed of the numba controller
+kernels? (issue 23, item 5.) Medians in one run.
+
+Run: python benchmarks/bench_cloop.py [--repeat N] [--passes P] [--json FILE]
+
+* per step inside a numba loop, on the 1 kHz grid of each preset (paper-table2 five-bar,
+  lpjts-demo dyad, rpr-crossing 3-RPR), SingularityCTC (900, 60), estimators desired and
+  dgm, readings = the reference's joints + seeded noise (1e-4 rad, 1e-3 rad/s):
+  - "C": ``pkm_step_desired`` + ``pkm_diagnostics`` + ``pkm_estimate`` called through their
+    addresses (:mod:`pkmcross.deploy.nbcall`) with the reference sample of the row;
+  - "numba, tabulated": ``controllers_nb.control_step`` on the rows the loop reads today
+    (with ``desired``: the model terms M, h tabulated beforehand, not counted);
+  - "numba, untabulated": the same kernel computing its model terms (what tabulating costs
+    per sample, or a step without a table);
+  each a median of ``--repeat`` runs of ``--passes`` passes over the grid, per step. The
+  largest relative torque difference C vs numba is printed beside (a sanity check; tests
+  hold each to numpy).
+* first-run cost (fresh processes): compiling the numba controller kernels
+  (control_step, tabulate_terms, dgm_estimate and their model callees, through the
+  controllers' compiled backend: singular desired + dgm, classic, pd — prepared at 1 kHz,
+  one step_diag each) with an empty ``NUMBA_CACHE_DIR``, against the same four with
+  backend="c" (building the C library, five-bar model, with an empty ``PKMCROSS_C_DIR``);
+  wall and CPU of each, median of ``--first-run`` runs; the reference's own kernels are
+  compiled before the clock starts. The LQR is left out: its offline design steps a
+  SingularityCTC of the default backend (numba) whatever its own backend.
+* the estimators against the numpy oracle on those noisy readings (every sample, the
+  controllers' ``step`` after ``prepare``): max relative torque difference of the compiled
+  (numba) and the C backends — the DGM estimator's projection of readings that cannot be
+  assembled differs in C.
+* the diagnostics the loop records, and which ``pkm_diagnostics`` / ``pkm_estimate`` give.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+import numba as nb
+import numpy as np
+
+from pkmcross import robots
+from pkmcross.control import SingularityCTC
+from pkmcross.control import controllers_nb as CK
+from pkmcross.deploy import file as F
+from pkmcross.deploy.nbcall import addresses, c_call_diag, c_step
+from pkmcross.reference import crossing_nb as RK
+from pkmcross.simulation.loop import control_grid
+
+from bench_speed import median  # noqa: E402  (beside this script: one timing helper)
+
+
+@nb.njit(cache=False)
+def _c_loop(fs, fd, fe, h, rows, qa, qad, t, reps, taus):
+    n = qa.shape[1]
+    tau = np.empty(n)
+    dg = np.empty(9)
+    x = np.empty(n)
+    xd = np.empty(n)
+    acc = 0.0
+    for _ in range(reps):
+        for k in range(t.shape[0]):
+            c_step(fs, h, t[k], qa[k], qad[k], rows[k], tau)
+            c_call_diag(fd, h, dg, dg)
+            c_call_diag(fe, h, x, xd)
+            acc += tau[0] + dg[0] + x[0]
+            for i in range(n):
+                taus[k, i] = tau[i]
+    return acc
+
+
+@nb.njit(cache=False)
+def _nb_loop(I, Fa, tab, width, use_tab, qa, qad, t, reps, taus):
+    n = qa.shape[1]
+    tau = np.empty(n)
+    dg = np.zeros(CK.diag_size(n))
+    empty = np.zeros(0)
+    acc = 0.0
+    for _ in range(reps):
+        for k in range(t.shape[0]):
+            CK.control_step(I, Fa, t[k], qa[k], qad[k], tab[k, 0:width], tab[k, width:],
+                            use_tab, tau, dg, empty)
+            acc += tau[0] + dg[0] + dg[CK.D_VEC]
+            for i in range(n):
+                taus[k, i] = tau[i]
+    return acc
+
+
+def per_step(case, est, repeat, passes):
+    entry = robots.by_case(case)
+    m = entry.build()
+    ref = entry.preset(m)
+    grid = control_grid(ref, 1000.0)
+    tab = ref.tabulate(grid)
+    rng = np.random.default_rng(0)
+    qa = np.ascontiguousarray(tab.qa + rng.normal(size=tab.qa.shape) * 1e-4)
+    qad = np.ascontiguousarray(tab.qa_dot + rng.normal(size=tab.qa.shape) * 1e-3)
+    N, n = qa.shape
+    out = {}
+    cc = SingularityCTC(m, ref, 900, 60, estimator=est, backend="c")._fast
+    crows = np.ascontiguousarray(F.table_rows(tab))
+    fs, fd, fe = addresses(cc.lib.lib)
+    h = cc.c._h.value
+    tau_c, tau_n = np.zeros((N, n)), np.zeros((N, n))
+
+    def c_run(reps):
+        cc.reset()
+        return _c_loop(fs, fd, fe, h, crows, qa, qad, grid, reps, tau_c)
+    c_run(1)
+    out["C"] = median(lambda: c_run(passes), repeat) / (passes * N) * 1e6
+    k = SingularityCTC(m, ref, 900, 60, estimator=est, backend="compiled")._fast
+    rows = k.tabulate(tab, 1000.0)
+    width = RK.sample_size(k.n, k.nd)
+    plain = np.ascontiguousarray(rows[:, :width])
+    for label, r, use in (("numba, tabulated", rows, rows.shape[1] > width),
+                          ("numba, untabulated", plain, False)):
+        def n_run(reps, r=r, use=use):
+            k.reset()
+            return _nb_loop(k.I, k.F, r, width, use, qa, qad, grid, reps, tau_n)
+        n_run(1)
+        out[label] = median(lambda: n_run(passes), repeat) / (passes * N) * 1e6
+    c_run(1)
+    k.reset()
+    _nb_loop(k.I, k.F, rows, width, rows.shape[1] > width, qa, qad, grid, 1, tau_n)
+    out["max |tau_C - tau_numba| / max |tau|"] = float(np.abs(tau_c - tau_n).max()
+                                                       / np.abs(tau_n).max())
+    return out
+
+
+_COMPILE = r"""
+import json, resource, time
+t0 = time.perf_counter(); c0 = resource.getrusage(resource.RUSAGE_SELF)
+from pkmcross import robots
+from pkmcross.control import ClassicalCTC, PDFriction, SingularityCTC
+from pkmcross.simulation.loop import control_grid
+entry = robots.by_case("paper-table2"); m = entry.build(); ref = entry.preset(m)
+tab = ref.tabulate(control_grid(ref, 1000.0))
+t1 = time.perf_counter(); c1 = resource.getrusage(resource.RUSAGE_SELF)
+backend = "{backend}"
+ctrls = [SingularityCTC(m, ref, 900, 60, backend=backend),
+         SingularityCTC(m, ref, 900, 60, estimator="dgm", backend=backend),
+         ClassicalCTC(m, ref, 900, 60, backend=backend), PDFriction(m, ref, 12.0, 0.8, backend=backend)]
+for c in ctrls:
+    assert c.backend == backend, (c, c.backend)
+    c.prepare(1000.0)
+    c.step_diag(float(tab.t[5]), tab.qa[5], tab.qa_dot[5])
+t2 = time.perf_counter(); c2 = resource.getrusage(resource.RUSAGE_SELF)
+cpu = lambda a, b: (b.ru_utime + b.ru_stime) - (a.ru_utime + a.ru_stime)
+print(json.dumps({{"setup_wall_s": t1 - t0, "wall_s": t2 - t1, "cpu_s": cpu(c1, c2)}}))
+"""
+
+
+def oracle(case, est):
+    """max |τ_b − τ_numpy| / max |τ_numpy| over the grid, b = compiled, c (noisy readings)."""
+    entry = robots.by_case(case)
+    m = entry.build()
+    ref = entry.preset(m)
+    grid = control_grid(ref, 1000.0)
+    tab = ref.tabulate(grid)
+    rng = np.random.default_rng(0)
+    qa = tab.qa + rng.normal(size=tab.qa.shape) * 1e-4
+    qad = tab.qa_dot + rng.normal(size=tab.qa.shape) * 1e-3
+    taus = {}
+    for b in ("numpy", "compiled", "c"):
+        c = SingularityCTC(m, ref, 900, 60, estimator=est, backend=b)
+        c.prepare(1000.0)
+        c.reset()
+        taus[b] = np.array([c.step(float(grid[k]), qa[k], qad[k]) for k in range(len(grid))])
+    sc = np.abs(taus["numpy"]).max()
+    return {b: float(np.abs(taus[b] - taus["numpy"]).max() / sc) for b in ("compiled", "c")}
+
+
+def first_run(backend, runs):
+    """Wall and CPU (s) of the controllers' first steps in a fresh process with empty caches."""
+    res = []
+    for _ in range(runs):
+        with tempfile.TemporaryDirectory() as nc, tempfile.TemporaryDirectory() as cd:
+            env = dict(os.environ, NUMBA_CACHE_DIR=nc, PKMCROSS_C_DIR=cd)
+            r = subprocess.run([sys.executable, "-c", _COMPILE.format(backend=backend)],
+                               env=env, capture_output=True, text=True)
+            if r.returncode:
+                raise RuntimeError(r.stderr)
+            res.append(json.loads(r.stdout.strip().splitlines()[-1]))
+    return {k: statistics.median(x[k] for x in res) for k in res[0]}
+
+
+#: the loop's per-sample record from the controller, and where the C library gives it
+DIAGNOSTICS = {"sigma": "pkm_diagnostics[0]", "sigma_s": "pkm_diagnostics[1]",
+               "sigma_p": "pkm_diagnostics[2]", "sigma_sp": "pkm_diagnostics[3]",
+               "inv_kappa_A": "pkm_diagnostics[4]", "inv_kappa_Jd": "pkm_diagnostics[5]",
+               "branch": "pkm_diagnostics[6]", "ctrl_flags": "pkm_diagnostics[7] (+ held)",
+               "x_est": "pkm_estimate x", "tau_cmd": "pkm_step tau",
+               "criterion_residual": None}     # None: not given by the C library
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--repeat", type=int, default=7)
+    ap.add_argument("--passes", type=int, default=5)
+    ap.add_argument("--first-run", type=int, default=3, help="fresh-process runs (0: skip)")
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    out = {"machine": platform.platform(), "numba": nb.__version__,
+           "load_average": list(map(float, open("/proc/loadavg").read().split()[:3])),
+           "repeat": a.repeat, "passes": a.passes, "per_step_us": {}}
+    print(f"per step inside a numba loop [us], medians of {a.repeat} x {a.passes} passes")
+    for case in ("paper-table2", "lpjts-demo", "rpr-crossing"):
+        for est in ("desired", "dgm"):
+            r = per_step(case, est, a.repeat, a.passes)
+            out["per_step_us"][f"{case}, {est}"] = r
+            print(f"  {case:13s} {est:8s} C {r['C']:7.3f}   numba tabulated "
+                  f"{r['numba, tabulated']:7.3f}   numba untabulated {r['numba, untabulated']:7.3f}"
+                  f"   C / numba tabulated {r['C'] / r['numba, tabulated']:5.2f}"
+                  f"   max rel. dtau {r['max |tau_C - tau_numba| / max |tau|']:.1e}")
+    out["oracle"] = {}
+    for case in ("paper-table2", "lpjts-demo", "rpr-crossing"):
+        for est in ("desired", "dgm"):
+            r = oracle(case, est)
+            out["oracle"][f"{case}, {est}"] = r
+            print(f"  vs numpy, {case:13s} {est:8s} max rel. dtau: compiled {r['compiled']:.1e}"
+                  f"   c {r['c']:.1e}")
+    if a.first_run:
+        out["first_run"] = {b: first_run(b, a.first_run) for b in ("compiled", "c")}
+        for b, r in out["first_run"].items():
+            print(f"first steps of 4 controllers, empty caches, backend={b!r}: wall "
+                  f"{r['wall_s']:.2f} s, CPU {r['cpu_s']:.2f} s (median of {a.first_run})")
+    out["diagnostics"] = DIAGNOSTICS
+    print("loop record from the controller -> C source: " + "; ".join(
+        f"{k}: {v or 'MISSING'}" for k, v in DIAGNOSTICS.items()))
+    out["load_average_end"] = list(map(float, open("/proc/loadavg").read().split()[:3]))
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(out, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
