@@ -7,7 +7,7 @@ Run: python benchmarks/bench_cloop.py [--repeat N] [--passes P] [--json FILE]
   lpjts-demo dyad, rpr-crossing 3-RPR), SingularityCTC (900, 60), estimators desired and
   dgm, readings = the reference's joints + seeded noise (1e-4 rad, 1e-3 rad/s):
   - "C": ``pkm_step_desired`` + ``pkm_diagnostics`` + ``pkm_estimate`` called through their
-    addresses (:mod:`pkmcross.deploy.nbcall`) with the reference sample of the row;
+    addresses (:mod:`pkmcross.deploy.call_nb`) with the reference sample of the row;
   - "numba, tabulated": ``controllers_nb.control_step`` on the rows the loop reads today
     (with ``desired``: the model terms M, h tabulated beforehand, not counted);
   - "numba, untabulated": the same kernel computing its model terms (what tabulating costs
@@ -20,7 +20,8 @@ Run: python benchmarks/bench_cloop.py [--repeat N] [--passes P] [--json FILE]
   controllers' compiled backend: singular desired + dgm, classic, pd — prepared at 1 kHz,
   one step_diag each) with an empty ``NUMBA_CACHE_DIR``, against the same four with
   backend="c" (building the C library, five-bar model, with an empty ``PKMCROSS_C_DIR``);
-  wall and CPU of each, median of ``--first-run`` runs; the reference's own kernels are
+  wall and CPU (the process's and its children's: the C compiler) of each, median of
+  ``--first-run`` runs; the reference's own kernels are
   compiled before the clock starts. The LQR is left out: its offline design steps a
   SingularityCTC of the default backend (numba) whatever its own backend.
 * the estimators against the numpy oracle on those noisy readings (every sample, the
@@ -50,7 +51,7 @@ from pkmcross import robots
 from pkmcross.control import SingularityCTC
 from pkmcross.control import controllers_nb as CK
 from pkmcross.deploy import file as F
-from pkmcross.deploy.nbcall import addresses, c_call_diag, c_step
+from pkmcross.deploy.call_nb import addresses, c_call_diag, c_step
 from pkmcross.reference import crossing_nb as RK
 from pkmcross.simulation.loop import control_grid
 
@@ -152,8 +153,10 @@ for c in ctrls:
     c.prepare(1000.0)
     c.step_diag(float(tab.t[5]), tab.qa[5], tab.qa_dot[5])
 t2 = time.perf_counter(); c2 = resource.getrusage(resource.RUSAGE_SELF)
+c3 = resource.getrusage(resource.RUSAGE_CHILDREN)     # the C compiler (backend="c")
 cpu = lambda a, b: (b.ru_utime + b.ru_stime) - (a.ru_utime + a.ru_stime)
-print(json.dumps({{"setup_wall_s": t1 - t0, "wall_s": t2 - t1, "cpu_s": cpu(c1, c2)}}))
+print(json.dumps({{"setup_wall_s": t1 - t0, "wall_s": t2 - t1,
+                  "cpu_s": cpu(c1, c2) + c3.ru_utime + c3.ru_stime}}))
 """
 
 

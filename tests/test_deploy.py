@@ -36,7 +36,7 @@ from pkmcross.control import ClassicalCTC, PDFriction, SingularityCTC
 from pkmcross.core.errors import InputError
 from pkmcross.deploy import build as B
 from pkmcross.deploy import file as F
-from pkmcross.deploy.binding import CController, Library
+from pkmcross.deploy.binding import N_DIAG, CController, Library
 from pkmcross.deploy.config import controller_data
 from pkmcross.deploy.export import run_text, write_export
 from pkmcross.model.mechanism import State
@@ -706,3 +706,42 @@ def test_rt_check_builds_and_runs_the_loop_with_finite_percentiles(lib, tmp_path
     misses, cycles, pct, refused = got["misses"]
     assert cycles == 2000 and 0 <= misses <= cycles and refused == 0
     assert pct == pytest.approx(100 * misses / cycles, abs=1e-4)
+
+
+def test_the_c_step_called_from_numba_equals_the_binding(lib):
+    """pkmcross.deploy.call_nb (the C step called by address from nopython code, as
+    benchmarks/bench_cloop.py does): the torques, codes, diagnostics and estimates of
+    pkm_step_desired / pkm_diagnostics / pkm_estimate are those of the ctypes/cffi binding's
+    calls on the same controller state (dgm: the estimator's history matters), bit for bit;
+    a NaN reading is refused with the binding's code."""
+    import numba as nb
+    from pkmcross.deploy.call_nb import addresses, c_call_diag, c_step
+
+    @nb.njit(cache=False)
+    def run(fs, fd, fe, h, t, qa, qad, rows, taus, codes, diags, xs):
+        n = qa.shape[1]
+        tau, dg, x, xd = np.empty(n), np.empty(diags.shape[1]), np.empty(n), np.empty(n)
+        for k in range(t.shape[0]):
+            codes[k] = c_step(fs, h, t[k], qa[k], qad[k], rows[k], tau)
+            c_call_diag(fd, h, dg, dg)
+            c_call_diag(fe, h, x, xd)
+            taus[k], diags[k], xs[k, :n], xs[k, n:] = tau, dg, x, xd
+
+    entry, m, ref, t, tab = case("paper-table2")
+    rows = np.ascontiguousarray(F.table_rows(tab)[280:420])
+    tt = np.ascontiguousarray(t[280:420])
+    rng = np.random.default_rng(3)
+    qa = tab.qa[280:420] + rng.normal(0, 1e-4, (140, 2))
+    qad = tab.qa_dot[280:420] + rng.normal(0, 1e-3, (140, 2))
+    qa[70] = np.nan
+    a, b = (_controller(lib, est="dgm")[0] for _ in range(2))
+    N = len(tt)
+    taus, codes = np.zeros((N, 2)), np.zeros(N, np.int64)
+    diags, xs = np.zeros((N, N_DIAG)), np.zeros((N, 4))
+    run(*addresses(lib.lib), a._h.value, tt, qa, qad, rows, taus, codes, diags, xs)
+    for k in range(N):
+        code, tau = b.step_desired(tt[k], qa[k], qad[k], rows[k])
+        assert code == codes[k] and np.array_equal(tau, taus[k]), k
+        assert np.array_equal(b.diagnostics(), diags[k]), k
+        assert np.array_equal(np.concatenate(b.estimate()), xs[k]), k
+    assert codes[70] == 1 and (codes == 0).sum() == N - 1
