@@ -482,12 +482,16 @@ def test_pkm_open_refuses_bad_files_with_a_message(lib, tmp_path):
     ver[8:12] = struct.pack("<I", 2)
     key = bytearray(good)
     key[56:60] = b"dead"
+    half, big = bytearray(good), bytearray(good)          # the angle mask of x (n = 2 here)
+    half[200:208], big[200:208] = struct.pack("<d", 0.5), struct.pack("<d", 4.0)
     cases = {"missing": (None, "cannot be opened"),
              "truncated": (good[:-100], "truncated"),
              "corrupted": (good[:3000] + bytes([good[3000] ^ 1]) + good[3001:], "corrupted"),
              "version": (bytes(ver), "version 2"),
              "magic": (b"NOTAPKM!" + good[8:], "PKMCTRL"),
-             "key": (_recrc(key), "model key")}
+             "key": (_recrc(key), "model key"),
+             "angles not an integer": (_recrc(half), "angle mask"),
+             "angles beyond 2^n": (_recrc(big), "angle mask")}
     for name, (data, msg) in cases.items():
         q = tmp_path / f"{name}.pkm"
         if data is not None:
@@ -495,6 +499,7 @@ def test_pkm_open_refuses_bad_files_with_a_message(lib, tmp_path):
         with pytest.raises(InputError, match=msg):
             CController(lib, path=q)
     assert F.decode(good)["rows"].shape == (1401, 18)     # 6 n + 3 n_d
+    assert F.decode(good)["angles"] == 0                   # the five-bar's x: (x, y) in m
     with pytest.raises(F.FileError, match="corrupted"):
         F.decode(cases["corrupted"][0])
 
@@ -745,3 +750,31 @@ def test_the_c_step_called_from_numba_equals_the_binding(lib):
         assert np.array_equal(b.diagnostics(), diags[k]), k
         assert np.array_equal(np.concatenate(b.estimate()), xs[k]), k
     assert codes[70] == 1 and (codes == 0).sum() == N - 1
+
+
+def test_dgm_c_follows_the_3rpr_orientation_modulo_2pi(lib):
+    """The 3-RPR's platform angle φ (x[2], unit rad: bit 2 of the file's angle mask) is
+    followed modulo 2π by the C DGM estimator, as by the robot's own DGM. rpr-crossing at
+    1 kHz, readings = reference + seeded noise (1e-4, 1e-3): at sample 487 Newton lands on
+    the pose with φ + 2π; unwrapped, the prediction (the line through the last two estimates)
+    then moved φ by 2π a period and, from φ ≈ 19 rad on, Newton's step tolerance was below
+    φ's rounding: 1,104 of 1,601 samples flagged, φ = 7,000 rad at the end (measured before
+    the fix). Now: φ stays in (−π, π] (the preset's φ spans [−0.1, 0.9] rad) and at most
+    MAX_FLAGGED samples are projected (8 measured)."""
+    entry, m, ref, t, tab = case("rpr-crossing")
+    cc = make("singular", m, ref, "c", estimator="dgm")
+    assert cc._fast.data.angles == 0b100
+    cc.prepare(RATE)
+    rng = np.random.default_rng(0)
+    qa = tab.qa + rng.normal(0, 1e-4, tab.qa.shape)
+    qad = tab.qa_dot + rng.normal(0, 1e-3, tab.qa.shape)
+    res = [cc.step_diag(t[k], qa[k], qad[k]) for k in range(len(t))]
+    phi = np.array([d.x_est[2] for _, d in res])
+    flagged = sum(bool(d.flags) for _, d in res)
+    assert np.all(np.isfinite([tau for tau, _ in res]))
+    assert np.abs(phi).max() < np.pi, np.abs(phi).max()
+    assert flagged <= MAX_FLAGGED, flagged
+
+
+#: projected samples allowed on the noisy rpr-crossing run (8 measured; 1,104 unwrapped)
+MAX_FLAGGED = 20

@@ -16,7 +16,7 @@ import numpy as np
 from pkmcross.core.errors import InputError
 from pkmcross.model.declaration import Robot
 
-__all__ = ["ControllerData", "model_of", "controller_data", "LAWS", "ESTIMATORS"]
+__all__ = ["ControllerData", "model_of", "controller_data", "angle_mask", "LAWS", "ESTIMATORS"]
 
 #: law codes of the file
 LAWS = {"singular": 0, "classic": 1, "pd": 2, "lqr": 3}
@@ -50,6 +50,14 @@ class ControllerData:
     #: the grid they are on (rate_hz, t0)
     lqr_rows: np.ndarray | None = None
     lqr_grid: tuple | None = None
+    #: bit i set: the platform coordinate x_i is an angle (unit rad), its DGM estimate
+    #: followed modulo 2π
+    angles: int = 0
+
+
+def angle_mask(robot: Robot) -> int:
+    """The bits of the platform coordinates of ``robot`` that are angles (unit ``rad``)."""
+    return sum(1 << i for i, c in enumerate(robot.x) if c.unit == "rad")
 
 
 def model_of(mechanism, parameters: dict | None = None):
@@ -94,7 +102,7 @@ def controller_data(ctrl, parameters: dict | None = None) -> ControllerData:
                        W=np.asarray(ctrl.model.x_weights, float),
                        eps_dgm=float(getattr(ctrl.estimator, "eps", 0.1)),
                        torque_limit=None if ctrl.torque_limit is None else
-                       np.asarray(ctrl.torque_limit, float))
+                       np.asarray(ctrl.torque_limit, float), angles=angle_mask(robot))
     if law == "singular":
         d.eps, d.eps_s, d.eps_p, d.eps_sp = ctrl.eps, ctrl.eps_s, ctrl.eps_p, ctrl.eps_sp
         d.lpjts_form, d.row_scale = ctrl.lpjts_form, ctrl.row_scale

@@ -83,7 +83,7 @@ def encode(d: ControllerData, rate_hz: float, t0: float, rows: np.ndarray) -> by
                      int(d.torque_limit is not None), int(d.v is not None), rows.shape[0], ss,
                      lqr.shape[1])
     struct.pack_into("<10d", head, 128, float(rate_hz), float(t0), d.eps, d.eps_s, d.eps_p,
-                     d.eps_sp, d.eps_dgm, d.rcond, d.coulomb_velocity, 0.0)
+                     d.eps_sp, d.eps_dgm, d.rcond, d.coulomb_velocity, float(d.angles))
     body = bytes(head) + data.astype("<f8").tobytes()
     return body + struct.pack("<I", zlib.crc32(body) & 0xFFFFFFFF)
 
@@ -120,7 +120,7 @@ def decode(b: bytes) -> dict:
     k = 0
     out = {"robot": name.rstrip(b"\0").decode(), "key": key.rstrip(b"\0").decode(),
            "law": ints[0], "estimator": ints[1], "lpjts_form": ints[2], "row_scale": ints[3],
-           "n_dof": n, "n_d": nd, "rate": dbl[0], "t0": dbl[1]}
+           "n_dof": n, "n_d": nd, "rate": dbl[0], "t0": dbl[1], "angles": int(dbl[9])}
     lw = ints[11]
     for nm, size in (("p", npar), ("W", n), ("Kp", n * n), ("Kd", n * n), ("torque_limit", n),
                      ("v", n), ("rows", n_rows * ss), ("lqr_rows", n_rows * lw)):

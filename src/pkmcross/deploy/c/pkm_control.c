@@ -36,7 +36,8 @@ enum { BR_TYPE2 = 0, BR_LPJTS = 1, BR_CLASSICAL = 2, BR_PD = 3, BR_HOLD = 4, BR_
 struct pkm_controller {
     const pkm_model *m;
     int n, nd, np, law, est, form, row_scale, has_limit, has_v, n_rows, ss, lw;
-    double rate, t0, eps, eps_s, eps_p, eps_sp, eps_dgm, rcond, vc;
+    double rate, t0, eps, eps_s, eps_p, eps_sp, eps_dgm, rcond, vc, angles_d;
+    int angles;                          /* bit i: x_i is an angle (compared modulo 2 pi) */
     double W[N_], Kp[N_ * N_], Kd[N_ * N_], limit[N_], v[N_];
     const double *p, *rows, *lqr;        /* into the block allocated by pkm_open */
     /* state */
@@ -180,8 +181,8 @@ static pkm_controller *parse(const unsigned char *b, size_t len, char *err, size
     c->row_scale = rs; c->has_limit = has_limit; c->has_v = has_v; c->n_rows = n_rows; c->ss = ss;
     c->lw = lw;
     double *D[10] = {&c->rate, &c->t0, &c->eps, &c->eps_s, &c->eps_p, &c->eps_sp, &c->eps_dgm,
-                     &c->rcond, &c->vc, NULL};
-    for (int i = 0; i < 9; i++) *D[i] = rd_f64(b + 128 + 8 * i);
+                     &c->rcond, &c->vc, &c->angles_d};
+    for (int i = 0; i < 10; i++) *D[i] = rd_f64(b + 128 + 8 * i);
     const double *q = data;
     c->p = q; q += np;
     memcpy(c->W, q, sizeof(double) * (size_t)n); q += n;
@@ -205,6 +206,10 @@ static pkm_controller *parse(const unsigned char *b, size_t len, char *err, size
         if (!(c->eps_dgm > 0 && c->eps_dgm < 0.5)) bad = "the DGM threshold is outside (0, 0.5)";
         if (!(c->rcond > 0 && c->rcond < 1)) bad = "rcond is outside (0, 1)";
         if (!(c->vc >= 0) || !isfinite(c->vc)) bad = "the Coulomb velocity is negative or not finite";
+        /* an integer bit mask of the angles among x: 0 (none, and files before it) to 2^n - 1 */
+        if (!(c->angles_d >= 0 && c->angles_d < (double)(1 << n) && c->angles_d == floor(c->angles_d)))
+            bad = "the angle mask of x is not an integer in [0, 2^n)";
+        else c->angles = (int)c->angles_d;
         if (has_limit) for (int i = 0; i < n; i++) if (!(c->limit[i] > 0)) bad = "a torque limit is <= 0";
     }
     if (bad) {
@@ -442,6 +447,14 @@ static void extended_lstsq(int n, const double *M, const double *k, const double
     pkm_mv(n, n + 1, P, rhs, y);
 }
 
+/* x moved by whole turns in its angles (c->angles) to within pi of ref: an angle's estimate
+   is compared, and followed, modulo 2 pi (as the robots' own DGMs wrap it) */
+static void wrap_near(const pkm_controller *c, double *x, const double *ref) {
+    for (int i = 0; i < c->n; i++)
+        if (c->angles & (1 << i))
+            x[i] -= 2.0 * M_PI_ * floor((x[i] - ref[i] + M_PI_) / (2.0 * M_PI_));
+}
+
 /* weighted distance (m) from the prediction below which the DGM solution is taken as the
    nearest branch without a second Newton start */
 #define MIRROR_TOL 1e-5
@@ -474,6 +487,7 @@ static int estimate_dgm(pkm_controller *c, double t, const double *qa, const dou
     memcpy(s->x, pred, sizeof(double) * (size_t)n);
     int rc_dgm = dgm_newton(c, qa, s->x, prev_d);
     if (rc_dgm == 0) {
+        wrap_near(c, s->x, pred);
         /* the branch nearest the prediction: Newton's basin near a fold can hold the other
            branch, so also start from the first solution mirrored through the prediction
            and keep the nearer solution (weighted distance), as DGMEstimator's nearest
@@ -488,6 +502,7 @@ static int estimate_dgm(pkm_controller *c, double t, const double *qa, const dou
            one is that close too, i.e. the pose is that close to a fold: the second start is
            only needed beyond it */
         if (d1 > MIRROR_TOL * MIRROR_TOL && dgm_newton(c, qa, x2, prev_d) == 0) {
+            wrap_near(c, x2, pred);
             for (int i = 0; i < n; i++) {
                 double b = (x2[i] - pred[i]) * c->W[i];
                 d2 += b * b;
