@@ -51,6 +51,7 @@ from pkmcross import robots
 from pkmcross.control import SingularityCTC
 from pkmcross.control import controllers_nb as CK
 from pkmcross.deploy import file as F
+from pkmcross.deploy.binding import N_DIAG
 from pkmcross.deploy.call_nb import addresses, c_call_diag, c_step
 from pkmcross.reference import crossing_nb as RK
 from pkmcross.simulation.loop import control_grid
@@ -62,7 +63,7 @@ from bench_speed import median  # noqa: E402  (beside this script: one timing he
 def _c_loop(fs, fd, fe, h, rows, qa, qad, t, reps, taus):
     n = qa.shape[1]
     tau = np.empty(n)
-    dg = np.empty(9)
+    dg = np.empty(N_DIAG)
     x = np.empty(n)
     xd = np.empty(n)
     acc = 0.0
@@ -200,7 +201,7 @@ DIAGNOSTICS = {"sigma": "pkm_diagnostics[0]", "sigma_s": "pkm_diagnostics[1]",
                "inv_kappa_A": "pkm_diagnostics[4]", "inv_kappa_Jd": "pkm_diagnostics[5]",
                "branch": "pkm_diagnostics[6]", "ctrl_flags": "pkm_diagnostics[7] (+ held)",
                "x_est": "pkm_estimate x", "tau_cmd": "pkm_step tau",
-               "criterion_residual": None}     # None: not given by the C library
+               "criterion_residual": "pkm_diagnostics[9]"}
 
 
 def main(argv=None):

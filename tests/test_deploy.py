@@ -166,11 +166,17 @@ ORACLE = [("paper-table2", "singular", "desired", 1), ("lpjts-demo", "singular",
           ("paper-table2", "singular", "dgm", 4), ("rpr-crossing", "singular", "desired", 8)]
 
 
+#: criterion residual, C vs numpy, absolute (a ratio in [0, 1]; 6.4e-14 measured on the
+#: presets' samples with noisy readings, desired estimator)
+CRIT_ATOL = 1e-10
+
+
 @pytest.mark.parametrize("preset,law,est,stride", ORACLE)
 def test_c_backend_equals_numpy_on_every_sample(lib, preset, law, est, stride):
     """Control samples of the preset, readings = reference + seeded noise (none for dgm: its
     branch tracking is compared where the readings can be assembled), through the prepared C
-    table (pkm_step) and through pkm_step_desired (the loop's sample)."""
+    table (pkm_step) and through pkm_step_desired (the loop's sample, with the diagnostics'
+    criterion residual)."""
     entry, m, ref, t, tab = case(preset)
     kw = {} if law == "pd" else {"estimator": est}
     cn, cc = make(law, m, ref, "numpy", **kw), make(law, m, ref, "c", **kw)
@@ -189,7 +195,10 @@ def test_c_backend_equals_numpy_on_every_sample(lib, preset, law, est, stride):
         qd = tab.qa_dot[k] + noise * rng.normal(0, 1e-3, m.n_dof)
         a, d = cn.step_diag(t[k], qa, qd, desired=tab.sample(k))
         b = cc.step(t[k], qa, qd)
-        c = cd.step(t[k], qa, qd, desired=tab.sample(k))
+        c, dc = cd.step_diag(t[k], qa, qd, desired=tab.sample(k))
+        # the type 2 criterion's residual |v_nᵀ w|/|w| in [0, 1] (0 off that branch)
+        assert abs(dc.criterion_residual - d.criterion_residual) <= CRIT_ATOL, \
+            (k, d.branch, dc.criterion_residual, d.criterion_residual)
         kappa = 1.0 if law == "pd" else _kappa(d)
         if law == "classic" and kappa > 1e12:              # floored: both huge, see module doc
             assert min(np.abs(a).max(), np.abs(b).max()) > 1e6

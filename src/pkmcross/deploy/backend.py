@@ -121,4 +121,4 @@ class CStep:
         return tau, self.make_diag(t=float(t), sigma=g[0], sigma_s=g[1], sigma_p=g[2],
                                    sigma_sp=g[3], inv_kappa_A=g[4], inv_kappa_Jd=g[5],
                                    branch=BRANCH_NAMES[int(g[6])], flags=flags, x_est=x,
-                                   x_dot_est=xd)
+                                   x_dot_est=xd, criterion_residual=g[9])

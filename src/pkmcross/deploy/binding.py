@@ -25,7 +25,7 @@ from pkmcross.core.errors import InputError
 __all__ = ["Library", "CController", "N_DIAG", "CODES"]
 
 #: the number of doubles pkm_diagnostics writes
-N_DIAG = 9
+N_DIAG = 10
 #: pkm_step codes
 CODES = {0: "ok", 1: "bad reading", 2: "bad time", 3: "numerical", 4: "bad desired sample",
          -1: "NULL"}
@@ -148,7 +148,8 @@ class CController:
         return code, self._sample.copy()
 
     def diagnostics(self) -> np.ndarray:
-        """sigma, sigma_s, sigma_p, sigma_sp, 1/κ(A), 1/κ(J_d), branch, flags, code."""
+        """sigma, sigma_s, sigma_p, sigma_sp, 1/κ(A), 1/κ(J_d), branch, flags, code,
+        criterion residual."""
         self._lib.pkm_diagnostics(self._h, self._pdiag)
         return self._diag.copy()
 

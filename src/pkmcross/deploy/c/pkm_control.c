@@ -701,7 +701,7 @@ static int compute(pkm_controller *c, double t, const double *qa, const double *
     double sg = pkm_sigma_blend(ikA, c->eps), sgs = pkm_sigma_blend(ikA, c->eps_s);
     double sp = pkm_sigma_blend(ikJ, c->eps_p), sps = pkm_sigma_blend(ikJ, c->eps_sp);
     dg[0] = sg; dg[1] = sgs; dg[2] = sp; dg[3] = sps;
-    double pinv[N_ * ND_], JTt[ND_ * N_];
+    double pinv[N_ * ND_], JTt[ND_ * N_], Wc[N_ * N_], w0c[N_];
     int have_kernel = 1, rc;
     if (sp < 1.0 && c->form == FORM_EQ20) {
         rc = pkm_joint_space_lpjts_lambda(&k, &d, n, nd, sp, sps, 1e-13, c->row_scale, Mm, h);
@@ -711,7 +711,8 @@ static int compute(pkm_controller *c, double t, const double *qa, const double *
         rc = pkm_joint_space_lpjts(&k, &d, n, nd, sp, sps, 1e-13, c->row_scale, Mm, h, pinv, JTt);
         dg[6] = BR_LPJTS;
     } else {
-        rc = pkm_joint_space_type2(&k, &d, n, nd, sg, sgs, 1e-13, c->row_scale, vn, Mm, h, pinv, JTt);
+        rc = pkm_joint_space_type2(&k, &d, n, nd, sg, sgs, 1e-13, c->row_scale, vn, Mm, h, pinv,
+                                   JTt, Wc, w0c);
         dg[6] = BR_TYPE2;
     }
     if (rc) return PKM_NUMERICAL;
@@ -725,6 +726,13 @@ static int compute(pkm_controller *c, double t, const double *qa, const double *
     }
     pkm_mv(n, n, Mm, u, tau);
     for (int i = 0; i < n; i++) tau[i] += h[i];
+    if (dg[6] == BR_TYPE2) {       /* |vn^T w| / |w|, w = W u + w0 (SingularityCTC._torque) */
+        double w[N_], nw = 0.0, vw = 0.0;
+        pkm_mv(n, n, Wc, u, w);
+        for (int i = 0; i < n; i++) { w[i] += w0c[i]; nw += w[i] * w[i]; vw += vn[i] * w[i]; }
+        nw = sqrt(nw);
+        dg[9] = nw > 0 ? fabs(vw) / nw : 0.0;
+    }
     return all_finite(n, tau) ? PKM_OK : PKM_NUMERICAL;
 }
 

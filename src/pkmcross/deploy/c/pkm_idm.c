@@ -112,7 +112,8 @@ static int platform_acceleration_map(const pkm_kin *k, const pkm_dyn *d, int n, 
 
 int pkm_joint_space_type2(const pkm_kin *k, const pkm_dyn *d, int n, int nd, double sigma,
                           double sigma_s, double rcond, int row_scale, const double *vn,
-                          double *M, double *h, double *pinv, double *JTt) {
+                          double *M, double *h, double *pinv, double *JTt, double *Wout,
+                          double *w0out) {
     double Phi[N_ * N_], phi[N_], JiJx[ND_ * N_], JiJa[ND_ * N_], Jid[ND_];
     double Jsig[Q_ * N_], nsig[Q_], JT2[N_ * N_], Jdinv[ND_ * ND_], I[ND_ * ND_];
     double K[N_ * ND_], KT[N_ * ND_], Wm[N_ * N_], w0[N_], T1[Q_ * N_], T2[N_ * N_];
@@ -181,6 +182,8 @@ int pkm_joint_space_type2(const pkm_kin *k, const pkm_dyn *d, int n, int nd, dou
     pkm_mm(n, n, n, pinv, PW, M);
     pkm_mv(n, n, P, w0, Tw);
     pkm_mv(n, n, pinv, Tw, h);
+    memcpy(Wout, Wm, sizeof(double) * (size_t)(n * n));
+    memcpy(w0out, w0, sizeof(double) * (size_t)n);
     return 0;
 }
 

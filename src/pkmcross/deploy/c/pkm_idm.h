@@ -15,10 +15,12 @@ double pkm_sigma_blend(double inv_kappa, double eps);
 /* the terms in weighted platform coordinates (idm.weighted_terms), in place */
 void pkm_weight_terms(pkm_kin *k, pkm_dyn *d, int n, int nd, const double *W);
 /* eqs. (43)-(45), (49)-(52); vn: last right singular vector of A. pinv (n, n) and JTt
-   (n, n) receive (J_T2^T)^+ and J_T2^T (for the overconstraint v of eq. 19). */
+   (n, n) receive (J_T2^T)^+ and J_T2^T (for the overconstraint v of eq. 19), Wout (n, n)
+   and w0out (n) the W, w0 of w = W u + w0 (the criterion's residual). */
 int pkm_joint_space_type2(const pkm_kin *k, const pkm_dyn *d, int n, int nd, double sigma,
                           double sigma_s, double rcond, int row_scale, const double *vn,
-                          double *M, double *h, double *pinv, double *JTt);
+                          double *M, double *h, double *pinv, double *JTt, double *Wout,
+                          double *w0out);
 /* eqs. (46)-(48), (24) with the LPJTS projection; pinv (n, nd), Jpt (nd, n) */
 int pkm_joint_space_lpjts(const pkm_kin *k, const pkm_dyn *d, int n, int nd, double sigma_p,
                           double sigma_sp, double rcond, int row_scale,

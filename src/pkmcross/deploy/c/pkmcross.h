@@ -55,8 +55,9 @@ int  pkm_step_desired(pkm_controller *c, double t, const double *qa, const doubl
                       const double *sample, double *tau);
 /* Diagnostics of the last pkm_step, PKM_N_DIAG doubles: sigma, sigma_s, sigma_p, sigma_sp,
    1/kappa(A), 1/kappa(J_d), branch (0 type 2, 1 LPJTS, 2 classical, 3 PD, 4 held), flags
-   (1: the DGM estimate was projected, 2: torque limited), code of the step. */
-#define PKM_N_DIAG 9
+   (1: the DGM estimate was projected, 2: torque limited), code of the step, and the type 2
+   criterion's residual |v_n^T w| / |w|, w = W u + w0 (0 off the type 2 branch). */
+#define PKM_N_DIAG 10
 void pkm_diagnostics(const pkm_controller *c, double *out);
 /* The platform pose x and velocity x_dot (n_dof each) the last computed step used: the
    reference's (desired estimator) or the DGM estimate. */
