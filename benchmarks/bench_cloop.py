@@ -52,7 +52,7 @@ from pkmcross.control import SingularityCTC
 from pkmcross.control import controllers_nb as CK
 from pkmcross.deploy import file as F
 from pkmcross.deploy.binding import N_DIAG
-from pkmcross.deploy.call_nb import addresses, c_call_diag, c_step
+from pkmcross.deploy.call_nb import addresses, c_diagnostics, c_estimate, c_step
 from pkmcross.reference import crossing_nb as RK
 from pkmcross.simulation.loop import control_grid
 
@@ -70,8 +70,8 @@ def _c_loop(fs, fd, fe, h, rows, qa, qad, t, reps, taus):
     for _ in range(reps):
         for k in range(t.shape[0]):
             c_step(fs, h, t[k], qa[k], qad[k], rows[k], tau)
-            c_call_diag(fd, h, dg, dg)
-            c_call_diag(fe, h, x, xd)
+            c_diagnostics(fd, h, dg)
+            c_estimate(fe, h, x, xd)
             acc += tau[0] + dg[0] + x[0]
             for i in range(n):
                 taus[k, i] = tau[i]

@@ -37,6 +37,7 @@ from pkmcross.core.errors import InputError
 from pkmcross.deploy import build as B
 from pkmcross.deploy import file as F
 from pkmcross.deploy.binding import N_DIAG, CController, Library
+from pkmcross.deploy.call_nb import addresses, c_diagnostics, c_estimate, c_step
 from pkmcross.deploy.config import controller_data
 from pkmcross.deploy.export import run_text, write_export
 from pkmcross.model.mechanism import State
@@ -722,25 +723,36 @@ def test_rt_check_builds_and_runs_the_loop_with_finite_percentiles(lib, tmp_path
     assert pct == pytest.approx(100 * misses / cycles, abs=1e-4)
 
 
+def _numba_steps(fs, fd, fe, h, t, qa, qad, rows, taus, codes, diags, xs):
+    """The C step, diagnostics and estimate of every row, called from nopython code."""
+    n = qa.shape[1]
+    tau, dg, x, xd = np.empty(n), np.empty(diags.shape[1]), np.empty(n), np.empty(n)
+    for k in range(t.shape[0]):
+        codes[k] = c_step(fs, h, t[k], qa[k], qad[k], rows[k], tau)
+        c_diagnostics(fd, h, dg)
+        c_estimate(fe, h, x, xd)
+        taus[k], diags[k], xs[k, :n], xs[k, n:] = tau, dg, x, xd
+
+
 def test_the_c_step_called_from_numba_equals_the_binding(lib):
     """pkmcross.deploy.call_nb (the C step called by address from nopython code, as
     benchmarks/bench_cloop.py does): the torques, codes, diagnostics and estimates of
     pkm_step_desired / pkm_diagnostics / pkm_estimate are those of the ctypes/cffi binding's
     calls on the same controller state (dgm: the estimator's history matters), bit for bit;
-    a NaN reading is refused with the binding's code."""
+    a NaN reading is refused with the binding's code; and the kernel that calls them is
+    cached on disk (numba says when it cannot: "Cannot cache ... dynamic globals")."""
+    import warnings
+
     import numba as nb
-    from pkmcross.deploy.call_nb import addresses, c_call_diag, c_step
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        run = nb.njit(cache=True)(_numba_steps)
+        _run_steps(lib, run)
+    assert not [w for w in caught if "cache" in str(w.message).lower()], \
+        [str(w.message) for w in caught]
 
-    @nb.njit(cache=False)
-    def run(fs, fd, fe, h, t, qa, qad, rows, taus, codes, diags, xs):
-        n = qa.shape[1]
-        tau, dg, x, xd = np.empty(n), np.empty(diags.shape[1]), np.empty(n), np.empty(n)
-        for k in range(t.shape[0]):
-            codes[k] = c_step(fs, h, t[k], qa[k], qad[k], rows[k], tau)
-            c_call_diag(fd, h, dg, dg)
-            c_call_diag(fe, h, x, xd)
-            taus[k], diags[k], xs[k, :n], xs[k, n:] = tau, dg, x, xd
 
+def _run_steps(lib, run):
     entry, m, ref, t, tab = case("paper-table2")
     rows = np.ascontiguousarray(F.table_rows(tab)[280:420])
     tt = np.ascontiguousarray(t[280:420])
