@@ -36,7 +36,8 @@ from pkmcross.control import ClassicalCTC, PDFriction, SingularityCTC
 from pkmcross.core.errors import InputError
 from pkmcross.deploy import build as B
 from pkmcross.deploy import file as F
-from pkmcross.deploy.binding import CController, Library
+from pkmcross.deploy.binding import N_DIAG, CController, Library
+from pkmcross.deploy.call_nb import addresses, c_diagnostics, c_estimate, c_step
 from pkmcross.deploy.config import controller_data
 from pkmcross.deploy.export import run_text, write_export
 from pkmcross.model.mechanism import State
@@ -166,11 +167,17 @@ ORACLE = [("paper-table2", "singular", "desired", 1), ("lpjts-demo", "singular",
           ("paper-table2", "singular", "dgm", 4), ("rpr-crossing", "singular", "desired", 8)]
 
 
+#: criterion residual, C vs numpy, absolute (a ratio in [0, 1]; 6.4e-14 measured on the
+#: presets' samples with noisy readings, desired estimator)
+CRIT_ATOL = 1e-10
+
+
 @pytest.mark.parametrize("preset,law,est,stride", ORACLE)
 def test_c_backend_equals_numpy_on_every_sample(lib, preset, law, est, stride):
     """Control samples of the preset, readings = reference + seeded noise (none for dgm: its
     branch tracking is compared where the readings can be assembled), through the prepared C
-    table (pkm_step) and through pkm_step_desired (the loop's sample)."""
+    table (pkm_step) and through pkm_step_desired (the loop's sample, with the diagnostics'
+    criterion residual)."""
     entry, m, ref, t, tab = case(preset)
     kw = {} if law == "pd" else {"estimator": est}
     cn, cc = make(law, m, ref, "numpy", **kw), make(law, m, ref, "c", **kw)
@@ -189,7 +196,10 @@ def test_c_backend_equals_numpy_on_every_sample(lib, preset, law, est, stride):
         qd = tab.qa_dot[k] + noise * rng.normal(0, 1e-3, m.n_dof)
         a, d = cn.step_diag(t[k], qa, qd, desired=tab.sample(k))
         b = cc.step(t[k], qa, qd)
-        c = cd.step(t[k], qa, qd, desired=tab.sample(k))
+        c, dc = cd.step_diag(t[k], qa, qd, desired=tab.sample(k))
+        # the type 2 criterion's residual |v_nᵀ w|/|w| in [0, 1] (0 off that branch)
+        assert abs(dc.criterion_residual - d.criterion_residual) <= CRIT_ATOL, \
+            (k, d.branch, dc.criterion_residual, d.criterion_residual)
         kappa = 1.0 if law == "pd" else _kappa(d)
         if law == "classic" and kappa > 1e12:              # floored: both huge, see module doc
             assert min(np.abs(a).max(), np.abs(b).max()) > 1e6
@@ -482,12 +492,16 @@ def test_pkm_open_refuses_bad_files_with_a_message(lib, tmp_path):
     ver[8:12] = struct.pack("<I", 2)
     key = bytearray(good)
     key[56:60] = b"dead"
+    half, big = bytearray(good), bytearray(good)          # the angle mask of x (n = 2 here)
+    half[200:208], big[200:208] = struct.pack("<d", 0.5), struct.pack("<d", 4.0)
     cases = {"missing": (None, "cannot be opened"),
              "truncated": (good[:-100], "truncated"),
              "corrupted": (good[:3000] + bytes([good[3000] ^ 1]) + good[3001:], "corrupted"),
              "version": (bytes(ver), "version 2"),
              "magic": (b"NOTAPKM!" + good[8:], "PKMCTRL"),
-             "key": (_recrc(key), "model key")}
+             "key": (_recrc(key), "model key"),
+             "angles not an integer": (_recrc(half), "angle mask"),
+             "angles beyond 2^n": (_recrc(big), "angle mask")}
     for name, (data, msg) in cases.items():
         q = tmp_path / f"{name}.pkm"
         if data is not None:
@@ -495,6 +509,7 @@ def test_pkm_open_refuses_bad_files_with_a_message(lib, tmp_path):
         with pytest.raises(InputError, match=msg):
             CController(lib, path=q)
     assert F.decode(good)["rows"].shape == (1401, 18)     # 6 n + 3 n_d
+    assert F.decode(good)["angles"] == 0                   # the five-bar's x: (x, y) in m
     with pytest.raises(F.FileError, match="corrupted"):
         F.decode(cases["corrupted"][0])
 
@@ -667,3 +682,120 @@ def test_lqr_backend_c_runs_the_closed_loop_with_the_numpy_torques(kernels):
     assert a.n_valid == c.n_valid
     np.testing.assert_allclose(c.tau_cmd[:c.n_valid], a.tau_cmd[:a.n_valid], rtol=0,
                                atol=1e-12 * np.abs(a.tau_cmd[:a.n_valid]).max())
+
+
+_RT_LINES = {  # rt_loop's report lines: name → (pattern, number of figures)
+    "cycles": (r"^cycles (\d+) at ([\d.]+) Hz \(period ([\d.]+) us\)$", 3),
+    "latency": (r"^step latency us: p50 (\S+)  p99 (\S+)  p99\.9 (\S+)  max (\S+)$", 4),
+    "jitter": (r"^period jitter us \(wake-up - scheduled\): p50 (\S+)  p99 (\S+)  p99\.9 (\S+)"
+               r"  max (\S+)$", 4),
+    "misses": (r"^deadline misses (\d+) of (\d+) \(([\d.]+) %\); refused steps (\d+)$", 4)}
+
+
+def test_rt_check_builds_and_runs_the_loop_with_finite_percentiles(lib, tmp_path, capsys):
+    """What ``pkmcross export --rt-check`` runs after the export (``cli.export.rt_check``):
+    the export built with make and examples/rt_loop run for 2,000 periods at 1 kHz (2 s of
+    sleeping) on a recorded run (here the reference's first 300 samples, not the command's
+    closed-loop recording: 30 s of a test); every figure it prints parses and is finite, the
+    percentiles are ordered, and no step was refused. Not a timing target (a shared
+    machine): the figures' values are not checked."""
+    import re
+    from pkmcross.cli.export import rt_check
+    entry, m, ref, t, tab = case("paper-table2")
+    ctrl = make("singular", m, ref, "numpy")
+    out = write_export(tmp_path / "rt", controller_data(ctrl), RATE, t[0], F.table_rows(tab),
+                       run=run_text(t[:300], tab.qa[:300], tab.qa_dot[:300]))
+    printed = rt_check(out, 2000)
+    text = capsys.readouterr().out
+    assert text == printed                 # what it returns is what it printed
+    got = {}
+    for name, (pat, k) in _RT_LINES.items():
+        m = re.search(pat, text, re.MULTILINE)
+        assert m, (name, text)
+        got[name] = [float(g) for g in m.groups()]
+        assert len(got[name]) == k and all(np.isfinite(got[name])), (name, got[name])
+    assert got["cycles"][:2] == [2000.0, 1000.0]
+    for name in ("latency", "jitter"):
+        p50, p99, p999, mx = got[name]
+        assert 0 <= p50 <= p99 <= p999 <= mx, (name, got[name])
+    misses, cycles, pct, refused = got["misses"]
+    assert cycles == 2000 and 0 <= misses <= cycles and refused == 0
+    assert pct == pytest.approx(100 * misses / cycles, abs=1e-4)
+
+
+def _numba_steps(fs, fd, fe, h, t, qa, qad, rows, taus, codes, diags, xs):
+    """The C step, diagnostics and estimate of every row, called from nopython code."""
+    n = qa.shape[1]
+    tau, dg, x, xd = np.empty(n), np.empty(diags.shape[1]), np.empty(n), np.empty(n)
+    for k in range(t.shape[0]):
+        codes[k] = c_step(fs, h, t[k], qa[k], qad[k], rows[k], tau)
+        c_diagnostics(fd, h, dg)
+        c_estimate(fe, h, x, xd)
+        taus[k], diags[k], xs[k, :n], xs[k, n:] = tau, dg, x, xd
+
+
+def test_the_c_step_called_from_numba_equals_the_binding(lib):
+    """pkmcross.deploy.call_nb (the C step called by address from nopython code, as
+    benchmarks/bench_cloop.py does): the torques, codes, diagnostics and estimates of
+    pkm_step_desired / pkm_diagnostics / pkm_estimate are those of the ctypes/cffi binding's
+    calls on the same controller state (dgm: the estimator's history matters), bit for bit;
+    a NaN reading is refused with the binding's code; and the kernel that calls them is
+    cached on disk (numba says when it cannot: "Cannot cache ... dynamic globals")."""
+    import warnings
+
+    import numba as nb
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        run = nb.njit(cache=True)(_numba_steps)
+        _run_steps(lib, run)
+    assert not [w for w in caught if "cache" in str(w.message).lower()], \
+        [str(w.message) for w in caught]
+
+
+def _run_steps(lib, run):
+    entry, m, ref, t, tab = case("paper-table2")
+    rows = np.ascontiguousarray(F.table_rows(tab)[280:420])
+    tt = np.ascontiguousarray(t[280:420])
+    rng = np.random.default_rng(3)
+    qa = tab.qa[280:420] + rng.normal(0, 1e-4, (140, 2))
+    qad = tab.qa_dot[280:420] + rng.normal(0, 1e-3, (140, 2))
+    qa[70] = np.nan
+    a, b = (_controller(lib, est="dgm")[0] for _ in range(2))
+    N = len(tt)
+    taus, codes = np.zeros((N, 2)), np.zeros(N, np.int64)
+    diags, xs = np.zeros((N, N_DIAG)), np.zeros((N, 4))
+    run(*addresses(lib.lib), a._h.value, tt, qa, qad, rows, taus, codes, diags, xs)
+    for k in range(N):
+        code, tau = b.step_desired(tt[k], qa[k], qad[k], rows[k])
+        assert code == codes[k] and np.array_equal(tau, taus[k]), k
+        assert np.array_equal(b.diagnostics(), diags[k]), k
+        assert np.array_equal(np.concatenate(b.estimate()), xs[k]), k
+    assert codes[70] == 1 and (codes == 0).sum() == N - 1
+
+
+def test_dgm_c_follows_the_3rpr_orientation_modulo_2pi(lib):
+    """The 3-RPR's platform angle φ (x[2], unit rad: bit 2 of the file's angle mask) is
+    followed modulo 2π by the C DGM estimator, as by the robot's own DGM. rpr-crossing at
+    1 kHz, readings = reference + seeded noise (1e-4, 1e-3): at sample 487 Newton lands on
+    the pose with φ + 2π; unwrapped, the prediction (the line through the last two estimates)
+    then moved φ by 2π a period and, from φ ≈ 19 rad on, Newton's step tolerance was below
+    φ's rounding: 1,104 of 1,601 samples flagged, φ = 7,000 rad at the end (measured before
+    the fix). Now: φ stays in (−π, π] (the preset's φ spans [−0.1, 0.9] rad) and at most
+    MAX_FLAGGED samples are projected (8 measured)."""
+    entry, m, ref, t, tab = case("rpr-crossing")
+    cc = make("singular", m, ref, "c", estimator="dgm")
+    assert cc._fast.data.angles == 0b100
+    cc.prepare(RATE)
+    rng = np.random.default_rng(0)
+    qa = tab.qa + rng.normal(0, 1e-4, tab.qa.shape)
+    qad = tab.qa_dot + rng.normal(0, 1e-3, tab.qa.shape)
+    res = [cc.step_diag(t[k], qa[k], qad[k]) for k in range(len(t))]
+    phi = np.array([d.x_est[2] for _, d in res])
+    flagged = sum(bool(d.flags) for _, d in res)
+    assert np.all(np.isfinite([tau for tau, _ in res]))
+    assert np.abs(phi).max() < np.pi, np.abs(phi).max()
+    assert flagged <= MAX_FLAGGED, flagged
+
+
+#: projected samples allowed on the noisy rpr-crossing run (8 measured; 1,104 unwrapped)
+MAX_FLAGGED = 20
