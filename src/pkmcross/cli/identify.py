@@ -40,7 +40,7 @@ def add_parser(sub):
                    help="low-pass cut-off of the positions, Hz (default 20)")
     p.add_argument("--min-speed", type=float, default=None, metavar="V",
                    help="reject a joint's equations where it moves slower than V (rad/s or "
-                   "m/s; default 0.05 rad/s for a revolute joint, 0.005 m/s for a prismatic "
+                   "m/s; default 0.05 rad/s for a revolute joint, 0.05 m/s for a prismatic "
                    "one): the sign of its Coulomb friction is ambiguous there")
     p.add_argument("--torque-sampled", action="store_true",
                    help="the torques are sampled at their row's time (a current sensor); "

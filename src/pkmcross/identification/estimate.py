@@ -77,7 +77,7 @@ MAX_CONDITION = 1000.0
 DEFAULTS = dict(cutoff_hz=20.0, order=4, decimation=None, edge_s=None, eps=0.05,
                 min_speed=None, max_condition=MAX_CONDITION, assembly_mode=1)
 #: the default ``min_speed`` per joint unit: rad/s for a revolute joint, m/s for a prismatic one
-MIN_SPEED = {"rad": 0.05, "m": 0.005}
+MIN_SPEED = {"rad": 0.05, "m": 0.05}
 
 
 class IdentificationError(InputError):

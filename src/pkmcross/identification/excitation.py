@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pkmcross.core.errors import InputError, NumericalError
+from pkmcross.identification.estimate import MIN_SPEED
 from pkmcross.identification.regressor import Regressor, random_pose
 from pkmcross.model.mechanism import State
 from pkmcross.reference.base import Reference
@@ -185,10 +186,14 @@ class Design:
 
 
 def check_excitation(reg: Regressor, q, qdot, qddot, assembly_mode, min_inv_kappa,
-                     min_type1_margin, x0=None):
-    """(condition number of the column-normalised regressor, margins) along samples
-    (N, n) from the pose ``x0``; the condition number is inf when the DGM fails, the pose
-    jumps (another branch) or a margin is not met."""
+                     min_type1_margin, x0=None, min_speed=None):
+    """(cost, margins) along samples (N, n) from the pose ``x0``. The cost is the condition
+    number of the column-normalised regressor of the equations :func:`identify` would
+    keep — those of joints moving at least ``min_speed`` (n,) (default none dropped) —
+    times √(N n / equations kept): the standard deviations grow as 1/√(equations), so a
+    design whose joints are mostly slow pays for it. It is inf when the DGM fails, the
+    pose jumps (another branch), a margin is not met or fewer equations than parameters
+    are kept; ``margins`` also reports ``usable_fraction``."""
     m = reg.mechanism
     rows, ik, t1 = [], [], []
     prev = x0
@@ -208,12 +213,16 @@ def check_excitation(reg: Regressor, q, qdot, qddot, assembly_mode, min_inv_kapp
                "min_type1_margin": float(min(t1))}
     if margins["min_inv_kappa"] < min_inv_kappa or margins["min_type1_margin"] < min_type1_margin:
         return np.inf, margins
-    W = np.vstack(rows)
+    W = np.vstack(rows)                                   # (N n, p), joint-major per sample
+    keep = (np.ones(W.shape[0], bool) if min_speed is None else
+            (np.abs(np.asarray(qdot, float)) >= np.asarray(min_speed, float)).ravel())
+    margins["usable_fraction"] = float(keep.mean())
+    W = W[keep]
     norms = np.linalg.norm(W, axis=0)
-    if np.any(norms == 0):
+    if W.shape[0] < W.shape[1] or np.any(norms == 0):
         return np.inf, margins
     e = np.linalg.svd(W / norms, compute_uv=False)
-    return float(e[0] / e[-1]), margins
+    return float(e[0] / e[-1]) / np.sqrt(keep.mean()), margins
 
 
 def _centre(reg, rng, assembly_mode, tries=400):
@@ -246,15 +255,17 @@ def _centre(reg, rng, assembly_mode, tries=400):
 def design_excitation(mechanism, duration: float, *, parameters=None, assembly_mode: int = 1,
                       harmonics: int = 5, period: float | None = None, amplitude=None,
                       max_rate=None, min_inv_kappa: float = 0.2,
-                      min_type1_margin: float = 0.05, fade: float = 0.5, samples: int = 80,
+                      min_type1_margin: float = 0.05, min_speed=None, fade: float = 0.5, samples: int = 80,
                       candidates: int = 60, polish: int = 200, seed: int = 0,
                       progress=None) -> Design:
     """Design an excitation of ``duration`` s (see the module docstring). ``amplitude``:
-    the largest joint excursion from q0 (default 0.35 rad or 0.03 m per joint);
+    the largest joint excursion from q0 (default 0.35 rad or 0.06 m per joint);
     ``max_rate``: the largest joint rate (default 3 rad/s or 0.2 m/s); ``period`` T_f
     (default min(5 s, duration − 2·fade)); ``samples`` per period where the constraints and
     the condition number are evaluated; ``candidates`` random draws then ``polish``
-    Nelder–Mead evaluations. ``progress(fraction)`` is called as it goes."""
+    Nelder–Mead evaluations; ``min_speed`` (n,): the equations of a joint slower than this
+    do not count in the cost (:func:`check_excitation`; default :func:`identify`'s,
+    0.05 rad/s or m/s). ``progress(fraction)`` is called as it goes."""
     from scipy.optimize import minimize
     if not (np.isfinite(duration) and duration > 2 * fade):
         raise InputError(f"duration must be > 2 × fade = {2 * fade:g} s, got {duration!r}")
@@ -263,11 +274,13 @@ def design_excitation(mechanism, duration: float, *, parameters=None, assembly_m
     n = m.n_dof
     rng = np.random.default_rng(np.random.SeedSequence(seed))
     prism = np.array([u == "m" for u in m.joint_units])
-    amp = np.where(prism, 0.03, 0.35) if amplitude is None else np.broadcast_to(
+    amp = np.where(prism, 0.06, 0.35) if amplitude is None else np.broadcast_to(
         np.asarray(amplitude, float), (n,))
     vmax = np.where(prism, 0.2, 3.0) if max_rate is None else np.broadcast_to(
         np.asarray(max_rate, float), (n,))
     T = min(5.0, duration - 2 * fade) if period is None else float(period)
+    vmin = (np.array([MIN_SPEED.get(u, 0.05) for u in m.joint_units]) if min_speed is None
+            else np.broadcast_to(np.asarray(min_speed, float), (n,)))
     K = int(harmonics)
     q0, x0 = _centre(reg, rng, assembly_mode)
     tt = np.linspace(0.0, T, samples, endpoint=False)
@@ -289,7 +302,7 @@ def design_excitation(mechanism, duration: float, *, parameters=None, assembly_m
             return 1e6 * over
         # 10 % stricter on the design grid, so that the whole run, sampled finer, meets them
         c, _ = check_excitation(reg, q, qd, qdd, assembly_mode, 1.1 * min_inv_kappa,
-                                1.1 * min_type1_margin, x0)
+                                1.1 * min_type1_margin, x0, vmin)
         return c if np.isfinite(c) else 1e6
 
     best, best_c = None, np.inf
@@ -326,7 +339,7 @@ def design_excitation(mechanism, duration: float, *, parameters=None, assembly_m
     t_all = np.linspace(0.0, duration, max(200, int(duration * samples / T)))
     q, qd, qdd = ref.joint(t_all)
     c_all, margins = check_excitation(reg, q, qd, qdd, assembly_mode, min_inv_kappa,
-                                      min_type1_margin, x0)
+                                      min_type1_margin, x0, vmin)
     if not np.isfinite(c_all):
         raise NumericalError(f"the designed excitation leaves the margins over the whole run "
                              f"({margins}); try another --seed")
@@ -334,7 +347,7 @@ def design_excitation(mechanism, duration: float, *, parameters=None, assembly_m
         progress(1.0)
     config = dict(duration=float(duration), harmonics=K, period=T, amplitude=amp.tolist(),
                   max_rate=vmax.tolist(), min_inv_kappa=min_inv_kappa,
-                  min_type1_margin=min_type1_margin, fade=fade, samples=samples,
+                  min_type1_margin=min_type1_margin, min_speed=vmin.tolist(), fade=fade, samples=samples,
                   candidates=candidates, polish=polish, seed=int(seed),
                   assembly_mode=int(assembly_mode), parameters=list(reg.names))
     return Design(ref, float(best_c), dict(margins, condition_number_whole_run=c_all), config)

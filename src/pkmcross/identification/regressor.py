@@ -46,12 +46,15 @@ def _inv_cond(M: np.ndarray) -> float:
     return float(e[-1] / e[0]) if e[0] > 0 else 0.0
 
 
-def default_parameters(decl) -> list:
+def default_parameters(decl, values=None) -> list:
     """The parameters identified by default: the declaration's base set (``base=True``),
-    else its dynamic parameters that are not lengths (masses, inertias, friction) — of
-    which :class:`Regressor` keeps the base parameters (QR on random states)."""
+    else its dynamic parameters that are not lengths (masses, inertias, friction) and are
+    not zero in the model (``values``, name → value: the 3-RPR's massless legs are
+    declared with zero masses and inertias; ``--parameters`` adds them) — of which
+    :class:`Regressor` keeps the base parameters (QR on random states)."""
     base = [p.name for p in decl.parameters if p.base]
-    return base or [p.name for p in decl.parameters if p.kind == "dynamic" and p.unit != "m"]
+    return base or [p.name for p in decl.parameters if p.kind == "dynamic" and p.unit != "m"
+                    and (values is None or values.get(p.name, 1.0) != 0.0)]
 
 
 class Regressor:
@@ -68,7 +71,7 @@ class Regressor:
         dynamic = [p.name for p in decl.parameters if p.kind == "dynamic"]
         reduce = parameters is None and not any(p.base for p in decl.parameters)
         if parameters is None:
-            parameters = default_parameters(decl)
+            parameters = default_parameters(decl, self.values)
         parameters = list(parameters)
         if not parameters:
             raise InputError("no parameter to identify; expected at least one of "
