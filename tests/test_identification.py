@@ -38,6 +38,9 @@ RTOL_REGRESSOR = 1e-12
 #: (friction), foff21 (0 in the plant) 1.2e-4 N·m; the targets of the 20 s validation are
 #: 2 % and 5 %
 TOL_INERTIAL, TOL_FRICTION = 0.02, 0.01
+#: the CLI chain on the Pinocchio plant, a 3 s excitation (3 harmonics), seed 4: measured
+#: errors ≤ … (inertial), … (friction)
+CHAIN_TOL_INERTIAL, CHAIN_TOL_FRICTION = 0.02, 0.01
 
 
 # ---------------------------------------------------------------- the regressor
@@ -224,3 +227,31 @@ def test_identify_cli_refuses_bad_input_in_one_line(tmp_path, capsys):
     assert main(["excite", "--robot", "3rpr", "--duration", "5", "--min-inv-kappa", "0.5",
                  "--out", str(out)]) == 2
     assert "--min-inv-kappa must lie in (0, 0.5)" in capsys.readouterr().err
+
+
+def test_the_issues_chain_excite_simulate_identify_through_the_cli(tmp_path):
+    """``pkmcross excite --simulate --plant pinocchio`` (a 3 s five-bar excitation, the plant
+    ±30 %, seed 4) then ``pkmcross identify`` on its DATA.csv: every identified value is near
+    the plant's truth.json, which identify was not given (CHAIN_TOL_*: measured errors
+    ≤ … on this short run)."""
+    exc, ident = tmp_path / "exc", tmp_path / "ident"
+    assert main(["excite", "--robot", "five-bar", "--duration", "3", "--harmonics", "3",
+                 "--out", str(exc), "--simulate", "--plant", "pinocchio",
+                 "--plant-error-fraction", "0.3", "--seed", "4"]) == 0
+    assert main(["identify", str(exc / "DATA.csv"), "--robot", "five-bar",
+                 "--out", str(ident)]) == 0
+    truth = json.loads((exc / "truth.json").read_text())["parameters"]
+    got = json.loads((ident / "identified.json").read_text())
+    defaults = robots.get("five-bar").build().declared_values()
+    for k, v in got["parameters"].items():
+        tv = truth.get(k, 0.0)
+        if k in ("zz11", "zz21", "m3"):
+            assert abs(v - tv) <= CHAIN_TOL_INERTIAL * tv, (k, v, tv)
+        elif tv:
+            assert abs(v - tv) <= CHAIN_TOL_FRICTION * tv, (k, v, tv)
+        else:
+            assert abs(v) < 1e-3, (k, v)                     # foff21: 0 in the plant
+    # the plant is not the model identify started from: it had to find most of it
+    moved = [k for k in got["parameters"] if abs(truth.get(k, 0.0) - defaults[k])
+             > 3 * CHAIN_TOL_FRICTION * abs(defaults[k])]
+    assert len(moved) >= 5, moved

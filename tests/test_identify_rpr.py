@@ -73,3 +73,53 @@ def test_the_3rpr_model_reproduces_its_pinocchio_plant_where_identify_keeps_rows
         worst = max(worst, float(np.max(np.abs(reg.torque(chi, s, kin, qa_ddot, xdd, qdd)
                                                - tau) / fs)))
     assert worst <= (TOL_EXACT if v_c == 0 else TOL_FRICTION_AT_MIN_SPEED), worst
+
+
+#: a 4 s excitation of the IPC 3-RPR designed once by ``design_excitation(m, 4.0,
+#: min_inv_kappa=0.1, seed=0, candidates=20, polish=0, samples=40, period=3.0)`` (cost 12.8,
+#: min 1/κ 0.178; 4 s of CPU, so stored here)
+SHORT_EXCITATION = dict(
+    q0=[0.246747, 0.209421, 0.272333],
+    a=[[0.009895, 0.008391, 0.002447, -0.002786, -0.002264],
+       [-0.005515, 0.006161, -0.004786, 0.003952, -0.000133],
+       [0.001573, 0.009774, -0.002509, 0.007597, -0.005763]],
+    b=[[-0.007541, -0.010205, -0.003942, 0.002665, 0.003017],
+       [0.002805, 0.001727, -0.006194, -0.006066, 0.001243],
+       [0.012324, -0.002354, -0.006697, -0.00701, -0.002783]],
+    period=3.0, duration=4.0, fade=0.5, assembly_mode=1, working_mode=[1, 1, 1],
+    x0=[-0.08399, 0.232012, -0.21996])
+#: issue 24's targets (2 % inertial, 5 % friction) and 95 % intervals covering (|error| ≤
+#: 1.96 σ): measured on this 4 s run, errors ≤ 0.03 % (m, Izz), 0.46 % (fs), 1.6 % (fv2),
+#: |error|/σ ≤ 0.9; with the former 0.005 m/s min speed fs1 came out −2.9 % at −5.7 σ and
+#: fv1 +9.1 % at +4.9 σ
+TOL_INERTIAL, TOL_FRICTION, Z_95 = 0.02, 0.05, 1.96
+
+
+@pytest.fixture(scope="module")
+def rpr_recording():
+    """SHORT_EXCITATION run in closed loop on the Pinocchio 3-RPR with ±30 % parameters
+    (seed 3), 1 µm linear scales, 1 kHz; plant step 1 ms (the identified values agree with
+    the 0.5 ms step's within 0.003 %)."""
+    from pkmcross.identification import FourierReference, Recording
+    from pkmcross.identification.simulate import simulate_recording
+    entry = robots.get("3rpr")
+    m = entry.build()
+    ref = FourierReference.from_json(m, SHORT_EXCITATION)
+    t, qm, tau, truth, _ = simulate_recording(entry, m, ref, plant="pinocchio", seed=3,
+                                              plant_dt=1e-3)
+    return m, Recording(t=t, qa=qm, tau=tau, lines=np.arange(len(t)) + 2), truth
+
+
+def test_3rpr_identification_meets_the_issue_targets_on_the_pinocchio_plant(rpr_recording):
+    """identify with its defaults (the 3-RPR has no declared base set: its non-zero masses,
+    inertias and friction, m, Izz, fs1-3, fv1-3) on the recording: each value within the
+    targets of the plant's truth it never saw, each 95 % interval covering it."""
+    from pkmcross.identification import identify
+    m, rec, truth = rpr_recording
+    idn = identify(rec, m)
+    assert idn.names == ("m", "Izz", "fs1", "fs2", "fs3", "fv1", "fv2", "fv3")
+    for k in idn.names:
+        err = idn.parameters[k] - truth[k]
+        tol = TOL_INERTIAL if k in ("m", "Izz") else TOL_FRICTION
+        assert abs(err) <= tol * truth[k], (k, idn.parameters[k], truth[k])
+        assert abs(err) <= Z_95 * idn.std[k], (k, err / idn.std[k])

@@ -90,12 +90,29 @@ class FourierReference(Reference):
         prev = self.x0
         for i, q in enumerate(qg):
             try:
-                xg[i] = mechanism.dgm(q, assembly_mode=self.assembly_mode, previous=prev)
+                xg[i] = self._pose(q, prev)
             except (InputError, ValueError) as e:
                 raise InputError(f"the excitation cannot be assembled at t = {tg[i]:.4f} s "
                                  f"(qa = {q.tolist()}): {e}") from None
             prev = xg[i]
         self._guide = (tg, xg)
+
+    def _pose(self, qa, previous):
+        """The pose at ``qa`` of the assembly mode's branch nearest ``previous``: continued
+        from ``previous`` (the mechanism's ``dgm_consistent``: Gauss–Newton on the 3-RPR,
+        cheaper than its every-branch polynomial solve) when that assembles ``qa``
+        exactly, in the assembly mode, within 0.01 (weighted) of ``previous``; else the
+        full DGM."""
+        m = self.mechanism
+        if previous is not None:
+            try:
+                x, used = m.dgm_consistent(qa, previous)
+                if (np.array_equal(used, qa) and m.branch_distance(x, previous) < 1e-2
+                        and m.assembly_mode(x, qa) == self.assembly_mode):
+                    return np.asarray(x, float)
+            except (InputError, ValueError, np.linalg.LinAlgError):
+                pass
+        return m.dgm(qa, assembly_mode=self.assembly_mode, previous=previous)
 
     @property
     def t_start(self) -> float:
@@ -143,7 +160,7 @@ class FourierReference(Reference):
         acc = np.empty_like(q)
         for i in range(tt.size):
             guess = np.array([np.interp(tt[i], tg, xg[:, j]) for j in range(m.n_dof)])
-            x[i] = m.dgm(q[i], assembly_mode=self.assembly_mode, previous=guess)
+            x[i] = self._pose(q[i], guess)
             qd_i = m.passive(x[i], q[i])
             A, B, _, _, _ = m.first_order(x[i], q[i], qd_i)
             v[i] = -np.linalg.solve(A, B @ qdot[i])
