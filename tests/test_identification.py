@@ -1,7 +1,7 @@
 """Identification (issue 24): the regressor against the hand-written models, the base
 parameters against the grouping of eq. (57), the filter against analytic derivatives, the
-whole chain (excitation → closed loop on the KKT plant → identify) against the plant's
-truth, and every refusal of a bad recording."""
+whole chain through the CLI (excite → closed loop on the Pinocchio plant → identify)
+against the plant's truth, and every refusal of a bad recording."""
 
 from __future__ import annotations
 
@@ -18,7 +18,6 @@ from pkmcross.identification import (
     RecordingError,
     Regressor,
     base_parameters,
-    design_excitation,
     filtered,
     identify,
     parse_recording,
@@ -26,21 +25,16 @@ from pkmcross.identification import (
 )
 from pkmcross.identification.estimate import weighted_least_squares
 from pkmcross.identification.recording import recording_text
-from pkmcross.identification.simulate import simulate_recording
 from pkmcross.model.idm import torque_classical
 from pkmcross.model.robots.five_bar.model import FiveBar
 from pkmcross.model.robots.three_rpr.model import ThreeRPR
 
 #: τ = W χ + τ₀ against the hand-written eq. (12): rounding only (measured ≤ 1e-15)
 RTOL_REGRESSOR = 1e-12
-#: a 3 s excitation on the KKT plant (no model error but the regularised Coulomb friction
-#: and the zero-order hold), 17-bit encoders: measured errors ≤ 0.33 % (inertial), 0.10 %
-#: (friction), foff21 (0 in the plant) 1.2e-4 N·m; the targets of the 20 s validation are
-#: 2 % and 5 %
+#: a 3 s excitation on the Pinocchio plant (``excite --simulate``, seed 4), 17-bit
+#: encoders: measured errors ≤ 0.21 % (inertial: m3 −0.20 %), 0.10 % (friction: foff11),
+#: foff21 (0 in the plant) 4.5e-5 N·m; the targets of the 20 s validation are 2 % and 5 %
 TOL_INERTIAL, TOL_FRICTION = 0.02, 0.01
-#: the CLI chain on the Pinocchio plant, a 3 s excitation (3 harmonics), seed 4: measured
-#: errors ≤ … (inertial), … (friction)
-CHAIN_TOL_INERTIAL, CHAIN_TOL_FRICTION = 0.02, 0.01
 
 
 # ---------------------------------------------------------------- the regressor
@@ -114,26 +108,30 @@ def test_gautier_standard_deviations_match_the_spread_of_the_estimates():
 
 # ---------------------------------------------------------------- the whole chain
 @pytest.fixture(scope="module")
-def recorded():
-    """A 3 s excitation run on the KKT plant with ±30 % parameters, 17-bit encoders."""
-    entry = robots.get("five-bar")
-    m = entry.build()
-    d = design_excitation(m, 3.0, seed=0, candidates=8, polish=0, samples=40, period=2.0)
-    t, qm, tau, truth, _ = simulate_recording(entry, m, d.reference, plant="kkt", seed=5,
-                                              plant_error_fraction=0.3)
-    return m, d, t, qm, tau, truth
+def recorded(tmp_path_factory):
+    """The issue's chain through the CLI: ``pkmcross excite --simulate --plant pinocchio``, a
+    3 s five-bar excitation (3 harmonics) run on the Pinocchio plant with ±30 % parameters
+    (seed 4), 17-bit encoders, 1 kHz: (model, excitation.json, exc dir, Recording, truth)."""
+    exc = tmp_path_factory.mktemp("chain") / "exc"
+    assert main(["excite", "--robot", "five-bar", "--duration", "3", "--harmonics", "3",
+                 "--out", str(exc), "--simulate", "--plant", "pinocchio",
+                 "--plant-error-fraction", "0.3", "--seed", "4"]) == 0
+    m = robots.get("five-bar").build()
+    rec = parse_recording((exc / "DATA.csv").read_text(), 2, source="DATA.csv")
+    truth = json.loads((exc / "truth.json").read_text())["parameters"]
+    return m, json.loads((exc / "excitation.json").read_text()), exc, rec, truth
 
 
 def test_identify_cli_recovers_the_plants_parameters(recorded, tmp_path, capsys):
-    """``pkmcross identify`` on the recording: identified.json has the issue's keys, each
-    identified value is near the plant's truth it never saw, and its 95 % intervals are
-    reported; then the same file drives ``--model`` loading."""
-    m, d, t, qm, tau, truth = recorded
-    assert d.margins["min_inv_kappa"] >= 0.2 and d.condition_number < 10
-    data = tmp_path / "DATA.csv"
-    data.write_text(recording_text(t, qm, tau))
+    """``pkmcross identify`` on the DATA.csv ``excite --simulate`` wrote: identified.json has
+    the issue's keys, each identified value is near the plant's truth.json it never saw
+    (most of which is far from the model identify starts from), its 95 % intervals are
+    reported, the figures and the manifest written."""
+    m, exc_json, exc, rec, truth = recorded
+    assert exc_json["margins"]["min_inv_kappa"] >= 0.2 and exc_json["condition_number"] < 10
     out = tmp_path / "out"
-    assert main(["identify", str(data), "--robot", "five-bar", "--out", str(out)]) == 0
+    assert main(["identify", str(exc / "DATA.csv"), "--robot", "five-bar", "--out",
+                 str(out)]) == 0
     got = json.loads((out / "identified.json").read_text())
     for key in ("robot", "parameters", "relative_std", "condition_number", "residual_rms",
                 "samples_used", "method", "config"):
@@ -147,6 +145,10 @@ def test_identify_cli_recovers_the_plants_parameters(recorded, tmp_path, capsys)
             assert abs(v - tv) <= TOL_FRICTION * tv, k
         else:
             assert abs(v) < 1e-3, k                          # foff21: 0 in the plant
+    defaults = m.declared_values()
+    moved = [k for k in got["parameters"]
+             if abs(truth.get(k, 0.0) - defaults[k]) > 3 * TOL_FRICTION * abs(defaults[k])]
+    assert len(moved) >= 5, moved                            # identify had to find them
     assert all((out / f).stat().st_size > 1000 for f in ("torques.png", "residuals.png",
                                                          "parameters.png"))
     assert json.loads((out / "manifest.json").read_text())["complete"] is True
@@ -154,7 +156,8 @@ def test_identify_cli_recovers_the_plants_parameters(recorded, tmp_path, capsys)
 
 
 def test_poor_and_inconsistent_recordings_are_refused_naming_the_parameter(recorded):
-    m, d, t, qm, tau, truth = recorded
+    m, _, _, rec, _ = recorded
+    t, qm, tau = rec.t, rec.qa, rec.tau
     lines = np.arange(len(t)) + 2
     rec = Recording(t=t, qa=qm, tau=tau, lines=lines)
     with pytest.raises(IdentificationError, match=r"condition number .* exceeds 1\.5.*parameter"):
@@ -228,30 +231,3 @@ def test_identify_cli_refuses_bad_input_in_one_line(tmp_path, capsys):
                  "--out", str(out)]) == 2
     assert "--min-inv-kappa must lie in (0, 0.5)" in capsys.readouterr().err
 
-
-def test_the_issues_chain_excite_simulate_identify_through_the_cli(tmp_path):
-    """``pkmcross excite --simulate --plant pinocchio`` (a 3 s five-bar excitation, the plant
-    ±30 %, seed 4) then ``pkmcross identify`` on its DATA.csv: every identified value is near
-    the plant's truth.json, which identify was not given (CHAIN_TOL_*: measured errors
-    ≤ … on this short run)."""
-    exc, ident = tmp_path / "exc", tmp_path / "ident"
-    assert main(["excite", "--robot", "five-bar", "--duration", "3", "--harmonics", "3",
-                 "--out", str(exc), "--simulate", "--plant", "pinocchio",
-                 "--plant-error-fraction", "0.3", "--seed", "4"]) == 0
-    assert main(["identify", str(exc / "DATA.csv"), "--robot", "five-bar",
-                 "--out", str(ident)]) == 0
-    truth = json.loads((exc / "truth.json").read_text())["parameters"]
-    got = json.loads((ident / "identified.json").read_text())
-    defaults = robots.get("five-bar").build().declared_values()
-    for k, v in got["parameters"].items():
-        tv = truth.get(k, 0.0)
-        if k in ("zz11", "zz21", "m3"):
-            assert abs(v - tv) <= CHAIN_TOL_INERTIAL * tv, (k, v, tv)
-        elif tv:
-            assert abs(v - tv) <= CHAIN_TOL_FRICTION * tv, (k, v, tv)
-        else:
-            assert abs(v) < 1e-3, (k, v)                     # foff21: 0 in the plant
-    # the plant is not the model identify started from: it had to find most of it
-    moved = [k for k in got["parameters"] if abs(truth.get(k, 0.0) - defaults[k])
-             > 3 * CHAIN_TOL_FRICTION * abs(defaults[k])]
-    assert len(moved) >= 5, moved
