@@ -76,22 +76,24 @@ def test_the_3rpr_model_reproduces_its_pinocchio_plant_where_identify_keeps_rows
 
 
 #: a 4 s excitation of the IPC 3-RPR designed once by ``design_excitation(m, 4.0,
-#: min_inv_kappa=0.1, seed=0, candidates=20, polish=0, samples=40, period=3.0)`` (cost 12.8,
-#: min 1/κ 0.178; 4 s of CPU, so stored here)
+#: min_inv_kappa=0.1, seed=4, candidates=20, polish=0, samples=40, period=3.0)`` (cost 15.3,
+#: min 1/κ 0.186; 3 s of CPU, so stored here). At its first pose the DGM has three branches
+#: in assembly mode +1, the robot is on the second one identify finds
 SHORT_EXCITATION = dict(
-    q0=[0.246747, 0.209421, 0.272333],
-    a=[[0.009895, 0.008391, 0.002447, -0.002786, -0.002264],
-       [-0.005515, 0.006161, -0.004786, 0.003952, -0.000133],
-       [0.001573, 0.009774, -0.002509, 0.007597, -0.005763]],
-    b=[[-0.007541, -0.010205, -0.003942, 0.002665, 0.003017],
-       [0.002805, 0.001727, -0.006194, -0.006066, 0.001243],
-       [0.012324, -0.002354, -0.006697, -0.00701, -0.002783]],
+    q0=[0.185276, 0.155121, 0.134119],
+    a=[[-0.01348, 0.008767, -0.004999, -0.000646, 0.006078],
+       [0.010163, -0.003931, 0.009133, 0.001719, -0.003002],
+       [0.002119, 0.003321, 0.002662, -0.007139, 0.005755]],
+    b=[[-0.010737, -0.000865, 0.00581, 0.001466, -6e-06],
+       [-0.003927, 0.002956, 0.0056, -0.001768, 0.001408],
+       [-0.002307, -0.00185, -0.008061, 0.001023, 0.003009]],
     period=3.0, duration=4.0, fade=0.5, assembly_mode=1, working_mode=[1, 1, 1],
-    x0=[-0.08399, 0.232012, -0.21996])
+    x0=[0.185205, 0.005104, 2.441169])
 #: issue 24's targets (2 % inertial, 5 % friction) and 95 % intervals covering (|error| ≤
-#: 1.96 σ): measured on this 4 s run, errors ≤ 0.03 % (m, Izz), 0.46 % (fs), 1.6 % (fv2),
-#: |error|/σ ≤ 0.9; with the former 0.005 m/s min speed fs1 came out −2.9 % at −5.7 σ and
-#: fv1 +9.1 % at +4.9 σ
+#: 1.96 σ): measured on this 4 s run, errors ≤ 0.07 % (m, Izz), 0.08 % (fs), 0.21 % (fv),
+#: |error|/σ ≤ 1.1. The two biases found: with the former 0.005 m/s min speed fs2 came out
+#: −3.0 % at −8.6 σ and fv2 +10.4 % at +6.5 σ; following the first branch of the mode
+#: (as identify did) m came out −0.012 kg and the model was refused
 TOL_INERTIAL, TOL_FRICTION, Z_95 = 0.02, 0.05, 1.96
 
 
@@ -112,12 +114,14 @@ def rpr_recording():
 
 def test_3rpr_identification_meets_the_issue_targets_on_the_pinocchio_plant(rpr_recording):
     """identify with its defaults (the 3-RPR has no declared base set: its non-zero masses,
-    inertias and friction, m, Izz, fs1-3, fv1-3) on the recording: each value within the
-    targets of the plant's truth it never saw, each 95 % interval covering it."""
+    inertias and friction, m, Izz, fs1-3, fv1-3) on the recording, which starts where the
+    DGM has three branches of the assembly mode: each value within the targets of the
+    plant's truth it never saw, each 95 % interval covering it."""
     from pkmcross.identification import identify
     m, rec, truth = rpr_recording
     idn = identify(rec, m)
     assert idn.names == ("m", "Izz", "fs1", "fs2", "fs3", "fv1", "fv2", "fv3")
+    assert idn.config["start_branches"] == 3
     for k in idn.names:
         err = idn.parameters[k] - truth[k]
         tol = TOL_INERTIAL if k in ("m", "Izz") else TOL_FRICTION

@@ -34,6 +34,10 @@ def add_parser(sub):
     p.add_argument("--exclude-near-singular", type=float, default=0.05, metavar="EPS",
                    help="reject samples with 1/κ(A) or 1/κ(J_d) below EPS, in [0, 1) "
                    "(default 0.05)")
+    p.add_argument("--initial-pose", default=None, metavar="X,Y[,PHI]",
+                   help="the platform near its pose at the start of the recording (m, rad): "
+                   "picks the DGM branch when the assembly mode has several (the 3-RPR); "
+                   "default: each branch is followed and the one the torques fit best kept")
     p.add_argument("--assembly-mode", type=int, default=1, choices=(-1, 1),
                    help="the recording's assembly mode (sign of det A; default +1)")
     p.add_argument("--cutoff", type=float, default=20.0, metavar="HZ",
@@ -64,6 +68,17 @@ def check(args):
     integer("--seed", args.seed, lo=0)
     entry = robots.get(args.robot)
     mech = entry.build()
+    args.initial_pose_values = None
+    if args.initial_pose is not None:
+        try:
+            vals = [float(v) for v in args.initial_pose.split(",")]
+        except ValueError:
+            vals = []
+        if len(vals) != mech.n_dof or not all(math.isfinite(v) for v in vals):
+            raise UsageError(f"--initial-pose {args.initial_pose!r}: expected {mech.n_dof} "
+                             f"finite comma-separated numbers ({', '.join(mech.coordinate_names)}"
+                             f"; m, rad)")
+        args.initial_pose_values = vals
     from pkmcross.identification.params import declaration_of
     decl = declaration_of(mech)
     names = None
@@ -101,7 +116,8 @@ def run(args) -> int:
         idn = identify(rec, mech, names, assembly_mode=args.assembly_mode, cutoff_hz=args.cutoff,
                        eps=args.exclude_near_singular, min_speed=args.min_speed,
                        max_condition=args.max_condition, seed=args.seed,
-                       torque_hold=not args.torque_sampled, robot_name=entry.name)
+                       torque_hold=not args.torque_sampled,
+                       initial_pose=args.initial_pose_values, robot_name=entry.name)
         rd.stage("writing")
         data = idn.to_json()
         data["config"]["data"] = str(args.data)

@@ -158,11 +158,16 @@ def identify(recording: Recording, mechanism, parameters=None, *, assembly_mode:
              min_speed=None,
              max_condition: float = DEFAULTS["max_condition"], seed: int = 0,
              filter_torque: bool = False, reversal_s=None, torque_hold: bool = True,
-             robot_name: str | None = None) -> Identification:
+             initial_pose=None, robot_name: str | None = None) -> Identification:
     """Identify the dynamic parameters ``parameters`` (declared names; default the
     declaration's base set) of ``mechanism`` (its geometry and other parameters are taken
     as known) from ``recording`` by IDIM-LS (see the module docstring). ``seed`` draws the
-    random states of the base-parameter QR. Raises :class:`IdentificationError` for a
+    random states of the base-parameter QR. ``initial_pose`` (n,): the platform near its
+    pose at the first sample kept; without it, when the DGM has several branches in
+    ``assembly_mode`` there (the 3-RPR can have three), each is followed and the one whose
+    ordinary least-squares residual is smallest is kept (a wrong branch is a wrong model:
+    measured on a 3-RPR recording, Izz came out −0.0027 kg·m² for a truth of +0.0028).
+    Raises :class:`IdentificationError` for a
     recording too short or too poor, and for a physically inconsistent result."""
     reg = Regressor(mechanism, parameters)
     n, p = reg.n, len(reg.names)
@@ -202,12 +207,25 @@ def identify(recording: Recording, mechanism, parameters=None, *, assembly_mode:
         raise IdentificationError(f"{recording.source}: {len(t)} samples left after the filter's "
                                   f"edges and decimation; expected at least {2 * p}: record "
                                   "longer")
-    W, T0, X, ikA, ikJ = reg.stack(q, v, a, assembly_mode, rows_of=lines)
-    near = (ikA < eps) | (ikJ < eps)
     slow = np.abs(v) < min_speed                                    # (K, n)
     if reversal_s is None:
         reversal_s = 2.0 / cutoff_hz
     slow |= _near_reversal(t, v, reversal_s)
+    starts = _start_poses(mechanism, q[0], assembly_mode, initial_pose)
+    best, failure = None, None
+    for x_start in starts:       # each DGM branch of the mode at the first sample
+        try:
+            st = reg.stack(q, v, a, assembly_mode, rows_of=lines, x_start=x_start)
+        except InputError as e:
+            failure = e
+            continue
+        score = _branch_score(st, tau, ~((st[3] < eps) | (st[4] < eps))[:, None] & ~slow)
+        if best is None or score < best[0]:
+            best = (score, st)
+    if best is None:
+        raise failure
+    W, T0, X, ikA, ikJ = best[1]
+    near = (ikA < eps) | (ikJ < eps)
     used = ~near[:, None] & ~slow
     r_j = used.sum(axis=0)
     if np.any(r_j <= p):
@@ -245,6 +263,7 @@ def identify(recording: Recording, mechanism, parameters=None, *, assembly_mode:
                   filter_torque=bool(filter_torque), torque_hold=bool(torque_hold),
                   max_condition=float(max_condition), seed=int(seed),
                   parameters=list(reg.names), rate_hz=recording.rate_hz,
+                  initial_pose=X[0].tolist(), start_branches=len(starts),
                   samples_in_file=int(len(recording.t)), held=dict(
                       {k: reg.values[k] for k in reg.values if k not in reg.names}))
     return Identification(
@@ -256,6 +275,35 @@ def identify(recording: Recording, mechanism, parameters=None, *, assembly_mode:
                   "samples_after_filter": int(len(t))},
         config=config, t=t, tau=tau, tau_model=tau_model, used=used,
         units={k: reg.units[k] for k in reg.names}, base=list(base), regrouped=regrouped)
+
+
+def _start_poses(mechanism, qa0, assembly_mode, initial_pose):
+    """The candidate poses at the first sample: ``initial_pose`` alone when given, else
+    every DGM branch of ``assembly_mode`` at ``qa0`` (one None when the DGM finds none: the
+    stack then names the sample)."""
+    if initial_pose is not None:
+        x = np.asarray(initial_pose, float)
+        if x.shape != (mechanism.n_dof,) or not np.all(np.isfinite(x)):
+            raise InputError(f"initial_pose must be {mechanism.n_dof} finite numbers, got "
+                             f"{np.asarray(initial_pose).tolist()}")
+        return [x]
+    try:
+        br = [b for b in mechanism.dgm_branches(qa0)
+              if mechanism.assembly_mode(b, qa0) == assembly_mode]
+    except (InputError, ValueError):
+        br = []
+    return br or [None]
+
+
+def _branch_score(stacked, tau, used) -> float:
+    """RMS residual of the ordinary least squares over the rows ``used`` (K, n) of a
+    stacked regressor (W, τ₀, …): how well this branch's model explains the torques."""
+    W, T0 = stacked[0], stacked[1]
+    if used.sum() <= W.shape[2]:
+        return np.inf
+    A, y = W[used], (tau - T0)[used]
+    chi = np.linalg.lstsq(A, y, rcond=None)[0]
+    return float(np.sqrt(np.mean((y - A @ chi) ** 2)))
 
 
 def _near_reversal(t, v, window) -> np.ndarray:

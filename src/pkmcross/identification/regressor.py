@@ -137,11 +137,11 @@ class Regressor:
         tau0 = taus[0]
         return np.stack([t - tau0 for t in taus[1:]], axis=1), tau0
 
-    def stack(self, qa, qa_dot, qa_ddot, assembly_mode, rows_of=None):
+    def stack(self, qa, qa_dot, qa_ddot, assembly_mode, rows_of=None, x_start=None):
         """The regressor over samples (N, n) each: W (N, n, p), τ₀ (N, n), the platform
         poses x (N, n), 1/κ(A) (N,) and 1/κ(J_d) (N,). The first sample's pose is the DGM
-        branch of ``assembly_mode``, the next ones the branch of that mode nearest the
-        previous pose. A sample that cannot be assembled is refused, naming it (its row in
+        branch of ``assembly_mode`` (nearest ``x_start`` when given, else the first the DGM
+        lists), the next ones the branch of that mode nearest the previous pose. A sample that cannot be assembled is refused, naming it (its row in
         ``rows_of`` when given: the line of the recording)."""
         N = len(qa)
         W = np.empty((N, self.n, len(self.names)))
@@ -149,7 +149,7 @@ class Regressor:
         X = np.empty((N, self.n))
         ikA = np.empty(N)
         ikJ = np.empty(N)
-        prev = None
+        prev = None if x_start is None else np.asarray(x_start, float)
         for i in range(N):
             try:
                 s, kin, xdd, qdd, ikA[i], ikJ[i] = self.complete(qa[i], qa_dot[i], qa_ddot[i],
