@@ -1,9 +1,10 @@
 """Validation of the identification (issue 24, item 5) against a truth it is not given.
 
-Run: python benchmarks/study_identify.py [--seeds N] [--duration S] [--out DIR]
+Run: python benchmarks/study_identify.py [--robot NAME] [--seeds N] [--duration S] [--out DIR]
      python benchmarks/study_identify.py --replot DIR/study_identify.json
 
-For each seed s = 0 … N−1 (the LS2N five-bar):
+For each seed s = 0 … N−1 (``--robot``: the LS2N five-bar by default; ``3rpr`` with
+``--min-inv-kappa 0.1``, its designs reaching 1/κ ≈ 0.19):
 
 1. the plant's truth: every non-zero dynamic parameter of the model times 1 + U(−0.3, 0.3)
    (:func:`pkmcross.identification.simulate.perturbed_parameters`, seed s);
@@ -12,13 +13,13 @@ For each seed s = 0 … N−1 (the LS2N five-bar):
    with that truth, read by the trial encoders (17 bits, 2e-5 rad noise, seed s);
 3. ``identify`` with its defaults: the identified values, their Gautier σ and whether the
    95 % interval ±1.96 σ covers the truth;
-4. the Table 2 round trip (paper_table2) on the same Pinocchio plant with the trial
+4. (the five-bar only: the case is its own) the Table 2 round trip (paper_table2) on the same Pinocchio plant with the trial
    encoders, driven by the singularity-robust CTC (eq. 18) with (a) the true model, (b) the
    identified model, (c) the nominal (default) model: peak joint error and whether both
    crossings succeed.
 
 Writes DIR/study_identify.json (every number, per seed, with the settings) and the figures
-DIR/identify_errors.png (relative error per parameter and seed, with the 2 % / 5 % targets)
+DIR/identify_errors.png (``_3rpr`` appended to each name for another robot) (relative error per parameter and seed, with the 2 % / 5 % targets)
 and DIR/identify_roundtrip.png (peak error of the round trip, identified vs true model).
 Targets (issue 24): inertial parameters within 2 %, friction within 5 %, coverage ≥ 90 %,
 identified-model peak error within 10 % of the true model's.
@@ -59,6 +60,9 @@ def round_trip(entry, model, truth_mech, ref, seed):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--robot", default="five-bar", help="a robot of the registry")
+    ap.add_argument("--min-inv-kappa", type=float, default=0.2,
+                    help="the excitation's margin to singularities (excite's flag)")
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--out", default="docs/images/identify")
@@ -67,12 +71,14 @@ def main(argv=None):
     a = ap.parse_args(argv)
     if a.replot:
         return replot(a.replot)
-    entry = robots.get("five-bar")
+    entry = robots.get(a.robot)
     mech = entry.build()
+    five_bar = entry.name == "five-bar"
+    tag = "" if five_bar else "_" + entry.name.replace("-", "")
     t0 = time.perf_counter()
-    design = design_excitation(mech, a.duration, seed=0)
+    design = design_excitation(mech, a.duration, seed=0, min_inv_kappa=a.min_inv_kappa)
     ref_x = design.reference
-    ref_t2 = paper_table2(mech)
+    ref_t2 = paper_table2(mech) if five_bar else None
     rows = []
     for s in range(a.seeds):
         ts = time.perf_counter()
@@ -89,7 +95,8 @@ def main(argv=None):
             err = idn.parameters[k] - tv
             row["error"][k] = err / abs(tv) if tv else err          # relative, or N·m at 0
             row["covered"][k] = bool(abs(err) <= 1.96 * idn.std[k])
-        for label, model in (("true", true_mech), ("identified", id_mech), ("nominal", mech)):
+        for label, model in ((("true", true_mech), ("identified", id_mech), ("nominal", mech))
+                             if five_bar else ()):
             pe, ok = round_trip(entry, model, true_mech, ref_t2, s)
             row[f"peak_error_{label}"] = pe
             row[f"crossings_ok_{label}"] = ok
@@ -98,7 +105,11 @@ def main(argv=None):
         print(f"seed {s}: max |rel err| inertial "
               f"{max(abs(row['error'][k]) for k in idn.names if idn.units[k] in INERTIAL):.3%}"
               f", friction {max(abs(row['error'][k]) for k in idn.names if idn.units[k] not in INERTIAL and truth.get(k, 0)):.3%}"
-              f", covered {sum(row['covered'].values())}/{len(idn.names)}, peak error "
+              f", covered {sum(row['covered'].values())}/{len(idn.names)}"
+              f" ({row['seconds']:.0f} s)", flush=True)
+        if not five_bar:
+            continue
+        print(f"  peak error "
               f"true {np.degrees(row['peak_error_true']):.3f}° identified "
               f"{np.degrees(row['peak_error_identified']):.3f}° nominal "
               f"{np.degrees(row['peak_error_nominal']):.3f}°, crossings "
@@ -117,21 +128,23 @@ def main(argv=None):
             "max_abs_error": float(np.max(np.abs(e))), "median_abs_error": float(np.median(np.abs(e))),
             "coverage": float(np.mean([r["covered"][k] for r in rows]))}
     cov_all = float(np.mean([v for r in rows for v in r["covered"].values()]))
-    ratio = np.array([r["peak_error_identified"] / r["peak_error_true"] for r in rows])
-    summary.update(coverage_all=cov_all, peak_ratio_max=float(ratio.max()),
-                   peak_ratio_median=float(np.median(ratio)),
-                   crossings_ok={lab: int(sum(r[f"crossings_ok_{lab}"] for r in rows))
-                                 for lab in ("true", "identified", "nominal")})
+    summary.update(robot=entry.name, coverage_all=cov_all)
+    if five_bar:
+        ratio = np.array([r["peak_error_identified"] / r["peak_error_true"] for r in rows])
+        summary.update(peak_ratio_max=float(ratio.max()),
+                       peak_ratio_median=float(np.median(ratio)),
+                       crossings_ok={lab: int(sum(r[f"crossings_ok_{lab}"] for r in rows))
+                                     for lab in ("true", "identified", "nominal")})
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "study_identify.json").write_text(json.dumps({"summary": summary, "rows": rows,
+    (out / f"study_identify{tag}.json").write_text(json.dumps({"summary": summary, "rows": rows,
                                                          "excitation": design.config},
                                                         indent=1))
-    figures(rows, names, unit, out)
+    figures(rows, names, unit, out, entry, a.duration, tag)
     print(json.dumps(summary, indent=1))
 
 
-def figures(rows, names, unit, out):
+def figures(rows, names, unit, out, entry, duration, tag=""):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -157,11 +170,16 @@ def figures(rows, names, unit, out):
         else:
             ax.set_title("zoomed on the errors (blue: inertial, orange: friction)", fontsize=9)
             ax.set_ylabel("identified − true (% of true)")
-    fig.suptitle(f"identification error over {len(rows)} seeds (Pinocchio plant, every "
-                 "parameter off by up to ±30 %, 17-bit encoders, 20 s at 1 kHz)", fontsize=10)
+    sensor = ("17-bit encoders" if entry.trial_sensor.counts_per_rev
+              else f"{entry.trial_sensor.noise_std * 1e6:g} µm scales")
+    fig.suptitle(f"{entry.title}: identification error over {len(rows)} seeds (Pinocchio "
+                 f"plant, every parameter off by up to ±30 %, {sensor}, {duration:g} s at "
+                 "1 kHz)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(out / "identify_errors.png", dpi=120)
+    fig.savefig(out / f"identify_errors{tag}.png", dpi=120)
     plt.close(fig)
+    if "peak_error_true" not in rows[0]:
+        return
     pt = np.degrees([r["peak_error_true"] for r in rows])
     pi = np.degrees([r["peak_error_identified"] for r in rows])
     pn = np.degrees([r["peak_error_nominal"] for r in rows])
@@ -193,8 +211,11 @@ def replot(path):
     from pkmcross.identification.regressor import Regressor
     d = json.loads(Path(path).read_text())
     rows = d["rows"]
-    unit = Regressor(robots.get("five-bar").build()).units
-    figures(rows, list(rows[0]["identified"]), unit, Path(path).parent)
+    entry = robots.get(d["summary"].get("robot", "five-bar"))
+    unit = Regressor(entry.build()).units
+    tag = "" if entry.name == "five-bar" else "_" + entry.name.replace("-", "")
+    figures(rows, list(rows[0]["identified"]), unit, Path(path).parent, entry,
+            d["summary"]["duration_s"], tag)
 
 
 if __name__ == "__main__":

@@ -28,7 +28,7 @@ import numpy as np
 
 from pkmcross.core.errors import InputError, NumericalError
 from pkmcross.identification.estimate import MIN_SPEED
-from pkmcross.identification.regressor import Regressor, random_pose
+from pkmcross.identification.regressor import Regressor, pose_near, random_pose
 from pkmcross.model.mechanism import State
 from pkmcross.reference.base import Reference
 
@@ -98,21 +98,9 @@ class FourierReference(Reference):
         self._guide = (tg, xg)
 
     def _pose(self, qa, previous):
-        """The pose at ``qa`` of the assembly mode's branch nearest ``previous``: continued
-        from ``previous`` (the mechanism's ``dgm_consistent``: Gauss–Newton on the 3-RPR,
-        cheaper than its every-branch polynomial solve) when that assembles ``qa``
-        exactly, in the assembly mode, within 0.01 (weighted) of ``previous``; else the
-        full DGM."""
-        m = self.mechanism
-        if previous is not None:
-            try:
-                x, used = m.dgm_consistent(qa, previous)
-                if (np.array_equal(used, qa) and m.branch_distance(x, previous) < 1e-2
-                        and m.assembly_mode(x, qa) == self.assembly_mode):
-                    return np.asarray(x, float)
-            except (InputError, ValueError, np.linalg.LinAlgError):
-                pass
-        return m.dgm(qa, assembly_mode=self.assembly_mode, previous=previous)
+        """The pose at ``qa`` of the assembly mode's branch nearest ``previous``
+        (:func:`~pkmcross.identification.regressor.pose_near`: continued when it can be)."""
+        return pose_near(self.mechanism, qa, self.assembly_mode, previous)
 
     @property
     def t_start(self) -> float:

@@ -32,11 +32,29 @@ from pkmcross.model.derive import derive
 from pkmcross.model.idm import torque_classical
 from pkmcross.model.mechanism import State
 
-__all__ = ["BASE_TOL", "Regressor", "base_parameters", "default_parameters", "random_states"]
+__all__ = ["BASE_TOL", "Regressor", "base_parameters", "default_parameters", "pose_near",
+           "random_states"]
 
 #: a column of the (column-normalised) random-state regressor whose pivot |R_kk| is below
 #: this fraction of the first one is a combination of the others (rounding gives ~1e-15)
 BASE_TOL = 1e-8
+
+
+def pose_near(mechanism, qa, assembly_mode, previous):
+    """The pose at ``qa`` of the DGM branch of ``assembly_mode`` nearest ``previous``:
+    continued from ``previous`` by the mechanism's ``dgm_consistent`` (Gauss–Newton on the
+    3-RPR and the 3-RRR: 1 ms against 54 ms for the 3-RRR's every-branch DGM) when that
+    assembles ``qa`` exactly, in the assembly mode, within 0.01 (weighted) of ``previous``;
+    else the full DGM (the first branch of the mode when ``previous`` is None)."""
+    if previous is not None:
+        try:
+            x, used = mechanism.dgm_consistent(qa, previous)
+            if (np.array_equal(used, qa) and mechanism.branch_distance(x, previous) < 1e-2
+                    and mechanism.assembly_mode(x, qa) == assembly_mode):
+                return np.asarray(x, float)
+        except (InputError, ValueError, np.linalg.LinAlgError):
+            pass
+    return mechanism.dgm(qa, assembly_mode=assembly_mode, previous=previous)
 
 
 def _inv_cond(M: np.ndarray) -> float:
@@ -115,7 +133,7 @@ class Regressor:
         q̈d = J_d⁻¹(J_x ẍ − J_a q̈a + d) (eqs. 26, 27)."""
         m, model = self.mechanism, self._models[0]
         qa = np.asarray(qa, float)
-        x = m.dgm(qa, assembly_mode=assembly_mode, previous=previous)
+        x = pose_near(m, qa, assembly_mode, previous)
         qd = m.passive(x, qa)
         nd = len(qd)
         k0 = model.kinematics(State(qa, qd, x, np.zeros(self.n), np.zeros(nd),
