@@ -384,10 +384,15 @@ def _check_consistent(reg, params, stds, source):
         unit = reg.units[k]
         v, s = params[k], stds[k]
         if unit in ("kg", "kg·m²") and not v > 0:
+            hint = (f"its 95 % interval reaches {v + 1.96 * s:.3g} {unit} > 0: the recording "
+                    "cannot tell it from 0 — if it is 0 (or negligible) in your robot, leave "
+                    "it out of --parameters (the model then keeps its value), or excite the "
+                    "robot more" if v + 1.96 * s > 0 else
+                    "check the recording's units and signs, or excite the robot more")
             raise IdentificationError(
                 f"{source}: parameter {k!r} = {v:.6g} {unit} (95 % interval ± {1.96 * s:.3g}) is "
-                "not physically consistent: a mass or inertia must be > 0; no model is given — "
-                "check the recording's units and signs, or excite the robot more")
+                f"not physically consistent: a mass or inertia must be > 0; no model is given — "
+                f"{hint}")
         if k in nonneg and v < 0:
             raise IdentificationError(
                 f"{source}: parameter {k!r} = {v:.6g} {unit} (95 % interval ± {1.96 * s:.3g}) is "
