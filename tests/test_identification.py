@@ -225,6 +225,9 @@ def test_identify_cli_refuses_bad_input_in_one_line(tmp_path, capsys):
     assert main(["identify", str(bad), "--robot", "five-bar", "--initial-pose", "0,nan",
                  "--out", str(out)]) == 2
     assert "--initial-pose '0,nan': expected 2 finite" in capsys.readouterr().err
+    assert main(["excite", "--robot", "five-bar", "--duration", "5", "--parameters",
+                 "zz11,c99", "--out", str(out)]) == 2
+    assert "['c99'] not dynamic parameters" in capsys.readouterr().err
     assert main(["excite", "--robot", "five-bar", "--duration", "1", "--out", str(out)]) == 2
     assert "--duration must lie in [2, 600]" in capsys.readouterr().err
     assert main(["excite", "--robot", "five-bar", "--duration", "5", "--rate", "500",

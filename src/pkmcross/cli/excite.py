@@ -41,6 +41,9 @@ def add_parser(sub):
     p.add_argument("--out", default="out", metavar="DIR", help=OUT_HELP)
     p.add_argument("--harmonics", type=int, default=5, metavar="K",
                    help="harmonics of the series, in [1, 20] (default 5)")
+    p.add_argument("--parameters", default=None, metavar="LIST",
+                   help="comma-separated dynamic parameters the excitation is designed for "
+                   "(default: identify's default set); give identify the same list")
     p.add_argument("--min-inv-kappa", type=float, default=0.2, metavar="K",
                    help="the smallest 1/κ of A (and J_d) the excitation may reach, in (0, 0.5) "
                         "(default 0.2; the 3-RPR's designs reach about 0.195: give 0.1)")
@@ -70,6 +73,8 @@ def check(args):
     real("--plant-error-fraction", args.plant_error_fraction, lo=0.0, hi=0.9)
     real("--rate", args.rate, lo=100.0, hi=10000.0, unit="Hz")
     entry = robots.get(args.robot)
+    from pkmcross.cli.identify import parameter_list
+    args.parameter_names = parameter_list(args.parameters, entry.build(), args.robot)
     if args.plant not in entry.plants:
         raise UsageError(f"--plant must be one of {list(entry.plants)} for the {entry.title}, "
                          f"got {args.plant!r}")
@@ -95,7 +100,8 @@ def run(args) -> int:
     with rd.open():
         rd.stage("designing")
         try:
-            d = design_excitation(mech, args.duration, harmonics=args.harmonics,
+            d = design_excitation(mech, args.duration, parameters=args.parameter_names,
+                                  harmonics=args.harmonics,
                                   assembly_mode=args.assembly_mode, seed=args.seed,
                                   min_inv_kappa=args.min_inv_kappa,
                                   progress=lambda f: bar("design", f))

@@ -79,17 +79,23 @@ def check(args):
                              f"finite comma-separated numbers ({', '.join(mech.coordinate_names)}"
                              f"; m, rad)")
         args.initial_pose_values = vals
+    return entry, mech, parameter_list(args.parameters, mech, args.robot)
+
+
+def parameter_list(text, mech, robot):
+    """The names of ``--parameters`` (comma-separated), None when not given; a name that is
+    not a dynamic parameter of the robot is refused (UsageError naming it)."""
+    if text is None:
+        return None
     from pkmcross.identification.params import declaration_of
     decl = declaration_of(mech)
-    names = None
-    if args.parameters is not None:
-        names = [s.strip() for s in args.parameters.split(",") if s.strip()]
-        dyn = [q.name for q in decl.parameters if q.kind == "dynamic"]
-        bad = [k for k in names if k not in dyn]
-        if not names or bad:
-            raise UsageError(f"--parameters {args.parameters!r}: {bad or 'empty'} not dynamic "
-                             f"parameters of {args.robot}; expected some of {dyn}")
-    return entry, mech, names
+    names = [s.strip() for s in text.split(",") if s.strip()]
+    dyn = [q.name for q in decl.parameters if q.kind == "dynamic"]
+    bad = [k for k in names if k not in dyn]
+    if not names or bad:
+        raise UsageError(f"--parameters {text!r}: {bad or 'empty'} not dynamic "
+                         f"parameters of {robot}; expected some of {dyn}")
+    return names
 
 
 def read_recording(path, n_dof):
