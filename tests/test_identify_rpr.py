@@ -127,3 +127,33 @@ def test_3rpr_identification_meets_the_issue_targets_on_the_pinocchio_plant(rpr_
         tol = TOL_INERTIAL if k in ("m", "Izz") else TOL_FRICTION
         assert abs(err) <= tol * truth[k], (k, idn.parameters[k], truth[k])
         assert abs(err) <= Z_95 * idn.std[k], (k, err / idn.std[k])
+
+
+def test_the_3rpr_model_and_its_pinocchio_plant_agree_with_massive_legs():
+    """No drift between the declaration and the plant's leg bodies: with stator inertias,
+    slider masses and an off-centroid platform centre of mass (zero in the IPC defaults),
+    τ = W χ + τ₀ of every mass, inertia and friction (m_slider3 included) reproduces the
+    exact-sign Pinocchio plant's forces at regular random states (measured ≤ 1.3e-13 N)."""
+    from pkmcross.model.robots.three_rpr.model import ThreeRPR
+    tm = ThreeRPR.ipc(c=(0.05, 0.02), Izz=4e-3, I_leg=(1e-3, 2e-3, 3e-3),
+                      m_slider=(0.1, 0.2, 0.3))
+    reg = Regressor(tm, ["m", "Izz", "fs1", "fs2", "fs3", "fv1", "fv2", "fv3", "I_leg1",
+                         "I_leg2", "I_leg3", "m_slider1", "m_slider2", "m_slider3"])
+    chi = np.array([reg.values[k] for k in reg.names])
+    plant = PinocchioThreeRPR(tm, coulomb_velocity=0.0)
+    rng = np.random.default_rng(5)
+    done = 0
+    while done < 8:
+        pose = random_pose(tm, rng)
+        if pose is None:
+            continue
+        x, qa = pose
+        mode = tm.assembly_mode(x, qa)
+        if min(reg.complete(qa, np.zeros(3), np.zeros(3), mode, previous=x)[4:]) < 0.1:
+            continue
+        qa_dot = rng.normal(size=3) * 0.1
+        tau = rng.normal(size=3) * 5.0
+        qa_ddot, _, _ = plant.accelerations(plant.initial_state(x, qa, qa_dot=qa_dot), tau)
+        s, kin, xdd, qdd, *_ = reg.complete(qa, qa_dot, qa_ddot, mode, previous=x)
+        assert np.abs(reg.torque(chi, s, kin, qa_ddot, xdd, qdd) - tau).max() <= 1e-9
+        done += 1
