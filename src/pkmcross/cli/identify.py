@@ -34,13 +34,17 @@ def add_parser(sub):
     p.add_argument("--exclude-near-singular", type=float, default=0.05, metavar="EPS",
                    help="reject samples with 1/κ(A) or 1/κ(J_d) below EPS, in [0, 1) "
                    "(default 0.05)")
+    p.add_argument("--initial-pose", default=None, metavar="X,Y[,PHI]",
+                   help="the platform near its pose at the start of the recording (m, rad): "
+                   "picks the DGM branch when the assembly mode has several (the 3-RPR); "
+                   "default: each branch is followed and the one the torques fit best kept")
     p.add_argument("--assembly-mode", type=int, default=1, choices=(-1, 1),
                    help="the recording's assembly mode (sign of det A; default +1)")
     p.add_argument("--cutoff", type=float, default=20.0, metavar="HZ",
                    help="low-pass cut-off of the positions, Hz (default 20)")
     p.add_argument("--min-speed", type=float, default=None, metavar="V",
                    help="reject a joint's equations where it moves slower than V (rad/s or "
-                   "m/s; default 0.05 rad/s for a revolute joint, 0.005 m/s for a prismatic "
+                   "m/s; default 0.05 rad/s for a revolute joint, 0.05 m/s for a prismatic "
                    "one): the sign of its Coulomb friction is ambiguous there")
     p.add_argument("--torque-sampled", action="store_true",
                    help="the torques are sampled at their row's time (a current sensor); "
@@ -64,17 +68,34 @@ def check(args):
     integer("--seed", args.seed, lo=0)
     entry = robots.get(args.robot)
     mech = entry.build()
+    args.initial_pose_values = None
+    if args.initial_pose is not None:
+        try:
+            vals = [float(v) for v in args.initial_pose.split(",")]
+        except ValueError:
+            vals = []
+        if len(vals) != mech.n_dof or not all(math.isfinite(v) for v in vals):
+            raise UsageError(f"--initial-pose {args.initial_pose!r}: expected {mech.n_dof} "
+                             f"finite comma-separated numbers ({', '.join(mech.coordinate_names)}"
+                             f"; m, rad)")
+        args.initial_pose_values = vals
+    return entry, mech, parameter_list(args.parameters, mech, args.robot)
+
+
+def parameter_list(text, mech, robot):
+    """The names of ``--parameters`` (comma-separated), None when not given; a name that is
+    not a dynamic parameter of the robot is refused (UsageError naming it)."""
+    if text is None:
+        return None
     from pkmcross.identification.params import declaration_of
     decl = declaration_of(mech)
-    names = None
-    if args.parameters is not None:
-        names = [s.strip() for s in args.parameters.split(",") if s.strip()]
-        dyn = [q.name for q in decl.parameters if q.kind == "dynamic"]
-        bad = [k for k in names if k not in dyn]
-        if not names or bad:
-            raise UsageError(f"--parameters {args.parameters!r}: {bad or 'empty'} not dynamic "
-                             f"parameters of {args.robot}; expected some of {dyn}")
-    return entry, mech, names
+    names = [s.strip() for s in text.split(",") if s.strip()]
+    dyn = [q.name for q in decl.parameters if q.kind == "dynamic"]
+    bad = [k for k in names if k not in dyn]
+    if not names or bad:
+        raise UsageError(f"--parameters {text!r}: {bad or 'empty'} not dynamic "
+                         f"parameters of {robot}; expected some of {dyn}")
+    return names
 
 
 def read_recording(path, n_dof):
@@ -101,7 +122,8 @@ def run(args) -> int:
         idn = identify(rec, mech, names, assembly_mode=args.assembly_mode, cutoff_hz=args.cutoff,
                        eps=args.exclude_near_singular, min_speed=args.min_speed,
                        max_condition=args.max_condition, seed=args.seed,
-                       torque_hold=not args.torque_sampled, robot_name=entry.name)
+                       torque_hold=not args.torque_sampled,
+                       initial_pose=args.initial_pose_values, robot_name=entry.name)
         rd.stage("writing")
         data = idn.to_json()
         data["config"]["data"] = str(args.data)

@@ -32,11 +32,29 @@ from pkmcross.model.derive import derive
 from pkmcross.model.idm import torque_classical
 from pkmcross.model.mechanism import State
 
-__all__ = ["BASE_TOL", "Regressor", "base_parameters", "default_parameters", "random_states"]
+__all__ = ["BASE_TOL", "Regressor", "base_parameters", "default_parameters", "pose_near",
+           "random_states"]
 
 #: a column of the (column-normalised) random-state regressor whose pivot |R_kk| is below
 #: this fraction of the first one is a combination of the others (rounding gives ~1e-15)
 BASE_TOL = 1e-8
+
+
+def pose_near(mechanism, qa, assembly_mode, previous):
+    """The pose at ``qa`` of the DGM branch of ``assembly_mode`` nearest ``previous``:
+    continued from ``previous`` by the mechanism's ``dgm_consistent`` (Gauss–Newton on the
+    3-RPR and the 3-RRR: 1 ms against 54 ms for the 3-RRR's every-branch DGM) when that
+    assembles ``qa`` exactly, in the assembly mode, within 0.01 (weighted) of ``previous``;
+    else the full DGM (the first branch of the mode when ``previous`` is None)."""
+    if previous is not None:
+        try:
+            x, used = mechanism.dgm_consistent(qa, previous)
+            if (np.array_equal(used, qa) and mechanism.branch_distance(x, previous) < 1e-2
+                    and mechanism.assembly_mode(x, qa) == assembly_mode):
+                return np.asarray(x, float)
+        except (InputError, ValueError, np.linalg.LinAlgError):
+            pass
+    return mechanism.dgm(qa, assembly_mode=assembly_mode, previous=previous)
 
 
 def _inv_cond(M: np.ndarray) -> float:
@@ -46,12 +64,15 @@ def _inv_cond(M: np.ndarray) -> float:
     return float(e[-1] / e[0]) if e[0] > 0 else 0.0
 
 
-def default_parameters(decl) -> list:
+def default_parameters(decl, values=None) -> list:
     """The parameters identified by default: the declaration's base set (``base=True``),
-    else its dynamic parameters that are not lengths (masses, inertias, friction) — of
-    which :class:`Regressor` keeps the base parameters (QR on random states)."""
+    else its dynamic parameters that are not lengths (masses, inertias, friction) and are
+    not zero in the model (``values``, name → value: the 3-RPR's massless legs are
+    declared with zero masses and inertias; ``--parameters`` adds them) — of which
+    :class:`Regressor` keeps the base parameters (QR on random states)."""
     base = [p.name for p in decl.parameters if p.base]
-    return base or [p.name for p in decl.parameters if p.kind == "dynamic" and p.unit != "m"]
+    return base or [p.name for p in decl.parameters if p.kind == "dynamic" and p.unit != "m"
+                    and (values is None or values.get(p.name, 1.0) != 0.0)]
 
 
 class Regressor:
@@ -68,7 +89,7 @@ class Regressor:
         dynamic = [p.name for p in decl.parameters if p.kind == "dynamic"]
         reduce = parameters is None and not any(p.base for p in decl.parameters)
         if parameters is None:
-            parameters = default_parameters(decl)
+            parameters = default_parameters(decl, self.values)
         parameters = list(parameters)
         if not parameters:
             raise InputError("no parameter to identify; expected at least one of "
@@ -112,7 +133,7 @@ class Regressor:
         q̈d = J_d⁻¹(J_x ẍ − J_a q̈a + d) (eqs. 26, 27)."""
         m, model = self.mechanism, self._models[0]
         qa = np.asarray(qa, float)
-        x = m.dgm(qa, assembly_mode=assembly_mode, previous=previous)
+        x = pose_near(m, qa, assembly_mode, previous)
         qd = m.passive(x, qa)
         nd = len(qd)
         k0 = model.kinematics(State(qa, qd, x, np.zeros(self.n), np.zeros(nd),
@@ -134,11 +155,11 @@ class Regressor:
         tau0 = taus[0]
         return np.stack([t - tau0 for t in taus[1:]], axis=1), tau0
 
-    def stack(self, qa, qa_dot, qa_ddot, assembly_mode, rows_of=None):
+    def stack(self, qa, qa_dot, qa_ddot, assembly_mode, rows_of=None, x_start=None):
         """The regressor over samples (N, n) each: W (N, n, p), τ₀ (N, n), the platform
         poses x (N, n), 1/κ(A) (N,) and 1/κ(J_d) (N,). The first sample's pose is the DGM
-        branch of ``assembly_mode``, the next ones the branch of that mode nearest the
-        previous pose. A sample that cannot be assembled is refused, naming it (its row in
+        branch of ``assembly_mode`` (nearest ``x_start`` when given, else the first the DGM
+        lists), the next ones the branch of that mode nearest the previous pose. A sample that cannot be assembled is refused, naming it (its row in
         ``rows_of`` when given: the line of the recording)."""
         N = len(qa)
         W = np.empty((N, self.n, len(self.names)))
@@ -146,7 +167,7 @@ class Regressor:
         X = np.empty((N, self.n))
         ikA = np.empty(N)
         ikJ = np.empty(N)
-        prev = None
+        prev = None if x_start is None else np.asarray(x_start, float)
         for i in range(N):
             try:
                 s, kin, xdd, qdd, ikA[i], ikJ[i] = self.complete(qa[i], qa_dot[i], qa_ddot[i],
