@@ -55,6 +55,9 @@ FIGURES = {
     "identify/identify_roundtrip.png": ("identify.md", (
         "python benchmarks/study_identify.py --seeds 20",),
         "docs/images/identify/identify_roundtrip.png"),
+    "identify/identify_errors_3rpr.png": ("identify.md", (
+        "python benchmarks/study_identify.py --robot 3rpr --min-inv-kappa 0.1 --seeds 10",),
+        "docs/images/identify/identify_errors_3rpr.png"),
 }
 
 

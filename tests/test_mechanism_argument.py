@@ -198,6 +198,7 @@ EXCEPTIONS = {
     **{("model/derive.py", f, "robot"): "a declaration, not a Mechanism"
        for f in ("Terms.__init__", "symbolic_terms", "cache_key", "Derived.__init__", "derive")},
     ("model/declaration.py", "evaluate", "robot"): "a declaration, not a Mechanism",
+    ("deploy/config.py", "angle_mask", "robot"): "a declaration, not a Mechanism",
     **{("model/derive_c.py", f, "robot"): "a declaration, not a Mechanism"
        for f in ("generate_c", "c_key", "c_source")},
 }

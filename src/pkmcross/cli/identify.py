@@ -82,19 +82,20 @@ def check(args):
     return entry, mech, parameter_list(args.parameters, mech, args.robot)
 
 
-def parameter_list(text, mech, robot):
+def parameter_list(text, mechanism, robot_name):
     """The names of ``--parameters`` (comma-separated), None when not given; a name that is
-    not a dynamic parameter of the robot is refused (UsageError naming it)."""
+    not a dynamic parameter of ``mechanism`` (robot ``robot_name``) is refused (UsageError
+    naming it)."""
     if text is None:
         return None
     from pkmcross.identification.params import declaration_of
-    decl = declaration_of(mech)
+    decl = declaration_of(mechanism)
     names = [s.strip() for s in text.split(",") if s.strip()]
     dyn = [q.name for q in decl.parameters if q.kind == "dynamic"]
     bad = [k for k in names if k not in dyn]
     if not names or bad:
         raise UsageError(f"--parameters {text!r}: {bad or 'empty'} not dynamic "
-                         f"parameters of {robot}; expected some of {dyn}")
+                         f"parameters of {robot_name}; expected some of {dyn}")
     return names
 
 
