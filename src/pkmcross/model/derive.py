@@ -333,6 +333,8 @@ def cached_module(name: str, key: str, make_source, force: bool = False):
                          f"(tried {[str(d) for d in dirs]}); set {CACHE_ENV}")
     spec = importlib.util.spec_from_file_location(f"pkmcross_derived_{name}_{key}", path)
     module = importlib.util.module_from_spec(spec)
+    # registered under its name: numba's on-disk cache re-imports a kernel's module by name
+    sys.modules[spec.name] = module
     spec.loader.exec_module(module)
     return module, path, written
 
@@ -393,10 +395,13 @@ def derive(robot: Robot, force: bool = False) -> Derived:
     return Derived(robot, module, path, key, time.perf_counter() - t0 if written else 0.0)
 
 
-def regenerate(robots: dict, names=(), out=None, err=None) -> int:
+def regenerate(robots: dict, names=(), out=None, err=None, load=None) -> int:
     """Regenerate the modules of ``robots`` (name → Robot; only ``names`` when given),
     saying where and how long on ``out`` (stdout); an unknown name is refused on ``err``
-    (stderr) with status 2. The command ``python -m pkmcross.model.robots.declared``."""
+    (stderr) with status 2. The command ``python -m pkmcross.model.robots.declared``.
+    ``load(robot, force=True)``: the generator (default :func:`derive`; the kernels'
+    :func:`pkmcross.model.derive_nb.nb_module`)."""
+    load = derive if load is None else load
     out = sys.stdout if out is None else out
     err = sys.stderr if err is None else err
     bad = [n for n in names if n not in robots]
@@ -404,6 +409,6 @@ def regenerate(robots: dict, names=(), out=None, err=None) -> int:
         print(f"unknown robot(s) {bad}; expected some of {sorted(robots)}", file=err)
         return 2
     for name in names or sorted(robots):
-        d = derive(robots[name], force=True)
+        d = load(robots[name], force=True)
         print(f"{name}: {d.path} ({d.seconds:.2f} s)", file=out)
     return 0

@@ -3,7 +3,8 @@
 ``python -m pkmcross.model.robots.declared [NAME ...]`` regenerates their numpy model terms
 (:func:`pkmcross.model.derive.regenerate`; all of them when no name is given);
 ``... --c DIR [NAME ...]`` writes their C model terms, the 3-RRR's too, to DIR
-(:func:`pkmcross.model.derive_c.write_c`).
+(:func:`pkmcross.model.derive_c.write_c`); ``... --nb [NAME ...]`` regenerates their numba
+kernel modules, the 3-RRR's too (:func:`pkmcross.model.derive_nb.regenerate_nb`).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import sys
 
 from pkmcross.model.derive import regenerate
 from pkmcross.model.derive_c import write_c
+from pkmcross.model.derive_nb import regenerate_nb
 from pkmcross.model.robots.five_bar.declaration import DECLARATION as FIVE_BAR
 from pkmcross.model.robots.five_bar_dyad.declaration import DECLARATION as FIVE_BAR_DYAD
 from pkmcross.model.robots.three_rpr.declaration import DECLARATION as THREE_RPR
@@ -36,7 +38,11 @@ def main(argv=None) -> int:
                                              f"with --c, all of {sorted(ALL)})")
     ap.add_argument("--c", metavar="DIR", help="write the generated C model terms "
                                                "(pkm_model.h, pkm_model_NAME.c) to DIR instead")
+    ap.add_argument("--nb", action="store_true", help="regenerate the generated numba kernel "
+                                                       "modules instead")
     a = ap.parse_args(argv)
+    if a.nb:
+        return regenerate_nb(ALL, a.names)
     if a.c:
         return write_c(ALL, a.names, a.c)
     return regenerate(DECLARED, a.names)

@@ -1,0 +1,244 @@
+"""The numba kernels generated from each declaration (issue 22 item 2b,
+:mod:`pkmcross.model.derive_nb`) held to the hand-written kernels (the five-bar, the dyad,
+the 3-RPR) and to the numpy oracle (the 3-RRR's DeclaredMechanism, whose geometric models
+and indicators are computed numerically from the declared closures by complex step).
+
+States: the seeded random consistent states of tests/test_declarations.py (every optional
+mass present, rates off the manifold for exact partials), its exactly singular states (type
+2, the dyad's LPJTS contact) and samples of the presets paper-table2, lpjts-demo and
+rpr-crossing; for the 3-RRR seeded random reachable states and its preset rrr-crossing.
+
+Tolerance: 1e-12 relative to each term's Frobenius norm (the same terms in another
+operation order; measured worst printed by the tests).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+from test_declarations import (DEFAULT, MASSIVE, preset_states, random_states,
+                               singular_states)
+
+from pkmcross.model.derive_nb import nb_module, params
+from pkmcross.model.mechanism import State
+from pkmcross.model.robots.declared import ALL
+
+#: generated vs hand-written / oracle, relative to the term's norm
+RTOL = 1e-12
+KIN = ("A", "B", "Jx", "Ja", "Jd", "b", "d")
+DYN = ("Ma", "ca", "Md", "cd", "Mx", "cx")
+HAND = ("five_bar", "five_bar_dyad", "three_rpr")
+
+
+@functools.cache
+def generated(name):
+    return nb_module(ALL[name]).module
+
+
+def rel(got, want) -> float:
+    got, want = np.asarray(got, float), np.asarray(want, float)
+    assert got.shape == want.shape
+    den = max(np.linalg.norm(want), np.linalg.norm(got))
+    return float(np.max(np.abs(got - want)) / den) if den > 0 else 0.0
+
+
+def _arrays(n, nd):
+    kin = [np.empty(s) for s in ((n, n), (n, n), (nd, n), (nd, n), (nd, nd), (n,), (nd,))]
+    dyn = [np.empty(s) for s in ((n, n + nd), (n,), (nd, n + nd), (nd,), (n, n), (n,))]
+    return kin, dyn
+
+
+def gen_terms(mod, p, s: State, v_c=0.0):
+    """Every generated term at s: dict name → array/float."""
+    n, nd = len(s.qa), len(s.qd)
+    kin, dyn = _arrays(n, nd)
+    args = (s.x, s.qa, s.qd, s.x_dot, s.qa_dot, s.qd_dot)
+    mod.kin(p, *args, *kin)
+    mod.dyn(p, *args, v_c, *dyn)
+    out = dict(zip(KIN, kin)) | dict(zip(DYN, dyn))
+    h, ha, fr = np.empty(n), np.empty(nd), np.empty(n)
+    mod.closures(p, s.x, s.qa, s.qd, h, ha)
+    mod.friction(p, s.qa_dot, v_c, fr)
+    out.update(h=h, ha=ha, friction=fr, type2=mod.type2_indicator(p, s.x, s.qa),
+               lpjts=mod.lpjts_indicator(p, s.x, s.qa, s.qd))
+    return out
+
+
+def hand_terms(mech, s: State, v_c=0.0):
+    """The hand-written kernels' terms at s (through mechanism_nb's dispatch)."""
+    from pkmcross.model import mechanism_nb as mk
+    mid, p = mk.spec(mech)
+    n, nd = mech.n_dof, mech.n_d
+    kin, dyn = _arrays(n, nd)
+    args = (s.x, s.qa, s.qd, s.x_dot, s.qa_dot, s.qd_dot)
+    mk.kin(mid, p, *args, *kin)
+    mk.dyn(mid, p, *args, v_c, *dyn)
+    out = dict(zip(KIN, kin)) | dict(zip(DYN, dyn))
+    h, ha, fr = np.empty(n), np.empty(nd), np.empty(n)
+    mk.closures(mid, p, s.x, s.qa, s.qd, h, ha)
+    mk.friction(mid, p, s.qa_dot, v_c, fr)
+    out.update(h=h, ha=ha, friction=fr, type2=mk.type2_indicator(mid, p, s.x, s.qa),
+               lpjts=mk.lpjts_indicator(mid, p, s.x, s.qa, s.qd))
+    return out
+
+
+def _off_manifold(s: State, rng):
+    """The state with passive rates off the manifold (every partial exercised)."""
+    return State(s.qa, s.qd, s.x, s.qa_dot, s.qd_dot + rng.normal(size=len(s.qd)), s.x_dot)
+
+
+def _lpjts_oracle(Jd):
+    """det J_d over the product of its column norms, numpy (DeclaredMechanism's definition)."""
+    nc = np.prod(np.linalg.norm(Jd, axis=0))
+    return float(np.linalg.det(Jd) / nc) if nc > 0 else 0.0
+
+
+def _states(name, robot, seed):
+    rng = np.random.default_rng(seed)
+    out = [("random", _off_manifold(s, rng)) for s, _ in random_states(name, robot, 60, seed)]
+    out += [(kind, s) for kind, s, _ in singular_states(name, robot)]
+    return out
+
+
+def compare_with_hand_written(name, robot, states, worst):
+    mod = generated(name)
+    p = params(robot)
+    for kind, s in states:
+        for v_c in (0.0, 0.02):
+            g, w = gen_terms(mod, p, s, v_c), hand_terms(robot, s, v_c)
+            # (h, h_a vanish here up to rounding: held off the manifold in the next test)
+            for k in KIN + DYN + ("friction",):
+                worst[k] = max(worst.get(k, 0.0), rel(g[k], w[k]))
+            # the type 2 indicators: det(A W⁻¹)/Π‖row‖ here, the hand-written five-bar's
+            # (r1 × r2)/(l12 l22) — the same on the manifold, where |r_i| = l_i2
+            worst["type2"] = max(worst.get("type2", 0.0), abs(g["type2"] - w["type2"]))
+            if name == "five_bar_dyad":
+                # the hand-written dyad's is sin q32; the declared one det Jd/Π‖column‖
+                # (DeclaredMechanism's): the same sign and zeros, another magnitude
+                want = _lpjts_oracle(w["Jd"])
+                if abs(w["lpjts"]) > 1e-12:
+                    assert np.sign(g["lpjts"]) == np.sign(w["lpjts"]), (name, kind, g["lpjts"])
+            else:
+                want = w["lpjts"]
+            worst["lpjts"] = max(worst.get("lpjts", 0.0), abs(g["lpjts"] - want))
+            if kind == "lpjts":
+                assert g["lpjts"] == 0.0 or abs(g["lpjts"]) < 1e-15
+
+
+@pytest.mark.parametrize("name", HAND)
+def test_generated_kernels_equal_the_hand_written_kernels(name, kernels):
+    """Random (every optional mass) and exactly singular states, the presets' robots and
+    the massive ones; the presets' samples: every kinematic and dynamic term (Coulomb as
+    sign and as tanh), friction, h_a and both indicators to 1e-12."""
+    worst: dict = {}
+    for robot, seed in ((MASSIVE[name], 2024), (DEFAULT[name], 7)):
+        compare_with_hand_written(name, robot, _states(name, robot, seed), worst)
+    compare_with_hand_written(name, DEFAULT[name],
+                              [("preset", s) for s in preset_states(name)], worst)
+    print(name, {k: f"{v:.1e}" for k, v in worst.items()})
+    bad = {k: v for k, v in worst.items() if not v <= RTOL}
+    assert not bad, f"{name}: generated kernels ≠ hand-written (> {RTOL}): {bad}"
+
+
+@pytest.mark.parametrize("name", HAND)
+def test_generated_closures_equal_the_generated_numpy_module(name, kernels):
+    """h as declared (the hand-written five-bar and 3-RPR write |r| − l, the declarations
+    ½(|r|² − l²): the same zeros), held to derive's numpy module at points off the
+    manifold; h_a to the hand-written kernels there too."""
+    from pkmcross.model.derive import derive
+    from test_declarations import PARAMS
+    robot = MASSIVE[name]
+    numpy_model = derive(ALL[name]).bind(PARAMS[name](robot))
+    mod, p = generated(name), params(robot)
+    rng = np.random.default_rng(3)
+    worst = 0.0
+    for _, s in _states(name, robot, 4)[:30]:
+        x = s.x + rng.normal(size=len(s.x)) * 0.01
+        qa = s.qa + rng.normal(size=len(s.qa)) * 0.05
+        qd = s.qd + rng.normal(size=len(s.qd)) * 0.05
+        h, ha = np.empty(len(qa)), np.empty(len(qd))
+        mod.closures(p, x, qa, qd, h, ha)
+        hn, han = numpy_model.closures(x, qa, qd)
+        worst = max(worst, rel(h, hn), rel(ha, han))
+        hw = hand_terms(robot, State(qa, qd, x, 0 * qa, 0 * qd, 0 * x))
+        worst = max(worst, rel(ha, hw["ha"]))
+        assert np.max(np.abs(h)) > 1e-6          # off the manifold: a non-trivial check
+    assert worst <= RTOL, worst
+
+
+# ---------------------------------------------------------------- the 3-RRR: the numpy oracle
+def _rrr_states(m, n, seed):
+    rng = np.random.default_rng(seed)
+    x0, x1, y0, y1 = m.bounding_box(pad=0.0)
+    out = []
+    while len(out) < n:
+        x = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1), rng.uniform(-0.5, 0.5)])
+        if not m.in_workspace(x):
+            continue
+        qa = m.igm(x, m.working_mode_default)
+        qd = m.passive(x, qa)
+        out.append(State(qa, qd, x, rng.normal(size=3) * 2, rng.normal(size=3) * 2,
+                         rng.normal(size=3) * [0.3, 0.3, 2]))
+    return out
+
+
+def test_generated_kernels_equal_the_numpy_oracle_for_the_3rrr(kernels):
+    """Random reachable states (rates off the manifold) and the rrr-crossing preset's
+    samples and crossing instants: kinematics, dynamics, closures, friction of the
+    generated kernels = DeclaredMechanism's (the generated numpy module), and both
+    indicators = DeclaredMechanism's (A by complex step of the declared h)."""
+    from pkmcross import robots
+    entry = {r.name: r for r in robots.entries()}["3rrr"]
+    m = entry.build()
+    ref = entry.preset(m)
+    states = _rrr_states(m, 40, 12)
+    t = np.concatenate([np.linspace(ref.t_start, ref.t_end, 21), [c.t_s for c in ref.crossings]])
+    states += [ref.state(float(tk)) for tk in t]
+    mod, p = generated("three_rrr"), params(m)
+    worst: dict = {}
+    for s in states:
+        for v_c in (0.0, 0.02):
+            g = gen_terms(mod, p, s, v_c)
+            kin, dyn = m.kinematics(s), m.dynamics(s)
+            for k in KIN:
+                worst[k] = max(worst.get(k, 0.0), rel(g[k], getattr(kin, k)))
+            for k in DYN:
+                want = getattr(dyn, k)
+                if k == "ca":               # DeclaredMechanism.dynamics: Coulomb as sign
+                    want = want + m.friction(s.qa_dot, v_c) - m.friction(s.qa_dot)
+                worst[k] = max(worst.get(k, 0.0), rel(g[k], want))
+            worst["friction"] = max(worst.get("friction", 0.0),
+                                    rel(g["friction"], m.friction(s.qa_dot, v_c)))
+        h, ha = m.closures(s.x, s.qa, s.qd)
+        worst["h"] = max(worst.get("h", 0.0), float(np.max(np.abs(g["h"] - h))))
+        worst["ha"] = max(worst.get("ha", 0.0), float(np.max(np.abs(g["ha"] - ha))))
+        worst["type2"] = max(worst.get("type2", 0.0),
+                             abs(g["type2"] - m.type2_indicator(s.x, s.qa)))
+        worst["lpjts"] = max(worst.get("lpjts", 0.0),
+                             abs(g["lpjts"] - m.lpjts_indicator(s.x, s.qa, s.qd)))
+    print("three_rrr", {k: f"{v:.1e}" for k, v in worst.items()})
+    bad = {k: v for k, v in worst.items() if not v <= RTOL}
+    assert not bad, f"3-RRR: generated kernels ≠ the numpy oracle (> {RTOL}): {bad}"
+    # the preset crosses: the indicator changes sign between the crossing's neighbours
+    for c in ref.crossings:
+        a, b = (ref.state(c.t_s + dt) for dt in (-0.05, 0.05))
+        assert (mod.type2_indicator(p, a.x, a.qa) * mod.type2_indicator(p, b.x, b.qa)) < 0
+
+
+def test_kernel_modules_are_cached_at_one_path_per_key(tmp_path, monkeypatch):
+    """Generated on first use into $PKMCROSS_DERIVED_DIR, read from there afterwards (the
+    same file: numba's cache keys to it), regenerated under a new key only."""
+    from pkmcross.model import derive_nb
+    monkeypatch.setenv("PKMCROSS_DERIVED_DIR", str(tmp_path))
+    monkeypatch.setattr(derive_nb, "_LOADED", {})
+    first = derive_nb.nb_module(ALL["five_bar_dyad"])
+    assert first.seconds > 0 and first.path.parent == tmp_path
+    assert first.path.name == f"five_bar_dyad_nb_{first.key}.py"
+    stamp = first.path.stat().st_mtime_ns
+    monkeypatch.setattr(derive_nb, "_LOADED", {})
+    again = derive_nb.nb_module(ALL["five_bar_dyad"])
+    assert again.seconds == 0.0 and again.path == first.path
+    assert again.path.stat().st_mtime_ns == stamp
+    assert "Do not edit" in first.path.read_text()
