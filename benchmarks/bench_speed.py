@@ -2,6 +2,14 @@
 path and the compiled one measured in the same run (medians of repeated timings, ratios).
 
 Run: python benchmarks/bench_speed.py [--repeat N] [--trials N] [--json FILE] [--steps-only]
+     python benchmarks/bench_speed.py --kernels [--repeat N] [--json FILE]
+
+``--kernels``: the mechanism kernels one call at a time, the hand-written ones (through
+:mod:`pkmcross.model.mechanism_nb`'s dispatch on the mechanism id, as the compiled code calls
+them) against the ones generated from the declarations (:mod:`pkmcross.model.derive_nb`,
+behind the same one-branch dispatch), in the same run: ns per call, the median over
+``--repeat`` repetitions of 200 preset states × 50 sweeps, for the five-bar (paper-table2),
+the dyad (lpjts-demo) and the 3-RPR (rpr-crossing); ratios hand-written / generated.
 
 Each figure is the median over ``--repeat`` repetitions; a step time is the mean over the
 1,401 Table 2 samples of one repetition, through the public ``ctrl.step(t, qa, qa_dot)``.
@@ -60,14 +68,100 @@ def _steps_in_loop(I, F, tab, width, use_tab, qa, qad, t, reps):
     return acc
 
 
+# ---------------------------------------------------------------- --kernels
+_SIG = {   # kernel → (arguments after p, the outputs it fills)
+    "kin": ("x qa qd xd qad qdd", "A B Jx Ja Jd b d"),
+    "dyn": ("x qa qd xd qad qdd v_c", "Ma ca Md cd Mx cx"),
+    "closures": ("x qa qd", "h ha"),
+    "friction": ("qad v_c", "fr"),
+    "type2_indicator": ("x qa", ""),
+    "lpjts_indicator": ("x qa qd", ""),
+}
+
+
+def _sweep(call, kind):
+    """A compiled loop over the states calling ``call(mid, p, ...)`` (kernel ``kind``)."""
+    ins, outs = _SIG[kind]
+    rows_in = ", ".join(f"{a}[k]" if a != "v_c" else "v_c" for a in ins.split())
+    args = ", ".join(["mid", "p"] + ins.split() + outs.split() + ["reps"])
+    body = f"call(mid, p, {rows_in}{', ' if outs else ''}{', '.join(outs.split())})"
+    acc = (f"acc += {outs.split()[0]}.ravel()[0]" if outs else "")
+    src = (f"def sweep({args}):\n    acc = 0.0\n    for _ in range(reps):\n"
+           f"        for k in range({ins.split()[0]}.shape[0]):\n"
+           + (f"            {body}\n            {acc}\n" if outs else
+              f"            acc += {body}\n") + "    return acc\n")
+    env = {"call": call}
+    exec(src, env)
+    return nb.njit(cache=False)(env["sweep"])
+
+
+def _generated_dispatch(mod, kind):
+    f = getattr(mod, kind)
+    ins, outs = _SIG[kind]
+    args = ", ".join(ins.split() + outs.split())
+    src = (f"def g(mid, p, {args}):\n    if mid >= 0:\n        return f(p, {args})\n"
+           f"    return f(p, {args})\n")
+    env = {"f": f}
+    exec(src, env)
+    return nb.njit(cache=False)(env["g"])
+
+
+def kernel_rows(repeat):
+    """ns per call of each mechanism kernel, hand-written and generated (see --kernels)."""
+    from pkmcross.model import FiveBarDyad, ThreeRPR
+    from pkmcross.model import mechanism_nb as mk
+    from pkmcross.model.derive_nb import nb_module, params
+    from pkmcross.reference import lpjts_demo, rpr_crossing
+    cases = (("five_bar", FiveBar.ls2n(), paper_table2),
+             ("five_bar_dyad", FiveBarDyad.lpjts_demo(), lpjts_demo),
+             ("three_rpr", ThreeRPR.ipc(), rpr_crossing))
+    rows = {}
+    sweeps = 50
+    for name, mech, preset in cases:
+        ref = preset(mech)
+        states = [ref.state(float(t)) for t in np.linspace(ref.t_start, ref.t_end, 200)]
+        n, nd = mech.n_dof, mech.n_d
+        arr = {a: np.ascontiguousarray([getattr(s, f) for s in states], dtype=float)
+               for a, f in (("x", "x"), ("qa", "qa"), ("qd", "qd"), ("xd", "x_dot"),
+                            ("qad", "qa_dot"), ("qdd", "qd_dot"))}
+        shapes = dict(A=(n, n), B=(n, n), Jx=(nd, n), Ja=(nd, n), Jd=(nd, nd), b=(n,),
+                      d=(nd,), Ma=(n, n + nd), ca=(n,), Md=(nd, n + nd), cd=(nd,), Mx=(n, n),
+                      cx=(n,), h=(n,), ha=(nd,), fr=(n,))
+        mid_h, p_h = mk.spec(mech)
+        mod = nb_module(mech.declaration).module
+        p_g = params(mech)
+        for kind in _SIG:
+            ins, outs = _SIG[kind]
+            outs_a = [np.empty(shapes[o]) for o in outs.split()]
+            ins_a = [arr[a] if a != "v_c" else 0.0 for a in ins.split()]
+            for label, call, mid, p in (("hand-written", getattr(mk, kind), mid_h, p_h),
+                                        ("generated", _generated_dispatch(mod, kind), 0, p_g)):
+                sweep = _sweep(call, kind)
+                sweep(mid, p, *ins_a, *outs_a, 1)
+                sec = median(lambda: sweep(mid, p, *ins_a, *outs_a, sweeps), repeat)
+                rows[f"{name} {kind} [ns], {label}"] = sec / (sweeps * len(states)) * 1e9
+    ratios = {}
+    for key in list(rows):
+        if key.endswith(", hand-written"):
+            base = key[:-len(", hand-written")]
+            ratios[f"{base}: hand-written / generated"] = rows[key] / rows[f"{base}, generated"]
+    return rows, ratios
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--kernels", action="store_true",
+                    help="only the mechanism kernels, hand-written against generated")
     ap.add_argument("--repeat", type=int, default=7)
     ap.add_argument("--trials", type=int, default=400, help="trials of the throughput figure")
     ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     ap.add_argument("--steps-only", action="store_true",
                     help="only the controller step figures (no loop, plants or trials)")
     args = ap.parse_args(argv)
+    if args.kernels:
+        rows, ratios = kernel_rows(args.repeat)
+        _report(args, rows, ratios)
+        return
     robot = FiveBar.ls2n()
     ref = paper_table2(robot)
     grid = control_grid(ref, 1000.0)
@@ -181,6 +275,10 @@ def main(argv=None):
     }
     ratios = {k: rows[a] * f / rows[b] for k, (a, b, f) in pairs.items()
               if a in rows and b in rows}
+    _report(args, rows, ratios)
+
+
+def _report(args, rows, ratios):
     print(f"medians of {args.repeat} repetitions ({platform.processor() or platform.machine()}, "
           f"numba {nb.__version__}, numpy {np.__version__})")
     for k, v in rows.items():
