@@ -242,3 +242,129 @@ def test_kernel_modules_are_cached_at_one_path_per_key(tmp_path, monkeypatch):
     assert again.seconds == 0.0 and again.path == first.path
     assert again.path.stat().st_mtime_ns == stamp
     assert "Do not edit" in first.path.read_text()
+
+
+# ---------------------------------------------------------------- geometric models (step 2)
+def _mod2pi(a, units):
+    """Angles (rad entries) wrapped to (−π, π]; lengths as they are."""
+    a = np.asarray(a, float)
+    rad = np.asarray(units) == "rad"
+    return np.where(rad, np.pi - np.mod(np.pi - a, 2 * np.pi), a)
+
+
+def _same_angles(got, want, units, atol):
+    d = _mod2pi(np.asarray(got) - np.asarray(want), units)
+    return float(np.max(np.abs(d))) <= atol
+
+
+@pytest.mark.parametrize("name", HAND)
+def test_generated_geometric_models_equal_the_hand_written_kernels(name, kernels):
+    """igm in the state's working mode, passive_default, passive_nearest (from the branch
+    moved by 0.01 rad) and dgm_consistent (readings that assemble, from a prediction 1e-3
+    away) against the hand-written kernels on random, singular and preset states; angles
+    modulo 2π (the generated models return (−π, π], the hand-written five-bar's IGM and
+    passive joints atan2 ± acos)."""
+    from pkmcross.model import mechanism_nb as mk
+    rng = np.random.default_rng(5)
+    for robot in (MASSIVE[name], DEFAULT[name]):
+        mod, p = generated(name), params(robot)
+        mid, ph = mk.spec(robot)
+        n, nd = robot.n_dof, robot.n_d
+        ja, jd = robot.joint_units, ("rad",) * nd
+        states = [s for _, s in _states(name, robot, 9)[:40]]
+        states += preset_states(name) if robot is DEFAULT[name] else []
+        for s in states:
+            wm = np.asarray(robot.working_mode(s.x, s.qa), float)
+            qg, qh = np.empty(n), np.empty(n)
+            okg, okh = mod.igm(p, s.x, wm, qg), mk.igm(mid, ph, s.x, wm, qh)
+            assert okg == okh, (name, s.x)
+            if okh:
+                assert _same_angles(qg, qh, ja, 1e-12), (name, "igm", qg, qh)
+            dg, dh = np.empty(nd), np.empty(nd)
+            assert mod.passive_default(p, s.x, s.qa, dg) == mk.passive_default(
+                mid, ph, s.x, s.qa, dh)
+            if name == "five_bar_dyad" and abs(np.sin(dh[1])) < 1e-6:
+                pass       # the stretched dyad: both elbow modes are the same configuration
+            else:
+                assert _same_angles(dg, dh, jd, 1e-10), (name, "passive", dg, dh)
+            prev = s.qd + 0.01
+            assert mod.passive_nearest(p, s.x, s.qa, prev, dg)
+            assert mk.passive_nearest(mid, ph, s.x, s.qa, prev, dh)
+            # at the dyad's exact LPJTS contact h_a has a double root: Newton stops where
+            # |h_a| ≤ 1e-14 of the lengths, i.e. ~√ of that in q32 (the closed form: acos(1))
+            tol = 1e-6 if abs(robot.lpjts_indicator(s.x, s.qa, s.qd)) < 1e-6 else 1e-9
+            assert _same_angles(dg, dh, jd, tol), (name, "nearest", dg, dh)
+            assert np.max(np.abs(dg - prev)) < np.pi       # returned next to prev
+            guess = s.x + rng.normal(size=n) * 1e-3
+            xg, ug, xh, uh = (np.empty(n) for _ in range(4))
+            stg = mod.dgm_consistent(p, s.qa, guess, xg, ug)
+            sth = mk.dgm_consistent(mid, ph, s.qa, guess, xh, uh)
+            if abs(robot.type2_indicator(s.x, s.qa)) > 1e-3:
+                assert stg == sth == 0, (name, stg, sth)
+                assert np.max(np.abs(xg - xh)) <= 1e-12, (name, "dgm", xg, xh)
+                assert np.array_equal(ug, s.qa)
+
+
+def _dgm_track(call, qa_rows, x0):
+    """dgm_consistent along readings, the prediction the line through the last two
+    estimates (as the encoder-only estimator): (poses, statuses)."""
+    n = len(x0)
+    xs, st = [np.asarray(x0, float)] * 2, []
+    for qa in qa_rows:
+        prev = 2 * xs[-1] - xs[-2]
+        x, qu = np.empty(n), np.empty(n)
+        st.append(call(qa, prev, x, qu))
+        xs.append(x)
+    return np.array(xs[2:]), np.array(st)
+
+
+@pytest.mark.parametrize("name", HAND)
+def test_generated_dgm_follows_the_same_branch_along_the_presets(name, kernels):
+    """The presets' runs at 1 kHz, readings quantised as a 17-bit encoder: the generated
+    dgm_consistent takes the hand-written one's branch at every sample (poses within 1e-9
+    m/rad where both assemble the reading)."""
+    from pkmcross.model import mechanism_nb as mk
+    from pkmcross.reference import lpjts_demo, paper_table2, rpr_crossing
+    robot = DEFAULT[name]
+    ref = {"five_bar": paper_table2, "five_bar_dyad": lpjts_demo,
+           "three_rpr": rpr_crossing}[name](robot)
+    t = np.arange(ref.t_start, ref.t_end, 1e-3)
+    states = [ref.state(float(tk)) for tk in t]
+    lsb = 2 * np.pi / 2**17 if robot.joint_units[0] == "rad" else 1e-6
+    qa = [np.round(s.qa / lsb) * lsb for s in states]
+    mod, p = generated(name), params(robot)
+    mid, ph = mk.spec(robot)
+    xg, sg = _dgm_track(lambda q, pr, x, u: mod.dgm_consistent(p, q, pr, x, u), qa, states[0].x)
+    xh, sh = _dgm_track(lambda q, pr, x, u: mk.dgm_consistent(mid, ph, q, pr, x, u), qa,
+                        states[0].x)
+    both = (sg == 0) & (sh == 0)
+    print(name, "samples", len(t), "assembled by both", int(both.sum()),
+          "projected gen/hand", int((sg == 1).sum()), int((sh == 1).sum()))
+    assert np.array_equal(sg, sh) and both.mean() > 0.99
+    worst = float(np.max(np.abs(xg[both] - xh[both])))
+    assert worst <= 1e-9, (name, worst)
+
+
+def test_generated_geometric_models_equal_the_numpy_oracle_for_the_3rrr(kernels):
+    """The 3-RRR's igm, passive_default, passive_nearest and dgm_consistent (assembling
+    readings) = DeclaredMechanism's numerical models, at seeded random reachable states."""
+    from pkmcross import robots
+    m = {r.name: r for r in robots.entries()}["3rrr"].build()
+    mod, p = generated("three_rrr"), params(m)
+    rng = np.random.default_rng(21)
+    wm = np.asarray(m.working_mode_default, float)
+    for s in _rrr_states(m, 25, 8):
+        q = np.empty(3)
+        assert mod.igm(p, s.x, wm, q)
+        assert _same_angles(q, s.qa, ("rad",) * 3, 1e-12), (q, s.qa)
+        qd = np.empty(3)
+        assert mod.passive_default(p, s.x, s.qa, qd)
+        assert _same_angles(qd, s.qd, ("rad",) * 3, 1e-10), (qd, s.qd)
+        assert mod.passive_nearest(p, s.x, s.qa, s.qd - 0.02, qd)
+        assert _same_angles(qd, m.passive_nearest(s.x, s.qa, s.qd - 0.02), ("rad",) * 3, 1e-10)
+        guess = s.x + rng.normal(size=3) * 1e-3
+        x, u = np.empty(3), np.empty(3)
+        if abs(m.type2_indicator(s.x, s.qa)) > 1e-3:
+            assert mod.dgm_consistent(p, s.qa, guess, x, u) == 0
+            xn, _ = m.dgm_consistent(s.qa, guess)
+            assert np.max(np.abs(x - xn)) <= 1e-10, (x, xn)

@@ -166,8 +166,7 @@ def generate_nb(declaration: Robot, key: str = "", terms=None) -> str:
     P = list(t.p.values())
     src = [_HEADER.format(name=robot.name, source=robot.source, key=key,
                           params=robot.parameter_names, n_params=len(P), n_dof=n, n_d=nd)]
-    if nd > 3:
-        src[0] = src[0].replace("import math\n", "import math\n\nimport numpy as np\n", 1)
+    src[0] = src[0].replace("import math\n", "import math\n\nimport numpy as np\n", 1)
     geo = [("x", t.x), ("qa", t.qa), ("qd", t.qd)]
     state = geo + [("xd", t.dx), ("qad", t.dqa), ("qdd", t.dqd), ("p", P)]
     src.append(_kernel("closures(p, x, qa, qd, h, ha)",
@@ -228,6 +227,7 @@ def generate_nb(declaration: Robot, key: str = "", terms=None) -> str:
     src.append(_kernel("lpjts_indicator(p, x, qa, qd)",
                        "det J_d over the product of its column norms: zero at an LPJTS "
                        "singularity, in [-1, 1] (1 without passive joints).", lines))
+    src.append(_geometry_source(robot, t))
     return "".join(src)
 
 
@@ -288,3 +288,474 @@ def regenerate_nb(robots: dict, names=(), out=None, err=None) -> int:
     """Regenerate the kernel modules of ``robots`` (name → Robot; only ``names`` when
     given); an unknown name is refused on ``err`` with status 2."""
     return regenerate(robots, names, out, err, load=nb_module)
+
+
+# ---------------------------------------------------------------------- geometric models
+_GEOMETRY = '''
+
+@kernel
+def _wrap(a):
+    """a wrapped to (-pi, pi]."""
+    return math.pi - ((math.pi - a) % (2.0 * math.pi))
+
+
+@kernel
+def _roots(kind, a, b, c, r):
+    """Real roots into r (2,) of a cos q + b sin q + c = 0 (kind 0, q wrapped to (-pi, pi])
+    or of a q^2 + b q + c = 0 (kind 1); returns how many."""
+    if kind == 0:
+        R = math.hypot(a, b)
+        if R == 0.0:
+            return 0
+        cc = -c / R
+        if cc > 1.0 or cc < -1.0:
+            return 0
+        base = math.atan2(b, a)
+        d = math.acos(cc)
+        r[0] = _wrap(base + d)
+        r[1] = _wrap(base - d)
+        return 2
+    if a == 0.0:
+        if b == 0.0:
+            return 0
+        r[0] = -c / b
+        return 1
+    disc = b * b - 4.0 * a * c
+    if disc < 0.0:
+        return 0
+    sq = math.sqrt(disc)
+    q = -0.5 * (b + sq) if b >= 0.0 else -0.5 * (b - sq)
+    if q == 0.0:
+        r[0] = 0.0
+        return 1
+    r[0] = q / a
+    r[1] = c / q
+    return 2
+
+
+@kernel
+def _solve(M, v):
+    """v := M^-1 v by elimination with partial pivoting (M overwritten); False when a
+    pivot is exactly zero."""
+    k = M.shape[0]
+    for c in range(k):
+        piv = c
+        for r in range(c + 1, k):
+            if abs(M[r, c]) > abs(M[piv, c]):
+                piv = r
+        if M[piv, c] == 0.0:
+            return False
+        if piv != c:
+            for j in range(k):
+                M[c, j], M[piv, j] = M[piv, j], M[c, j]
+            v[c], v[piv] = v[piv], v[c]
+        for r in range(c + 1, k):
+            f = M[r, c] / M[c, c]
+            for j in range(c, k):
+                M[r, j] -= f * M[c, j]
+            v[r] -= f * v[c]
+    for c in range(k - 1, -1, -1):
+        acc = v[c]
+        for j in range(c + 1, k):
+            acc -= M[c, j] * v[j]
+        v[c] = acc / M[c, c]
+    return True
+
+
+@kernel
+def _combo(m, cnt, idx):
+    """The m-th combination of per-block root indices (mixed radix cnt) into idx."""
+    for i in range(cnt.shape[0]):
+        idx[i] = m % cnt[i]
+        m //= cnt[i]
+
+
+@kernel
+def _block_roots(kinds, co, lo, hi, cols, roots, cnt, limits):
+    """Per 1-D block: its roots (within the joint's limits when ``limits``); False when a
+    block has none."""
+    r = np.empty(2)
+    for i in range(kinds.shape[0]):
+        k = _roots(kinds[i], co[i, 0], co[i, 1], co[i, 2], r)
+        m = 0
+        for j in range(k):
+            if not limits or (lo[cols[i]] <= r[j] <= hi[cols[i]]):
+                roots[i, m] = r[j]
+                m += 1
+        cnt[i] = m
+        if m == 0:
+            return False
+    return True
+
+
+@kernel
+def igm(p, x, wm, qa):
+    """The IGM in working mode wm (the signs of the declared working_modes): every
+    combination of the 1-D blocks' closed-form roots within the joint limits, the first
+    whose label is wm; False when there is none."""
+    if not HAS_IGM:
+        return False
+    co = np.empty((N_DOF, 3))
+    _igm_coef(p, x, co)
+    lo = np.empty(N_DOF)
+    hi = np.empty(N_DOF)
+    _limits(p, lo, hi)
+    roots = np.empty((N_DOF, 2))
+    cnt = np.empty(N_DOF, np.int64)
+    if not _block_roots(IGM_KIND_A, co, lo, hi, IGM_COL_A, roots, cnt, True):
+        return False
+    idx = np.empty(N_DOF, np.int64)
+    q = np.empty(N_DOF)
+    lab = np.empty(N_LABELS)
+    total = 1
+    for i in range(N_DOF):
+        total *= cnt[i]
+    for m in range(total):
+        _combo(m, cnt, idx)
+        for i in range(N_DOF):
+            q[IGM_COL[i]] = roots[i, idx[i]]
+        _labels(p, x, q, lab)
+        ok = True
+        if HAS_LABELS:
+            for j in range(N_LABELS):
+                if (1.0 if lab[j] >= 0.0 else -1.0) != wm[j]:
+                    ok = False
+        if ok:
+            for i in range(N_DOF):
+                qa[i] = q[i]
+            return True
+    return False
+
+
+@kernel
+def _passive_ok(p, x, qa, qd, want_mode):
+    v = np.empty(max(N_VALID, 1))
+    if HAS_VALID:
+        _pvalid(p, x, qa, qd, v)
+        for j in range(N_VALID):
+            if not v[j] > 0.0:
+                return False
+    if want_mode and HAS_PMODES:
+        lab = np.empty(N_PMODES)
+        _pmodes(p, x, qa, qd, lab)
+        for j in range(N_PMODES):
+            if (1.0 if lab[j] >= 0.0 else -1.0) != PMODE_DEFAULT[j]:
+                return False
+    return True
+
+
+@kernel
+def _passive_dist(qd, prev):
+    s = 0.0
+    for i in range(N_D):
+        e = _wrap(qd[i] - prev[i]) if QD_REV[i] else qd[i] - prev[i]
+        s += e * e
+    return s
+
+
+@kernel
+def _passive_newton(p, x, qa, qd):
+    """Newton on h_a(x, qa, .) = 0 from qd (dh_a/dqd = -J_d); True when it closes the loops
+    to 1e-12 of the lengths."""
+    ha = np.empty(N_D)
+    J = np.empty((N_D, N_D))
+    S = _scale(p)
+    for _ in range(40):
+        _ha(p, x, qa, qd, ha)
+        worst = 0.0
+        for i in range(N_D):
+            worst = max(worst, abs(ha[i]))
+        if worst <= 1e-14 * S:
+            return True
+        _jd(p, x, qa, qd, J)
+        if not _solve(J, ha):
+            return False
+        step = 0.0
+        for i in range(N_D):
+            qd[i] += ha[i]
+            step = max(step, abs(ha[i]))
+        if not math.isfinite(step):
+            return False
+    _ha(p, x, qa, qd, ha)
+    worst = 0.0
+    for i in range(N_D):
+        worst = max(worst, abs(ha[i]))
+    return worst <= 1e-12 * S
+
+
+@kernel
+def _passive_solve(p, x, qa, prev, qd, nearest):
+    """The passive branch: nearest ``prev`` (``nearest``) or the declared default one."""
+    if N_D == 0:
+        return True
+    best = 1e300
+    found = False
+    q = np.empty(N_D)
+    if PAS_CLOSED:
+        co = np.empty((N_D, 3))
+        _pas_coef(p, x, qa, co)
+        lo = np.full(N_D, -np.inf)
+        hi = np.full(N_D, np.inf)
+        roots = np.empty((N_D, 2))
+        cnt = np.empty(N_D, np.int64)
+        if not _block_roots(PAS_KIND_A, co, lo, hi, PAS_COL_A, roots, cnt, False):
+            return False
+        idx = np.empty(N_D, np.int64)
+        total = 1
+        for i in range(N_D):
+            total *= cnt[i]
+        for m in range(total):
+            _combo(m, cnt, idx)
+            for i in range(N_D):
+                q[PAS_COL[i]] = roots[i, idx[i]]
+            if not _passive_ok(p, x, qa, q, not nearest):
+                continue
+            d = _passive_dist(q, prev) if nearest else 0.0
+            if d < best:
+                best = d
+                found = True
+                for i in range(N_D):
+                    qd[i] = prev[i] + _wrap(q[i] - prev[i]) if (nearest and QD_REV[i]) else q[i]
+            if not nearest:
+                return True
+        return found
+    # a coupled block: Newton from prev (nearest), or from a grid of starts (default)
+    if nearest:
+        for i in range(N_D):
+            q[i] = prev[i]
+        if _passive_newton(p, x, qa, q) and _passive_ok(p, x, qa, q, False):
+            for i in range(N_D):
+                qd[i] = q[i]
+            return True
+        return False
+    K = 8
+    total = K ** N_D
+    for m in range(total):
+        mm = m
+        for i in range(N_D):
+            q[i] = -math.pi + 2.0 * math.pi * ((mm % K) + 0.5) / K
+            mm //= K
+        if _passive_newton(p, x, qa, q):
+            for i in range(N_D):
+                if QD_REV[i]:
+                    q[i] = _wrap(q[i])
+            if _passive_ok(p, x, qa, q, True):
+                for i in range(N_D):
+                    qd[i] = q[i]
+                return True
+    return False
+
+
+@kernel
+def passive_default(p, x, qa, qd):
+    """The passive joints in the declared default branch (passive_valid > 0, the
+    passive_modes label passive_mode_default), angles in (-pi, pi]; False when none."""
+    return _passive_solve(p, x, qa, qd, qd, False)
+
+
+@kernel
+def passive_nearest(p, x, qa, prev, qd):
+    """The passive branch nearest ``prev`` (angles modulo 2 pi, returned next to prev)."""
+    return _passive_solve(p, x, qa, prev, qd, True)
+
+
+@kernel
+def dgm_consistent(p, qa, prev, x, q_used):
+    """Damped Gauss-Newton on h(., qa) from ``prev``: 0 when it closes the loops (q_used =
+    qa); else the least-squares pose x* with q_used the IGM of x* nearest qa (limits not
+    imposed): 1; 2 when the iteration leaves the finite numbers or no IGM root exists."""
+    S = _scale(p)
+    h = np.empty(N_DOF)
+    A = np.empty((N_DOF, N_DOF))
+    hn = np.empty(N_DOF)
+    xn = np.empty(N_DOF)
+    M = np.empty((N_DOF, N_DOF))
+    g = np.empty(N_DOF)
+    for i in range(N_DOF):
+        x[i] = prev[i]
+        q_used[i] = qa[i]
+    _h(p, x, qa, h)
+    f = 0.0
+    for i in range(N_DOF):
+        f += h[i] * h[i]
+    for _ in range(60):
+        if f <= (1e-15 * S * S) ** 2:
+            break
+        _jac_x(p, x, qa, A)
+        for i in range(N_DOF):                 # g = -A^T h, M = A^T A
+            acc = 0.0
+            for k in range(N_DOF):
+                acc -= A[k, i] * h[k]
+            g[i] = acc
+            for j in range(N_DOF):
+                acc2 = 0.0
+                for k in range(N_DOF):
+                    acc2 += A[k, i] * A[k, j]
+                M[i, j] = acc2
+        tr = 0.0
+        for i in range(N_DOF):
+            tr += M[i, i]
+        for i in range(N_DOF):
+            M[i, i] += 1e-14 * tr
+        if not _solve(M, g):
+            break
+        t = 1.0
+        accepted = False
+        while t > 1e-6:
+            for i in range(N_DOF):
+                xn[i] = x[i] + t * g[i]
+            _h(p, xn, qa, hn)
+            fn = 0.0
+            for i in range(N_DOF):
+                fn += hn[i] * hn[i]
+            if fn < f:
+                accepted = True
+                break
+            t *= 0.5
+        if not accepted:
+            break
+        step = 0.0
+        for i in range(N_DOF):
+            step = max(step, abs(xn[i] - x[i]))
+            x[i] = xn[i]
+            h[i] = hn[i]
+        f = fn
+        if step <= 1e-16 * S:
+            break
+    for i in range(N_DOF):
+        if not math.isfinite(x[i]):
+            return 2
+    if f <= (1e-11 * S * S) ** 2:
+        return 0
+    co = np.empty((N_DOF, 3))
+    _igm_coef(p, x, co)
+    lo = np.empty(N_DOF)
+    hi = np.empty(N_DOF)
+    roots = np.empty((N_DOF, 2))
+    cnt = np.empty(N_DOF, np.int64)
+    if not HAS_IGM or not _block_roots(IGM_KIND_A, co, lo, hi, IGM_COL_A, roots, cnt, False):
+        return 2
+    for i in range(N_DOF):                     # per joint: the root nearest the reading
+        c = IGM_COL[i]
+        best = 1e300
+        for j in range(cnt[i]):
+            e = _wrap(roots[i, j] - qa[c]) if QA_REV[c] else roots[i, j] - qa[c]
+            if abs(e) < best:
+                best = abs(e)
+                q_used[c] = qa[c] + e
+    return 1
+'''
+
+
+def _trig_linear(expr, q, sp):
+    """(a, b, c) with expr = a cos q + b sin q + c, or None."""
+    C, S = sp.Dummy("C"), sp.Dummy("S")
+    e = sp.expand(sp.expand_trig(expr)).subs({sp.cos(q): C, sp.sin(q): S})
+    if q in e.free_symbols:
+        return None
+    _, rem = sp.reduced(sp.expand(e), [S**2 + C**2 - 1], S, C)
+    rem = sp.expand(rem)
+    poly = sp.Poly(rem, S, C)
+    if poly.total_degree() > 1:
+        return None
+    return (poly.coeff_monomial(C), poly.coeff_monomial(S), poly.coeff_monomial(1))
+
+
+def _quadratic(expr, q, sp):
+    poly = sp.Poly(sp.expand(expr), q)
+    if poly.degree() > 2:
+        return None
+    return (poly.coeff_monomial(q**2), poly.coeff_monomial(q), poly.coeff_monomial(1))
+
+
+def _one_d_blocks(rows, syms, joints, sp):
+    """Per row its column, kind (0 revolute, 1 prismatic) and coefficients, when every row
+    depends on exactly one joint of ``syms``, each joint in one row; else None."""
+    cols, kinds, coefs = [], [], []
+    for e in rows:
+        dep = [j for j, s in enumerate(syms) if s in sp.sympify(e).free_symbols]
+        if len(dep) != 1 or dep[0] in cols:
+            return None
+        j = dep[0]
+        kind = 0 if joints[j].type == "revolute" else 1
+        co = (_trig_linear if kind == 0 else _quadratic)(e, syms[j], sp)
+        if co is None:
+            return None
+        cols.append(j)
+        kinds.append(kind)
+        coefs.append(co)
+    return cols, kinds, coefs
+
+
+def _geometry_source(robot, t) -> str:
+    """The geometric models' kernels of one declaration (appended to generate_nb's)."""
+    import sympy as sp
+    from pkmcross.model.declaration import Named, Ops
+    from pkmcross.model.derive_c import _named_params
+    T = t.terms
+    n, nd = robot.n_dof, robot.n_d
+    P = list(t.p.values())
+    ops = Ops(sp.sin, sp.cos, sp.sqrt)
+    pn = _named_params(robot, t.p)
+    nx = Named(robot, "x", robot.x_names, t.x)
+    nqa = Named(robot, "qa", robot.qa_names, t.qa)
+    nqd = Named(robot, "qd", robot.qd_names, t.qd)
+    out = []
+    geo = [("x", t.x), ("qa", t.qa), ("qd", t.qd), ("p", P)]
+    out.append(_kernel("_h(p, x, qa, h)", "h(x, qa).",
+                       _body([("h", T["h"], "vec")], geo) or ["pass"]))
+    out.append(_kernel("_jac_x(p, x, qa, A)", "A = dh/dx.",
+                       _body([("A", T["A"], "mat")], geo) or ["pass"]))
+    out.append(_kernel("_ha(p, x, qa, qd, ha)", "h_a(x, qa, qd).",
+                       (_body([("ha", T["h_a"], "vec")], geo) if nd else []) or ["pass"]))
+    out.append(_kernel("_jd(p, x, qa, qd, Jd)", "J_d = -dh_a/dqd.",
+                       (_body([("Jd", T["Jd"], "mat")], geo) if nd else []) or ["pass"]))
+
+    def exprs(fn, *args):
+        return sp.Matrix([sp.sympify(e) for e in fn(ops, pn, *args)])
+
+    wm = exprs(robot.working_modes, nx, nqa) if robot.working_modes else sp.ones(n, 1)
+    out.append(_kernel("_labels(p, x, qa, out)", "The declared working_modes expressions.",
+                       _body([("out", wm, "vec")], geo)))
+    pv = exprs(robot.passive_valid, nx, nqa, nqd) if robot.passive_valid else sp.ones(1, 1)
+    out.append(_kernel("_pvalid(p, x, qa, qd, out)", "The declared passive_valid expressions.",
+                       _body([("out", pv, "vec")], geo)))
+    pm = exprs(robot.passive_modes, nx, nqa, nqd) if robot.passive_modes else sp.ones(1, 1)
+    out.append(_kernel("_pmodes(p, x, qa, qd, out)", "The declared passive_modes expressions.",
+                       _body([("out", pm, "vec")], geo)))
+    idx = {nm: i for i, nm in enumerate(robot.parameter_names)}
+    lines = []
+    for j, jt in enumerate(robot.qa):
+        for arr, k, inf in (("lo", 0, "-math.inf"), ("hi", 1, "math.inf")):
+            b = None if jt.limits is None else jt.limits[k]
+            val = inf if b is None else (f"p[{idx[b]}]" if isinstance(b, str) else repr(float(b)))
+            lines.append(f"{arr}[{j}] = {val}")
+    out.append(_kernel("_limits(p, lo, hi)", "The actuated joints' limits.", lines))
+    geom = [abs_i for abs_i, prm in enumerate(robot.parameters)
+            if prm.kind == "geometric" and prm.unit == "m"]
+    sc = " + ".join(f"abs(p[{i}])" for i in geom) or "1.0"
+    out.append(_kernel("_scale(p)", "The sum of the geometric lengths (the solves' scale).",
+                       [f"s = {sc}", "return s if s > 1e-3 else 1e-3"]))
+    igm_b = _one_d_blocks(list(T["h"]), t.qa, robot.qa, sp)
+    pas_b = _one_d_blocks(list(T["h_a"]), t.qd, robot.qd, sp) if nd else None
+    consts = [f"N_LABELS = {len(wm)}", f"HAS_LABELS = {robot.working_modes is not None}",
+              f"N_VALID = {len(pv)}", f"HAS_VALID = {robot.passive_valid is not None}",
+              f"N_PMODES = {len(pm)}", f"HAS_PMODES = {robot.passive_modes is not None}",
+              f"PMODE_DEFAULT = {tuple(float(v) for v in (robot.passive_mode_default or (1,) * len(pm)))!r}",
+              f"QA_REV = {tuple(j.type == 'revolute' for j in robot.qa)!r}",
+              f"QD_REV = {tuple(j.type == 'revolute' for j in robot.qd) or (False,)!r}",
+              f"HAS_IGM = {igm_b is not None}", f"PAS_CLOSED = {pas_b is not None}"]
+    for nm, blocks, k, args in (("igm", igm_b, n, [("x", t.x), ("p", P)]),
+                                ("pas", pas_b, nd, [("x", t.x), ("qa", t.qa), ("p", P)])):
+        cols, kinds, coefs = blocks if blocks else (list(range(k)), [0] * k,
+                                                    [(0, 0, 0)] * k)
+        up = nm.upper()
+        consts += [f"{up}_COL = {tuple(cols) or (0,)!r}",
+                   f"{up}_COL_A = np.array({list(cols) or [0]!r}, dtype=np.int64)",
+                   f"{up}_KIND_A = np.array({list(kinds)!r}, dtype=np.int64)"]
+        mat = sp.Matrix(k, 3, lambda i, j: sp.sympify(coefs[i][j])) if k else sp.zeros(0, 3)
+        sig = "_igm_coef(p, x, co)" if nm == "igm" else "_pas_coef(p, x, qa, co)"
+        out.append(_kernel(sig, "Coefficients of the 1-D blocks (a cos q + b sin q + c, or "
+                                "a q^2 + b q + c), per block.",
+                           (_body([("co", mat, "mat")], args) if k else []) or ["pass"]))
+    return "\n" + "\n".join(consts) + "\n" + "".join(out) + _GEOMETRY
