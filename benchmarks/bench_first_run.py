@@ -3,6 +3,13 @@ cache, the kernels compiled on two processes (the default) against one process
 (``PKMCROSS_NO_PREPARE=1``), paired run by run; and the same command once the cache is warm.
 
 Run: python benchmarks/bench_first_run.py [--repeat N] [--json FILE]
+     python benchmarks/bench_first_run.py --generated [--repeat N] [--json FILE]
+
+``--generated``: the first-run cost of the kernels generated from the declarations
+(:mod:`pkmcross.model.derive_nb`) alone, in a new process with an empty ``NUMBA_CACHE_DIR``
+and an empty ``PKMCROSS_DERIVED_DIR``: the sympy derivation, the source written, numba's
+compilation of every kernel, for the four declared robots (one at a time, then in all);
+and the same again with both caches warm.
 
 Each run gets a new, empty ``NUMBA_CACHE_DIR`` (numba then neither reads nor writes the
 cache beside the sources) and a new output directory; the command is the README's main job
@@ -38,11 +45,62 @@ def run(cache_dir, out_dir, prepare=True):
     return wall, cpu
 
 
+_GEN = ("import sys, time\n"
+        "from pkmcross.model.robots.declared import ALL\n"
+        "from pkmcross.model.derive_nb import nb_module, compile_kernels\n"
+        "for n in sys.argv[1:]:\n"
+        "    t0 = time.perf_counter(); c0 = time.process_time()\n"
+        "    compile_kernels(nb_module(ALL[n]))\n"
+        "    print(n, time.perf_counter() - t0, time.process_time() - c0, flush=True)\n")
+
+
+def run_generated(cache_dir, derived_dir, names):
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir, PKMCROSS_DERIVED_DIR=derived_dir)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    p = subprocess.run([sys.executable, "-c", _GEN, *names], env=env, capture_output=True,
+                       text=True)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if p.returncode != 0:
+        raise SystemExit(f"the generated kernels failed ({p.returncode}):\n{p.stderr[-2000:]}")
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    per = {ln.split()[0]: float(ln.split()[1]) for ln in p.stdout.splitlines()}
+    return wall, cpu, per
+
+
+def main_generated(a):
+    from pkmcross.model.robots.declared import ALL
+    names = sorted(ALL)
+    rows: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(a.repeat):
+            for n in names + ["all"]:
+                which = names if n == "all" else [n]
+                c, d = (os.path.join(tmp, f"{k}-{r}-{n}") for k in ("nb", "derived"))
+                rows.setdefault(f"{n}, empty caches", []).append(run_generated(c, d, which)[:2])
+                rows.setdefault(f"{n}, warm caches", []).append(run_generated(c, d, which)[:2])
+    out = {k: {"wall_s_median": statistics.median(w for w, _ in v),
+               "cpu_s_median": statistics.median(c for _, c in v), "runs": v}
+           for k, v in rows.items()}
+    print(f"generated kernels: a new process deriving and compiling them ({a.repeat} runs, "
+          "medians; the process's start and imports included):")
+    for k, v in out.items():
+        print(f"  {k:34s} {v['wall_s_median']:6.1f} s wall  {v['cpu_s_median']:6.1f} s CPU")
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(out, f, indent=2)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--generated", action="store_true",
+                    help="the generated kernels' first-run cost alone (see the docstring)")
     a = ap.parse_args(argv)
+    if a.generated:
+        return main_generated(a)
     rows = {"two processes": [], "one process": [], "warm cache": []}
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(a.repeat):
