@@ -39,9 +39,10 @@ from pathlib import Path
 import numpy as np
 
 from pkmcross.core.errors import InputError
-from pkmcross.model.declaration import Robot
+from pkmcross.model.declaration import Named, Ops, Robot
 from pkmcross.model.derive import (cache_key, cached_module, cse_terms, regenerate,
                                    symbolic_terms)
+from pkmcross.model.derive_c import _named_params
 
 __all__ = ["generate_nb", "nb_key", "nb_module", "params", "DerivedKernels", "regenerate_nb",
            "compile_kernels"]
@@ -715,8 +716,6 @@ def _one_d_blocks(rows, syms, joints, sp):
 def _geometry_source(robot, t) -> str:
     """The geometric models' kernels of one declaration (appended to generate_nb's)."""
     import sympy as sp
-    from pkmcross.model.declaration import Named, Ops
-    from pkmcross.model.derive_c import _named_params
     T = t.terms
     n, nd = robot.n_dof, robot.n_d
     P = list(t.p.values())
