@@ -368,3 +368,45 @@ def test_generated_geometric_models_equal_the_numpy_oracle_for_the_3rrr(kernels)
             assert mod.dgm_consistent(p, s.qa, guess, x, u) == 0
             xn, _ = m.dgm_consistent(s.qa, guess)
             assert np.max(np.abs(x - xn)) <= 1e-10, (x, xn)
+
+
+def test_the_generated_dispatch_routes_each_mechanism_id_to_its_robot(kernels):
+    """dispatch_module(ALL): mid k reaches the k-th robot's kernels (the same results, bit
+    for bit, as calling that robot's module), for every dispatched kernel."""
+    from pkmcross.model.derive_nb import dispatch_module
+    disp, mids = dispatch_module(ALL)
+    assert list(mids) == list(ALL)
+    rng = np.random.default_rng(1)
+    for name, mid in mids.items():
+        mod = generated(name)
+        n, nd = mod.N_DOF, mod.N_D
+        p = np.concatenate([rng.uniform(0.05, 0.2, mod.N_PARAMS), np.ones(n)])
+        x, qa, qd = rng.uniform(-0.1, 0.1, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, nd)
+        v = [rng.normal(size=k) for k in (n, n, nd)]
+        kin_d, dyn_d = _arrays(n, nd)
+        kin_m, dyn_m = _arrays(n, nd)
+        disp.kin(mid, p, x, qa, qd, *v, *kin_d)
+        mod.kin(p, x, qa, qd, *v, *kin_m)
+        disp.dyn(mid, p, x, qa, qd, *v, 0.01, *dyn_d)
+        mod.dyn(p, x, qa, qd, *v, 0.01, *dyn_m)
+        for a, b in zip(kin_d + dyn_d, kin_m + dyn_m):
+            assert np.array_equal(a, b), name
+        assert disp.type2_indicator(mid, p, x, qa) == mod.type2_indicator(p, x, qa)
+        assert disp.lpjts_indicator(mid, p, x, qa, qd) == mod.lpjts_indicator(p, x, qa, qd)
+        h1, h2, a1, a2 = np.empty(n), np.empty(n), np.empty(nd), np.empty(nd)
+        disp.closures(mid, p, x, qa, qd, h1, a1)
+        mod.closures(p, x, qa, qd, h2, a2)
+        assert np.array_equal(h1, h2) and np.array_equal(a1, a2)
+        f1, f2 = np.empty(n), np.empty(n)
+        disp.friction(mid, p, v[1], 0.0, f1)
+        mod.friction(p, v[1], 0.0, f2)
+        assert np.array_equal(f1, f2)
+        wm = np.ones(mod.N_LABELS)
+        q1, q2 = np.empty(n), np.empty(n)
+        assert disp.igm(mid, p, x, wm, q1) == mod.igm(p, x, wm, q2)
+        d1, d2 = np.empty(nd), np.empty(nd)
+        assert disp.passive_default(mid, p, x, qa, d1) == mod.passive_default(p, x, qa, d2)
+        assert disp.passive_nearest(mid, p, x, qa, qd, d1) == mod.passive_nearest(p, x, qa, qd, d2)
+        x1, x2, u1, u2 = (np.empty(n) for _ in range(4))
+        assert disp.dgm_consistent(mid, p, qa, x, x1, u1) == mod.dgm_consistent(p, qa, x, x2, u2)
+        assert np.array_equal(x1, x2)
