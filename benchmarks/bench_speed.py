@@ -7,7 +7,9 @@ Run: python benchmarks/bench_speed.py [--repeat N] [--trials N] [--json FILE] [-
 ``--kernels``: the mechanism kernels one call at a time, the hand-written ones (through
 :mod:`pkmcross.model.mechanism_nb`'s dispatch on the mechanism id, as the compiled code calls
 them) against the ones generated from the declarations (:mod:`pkmcross.model.derive_nb`,
-behind the same one-branch dispatch), in the same run: ns per call, the median over
+behind the same one-branch dispatch), in the same run — the terms and the geometric models
+(the IGM in the state's working mode, the passive joints, the consistent DGM from the true
+pose): ns per call, the median over
 ``--repeat`` repetitions of 200 preset states × 50 sweeps, for the five-bar (paper-table2),
 the dyad (lpjts-demo) and the 3-RPR (rpr-crossing); ratios hand-written / generated.
 
@@ -76,6 +78,10 @@ _SIG = {   # kernel → (arguments after p, the outputs it fills)
     "friction": ("qad v_c", "fr"),
     "type2_indicator": ("x qa", ""),
     "lpjts_indicator": ("x qa qd", ""),
+    "igm": ("x wm", "qo"),
+    "passive_default": ("x qa", "qdo"),
+    "passive_nearest": ("x qa qd", "qdo"),
+    "dgm_consistent": ("qa x", "xo qo"),
 }
 
 
@@ -86,6 +92,8 @@ def _sweep(call, kind):
     args = ", ".join(["mid", "p"] + ins.split() + outs.split() + ["reps"])
     body = f"call(mid, p, {rows_in}{', ' if outs else ''}{', '.join(outs.split())})"
     acc = (f"acc += {outs.split()[0]}.ravel()[0]" if outs else "")
+    if kind in ("igm", "passive_default", "passive_nearest", "dgm_consistent"):
+        body = f"acc += {body}"
     src = (f"def sweep({args}):\n    acc = 0.0\n    for _ in range(reps):\n"
            f"        for k in range({ins.split()[0]}.shape[0]):\n"
            + (f"            {body}\n            {acc}\n" if outs else
@@ -124,9 +132,11 @@ def kernel_rows(repeat):
         arr = {a: np.ascontiguousarray([getattr(s, f) for s in states], dtype=float)
                for a, f in (("x", "x"), ("qa", "qa"), ("qd", "qd"), ("xd", "x_dot"),
                             ("qad", "qa_dot"), ("qdd", "qd_dot"))}
+        arr["wm"] = np.ascontiguousarray([mech.working_mode(s.x, s.qa) for s in states],
+                                         dtype=float)
         shapes = dict(A=(n, n), B=(n, n), Jx=(nd, n), Ja=(nd, n), Jd=(nd, nd), b=(n,),
                       d=(nd,), Ma=(n, n + nd), ca=(n,), Md=(nd, n + nd), cd=(nd,), Mx=(n, n),
-                      cx=(n,), h=(n,), ha=(nd,), fr=(n,))
+                      cx=(n,), h=(n,), ha=(nd,), fr=(n,), qo=(n,), qdo=(nd,), xo=(n,))
         mid_h, p_h = mk.spec(mech)
         mod = nb_module(mech.declaration).module
         p_g = params(mech)
