@@ -164,7 +164,8 @@ def test_c_svd_pinv_solve_match_numpy(lib):
 #: laws and the dgm estimator on every 4th, the 3-RPR on every 8th (test-time budget)
 ORACLE = [("paper-table2", "singular", "desired", 1), ("lpjts-demo", "singular", "desired", 1),
           ("paper-table2", "classic", "desired", 4), ("paper-table2", "pd", "desired", 4),
-          ("paper-table2", "singular", "dgm", 4), ("rpr-crossing", "singular", "desired", 8)]
+          ("paper-table2", "singular", "dgm", 4), ("rpr-crossing", "singular", "desired", 8),
+          ("rrr-crossing", "singular", "desired", 8)]
 
 
 #: criterion residual, C vs numpy, absolute (a ratio in [0, 1]; 6.4e-14 measured on the
