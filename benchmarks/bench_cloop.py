@@ -95,7 +95,9 @@ def _nb_loop(I, Fa, tab, width, use_tab, qa, qad, t, reps, taus):
     return acc
 
 
-def per_step(case, est, repeat, passes):
+def _noisy_case(case):
+    """(mechanism, reference, 1 kHz grid, its table, readings qa, q̇a): the preset's reference
+    with seeded noise (1e-4 rad, 1e-3 rad/s)."""
     entry = robots.by_case(case)
     m = entry.build()
     ref = entry.preset(m)
@@ -104,6 +106,11 @@ def per_step(case, est, repeat, passes):
     rng = np.random.default_rng(0)
     qa = np.ascontiguousarray(tab.qa + rng.normal(size=tab.qa.shape) * 1e-4)
     qad = np.ascontiguousarray(tab.qa_dot + rng.normal(size=tab.qa.shape) * 1e-3)
+    return m, ref, grid, tab, qa, qad
+
+
+def per_step(case, est, repeat, passes):
+    m, ref, grid, tab, qa, qad = _noisy_case(case)
     N, n = qa.shape
     out = {}
     cc = SingularityCTC(m, ref, 900, 60, estimator=est, backend="c")._fast
@@ -163,14 +170,7 @@ print(json.dumps({{"setup_wall_s": t1 - t0, "wall_s": t2 - t1,
 
 def oracle(case, est):
     """max |τ_b − τ_numpy| / max |τ_numpy| over the grid, b = compiled, c (noisy readings)."""
-    entry = robots.by_case(case)
-    m = entry.build()
-    ref = entry.preset(m)
-    grid = control_grid(ref, 1000.0)
-    tab = ref.tabulate(grid)
-    rng = np.random.default_rng(0)
-    qa = tab.qa + rng.normal(size=tab.qa.shape) * 1e-4
-    qad = tab.qa_dot + rng.normal(size=tab.qa.shape) * 1e-3
+    m, ref, grid, tab, qa, qad = _noisy_case(case)
     taus = {}
     for b in ("numpy", "compiled", "c"):
         c = SingularityCTC(m, ref, 900, 60, estimator=est, backend=b)
