@@ -288,7 +288,10 @@ def _make_singular_states(preset, m, rng):
     if preset == "lpjts-demo":
         for phi in (-np.pi / 2, -np.pi / 2 - 0.2, -np.pi / 2 + 0.15):
             x = np.asarray(m.C) + m.L * np.array([np.cos(phi), np.sin(phi)])
-            qa, qd = m.igm(x, wm), m.dyad_joints(x)
+            # the dyad stretched along φ by construction (q32 = 0 exactly), not through an
+            # arccos of a rounded radius, which is 0 only when the rounding falls outward
+            qa, qd = m.igm(x, wm), np.array([phi, 0.0])
+            np.testing.assert_allclose(m.dyad_tip(qd), x, atol=1e-15)
             assert m.lpjts_indicator(x, qa, qd) == 0.0
             out.append(m.state(x, qa, x_dot=rng.normal(0, 0.5, 2), qd=qd))
     return out
