@@ -31,9 +31,10 @@ from pkmcross.model.robots.three_rpr.model import ThreeRPR
 
 #: τ = W χ + τ₀ against the hand-written eq. (12): rounding only (measured ≤ 1e-15)
 RTOL_REGRESSOR = 1e-12
-#: a 3 s excitation on the Pinocchio plant (``excite --simulate``, seed 4), 17-bit
-#: encoders: measured errors ≤ 0.21 % (inertial: m3 −0.20 %), 0.10 % (friction: foff11),
-#: foff21 (0 in the plant) 4.5e-5 N·m; the targets of the 20 s validation are 2 % and 5 %
+#: a 3 s excitation on the Pinocchio plant (``excite --simulate``, seed 4, a short design:
+#: 20 draws, 60 polish evaluations, condition number 2.07), 17-bit encoders: measured errors
+#: ≤ 0.10 % (inertial: m3 −0.097 %), 0.002 % (friction: fs11), foff21 (0 in the plant)
+#: 1.4e-5 N·m; the targets of the 20 s validation are 2 % and 5 %
 TOL_INERTIAL, TOL_FRICTION = 0.02, 0.01
 
 
@@ -110,10 +111,11 @@ def test_gautier_standard_deviations_match_the_spread_of_the_estimates():
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
     """The issue's chain through the CLI: ``pkmcross excite --simulate --plant pinocchio``, a
-    3 s five-bar excitation (3 harmonics) run on the Pinocchio plant with ±30 % parameters
+    3 s five-bar excitation (3 harmonics, a short design) run on the Pinocchio plant with ±30 % parameters
     (seed 4), 17-bit encoders, 1 kHz: (model, excitation.json, exc dir, Recording, truth)."""
     exc = tmp_path_factory.mktemp("chain") / "exc"
     assert main(["excite", "--robot", "five-bar", "--duration", "3", "--harmonics", "3",
+                 "--candidates", "20", "--polish", "60",
                  "--out", str(exc), "--simulate", "--plant", "pinocchio",
                  "--plant-error-fraction", "0.3", "--seed", "4"]) == 0
     m = robots.get("five-bar").build()
@@ -236,4 +238,11 @@ def test_identify_cli_refuses_bad_input_in_one_line(tmp_path, capsys):
     assert main(["excite", "--robot", "3rpr", "--duration", "5", "--min-inv-kappa", "0.5",
                  "--out", str(out)]) == 2
     assert "--min-inv-kappa must lie in (0, 0.5)" in capsys.readouterr().err
+    assert main(["excite", "--robot", "five-bar", "--duration", "5", "--candidates", "0",
+                 "--out", str(out)]) == 2
+    assert "--candidates must be an integer in [1, 10000], got 0" in capsys.readouterr().err
+    assert main(["excite", "--robot", "five-bar", "--duration", "5", "--polish", "-1",
+                 "--out", str(out)]) == 2
+    assert "--polish must be an integer in [0, 100000], got -1" in capsys.readouterr().err
+    assert not out.exists()
 

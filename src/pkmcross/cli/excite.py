@@ -47,6 +47,12 @@ def add_parser(sub):
     p.add_argument("--min-inv-kappa", type=float, default=0.2, metavar="K",
                    help="the smallest 1/κ of A (and J_d) the excitation may reach, in (0, 0.5) "
                         "(default 0.2; the 3-RPR's designs reach about 0.195: give 0.1)")
+    p.add_argument("--candidates", type=int, default=60, metavar="N",
+                   help="random series drawn before the polish, in [1, 10000] (default 60)")
+    p.add_argument("--polish", type=int, default=200, metavar="N",
+                   help="Nelder–Mead evaluations polishing the best draw, in [0, 100000] "
+                        "(default 200; 0: none). Each evaluation costs about 18 ms on the "
+                        "five-bar: fewer draws and evaluations design faster, maybe worse")
     p.add_argument("--assembly-mode", type=int, default=1, choices=(-1, 1),
                    help="assembly mode the excitation stays in (default +1)")
     p.add_argument("--seed", type=int, default=0, help="seed of the design and of the "
@@ -70,6 +76,8 @@ def check(args):
     integer("--harmonics", args.harmonics, lo=1, hi=20)
     real("--min-inv-kappa", args.min_inv_kappa, lo=0.0, hi=0.5, lo_open=True, hi_open=True)
     integer("--seed", args.seed, lo=0)
+    integer("--candidates", args.candidates, lo=1, hi=10000)
+    integer("--polish", args.polish, lo=0, hi=100000)
     real("--plant-error-fraction", args.plant_error_fraction, lo=0.0, hi=0.9)
     real("--rate", args.rate, lo=100.0, hi=10000.0, unit="Hz")
     entry = robots.get(args.robot)
@@ -104,6 +112,7 @@ def run(args) -> int:
                                   harmonics=args.harmonics,
                                   assembly_mode=args.assembly_mode, seed=args.seed,
                                   min_inv_kappa=args.min_inv_kappa,
+                                  candidates=args.candidates, polish=args.polish,
                                   progress=lambda f: bar("design", f))
         except NumericalError as e:
             raise UsageError(f"{e} (--min-inv-kappa {args.min_inv_kappa:g}: give a smaller "

@@ -149,11 +149,19 @@ class Regressor:
             _inv_cond(kin.Jd)
 
     def rows(self, s, kin, qa_ddot, x_ddot, qd_ddot):
-        """(W (n, p), τ₀ (n,)) at a completed sample."""
-        taus = [torque_classical(kin, mod.dynamics(s), qa_ddot, x_ddot, qd_ddot)
-                for mod in self._models]
-        tau0 = taus[0]
-        return np.stack([t - tau0 for t in taus[1:]], axis=1), tau0
+        """(W (n, p), τ₀ (n,)) at a completed sample: eq. (12) of the p + 1 bound models
+        (χ = 0, then χ = e_k) with their (τ_a, τ_d, w_x) as the columns of one right-hand
+        side, so that J_dᵀ and Aᵀ are factored once per sample, not once per parameter
+        (:meth:`torque` is the one-model form, and the tests hold the two together)."""
+        qdd = np.concatenate([qa_ddot, qd_ddot])
+        dyns = [mod.dynamics(s) for mod in self._models]
+        tau_a = np.stack([d.Ma @ qdd + d.ca for d in dyns], axis=1)
+        tau_d = np.stack([d.Md @ qdd + d.cd for d in dyns], axis=1)
+        w_x = np.stack([d.Mx @ x_ddot + d.cx for d in dyns], axis=1)
+        lam2 = np.linalg.solve(kin.Jd.T, tau_d)
+        taus = tau_a - kin.Ja.T @ lam2 - kin.B.T @ np.linalg.solve(kin.A.T, w_x + kin.Jx.T @ lam2)
+        tau0 = taus[:, 0]
+        return taus[:, 1:] - tau0[:, None], tau0
 
     def stack(self, qa, qa_dot, qa_ddot, assembly_mode, rows_of=None, x_start=None):
         """The regressor over samples (N, n) each: W (N, n, p), τ₀ (N, n), the platform
