@@ -359,18 +359,6 @@ def test_a_path_through_the_igm_cut_is_planned_and_tracked(kernels):
     assert sim.status == "ok" and sim.metrics["all_crossings_succeeded"]
 
 
-def test_refusal_names_the_smallest_torque_limit_that_works(kernels):
-    """Under 0.3 N·m (less than the identified Coulomb friction, sec. 4.1) no crossing:
-    the refusal names the smallest limit the search found, and that limit (+2 %) plans."""
-    with pytest.raises(TrajectoryError, match="smallest torque limit that would work") as e:
-        plan_crossing_auto(ROBOT, A, B, torque_limit=0.3, objective="duration", **QUICK)
-    need = float(re.search(r"would work is ([0-9.]+) N·m", str(e.value)).group(1))
-    assert need > 0.43                                   # fs21 = 0.43 N·m
-    ref = plan_crossing_auto(ROBOT, A, B, torque_limit=1.02 * need, objective="duration",
-                             **QUICK).reference
-    assert len(ref.crossings) == 1
-
-
 def test_refusal_names_the_smallest_duration_that_works(kernels):
     """In 0.05 s no crossing keeps within 2 N·m: the refusal names the smallest duration
     the search found, and that duration (+2 %) plans."""

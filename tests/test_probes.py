@@ -32,11 +32,15 @@ def test_plan_refusal_names_a_torque_limit_that_works(kernels):
     """Issue 20, probe 7: `plan --torque-limit L` named a "smallest torque limit that would
     work" that was refused again when passed back (it came from the predictions, while the
     closed-loop check needs more; and it was rounded down). The limit named is now checked:
-    passed back it plans, and the smaller limit the refusal says fails does fail."""
+    passed back it plans, and the smaller limit the refusal says fails does fail. Under
+    0.3 N·m (less than the identified Coulomb friction, sec. 4.1) no crossing exists: the
+    limit named lies above the friction (this replaces the planner's own refusal test, which
+    checked the same without the closed-loop check)."""
     with pytest.raises(TrajectoryError, match="smallest torque limit that would work") as e:
         _plan(0.3)
     text = str(e.value)
     need = float(re.search(r"would work is ([0-9.]+) N·m", text).group(1))
+    assert need > 0.43                  # the identified Coulomb friction fs21 = 0.43 N·m
     res = _plan(need)                                     # refused here before the fix
     peak = max(l["peak_torque"] for l in res.summary()["closed_loop"])
     assert peak <= need
