@@ -127,6 +127,13 @@ def demo():
     return lpjts_demo(MECH)
 
 
+@pytest.fixture(scope="module")
+def touch(demo):
+    """The preset's path without the press (the actuated joints on the planned path, as
+    ``lpjts_demo(model_error=0)`` plans it)."""
+    return demo.pressed(0.0)
+
+
 def test_demo_contacts_meet_the_criterion_and_flip_the_elbow(demo):
     assert [round(c.t_s, 6) for c in demo.crossings] == [0.3, 0.9]
     for c in demo.crossings:
@@ -259,7 +266,7 @@ def test_refusals(spec, match):
 def test_plant_agrees_with_independent_kkt_including_the_contact(demo):
     rng = np.random.default_rng(3)
     P = PinocchioFiveBarDyad(MECH, coulomb_velocity=0.0)
-    states = random_states(rng, 25) + [demo.state(c.t_s) for c in demo.crossings]
+    states = random_states(rng, 25) + [demo.planned_state(c.t_s) for c in demo.crossings]
     for s in states:
         z = P.initial_state(s.x, s.qa, s.x_dot, s.qa_dot, s.qd, s.qd_dot)
         tau = rng.normal(size=2)
@@ -272,9 +279,11 @@ def test_plant_agrees_with_independent_kkt_including_the_contact(demo):
         assert max(P.loop_drifts(z)) < 1e-12
 
 
-def test_at_contact_the_kkt_plant_realises_the_commanded_acceleration(demo):
+def test_at_contact_the_kkt_plant_realises_the_commanded_acceleration(touch):
     """At the contact, with the criterion met, τ from the LPJTS model (σ_p = 0, eq. 24)
-    makes the independent KKT dynamics produce q̈a = the reference's q̈a."""
+    makes the independent KKT dynamics produce q̈a = the reference's q̈a (on the path
+    without the press, whose joints are the planned motion's)."""
+    demo = touch
     from pkmcross.control import SingularityCTC
 
     from support import FixedEstimator
@@ -301,10 +310,12 @@ def _run_case_on(demo, cfg, controllers):
 
 
 @pytest.fixture(scope="module")
-def lpjts_run(kernels, demo):
-    """The case's controllers that the tests below compare (its fourth, pd, is not)."""
+def lpjts_run(kernels, touch):
+    """The case's controllers that the tests below compare (its fourth, pd, is not), on the
+    path that only touches the circle (issue 6's figures; the press of issue 25 adds its own
+    joint error near the contacts, measured in docs/explanation/lpjts.md)."""
     from pkmcross.experiments.cases import ExperimentConfig
-    res = _run_case_on(demo, ExperimentConfig(case="lpjts-demo"),
+    res = _run_case_on(touch, ExperimentConfig(case="lpjts-demo"),
                        ("singular", "singular-eq24", "classic"))
     for n, r in res.items():
         m = r.metrics
@@ -336,12 +347,12 @@ def test_lpjts_paper_form_and_classical_baseline(lpjts_run):
     assert not c["all_crossings_succeeded"]
 
 
-def test_matched_row_scale_removes_the_paper_forms_torque_steps(lpjts_run, demo, kernels):
+def test_matched_row_scale_removes_the_paper_forms_torque_steps(lpjts_run, touch, kernels):
     """README: rescaling the criterion row of eq. (40) to the norm of J_d (row_scale =
     "matched") removes the torque steps of the paper's eq. (24) form near the contacts,
     1.58 → 0.012 N·m at ε_p = 0.1 (measured here: 1.580 and 0.0122 N·m), not its error."""
     from pkmcross.experiments.cases import ExperimentConfig
-    res = _run_case_on(demo, ExperimentConfig(case="lpjts-demo", row_scale="matched"),
+    res = _run_case_on(touch, ExperimentConfig(case="lpjts-demo", row_scale="matched"),
                        ("singular-eq24",))
     m = res["singular-eq24"].metrics
     paper = lpjts_run["singular-eq24"].metrics
@@ -456,3 +467,122 @@ def test_required_phi_ddot_against_a_numerical_contact(r2, r3):
         qdd = (-f[4] + 16 * f[3] - 30 * f[2] + 16 * f[1] - f[0]) / (12 * h**2)
         resid = abs(k @ (M @ qdd)) / np.linalg.norm(M @ np.array([3.0, 0.0]))
         assert (resid < 1e-6) == should_vanish, (phi2, resid)
+
+
+# --------------------------------------------------------------- pressed contacts (issue 25)
+
+def _five_bar_tip(qa, near):
+    """The five-bar's platform for actuated joints qa (N, 2), written here from its geometry:
+    the point at l12, l22 from the elbows A_i1 + l_i1 u(q_i), on the side of ``near``."""
+    fb = MECH.five_bar
+    e1 = np.asarray(fb.A11) + fb.l11 * np.stack([np.cos(qa[:, 0]), np.sin(qa[:, 0])], -1)
+    e2 = np.asarray(fb.A21) + fb.l21 * np.stack([np.cos(qa[:, 1]), np.sin(qa[:, 1])], -1)
+    d = np.linalg.norm(e2 - e1, axis=1)
+    a = (fb.l12**2 - fb.l22**2 + d**2) / (2 * d)
+    h = np.sqrt(fb.l12**2 - a**2)
+    u = (e2 - e1) / d[:, None]
+    perp = np.stack([-u[:, 1], u[:, 0]], -1)
+    mid = e1 + a[:, None] * u
+    cands = [mid + h[:, None] * perp, mid - h[:, None] * perp]
+    pick = np.linalg.norm(cands[0] - near, axis=1) <= np.linalg.norm(cands[1] - near, axis=1)
+    return np.where(pick[:, None], cands[0], cands[1])
+
+
+def test_pressed_reference_drives_the_joints_past_the_stretched_circle_by_the_margin(demo, touch):
+    """The preset's actuated joints, run through the five-bar's geometry (written above, not
+    the model's DGM), put the platform past |x − C| = l31 + l32 by exactly the press at each
+    contact (its largest excess, within 1e-9 m, at t_c) and inside the circle away from it,
+    while the planned platform only touches the circle. The press is the tracking-error
+    bound of press_margin for ±10 % and ω = 30 rad/s (0.86 mm, measured), under press_limit."""
+    from pkmcross.reference.contact import press_limit, press_margin
+    assert demo.press == press_margin(touch, 0.1, 30.0)
+    assert 5e-4 < demo.press < press_limit(touch, 30.0)
+    L = MECH.l31 + MECH.l32
+    t = np.linspace(0.0, 1.2, 601)
+    tab = demo.tabulate(t)
+    tip = _five_bar_tip(tab.qa, tab.x)
+    np.testing.assert_allclose(_five_bar_tip(touch.tabulate(t[::20]).qa, tab.x[::20]),
+                               tab.x[::20], atol=1e-12)       # the geometry written above
+    past = np.linalg.norm(tip - np.asarray(MECH.C), axis=1) - L
+    planned = np.linalg.norm(tab.x - np.asarray(MECH.C), axis=1) - L
+    assert planned.max() < 1e-12
+    for c in demo.crossings:
+        k = int(np.argmin(np.abs(t - c.t_s)))
+        assert t[k] == pytest.approx(c.t_s, abs=1e-12)
+        assert abs(past[k] - demo.press) < 1e-9 and abs(planned[k]) < 1e-12
+        near = np.abs(t - c.t_s) < 0.3
+        assert past[near].max() == pytest.approx(demo.press, abs=1e-9)
+    # the press is spent near the contacts only: at rest at the segment ends, both paths agree
+    ends = np.isin(t, [0.0, 0.6, 1.2])
+    np.testing.assert_allclose(tip[ends], tab.x[ends], atol=1e-12)
+
+
+def test_press_limit_against_the_energies_of_the_dyad_and_the_five_bar(touch):
+    """press_limit's m_max = sqrt(2 L I_e |r̈| / (ω² Λ_rr l31 l32)), its pieces computed here
+    from kinetic energies: I_e = 2 T_dyad / q̇32² for the elbow swinging with the tip held
+    (link centres' velocities by differences of the dyad's geometry), Λ_rr = 2 T / ṙ² for a
+    radial platform velocity (five-bar joint rates by differences of its IGM), r̈ from
+    differences of |x(t) − C|. Tolerance 1e-6 relative (differences with h = 1e-6)."""
+    from pkmcross.reference.contact import press_limit
+    h = 1e-6
+    l1, l2, L = MECH.l31, MECH.l32, MECH.L
+
+    def dyad_energy(q, qdot):
+        def centres(q):
+            k = np.array([np.cos(q[0]), np.sin(q[0])])
+            e = l1 * k
+            th = q[0] + q[1]
+            return l1 / 2 * k, e + l2 / 2 * np.array([np.cos(th), np.sin(th)])
+        cp, cm = centres(q + h * qdot), centres(q - h * qdot)
+        v1, v2 = (cp[0] - cm[0]) / (2 * h), (cp[1] - cm[1]) / (2 * h)
+        return 0.5 * (MECH.m31 * v1 @ v1 + MECH.m32 * v2 @ v2 + MECH.I31 * qdot[0]**2
+                      + MECH.I32 * (qdot[0] + qdot[1])**2)
+
+    c = touch.crossings[0]
+    s = touch.planned_state(c.t_s)
+    Ie = 2 * dyad_energy(s.qd, np.array([-l2 / L, 1.0]))      # the tip held: q̇31 = −(l32/L) q̇32
+    n = (s.x - np.asarray(MECH.C)) / np.linalg.norm(s.x - np.asarray(MECH.C))
+    qdot = (MECH.igm(s.x + h * n, WM) - MECH.igm(s.x - h * n, WM)) / (2 * h)
+    fb = MECH.five_bar
+    Lam = fb.zz11 * qdot[0]**2 + fb.zz21 * qdot[1]**2 + fb.m3
+    H = 1e-3
+    rad = [np.linalg.norm(touch.cartesian(np.array([c.t_s + k * H]))[0][0] - np.asarray(MECH.C))
+           for k in (-2, -1, 0, 1, 2)]
+    r_dd = (-rad[4] + 16 * rad[3] - 30 * rad[2] + 16 * rad[1] - rad[0]) / (12 * H**2)
+    want = np.sqrt(2 * L * Ie * abs(r_dd) / (30.0**2 * Lam * l1 * l2))
+    assert press_limit(touch, 30.0) == pytest.approx(want, rel=1e-6)
+
+
+def test_a_draw_that_failed_on_the_touching_path_crosses_when_pressed(kernels, touch):
+    """Trial c004-t0004 of campaigns/lpjts-robustness.toml (±10 % parameter errors, seed 24):
+    on the path that only touches the circle the dyad flips at neither contact (measured);
+    on the pressed preset it flips at both."""
+    from pathlib import Path
+
+    from pkmcross.experiments.campaigns.config import load_config
+    from pkmcross.experiments.campaigns.trial import TrialContext, simulate_trial
+    cfg, _ = load_config(Path(__file__).parents[1] / "campaigns" / "lpjts-robustness.toml")
+    rows = {}
+    for label, ref in (("pressed", None), ("touch", touch)):
+        ctx = TrialContext(cfg)
+        if ref is not None:
+            ctx.reference = ref
+        rows[label] = simulate_trial(cfg, 4, 4, ctx)[0]
+    assert rows["pressed"]["plant_error_fraction.all"] == 0.1
+    assert rows["touch"]["crossings_ok_count"] == 0
+    assert rows["pressed"]["crossings_ok"] and rows["pressed"]["status"] == "ok"
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(press=-1e-4), r"press=-0\.0001 m must be a finite margin in \[0, 0\.1\)"),
+    (dict(press=float("nan")), "press=nan m must be a finite margin"),
+    (dict(press="1 mm"), "press must be a margin in metres .* got str '1 mm'"),
+    (dict(press=2e-3), r"press=0\.002 m exceeds 0\.0015\d* m, the largest press"),
+    (dict(press=1e-3, press_for_error=0.1), "give press .* or press_for_error .*, not both"),
+    (dict(press_for_error=1.0), r"press_for_error must be a finite number in \[0, 1\), got 1\.0"),
+    (dict(press=1e-3, loop_omega=0.0), r"loop_omega must be a finite number in \(0, inf\)"),
+])
+def test_press_refusals(kwargs, match):
+    spec = [dict(t0=0.0, tf=0.6, phi0=-np.pi / 2 - 0.25, phi1=-np.pi / 2 + 0.25, depth=0.015)]
+    with pytest.raises(TrajectoryError, match=match):
+        plan_contact(MECH, spec, **kwargs)

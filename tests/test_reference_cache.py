@@ -48,7 +48,7 @@ PRESET_CASES = {
                                  m, snap=True, A=(0.0, 0.15), B=(0.0, 0.02),
                                  S=(-0.048, 0.067))),
     "lpjts-demo": (lambda m: lpjts_demo(m), FiveBarDyad.lpjts_demo,
-                   lambda m: presets._plan_lpjts_demo(m, 0.6, 0.015, 0.25)),
+                   lambda m: presets._plan_lpjts_demo(m, 0.6, 0.015, 0.25, 0.1, 30.0)),
     "rpr-crossing": (lambda m: rpr_crossing(m), ThreeRPR.ipc,
                      lambda m: presets._plan_rpr_crossing(
                          m, guess=(0.0811, 0.1223, 0.3), span=0.06, speed=0.3, accel=0.2)),
