@@ -124,13 +124,17 @@ def test_lpjts_idm_equals_classical_away_from_singularity():
 
 @pytest.fixture(scope="module")
 def demo():
-    return lpjts_demo(MECH)
+    """The case's reference: the preset pressed for ±10 % parameter error (the registry's)."""
+    from pkmcross import robots
+    ref = robots.by_case("lpjts-demo").preset(MECH)
+    assert ref is lpjts_demo(MECH, model_error=0.1)
+    return ref
 
 
 @pytest.fixture(scope="module")
 def touch(demo):
     """The preset's path without the press (the actuated joints on the planned path, as
-    ``lpjts_demo(model_error=0)`` plans it)."""
+    ``lpjts_demo()`` plans it)."""
     return demo.pressed(0.0)
 
 

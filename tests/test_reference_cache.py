@@ -47,7 +47,8 @@ PRESET_CASES = {
                              lambda m: presets._plan_paper_table2(
                                  m, snap=True, A=(0.0, 0.15), B=(0.0, 0.02),
                                  S=(-0.048, 0.067))),
-    "lpjts-demo": (lambda m: lpjts_demo(m), FiveBarDyad.lpjts_demo,
+    # the case's reference: pressed for ±10 % parameter error (the registry's preset)
+    "lpjts-demo": (lambda m: lpjts_demo(m, model_error=0.1), FiveBarDyad.lpjts_demo,
                    lambda m: presets._plan_lpjts_demo(m, 0.6, 0.015, 0.25, 0.1, 30.0)),
     "rpr-crossing": (lambda m: rpr_crossing(m), ThreeRPR.ipc,
                      lambda m: presets._plan_rpr_crossing(
@@ -65,7 +66,7 @@ def test_cached_preset_is_the_fresh_planning(name):
     assert presets.cache_info().hits == 1 and presets.cache_info().misses == 1
     assert_same_reference(ref, fresh(model()))
     # the default mechanism is the one the preset was designed on: the same entry
-    assert {"paper-table2": paper_table2, "lpjts-demo": lpjts_demo,
+    assert {"paper-table2": paper_table2, "lpjts-demo": lambda: lpjts_demo(model_error=0.1),
             "rpr-crossing": rpr_crossing}.get(name, lambda: ref)() is ref
 
 

@@ -475,7 +475,7 @@ def press_limit(reference: ContactTrajectory, omega: float) -> float:
     Ie = float(a @ mech.dyad_inertia(0.0) @ a)
     out = np.inf
     for c in reference.crossings:
-        s = reference.state(c.t_s)
+        s = reference.planned_state(c.t_s)
         kin, dyn = mech.kinematics(s), mech.dynamics(s)
         Jinv = np.linalg.inv(-np.linalg.solve(kin.A, kin.B))
         Mq = dyn.Ma[:, :mech.n_dof]
@@ -541,7 +541,7 @@ def press_margin(reference: ContactTrajectory, error_fraction: float, omega: flo
         lag = c.t_s - t[:kc]
         e = np.trapezoid((lag * np.exp(-omega * lag))[:, None] * D[:kc], dx=dt, axis=0) \
             if kc > 1 else np.zeros(mech.n_dof)
-        s = reference.state(c.t_s)
+        s = reference.planned_state(c.t_s)
         kin = mech.kinematics(s)
         n = (s.x - np.asarray(mech.C)) / np.linalg.norm(s.x - np.asarray(mech.C))
         gain = n @ (-np.linalg.solve(kin.A, kin.B))

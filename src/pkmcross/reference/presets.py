@@ -135,24 +135,26 @@ def _plan_paper_table2(mechanism, *, snap, A, B, S, **kwargs):
 
 @renamed_kwargs(mech="mechanism")
 def lpjts_demo(mechanism: FiveBarDyad | None = None, T: float = 0.6, depth: float = 0.015,
-               half_angle: float = 0.25, model_error: float = 0.1, omega: float = 30.0):
+               half_angle: float = 0.25, model_error: float = 0.0, omega: float = 30.0):
     """Preset ``lpjts-demo``: a round trip under C that touches the stretched circle at
     (0, 0.13) m twice — left to right on [0, T], back on [T, 2T] — flipping the dyad elbow
     at each contact (t = T/2 and 3T/2).
 
-    The actuated joints are driven along a path pressed past the stretched circle by the
-    bound on the radial tracking error at the contacts
+    ``model_error`` > 0 presses the contacts: the actuated joints are driven along a path
+    past the stretched circle by the bound on the radial tracking error at the contacts
     (:func:`~pkmcross.reference.contact.press_margin`) for plant parameters within
     ±``model_error`` of the model and a critically damped loop of natural frequency
-    ``omega`` rad/s (the case's controllers: 30): 0.86 mm with the defaults, under the
-    1.51 mm the elbow survives (:func:`~pkmcross.reference.contact.press_limit`; ±20 %
-    asks for 1.96 mm and is refused). ``model_error=0`` gives the path that only touches
-    the circle (the preset before issue 25)."""
+    ``omega`` rad/s (the case's controllers: 30). The case ``lpjts-demo`` (its robot's
+    registry entry: campaigns, ``pkmcross reproduce --case lpjts``) runs
+    ``model_error=0.1``: 0.86 mm, under the 1.51 mm the elbow survives
+    (:func:`~pkmcross.reference.contact.press_limit`; ±20 % asks for 1.94 mm and is
+    refused). The default, 0, is the path that only touches the circle, its platform, dyad
+    and actuated joints one physical motion (the preset before issue 25)."""
     mechanism = FiveBarDyad.lpjts_demo() if mechanism is None else mechanism
     return _cached(_plan_lpjts_demo, mechanism, T, depth, half_angle, model_error, omega)
 
 
-def _plan_lpjts_demo(mechanism, T, depth, half_angle, model_error=0.1, omega=30.0):
+def _plan_lpjts_demo(mechanism, T, depth, half_angle, model_error=0.0, omega=30.0):
     a, b = -np.pi / 2 - half_angle, -np.pi / 2 + half_angle
     return plan_contact(mechanism, [dict(t0=0.0, tf=T, phi0=a, phi1=b, depth=depth),
                                     dict(t0=T, tf=2 * T, phi0=b, phi1=a, depth=depth)],

@@ -28,7 +28,10 @@ ROBOT = register(Robot(
     name="five-bar-dyad", title="five-bar with a passive dyad", label="Five-bar with a passive dyad",
     mechanism_class=FiveBarDyad, build=FiveBarDyad.lpjts_demo,
     build_name="FiveBarDyad.lpjts_demo()",
-    case="lpjts-demo", preset=lambda m, snap=False: lpjts_demo(m), case_alias="lpjts",
+    # the case's reference presses its contacts by the tracking-error bound for ±10 %
+    # parameter error (issue 25; lpjts_demo(m) alone only touches the circle)
+    case="lpjts-demo", preset=lambda m, snap=False: lpjts_demo(m, model_error=0.1),
+    case_alias="lpjts",
     cli_name=None,
     controllers=("singular", "singular-eq24", "classic", "pd"), plants=("kkt", "pinocchio"),
     trial_parameters=IDENTIFIED, eps=0.1, trial_sensor=ENCODERS,
