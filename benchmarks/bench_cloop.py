@@ -26,8 +26,8 @@ Run: python benchmarks/bench_cloop.py [--repeat N] [--passes P] [--json FILE]
   SingularityCTC of the default backend (numba) whatever its own backend.
 * the estimators against the numpy oracle on those noisy readings (every sample, the
   controllers' ``step`` after ``prepare``): max relative torque difference of the compiled
-  (numba) and the C backends — the DGM estimator's projection of readings that cannot be
-  assembled differs in C.
+  (numba) and the C backends — one DGM rule in the three (estimators.dgm_platform), readings
+  that cannot be assembled included.
 * the diagnostics the loop records, and which ``pkm_diagnostics`` / ``pkm_estimate`` give.
 """
 

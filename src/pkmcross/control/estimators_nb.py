@@ -8,7 +8,7 @@ import numpy as np
 
 from pkmcross.core.linalg_nb import kernel, lu_factor, lu_solve, matvec, svd
 from pkmcross.model import mechanism_nb as mk
-from pkmcross.model.idm_nb import _pinv, inv_cond_sv, sigma_blend
+from pkmcross.model.idm_nb import _pinv, _pinv_rcond, inv_cond_sv, sigma_blend
 
 
 @kernel
@@ -16,6 +16,430 @@ def est_size(n, nd):
     """DGM estimator state: estimates so far (0, 1, 2 = two or more), t, x (n), ẋ (n),
     qd (n_d), q̇d (n_d), then the estimate before: t_prev, x_prev (n)."""
     return 3 + 3 * n + 2 * nd
+
+
+# ---- the DGM rule (estimators.dgm_platform / dgm_passive; constants DGM_* there) --------
+_ITERS, _HALVINGS, _ROOT_TOL, _MIRROR_TOL, _PROJ_X, _FD = 60, 12, 1e-10, 1e-5, 1e2, 1e-7
+_FD_HESS, _ACCEPT_TOL = 1e-6, 1e-10
+
+
+@kernel
+def _res(mid, p, which, x, qa, qd, z, out):
+    """Residual of the rule at z: h(z, qa) (which 0, z = x) or h_a(x, qa, z) (which 1)."""
+    n = x.shape[0]
+    h = np.empty(n)
+    ha = np.empty(qd.shape[0])
+    if which == 0:
+        mk.closures(mid, p, z, qa, qd, h, ha)
+        for i in range(n):
+            out[i] = h[i]
+    else:
+        mk.closures(mid, p, x, qa, z, h, ha)
+        for i in range(qd.shape[0]):
+            out[i] = ha[i]
+
+
+@kernel
+def _res_max(mid, p, which, x, qa, qd, z):
+    r = np.empty(z.shape[0])
+    _res(mid, p, which, x, qa, qd, z, r)
+    m = 0.0
+    for i in range(z.shape[0]):
+        m = max(m, abs(r[i]))
+    return m
+
+
+@kernel
+def _fd_jac(mid, p, which, x, qa, qd, z, W, J):
+    """(estimators._fd) ∂res/∂z by central differences, steps _FD / W."""
+    k = z.shape[0]
+    rp = np.empty(k)
+    rm = np.empty(k)
+    for j in range(k):
+        d = _FD / W[j]
+        zp = z.copy()
+        zm = z.copy()
+        zp[j] += d
+        zm[j] -= d
+        _res(mid, p, which, x, qa, qd, zp, rp)
+        _res(mid, p, which, x, qa, qd, zm, rm)
+        for i in range(k):
+            J[i, j] = (rp[i] - rm[i]) / (2 * d)
+
+
+@kernel
+def _on_closures(z, r, J, W):
+    """(estimators._on_closures)."""
+    k = z.shape[0]
+    size = 1e-3
+    for i in range(k):
+        size = max(size, abs(z[i] * W[i]))
+    for i in range(k):
+        g = 0.0
+        for j in range(J.shape[1]):
+            g += (J[i, j] / W[j]) ** 2
+        if not abs(r[i]) <= _ROOT_TOL * size * math.sqrt(g):
+            return False
+    return True
+
+
+@kernel
+def _dist2(z, ref, W):
+    s = 0.0
+    for i in range(z.shape[0]):
+        s += ((z[i] - ref[i]) * W[i]) ** 2
+    return s
+
+
+@kernel
+def _newton(mid, p, which, x, qa, qd, z, W):
+    """(estimators._newton) Levenberg–Marquardt in place on z; True when on the closures."""
+    k = z.shape[0]
+    r = np.empty(k)
+    J = np.empty((k, k))
+    piv = np.empty(k, np.int64)
+    z1 = np.empty(k)
+    mu = -1.0
+    for _ in range(_ITERS):
+        _res(mid, p, which, x, qa, qd, z, r)
+        _fd_jac(mid, p, which, x, qa, qd, z, W, J)
+        JtJ = np.empty((k, k))
+        g = np.empty(k)
+        for i in range(k):
+            acc = 0.0
+            for l in range(k):
+                acc += J[l, i] / W[i] * r[l]
+            g[i] = acc
+            for j in range(k):
+                acc = 0.0
+                for l in range(k):
+                    acc += (J[l, i] / W[i]) * (J[l, j] / W[j])
+                JtJ[i, j] = acc
+        if mu < 0:
+            dmax = 1e-300
+            for i in range(k):
+                dmax = max(dmax, JtJ[i, i])
+            mu = 1e-3 * dmax
+        r0 = 0.0
+        for i in range(k):
+            r0 += r[i] * r[i]
+        r0 = math.sqrt(r0)
+        dec = False
+        dzw = np.empty(k)
+        for _ls in range(_HALVINGS):
+            M = JtJ.copy()
+            for i in range(k):
+                M[i, i] += mu
+                dzw[i] = g[i]
+            if lu_factor(M, piv):
+                lu_solve(M, piv, dzw)
+            for i in range(k):
+                z1[i] = z[i] - dzw[i] / W[i]
+            if math.sqrt(_res_sq(mid, p, which, x, qa, qd, z1)) < r0:
+                mu /= 3.0
+                dec = True
+                break
+            mu *= 4.0
+        if not dec:
+            break
+        step = 0.0
+        for i in range(k):
+            step = max(step, abs(dzw[i]))
+            z[i] = z1[i]
+        if step <= 1e-14:
+            break
+    for i in range(k):
+        if not math.isfinite(z[i]):
+            return False
+    _res(mid, p, which, x, qa, qd, z, r)
+    _fd_jac(mid, p, which, x, qa, qd, z, W, J)
+    return _on_closures(z, r, J, W)
+
+
+@kernel
+def _res_sq(mid, p, which, x, qa, qd, z):
+    r = np.empty(z.shape[0])
+    _res(mid, p, which, x, qa, qd, z, r)
+    m = 0.0
+    for i in range(z.shape[0]):
+        m += r[i] * r[i]
+    return m
+
+
+@kernel
+def _wrap_near(z, ref, mask):
+    for i in range(z.shape[0]):
+        if mask & (1 << i):
+            z[i] -= 2 * math.pi * math.floor((z[i] - ref[i] + math.pi) / (2 * math.pi))
+
+
+@kernel
+def _nearest_root(mid, p, which, x, qa, qd, pred, W, mask, z):
+    """(estimators._nearest_root) into z; True when found."""
+    k = pred.shape[0]
+    for i in range(k):
+        z[i] = pred[i]
+    if not _newton(mid, p, which, x, qa, qd, z, W):
+        return False
+    _wrap_near(z, pred, mask)
+    d1 = _dist2(z, pred, W)
+    if d1 > _MIRROR_TOL * _MIRROR_TOL:
+        z2 = np.empty(k)
+        for i in range(k):
+            z2[i] = 2 * pred[i] - z[i]
+        if _newton(mid, p, which, x, qa, qd, z2, W):
+            _wrap_near(z2, pred, mask)
+            if _dist2(z2, pred, W) < d1:
+                for i in range(k):
+                    z[i] = z2[i]
+    return True
+
+
+@kernel
+def _jz(mid, p, z, S, Wt, qd, h, J):
+    """h and J = ∂h/∂z at z = (S x, qa′) (J (n, 2n); x-steps _FD / Wt as _Closures.jac)."""
+    n = S.shape[0]
+    x = np.empty(n)
+    q = np.empty(n)
+    for i in range(n):
+        x[i] = z[i] / S[i]
+        q[i] = z[n + i]
+    _res(mid, p, 0, x, q, qd, x, h)
+    Jx = np.empty((n, n))
+    Jq = np.empty((n, n))
+    _fd_jac(mid, p, 0, x, q, qd, x, Wt, Jx)
+    _fd_q(mid, p, x, q, qd, Jq)
+    for i in range(n):
+        for j in range(n):
+            J[i, j] = Jx[i, j] / S[j]
+            J[i, n + j] = Jq[i, j]
+    return _on_closures(x, h, Jx, Wt)
+
+
+@kernel
+def _pinv_wide(J, out):
+    """pinv(J) (2n, n) of J (n, 2n), rcond 1e-12, as (Jᵀ)⁺ transposed."""
+    n, m2 = J.shape
+    Jt = np.empty((m2, n))
+    for i in range(n):
+        for j in range(m2):
+            Jt[j, i] = J[i, j]
+    P = np.empty((n, m2))
+    _pinv_rcond(Jt, 1e-12, P)
+    for i in range(n):
+        for j in range(m2):
+            out[j, i] = P[i, j]
+
+
+@kernel
+def _normals(mid, p, z, S, nd, N):
+    """(estimators._project.normals) [A W⁻¹ _PROJ_X, B] at z = (S x, qa′), exact."""
+    n = S.shape[0]
+    x = np.empty(n)
+    q = np.empty(n)
+    for i in range(n):
+        x[i] = z[i] / S[i]
+        q[i] = z[n + i]
+    zn = np.zeros(n)
+    zd = np.zeros(nd)
+    A, B, Jx, Ja, Jd, b, d = mk.kin_new(mid, p, x, q, zd, zn, zn, zd)
+    for i in range(n):
+        for j in range(n):
+            N[i, j] = A[i, j] / S[j]
+            N[i, n + j] = B[i, j]
+
+
+@kernel
+def _project(mid, p, qa, qd, pred, W, x, q):
+    """(estimators._project) the nearest point of the closures to (pred, qa): onto them by
+    damped minimum-norm Gauss–Newton in (W x, qa′), then Newton on the KKT conditions in
+    (W x / _PROJ_X, qa′); True when step 1 converged (x, q set)."""
+    n = pred.shape[0]
+    m2 = 2 * n
+    S1 = W.copy()
+    S = np.empty(n)
+    for i in range(n):
+        S[i] = W[i] / _PROJ_X
+    z = np.empty(m2)
+    for i in range(n):
+        z[i] = S1[i] * pred[i]
+        z[n + i] = qa[i]
+    h = np.empty(n)
+    h1 = np.empty(n)
+    J = np.empty((n, m2))
+    Pw = np.empty((m2, n))
+    z1 = np.empty(m2)
+    for _ in range(_ITERS):
+        if _jz(mid, p, z, S1, W, qd, h, J):
+            break
+        _pinv_wide(J, Pw)
+        dz = np.empty(m2)
+        matvec(Pw, h, dz)
+        r0 = 0.0
+        for i in range(n):
+            r0 += h[i] * h[i]
+        r0 = math.sqrt(r0)
+        lam = 1.0
+        dec = False
+        for _ls in range(_HALVINGS):
+            for j in range(m2):
+                z1[j] = z[j] - lam * dz[j]
+            xx = np.empty(n)
+            qq = np.empty(n)
+            for i in range(n):
+                xx[i] = z1[i] / S1[i]
+                qq[i] = z1[n + i]
+            _res(mid, p, 0, xx, qq, qd, xx, h1)
+            r1 = 0.0
+            for i in range(n):
+                r1 += h1[i] * h1[i]
+            if math.sqrt(r1) < r0:
+                dec = True
+                break
+            lam *= 0.5
+        if not dec:
+            break
+        for j in range(m2):
+            z[j] = z1[j]
+    for j in range(m2):
+        if not math.isfinite(z[j]):
+            return False
+    if not _jz(mid, p, z, S1, W, qd, h, J):
+        return False
+    for i in range(n):
+        x[i] = z[i] / S1[i]
+        q[i] = z[n + i]
+    # 2. Newton on the KKT conditions (z − z0) + Jᵀμ = 0, h = 0
+    z0 = np.empty(m2)
+    w = np.empty(m2)
+    for i in range(n):
+        z0[i] = S[i] * pred[i]
+        z0[n + i] = qa[i]
+        w[i] = S[i] * x[i]
+        w[n + i] = q[i]
+    nd = qd.shape[0]
+    N = np.empty((n, m2))
+    _normals(mid, p, w, S, nd, N)
+    _pinv_wide(N, Pw)                                 # μ = −(Nᵀ)⁺ (w − z0) = −(N⁺)ᵀ (w − z0)
+    mu = np.zeros(n)
+    for i in range(n):
+        acc = 0.0
+        for j in range(m2):
+            acc += Pw[j, i] * (w[j] - z0[j])
+        mu[i] = -acc
+    m3 = 3 * n
+    Jp = np.empty((n, m2))
+    Jm = np.empty((n, m2))
+    step = 1e300
+    for _ in range(_ITERS):
+        _jz(mid, p, w, S, W, qd, h, J)
+        _normals(mid, p, w, S, nd, N)
+        K = np.zeros((m3, m3))
+        for j in range(m2):
+            wp = w.copy()
+            wp[j] = w[j] + _FD_HESS
+            _normals(mid, p, wp, S, nd, Jp)
+            wp[j] = w[j] - _FD_HESS
+            _normals(mid, p, wp, S, nd, Jm)
+            for r in range(m2):
+                acc = 0.0
+                for i in range(n):
+                    acc += (Jp[i, r] - Jm[i, r]) * mu[i]
+                K[r, j] = acc / (2 * _FD_HESS) + (1.0 if r == j else 0.0)
+        for i in range(n):
+            for j in range(m2):
+                K[m2 + i, j] = J[i, j]
+                K[j, m2 + i] = N[i, j]
+        rhs = np.empty(m3)
+        for j in range(m2):
+            acc = w[j] - z0[j]
+            for i in range(n):
+                acc += N[i, j] * mu[i]
+            rhs[j] = -acc
+        for i in range(n):
+            rhs[m2 + i] = -h[i]
+        LU = K.copy()
+        piv = np.empty(m3, np.int64)
+        d = rhs.copy()
+        if lu_factor(LU, piv):
+            lu_solve(LU, piv, d)
+        else:
+            Pk = np.empty((m3, m3))
+            _pinv_rcond(K, 1e-12, Pk)
+            matvec(Pk, rhs, d)
+        fin = True
+        for j in range(m3):
+            if not math.isfinite(d[j]):
+                fin = False
+        if not fin:
+            step = 1e300
+            break
+        wmax = 1.0
+        dmax = 0.0
+        for j in range(m2):
+            w[j] += d[j]
+            wmax = max(wmax, abs(w[j]))
+            dmax = max(dmax, abs(d[j]))
+        for i in range(n):
+            mu[i] += d[m2 + i]
+        last = step
+        step = dmax / wmax
+        if last <= _ACCEPT_TOL:                 # converged, and one more step
+            step = last
+            break
+    if step <= _ACCEPT_TOL and _jz(mid, p, w, S, W, qd, h, J):
+        for i in range(n):
+            x[i] = w[i] / S[i]
+            q[i] = w[n + i]
+    return True
+
+
+@kernel
+def _fd_q(mid, p, x, qa, qd, Jq):
+    """∂h/∂qa by central differences (steps _FD)."""
+    n = x.shape[0]
+    h = np.empty(n)
+    ha = np.empty(qd.shape[0])
+    hm = np.empty(n)
+    for j in range(n):
+        qp = qa.copy()
+        qm = qa.copy()
+        qp[j] += _FD
+        qm[j] -= _FD
+        mk.closures(mid, p, x, qp, qd, h, ha)
+        mk.closures(mid, p, x, qm, qd, hm, ha)
+        for i in range(n):
+            Jq[i, j] = (h[i] - hm[i]) / (2 * _FD)
+
+
+@kernel
+def dgm_platform(mid, p, nd, qa, pred, W, x, q):
+    """(estimators.dgm_platform) into x, q; returns the flag (0 or 1)."""
+    n = pred.shape[0]
+    qd0 = np.zeros(nd)
+    mask = mk.x_angle_mask(mid)
+    if _nearest_root(mid, p, 0, pred, qa, qd0, pred, W, mask, x):
+        for i in range(n):
+            q[i] = qa[i]
+        return 0
+    if _project(mid, p, qa, qd0, pred, W, x, q):
+        _wrap_near(x, pred, mask)
+        return 1
+    for i in range(n):
+        x[i] = pred[i]
+        q[i] = qa[i]
+    return 1
+
+
+@kernel
+def dgm_passive(mid, p, x, qa, pred_d, qd):
+    """(estimators.dgm_passive) into qd; returns the flag (0 or 1)."""
+    nd = pred_d.shape[0]
+    if _nearest_root(mid, p, 1, x, qa, pred_d, pred_d, np.ones(nd), 0, qd):
+        return 0
+    for i in range(nd):
+        qd[i] = pred_d[i]
+    return 1
 
 
 # ---- estimator (estimators.DGMEstimator) ------------------------------------------------
@@ -38,15 +462,7 @@ def dgm_estimate(mid, p, n, nd, W, eps, t, qa_meas, qad, des, est, x, q, qd, xd,
                  else est[2 + n + i])
             pred[i] = est[2 + i] + v * dt
         xd_prior = est[2 + n:2 + 2 * n].copy()
-    st = mk.dgm_consistent(mid, p, qa_meas, pred, x, q)
-    flag = 0
-    if st == 2:
-        for i in range(n):
-            x[i] = pred[i]
-            q[i] = qa_meas[i]
-        flag = 1
-    elif st == 1:
-        flag = 1
+    flag = dgm_platform(mid, p, nd, qa_meas, pred, W, x, q)
     # passive joints: branch nearest the prediction (the desired qd at the first call)
     prevd = np.empty(nd)
     if est[0] == 0.0:
@@ -57,9 +473,7 @@ def dgm_estimate(mid, p, n, nd, W, eps, t, qa_meas, qad, des, est, x, q, qd, xd,
         for i in range(nd):
             prevd[i] = est[2 + 2 * n + i] + est[2 + 2 * n + nd + i] * dt
     if nd > 0:
-        if not mk.passive_nearest(mid, p, x, q, prevd, qd):
-            for i in range(nd):
-                qd[i] = prevd[i]
+        if dgm_passive(mid, p, x, q, prevd, qd):
             flag = 1
     zero_n = np.zeros(n)
     zero_d = np.zeros(nd)

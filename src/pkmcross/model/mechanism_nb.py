@@ -22,7 +22,7 @@ from pkmcross.model.robots.three_rpr.model import ThreeRPR
 
 __all__ = ["spec", "MID_FIVE_BAR", "MID_FIVE_BAR_DYAD", "MID_THREE_RPR", "kin", "dyn", "igm", "passive_default",
            "passive_nearest", "dgm_consistent", "type2_indicator", "lpjts_indicator",
-           "closures", "friction"]
+           "closures", "friction", "x_angle_mask"]
 
 MID_FIVE_BAR = 0
 MID_FIVE_BAR_DYAD = 1
@@ -162,6 +162,15 @@ def lpjts_indicator(mid, p, x, qa, qd):
         r_ut = rx * math.cos(th) + ry * math.sin(th)
         s *= 1.0 if r_ut > 0 else (-1.0 if r_ut < 0 else 0.0)
     return s
+
+
+@kernel
+def x_angle_mask(mid):
+    """Bit i set when the platform coordinate x_i is an angle (rad: its declaration's unit),
+    followed modulo 2π by the DGM estimator."""
+    if mid == MID_THREE_RPR:
+        return 4
+    return 0
 
 
 @kernel

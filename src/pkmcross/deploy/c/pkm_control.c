@@ -328,111 +328,286 @@ static void eval_kin(const pkm_controller *c, const state *s, pkm_kin *k) {
     c->m->kinematics(s->x, s->qa, s->qd, s->x_dot, s->qa_dot, s->qd_dot, c->p, k);
 }
 
-/* Newton on the closures h(x, qa) = 0 in x from x (in place); 0 when converged */
+/* The DGM rule for a reading (pkmcross.control.estimators.dgm_platform, its constants
+   DGM_*): damped Newton from the prediction, a second start mirrored through it, and, when
+   the reading cannot be assembled near the prediction, the nearest point of the closures. */
+#define DGM_ITERS 60
+#define DGM_HALVINGS 12
+#define DGM_ROOT_TOL 1e-10
+#define DGM_MIRROR_TOL 1e-5
+#define DGM_PROJ_X 1e2
+
+/* every |h_i| over |dh_i/d(W x)| (a distance, m) within DGM_ROOT_TOL of the pose's size */
+static int on_closures(const pkm_controller *c, const double *x, const double *h,
+                       const double *A) {
+    int n = c->n;
+    double size = 1e-3;
+    for (int i = 0; i < n; i++) size = fmax(size, fabs(x[i]) * c->W[i]);
+    for (int i = 0; i < n; i++) {
+        double g = 0.0;
+        for (int j = 0; j < n; j++) g += (A[i * n + j] / c->W[j]) * (A[i * n + j] / c->W[j]);
+        if (!(fabs(h[i]) <= DGM_ROOT_TOL * size * sqrt(g))) return 0;
+    }
+    return 1;
+}
+
+static double norm2(int n, const double *v) {
+    double s = 0.0;
+    for (int i = 0; i < n; i++) s += v[i] * v[i];
+    return sqrt(s);
+}
+
+/* Levenberg-Marquardt on r(z) = 0 from z (in place), z's weights w (estimators._newton):
+   the step (J^T J + mu I)^-1 J^T r in weighted coordinates, mu / 3 after a step that
+   decreases |r| (2-norm), x 4 (up to DGM_HALVINGS times) until one does, from
+   mu = 1e-3 max diag(J^T J). which 0: r = h(z, qa), J = A (z = x); which 1:
+   r = h_a(x, qa, z), J = -Jd (z = qd). 0 when on the closures */
+static void lm_terms(const pkm_controller *c, int which, const double *x, const double *qa,
+                     const double *qd, const double *z, double *r, double *J, pkm_kin *k) {
+    int n = c->n, nd = c->nd;
+    double h[N_], ha[ND_], zero[N_ + ND_] = {0};
+    if (which == 0) {
+        c->m->closures(z, qa, qd, c->p, h, ha);
+        memcpy(r, h, sizeof(double) * (size_t)n);
+        if (J) {
+            c->m->kinematics(z, qa, qd, zero, zero, zero, c->p, k);
+            memcpy(J, k->A, sizeof(double) * (size_t)(n * n));
+        }
+    } else {
+        c->m->closures(x, qa, z, c->p, h, ha);
+        memcpy(r, ha, sizeof(double) * (size_t)nd);
+        if (J) {
+            c->m->kinematics(x, qa, z, zero, zero, zero, c->p, k);
+            for (int i = 0; i < nd * nd; i++) J[i] = -k->Jd[i];
+        }
+    }
+}
+
+static int lm_solve(const pkm_controller *c, int which, const double *x, const double *qa,
+                    const double *qd, double *z, const double *w) {
+    int m = which == 0 ? c->n : c->nd;
+    double r[PKM_LA_MAX], J[PKM_LA_MAX * PKM_LA_MAX], JtJ[PKM_LA_MAX * PKM_LA_MAX],
+        M[PKM_LA_MAX * PKM_LA_MAX], g[PKM_LA_MAX], dzw[PKM_LA_MAX], z1[PKM_LA_MAX],
+        r1[PKM_LA_MAX], mu = -1.0;
+    pkm_kin k;
+    for (int it = 0; it < DGM_ITERS; it++) {
+        lm_terms(c, which, x, qa, qd, z, r, J, &k);
+        if (!all_finite(m, r)) return 1;
+        for (int i = 0; i < m; i++) {
+            double acc = 0.0;
+            for (int l = 0; l < m; l++) acc += J[l * m + i] / w[i] * r[l];
+            g[i] = acc;
+            for (int j = 0; j < m; j++) {
+                double a = 0.0;
+                for (int l = 0; l < m; l++) a += (J[l * m + i] / w[i]) * (J[l * m + j] / w[j]);
+                JtJ[i * m + j] = a;
+            }
+        }
+        if (mu < 0) {
+            double dmax = 1e-300;
+            for (int i = 0; i < m; i++) dmax = fmax(dmax, JtJ[i * m + i]);
+            mu = 1e-3 * dmax;
+        }
+        double r0 = norm2(m, r);
+        int dec = 0;
+        for (int ls = 0; ls < DGM_HALVINGS; ls++) {
+            memcpy(M, JtJ, sizeof(double) * (size_t)(m * m));
+            for (int i = 0; i < m; i++) M[i * m + i] += mu;
+            if (pkm_solve(m, M, 1, g, dzw)) memcpy(dzw, g, sizeof(double) * (size_t)m);
+            for (int i = 0; i < m; i++) z1[i] = z[i] - dzw[i] / w[i];
+            lm_terms(c, which, x, qa, qd, z1, r1, NULL, &k);
+            if (all_finite(m, r1) && norm2(m, r1) < r0) { mu /= 3.0; dec = 1; break; }
+            mu *= 4.0;
+        }
+        if (!dec) break;                      /* no decrease: a root to rounding, or stalled */
+        double step = 0.0;
+        for (int i = 0; i < m; i++) { step = fmax(step, fabs(dzw[i])); z[i] = z1[i]; }
+        if (step <= 1e-14) break;
+    }
+    if (!all_finite(m, z)) return 1;
+    lm_terms(c, which, x, qa, qd, z, r, J, &k);
+    double size = 1e-3;
+    for (int i = 0; i < m; i++) size = fmax(size, fabs(z[i]) * w[i]);
+    for (int i = 0; i < m; i++) {                 /* on_closures */
+        double gg = 0.0;
+        for (int j = 0; j < m; j++) gg += (J[i * m + j] / w[j]) * (J[i * m + j] / w[j]);
+        if (!(fabs(r[i]) <= DGM_ROOT_TOL * size * sqrt(gg))) return 3;
+    }
+    return 0;
+}
+
 static int dgm_newton(const pkm_controller *c, const double *qa, double *x, const double *qd) {
-    int n = c->n;
-    double h[N_], ha[ND_], dx[N_], zero[N_ + ND_] = {0};
-    pkm_kin k;
-    for (int it = 0; it < 40; it++) {
-        c->m->closures(x, qa, qd, c->p, h, ha);
-        c->m->kinematics(x, qa, qd, zero, zero, zero, c->p, &k);
-        if (!all_finite(n, h)) return 1;
-        if (pkm_solve(n, k.A, 1, h, dx)) {
-            double P[N_ * N_];
-            pkm_pinv(n, n, k.A, 1e-12, P);
-            pkm_mv(n, n, P, h, dx);
-        }
-        double step = 0.0;
-        for (int i = 0; i < n; i++) { x[i] -= dx[i]; step = fmax(step, fabs(dx[i]) / c->W[i]); }
-        if (!all_finite(n, x)) return 1;
-        if (step <= 1e-14) {
-            /* a stationary point is a solution only if the closures vanish there (to 1e-10
-               of |A| times the pose's size, in the closures' own units) */
-            double amax = 0.0, xmax = 1e-3, hmax = 0.0;
-            c->m->closures(x, qa, qd, c->p, h, ha);
-            for (int i = 0; i < n * n; i++) amax = fmax(amax, fabs(k.A[i]));
-            for (int i = 0; i < n; i++) { xmax = fmax(xmax, fabs(x[i]) * c->W[i]); hmax = fmax(hmax, fabs(h[i])); }
-            return hmax <= 1e-10 * amax * xmax ? 0 : 3;
-        }
-    }
-    return 2;
+    return lm_solve(c, 0, NULL, qa, qd, x, c->W);
 }
 
-/* a reading qa the closures cannot be assembled at: Gauss-Newton with minimum-norm steps on
-   h(x, qa') = 0 in (x, qa') from (x, qa), x scaled by PROJ_X (weighted coordinates) so that
-   the steps move x freely and qa as little as they can: it ends on the assemblable
-   configuration whose qa' is nearest the reading, at the edge of the assemblable set (the
-   type 2 configuration where the two branches meet, as the five-bar's own projection);
-   0 when converged (x, qa_used set) */
-#define PROJ_X 1e2
-/* iteration bounds: the step's worst case stays bounded (a reading that does not converge
-   keeps the prediction) */
-#define PROJ_ITERS 40
-#define PROJ_HALVINGS 12
-static int dgm_project(const pkm_controller *c, const double *qa, double *x, double *qa_used,
-                       const double *qd) {
-    int n = c->n;
-    double h[N_], ha[ND_], zero[N_ + ND_] = {0}, Jt[2 * N_ * N_], P[N_ * 2 * N_], dz[2 * N_];
+/* h and J = dh/dz (n, 2n) at z = (S x, qa') */
+static int proj_terms(const pkm_controller *c, const double *z, const double *S,
+                      const double *qd, double *h, double *J) {
+    int n = c->n, m2 = 2 * n;
+    double x[N_], q[N_], ha[ND_], zero[N_ + ND_] = {0};
     pkm_kin k;
-    memcpy(qa_used, qa, sizeof(double) * (size_t)n);
-    for (int it = 0; it < PROJ_ITERS; it++) {
-        c->m->closures(x, qa_used, qd, c->p, h, ha);
-        c->m->kinematics(x, qa_used, qd, zero, zero, zero, c->p, &k);
-        if (!all_finite(n, h)) return 1;
-        for (int i = 0; i < n; i++)                    /* J^T (2n, n): [A W^-1, B]^T */
+    for (int i = 0; i < n; i++) { x[i] = z[i] / S[i]; q[i] = z[n + i]; }
+    c->m->closures(x, q, qd, c->p, h, ha);
+    if (!all_finite(n, h)) return 1;
+    if (J) {
+        c->m->kinematics(x, q, qd, zero, zero, zero, c->p, &k);
+        for (int i = 0; i < n; i++)
             for (int j = 0; j < n; j++) {
-                Jt[j * n + i] = PROJ_X * k.A[i * n + j] / c->W[j];
-                Jt[(n + j) * n + i] = k.B[i * n + j];
+                J[i * m2 + j] = k.A[i * n + j] / S[j];
+                J[i * m2 + n + j] = k.B[i * n + j];
             }
-        double amax = 0.0, xmax = 1e-3, hmax = 0.0;
-        for (int i = 0; i < n * n; i++) amax = fmax(amax, fabs(k.A[i]) + fabs(k.B[i]));
-        for (int i = 0; i < n; i++) { xmax = fmax(xmax, fabs(x[i]) * c->W[i]); hmax = fmax(hmax, fabs(h[i])); }
-        if (hmax <= 1e-13 * amax * xmax) return 0;    /* on the closures, to rounding */
-        pkm_pinv(2 * n, n, Jt, 1e-12, P);            /* (J^T)^+ (n, 2n) = (J^+)^T */
-        double step = 0.0;
-        for (int j = 0; j < 2 * n; j++) {
-            double sum = 0.0;
-            for (int i = 0; i < n; i++) sum += P[i * 2 * n + j] * h[i];
-            dz[j] = -sum;
-            step = fmax(step, fabs(dz[j]));
-        }
-        /* damped: halve the step until the residual decreases (a fold makes full steps
-           overshoot) */
-        double x0[N_], q0[N_], lam = 1.0;
-        memcpy(x0, x, sizeof x0);
-        memcpy(q0, qa_used, sizeof q0);
-        for (int ls = 0; ls < PROJ_HALVINGS; ls++, lam *= 0.5) {
-            double hn = 0.0;
-            for (int j = 0; j < n; j++) {
-                x[j] = x0[j] + lam * PROJ_X * dz[j] / c->W[j];
-                qa_used[j] = q0[j] + lam * dz[n + j];
-            }
-            c->m->closures(x, qa_used, qd, c->p, h, ha);
-            for (int j = 0; j < n; j++) hn = fmax(hn, fabs(h[j]));
-            if (hn < hmax) break;
-        }
-        if (!all_finite(n, x) || !all_finite(n, qa_used)) return 1;
-        (void)step;
     }
-    return 2;
+    return 0;
 }
 
-/* Newton on h_a(x, qa, qd) = 0 in qd (Jd = -dh_a/dqd) from qd (in place) */
+/* the point is on the closures (on_closures at z = (S x, qa')) */
+static int proj_on(const pkm_controller *c, const double *z, const double *S, const double *qd) {
+    int n = c->n;
+    double x[N_], q[N_], h[N_], ha[ND_], zero[N_ + ND_] = {0};
+    pkm_kin k;
+    for (int i = 0; i < n; i++) { x[i] = z[i] / S[i]; q[i] = z[n + i]; }
+    c->m->closures(x, q, qd, c->p, h, ha);
+    c->m->kinematics(x, q, qd, zero, zero, zero, c->p, &k);
+    return all_finite(n, h) && on_closures(c, x, h, k.A);
+}
+
+#define DGM_FD_HESS 1e-6
+#define DGM_ACCEPT_TOL 1e-10
+
+/* estimators._project: the point of the closures {h(x, qa') = 0} nearest (pred, qa) in the
+   metric |qa' - qa|^2 + |W (x - pred) / DGM_PROJ_X|^2 (x moves freely, qa least):
+   1. onto the closures: damped Gauss-Newton with minimum-norm steps in (W x, qa') from
+      (pred, qa), each step halved until |h| decreases;
+   2. the nearest point: Newton on its KKT conditions (z - z0) + J^T mu = 0, h(z) = 0 from
+      there, in z = (W x / DGM_PROJ_X, qa'), the Hessian of mu^T h by central differences
+      of J (exact); kept when it converges onto the closures, else the point of step 1.
+   For a reading a hair outside the assemblable set: the edge of that set (the type 2
+   configuration where the branches meet) near the prediction; 0 when converged */
+static int dgm_project(const pkm_controller *c, const double *qa, const double *pred,
+                       double *x, double *qa_used, const double *qd) {
+    int n = c->n, m2 = 2 * n, m3 = 3 * n;
+    double S1[N_], S[N_], z[2 * N_], z1[2 * N_], h[N_], J[N_ * 2 * N_], Jt[2 * N_ * N_],
+        P[2 * N_ * N_];
+    for (int i = 0; i < n; i++) {
+        S1[i] = c->W[i];
+        S[i] = c->W[i] / DGM_PROJ_X;
+        z[i] = S1[i] * pred[i];
+        z[n + i] = qa[i];
+    }
+    /* 1. onto the closures */
+    for (int it = 0; it < DGM_ITERS; it++) {
+        if (proj_terms(c, z, S1, qd, h, J)) return 1;
+        if (proj_on(c, z, S1, qd)) break;
+        pkm_transpose(n, m2, J, Jt);
+        pkm_pinv(m2, n, Jt, 1e-12, P);                 /* (J^T)^+ (n, 2n) = (J^+)^T */
+        double dz[2 * N_], r0 = norm2(n, h), lam = 1.0, h1[N_];
+        pkm_mtv(n, m2, P, h, dz);                      /* J^+ h */
+        int dec = 0;
+        for (int ls = 0; ls < DGM_HALVINGS; ls++, lam *= 0.5) {
+            for (int j = 0; j < m2; j++) z1[j] = z[j] - lam * dz[j];
+            if (proj_terms(c, z1, S1, qd, h1, NULL) == 0 && norm2(n, h1) < r0) { dec = 1; break; }
+        }
+        if (!dec) break;
+        memcpy(z, z1, sizeof(double) * (size_t)m2);
+    }
+    if (!all_finite(m2, z) || !proj_on(c, z, S1, qd)) return 2;
+    for (int i = 0; i < n; i++) { x[i] = z[i] / S1[i]; qa_used[i] = z[n + i]; }
+    /* 2. the nearest point: Newton on the KKT conditions */
+    double z0[2 * N_], w[2 * N_], mu[N_];
+    for (int i = 0; i < n; i++) {
+        z0[i] = S[i] * pred[i];
+        z0[n + i] = qa[i];
+        w[i] = S[i] * x[i];
+        w[n + i] = qa_used[i];
+    }
+    if (proj_terms(c, w, S, qd, h, J)) return 0;
+    {                                                  /* mu = -(J^T)^+ (w - z0) */
+        double dw[2 * N_];
+        for (int j = 0; j < m2; j++) dw[j] = w[j] - z0[j];
+        pkm_transpose(n, m2, J, Jt);
+        pkm_pinv(m2, n, Jt, 1e-12, P);
+        pkm_mv(n, m2, P, dw, mu);
+        for (int i = 0; i < n; i++) mu[i] = -mu[i];
+    }
+    double step = 1e300;
+    for (int it = 0; it < DGM_ITERS; it++) {
+        double K[3 * N_ * 3 * N_], rhs[3 * N_], d[3 * N_], Jp[N_ * 2 * N_], Jm[N_ * 2 * N_],
+            hp[N_], wp[2 * N_];
+        int bad = proj_terms(c, w, S, qd, h, J);
+        memset(K, 0, sizeof K);
+        for (int j = 0; j < m2 && !bad; j++) {         /* H = I + d(J^T mu)/dz */
+            memcpy(wp, w, sizeof wp);
+            wp[j] = w[j] + DGM_FD_HESS;
+            bad = proj_terms(c, wp, S, qd, hp, Jp);
+            wp[j] = w[j] - DGM_FD_HESS;
+            bad = bad || proj_terms(c, wp, S, qd, hp, Jm);
+            for (int r = 0; r < m2; r++) {
+                double a = 0.0;
+                for (int i = 0; i < n; i++) a += (Jp[i * m2 + r] - Jm[i * m2 + r]) * mu[i];
+                K[r * m3 + j] = a / (2.0 * DGM_FD_HESS) + (r == j ? 1.0 : 0.0);
+            }
+        }
+        if (bad) { step = 1e300; break; }
+        for (int r = 0; r < m2; r++)                   /* symmetrised */
+            for (int j = r + 1; j < m2; j++) {
+                double a = 0.5 * (K[r * m3 + j] + K[j * m3 + r]);
+                K[r * m3 + j] = K[j * m3 + r] = a;
+            }
+        for (int i = 0; i < n; i++)
+            for (int j = 0; j < m2; j++) {
+                K[(m2 + i) * m3 + j] = J[i * m2 + j];  /* J below, J^T right */
+                K[j * m3 + m2 + i] = J[i * m2 + j];
+            }
+        for (int j = 0; j < m2; j++) {                 /* -[(w - z0) + J^T mu; h] */
+            double a = w[j] - z0[j];
+            for (int i = 0; i < n; i++) a += J[i * m2 + j] * mu[i];
+            rhs[j] = -a;
+        }
+        for (int i = 0; i < n; i++) rhs[m2 + i] = -h[i];
+        if (pkm_solve(m3, K, 1, rhs, d)) {
+            double Pk[3 * N_ * 3 * N_];
+            pkm_pinv(m3, m3, K, 1e-12, Pk);
+            pkm_mv(m3, m3, Pk, rhs, d);
+        }
+        if (!all_finite(m3, d)) { step = 1e300; break; }
+        double wmax = 1.0, dmax = 0.0;
+        for (int j = 0; j < m2; j++) { w[j] += d[j]; wmax = fmax(wmax, fabs(w[j])); dmax = fmax(dmax, fabs(d[j])); }
+        for (int i = 0; i < n; i++) mu[i] += d[m2 + i];
+        double last = step;
+        step = dmax / wmax;
+        if (last <= DGM_ACCEPT_TOL) { step = last; break; }  /* converged, one more step */
+    }
+    if (step <= DGM_ACCEPT_TOL && proj_on(c, w, S, qd))
+        for (int i = 0; i < n; i++) { x[i] = w[i] / S[i]; qa_used[i] = w[n + i]; }
+    return 0;
+}
+
+/* h_a(x, qa, qd) = 0 in qd from qd (in place), as dgm_newton (unit weights) */
 static int passive_newton(const pkm_controller *c, const double *x, const double *qa, double *qd) {
+    double one[PKM_LA_MAX];
+    for (int i = 0; i < PKM_LA_MAX; i++) one[i] = 1.0;
+    double qd_in[ND_];
+    memcpy(qd_in, qd, sizeof(double) * (size_t)c->nd);
+    return lm_solve(c, 1, x, qa, qd_in, qd, one);
+}
+
+/* estimators.dgm_passive: the root of h_a nearest the prediction pred_d (a second start
+   mirrored through it beyond DGM_MIRROR_TOL); 0 when found (qd set) */
+static int passive_nearest(const pkm_controller *c, const double *x, const double *qa,
+                           const double *pred_d, double *qd) {
     int nd = c->nd;
-    double h[N_], ha[ND_], dq[ND_], zero[N_ + ND_] = {0};
-    pkm_kin k;
-    for (int it = 0; it < 40; it++) {
-        c->m->closures(x, qa, qd, c->p, h, ha);
-        c->m->kinematics(x, qa, qd, zero, zero, zero, c->p, &k);
-        if (!all_finite(nd, ha)) return 1;
-        if (pkm_solve(nd, k.Jd, 1, ha, dq)) return 1;
-        double step = 0.0;
-        for (int i = 0; i < nd; i++) { qd[i] += dq[i]; step = fmax(step, fabs(dq[i])); }
-        if (!all_finite(nd, qd)) return 1;
-        if (step <= 1e-14) return 0;
+    memcpy(qd, pred_d, sizeof(double) * (size_t)nd);
+    if (passive_newton(c, x, qa, qd)) return 1;
+    double q2[ND_], d1 = 0.0, d2 = 0.0;
+    for (int i = 0; i < nd; i++) {
+        d1 += (qd[i] - pred_d[i]) * (qd[i] - pred_d[i]);
+        q2[i] = 2.0 * pred_d[i] - qd[i];
     }
-    return 2;
+    if (d1 > DGM_MIRROR_TOL * DGM_MIRROR_TOL && passive_newton(c, x, qa, q2) == 0) {
+        for (int i = 0; i < nd; i++) d2 += (q2[i] - pred_d[i]) * (q2[i] - pred_d[i]);
+        if (d2 < d1) { memcpy(qd, q2, sizeof(double) * (size_t)nd); d1 = d2; }
+    }
+    return 0;
 }
 
 /* the least-squares solution of [M (m, n); k^T] y = [r; k.prior] (numpy lstsq, rcond eps) */
@@ -455,9 +630,6 @@ static void wrap_near(const pkm_controller *c, double *x, const double *ref) {
             x[i] -= 2.0 * M_PI_ * floor((x[i] - ref[i] + M_PI_) / (2.0 * M_PI_));
 }
 
-/* weighted distance (m) from the prediction below which the DGM solution is taken as the
-   nearest branch without a second Newton start */
-#define MIRROR_TOL 1e-5
 
 /* DGMEstimator.estimate: 0, or 1 when the estimate was projected (flag) */
 static int estimate_dgm(pkm_controller *c, double t, const double *qa, const double *qa_dot,
@@ -501,26 +673,26 @@ static int estimate_dgm(pkm_controller *c, double t, const double *qa, const dou
         /* a solution within MIRROR_TOL of the prediction is the nearest branch unless another
            one is that close too, i.e. the pose is that close to a fold: the second start is
            only needed beyond it */
-        if (d1 > MIRROR_TOL * MIRROR_TOL && dgm_newton(c, qa, x2, prev_d) == 0) {
+        if (d1 > DGM_MIRROR_TOL * DGM_MIRROR_TOL && dgm_newton(c, qa, x2, prev_d) == 0) {
             wrap_near(c, x2, pred);
             for (int i = 0; i < n; i++) {
                 double b = (x2[i] - pred[i]) * c->W[i];
                 d2 += b * b;
             }
-            if (d2 < d1) memcpy(s->x, x2, sizeof(double) * (size_t)n);
+            if (d2 < d1) { memcpy(s->x, x2, sizeof(double) * (size_t)n); d1 = d2; }
         }
     }
-    if (rc_dgm) {                                   /* not assemblable as read: project */
+    if (rc_dgm) {             /* no root near the prediction: the nearest configuration */
         double qa_used[N_];
-        memcpy(s->x, pred, sizeof pred);
         flag = 1;
-        if (dgm_project(c, qa, s->x, qa_used, prev_d) == 0)
+        if (dgm_project(c, qa, pred, s->x, qa_used, prev_d) == 0) {
             memcpy(s->qa, qa_used, sizeof(double) * (size_t)n);
-        else
+            wrap_near(c, s->x, pred);
+        } else
             memcpy(s->x, pred, sizeof pred);           /* keep the prediction */
     }
     memcpy(s->qd, prev_d, sizeof(double) * (size_t)nd);
-    if (nd && passive_newton(c, s->x, s->qa, s->qd)) { memcpy(s->qd, prev_d, sizeof prev_d); flag = 1; }
+    if (nd && passive_nearest(c, s->x, s->qa, prev_d, s->qd)) { memcpy(s->qd, prev_d, sizeof prev_d); flag = 1; }
     pkm_kin k;
     c->m->kinematics(s->x, s->qa, s->qd, zero, zero, zero, c->p, &k);
     double Aw[N_ * N_], kv[N_], rhs[N_], y[N_];

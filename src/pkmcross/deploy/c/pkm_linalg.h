@@ -4,7 +4,7 @@
 #ifndef PKM_LINALG_H
 #define PKM_LINALG_H
 
-#define PKM_LA_MAX 8
+#define PKM_LA_MAX 12   /* the DGM projection's KKT system: 3 n_dof <= 9 */
 
 /* C (m, n) = A (m, k) B (k, n) */
 void pkm_mm(int m, int k, int n, const double *A, const double *B, double *C);
