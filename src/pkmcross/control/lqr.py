@@ -311,6 +311,9 @@ class SingularityLQR(JointController):
         if backend == "compiled" and not can:
             raise InputError("backend='compiled' of the LQR needs estimator='desired' (its DGM "
                             "estimator runs in numpy); use backend='numpy'")
+        # the offline design's SingularityCTC steps in C too with backend="c" (the C library
+        # is then all the design needs: no numba controller kernel is compiled for it)
+        self._design_backend = "c" if backend == "c" else None
         self._build(table, horizon, position_errors, rate_errors, torque_scale, Q, R, terminal)
         if backend == "c":          # the C library's online step (pkmcross.deploy)
             self._fast, self.backend = CStep(self, Diagnostics, (
@@ -389,7 +392,8 @@ class SingularityLQR(JointController):
         # ---- feedforward: the degeneracy-free model at zero tracking error
         t1 = time.perf_counter()
         ctc = SingularityCTC(model, ref, kp=self.omega**2, kd=2 * self.omega, eps=self.eps,
-                             eps_s=self.eps_s, estimator="desired")
+                             eps_s=self.eps_s, estimator="desired",
+                             backend=getattr(self, "_design_backend", None))
         uff = np.empty((N, n))
         for k in range(N):
             uff[k] = ctc.step(float(tgrid[k]), table.qa[k], table.qa_dot[k],
