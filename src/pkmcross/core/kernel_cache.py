@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import tempfile
 from pathlib import Path
 
 _ROOT = Path(__file__).resolve().parents[1]          # the package
@@ -21,13 +22,35 @@ KERNEL_SOURCES = tuple(sorted(str(f.relative_to(_ROOT)) for f in _ROOT.rglob("*_
 STAMP_DIR = _ROOT / "core" / "__pycache__"
 
 
+def numba_subdir(directory) -> str:
+    """The folder numba keeps the cache of the sources in ``directory`` under, inside
+    NUMBA_CACHE_DIR: the folder's name and the SHA-1 of its absolute path (numba's
+    ``_CacheLocator.get_suitable_cache_subpath``; held to numba by the tests)."""
+    sub = os.path.abspath(directory)
+    return "_".join([os.path.split(sub)[-1], hashlib.sha1(sub.encode()).hexdigest()])
+
+
+def _source_dirs():
+    """The folders of the package's kernel sources, the generated kernels' folder too."""
+    dirs = {(_ROOT / f).parent for f in KERNEL_SOURCES}
+    # where pkmcross.model.derive writes the generated modules (its cached_module)
+    dirs.add(_ROOT / "model" / "__pycache__" / "derived")
+    dirs.add(Path(tempfile.gettempdir()) / f"pkmcross-derived-{os.getuid()}")
+    if os.environ.get("PKMCROSS_DERIVED_DIR"):
+        dirs.add(Path(os.environ["PKMCROSS_DERIVED_DIR"]))
+    return dirs
+
+
 def _cache_dirs():
+    """Where numba keeps the package's cached kernels: beside each source folder
+    (``__pycache__``) and, when NUMBA_CACHE_DIR is set, in that folder's own subfolder there
+    (named after the folder, not after the package: the other subfolders, other packages'
+    caches, are left alone)."""
     base = os.environ.get("NUMBA_CACHE_DIR")
-    if base:
-        # numba mirrors the source tree under NUMBA_CACHE_DIR
-        yield Path(base)
-    for d in {(_ROOT / f).parent / "__pycache__" for f in KERNEL_SOURCES}:
-        yield d
+    for d in sorted(_source_dirs()):
+        if base:
+            yield Path(base) / numba_subdir(d)
+        yield d / "__pycache__"
 
 
 def sources_hash() -> str:
@@ -51,12 +74,11 @@ def ensure_consistent() -> None:
             if not d.is_dir():
                 continue
             for pat in ("*.nbi", "*.nbc"):
-                for f in d.rglob(pat):
-                    if "pkmcross" in str(f) or d != Path(os.environ.get("NUMBA_CACHE_DIR", "")):
-                        try:
-                            f.unlink()
-                        except OSError:
-                            pass
+                for f in d.glob(pat):
+                    try:
+                        f.unlink()
+                    except OSError:
+                        pass
         # numba keys an entry to its own file's (mtime, size) read when a process starts:
         # a process still running the old sources would otherwise write entries compiled
         # from them *after* this purge, under the unchanged stamp of a file that calls the
