@@ -573,7 +573,11 @@ def test_compiled_loop_equals_python_loop(case, kernels):
     # the 3-RPR reference passes exactly through the singular set at a control instant
     # (t = 0.4 s, 1/κ(A) = 9e-12), where either backend computes τ to ε κ ≈ 2e-5 relative
     # (see _tolerance): the runs agree to 1e-5 of each series' largest value
-    tol = 1e-5 if case == "3rpr" else 1e-9
+    # The dgm case's estimate passes within 1/κ(A) = 1.5e-8 of the singular set (samples 347
+    # and 1,150), where τ is computed to ε κ ≈ 1.5e-8 relative by either backend: measured
+    # worst 5.2e-10 with this machine's OpenBLAS kernels (Haswell) and 1.6e-9 with
+    # OPENBLAS_CORETYPE=SkylakeX (an Intel AVX-512 machine's), over 1e-9: held to 1e-8.
+    tol = {"3rpr": 1e-5, "dgm-delay-offset": 1e-8}.get(case, 1e-9)
     assert fast.config["loop"] == "compiled" and slow.config["loop"] == "python"
     assert fast.status == slow.status and fast.n_valid == slow.n_valid
     for f in ("qa", "qa_dot", "x", "x_est", "tau_cmd", "tau", "sigma", "sigma_s", "sigma_p",
