@@ -410,3 +410,96 @@ def test_the_generated_dispatch_routes_each_mechanism_id_to_its_robot(kernels):
         x1, x2, u1, u2 = (np.empty(n) for _ in range(4))
         assert disp.dgm_consistent(mid, p, qa, x, x1, u1) == mod.dgm_consistent(p, qa, x, x2, u2)
         assert np.array_equal(x1, x2)
+
+
+# ------------------------------------------- the scalar geometric code against the generic
+def _generic_module(name, tmp_path):
+    """The robot's kernel module with the geometric models as the generic array versions
+    (generate_nb(fast=False): every root combination, Newton from a grid of starts for a
+    coupled passive block, the array Gauss–Newton)."""
+    import importlib.util
+
+    from pkmcross.model.derive_nb import generate_nb
+    path = tmp_path / f"{name}_generic_nb.py"
+    path.write_text(generate_nb(ALL[name], "generic", fast=False))
+    spec = importlib.util.spec_from_file_location(f"{name}_generic_nb", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.parametrize("name", ("five_bar_dyad", "three_rpr"))
+def test_the_scalar_geometric_models_equal_the_generic_ones(name, kernels, tmp_path):
+    """The scalar igm, passive_default, passive_nearest and dgm_consistent the generator
+    emits (per-block labels, the dyad's 2-link closed form, the unrolled Gauss–Newton) =
+    the generic array versions, on random, singular and preset states, every working mode
+    (a mismatched mode must fail in both) and dgm from a prediction 1e-3 (assembling) or
+    from readings moved off the workspace (projected)."""
+    import itertools
+    fast, gen = generated(name), _generic_module(name, tmp_path)
+    rng = np.random.default_rng(7)
+    robot = DEFAULT[name]
+    p = params(robot)
+    n, nd = robot.n_dof, robot.n_d
+    ja, jd = robot.joint_units, ("rad",) * nd
+    states = [s for _, s in _states(name, robot, 3)[:40]] + preset_states(name)
+    checked = 0
+    for s in states:
+        for wm in itertools.product((1.0, -1.0), repeat=fast.N_LABELS):
+            wm = np.array(wm)
+            qf, qg = np.empty(n), np.empty(n)
+            okf, okg = fast.igm(p, s.x, wm, qf), gen.igm(p, s.x, wm, qg)
+            assert okf == okg, (name, s.x, wm)
+            if okf:
+                assert _same_angles(qf, qg, ja, 1e-14), (name, "igm", qf, qg)
+                checked += 1
+        df, dg = np.empty(nd), np.empty(nd)
+        okf, okg = fast.passive_default(p, s.x, s.qa, df), gen.passive_default(p, s.x, s.qa, dg)
+        assert okf == okg, (name, "passive_default", s.x)
+        stretched = abs(robot.lpjts_indicator(s.x, s.qa, s.qd)) < 1e-6
+        if okf and not stretched:
+            assert _same_angles(df, dg, jd, 1e-10), (name, "passive", df, dg)
+        prev = s.qd + rng.normal(size=nd) * 0.05
+        okf, okg = (fast.passive_nearest(p, s.x, s.qa, prev, df),
+                    gen.passive_nearest(p, s.x, s.qa, prev, dg))
+        assert okf == okg, (name, "passive_nearest", s.x)
+        if okf:
+            assert _same_angles(df, dg, jd, 1e-6 if stretched else 1e-9), (name, df, dg)
+            assert np.max(np.abs(df - prev)) < np.pi
+        for qa in (s.qa, s.qa * 1.3 + 0.2):       # assembling, then (mostly) not
+            guess = s.x + rng.normal(size=n) * 1e-3
+            xf, uf, xg, ug = (np.empty(n) for _ in range(4))
+            stf = fast.dgm_consistent(p, qa, guess, xf, uf)
+            stg = gen.dgm_consistent(p, qa, guess, xg, ug)
+            assert stf == stg, (name, "dgm status", stf, stg)
+            if stf < 2:
+                assert np.max(np.abs(xf - xg)) <= 1e-12, (name, "dgm", xf, xg)
+                assert _same_angles(uf, ug, ja, 1e-12), (name, "q_used", uf, ug)
+    assert checked >= len(states)
+
+
+def test_the_two_link_chain_closed_form_is_traced_only_where_it_holds():
+    """_chain: v + R(q1) w(q2) = 0 (a relative elbow angle, the dyad) is solved in closed
+    form — its roots close the rows to rounding; absolute link angles (no common rotation)
+    are refused (Newton then)."""
+    import sympy as sp
+
+    from pkmcross.model.derive_nb import _chain
+    q1, q2, l1, l2, cx, cy, x, y = sp.symbols("q1 q2 l1 l2 cx cy x y")
+    rows = [x - cx - l1 * sp.cos(q1) - l2 * sp.cos(q1 + q2),
+            y - cy - l1 * sp.sin(q1) - l2 * sp.sin(q1 + q2)]
+    ch = _chain(rows, (0, 1), (q1, q2), [l1, l2, cx, cy], sp)
+    assert ch is not None and ch[1] == (0, 1)
+    _, _, (a, b, c), V, v, w = ch
+    vals = {l1: 0.3, l2: 0.2, cx: 0.05, cy: -0.1, x: 0.31, y: 0.18}
+    vv = [float(e.subs(vals)) for e in v]
+    A, B, C = (float(sp.sympify(e).subs(vals).subs(dict(zip(V, vv)))) for e in (a, b, c))
+    base, d = np.arctan2(B, A), np.arccos(-C / np.hypot(A, B))
+    for r in (base + d, base - d):
+        w_ = [float(e.subs(vals).subs(q2, r)) for e in w]
+        s = np.arctan2(-vv[1], -vv[0]) - np.arctan2(w_[1], w_[0])
+        res = [float(e.subs(vals).subs({q1: s, q2: r})) for e in rows]
+        assert max(map(abs, res)) < 1e-14, res
+    absolute = [x - cx - l1 * sp.cos(q1) - l2 * sp.cos(q2),
+                y - cy - l1 * sp.sin(q1) - l2 * sp.sin(q2)]
+    assert _chain(absolute, (0, 1), (q1, q2), [l1, l2, cx, cy], sp) is None

@@ -171,8 +171,10 @@ def _det_lines(name, k, out="det"):
     return lines
 
 
-def generate_nb(declaration: Robot, key: str = "", terms=None) -> str:
-    """The numba kernel module of one declaration's terms (see the module docstring)."""
+def generate_nb(declaration: Robot, key: str = "", terms=None, fast: bool = True) -> str:
+    """The numba kernel module of one declaration's terms (see the module docstring).
+    ``fast=False``: the geometric models as the generic array versions (the reference of
+    the tests) instead of the scalar code."""
     import sympy as sp
     robot = declaration
     if not isinstance(robot, Robot):
@@ -244,7 +246,7 @@ def generate_nb(declaration: Robot, key: str = "", terms=None) -> str:
     src.append(_kernel("lpjts_indicator(p, x, qa, qd)",
                        "det J_d over the product of its column norms: zero at an LPJTS "
                        "singularity, in [-1, 1] (1 without passive joints).", lines))
-    src.append(_geometry_source(robot, t))
+    src.append(_geometry_source(robot, t, fast))
     return "".join(src)
 
 
@@ -377,7 +379,9 @@ _GEOMETRY = '''
 
 @kernel
 def _wrap(a):
-    """a wrapped to (-pi, pi]."""
+    """a wrapped to (-pi, pi] (as it is when already there)."""
+    if -math.pi < a <= math.pi:
+        return a
     return math.pi - ((math.pi - a) % (2.0 * math.pi))
 
 
@@ -413,6 +417,35 @@ def _roots(kind, a, b, c, r):
     r[0] = q / a
     r[1] = c / q
     return 2
+
+
+@kernel
+def _roots2(kind, a, b, c, tol):
+    """_roots as a tuple (how many, r0, r1), no array; ``tol``: for kind 0, |cos| up to
+    1 + tol is clamped to 1 (a chain reaching exactly its full or folded length)."""
+    if kind == 0:
+        R = math.hypot(a, b)
+        if R == 0.0:
+            return 0, 0.0, 0.0
+        cc = -c / R
+        if cc > 1.0 + tol or cc < -1.0 - tol:
+            return 0, 0.0, 0.0
+        cc = min(1.0, max(-1.0, cc))
+        base = math.atan2(b, a)
+        d = math.acos(cc)
+        return 2, _wrap(base + d), _wrap(base - d)
+    if a == 0.0:
+        if b == 0.0:
+            return 0, 0.0, 0.0
+        return 1, -c / b, 0.0
+    disc = b * b - 4.0 * a * c
+    if disc < 0.0:
+        return 0, 0.0, 0.0
+    sq = math.sqrt(disc)
+    q = -0.5 * (b + sq) if b >= 0.0 else -0.5 * (b - sq)
+    if q == 0.0:
+        return 1, 0.0, 0.0
+    return 2, q / a, c / q
 
 
 @kernel
@@ -471,7 +504,7 @@ def _block_roots(kinds, co, lo, hi, cols, roots, cnt, limits):
 
 
 @kernel
-def igm(p, x, wm, qa):
+def _igm_generic(p, x, wm, qa):
     """The IGM in working mode wm (the signs of the declared working_modes): every
     combination of the 1-D blocks' closed-form roots within the joint limits, the first
     whose label is wm; False when there is none."""
@@ -629,20 +662,7 @@ def _passive_solve(p, x, qa, prev, qd, nearest):
 
 
 @kernel
-def passive_default(p, x, qa, qd):
-    """The passive joints in the declared default branch (passive_valid > 0, the
-    passive_modes label passive_mode_default), angles in (-pi, pi]; False when none."""
-    return _passive_solve(p, x, qa, qd, qd, False)
-
-
-@kernel
-def passive_nearest(p, x, qa, prev, qd):
-    """The passive branch nearest ``prev`` (angles modulo 2 pi, returned next to prev)."""
-    return _passive_solve(p, x, qa, prev, qd, True)
-
-
-@kernel
-def dgm_consistent(p, qa, prev, x, q_used):
+def _dgm_generic(p, qa, prev, x, q_used):
     """Damped Gauss-Newton on h(., qa) from ``prev``: 0 when it closes the loops (q_used =
     qa); else the least-squares pose x* with q_used the IGM of x* nearest qa (limits not
     imposed): 1; 2 when the iteration leaves the finite numbers or no IGM root exists."""
@@ -769,7 +789,443 @@ def _one_d_blocks(rows, syms, joints, sp):
     return cols, kinds, coefs
 
 
-def _geometry_source(robot, t) -> str:
+# ------------------------------------------------- the geometric models as scalar code
+#: a 2-link chain whose cosine overshoots 1 by less than this is taken as stretched
+#: (folded): the closed form of :func:`_chain` clamps it, as the hand-written dyad does
+CHAIN_TOL = 1e-9
+
+
+def _passive_blocks(rows, syms, joints, params, sp):
+    """The passive closure h_a split into closed-form blocks, or None: rows grouped by
+    the passive joints they depend on; a group of one row and one joint is a 1-D block
+    (``("1d", col, kind, (a, b, c))``), one of two rows and two revolute joints a 2-link
+    chain (``("chain", (rot, elb), ...)``, see :func:`_chain`)."""
+    groups = {}
+    for e in rows:
+        dep = tuple(j for j, s in enumerate(syms) if s in sp.sympify(e).free_symbols)
+        groups.setdefault(dep, []).append(e)
+    blocks = []
+    for dep, es in groups.items():
+        if len(dep) != len(es) or not dep:
+            return None
+        if len(dep) == 1:
+            j = dep[0]
+            kind = 0 if joints[j].type == "revolute" else 1
+            co = (_trig_linear if kind == 0 else _quadratic)(es[0], syms[j], sp)
+            if co is None:
+                return None
+            blocks.append(("1d", j, kind, co))
+        elif len(dep) == 2 and all(joints[j].type == "revolute" for j in dep):
+            ch = _chain(es, dep, syms, params, sp)
+            if ch is None:
+                return None
+            blocks.append(ch)
+        else:
+            return None
+    covered = sorted(j for dep in groups for j in dep)
+    return blocks if covered == list(range(len(syms))) else None
+
+
+def _chain(rows, cols, syms, params, sp):
+    """Two rows v + R(q_rot) w(q_elb) = 0 (v free of both joints, w of the parameters and
+    q_elb alone, R the rotation): two revolute joints reaching a point. Closed form:
+    |w(q_elb)|² = |v|² is a cos q + b sin q + c = 0 in q_elb, then q_rot = atan2(-v) −
+    atan2(w). ``("chain", (rot, elb), (a, b, c, v0, v1) with v's symbols V0, V1, (V0, V1),
+    (w0, w1))`` or None."""
+    e = [sp.expand(sp.expand_trig(r)) for r in rows]
+    S = {syms[c] for c in cols}
+    v = [sp.Add(*[a for a in sp.Add.make_args(ek) if not (a.free_symbols & S)]) for ek in e]
+    u = [sp.expand(ek - vk) for ek, vk in zip(e, v)]
+    V = sp.symbols("chain_v0 chain_v1")
+    for rot, elb in ((cols[0], cols[1]), (cols[1], cols[0])):
+        r, q = syms[rot], syms[elb]
+        w = [sp.expand(uk.subs({sp.sin(r): 0, sp.cos(r): 1})) for uk in u]
+        if not (w[0].free_symbols | w[1].free_symbols) <= set(params) | {q}:
+            continue
+        if q not in (w[0].free_symbols | w[1].free_symbols):
+            continue
+        c, s = sp.cos(r), sp.sin(r)
+        if (sp.expand(u[0] - (c * w[0] - s * w[1])) != 0
+                or sp.expand(u[1] - (s * w[0] + c * w[1])) != 0):
+            continue
+        co = _trig_linear(sp.expand(w[0] ** 2 + w[1] ** 2) - V[0] ** 2 - V[1] ** 2, q, sp)
+        if co is None:
+            continue
+        return ("chain", (rot, elb), tuple(co), V, tuple(v), tuple(w))
+    return None
+
+
+def _separate(exprs, groups, sp):
+    """Per group of symbols the indices of the expressions that depend on it alone, and
+    those that depend on none; None when one depends on two groups (then the first
+    matching root combination is not the first match per block)."""
+    per, const = [[] for _ in groups], []
+    for k, e in enumerate(exprs):
+        fs = sp.sympify(e).free_symbols
+        d = [g for g, syms in enumerate(groups) if fs & set(syms)]
+        if len(d) > 1:
+            return None
+        (per[d[0]] if d else const).append(k)
+    return per, const
+
+
+def _tuple_kernel(sig, doc, name, mat, unpack, pre=()):
+    """A kernel returning the entries of ``mat`` as a tuple (no array)."""
+    lines = list(pre) + _body([(name, mat, "scalar")], unpack)
+    r, c = mat.shape
+    names = [f"{name}_{i}_{j}" for i in range(r) for j in range(c)]
+    lines.append(f"return ({', '.join(names)}{',' if len(names) == 1 else ''})")
+    return _kernel(sig, doc, lines)
+
+
+def _check_kernel(sig, doc, exprs, picks, want, unpack, pre=()):
+    """A kernel returning whether the ``picks`` of ``exprs`` have their wanted sign:
+    ``want(k)`` the code of the wanted label of entry k ("+" for > 0)."""
+    import sympy as sp
+    mat = sp.Matrix([exprs[k] for k in picks])
+    lines = list(pre) + _body([("c", mat, "scalar")], unpack)
+    tests = []
+    for i, k in enumerate(picks):
+        w = want(k)
+        tests.append(f"c_{i}_0 > 0.0" if w == "+" else
+                     f"(1.0 if c_{i}_0 >= 0.0 else -1.0) == {w}")
+    lines.append(f"return {' and '.join(tests)}")
+    return _kernel(sig, doc, lines)
+
+
+def _solve_kernel(k):
+    """``_gn_solve(m_i_j..., v_i...)``: v := M⁻¹ v as _solve (the same operations in the
+    same order, partial pivoting), unrolled on scalars: ``(ok, v...)``."""
+    m = lambda i, j: f"m_{i}_{j}"  # noqa: E731
+    vs = [f"v_{i}" for i in range(k)]
+    args = [m(i, j) for i in range(k) for j in range(k)] + vs
+    fail = f"return (False, {', '.join(vs)}{',' if k == 1 else ''})"
+    lines = []
+    for c in range(k):
+        if c + 1 < k:
+            lines += [f"piv = {c}", f"best = abs({m(c, c)})"]
+            for r in range(c + 1, k):
+                lines += [f"if abs({m(r, c)}) > best:", f"    piv = {r}",
+                          f"    best = abs({m(r, c)})"]
+            for r in range(c + 1, k):
+                a = [m(c, j) for j in range(k)] + [f"v_{c}"]
+                b = [m(r, j) for j in range(k)] + [f"v_{r}"]
+                lines += [f"if piv == {r}:",
+                          f"    {', '.join(a + b)} = {', '.join(b + a)}"]
+        lines += [f"if {m(c, c)} == 0.0:", f"    {fail}"]
+        for r in range(c + 1, k):
+            lines.append(f"f = {m(r, c)} / {m(c, c)}")
+            lines += [f"{m(r, j)} -= f * {m(c, j)}" for j in range(c, k)]
+            lines.append(f"v_{r} -= f * v_{c}")
+    for c in range(k - 1, -1, -1):
+        lines.append(f"acc = v_{c}")
+        lines += [f"acc -= {m(c, j)} * v_{j}" for j in range(c + 1, k)]
+        lines.append(f"v_{c} = acc / {m(c, c)}")
+    lines.append(f"return (True, {', '.join(vs)}{',' if k == 1 else ''})")
+    return _kernel(f"_gn_solve({', '.join(args)})",
+                   "v := M^-1 v (partial pivoting, unrolled): (ok, v...).", lines)
+
+
+def _as_cs(exprs, q, sp):
+    """The expressions as alpha Cq + beta Sq + gamma (Cq, Sq standing for cos q, sin q), or
+    None when one is not trigonometric-linear in q: the labels of a root tested from the
+    cosine and sine of its half-angle construction, without evaluating sin, cos."""
+    C, S = sp.symbols("Cq Sq")
+    out = []
+    for e in exprs:
+        co = _trig_linear(e, q, sp)
+        if co is None or any(q in sp.sympify(v).free_symbols for v in co):
+            return None
+        out.append(co[0] * C + co[1] * S + co[2])
+    return out
+
+
+def _lazy_root_lines(o, test, q, fail="return False"):
+    """Lines choosing the root of co[o] cos q + co[o+1] sin q + co[o+2] = 0 (as _roots2,
+    tol 0) whose ``test(C, S)`` (code of the check on cos q, sin q) holds, the "+acos" root
+    first, into ``q``: the labels tested on cos, sin of base ± d by the angle-sum formulas,
+    one atan2 and one acos for the chosen root only."""
+    L = [f"R = math.hypot(co[{o}], co[{o + 1}])", "if R == 0.0:", f"    {fail}",
+         f"cc = -co[{o + 2}] / R", "if cc > 1.0 or cc < -1.0:", f"    {fail}"]
+    if test is None:
+        L.append("s = 1.0")
+    else:
+        L += ["sd = math.sqrt(1.0 - cc * cc)", f"cb = co[{o}] / R", f"sb = co[{o + 1}] / R",
+              f"if {test('cb * cc - sb * sd', 'sb * cc + cb * sd')}:", "    s = 1.0",
+              f"elif {test('cb * cc + sb * sd', 'sb * cc - cb * sd')}:", "    s = -1.0",
+              "else:", f"    {fail}"]
+    L.append(f"{q} = _wrap(math.atan2(co[{o + 1}], co[{o}]) + s * math.acos(cc))")
+    return L
+
+
+def _fast_geometry(robot, t, wm, pv, pm, igm_b, pas_blocks, limits, sp) -> str:
+    """igm, passive_default, passive_nearest and dgm_consistent as scalar code for this
+    declaration (no array allocated, the blocks' roots as locals, the labels of each block
+    tested on its own roots, stop at the first match); the generic array versions
+    (``_igm_generic``, ``_passive_solve``) where the labels couple blocks or h_a has no
+    closed form."""
+    T = t.terms
+    n, nd = robot.n_dof, robot.n_d
+    P = list(t.p.values())
+    xs = [s.name for s in t.x]
+    out = []
+    # ---- igm
+    sep = _separate(list(wm), [[t.qa[c]] for c in igm_b[0]], sp) if igm_b else None
+    if igm_b and robot.working_modes is None:
+        sep = ([[] for _ in igm_b[0]], [])
+    if igm_b:
+        cols, kinds, coefs = igm_b
+        mat = sp.Matrix([sp.sympify(v) for co in coefs for v in co])
+        out.append(_tuple_kernel("_igm_co(p, x)", "The IGM blocks' coefficients, flat.",
+                                 "co", mat, [("x", t.x), ("p", P)]))
+    if igm_b and sep is not None:
+        per, const = sep
+        lines = ["co = _igm_co(p, x)"]
+        if const:
+            out.append(_check_kernel("_igm_ok_c(p, x, wm)", "The labels of no joint.",
+                                     list(wm), const, lambda k: f"wm[{k}]",
+                                     [("x", t.x), ("p", P)]))
+            lines += ["if not _igm_ok_c(p, x, wm):", "    return False"]
+        for b, (c, kind) in enumerate(zip(cols, kinds)):
+            lo, hi = limits[c]
+            tl = _as_cs([wm[k] for k in per[b]], t.qa[c], sp) if per[b] else []
+            if kind == 0 and (lo, hi) == ("-math.inf", "math.inf") and tl is not None:
+                test = None
+                if tl:
+                    out.append(_check_kernel(
+                        f"_igm_lk{b}(p, x, wm, Cq, Sq)", f"The labels of joint {c} from "
+                        "its cosine Cq and sine Sq.", tl, list(range(len(tl))),
+                        lambda i, ks=per[b]: f"wm[{ks[i]}]", [("x", t.x), ("p", P)]))
+                    test = lambda C, S, b=b: f"_igm_lk{b}(p, x, wm, {C}, {S})"  # noqa: E731
+                lines += _lazy_root_lines(3 * b, test, f"q{c}")
+                continue
+            lim = []
+            if lo != "-math.inf":
+                lim.append(f"{lo} <= {{r}}")
+            if hi != "math.inf":
+                lim.append(f"{{r}} <= {hi}")
+            if per[b]:
+                nm = t.qa[c].name
+                out.append(_check_kernel(f"_igm_ok{b}(p, x, wm, {nm})",
+                                         f"The labels of joint {c}.", list(wm), per[b],
+                                         lambda k: f"wm[{k}]", [("x", t.x), ("p", P)]))
+                lim.append(f"_igm_ok{b}(p, x, wm, {{r}})")
+            cond = lambda r: "".join(f" and {s.format(r=r)}" for s in lim)  # noqa: E731
+            lines += [f"k, ra, rb = _roots2({kind}, co[{3 * b}], co[{3 * b + 1}], "
+                      f"co[{3 * b + 2}], 0.0)",
+                      f"if k >= 1{cond('ra')}:", f"    q{c} = ra",
+                      f"elif k >= 2{cond('rb')}:", f"    q{c} = rb",
+                      "else:", "    return False"]
+        lines += [f"qa[{c}] = q{c}" for c in range(n)] + ["return True"]
+    else:
+        lines = ["return _igm_generic(p, x, wm, qa)" if igm_b else "return False"]
+    out.append(_kernel("igm(p, x, wm, qa)",
+                       "The IGM in working mode wm (the signs of the declared working_modes): "
+                       "per 1-D block the first of its closed-form roots within the joint "
+                       "limits whose labels match wm; False when there is none.", lines))
+    # ---- passive_default, passive_nearest
+    groups = ([[t.qd[c] for c in ((b[1],) if b[0] == "1d" else b[1])] for b in pas_blocks]
+              if pas_blocks else [])
+    checks_d = ([(pv, k, "+") for k in range(len(pv))] if robot.passive_valid else []) + \
+               ([(pm, k, "m") for k in range(len(pm))] if robot.passive_modes else [])
+    allx = [e[k] for e, k, _ in checks_d]
+    psep = _separate(allx, groups, sp) if pas_blocks else None
+    if nd == 0:
+        dl = nl = ["return True"]
+    elif psep is None:
+        dl = ["return _passive_solve(p, x, qa, qd, qd, False)"]
+        nl = ["return _passive_solve(p, x, qa, prev, qd, True)"]
+    else:
+        per, const = psep
+        want = lambda k: ("+" if checks_d[k][2] == "+" else  # noqa: E731
+                          repr(float((robot.passive_mode_default or (1,) * len(pm))[
+                              checks_d[k][1]])))
+        unp = [("x", t.x), ("qa", t.qa), ("p", P)]
+        ents = []
+        for blk in pas_blocks:
+            if blk[0] == "1d":
+                ents += [sp.sympify(v) for v in blk[3]]
+            else:
+                _, _, co, V, v, _ = blk
+                sub = dict(zip(V, v))
+                ents += [sp.sympify(c).subs(sub) for c in co] + list(v)
+        out.append(_tuple_kernel("_pas_co(p, x, qa)", "The passive blocks' numbers, flat.",
+                                 "co", sp.Matrix(ents), unp))
+        for mode, picks_of in (("d", lambda ks: ks),
+                               ("n", lambda ks: [k for k in ks if checks_d[k][2] == "+"])):
+            for b, g in enumerate(groups):
+                ks = picks_of(per[b])
+                if ks:
+                    out.append(_check_kernel(
+                        f"_pas_ok{mode}{b}(p, x, qa, {', '.join(s.name for s in g)})",
+                        "The passive_valid (and, default branch, passive_modes) entries of "
+                        "this block.", allx, ks, want, unp))
+            ks = picks_of(const)
+            if ks:
+                out.append(_check_kernel(f"_pas_ok{mode}_c(p, x, qa)",
+                                         "The entries of no passive joint.", allx, ks, want,
+                                         unp))
+        dl, nl = ["co = _pas_co(p, x, qa)"], ["co = _pas_co(p, x, qa)"]
+        for mode, L in (("d", dl), ("n", nl)):
+            if const if mode == "d" else [k for k in const if checks_d[k][2] == "+"]:
+                L += [f"if not _pas_ok{mode}_c(p, x, qa):", "    return False"]
+        off = 0
+        for b, blk in enumerate(pas_blocks):
+            cs = [blk[1]] if blk[0] == "1d" else list(blk[1])
+            okd = f"_pas_okd{b}" if per[b] else None
+            okn = (f"_pas_okn{b}" if [k for k in per[b] if checks_d[k][2] == "+"] else None)
+            # the candidates: (condition, {col: value expr}) in the generic order
+            lk = {}
+            if blk[0] == "1d" and blk[2] == 0:
+                for mode, ks in (("d", per[b]),
+                                 ("n", [k for k in per[b] if checks_d[k][2] == "+"])):
+                    tl = _as_cs([allx[k] for k in ks], t.qd[cs[0]], sp) if ks else []
+                    if tl is None:
+                        lk = None
+                        break
+                    if tl:
+                        out.append(_check_kernel(
+                            f"_pas_lk{mode}{b}(p, x, qa, Cq, Sq)", "The checks of this "
+                            "block from the joint's cosine Cq and sine Sq.", tl,
+                            list(range(len(tl))), lambda i, ks=ks: want(ks[i]), unp))
+                        lk[mode] = f"_pas_lk{mode}{b}"
+            if blk[0] == "1d" and blk[2] == 0 and lk is not None:
+                test = (None if "d" not in lk else
+                        lambda C, S, f=lk["d"]: f"{f}(p, x, qa, {C}, {S})")
+                dl += _lazy_root_lines(off, test, f"q{cs[0]}")
+                c = cs[0]
+                e = lambda r: (f"_wrap({r} - prev[{c}])"  # noqa: E731
+                               if robot.qd[c].type == "revolute" else f"{r} - prev[{c}]")
+                nl += [f"R = math.hypot(co[{off}], co[{off + 1}])", "if R == 0.0:",
+                       "    return False", f"cc = -co[{off + 2}] / R",
+                       "if cc > 1.0 or cc < -1.0:", "    return False",
+                       f"base = math.atan2(co[{off + 1}], co[{off}])", "d = math.acos(cc)",
+                       "best = 1e300", f"q{c} = 0.0"]
+                if "n" in lk:
+                    nl += ["sd = math.sqrt(1.0 - cc * cc)", f"cb = co[{off}] / R",
+                           f"sb = co[{off + 1}] / R"]
+                for sg, C, S in (("+", "cb * cc - sb * sd", "sb * cc + cb * sd"),
+                                 ("-", "cb * cc + sb * sd", "sb * cc - cb * sd")):
+                    r = f"_wrap(base {sg} d)"
+                    cond = f"{lk['n']}(p, x, qa, {C}, {S})" if "n" in lk else "True"
+                    nl += [f"if {cond}:", f"    r = {r}", f"    e = {e('r')}",
+                           "    if e * e < best:", "        best = e * e", f"        q{c} = r"]
+                nl += ["if best == 1e300:", "    return False"]
+                off += 3
+                continue
+            if blk[0] == "1d":
+                pre = [f"k, ra, rb = _roots2({blk[2]}, co[{off}], co[{off + 1}], "
+                       f"co[{off + 2}], 0.0)"]
+                cands = [("k >= 1", {cs[0]: "ra"}), ("k >= 2", {cs[0]: "rb"})]
+                off += 3
+            else:
+                rot, elb = blk[1]
+                pre = [f"k, ra, rb = _roots2(0, co[{off}], co[{off + 1}], co[{off + 2}], "
+                       f"CHAIN_TOL)",
+                       f"phi = math.atan2(-co[{off + 4}], -co[{off + 3}])",
+                       "wa0, wa1 = _pas_w%d(p, ra)" % b, "wb0, wb1 = _pas_w%d(p, rb)" % b,
+                       "sa = _wrap(phi - math.atan2(wa1, wa0))",
+                       "sb = _wrap(phi - math.atan2(wb1, wb0))"]
+                cands = [("k >= 1", {rot: "sa", elb: "ra"}), ("k >= 2", {rot: "sb", elb: "rb"})]
+                off += 5
+                w = sp.Matrix(blk[5])
+                out.append(_tuple_kernel(f"_pas_w{b}(p, {t.qd[elb].name})",
+                                         "The chain's w(q_elb) (rotated by q_rot: -v).", "w",
+                                         w, [("p", P)]))
+            order = ", ".join
+            dl += pre
+            for i, (cond, val) in enumerate(cands):
+                test = cond + (f" and {okd}(p, x, qa, {order(val[c] for c in cs)})"
+                               if okd else "")
+                dl += [f"{'if' if i == 0 else 'elif'} {test}:"]
+                dl += [f"    q{c} = {val[c]}" for c in cs]
+            dl += ["else:", "    return False"]
+            nl += pre + ["best = 1e300"] + [f"q{c} = 0.0" for c in cs]
+            for cond, val in cands:
+                test = cond + (f" and {okn}(p, x, qa, {order(val[c] for c in cs)})"
+                               if okn else "")
+                nl += [f"if {test}:", "    d = 0.0"]
+                for c in cs:
+                    e = (f"_wrap({val[c]} - prev[{c}])" if robot.qd[c].type == "revolute"
+                         else f"{val[c]} - prev[{c}]")
+                    nl += [f"    e = {e}", "    d += e * e"]
+                nl += ["    if d < best:", "        best = d"]
+                nl += [f"        q{c} = {val[c]}" for c in cs]
+            nl += ["if best == 1e300:", "    return False"]
+        dl += [f"qd[{c}] = q{c}" for c in range(nd)] + ["return True"]
+        nl += [(f"qd[{c}] = prev[{c}] + _wrap(q{c} - prev[{c}])"
+                if robot.qd[c].type == "revolute" else f"qd[{c}] = q{c}")
+               for c in range(nd)] + ["return True"]
+    out.append(_kernel("passive_default(p, x, qa, qd)",
+                       "The passive joints in the declared default branch (passive_valid > 0, "
+                       "the passive_modes label passive_mode_default), angles in (-pi, pi]; "
+                       "False when none.", dl))
+    out.append(_kernel("passive_nearest(p, x, qa, prev, qd)",
+                       "The passive branch nearest ``prev`` (angles modulo 2 pi, returned "
+                       "next to prev).", nl))
+    # ---- dgm_consistent: the damped Gauss-Newton of _dgm_generic on scalars
+    out.append(_tuple_kernel(f"_hs(p, {', '.join(xs)}, qa)", "h(x, qa) as a tuple.", "h",
+                             T["h"], [("qa", t.qa), ("p", P)]))
+    out.append(_tuple_kernel(f"_As(p, {', '.join(xs)}, qa)", "A = dh/dx, row-major tuple.",
+                             "a", sp.Matrix(list(T["A"])), [("qa", t.qa), ("p", P)]))
+    out.append(_solve_kernel(n))
+    R = range(n)
+    X, H, G, N, K = ([f"{c}{i}" for i in R] for c in "XHGNK")
+    A = [[f"a{k}_{i}" for i in R] for k in R]
+    M = [[f"m{i}_{j}" for j in R] for i in R]
+    tup = lambda v: ", ".join(v) + ("," if len(v) == 1 else "")  # noqa: E731
+    sq = lambda v: " + ".join(f"{s} * {s}" for s in v)  # noqa: E731
+    L = ["S = _scale(p)"] + [f"X{i} = prev[{i}]" for i in R] + \
+        [f"q_used[{i}] = qa[{i}]" for i in R] + \
+        [f"{tup(H)} = _hs(p, {', '.join(X)}, qa)", f"f = {sq(H)}",
+         "for _ in range(60):", "    if f <= (1e-15 * S * S) ** 2:", "        break",
+         f"    {tup([A[k][i] for k in R for i in R])} = _As(p, {', '.join(X)}, qa)"]
+    for i in R:
+        L.append(f"    G{i} = 0.0" + "".join(f" - {A[k][i]} * H{k}" for k in R))
+        L += [f"    {M[i][j]} = " + " + ".join(f"{A[k][i]} * {A[k][j]}" for k in R)
+              for j in R]
+    L.append("    tr = " + " + ".join(M[i][i] for i in R))
+    L += [f"    {M[i][i]} += 1e-14 * tr" for i in R]
+    L += [f"    ok, {tup(G)} = _gn_solve({', '.join(M[i][j] for i in R for j in R)}, "
+          f"{', '.join(G)})", "    if not ok:", "        break",
+          "    t = 1.0", "    accepted = False", "    fn = f"]
+    L += [f"    N{i} = X{i}" for i in R] + [f"    K{i} = H{i}" for i in R]
+    L += ["    while t > 1e-6:"] + [f"        N{i} = X{i} + t * G{i}" for i in R]
+    L += [f"        {tup(K)} = _hs(p, {', '.join(N)}, qa)", f"        fn = {sq(K)}",
+          "        if fn < f:", "            accepted = True", "            break",
+          "        t *= 0.5", "    if not accepted:", "        break", "    step = 0.0"]
+    L += [f"    step = max(step, abs(N{i} - X{i}))" for i in R]
+    L += [f"    X{i} = N{i}" for i in R] + [f"    H{i} = K{i}" for i in R]
+    L += ["    f = fn", "    if step <= 1e-16 * S:", "        break"]
+    L += [f"x[{i}] = X{i}" for i in R]
+    L += ["if not (" + " and ".join(f"math.isfinite(X{i})" for i in R) + "):",
+          "    return 2", "if f <= (1e-11 * S * S) ** 2:", "    return 0"]
+    if igm_b:
+        cols, kinds, _ = igm_b
+        L.append("co = _igm_co(p, x)")
+        for b, kind in enumerate(kinds):
+            L += [f"k{b}, ra{b}, rb{b} = _roots2({kind}, co[{3 * b}], co[{3 * b + 1}], "
+                  f"co[{3 * b + 2}], 0.0)", f"if k{b} == 0:", "    return 2"]
+        for b, c in enumerate(cols):             # per joint: the root nearest the reading
+            rev = robot.qa[c].type == "revolute"
+            L.append("best = 1e300")
+            for cond, r in ((f"k{b} >= 1", f"ra{b}"), (f"k{b} >= 2", f"rb{b}")):
+                e = f"_wrap({r} - qa[{c}])" if rev else f"{r} - qa[{c}]"
+                L += [f"if {cond}:", f"    e = {e}", "    if abs(e) < best:",
+                      "        best = abs(e)", f"        q_used[{c}] = qa[{c}] + e"]
+        L.append("return 1")
+    else:
+        L.append("return 2")
+    out.append(_kernel("dgm_consistent(p, qa, prev, x, q_used)",
+                       "Damped Gauss-Newton on h(., qa) from ``prev``: 0 when it closes the "
+                       "loops (q_used = qa); else the least-squares pose x* with q_used the "
+                       "IGM of x* nearest qa (limits not imposed): 1; 2 when the iteration "
+                       "leaves the finite numbers or no IGM root exists. Scalar code, the "
+                       "operations of the generic array version in its order.", L))
+    return "".join(out)
+
+
+def _geometry_source(robot, t, fast=True) -> str:
     """The geometric models' kernels of one declaration (appended to generate_nb's)."""
     import sympy as sp
     T = t.terms
@@ -804,12 +1260,15 @@ def _geometry_source(robot, t) -> str:
     out.append(_kernel("_pmodes(p, x, qa, qd, out)", "The declared passive_modes expressions.",
                        _body([("out", pm, "vec")], geo)))
     idx = {nm: i for i, nm in enumerate(robot.parameter_names)}
-    lines = []
+    lines, limits = [], []
     for j, jt in enumerate(robot.qa):
+        lim = []
         for arr, k, inf in (("lo", 0, "-math.inf"), ("hi", 1, "math.inf")):
             b = None if jt.limits is None else jt.limits[k]
             val = inf if b is None else (f"p[{idx[b]}]" if isinstance(b, str) else repr(float(b)))
             lines.append(f"{arr}[{j}] = {val}")
+            lim.append(val)
+        limits.append(tuple(lim))
     out.append(_kernel("_limits(p, lo, hi)", "The actuated joints' limits.", lines))
     geom = [abs_i for abs_i, prm in enumerate(robot.parameters)
             if prm.kind == "geometric" and prm.unit == "m"]
@@ -838,4 +1297,23 @@ def _geometry_source(robot, t) -> str:
         out.append(_kernel(sig, "Coefficients of the 1-D blocks (a cos q + b sin q + c, or "
                                 "a q^2 + b q + c), per block.",
                            (_body([("co", mat, "mat")], args) if k else []) or ["pass"]))
+    consts.append(f"CHAIN_TOL = {CHAIN_TOL!r}")
+    if fast:
+        pas_blocks = (_passive_blocks(list(T["h_a"]), t.qd, robot.qd, P, sp) if nd else None)
+        out.append(_fast_geometry(robot, t, wm, pv, pm, igm_b, pas_blocks, limits, sp))
+    else:
+        out.append(_generic_geometry())
     return "\n" + "\n".join(consts) + "\n" + "".join(out) + _GEOMETRY
+
+
+def _generic_geometry() -> str:
+    """The public geometric kernels as the generic array versions of the template (every
+    root combination, Newton from a grid for a coupled passive block): the reference the
+    scalar code of :func:`_fast_geometry` is tested against."""
+    return "".join(_kernel(sig, "The generic array version.", [body]) for sig, body in (
+        ("igm(p, x, wm, qa)", "return _igm_generic(p, x, wm, qa)"),
+        ("passive_default(p, x, qa, qd)", "return _passive_solve(p, x, qa, qd, qd, False)"),
+        ("passive_nearest(p, x, qa, prev, qd)",
+         "return _passive_solve(p, x, qa, prev, qd, True)"),
+        ("dgm_consistent(p, qa, prev, x, q_used)",
+         "return _dgm_generic(p, qa, prev, x, q_used)")))
