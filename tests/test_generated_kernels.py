@@ -451,7 +451,7 @@ def test_the_scalar_geometric_models_equal_the_generic_ones(name, kernels, tmp_p
             okf, okg = fast.igm(p, s.x, wm, qf), gen.igm(p, s.x, wm, qg)
             assert okf == okg, (name, s.x, wm)
             if okf:
-                assert _same_angles(qf, qg, ja, 1e-14), (name, "igm", qf, qg)
+                assert _same_angles(qf, qg, ja, 1e-12), (name, "igm", qf, qg)
                 checked += 1
         df, dg = np.empty(nd), np.empty(nd)
         okf, okg = fast.passive_default(p, s.x, s.qa, df), gen.passive_default(p, s.x, s.qa, dg)

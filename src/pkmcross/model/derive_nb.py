@@ -927,34 +927,43 @@ def _solve_kernel(k):
 
 
 def _as_cs(exprs, q, sp):
-    """The expressions as alpha Cq + beta Sq + gamma (Cq, Sq standing for cos q, sin q), or
-    None when one is not trigonometric-linear in q: the labels of a root tested from the
-    cosine and sine of its half-angle construction, without evaluating sin, cos."""
-    C, S = sp.symbols("Cq Sq")
+    """The expressions as alpha Cq + beta Sq + gamma Rq, or None when one is not
+    trigonometric-linear in q: with (Cq, Sq) = Rq (cos q, sin q), Rq > 0, the sign of each
+    label at a root without evaluating sin, cos."""
+    C, S, R = sp.symbols("Cq Sq Rq")
     out = []
     for e in exprs:
         co = _trig_linear(e, q, sp)
         if co is None or any(q in sp.sympify(v).free_symbols for v in co):
             return None
-        out.append(co[0] * C + co[1] * S + co[2])
+        out.append(co[0] * C + co[1] * S + co[2] * R)
     return out
 
 
+def _root_cs_lines(o):
+    """Lines of the two roots of a cos q + b sin q + c = 0 (a, b, c = co[o:o+3]) as
+    (cos q, sin q) scaled by R2 = a² + b²: (C1, S1) the root atan2(b, a) + acos(-c/R) of
+    _roots2, (C2, S2) the other; ``w2 < 0`` (or R2 = 0) when there is none."""
+    return [f"k_a = co[{o}]", f"k_b = co[{o + 1}]", f"k_c = co[{o + 2}]",
+            "R2 = k_a * k_a + k_b * k_b", "w2 = R2 - k_c * k_c if R2 > 0.0 else -1.0",
+            "w = math.sqrt(w2) if w2 >= 0.0 else 0.0",
+            "C1 = -k_a * k_c - k_b * w", "S1 = -k_b * k_c + k_a * w",
+            "C2 = -k_a * k_c + k_b * w", "S2 = -k_b * k_c - k_a * w"]
+
+
 def _lazy_root_lines(o, test, q, fail="return False"):
-    """Lines choosing the root of co[o] cos q + co[o+1] sin q + co[o+2] = 0 (as _roots2,
-    tol 0) whose ``test(C, S)`` (code of the check on cos q, sin q) holds, the "+acos" root
-    first, into ``q``: the labels tested on cos, sin of base ± d by the angle-sum formulas,
-    one atan2 and one acos for the chosen root only."""
-    L = [f"R = math.hypot(co[{o}], co[{o + 1}])", "if R == 0.0:", f"    {fail}",
-         f"cc = -co[{o + 2}] / R", "if cc > 1.0 or cc < -1.0:", f"    {fail}"]
+    """Lines choosing the root of co[o] cos q + co[o+1] sin q + co[o+2] = 0 whose
+    ``test(C, S, R)`` (code of the check on R (cos q, sin q), R > 0) holds, the root
+    atan2(b, a) + acos(-c/R) first (the order of _roots2), into ``q``: one sqrt, the checks
+    on the scaled cosine and sine, one atan2 for the chosen root (no hypot, acos, sin,
+    cos)."""
+    L = _root_cs_lines(o) + ["if w2 < 0.0:", f"    {fail}"]
     if test is None:
-        L.append("s = 1.0")
-    else:
-        L += ["sd = math.sqrt(1.0 - cc * cc)", f"cb = co[{o}] / R", f"sb = co[{o + 1}] / R",
-              f"if {test('cb * cc - sb * sd', 'sb * cc + cb * sd')}:", "    s = 1.0",
-              f"elif {test('cb * cc + sb * sd', 'sb * cc - cb * sd')}:", "    s = -1.0",
-              "else:", f"    {fail}"]
-    L.append(f"{q} = _wrap(math.atan2(co[{o + 1}], co[{o}]) + s * math.acos(cc))")
+        L.append(f"{q} = _wrap(math.atan2(S1, C1))")
+        return L
+    L += [f"if {test('C1', 'S1', 'R2')}:", f"    {q} = _wrap(math.atan2(S1, C1))",
+          f"elif {test('C2', 'S2', 'R2')}:", f"    {q} = _wrap(math.atan2(S2, C2))",
+          "else:", f"    {fail}"]
     return L
 
 
@@ -993,10 +1002,10 @@ def _fast_geometry(robot, t, wm, pv, pm, igm_b, pas_blocks, limits, sp) -> str:
                 test = None
                 if tl:
                     out.append(_check_kernel(
-                        f"_igm_lk{b}(p, x, wm, Cq, Sq)", f"The labels of joint {c} from "
-                        "its cosine Cq and sine Sq.", tl, list(range(len(tl))),
+                        f"_igm_lk{b}(p, x, wm, Cq, Sq, Rq)", f"The labels of joint {c} from "
+                        "Rq (cos, sin) = (Cq, Sq).", tl, list(range(len(tl))),
                         lambda i, ks=per[b]: f"wm[{ks[i]}]", [("x", t.x), ("p", P)]))
-                    test = lambda C, S, b=b: f"_igm_lk{b}(p, x, wm, {C}, {S})"  # noqa: E731
+                    test = lambda C, S, R, b=b: f"_igm_lk{b}(p, x, wm, {C}, {S}, {R})"  # noqa: E731
                 lines += _lazy_root_lines(3 * b, test, f"q{c}")
                 continue
             lim = []
@@ -1085,30 +1094,23 @@ def _fast_geometry(robot, t, wm, pv, pm, igm_b, pas_blocks, limits, sp) -> str:
                         break
                     if tl:
                         out.append(_check_kernel(
-                            f"_pas_lk{mode}{b}(p, x, qa, Cq, Sq)", "The checks of this "
-                            "block from the joint's cosine Cq and sine Sq.", tl,
+                            f"_pas_lk{mode}{b}(p, x, qa, Cq, Sq, Rq)", "The checks of this "
+                            "block from Rq (cos, sin) = (Cq, Sq) of the joint.", tl,
                             list(range(len(tl))), lambda i, ks=ks: want(ks[i]), unp))
                         lk[mode] = f"_pas_lk{mode}{b}"
             if blk[0] == "1d" and blk[2] == 0 and lk is not None:
                 test = (None if "d" not in lk else
-                        lambda C, S, f=lk["d"]: f"{f}(p, x, qa, {C}, {S})")
+                        lambda C, S, R, f=lk["d"]: f"{f}(p, x, qa, {C}, {S}, {R})")
                 dl += _lazy_root_lines(off, test, f"q{cs[0]}")
                 c = cs[0]
                 e = lambda r: (f"_wrap({r} - prev[{c}])"  # noqa: E731
                                if robot.qd[c].type == "revolute" else f"{r} - prev[{c}]")
-                nl += [f"R = math.hypot(co[{off}], co[{off + 1}])", "if R == 0.0:",
-                       "    return False", f"cc = -co[{off + 2}] / R",
-                       "if cc > 1.0 or cc < -1.0:", "    return False",
-                       f"base = math.atan2(co[{off + 1}], co[{off}])", "d = math.acos(cc)",
-                       "best = 1e300", f"q{c} = 0.0"]
-                if "n" in lk:
-                    nl += ["sd = math.sqrt(1.0 - cc * cc)", f"cb = co[{off}] / R",
-                           f"sb = co[{off + 1}] / R"]
-                for sg, C, S in (("+", "cb * cc - sb * sd", "sb * cc + cb * sd"),
-                                 ("-", "cb * cc + sb * sd", "sb * cc - cb * sd")):
-                    r = f"_wrap(base {sg} d)"
-                    cond = f"{lk['n']}(p, x, qa, {C}, {S})" if "n" in lk else "True"
-                    nl += [f"if {cond}:", f"    r = {r}", f"    e = {e('r')}",
+                nl += _root_cs_lines(off) + ["if w2 < 0.0:", "    return False",
+                                             "best = 1e300", f"q{c} = 0.0"]
+                for C, S in (("C1", "S1"), ("C2", "S2")):
+                    cond = f"{lk['n']}(p, x, qa, {C}, {S}, R2)" if "n" in lk else "True"
+                    nl += [f"if {cond}:", f"    r = _wrap(math.atan2({S}, {C}))",
+                           f"    e = {e('r')}",
                            "    if e * e < best:", "        best = e * e", f"        q{c} = r"]
                 nl += ["if best == 1e300:", "    return False"]
                 off += 3
@@ -1120,6 +1122,47 @@ def _fast_geometry(robot, t, wm, pv, pm, igm_b, pas_blocks, limits, sp) -> str:
                 off += 3
             else:
                 rot, elb = blk[1]
+                wcs = _as_cs(list(blk[5]), t.qd[elb], sp)
+            if blk[0] == "chain" and wcs is not None:
+                o = off
+                off += 5
+                out.append(_tuple_kernel(
+                    f"_pas_wcs{b}(p, Cq, Sq, Rq)", "The chain's w at Rq (cos, sin) = (Cq, Sq) "
+                    "of q_elb, scaled by Rq > 0.", "w", sp.Matrix(wcs), [("p", P)]))
+                pre = [f"k_a = co[{o}]", f"k_b = co[{o + 1}]", f"k_c = co[{o + 2}]",
+                       "R2 = k_a * k_a + k_b * k_b",
+                       "w2 = R2 - k_c * k_c if R2 > 0.0 else -1.0",
+                       "if w2 < 0.0 and R2 > 0.0 and k_c * k_c <= R2 * (1.0 + CHAIN_TOL) ** 2:",
+                       "    w2 = 0.0                      # stretched or folded: clamped",
+                       "if w2 < 0.0:", "    return False", "w = math.sqrt(w2)",
+                       f"phi = math.atan2(-co[{o + 4}], -co[{o + 3}])"]
+                val = {rot: "qr", elb: "qe"}
+                args = ", ".join(val[c] for c in cs)
+
+                def cand(i):
+                    C, S = (("-k_a * k_c - k_b * w", "-k_b * k_c + k_a * w") if i == 0 else
+                            ("-k_a * k_c + k_b * w", "-k_b * k_c - k_a * w"))
+                    return [f"C = {C}", f"S = {S}", f"W0, W1 = _pas_wcs{b}(p, C, S, R2)",
+                            "qe = _wrap(math.atan2(S, C))",
+                            "qr = _wrap(phi - math.atan2(W1, W0))"]
+                dl += pre + ["found = False"] + [f"q{c} = 0.0" for c in cs]
+                for i in (0, 1):                 # the second root only when needed
+                    dl += [f"if {'not found' if i else 'True'}:"]
+                    dl += [f"    {ln}" for ln in cand(i)]
+                    dl += [f"    if {f'{okd}(p, x, qa, {args})' if okd else 'True'}:"]
+                    dl += [f"        q{c} = {val[c]}" for c in cs] + ["        found = True"]
+                dl += ["if not found:", "    return False"]
+                nl += pre + ["best = 1e300"] + [f"q{c} = 0.0" for c in cs]
+                for i in (0, 1):
+                    nl += cand(i) + [f"if {f'{okn}(p, x, qa, {args})' if okn else 'True'}:",
+                                     "    d = 0.0"]
+                    for c in cs:
+                        nl += [f"    e = _wrap({val[c]} - prev[{c}])", "    d += e * e"]
+                    nl += ["    if d < best:", "        best = d"]
+                    nl += [f"        q{c} = {val[c]}" for c in cs]
+                nl += ["if best == 1e300:", "    return False"]
+                continue
+            if blk[0] == "chain":
                 pre = [f"k, ra, rb = _roots2(0, co[{off}], co[{off + 1}], co[{off + 2}], "
                        f"CHAIN_TOL)",
                        f"phi = math.atan2(-co[{off + 4}], -co[{off + 3}])",
