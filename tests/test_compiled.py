@@ -311,6 +311,10 @@ RPR_TABLE_HZ = 125.0
 #: shows on almost every state); the rare branches are the locus and crossing sets' business
 N_RANDOM = 200
 N_RPR_RANDOM = 100
+#: the dgm estimator on every DGM_STRIDE-th independent state (random, type 2 points): its
+#: numpy oracle (the shared reading rule, central-difference Jacobians) costs about 2 ms a
+#: state; the reference sequences are fed whole
+DGM_STRIDE = 3
 
 
 def _sequence(states, mech, k):
@@ -352,7 +356,8 @@ def _tolerance(d, estimator="desired"):
 @pytest.mark.parametrize("states", ["random", "locus", "table2", "lpjts", "rpr"])
 def test_compiled_controllers_equal_numpy(states, estimator, kernels):
     """Every controller, both estimators, on 2 × N_RANDOM seeded random states, ≥ 100 exact
-    type 2 points, every Table 2 and LPJTS-demo sample at TABLE_HZ and their exact crossings: τ and the
+    type 2 points (the dgm estimator on every DGM_STRIDE-th of these), every Table 2 and
+    LPJTS-demo sample at TABLE_HZ and their exact crossings: τ and the
     diagnostics of the compiled backend equal the numpy path's (CTRL_RTOL, relative to
     max(1, |τ|); κ-scaled in the thin shell next to the singular set, see _tolerance). The
     dgm estimator is stateful: reference samples are fed in order, independent states each
@@ -372,6 +377,8 @@ def test_compiled_controllers_equal_numpy(states, estimator, kernels):
             for k, (s, qdd, qa, qad) in enumerate(items):
                 t = 1e-3 * k
                 if not _sequence(states, mech, k):     # independent states: a fresh estimate
+                    if estimator == "dgm" and k % DGM_STRIDE:
+                        continue
                     a.reset(), b.reset()
                 ta, da = a.step_diag(t, qa, qad, (s, qdd))
                 tb, db = b.step_diag(t, qa, qad, (s, qdd))

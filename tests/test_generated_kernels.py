@@ -417,14 +417,15 @@ def _generic_module(name, tmp_path):
     """The robot's kernel module with the geometric models as the generic array versions
     (generate_nb(fast=False): every root combination, Newton from a grid of starts for a
     coupled passive block, the array Gauss–Newton)."""
-    import importlib.util
-
-    from pkmcross.model.derive_nb import generate_nb
-    path = tmp_path / f"{name}_generic_nb.py"
-    path.write_text(generate_nb(ALL[name], "generic", fast=False))
-    spec = importlib.util.spec_from_file_location(f"{name}_generic_nb", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    # cached like the kernel modules (derive.cached_module, at one path per key), so that
+    # numba's cache of its kernels persists: compiled into a fresh temporary folder it cost
+    # 6–7 s of CPU per robot on every run of the suite
+    from pkmcross.model.derive import cached_module
+    from pkmcross.model.derive_nb import generate_nb, nb_key
+    robot = ALL[name]
+    key = nb_key(robot)
+    mod, _, _ = cached_module(f"{name}_nbgeneric", key,
+                              lambda: generate_nb(robot, key, fast=False))
     return mod
 
 
