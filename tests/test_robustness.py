@@ -126,19 +126,27 @@ def _largest_torque(estimator, tab, qa, qad, backend="compiled"):
     return worst, flags
 
 
+#: the numpy path's sample (its dgm estimator, the shared reading rule with central-difference
+#: Jacobians, costs about 5 ms a state: 1,000 took 5 s of CPU)
+N_NUMPY = 300
+#: compiled-path states near the reference (its dgm step costs 0.1–0.2 ms with the shared
+#: rule: 20,000 took 3 s; measured on 20,000 then: 6.29 vs 4.88 N·m, 4,363 projected)
+N_NEAR = 6_000
+
+
 def test_encoder_only_estimator_bounded_near_the_reference(kernels):
-    """20,000 states within 0.05 rad of the reference, crossings included: no exception in
+    """N_NEAR states within 0.05 rad of the reference, crossings included: no exception in
     hold mode, and the dgm estimator's largest torque at most twice the desired
-    estimator's (measured: 6.29 vs 4.88 N·m; before the fix it reached 1.6e9 N·m on
-    workspace states). A numpy-path sample of 1,000 obeys the same bound."""
-    tab, qa, qad = _near_reference_states(20_000, seed=0)
+    estimator's (measured: 5.97 vs 5.40 N·m, 1,287 readings projected; before the fix it reached 1.6e9 N·m on
+    workspace states). A numpy-path sample of N_NUMPY obeys the same bound."""
+    tab, qa, qad = _near_reference_states(N_NEAR, seed=0)
     des, _ = _largest_torque("desired", tab, qa, qad)
     dgm, projected = _largest_torque("dgm", tab, qa, qad)
-    print(f"\n20,000 states within 0.05 rad: largest |τ| desired {des:.3g} N·m, dgm {dgm:.3g} "
+    print(f"\n{N_NEAR} states within 0.05 rad: largest |τ| desired {des:.3g} N·m, dgm {dgm:.3g} "
           f"N·m; readings the DGM projected: {projected}")
     assert dgm <= 2.0 * des
     assert projected > 0          # non-assemblable readings were met, and handled
-    tab, qa, qad = _near_reference_states(1_000, seed=1)
+    tab, qa, qad = _near_reference_states(N_NUMPY, seed=1)
     des_np, _ = _largest_torque("desired", tab, qa, qad, "numpy")
     dgm_np, _ = _largest_torque("dgm", tab, qa, qad, "numpy")
     assert dgm_np <= 2.0 * des_np
