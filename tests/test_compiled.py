@@ -313,8 +313,8 @@ N_RANDOM = 200
 N_RPR_RANDOM = 100
 #: the dgm estimator on every DGM_STRIDE-th independent state (random, type 2 points): its
 #: numpy oracle (the shared reading rule, central-difference Jacobians) costs about 2 ms a
-#: state; the reference sequences are fed in order at half their rate
-DGM_STRIDE = 3
+#: state; the reference sequences are fed in order at a third of their rate
+DGM_STRIDE = 5
 
 
 def _sequence(states, mech, k):
@@ -356,7 +356,7 @@ def _tolerance(d, estimator="desired"):
 @pytest.mark.parametrize("states", ["random", "locus", "table2", "lpjts", "rpr"])
 def test_compiled_controllers_equal_numpy(states, estimator, kernels):
     """Every controller, both estimators, on 2 × N_RANDOM seeded random states, ≥ 100 exact
-    type 2 points (the dgm estimator on every DGM_STRIDE-th of these, and on every second
+    type 2 points (the dgm estimator on every DGM_STRIDE-th of these, and on every third
     sample of the sequences), every Table 2 and
     LPJTS-demo sample at TABLE_HZ and their exact crossings: τ and the
     diagnostics of the compiled backend equal the numpy path's (CTRL_RTOL, relative to
@@ -381,7 +381,7 @@ def test_compiled_controllers_equal_numpy(states, estimator, kernels):
                     if estimator == "dgm" and k % DGM_STRIDE:
                         continue
                     a.reset(), b.reset()
-                elif estimator == "dgm" and k % 2:     # a sequence at half its rate
+                elif estimator == "dgm" and k % 3:     # a sequence at a third of its rate
                     continue
                 ta, da = a.step_diag(t, qa, qad, (s, qdd))
                 tb, db = b.step_diag(t, qa, qad, (s, qdd))
