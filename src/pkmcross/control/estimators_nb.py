@@ -40,16 +40,6 @@ def _res(mid, p, which, x, qa, qd, z, out):
 
 
 @kernel
-def _res_max(mid, p, which, x, qa, qd, z):
-    r = np.empty(z.shape[0])
-    _res(mid, p, which, x, qa, qd, z, r)
-    m = 0.0
-    for i in range(z.shape[0]):
-        m = max(m, abs(r[i]))
-    return m
-
-
-@kernel
 def _fd_jac(mid, p, which, x, qa, qd, z, W, J):
     """(estimators._fd) ∂res/∂z by central differences, steps _FD / W."""
     k = z.shape[0]
