@@ -117,6 +117,52 @@ def test_the_dgm_finds_the_platform_the_igm_was_given(r, planned):
     assert found >= 10
 
 
+def _lipschitz(Mf, z, w, step=1e-6):
+    """A bound of |∂M/∂u| (2-norm) over unit directions u of the weighted coordinates w z:
+    sqrt(Σ_j |∂M/∂(w_j z_j)|²), central differences."""
+    cols = []
+    for j in range(len(z)):
+        e = np.zeros(len(z))
+        e[j] = step / w[j]
+        cols.append(np.linalg.norm((Mf(z + e) - Mf(z - e)) / (2 * step), 2))
+    return float(np.sqrt(np.sum(np.square(cols))))
+
+
+@pytest.mark.parametrize("r", ENTRIES, ids=IDS)
+def test_the_dgm_rule_s_fold_radius_is_below_its_matrices_scale(r, planned):
+    """The DGM rule skips its second start when the root is nearer the prediction than
+    DGM_FOLD_RADIUS / κ (control/estimators.py), which is safe while σ_max(M) / L ≥
+    DGM_FOLD_RADIUS for M = A W⁻¹ (in x, weighted) and M = Jd (in qd), L the Lipschitz
+    constant of M: measured here from the robot's first_order by central differences along
+    the preset and at seeded reachable points, held to twice the radius."""
+    from pkmcross.control.estimators import DGM_FOLD_RADIUS
+    m, ref = planned[r.name]
+    W = np.asarray(m.x_weights, float)
+    states = [ref.state(float(t)) for t in np.linspace(ref.t_start, ref.t_end, 120)]
+    for p in _reachable_points(m, ref, np.random.default_rng(5), 20):
+        try:
+            qa = m.igm(p, ref.working_mode)
+        except ValueError:
+            continue
+        states.append(State(qa, m.passive(p, qa), p, np.zeros(m.n_dof), np.zeros(m.n_d),
+                            np.zeros(m.n_dof)))
+    worst = [np.inf, np.inf]
+    for s in states:
+        x, qa, qd = (np.asarray(v, float) for v in (s.x, s.qa, s.qd))
+        for i, (Mf, z, w) in enumerate((
+                (lambda v: m.first_order(v, qa, qd)[0] / W, x, W),
+                (lambda v: m.first_order(x, qa, v)[4], qd, np.ones(m.n_d)))):
+            if z.size == 0:
+                continue
+            L = _lipschitz(Mf, z, w)
+            if L > 1e-9 * np.linalg.norm(Mf(z), 2):
+                worst[i] = min(worst[i], np.linalg.norm(Mf(z), 2) / L)
+    # measured (m for A W⁻¹, rad for Jd): five-bar 0.045 / –, dyad 0.047 / 0.80,
+    # 3-RPR 0.076 / –, 3-RRR 0.033 / – (– : Jd constant in qd)
+    assert len(states) >= 130
+    assert min(worst) >= 2 * DGM_FOLD_RADIUS, worst
+
+
 @pytest.mark.parametrize("r", ENTRIES, ids=IDS)
 def test_the_crossed_matrix_loses_rank_where_the_preset_crosses(r, planned):
     """Type 2 (A) at the robot's nearest singular pose to the preset's crossing, LPJTS (J_d)

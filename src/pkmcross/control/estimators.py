@@ -195,12 +195,27 @@ DGM_ROOT_TOL = 1e-10
 #: solution mirrored through the prediction, looks for a nearer branch (near a fold the
 #: prediction can lie in the basin of the farther one)
 DGM_MIRROR_TOL = 1e-5
+#: the second start is needed only where another root can lie nearer the prediction than the
+#: root z found, at weighted distance d from it: such a root lies within 2d of z, and two roots
+#: at weighted distance s apart make the closures' mean Jacobian between them singular, so
+#: σ_min(A W⁻¹) at z is at most L s / 2 < L d (L the Lipschitz constant of A W⁻¹ in weighted
+#: coordinates); with 1/κ(A W⁻¹) = σ_min / σ_max that cannot happen while
+#: d ≤ (σ_max / L) · 1/κ(A W⁻¹). DGM_FOLD_RADIUS (weighted m; rad for the passive joints, with
+#: Jd for A W⁻¹) is a lower bound of σ_max / L over every registered robot (measured ≥ 0.033 m,
+#: the 3-RRR; tests/test_conformance.py holds each robot to ≥ 2 DGM_FOLD_RADIUS): the mirror
+#: fires when d > max(DGM_MIRROR_TOL, DGM_FOLD_RADIUS / κ) — near a fold, not on every noisy
+#: reading
+DGM_FOLD_RADIUS = 1e-2
 #: the projection's metric: |Δqa|² + |W Δx / DGM_PROJ_X|², so that x moves freely and qa least
 DGM_PROJ_X = 1e2
 #: the nearest-point Newton iteration of the projection has converged (and stops) at a relative
 #: step DGM_ACCEPT_TOL: its iterates then stay at the rounding floor, about 1e-11 relative
 #: where the KKT matrix is ill-conditioned (1e7 measured), so a smaller step is not a test
 DGM_ACCEPT_TOL = 1e-10
+#: the Newton solves stop at the rounding floor: every |h_i| over its gradient's norm within
+#: DGM_FLOOR (64 ε) of the pose's size (no step can then decrease |h|; the 12 trial steps that
+#: would show it cost a third of a solve)
+DGM_FLOOR = 64 * 2.220446049250313e-16
 #: central-difference step of the projection's Hessian (in its z coordinates)
 _FD_HESS = 1e-6
 #: central-difference steps of the closures' Jacobians (weighted m for x; rad or m for qa)
@@ -238,36 +253,42 @@ class _Closures:
                 _fd(lambda v: self.h(x, v), qa, np.full(self.n, _FD_STEP)))
 
 
-def _fd(F, z, steps):
-    """∂F/∂z by central differences with the given steps."""
+def _fd(F, z, steps, f0=None):
+    """∂F/∂z by central differences with the given steps (forward ones from ``f0 = F(z)``
+    when given: half the evaluations, an error O(step) the Newton iterations tolerate)."""
     cols = []
     for j, d in enumerate(steps):
         e = np.zeros(len(z))
         e[j] = d
-        cols.append((F(z + e) - F(z - e)) / (2 * d))
+        cols.append((F(z + e) - F(z - e)) / (2 * d) if f0 is None else (F(z + e) - f0) / d)
     return np.array(cols).T
 
 
-def _on_closures(z, r, J, W) -> bool:
-    """Every |r_i| / |∂r_i/∂(W z)| (a distance) is at most DGM_ROOT_TOL · max(|W z|, 1e-3)."""
+def _on_closures(z, r, J, W, tol=DGM_ROOT_TOL) -> bool:
+    """Every |r_i| / |∂r_i/∂(W z)| (a distance) is at most tol · max(|W z|, 1e-3)."""
     g = np.linalg.norm(J / W, axis=1)
     size = max(np.abs(z * W).max(), 1e-3)
-    return bool(np.all(np.abs(r) <= DGM_ROOT_TOL * size * g))
+    return bool(np.all(np.abs(r) <= tol * size * g))
 
 
 def _newton(F, z, W):
     """Levenberg–Marquardt on F(z) = 0 from z, in weighted coordinates W z: the step
-    (JᵀJ + μ I)⁻¹ Jᵀ F, μ divided by 3 after a step that decreases |F| (2-norm) and
-    multiplied by 4 (up to DGM_HALVINGS times) until one does, starting at
-    μ = 1e-3 · max diag(JᵀJ): Newton's step near a root, a short gradient step where J is
-    singular (a prediction on the type 2 locus), so the iterates stay in the basin of the
-    start. ``(z, converged)``."""
+    (JᵀJ + μ I)⁻¹ Jᵀ F (J by forward differences), μ divided by 3 after a step that
+    decreases |F| (2-norm) and multiplied by 4 (up to DGM_HALVINGS times) until one does,
+    starting at μ = 1e-3 · max diag(JᵀJ): Newton's step near a root, a short gradient step
+    where J is singular (a prediction on the type 2 locus), so the iterates stay in the basin
+    of the start. Stops at the rounding floor (:func:`_on_closures` within DGM_FLOOR), when no
+    step decreases |F|, or after a step below 1e-14. ``(z, converged)``."""
     z = np.array(z, float)
     steps = _FD_STEP / W
     mu = None
+    r = J = None                                 # F and its Jacobian at z, when current
     for _ in range(DGM_ITERS):
         r = F(z)
-        Jw = _fd(F, z, steps) / W
+        J = _fd(F, z, steps, r)
+        if _on_closures(z, r, J, W, DGM_FLOOR):
+            break                                # a root to rounding: no step can decrease |F|
+        Jw = J / W
         JtJ, g = Jw.T @ Jw, Jw.T @ r
         if mu is None:
             mu = 1e-3 * max(np.diag(JtJ).max(), 1e-300)
@@ -280,19 +301,30 @@ def _newton(F, z, W):
                 break
             mu *= 4.0
         else:
-            break                                # no decrease: a root to rounding, or stalled
-        z = z1
+            break                                # no decrease: stalled
+        z, r = z1, None
         if np.abs(dzw).max() <= 1e-14:
             break
-    ok = bool(np.all(np.isfinite(z))) and _on_closures(z, F(z), _fd(F, z, steps), W)
-    return z, ok
+    if not np.all(np.isfinite(z)):
+        return z, False
+    if r is None:
+        r = F(z)
+        J = _fd(F, z, steps, r)
+    return z, _on_closures(z, r, J, W)
 
 
-def _nearest_root(F, pred, W, mask):
-    """The root of F reached by damped Newton from ``pred`` and, when it is more than
-    DGM_MIRROR_TOL (weighted) away, from it mirrored through ``pred``: the nearer one.
-    ``(root, found)``; angles (``mask``) followed modulo 2π
-    near ``pred``."""
+def _mirror_needed(d, M) -> bool:
+    """Can a root nearer the prediction than the one found (weighted distance ``d``) exist?
+    ``M`` is the mechanism's A W⁻¹ (Jd for passive joints) at the root found (see
+    DGM_FOLD_RADIUS)."""
+    return d > DGM_MIRROR_TOL and d > DGM_FOLD_RADIUS * inv_cond(M)
+
+
+def _nearest_root(F, pred, W, mask, fold):
+    """The root of F reached by damped Newton from ``pred`` and, when another one could lie
+    nearer ``pred`` (:func:`_mirror_needed` with ``fold(root)``, the mechanism's A W⁻¹ or Jd
+    there), from it mirrored through ``pred``: the nearer one. ``(root, found)``; angles
+    (``mask``) followed modulo 2π near ``pred``."""
     def dist(z):
         return float(np.linalg.norm((z - pred) * W))
 
@@ -300,7 +332,7 @@ def _nearest_root(F, pred, W, mask):
     if not ok:
         return z, False
     z = _wrap_near(z, pred, mask)
-    if dist(z) > DGM_MIRROR_TOL:
+    if _mirror_needed(dist(z), fold(z)):
         z2, ok2 = _newton(F, 2 * pred - z, W)
         if ok2:
             z2 = _wrap_near(z2, pred, mask)
@@ -396,11 +428,11 @@ def _project(c: _Closures, qa, pred):
 
 def dgm_platform(mechanism, qa, pred):
     """``(x, qa_used, flag)``: the DGM estimator's platform pose for the reading ``qa`` and the
-    prediction ``pred`` — one rule for every mechanism (only its closures h are used).
+    prediction ``pred`` — one rule for every mechanism (its closures h, and A to tell a fold).
 
     1. The root of h(·, qa) nearest the prediction (:func:`_nearest_root`: damped Newton from
-       ``pred``, and from its root mirrored through ``pred`` when that root is more than
-       DGM_MIRROR_TOL away). Angles of x (unit rad) followed modulo 2π. qa_used = qa, flag 0.
+       ``pred``, and from its root mirrored through ``pred`` when another root could be nearer:
+       more than DGM_MIRROR_TOL and DGM_FOLD_RADIUS / κ(A W⁻¹) away). Angles of x (unit rad) followed modulo 2π. qa_used = qa, flag 0.
     2. No root near the prediction (a reading outside the assemblable set, encoder noise at a
        type 2 singularity): the nearest configuration of the closures (:func:`_project`),
        flag FLAG_ESTIMATE_PROJECTED: the estimate stays on the prediction's side, never on
@@ -409,7 +441,9 @@ def dgm_platform(mechanism, qa, pred):
     c = _Closures(mechanism)
     qa, pred = np.asarray(qa, float), np.asarray(pred, float)
     mask = _angle_mask(mechanism)
-    x, ok = _nearest_root(lambda v: c.h(v, qa), pred, c.W, mask)
+    qd0 = np.zeros(mechanism.n_d)
+    x, ok = _nearest_root(lambda v: c.h(v, qa), pred, c.W, mask,
+                          lambda v: mechanism.first_order(v, qa, qd0)[0] / c.W)
     if ok:
         return x, qa, 0
     x, q, ok = _project(c, qa, pred)
@@ -426,7 +460,8 @@ def dgm_passive(mechanism, x, qa, pred_d):
     if mechanism.n_d == 0:
         return pred_d.copy(), 0
     qd, ok = _nearest_root(lambda v: np.asarray(mechanism.closures(x, qa, v)[1], float),
-                           pred_d, np.ones(mechanism.n_d), np.zeros(mechanism.n_d, bool))
+                           pred_d, np.ones(mechanism.n_d), np.zeros(mechanism.n_d, bool),
+                           lambda v: mechanism.first_order(x, qa, v)[4])
     return (qd, 0) if ok else (pred_d.copy(), FLAG_ESTIMATE_PROJECTED)
 
 @renamed_kwargs(model="mechanism")

@@ -20,7 +20,7 @@ def est_size(n, nd):
 
 # ---- the DGM rule (estimators.dgm_platform / dgm_passive; constants DGM_* there) --------
 _ITERS, _HALVINGS, _ROOT_TOL, _MIRROR_TOL, _PROJ_X, _FD = 60, 12, 1e-10, 1e-5, 1e2, 1e-7
-_FD_HESS, _ACCEPT_TOL = 1e-6, 1e-10
+_FD_HESS, _ACCEPT_TOL, _FOLD_RADIUS, _FLOOR = 1e-6, 1e-10, 1e-2, 64 * 2.220446049250313e-16
 
 
 @kernel
@@ -58,8 +58,29 @@ def _fd_jac(mid, p, which, x, qa, qd, z, W, J):
 
 
 @kernel
+def _fd_fwd(mid, p, which, x, qa, qd, z, W, r, J):
+    """(estimators._fd with f0) ∂res/∂z by forward differences from r = res(z), steps _FD / W."""
+    k = z.shape[0]
+    rp = np.empty(k)
+    zp = z.copy()
+    for j in range(k):
+        d = _FD / W[j]
+        zp[j] = z[j] + d
+        _res(mid, p, which, x, qa, qd, zp, rp)
+        zp[j] = z[j]
+        for i in range(k):
+            J[i, j] = (rp[i] - r[i]) / d
+
+
+@kernel
 def _on_closures(z, r, J, W):
     """(estimators._on_closures)."""
+    return _on_closures_tol(z, r, J, W, _ROOT_TOL)
+
+
+@kernel
+def _on_closures_tol(z, r, J, W, tol):
+    """(estimators._on_closures with tol)."""
     k = z.shape[0]
     size = 1e-3
     for i in range(k):
@@ -68,7 +89,7 @@ def _on_closures(z, r, J, W):
         g = 0.0
         for j in range(J.shape[1]):
             g += (J[i, j] / W[j]) ** 2
-        if not abs(r[i]) <= _ROOT_TOL * size * math.sqrt(g):
+        if not abs(r[i]) <= tol * size * math.sqrt(g):
             return False
     return True
 
@@ -90,9 +111,13 @@ def _newton(mid, p, which, x, qa, qd, z, W):
     piv = np.empty(k, np.int64)
     z1 = np.empty(k)
     mu = -1.0
+    current = False                     # r and J are at z
     for _ in range(_ITERS):
         _res(mid, p, which, x, qa, qd, z, r)
-        _fd_jac(mid, p, which, x, qa, qd, z, W, J)
+        _fd_fwd(mid, p, which, x, qa, qd, z, W, r, J)
+        current = True
+        if _on_closures_tol(z, r, J, W, _FLOOR):
+            break
         JtJ = np.empty((k, k))
         g = np.empty(k)
         for i in range(k):
@@ -136,13 +161,15 @@ def _newton(mid, p, which, x, qa, qd, z, W):
         for i in range(k):
             step = max(step, abs(dzw[i]))
             z[i] = z1[i]
+        current = False
         if step <= 1e-14:
             break
     for i in range(k):
         if not math.isfinite(z[i]):
             return False
-    _res(mid, p, which, x, qa, qd, z, r)
-    _fd_jac(mid, p, which, x, qa, qd, z, W, J)
+    if not current:
+        _res(mid, p, which, x, qa, qd, z, r)
+        _fd_fwd(mid, p, which, x, qa, qd, z, W, r, J)
     return _on_closures(z, r, J, W)
 
 
@@ -164,6 +191,30 @@ def _wrap_near(z, ref, mask):
 
 
 @kernel
+def _fold_ic(mid, p, which, x, qa, qd, z, W):
+    """(estimators._mirror_needed's matrix) 1/κ of the mechanism's A W⁻¹ at x = z (which 0)
+    or of Jd at qd = z (which 1)."""
+    n = qa.shape[0]
+    zn = np.zeros(n)
+    zd = np.zeros(qd.shape[0])
+    if which == 0:
+        A, B, Jx, Ja, Jd, b, d = mk.kin_new(mid, p, z, qa, qd, zn, zn, zd)
+        M = np.empty((n, n))
+        for i in range(n):
+            for j in range(n):
+                M[i, j] = A[i, j] / W[j]
+    else:
+        A, B, Jx, Ja, Jd, b, d = mk.kin_new(mid, p, x, qa, z, zn, zn, zd)
+        M = Jd.copy()
+    k = M.shape[0]
+    U = np.empty((k, k))
+    s = np.empty(k)
+    V = np.empty((k, k))
+    svd(M, U, s, V)
+    return inv_cond_sv(s)
+
+
+@kernel
 def _nearest_root(mid, p, which, x, qa, qd, pred, W, mask, z):
     """(estimators._nearest_root) into z; True when found."""
     k = pred.shape[0]
@@ -173,7 +224,8 @@ def _nearest_root(mid, p, which, x, qa, qd, pred, W, mask, z):
         return False
     _wrap_near(z, pred, mask)
     d1 = _dist2(z, pred, W)
-    if d1 > _MIRROR_TOL * _MIRROR_TOL:
+    if d1 > _MIRROR_TOL * _MIRROR_TOL and (
+            math.sqrt(d1) > _FOLD_RADIUS * _fold_ic(mid, p, which, x, qa, qd, z, W)):
         z2 = np.empty(k)
         for i in range(k):
             z2[i] = 2 * pred[i] - z[i]

@@ -336,6 +336,12 @@ static void eval_kin(const pkm_controller *c, const state *s, pkm_kin *k) {
 #define DGM_ROOT_TOL 1e-10
 #define DGM_MIRROR_TOL 1e-5
 #define DGM_PROJ_X 1e2
+/* the second start only where another root can be nearer the prediction: beyond
+   DGM_MIRROR_TOL and DGM_FOLD_RADIUS / kappa(A W^-1) (Jd for the passive joints) at the
+   root found (estimators.DGM_FOLD_RADIUS, its derivation) */
+#define DGM_FOLD_RADIUS 1e-2
+/* the Newton solves stop at the rounding floor (estimators.DGM_FLOOR, 64 eps) */
+#define DGM_FLOOR (64 * 2.220446049250313e-16)
 
 /* every |h_i| over |dh_i/d(W x)| (a distance, m) within DGM_ROOT_TOL of the pose's size */
 static int on_closures(const pkm_controller *c, const double *x, const double *h,
@@ -383,16 +389,32 @@ static void lm_terms(const pkm_controller *c, int which, const double *x, const 
     }
 }
 
+/* every |r_i| over |dr_i/d(w z)| within tol of max(|w z|, 1e-3) (estimators._on_closures) */
+static int within(int m, const double *z, const double *w, const double *r, const double *J,
+                  double tol) {
+    double size = 1e-3;
+    for (int i = 0; i < m; i++) size = fmax(size, fabs(z[i]) * w[i]);
+    for (int i = 0; i < m; i++) {
+        double gg = 0.0;
+        for (int j = 0; j < m; j++) gg += (J[i * m + j] / w[j]) * (J[i * m + j] / w[j]);
+        if (!(fabs(r[i]) <= tol * size * sqrt(gg))) return 0;
+    }
+    return 1;
+}
+
 static int lm_solve(const pkm_controller *c, int which, const double *x, const double *qa,
-                    const double *qd, double *z, const double *w) {
+                    const double *qd, double *z, const double *w, double *ic) {
     int m = which == 0 ? c->n : c->nd;
     double r[PKM_LA_MAX], J[PKM_LA_MAX * PKM_LA_MAX], JtJ[PKM_LA_MAX * PKM_LA_MAX],
         M[PKM_LA_MAX * PKM_LA_MAX], g[PKM_LA_MAX], dzw[PKM_LA_MAX], z1[PKM_LA_MAX],
         r1[PKM_LA_MAX], mu = -1.0;
     pkm_kin k;
+    int current = 0;                          /* r and J are at z */
     for (int it = 0; it < DGM_ITERS; it++) {
         lm_terms(c, which, x, qa, qd, z, r, J, &k);
         if (!all_finite(m, r)) return 1;
+        current = 1;
+        if (within(m, z, w, r, J, DGM_FLOOR)) break;  /* a root to rounding */
         for (int i = 0; i < m; i++) {
             double acc = 0.0;
             for (int l = 0; l < m; l++) acc += J[l * m + i] / w[i] * r[l];
@@ -422,22 +444,28 @@ static int lm_solve(const pkm_controller *c, int which, const double *x, const d
         if (!dec) break;                      /* no decrease: a root to rounding, or stalled */
         double step = 0.0;
         for (int i = 0; i < m; i++) { step = fmax(step, fabs(dzw[i])); z[i] = z1[i]; }
+        current = 0;
         if (step <= 1e-14) break;
     }
     if (!all_finite(m, z)) return 1;
-    lm_terms(c, which, x, qa, qd, z, r, J, &k);
-    double size = 1e-3;
-    for (int i = 0; i < m; i++) size = fmax(size, fabs(z[i]) * w[i]);
-    for (int i = 0; i < m; i++) {                 /* on_closures */
-        double gg = 0.0;
-        for (int j = 0; j < m; j++) gg += (J[i * m + j] / w[j]) * (J[i * m + j] / w[j]);
-        if (!(fabs(r[i]) <= DGM_ROOT_TOL * size * sqrt(gg))) return 3;
+    if (!current) lm_terms(c, which, x, qa, qd, z, r, J, &k);
+    if (!within(m, z, w, r, J, DGM_ROOT_TOL)) return 3;      /* on_closures */
+    if (ic) {                       /* 1/kappa of A W^-1 (which 0) or Jd (which 1) at the root */
+        for (int i = 0; i < m; i++)
+            for (int j = 0; j < m; j++) M[i * m + j] = J[i * m + j] / w[j];
+        *ic = pkm_inv_cond(m, m, M, NULL);
     }
     return 0;
 }
 
-static int dgm_newton(const pkm_controller *c, const double *qa, double *x, const double *qd) {
-    return lm_solve(c, 0, NULL, qa, qd, x, c->W);
+/* a second start is needed (d2: squared weighted distance of the root from the prediction) */
+static int mirror_needed(double d2, double ic) {
+    return d2 > DGM_MIRROR_TOL * DGM_MIRROR_TOL && sqrt(d2) > DGM_FOLD_RADIUS * ic;
+}
+
+static int dgm_newton(const pkm_controller *c, const double *qa, double *x, const double *qd,
+                      double *ic) {
+    return lm_solve(c, 0, NULL, qa, qd, x, c->W, ic);
 }
 
 /* h and J = dh/dz (n, 2n) at z = (S x, qa') */
@@ -583,12 +611,13 @@ static int dgm_project(const pkm_controller *c, const double *qa, const double *
 }
 
 /* h_a(x, qa, qd) = 0 in qd from qd (in place), as dgm_newton (unit weights) */
-static int passive_newton(const pkm_controller *c, const double *x, const double *qa, double *qd) {
+static int passive_newton(const pkm_controller *c, const double *x, const double *qa, double *qd,
+                          double *ic) {
     double one[PKM_LA_MAX];
     for (int i = 0; i < PKM_LA_MAX; i++) one[i] = 1.0;
     double qd_in[ND_];
     memcpy(qd_in, qd, sizeof(double) * (size_t)c->nd);
-    return lm_solve(c, 1, x, qa, qd_in, qd, one);
+    return lm_solve(c, 1, x, qa, qd_in, qd, one, ic);
 }
 
 /* estimators.dgm_passive: the root of h_a nearest the prediction pred_d (a second start
@@ -597,13 +626,14 @@ static int passive_nearest(const pkm_controller *c, const double *x, const doubl
                            const double *pred_d, double *qd) {
     int nd = c->nd;
     memcpy(qd, pred_d, sizeof(double) * (size_t)nd);
-    if (passive_newton(c, x, qa, qd)) return 1;
+    double ic = 1.0;
+    if (passive_newton(c, x, qa, qd, &ic)) return 1;
     double q2[ND_], d1 = 0.0, d2 = 0.0;
     for (int i = 0; i < nd; i++) {
         d1 += (qd[i] - pred_d[i]) * (qd[i] - pred_d[i]);
         q2[i] = 2.0 * pred_d[i] - qd[i];
     }
-    if (d1 > DGM_MIRROR_TOL * DGM_MIRROR_TOL && passive_newton(c, x, qa, q2) == 0) {
+    if (mirror_needed(d1, ic) && passive_newton(c, x, qa, q2, NULL) == 0) {
         for (int i = 0; i < nd; i++) d2 += (q2[i] - pred_d[i]) * (q2[i] - pred_d[i]);
         if (d2 < d1) { memcpy(qd, q2, sizeof(double) * (size_t)nd); d1 = d2; }
     }
@@ -657,7 +687,8 @@ static int estimate_dgm(pkm_controller *c, double t, const double *qa, const dou
     memcpy(s->qa, qa, sizeof(double) * (size_t)n);
     memcpy(s->qa_dot, qa_dot, sizeof(double) * (size_t)n);
     memcpy(s->x, pred, sizeof(double) * (size_t)n);
-    int rc_dgm = dgm_newton(c, qa, s->x, prev_d);
+    double ic = 1.0;
+    int rc_dgm = dgm_newton(c, qa, s->x, prev_d, &ic);
     if (rc_dgm == 0) {
         wrap_near(c, s->x, pred);
         /* the branch nearest the prediction: Newton's basin near a fold can hold the other
@@ -670,10 +701,8 @@ static int estimate_dgm(pkm_controller *c, double t, const double *qa, const dou
             d1 += a * a;
             x2[i] = 2.0 * pred[i] - s->x[i];
         }
-        /* a solution within MIRROR_TOL of the prediction is the nearest branch unless another
-           one is that close too, i.e. the pose is that close to a fold: the second start is
-           only needed beyond it */
-        if (d1 > DGM_MIRROR_TOL * DGM_MIRROR_TOL && dgm_newton(c, qa, x2, prev_d) == 0) {
+        /* only near a fold can another solution be nearer (mirror_needed) */
+        if (mirror_needed(d1, ic) && dgm_newton(c, qa, x2, prev_d, NULL) == 0) {
             wrap_near(c, x2, pred);
             for (int i = 0; i < n; i++) {
                 double b = (x2[i] - pred[i]) * c->W[i];
