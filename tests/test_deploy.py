@@ -38,8 +38,9 @@ from pkmcross.deploy import build as B
 from pkmcross.deploy import file as F
 from pkmcross.deploy.binding import N_DIAG, CController, Library
 from pkmcross.deploy.call_nb import addresses, c_diagnostics, c_estimate, c_step
-from pkmcross.deploy.config import controller_data
+from pkmcross.deploy.config import controller_data, model_of
 from pkmcross.deploy.export import run_text, write_export
+from pkmcross.model.declared import DeclaredMechanism
 from pkmcross.model.mechanism import State
 from pkmcross.model.robots.declared import DECLARED
 
@@ -96,6 +97,77 @@ def close(a, b, kappa):
 
 def _kappa(d):
     return 1.0 / max(min(d.inv_kappa_A, d.inv_kappa_Jd), 1e-300)
+
+
+# ------------------------------------------------------------------ the DGM rule's model terms
+_FN6 = ctypes.CFUNCTYPE(None, *[ctypes.POINTER(ctypes.c_double)] * 6)
+_FN5 = ctypes.CFUNCTYPE(None, *[ctypes.POINTER(ctypes.c_double)] * 5)
+
+
+class _Model(ctypes.Structure):
+    """pkm_model (src/pkm_model.h, pkmcross.model.derive_c.MODEL_H): the fields up to the
+    DGM rule's four functions; the others as opaque pointers."""
+    _fields_ = [("name", ctypes.c_char_p), ("key", ctypes.c_char_p),
+                ("n_dof", ctypes.c_int), ("n_d", ctypes.c_int), ("n_p", ctypes.c_int),
+                ("n_labels", ctypes.c_int), ("parameter_names", ctypes.c_void_p),
+                ("closures", _FN6), ("kinematics", ctypes.c_void_p),
+                ("dynamics", ctypes.c_void_p), ("working_modes", ctypes.c_void_p),
+                ("h", _FN5), ("h_A", _FN6), ("h_a", _FN5), ("h_a_Jd", _FN6)]
+
+
+def test_the_dgm_rule_s_c_terms_equal_the_hand_written_models(lib):
+    """h with A and h_a with Jd — the generated C functions the rule's Newton iterates call —
+    against the robots' hand-written numpy models (first_order: independent of the
+    declarations) on preset states and noisy readings; h and h_a alone equal to them and to
+    the full closures (to rounding: 1e-15 m or rad, each function its own CSE), h, h_a, A
+    to the declaration's numpy terms (1e-15, 1e-12 relative); A to the hand-written one
+    up to each row's positive scale (the hand-written closures are |r| − l, the
+    declarations' ½(|r|² − l²)), after which 1e-12 relative."""
+    models = ctypes.cast(lib.lib.pkm_models, ctypes.POINTER(ctypes.POINTER(_Model)))
+    by_name = {}
+    for i in range(8):
+        if not models[i]:
+            break
+        by_name[models[i].contents.name.decode()] = models[i].contents
+    rng = np.random.default_rng(23)
+    checked = 0
+    for name, preset in (("five_bar", "paper-table2"), ("five_bar_dyad", "lpjts-demo"),
+                         ("three_rpr", "rpr-crossing")):
+        md = by_name[name]
+        entry, m, ref, t, tab = case(preset)
+        p = np.ascontiguousarray(model_of(m)[1], float)
+        n, nd = m.n_dof, m.n_d
+        for k in range(0, len(t), 97):
+            s = ref.state(float(t[k]))
+            x = np.asarray(s.x, float) + rng.normal(size=n) * 1e-4 / m.x_weights
+            qa = np.asarray(s.qa, float) + rng.normal(size=n) * 1e-4
+            qd = np.asarray(s.qd, float) + rng.normal(size=nd) * 1e-4
+            h, A, h1 = np.zeros(n), np.zeros(n * n), np.zeros(n)
+            ha, Jd, ha1 = np.zeros(nd), np.zeros(nd * nd), np.zeros(nd)
+            md.h_A(_p(x), _p(qa), _p(qd), _p(p), _p(h), _p(A))
+            md.h(_p(x), _p(qa), _p(qd), _p(p), _p(h1))
+            md.h_a_Jd(_p(x), _p(qa), _p(qd), _p(p), _p(ha), _p(Jd))
+            md.h_a(_p(x), _p(qa), _p(qd), _p(p), _p(ha1))
+            hc, hac = np.zeros(n), np.zeros(nd)
+            md.closures(_p(x), _p(qa), _p(qd), _p(p), _p(hc), _p(hac))
+            for a, b in ((h, h1), (h, hc), (ha, ha1), (ha, hac)):   # other CSEs: rounding
+                np.testing.assert_allclose(a, b, rtol=0, atol=1e-15)
+            A_ref, _, _, _, Jd_ref = m.first_order(x, qa, qd)
+            A = A.reshape(n, n)
+            dm = DeclaredMechanism(DECLARED[name], m.declared_values())   # numpy, same terms
+            h_dec, ha_dec = dm.closures(x, qa, qd)
+            A_dec = dm.first_order(x, qa, qd)[0]
+            np.testing.assert_allclose(h, h_dec, rtol=0, atol=1e-15)
+            np.testing.assert_allclose(ha, ha_dec, rtol=0, atol=1e-15)
+            np.testing.assert_allclose(A, A_dec, rtol=0, atol=1e-12 * np.abs(A_dec).max())
+            scale = np.einsum("ij,ij->i", A, A_ref) / np.einsum("ij,ij->i", A_ref, A_ref)
+            assert np.all(scale > 0)
+            np.testing.assert_allclose(A, scale[:, None] * A_ref, rtol=0,
+                                       atol=1e-12 * np.abs(A).max())
+            np.testing.assert_allclose(Jd.reshape(nd, nd), Jd_ref, rtol=0,
+                                       atol=1e-12 * np.abs(Jd_ref).max())
+            checked += 1
+    assert checked >= 40
 
 
 # ------------------------------------------------------------------ linear algebra
@@ -618,7 +690,9 @@ def test_export_builds_with_make_runs_and_allocates_nothing_after_open(lib, tmp_
               "controller.pkm", "examples/rt_loop.c", "examples/run.txt", "export.json"):
         assert (out / f).is_file(), f
     cc = B.find_compiler()
-    r = subprocess.run(["make", "-C", str(out), f"CC={cc}", "CFLAGS=-O0 -Wall -Wextra"],
+    # the Makefile's own flags (-O2 -Wall -Wextra: what a user's `make` runs; -O2 is where gcc
+    # warns of possibly uninitialised arrays)
+    r = subprocess.run(["make", "-C", str(out), f"CC={cc}"],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert "warning" not in r.stderr, r.stderr          # -Wall -Wextra clean

@@ -7,6 +7,10 @@ the source defines four pure functions of flat ``double`` arrays — no allocati
 state, only ``<math.h>``:
 
 * ``pkm_NAME_closures(x, qa, qd, p, h, h_a)``;
+* ``pkm_NAME_h``, ``pkm_NAME_h_A``, ``pkm_NAME_h_a``, ``pkm_NAME_h_a_Jd`` ``(x, qa, qd, p, ...)``:
+  h alone, h with A, h_a alone, h_a with Jd — what a Newton solve of the DGM rule needs at an
+  iterate, without the other terms' arithmetic and trigonometry (a third of the C step's
+  time was sincos in the full closures and kinematics);
 * ``pkm_NAME_kinematics(x, qa, qd, x_dot, qa_dot, qd_dot, p, pkm_kin *k)``;
 * ``pkm_NAME_dynamics(x, qa, qd, x_dot, qa_dot, qd_dot, p, coulomb_velocity, pkm_dyn *d)``;
 * ``pkm_NAME_working_modes(x, qa, p, out)`` (the declared labels' expressions; their signs
@@ -83,6 +87,14 @@ typedef struct pkm_model {{
                      const double *x_dot, const double *qa_dot, const double *qd_dot,
                      const double *p, double coulomb_velocity, pkm_dyn *d);
     void (*working_modes)(const double *x, const double *qa, const double *p, double *out);
+    /* h; h and A; h_a; h_a and Jd (the DGM rule's Newton iterates) */
+    void (*h)(const double *x, const double *qa, const double *qd, const double *p, double *h);
+    void (*h_A)(const double *x, const double *qa, const double *qd, const double *p,
+                double *h, double *A);
+    void (*h_a)(const double *x, const double *qa, const double *qd, const double *p,
+                double *h_a);
+    void (*h_a_Jd)(const double *x, const double *qa, const double *qd, const double *p,
+                   double *h_a, double *Jd);
 }} pkm_model;
 
 #endif
@@ -157,6 +169,15 @@ def generate_c(robot: Robot, key: str = "") -> str:
         ["(void)x; (void)qa; (void)qd; (void)p; (void)h_a;"]
         + _body([("h", T["h"]), ("h_a", T["h_a"])],
                 [("x", t.x), ("qa", t.qa), ("qd", t.qd), ("p", P)])))
+    geo = [("x", t.x), ("qa", t.qa), ("qd", t.qd), ("p", P)]
+    for fn, outs in (("h", [("h", T["h"])]), ("h_A", [("h", T["h"]), ("A", T["A"])]),
+                     ("h_a", [("h_a", T["h_a"])]), ("h_a_Jd", [("h_a", T["h_a"]), ("Jd", T["Jd"])])):
+        args = ", ".join(f"double *{o}" for o, _ in outs)
+        src.append(_function(
+            f"static void pkm_{nm}_{fn}(const double *x, const double *qa, const double *qd, "
+            f"const double *p, {args})",
+            ["(void)x; (void)qa; (void)qd; (void)p;"]
+            + (_body(outs, geo) if all(len(m) for _, m in outs) else [])))
     src.append(_function(
         f"static void pkm_{nm}_kinematics(const double *x, const double *qa, const double *qd, "
         "const double *x_dot, const double *qa_dot, const double *qd_dot, const double *p, "
@@ -192,7 +213,8 @@ def generate_c(robot: Robot, key: str = "") -> str:
     src.append(f"static const char *const pkm_{nm}_parameters[] = {{{names}}};\n")
     src.append(f"const pkm_model pkm_model_{nm} = {{\"{robot.name}\", \"{key}\", {robot.n_dof}, {robot.n_d}, "
                f"{len(P)}, {len(wm)}, pkm_{nm}_parameters, pkm_{nm}_closures, "
-               f"pkm_{nm}_kinematics, pkm_{nm}_dynamics, pkm_{nm}_working_modes}};\n")
+               f"pkm_{nm}_kinematics, pkm_{nm}_dynamics, pkm_{nm}_working_modes, "
+               f"pkm_{nm}_h, pkm_{nm}_h_A, pkm_{nm}_h_a, pkm_{nm}_h_a_Jd}};\n")
     return "\n".join(src)
 
 

@@ -369,24 +369,16 @@ static double norm2(int n, const double *v) {
    mu = 1e-3 max diag(J^T J). which 0: r = h(z, qa), J = A (z = x); which 1:
    r = h_a(x, qa, z), J = -Jd (z = qd). 0 when on the closures */
 static void lm_terms(const pkm_controller *c, int which, const double *x, const double *qa,
-                     const double *qd, const double *z, double *r, double *J, pkm_kin *k) {
-    int n = c->n, nd = c->nd;
-    double h[N_], ha[ND_], zero[N_ + ND_] = {0};
+                     const double *qd, const double *z, double *r, double *J) {
+    int nd = c->nd;
     if (which == 0) {
-        c->m->closures(z, qa, qd, c->p, h, ha);
-        memcpy(r, h, sizeof(double) * (size_t)n);
-        if (J) {
-            c->m->kinematics(z, qa, qd, zero, zero, zero, c->p, k);
-            memcpy(J, k->A, sizeof(double) * (size_t)(n * n));
-        }
-    } else {
-        c->m->closures(x, qa, z, c->p, h, ha);
-        memcpy(r, ha, sizeof(double) * (size_t)nd);
-        if (J) {
-            c->m->kinematics(x, qa, z, zero, zero, zero, c->p, k);
-            for (int i = 0; i < nd * nd; i++) J[i] = -k->Jd[i];
-        }
-    }
+        if (J) c->m->h_A(z, qa, qd, c->p, r, J);
+        else c->m->h(z, qa, qd, c->p, r);
+    } else if (J) {
+        c->m->h_a_Jd(x, qa, z, c->p, r, J);
+        for (int i = 0; i < nd * nd; i++) J[i] = -J[i];
+    } else
+        c->m->h_a(x, qa, z, c->p, r);
 }
 
 /* every |r_i| over |dr_i/d(w z)| within tol of max(|w z|, 1e-3) (estimators._on_closures) */
@@ -408,10 +400,9 @@ static int lm_solve(const pkm_controller *c, int which, const double *x, const d
     double r[PKM_LA_MAX], J[PKM_LA_MAX * PKM_LA_MAX], JtJ[PKM_LA_MAX * PKM_LA_MAX],
         M[PKM_LA_MAX * PKM_LA_MAX], g[PKM_LA_MAX], dzw[PKM_LA_MAX], z1[PKM_LA_MAX],
         r1[PKM_LA_MAX], mu = -1.0;
-    pkm_kin k;
     int current = 0;                          /* r and J are at z */
     for (int it = 0; it < DGM_ITERS; it++) {
-        lm_terms(c, which, x, qa, qd, z, r, J, &k);
+        lm_terms(c, which, x, qa, qd, z, r, J);
         if (!all_finite(m, r)) return 1;
         current = 1;
         if (within(m, z, w, r, J, DGM_FLOOR)) break;  /* a root to rounding */
@@ -437,7 +428,7 @@ static int lm_solve(const pkm_controller *c, int which, const double *x, const d
             for (int i = 0; i < m; i++) M[i * m + i] += mu;
             if (pkm_solve(m, M, 1, g, dzw)) memcpy(dzw, g, sizeof(double) * (size_t)m);
             for (int i = 0; i < m; i++) z1[i] = z[i] - dzw[i] / w[i];
-            lm_terms(c, which, x, qa, qd, z1, r1, NULL, &k);
+            lm_terms(c, which, x, qa, qd, z1, r1, NULL);
             if (all_finite(m, r1) && norm2(m, r1) < r0) { mu /= 3.0; dec = 1; break; }
             mu *= 4.0;
         }
@@ -448,7 +439,7 @@ static int lm_solve(const pkm_controller *c, int which, const double *x, const d
         if (step <= 1e-14) break;
     }
     if (!all_finite(m, z)) return 1;
-    if (!current) lm_terms(c, which, x, qa, qd, z, r, J, &k);
+    if (!current) lm_terms(c, which, x, qa, qd, z, r, J);
     if (!within(m, z, w, r, J, DGM_ROOT_TOL)) return 3;      /* on_closures */
     if (ic) {                       /* 1/kappa of A W^-1 (which 0) or Jd (which 1) at the root */
         for (int i = 0; i < m; i++)
@@ -472,7 +463,7 @@ static int dgm_newton(const pkm_controller *c, const double *qa, double *x, cons
 static int proj_terms(const pkm_controller *c, const double *z, const double *S,
                       const double *qd, double *h, double *J) {
     int n = c->n, m2 = 2 * n;
-    double x[N_], q[N_], ha[ND_], zero[N_ + ND_] = {0};
+    double x[N_] = {0}, q[N_] = {0}, ha[ND_], zero[N_ + ND_] = {0};
     pkm_kin k;
     for (int i = 0; i < n; i++) { x[i] = z[i] / S[i]; q[i] = z[n + i]; }
     c->m->closures(x, q, qd, c->p, h, ha);
@@ -491,7 +482,7 @@ static int proj_terms(const pkm_controller *c, const double *z, const double *S,
 /* the point is on the closures (on_closures at z = (S x, qa')) */
 static int proj_on(const pkm_controller *c, const double *z, const double *S, const double *qd) {
     int n = c->n;
-    double x[N_], q[N_], h[N_], ha[ND_], zero[N_ + ND_] = {0};
+    double x[N_] = {0}, q[N_] = {0}, h[N_], ha[ND_], zero[N_ + ND_] = {0};
     pkm_kin k;
     for (int i = 0; i < n; i++) { x[i] = z[i] / S[i]; q[i] = z[n + i]; }
     c->m->closures(x, q, qd, c->p, h, ha);
