@@ -361,6 +361,26 @@ def test_closures_agree_with_the_geometry_off_the_manifold(derived):
         np.testing.assert_allclose(ha, rpr.closures(x3, rho, th)[1], rtol=1e-12, atol=1e-16)
 
 
+def test_the_hand_written_five_bar_closures_one_configuration_and_batched():
+    """FiveBar.closures has a scalar path for one configuration (the DGM rule's iterates) and
+    the array path: both against the closures written in tests/support.py (½(|r|² − l²) there,
+    |r| − l here: h_support = h (h + 2 l_i2) / 2), at random points off the manifold."""
+    rng = np.random.default_rng(4)
+    fb = FiveBar.ls2n(l12=0.085)
+    geom = {k: getattr(fb, k) for k in ("A11", "A21", "l11", "l12", "l21", "l22")}
+    l2 = np.array([fb.l12, fb.l22])
+    X, QA, QD = rng.uniform(-0.1, 0.2, (20, 2)), rng.uniform(-3, 3, (20, 2)), \
+        rng.uniform(-3, 3, (20, 2))
+    hb, hab = fb.closures(X, QA, QD)                                # the array path
+    for k in range(20):
+        h, ha = fb.closures(X[k], QA[k], QD[k])                     # one configuration
+        want_h, want_ha = fb_closures_written_here(geom, X[k], QA[k], QD[k])
+        np.testing.assert_allclose(h * (h + 2 * l2) / 2, want_h, rtol=1e-13, atol=1e-16)
+        np.testing.assert_allclose(ha, want_ha, rtol=1e-13, atol=1e-16)
+        np.testing.assert_allclose(h, hb[k], rtol=0, atol=1e-16)
+        np.testing.assert_allclose(ha, hab[k], rtol=0, atol=1e-16)
+
+
 # ---------------------------------------------------------------- the cache and the command
 def test_generated_code_is_cached_keyed_by_the_declaration(tmp_path, monkeypatch):
     """First use writes the module (derivation time > 0), the second reads it (0 s, same

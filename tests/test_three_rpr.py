@@ -580,6 +580,9 @@ def test_closures_friction_scaled_and_dgm_consistent():
         np.testing.assert_allclose(ha, closures(robot, x, qa, qd)[1], rtol=0, atol=1e-15)
         on = robot.closures(x, robot.igm(x, WM), robot.passive(x, None))
         np.testing.assert_allclose(np.concatenate(on), 0.0, rtol=0, atol=1e-15)
+        hb, hab = robot.closures(x[None], qa[None], qd[None])   # the array path, one row
+        np.testing.assert_allclose(hb[0], h, rtol=0, atol=1e-16)
+        np.testing.assert_allclose(hab[0], ha, rtol=0, atol=1e-16)
     v = np.array([0.02, -0.001, 0.0])
     fs, fv = np.asarray(robot.fs), np.asarray(robot.fv)
     np.testing.assert_allclose(robot.friction(v), fs * np.sign(v) + fv * v, rtol=1e-15, atol=0)

@@ -26,6 +26,7 @@ Modes
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -332,6 +333,17 @@ class FiveBar(Mechanism):
         """Distance-like closure residuals (m): |r_i| − l_i2 and r_iᵀu⊥(θ_i) (zero on the
         manifold of the module docstring's h, h_a)."""
         x, qa, qd = (np.asarray(v, float) for v in (x, qa, qd))
+        if x.shape == qa.shape == qd.shape == (2,):
+            # one configuration (the DGM rule's Newton iterates call this thousands of times
+            # a trajectory): the same arithmetic in scalars, 4x faster than the stacking
+            h, h_a = np.empty(2), np.empty(2)
+            for i in range(2):
+                rx = x[0] - (self._base[i, 0] + self._l1[i] * math.cos(qa[i]))
+                ry = x[1] - (self._base[i, 1] + self._l1[i] * math.sin(qa[i]))
+                th = qa[i] + qd[i]
+                h[i] = math.hypot(rx, ry) - self._l2[i]
+                h_a[i] = ry * math.cos(th) - rx * math.sin(th)
+            return h, h_a
         r = self.distal_vectors(x, qa)
         return np.linalg.norm(r, axis=-1) - self._l2, np.sum(r * _uperp(qa + qd), axis=-1)
 

@@ -186,7 +186,7 @@ class FiveBarDyad(Mechanism):
     def closures(self, x, qa, qd):
         """The five-bar's leg-length residuals |r_i| − l_i2 and the dyad closure
         x − C − l31 u(q31) − l32 u(θ), m."""
-        h, _ = self.five_bar.closures(x, qa, self.five_bar.passive(x, qa))
+        h, _ = self.five_bar.closures(x, qa, np.zeros(2))     # h does not depend on qd
         return h, np.asarray(x, float) - self.dyad_tip(qd)
 
     def friction(self, qa_dot, coulomb_velocity: float = 0.0):

@@ -32,6 +32,7 @@ Modes and singularities
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import ClassVar
 
@@ -447,6 +448,18 @@ class ThreeRPR(Mechanism):
         """Distance-like loop-closure residuals, m: (|e_i| − ρ_i (3,), e_i·u⊥(θ_i) (3,)),
         zero on the manifold of h, h_a (module docstring)."""
         x, qa, qd = (np.asarray(v, float) for v in (x, qa, qd))
+        if x.shape == qa.shape == qd.shape == (3,):
+            # one configuration (the DGM rule's Newton iterates): the same arithmetic in
+            # scalars, without the stacking and einsum of the array path
+            c, s = math.cos(x[2]), math.sin(x[2])
+            h, h_a = np.empty(3), np.empty(3)
+            for i in range(3):
+                bx, by = self._b[i]
+                ex = x[0] + c * bx - s * by - self._A[i, 0]
+                ey = x[1] + s * bx + c * by - self._A[i, 1]
+                h[i] = math.hypot(ex, ey) - qa[i]
+                h_a[i] = ey * math.cos(qd[i]) - ex * math.sin(qd[i])
+            return h, h_a
         e = self.leg_vectors(x)
         return np.linalg.norm(e, axis=-1) - qa, np.sum(e * _uperp(qd), axis=-1)
 
