@@ -137,6 +137,7 @@ def test_the_dgm_rule_s_c_terms_equal_the_hand_written_models(lib):
         entry, m, ref, t, tab = case(preset)
         p = np.ascontiguousarray(model_of(m)[1], float)
         n, nd = m.n_dof, m.n_d
+        dm = DeclaredMechanism(DECLARED[name], m.declared_values())   # numpy, same terms
         for k in range(0, len(t), 97):
             s = ref.state(float(t[k]))
             x = np.asarray(s.x, float) + rng.normal(size=n) * 1e-4 / m.x_weights
@@ -154,7 +155,6 @@ def test_the_dgm_rule_s_c_terms_equal_the_hand_written_models(lib):
                 np.testing.assert_allclose(a, b, rtol=0, atol=1e-15)
             A_ref, _, _, _, Jd_ref = m.first_order(x, qa, qd)
             A = A.reshape(n, n)
-            dm = DeclaredMechanism(DECLARED[name], m.declared_values())   # numpy, same terms
             h_dec, ha_dec = dm.closures(x, qa, qd)
             A_dec = dm.first_order(x, qa, qd)[0]
             np.testing.assert_allclose(h, h_dec, rtol=0, atol=1e-15)

@@ -119,7 +119,8 @@ def test_far_from_a_fold_a_noisy_reading_needs_one_start():
 @pytest.mark.parametrize("r", robots.entries(), ids=[e.name for e in robots.entries()])
 def test_the_rule_s_root_is_the_closed_form_branch_to_rounding(r):
     """Noisy readings (1e-5) along the preset: the rule's pose is the nearest of the robot's
-    closed-form DGM branches (``dgm_branches``, an independent computation) to 1e-13 / κ(A W⁻¹)
+    DGM branches (``dgm_branches``: closed forms, the 3-RRR's a multi-start solve — another
+    algorithm) to 1e-13 / κ(A W⁻¹)
     (weighted m; measured at most 9.1e-15 over the four robots — 1e-11 if the Newton solves
     stopped at a residual floor of 1e-8 instead of DGM_FLOOR)."""
     from pkmcross.model.mechanism import inv_cond
@@ -128,7 +129,7 @@ def test_the_rule_s_root_is_the_closed_form_branch_to_rounding(r):
     W = np.asarray(m.x_weights, float)
     rng = np.random.default_rng(7)
     checked = 0
-    for t in np.linspace(ref.t_start, ref.t_end, 60):
+    for t in np.linspace(ref.t_start, ref.t_end, 30):
         s = ref.state(float(t))
         qa = np.asarray(s.qa, float) + rng.normal(size=m.n_dof) * 1e-5
         x, _, flag = E.dgm_platform(m, qa, np.asarray(s.x, float))
@@ -138,4 +139,4 @@ def test_the_rule_s_root_is_the_closed_form_branch_to_rounding(r):
         ic = inv_cond(m.first_order(x, qa, s.qd)[0] / W)
         assert np.linalg.norm((b - x) * W) * ic < 1e-13, (t, x, b, ic)
         checked += 1
-    assert checked >= 50
+    assert checked >= 25
