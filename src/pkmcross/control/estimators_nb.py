@@ -26,9 +26,13 @@ _FD_HESS, _ACCEPT_TOL, _FOLD_RADIUS, _FLOOR = 1e-6, 1e-10, 1e-2, 64 * 2.22044604
 @kernel
 def _res(mid, p, which, x, qa, qd, z, out):
     """Residual of the rule at z: h(z, qa) (which 0, z = x) or h_a(x, qa, z) (which 1)."""
+    _res_s(mid, p, which, x, qa, qd, z, out, np.empty(x.shape[0]), np.empty(qd.shape[0]))
+
+
+@kernel
+def _res_s(mid, p, which, x, qa, qd, z, out, h, ha):
+    """_res with the closures' scratch arrays h (n), ha (n_d) given (no allocation)."""
     n = x.shape[0]
-    h = np.empty(n)
-    ha = np.empty(qd.shape[0])
     if which == 0:
         mk.closures(mid, p, z, qa, qd, h, ha)
         for i in range(n):
@@ -58,15 +62,16 @@ def _fd_jac(mid, p, which, x, qa, qd, z, W, J):
 
 
 @kernel
-def _fd_fwd(mid, p, which, x, qa, qd, z, W, r, J):
-    """(estimators._fd with f0) ∂res/∂z by forward differences from r = res(z), steps _FD / W."""
+def _fd_fwd(mid, p, which, x, qa, qd, z, W, r, J, rp, zp, h, ha):
+    """(estimators._fd with f0) ∂res/∂z by forward differences from r = res(z), steps _FD / W
+    (rp, zp (k,), h, ha: scratch)."""
     k = z.shape[0]
-    rp = np.empty(k)
-    zp = z.copy()
+    for j in range(k):
+        zp[j] = z[j]
     for j in range(k):
         d = _FD / W[j]
         zp[j] = z[j] + d
-        _res(mid, p, which, x, qa, qd, zp, rp)
+        _res_s(mid, p, which, x, qa, qd, zp, rp, h, ha)
         zp[j] = z[j]
         for i in range(k):
             J[i, j] = (rp[i] - r[i]) / d
@@ -104,22 +109,30 @@ def _dist2(z, ref, W):
 
 @kernel
 def _newton(mid, p, which, x, qa, qd, z, W):
-    """(estimators._newton) Levenberg–Marquardt in place on z; True when on the closures."""
+    """(estimators._newton) Levenberg–Marquardt in place on z; True when on the closures.
+    Its work arrays are allocated once per solve."""
     k = z.shape[0]
     r = np.empty(k)
+    r1 = np.empty(k)
     J = np.empty((k, k))
+    JtJ = np.empty((k, k))
+    M = np.empty((k, k))
+    g = np.empty(k)
+    dzw = np.empty(k)
     piv = np.empty(k, np.int64)
     z1 = np.empty(k)
+    rp = np.empty(k)
+    zp = np.empty(k)
+    h = np.empty(x.shape[0])
+    ha = np.empty(qd.shape[0])
     mu = -1.0
     current = False                     # r and J are at z
     for _ in range(_ITERS):
-        _res(mid, p, which, x, qa, qd, z, r)
-        _fd_fwd(mid, p, which, x, qa, qd, z, W, r, J)
+        _res_s(mid, p, which, x, qa, qd, z, r, h, ha)
+        _fd_fwd(mid, p, which, x, qa, qd, z, W, r, J, rp, zp, h, ha)
         current = True
         if _on_closures_tol(z, r, J, W, _FLOOR):
             break
-        JtJ = np.empty((k, k))
-        g = np.empty(k)
         for i in range(k):
             acc = 0.0
             for l in range(k):
@@ -140,17 +153,21 @@ def _newton(mid, p, which, x, qa, qd, z, W):
             r0 += r[i] * r[i]
         r0 = math.sqrt(r0)
         dec = False
-        dzw = np.empty(k)
         for _ls in range(_HALVINGS):
-            M = JtJ.copy()
             for i in range(k):
+                for j in range(k):
+                    M[i, j] = JtJ[i, j]
                 M[i, i] += mu
                 dzw[i] = g[i]
             if lu_factor(M, piv):
                 lu_solve(M, piv, dzw)
             for i in range(k):
                 z1[i] = z[i] - dzw[i] / W[i]
-            if math.sqrt(_res_sq(mid, p, which, x, qa, qd, z1)) < r0:
+            _res_s(mid, p, which, x, qa, qd, z1, r1, h, ha)
+            s1 = 0.0
+            for i in range(k):
+                s1 += r1[i] * r1[i]
+            if math.sqrt(s1) < r0:
                 mu /= 3.0
                 dec = True
                 break
@@ -168,19 +185,9 @@ def _newton(mid, p, which, x, qa, qd, z, W):
         if not math.isfinite(z[i]):
             return False
     if not current:
-        _res(mid, p, which, x, qa, qd, z, r)
-        _fd_fwd(mid, p, which, x, qa, qd, z, W, r, J)
+        _res_s(mid, p, which, x, qa, qd, z, r, h, ha)
+        _fd_fwd(mid, p, which, x, qa, qd, z, W, r, J, rp, zp, h, ha)
     return _on_closures(z, r, J, W)
-
-
-@kernel
-def _res_sq(mid, p, which, x, qa, qd, z):
-    r = np.empty(z.shape[0])
-    _res(mid, p, which, x, qa, qd, z, r)
-    m = 0.0
-    for i in range(z.shape[0]):
-        m += r[i] * r[i]
-    return m
 
 
 @kernel
