@@ -15,6 +15,9 @@ Run: python benchmarks/bench_cloop.py [--repeat N] [--passes P] [--json FILE]
   each a median of ``--repeat`` runs of ``--passes`` passes over the grid, per step. The
   largest relative torque difference C vs numba is printed beside (a sanity check; tests
   hold each to numpy).
+* the whole compiled closed loop (``simulate``: plant, sensor, controller), µs per sample,
+  with the C step (``backend="c"``, called by the loop through its address) and with the numba
+  controller kernels (``backend="compiled"``): the retirement's condition;
 * first-run cost (fresh processes): compiling the numba controller kernels
   (control_step, tabulate_terms, dgm_estimate and their model callees, through the
   controllers' compiled backend: singular desired + dgm, classic, pd — prepared at 1 kHz,
@@ -181,6 +184,26 @@ def oracle(case, est):
     return {b: float(np.abs(taus[b] - taus["numpy"]).max() / sc) for b in ("compiled", "c")}
 
 
+def whole_loop(case, est, repeat):
+    """µs per sample of the whole compiled closed loop (KKT plant, 17-bit encoders with noise,
+    velocity by differencing: the trials' sensor, seed 3) with the C step and with the numba
+    controller kernels (each simulate() tabulates what it needs, as a run does): medians."""
+    from pkmcross.experiments.cases import TRIAL_SENSOR
+    from pkmcross.simulation import simulate
+    entry = robots.by_case(case)
+    m = entry.build()
+    ref = entry.preset(m)
+    plant = entry.plant("kkt", m)
+    out = {}
+    for b in ("c", "compiled"):
+        c = SingularityCTC(m, ref, 900, 60, estimator=est, backend=b)
+        r = simulate(plant, c, ref, sensor=TRIAL_SENSOR, rng=3)
+        assert r.config["loop"] == "compiled" and r.config["backend"] == b, r.config
+        out[b] = median(lambda: simulate(plant, c, ref, sensor=TRIAL_SENSOR, rng=3),
+                        repeat) / r.n_valid * 1e6
+    return out
+
+
 def first_run(backend, runs):
     """Wall and CPU (s) of the controllers' first steps in a fresh process with empty caches."""
     res = []
@@ -223,6 +246,14 @@ def main(argv=None):
                   f"{r['numba, tabulated']:7.3f}   numba untabulated {r['numba, untabulated']:7.3f}"
                   f"   C / numba tabulated {r['C'] / r['numba, tabulated']:5.2f}"
                   f"   max rel. dtau {r['max |tau_C - tau_numba| / max |tau|']:.1e}")
+    out["whole_loop_us"] = {}
+    print(f"the whole compiled closed loop per sample [us] (plant included), medians of {a.repeat}")
+    for case in ("paper-table2", "lpjts-demo", "rpr-crossing"):
+        for est in ("desired", "dgm"):
+            r = whole_loop(case, est, a.repeat)
+            out["whole_loop_us"][f"{case}, {est}"] = r
+            print(f"  {case:13s} {est:8s} C step {r['c']:7.1f}   numba kernels "
+                  f"{r['compiled']:7.1f}   C / numba {r['c'] / r['compiled']:5.2f}")
     out["oracle"] = {}
     for case in ("paper-table2", "lpjts-demo", "rpr-crossing"):
         for est in ("desired", "dgm"):

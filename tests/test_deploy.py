@@ -747,6 +747,39 @@ def test_cli_refuses_bad_flags_before_writing(tmp_path):
     assert main(["export", "--out", str(tmp_path / "afile")]) == 2
 
 
+@pytest.mark.parametrize("preset,est", [("paper-table2", "dgm"), ("lpjts-demo", "desired"),
+                                        ("rpr-crossing", "desired")])
+def test_the_compiled_loop_runs_the_c_step(lib, kernels, preset, est):
+    """simulate() with a backend="c" controller and a compiled plant runs the compiled loop,
+    which calls the C step through its address (it used to fail there): the same run as the
+    interpreted loop with the same C step (every record, to 1e-12), and, on the five-bar and
+    the dyad, as the numba controller kernels' compiled loop (1e-9 relative; measured
+    7.5e-14 and 5.0e-16 — the 3-RPR's exactly singular sample at 0.4 s, 1/κ = 6.6e-12, lets
+    the closed loops drift apart by 2.4e-7 there, so it is held to its interpreted twin only)."""
+    from pkmcross.experiments.cases import TRIAL_SENSOR
+    from pkmcross.simulation import simulate
+    entry, m, ref, t, tab = case(preset)
+    plant = entry.plant("kkt", m)
+    ctrl = make("singular", m, ref, "c", estimator=est)
+    rc = simulate(plant, ctrl, ref, sensor=TRIAL_SENSOR, rng=3)
+    assert (rc.config["loop"], rc.config["backend"], rc.status) == ("compiled", "c", "ok")
+    rp = simulate(plant, ctrl, ref, sensor=TRIAL_SENSOR, rng=3, loop="python")
+    assert rp.config["loop"] == "python" and rp.n_valid == rc.n_valid == len(rc.t)
+    for name in ("qa", "tau_cmd", "x_est", "sigma", "sigma_p", "inv_kappa_A", "inv_kappa_Jd",
+                 "criterion_residual"):
+        a, b = getattr(rc, name), getattr(rp, name)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * max(np.abs(b).max(), 1e-300),
+                                   err_msg=name)
+    np.testing.assert_array_equal(rc.ctrl_flags, rp.ctrl_flags)
+    if preset != "rpr-crossing":
+        rn = simulate(plant, make("singular", m, ref, "compiled", estimator=est), ref,
+                      sensor=TRIAL_SENSOR, rng=3)
+        assert rn.config["backend"] == "compiled"
+        rel = np.abs(rc.tau_cmd - rn.tau_cmd).max() / np.abs(rn.tau_cmd).max()
+        assert rel < 1e-9, rel
+        np.testing.assert_array_equal(rc.ctrl_flags, rn.ctrl_flags)
+
+
 def test_lqr_backend_c_runs_the_closed_loop_with_the_numpy_torques(kernels):
     """SingularityLQR(backend="c"): the C library's online step on the LQR's own tables, in
     the closed loop of the paper's round trip (the python loop, on the LQR's grid): both

@@ -1,6 +1,8 @@
 """The compiled closed loop: :func:`pkmcross.simulation.simulate` runs here when the plant
-and the controller both have compiled twins. Same inputs, same record, same Result as the
-interpreted loop (tests hold the two together on the same seeds)."""
+and the controller both have compiled twins — the numba controller kernels
+(``backend="compiled"``) or the C library's step (``backend="c"``, called from the loop through
+its address). Same inputs, same record, same Result as the interpreted loop (tests hold the
+two together on the same seeds)."""
 
 from __future__ import annotations
 
@@ -8,6 +10,8 @@ import numpy as np
 
 from pkmcross.control import controllers_nb as CK
 from pkmcross.core.errors import InputError
+from pkmcross.deploy import file as DF
+from pkmcross.deploy.call_nb import addresses
 from pkmcross.reference import crossing_nb as RK
 from pkmcross.simulation import loop_nb as SK
 from pkmcross.simulation.record import empty_record, finish_result
@@ -22,6 +26,14 @@ def _compiled_controller(controller):
 def can_run(plant, controller) -> bool:
     """Whether both the plant and the controller have compiled twins."""
     return _compiled_controller(controller) is not None and plant.compiled() is not None
+
+
+def _c_calls(cc):
+    """(I, F, cfn) of a controller's C step (deploy.backend.CStep) for the loop kernel: empty
+    kernel arrays and the library's function addresses with the controller's handle."""
+    fs, fd, fe = addresses(cc.lib.lib)
+    return (np.zeros(1, np.int64), np.zeros(1),
+            np.array([fs, fd, fe, cc.c._h.value], np.int64))
 
 
 def simulate_compiled(plant, controller, reference, run, near_crossing_s, initial_state, progress):
@@ -41,9 +53,19 @@ def simulate_compiled(plant, controller, reference, run, near_crossing_s, initia
     t, tab = run["t"], run["table"]
     N, n = t.size, plant.n_dof
     controller.reset()
-    rows = cc.tabulate(tab, run["rate_hz"])
-    width = RK.sample_size(cc.n, cc.nd)
-    use_tab = rows.shape[1] > width
+    is_c = not hasattr(cc, "I")                 # the C step (deploy.backend.CStep)
+    if is_c:
+        cc.tabulate(tab, run["rate_hz"])        # the C table (the grid's steps pass their row)
+        cc.reset()
+        rows = np.ascontiguousarray(DF.table_rows(tab), dtype=float)
+        width, use_tab, qcol = rows.shape[1], False, 0
+        I, Fk, cfn = _c_calls(cc)
+    else:
+        rows = cc.tabulate(tab, run["rate_hz"])
+        width = RK.sample_size(cc.n, cc.nd)
+        use_tab = rows.shape[1] > width
+        qcol = 2 * cc.n
+        I, Fk, cfn = cc.I, cc.F, np.zeros(4, np.int64)
     if initial_state is None:
         z = plant.initial_state(tab.x[0], tab.qa[0], qd=tab.qd[0] if tab.qd.size else None)
     else:
@@ -63,12 +85,12 @@ def simulate_compiled(plant, controller, reference, run, near_crossing_s, initia
     kind_l = getattr(reference, "kind", "type2") == "lpjts"
     if progress is not None:
         progress(0.0)
-    status, filled = SK.run_loop(cc.I, cc.F, rows, width, use_tab, kind, pp, z, t, sv,
+    status, filled = SK.run_loop(I, Fk, rows, width, use_tab, kind, pp, z, t, sv,
                                  np.ascontiguousarray(run["offset"], dtype=float), run["nq"],
                                  run["nv"], lim, run["divergence_bound"], kind_l, n_loops,
                                  rec["qa"], rec["qa_dot"], rec["x"], rec["x_est"], rec["tau_cmd"],
                                  rec["tau"], diag, rec["crossing_indicator"], rec["loop_drifts"],
-                                 qd_rec, hit)
+                                 qd_rec, hit, cfn, qcol)
     if progress is not None:
         progress(1.0)
     f = filled
@@ -85,4 +107,4 @@ def simulate_compiled(plant, controller, reference, run, near_crossing_s, initia
         status = "saturated"
     name = getattr(controller, "name", type(controller).__name__)
     return finish_result(name, status, f, rec, hits, run, plant, reference, near_crossing_s,
-                         {"loop": "compiled", "backend": "compiled"})
+                         {"loop": "compiled", "backend": "c" if is_c else "compiled"})

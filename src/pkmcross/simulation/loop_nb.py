@@ -12,6 +12,7 @@ import numpy as np
 
 from pkmcross.control import controllers_nb as CK
 from pkmcross.core.linalg_nb import kernel
+from pkmcross.deploy.call_nb import c_diagnostics, c_estimate, c_step
 from pkmcross.model import forward_nb as PK
 from pkmcross.model import idm_nb as IK
 
@@ -21,17 +22,33 @@ __all__ = ["run_loop", "STATUS"]
 STATUS = {0: "ok", 1: "diverged", 2: "plant_failure"}
 
 
+#: pkm_diagnostics' branch codes (deploy.backend.BRANCH_NAMES) → the kernels' (idm_nb.BR_*)
+_C_BRANCH = (IK.BR_TYPE2, IK.BR_LPJTS, IK.BR_CLASSICAL, IK.BR_PD, IK.BR_HOLD, IK.BR_LQR)
+#: the C library's PKM_N_DIAG
+_C_N_DIAG = 10
+
+
 @kernel
 def run_loop(I, F, tab, width, use_tab, kind, pp, z0, t, sensor, offset, nq, nv, lim, bound,
              lpjts, n_loops, r_qa, r_qad, r_x, r_xest, r_taucmd, r_tau, r_diag, r_ind, r_drift,
-             r_qd, r_hit):
+             r_qd, r_hit, cfn, qcol):
     """Run the loop over the control instants ``t`` (N,). ``tab`` (N, ·): the reference
     samples (``width`` columns) and, with ``use_tab``, the tabulated model terms. ``sensor``:
     (quantisation step, velocity by differencing 0/1, delay 0/1, plant step dt, control
     period T). ``lim``: actuator limits
-    (empty for none). Records into the ``r_*`` arrays; returns (status, samples filled)."""
+    (empty for none). Records into the ``r_*`` arrays; returns (status, samples filled).
+
+    ``cfn`` (int64 (4,)): zeros for the numba controller kernels (``I``, ``F``); else the
+    addresses of the C library's pkm_step_desired, pkm_diagnostics, pkm_estimate and the
+    controller's handle — the C step then runs each sample (``tab``: the C library's reference
+    rows, deploy.file.table_rows), its diagnostics recorded in the kernels' layout. ``qcol``:
+    the column of the reference's qa in ``tab`` (the divergence check)."""
     N = t.shape[0]
-    n = I[CK.I_N]
+    n = offset.shape[0]
+    use_c = cfn[0] != 0
+    cdg = np.zeros(_C_N_DIAG)
+    xe = np.zeros(n)
+    xde = np.zeros(n)
     T = sensor[4]
     step = sensor[0]
     diff = sensor[1] != 0.0
@@ -103,8 +120,25 @@ def run_loop(I, F, tab, width, use_tab, kind, pp, z0, t, sensor, offset, nq, nv,
         else:
             for i in range(n):
                 mq[i], mv[i] = q_m[i], v_m[i]
-        st = CK.control_step(I, F, t[k], mq, mv, tab[k, 0:width], tab[k, width:], use_tab,
-                             tau_cmd, dg, no_out)
+        if use_c:
+            st = c_step(cfn[0], cfn[3], t[k], mq, mv, tab[k], tau_cmd)
+            if st == 0:
+                c_diagnostics(cfn[1], cfn[3], cdg)
+                c_estimate(cfn[2], cfn[3], xe, xde)
+                for j in range(6):
+                    dg[j] = cdg[j]                    # σ, σ_s, σ_p, σ_sp, 1/κ(A), 1/κ(Jd)
+                dg[CK.D_CRIT] = cdg[9]
+                fl = int(cdg[7])
+                dg[CK.D_FLAGS] = ((IK.FL_ESTIMATE if fl & 1 else 0)
+                                  + (IK.FL_LIMIT if fl & 2 else 0))
+                dg[CK.D_BRANCH] = _C_BRANCH[int(cdg[6])]
+                for i in range(n):
+                    dg[CK.D_VEC + i] = xe[i]
+                    dg[CK.D_VEC + n + i] = xde[i]
+                    dg[CK.D_VEC + 2 * n + i] = 0.0
+        else:
+            st = CK.control_step(I, F, t[k], mq, mv, tab[k, 0:width], tab[k, width:], use_tab,
+                                 tau_cmd, dg, no_out)
         if st != 0:                                  # hold the previous torque, flagged
             for i in range(n):
                 tau_cmd[i] = last_tau[i]
@@ -133,7 +167,7 @@ def run_loop(I, F, tab, width, use_tab, kind, pp, z0, t, sensor, offset, nq, nv,
         filled = k + 1
         worst = 0.0
         for i in range(n):
-            worst = max(worst, abs(tab[k, 2 * n + i] - qa[i]))
+            worst = max(worst, abs(tab[k, qcol + i] - qa[i]))
         if worst > bound:
             status = 1
             break
