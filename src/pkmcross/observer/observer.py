@@ -438,6 +438,17 @@ class ModeObserver:
             self._mid = spec[0]
             self._P = np.ascontiguousarray([mk.spec(c)[1] for c in self.copies], dtype=float)
             self._W = np.ascontiguousarray(mechanism.x_weights, dtype=float)
+            self._xang = _angle_mask(mechanism)
+            # the whole record in one kernel (OK.step) where the mechanism's branch distance
+            # is the weighted one it can compute; the Python bookkeeping otherwise
+            self._fast = self._xang is not None
+            self._prm = np.array([self.merge_distance, self.merge_angle, self.merge_noise,
+                                  self.sigma, self.v_amb, self.v_c, self.T, self.s_prior,
+                                  self.threshold, self.max_dispersion, self.max_parameter_error,
+                                  self.regular_inv_kappa, self.skip_llr], dtype=float)
+            self._iprm = np.array([self.min_window, self.window, self.max_amb, self.steps,
+                                   self.confirm, self.refit_every, int(kind == "lpjts"),
+                                   self._mid], dtype=np.int64)
         self.reset()
 
     @property
@@ -482,6 +493,10 @@ class ModeObserver:
             self.DAS = np.zeros((R, H, p, n))
             self.DAE = np.zeros((R, H, p, n))
             self._ok = np.zeros(H, np.bool_)
+            self._ist = np.zeros(OK.IST_SIZE, np.int64)
+            self._ist[OK.IST_REC] = -1
+            self._fst = np.zeros(2)
+            self._out = np.zeros(8)
         self.last = None
 
     # ---- hypotheses at one sample ---------------------------------------------------------
@@ -619,10 +634,62 @@ class ModeObserver:
             dec = self._undecided(t, t - self.D * self.T, 0)
             self.last = dec
             return dec
-        self._add_record(i)
-        dec = self._decide(t)
+        if self.backend == "compiled" and self._fast:
+            dec = self._step_compiled(i, t)
+        else:
+            self._add_record(i)
+            dec = self._decide(t)
         self.last = dec
         return dec
+
+    def _step_compiled(self, i, t):
+        """_add_record and _decide in one kernel (:func:`observer_nb.step`): the same rules."""
+        D, T = self.D, self.T
+        lo, hi = max(0, i - D), i + D
+        ql = self._q[self._local(i)]
+        v = (self._q[self._local(hi)] - self._q[self._local(lo)]) / ((hi - lo) * T)
+        prev = self._rec
+        self._rec = r = prev + 1
+        s = r % self._R
+        hyps = None
+        if self.dgm_every > 1 and prev >= 0 and r % self.dgm_every and not self._quiet:
+            ps = prev % self._R
+            Hp = int(self.NH[ps])
+            if Hp >= 2:
+                hyps = self.hypotheses(ql, [(self.X[ps, j].copy(), self.QD[ps, j].copy())
+                                            for j in range(Hp)])
+        if hyps is None:
+            hyps = self.hypotheses(ql)
+        for j, (x, qd) in enumerate(hyps):
+            self.X[s, j], self.QD[s, j] = x, qd
+        self.Q[s], self.V[s] = ql, v
+        self.TAU[s] = self._tau[self._local(i)]
+        out = self._out
+        H = OK.step(r, len(hyps), self._P, self._W, self._xang, self.NH, self.LINK, self.LAB,
+                    self.CERT, self.CONF, self.AMB, self.Q, self.V, self.TAU, self.X, self.QD,
+                    self.SPREAD, self.M0, self.H0, self.F0, self.MK, self.HK, self.FK, self.AS,
+                    self.AE, self.DAS, self.DAE, self._ok, self._prm, self._iprm, self._ist,
+                    self._fst, out)
+        self._quiet = int(self._ist[OK.IST_QUIET])
+        te = t - D * T
+        case = int(out[OK.OUT_CASE])
+        if case == OK.CASE_DECIDE:
+            best = int(out[OK.OUT_BEST])
+            decided = bool(out[OK.OUT_DECIDED])
+            lab = int(self.LAB[s, best])
+            return ModeDecision(t=t, t_evaluated=te, decided=decided, mode=lab if decided else 0,
+                                x=self.X[s, best].copy(), qd=self.QD[s, best].copy(),
+                                llr=float(out[OK.OUT_LLR]), posterior=float(out[OK.OUT_POST]),
+                                n_hypotheses=H, window=int(out[OK.OUT_WINDOW]), best_label=lab,
+                                held=bool(out[OK.OUT_HELD]), inv_kappa=float(out[OK.OUT_IK]))
+        nd = self.model.n_d
+        if case == OK.CASE_ONE:
+            x, qd, lab = self.X[s, 0].copy(), self.QD[s, 0].copy(), int(self.LAB[s, 0])
+        else:
+            x, qd, lab = np.full(self.model.n_dof, np.nan), np.full(nd, np.nan), 0
+        return ModeDecision(t=t, t_evaluated=te, decided=False, mode=0, x=x, qd=qd, llr=0.0,
+                            posterior=float(out[OK.OUT_POST]), n_hypotheses=H, window=0,
+                            best_label=lab, inv_kappa=float(out[OK.OUT_IK]))
 
     def _local(self, i):
         """The stored stream entry of absolute sample i."""
@@ -969,6 +1036,26 @@ class ModeObserver:
                 "regular_inv_kappa": self.regular_inv_kappa, "confirm_samples": self.confirm,
                 "refit_every": self.refit_every, "skip_llr": self.skip_llr,
                 "backend": self.backend}
+
+
+def _angle_mask(mechanism):
+    """(n_dof,) bool: the platform coordinates ``branch_distance`` wraps modulo 2π — found by
+    probing it — or None when it is not the weighted distance ‖W (x1 − x2)‖ with those
+    coordinates wrapped (the compiled bookkeeping cannot follow it then)."""
+    n = mechanism.n_dof
+    W = np.asarray(mechanism.x_weights, float)
+    z = np.zeros(n)
+    mask = np.array([mechanism.branch_distance(z, 2 * np.pi * np.eye(n)[i]) < 1e-9 * W[i]
+                     for i in range(n)])
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        a, b = rng.normal(size=n), rng.normal(size=n)
+        d = b - a
+        d = np.where(mask, np.remainder(d + np.pi, 2 * np.pi) - np.pi, d) * W
+        if not math.isclose(mechanism.branch_distance(a, b), float(np.sqrt(d @ d)),
+                            rel_tol=1e-12, abs_tol=1e-15):
+            return None
+    return mask
 
 
 def _param_value(mechanism, name):

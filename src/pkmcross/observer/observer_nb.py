@@ -707,3 +707,313 @@ def chain_fit(obs, a, L):
                         obs.MK, obs.HK, obs.FK, obs.AMB, obs.AS, obs.AE, obs.DAS, obs.DAE, a, L,
                         obs.T, obs.sigma, obs.s_prior, obs.steps)
     return float(c), int(nn)
+
+
+# ---- the per-sample bookkeeping (continuity, merges, the decision) -------------------------------
+
+#: layout of the compiled observer's integer state ``ist`` (see :func:`step`)
+IST_REC, IST_QUIET, IST_LAST, IST_LBEST, IST_LN, IST_LH, IST_LDEC, IST_LWIN, IST_LHELD = range(9)
+IST_SIZE = 9
+#: … of its float state ``fst``: the last full evaluation's LLR and posterior
+FST_LLR, FST_POST = range(2)
+#: … of its settings ``prm`` (floats) and ``iprm`` (integers)
+(PRM_MD, PRM_MA, PRM_MNOISE, PRM_SIGMA, PRM_VAMB, PRM_VC, PRM_T, PRM_SPRIOR, PRM_THR,
+ PRM_MAXDISP, PRM_MAXPE, PRM_RIK, PRM_SKIP) = range(13)
+(IPRM_MINWIN, IPRM_WINDOW, IPRM_MAXAMB, IPRM_STEPS, IPRM_CONFIRM, IPRM_REFIT, IPRM_LPJTS,
+ IPRM_MID) = range(8)
+#: what :func:`step` returns in ``out`` (floats): the case, then the decision's fields
+(OUT_CASE, OUT_BEST, OUT_DECIDED, OUT_HELD, OUT_LLR, OUT_POST, OUT_WINDOW, OUT_IK) = range(8)
+#: cases: no hypothesis / quiet (undecided, no branch), one hypothesis, a decision
+CASE_NONE, CASE_ONE, CASE_QUIET, CASE_DECIDE = range(4)
+
+
+@kernel
+def _xdist(xa, xb, W, xang):
+    """Mechanism.branch_distance: ‖W (xa − xb)‖, angle coordinates wrapped to (−π, π]."""
+    acc = 0.0
+    for i in range(xa.shape[0]):
+        d = xa[i] - xb[i]
+        if xang[i]:
+            d = np.remainder(d + np.pi, 2 * np.pi) - np.pi
+        d *= W[i]
+        acc += d * d
+    return math.sqrt(acc)
+
+
+@kernel
+def _qddist(a, b):
+    acc = 0.0
+    for i in range(a.shape[0]):
+        d = np.remainder(a[i] - b[i] + np.pi, 2 * np.pi) - np.pi
+        acc += d * d
+    return math.sqrt(acc)
+
+
+@kernel
+def _sgn(v):
+    return 1.0 if v > 0 else (-1.0 if v < 0 else 0.0)
+
+
+@kernel
+def _link(s, ps, r, NH, LINK, LAB, CERT, CONF, AMB, V, X, QD, SPREAD, W, xang, prm, iprm, ist):
+    """Twin of the bookkeeping of ``ModeObserver._add_record`` after the terms are stored:
+    the friction ambiguity of the interval, the quiet count, and the continuity links (each
+    hypothesis linked to the previous record's nearest, unless two coincide)."""
+    n = V.shape[1]
+    nd = QD.shape[2]
+    H = NH[s]
+    for a in range(LINK.shape[1]):
+        LINK[s, a] = -1
+        CERT[s, a] = False
+        CONF[s, a] = 0
+    prev = r - 1
+    if prev >= 0:
+        for i in range(n):
+            vp = V[ps, i]
+            v = V[s, i]
+            AMB[s, i] = min(abs(vp), abs(v)) < prm[PRM_VAMB] or _sgn(vp) != _sgn(v)
+    else:
+        for i in range(n):
+            AMB[s, i] = True
+    if prev >= 0 and H < NH[ps]:
+        ist[IST_QUIET] = iprm[IPRM_MINWIN]
+    elif ist[IST_QUIET]:
+        ist[IST_QUIET] -= 1
+    if prev < 0 or H < 2:
+        return False
+    Hp = NH[ps]
+    if Hp == 0:
+        return False
+    md = prm[PRM_MD]
+    ma = prm[PRM_MA]
+    dist = np.empty((H, Hp))
+    for a in range(H):
+        for b in range(Hp):
+            d = _xdist(X[s, a], X[ps, b], W, xang) / md
+            if nd:
+                d += _qddist(QD[s, a], QD[ps, b]) / ma
+            dist[a, b] = d
+    fwd = np.empty(H, np.int64)
+    back = np.empty(Hp, np.int64)
+    for a in range(H):
+        j = 0
+        for b in range(1, Hp):
+            if dist[a, b] < dist[a, j]:
+                j = b
+        fwd[a] = j
+    for b in range(Hp):
+        j = 0
+        for a in range(1, H):
+            if dist[a, b] < dist[j, b]:
+                j = a
+        back[b] = j
+    merged = np.zeros(H, np.bool_)
+    sig = prm[PRM_SIGMA]
+    for a in range(H):
+        for b in range(a + 1, H):
+            c_now = _xdist(X[s, a], X[s, b], W, xang) / md
+            if nd:
+                c_now = max(c_now, _qddist(QD[s, a], QD[s, b]) / ma)
+            c_prev = 0.0
+            fa, fb = fwd[a], fwd[b]
+            if fa != fb:
+                c_prev = _xdist(X[ps, fa], X[ps, fb], W, xang) / md
+                if nd:
+                    c_prev = max(c_prev, _qddist(QD[ps, fa], QD[ps, fb]) / ma)
+            spa = SPREAD[s, a, 0] * sig / md
+            spb = SPREAD[s, b, 0] * sig / md
+            if nd:
+                spa = max(spa, SPREAD[s, a, 1] * sig / ma)
+                spb = max(spb, SPREAD[s, b, 1] * sig / ma)
+            noise = prm[PRM_MNOISE] * math.hypot(spa, spb)
+            if min(c_now, c_prev) < 1.0 + noise + abs(c_now - c_prev):
+                merged[a] = True
+                merged[b] = True
+    for a in range(H):
+        b = fwd[a]
+        lo = np.inf
+        for c in range(Hp):
+            if c != b and dist[a, c] < lo:
+                lo = dist[a, c]
+        clear = Hp == 1 or dist[a, b] < 0.5 * lo
+        if not merged[a] and back[b] == a and clear and LAB[s, a] == LAB[ps, b]:
+            LINK[s, a] = b
+            CERT[s, a] = CERT[ps, b]
+            CONF[s, a] = CONF[ps, b]
+    return True
+
+
+@kernel
+def _compact(s, H, ok, X, QD, M0, H0, F0, MK, HK, FK, LAB, SPREAD):
+    """Move the regular hypotheses of slot s to the front (in order); return their count."""
+    new = 0
+    for old in range(H):
+        if not ok[old]:
+            continue
+        if new != old:
+            X[s, new] = X[s, old]
+            QD[s, new] = QD[s, old]
+            M0[s, new] = M0[s, old]
+            H0[s, new] = H0[s, old]
+            F0[s, new] = F0[s, old]
+            MK[s, new] = MK[s, old]
+            HK[s, new] = HK[s, old]
+            FK[s, new] = FK[s, old]
+            LAB[s, new] = LAB[s, old]
+            SPREAD[s, new] = SPREAD[s, old]
+        new += 1
+    return new
+
+
+@kernel
+def step(r, H, P, W, xang, NH, LINK, LAB, CERT, CONF, AMB, Q, V, TAU, X, QD, SPREAD, M0, H0, F0,
+         MK, HK, FK, AS, AE, DAS, DAE, ok, prm, iprm, ist, fst, out):
+    """One record of the compiled observer, after its H hypotheses (X[s], QD[s]) and its
+    joints, rates and torque (Q[s], V[s], TAU[s]) are stored at slot s = r mod R: their terms
+    (:func:`record_terms`, the singular ones dropped), the bookkeeping of
+    ``ModeObserver._add_record`` and the decision of ``ModeObserver._decide`` — the same
+    rules, written out for speed (tests hold them to the Python path). The decision's fields
+    go to ``out`` (see ``OUT_*``); the state to ``ist``/``fst``. Returns the kept H."""
+    R = NH.shape[0]
+    s = r % R
+    ps = (r - 1) % R
+    qa = Q[s]
+    record_terms(iprm[IPRM_MID], P, X[s], QD[s], H, qa, V[s], prm[PRM_VC],
+                 iprm[IPRM_LPJTS] != 0, W, M0[s], H0[s], F0[s], MK[s], HK[s], FK[s], ok, LAB[s],
+                 SPREAD[s])
+    H = _compact(s, H, ok, X, QD, M0, H0, F0, MK, HK, FK, LAB, SPREAD)
+    NH[s] = H
+    ist[IST_REC] = r
+    if _link(s, ps, r, NH, LINK, LAB, CERT, CONF, AMB, V, X, QD, SPREAD, W, xang, prm, iprm,
+             ist):
+        record_intervals(s, ps, NH, LINK, M0, H0, F0, MK, HK, FK, TAU, AMB, AS, AE, DAS, DAE)
+    _decide(s, H, NH, LINK, LAB, CERT, CONF, AMB, Q, TAU, SPREAD, M0, H0, F0, MK, HK, FK, AS,
+            AE, DAS, DAE, prm, iprm, ist, fst, out)
+    return H
+
+
+@kernel
+def _decide(s, H, NH, LINK, LAB, CERT, CONF, AMB, Q, TAU, SPREAD, M0, H0, F0, MK, HK, FK, AS, AE,
+            DAS, DAE, prm, iprm, ist, fst, out):
+    """Twin of ``ModeObserver._decide`` (the state of its ``_last`` in ist/fst)."""
+    for i in range(out.shape[0]):
+        out[i] = 0.0
+    out[OUT_BEST] = -1.0
+    if H < 2:
+        ist[IST_LAST] = 0
+    if H == 0:
+        out[OUT_CASE] = CASE_NONE
+        out[OUT_IK] = 0.0
+        return
+    if H == 1:
+        out[OUT_CASE] = CASE_ONE
+        out[OUT_BEST] = 0.0
+        out[OUT_POST] = 1.0
+        out[OUT_IK] = 0.0 if ist[IST_QUIET] else SPREAD[s, 0, 2]
+        return
+    if ist[IST_QUIET]:
+        for a in range(H):
+            CERT[s, a] = False
+        ist[IST_LAST] = 0
+        out[OUT_CASE] = CASE_QUIET
+        out[OUT_POST] = 1.0 / H
+        out[OUT_IK] = 0.0
+        return
+    out[OUT_CASE] = CASE_DECIDE
+    if (ist[IST_LAST] and fst[FST_LLR] >= prm[PRM_SKIP] and ist[IST_LN] < iprm[IPRM_REFIT]
+            and H == ist[IST_LH]):
+        unbroken = True
+        for a in range(H):
+            if LINK[s, a] < 0:
+                unbroken = False
+        if unbroken:
+            cur = -1
+            for a in range(H):
+                if LINK[s, a] == ist[IST_LBEST]:
+                    cur = a
+                    break
+            if cur >= 0:
+                ist[IST_LBEST] = cur
+                ist[IST_LN] += 1
+                out[OUT_BEST] = cur
+                out[OUT_DECIDED] = ist[IST_LDEC]
+                out[OUT_HELD] = ist[IST_LHELD]
+                out[OUT_LLR] = fst[FST_LLR]
+                out[OUT_POST] = fst[FST_POST]
+                out[OUT_WINDOW] = ist[IST_LWIN]
+                out[OUT_IK] = SPREAD[s, cur, 2]
+                return
+    n = Q.shape[1]
+    llr = np.zeros((H, H))
+    Lab = np.zeros((H, H), np.int64)
+    fit = np.full((H, H), np.inf)
+    dmax = np.full((H, H), np.inf)
+    _pairwise(ist[IST_REC], NH.shape[0], NH, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE,
+              DAS, DAE, iprm[IPRM_WINDOW], iprm[IPRM_MINWIN], iprm[IPRM_MAXAMB], prm[PRM_T],
+              prm[PRM_SIGMA], prm[PRM_SPRIOR], iprm[IPRM_STEPS], llr, Lab, fit, dmax)
+    worst = np.empty(H)
+    for a in range(H):
+        w = np.inf
+        for b in range(H):
+            if b != a and llr[a, b] < w:
+                w = llr[a, b]
+        worst[a] = w
+    best = 0
+    for a in range(1, H):
+        if worst[a] > worst[best]:
+            best = a
+    fmax = -np.inf
+    dm = -np.inf
+    for b in range(H):
+        if b != best:
+            fmax = max(fmax, fit[best, b])
+            dm = max(dm, dmax[best, b])
+    passing = (worst[best] >= prm[PRM_THR] and fmax <= prm[PRM_MAXDISP]
+               and dm <= prm[PRM_MAXPE] and SPREAD[s, best, 2] >= prm[PRM_RIK])
+    run = CONF[s, best] + 1 if passing else 0
+    for a in range(H):
+        CONF[s, a] = 0
+    CONF[s, best] = run
+    decided = run >= iprm[IPRM_CONFIRM]
+    held = False
+    if decided:
+        for a in range(H):
+            CERT[s, a] = False
+        CERT[s, best] = True
+    else:
+        for a in range(H):
+            if CERT[s, a]:
+                against = -np.inf
+                for b in range(H):
+                    if b != a:
+                        against = max(against, llr[b, a])
+                if against >= prm[PRM_THR]:
+                    CERT[s, a] = False
+                else:
+                    best = a
+                    decided = True
+                    held = True
+    lb = worst[best]
+    acc = 0.0
+    window = np.iinfo(np.int64).max
+    for b in range(H):
+        if b != best:
+            acc += math.exp(-min(llr[best, b], 700.0))
+            window = min(window, Lab[best, b])
+    post = 1.0 / (1.0 + acc)
+    ist[IST_LAST] = 1
+    ist[IST_LBEST] = best
+    ist[IST_LN] = 0
+    ist[IST_LH] = H
+    ist[IST_LDEC] = 1 if decided else 0
+    ist[IST_LWIN] = window
+    ist[IST_LHELD] = 1 if held else 0
+    fst[FST_LLR] = lb if decided and not held else 0.0
+    fst[FST_POST] = post
+    out[OUT_BEST] = best
+    out[OUT_DECIDED] = 1.0 if decided else 0.0
+    out[OUT_HELD] = 1.0 if held else 0.0
+    out[OUT_LLR] = lb
+    out[OUT_POST] = post
+    out[OUT_WINDOW] = window
+    out[OUT_IK] = SPREAD[s, best, 2]
