@@ -17,8 +17,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
@@ -65,7 +69,17 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--samples", type=int, default=200)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--backends", default="numpy,compiled",
+                    help="comma-separated backends to time (default numpy,compiled)")
+    ap.add_argument("--against", default=None, metavar="WORKTREE",
+                    help="also time the code of another checkout (its src/ first on the path, "
+                    "its own numba cache), in alternating subprocess runs, and print both "
+                    "medians and their ratio")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="alternating rounds with --against (default 3)")
     args = ap.parse_args(argv)
+    if args.against:
+        return compare(args)
     out = {"machine": platform.processor() or platform.machine(), "python":
            platform.python_version(), "repeat": args.repeat, "samples": args.samples,
            "cases": {}}
@@ -73,7 +87,7 @@ def main(argv=None):
         model, ref, names, t, qm, vm, tp = stream(case)
         kind = getattr(ref, "kind", "type2")
         row = {}
-        for backend in ("numpy", "compiled"):
+        for backend in args.backends.split(","):
             obs = ModeObserver(model, 1000.0, kind=kind, sensor=TRIAL_SENSOR, parameters=names,
                                backend=backend)
             if backend == "compiled":          # compile / load the kernels
@@ -82,6 +96,11 @@ def main(argv=None):
                     for _ in range(args.repeat)]
             row[backend] = {"median_us_per_sample": statistics.median(reps) * 1e6,
                             "runs_us": [r * 1e6 for r in reps]}
+        if "numpy" not in row or "compiled" not in row:
+            out["cases"][case] = row
+            print(case + ": " + ", ".join(f"{b} {v['median_us_per_sample']:.0f} µs/sample"
+                                          for b, v in row.items()))
+            continue
         row["ratio_numpy_over_compiled"] = (row["numpy"]["median_us_per_sample"]
                                             / row["compiled"]["median_us_per_sample"])
         row["hypotheses"] = int(ModeObserver(model, 1000.0, kind=kind, noise_std=2e-5,
@@ -92,6 +111,47 @@ def main(argv=None):
               f"{row['numpy']['median_us_per_sample']:.0f} µs/sample, compiled "
               f"{row['compiled']['median_us_per_sample']:.0f} µs/sample "
               f"(×{row['ratio_numpy_over_compiled']:.1f}); medians of {args.repeat} × "
+              f"{args.samples} samples")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=2)
+    return out
+
+
+def compare(args):
+    """The compiled backend of this checkout and of ``--against``, in alternating runs (so
+    that both see the same load), each run a subprocess of this script; prints per case the
+    median over the runs of each side's median and their ratio."""
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    sides = {"this": here, "against": os.path.abspath(args.against)}
+    runs = {k: [] for k in sides}
+    for _ in range(args.rounds):
+        for side, root in sides.items():
+            env = dict(os.environ, PYTHONPATH=os.path.join(root, "src"),
+                       NUMBA_CACHE_DIR=os.path.join(root, ".numba"))
+            with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as f:
+                path = f.name
+            subprocess.run([sys.executable, os.path.abspath(__file__), "--backends", "compiled",
+                            "--repeat", str(args.repeat), "--samples", str(args.samples),
+                            "--json", path], env=env, check=True, stdout=subprocess.DEVNULL)
+            with open(path) as f:
+                runs[side].append(json.load(f))
+            os.unlink(path)
+    out = {"machine": platform.processor() or platform.machine(), "rounds": args.rounds,
+           "against": sides["against"], "cases": {}}
+    for case in runs["this"][0]["cases"]:
+        med = {side: statistics.median(r["cases"][case]["compiled"]["median_us_per_sample"]
+                                       for r in runs[side]) for side in sides}
+        out["cases"][case] = {"this_us": med["this"], "against_us": med["against"],
+                              "ratio_against_over_this": med["against"] / med["this"],
+                              "runs_this_us": [r["cases"][case]["compiled"]
+                                               ["median_us_per_sample"] for r in runs["this"]],
+                              "runs_against_us": [r["cases"][case]["compiled"]
+                                                  ["median_us_per_sample"]
+                                                  for r in runs["against"]]}
+        print(f"{case}: compiled {med['this']:.0f} µs/sample here, {med['against']:.0f} "
+              f"µs/sample in {sides['against']} (×{med['against'] / med['this']:.2f}); "
+              f"medians of {args.rounds} alternating runs, each the median of {args.repeat} × "
               f"{args.samples} samples")
     if args.json:
         with open(args.json, "w") as f:

@@ -377,6 +377,84 @@ def test_numpy_and_compiled_observers_agree(kernels):
     assert any(d.decided for d in dec["numpy"]) and not all(d.decided for d in dec["numpy"])
 
 
+def _recorded_stream(case, seed, t_end):
+    """(model, names, kind, t, measured qa, q̇a, τ_prev) of a closed-loop run of ``case`` with
+    ±10 % plant error and the trial sensor (the benchmark's stream, shortened)."""
+    from pkmcross.simulation.loop import measured_stream, prepare_run
+    cfg = ExperimentConfig(case=case)
+    model, ref = case_model_and_reference(cfg)
+    names = CASES[case].trial_parameters
+    rng = np.random.default_rng(seed)
+    pert, _ = perturbed_plant_params(model, rng, 0.1, names)
+    params = plant_params(model, cfg, base=pert)
+    res = simulate(make_plant(params, cfg), make_controller("singular", model, ref, cfg), ref,
+                   sensor=TRIAL_SENSOR, rng=rng, t_end=t_end)
+    rng = np.random.default_rng(seed)
+    perturbed_plant_params(model, rng, 0.1, names)
+    run = prepare_run(make_plant(params, cfg), ref, rate_hz=cfg.rate_hz, t_end=t_end,
+                      sensor=TRIAL_SENSOR, torque_limit=None, rng=rng, divergence_bound=0.5,
+                      table=None)
+    qm, vm, tp = measured_stream(res.qa, res.qa_dot, res.tau, run, res.n_valid)
+    return model, names, getattr(ref, "kind", "type2"), res.t[:res.n_valid], qm, vm, tp
+
+
+@pytest.mark.parametrize("case, window_s, t_end", [("paper-table2", 0.1, 0.6),
+                                                     ("lpjts-demo", 0.25, 1.0)])
+def test_compiled_record_step_is_the_python_bookkeeping(kernels, case, window_s, t_end):
+    """The compiled observer's per-record kernel (observer_nb.step: terms, continuity, merges,
+    decision, refit skipping) against the Python bookkeeping driving the same compiled fits,
+    on a recorded stream through the first crossing: every field of every decision the same,
+    bit for bit (the same rules, the same arithmetic)."""
+    model, names, kind, t, qm, vm, tp = _recorded_stream(case, 0, t_end)
+    out = {}
+    for fast in (True, False):
+        obs = ModeObserver(model, 1000.0, kind=kind, sensor=TRIAL_SENSOR, parameters=names,
+                           backend="compiled", window_s=window_s)
+        assert obs._fast                      # the kernel can follow this branch distance
+        obs._fast = fast
+        out[fast] = [obs.update(t[k], qm[k], vm[k], tp[k]) for k in range(len(t))]
+    decided = 0
+    for a, b in zip(out[True], out[False]):
+        for f, va in a.__dict__.items():
+            np.testing.assert_array_equal(va, b.__dict__[f], err_msg=f"{f} at t={a.t}")
+        decided += a.decided
+    # the stretch has decided and undecided samples with several hypotheses (and, on the
+    # five-bar, held ones)
+    assert 0 < decided < len(t)
+    assert any(not d.decided and d.n_hypotheses >= 2 for d in out[True])
+    assert any(d.held for d in out[True]) or kind == "lpjts"
+
+
+def test_window_fit_impulses_in_closed_form_match_numpy_at_rest(kernels):
+    """The compiled fit projects the friction impulses through their normal equations (the
+    columns' Gram matrix in closed form); the numpy reference orthonormalises them (QR). A
+    window at rest: 24 ambiguous intervals, 12 in a row on both joints, the worst-conditioned
+    case the observer meets (max_ambiguous = 24)."""
+    from pkmcross.observer import observer_nb as OK
+    rng = np.random.default_rng(11)
+    L, n, p = 150, 2, len(NAMES)
+    M0 = np.array([np.array([[0.02, 0.003], [0.003, 0.015]]) + 0.004 * np.sin(0.05 * i)
+                   for i in range(L + 1)])
+    h0, F0 = rng.normal(size=(L + 1, n)) * 0.05, rng.normal(size=(L + 1, n)) * 0.3
+    Mk = rng.normal(size=(L + 1, p, n, n)) * 1e-3
+    Mk = Mk + Mk.transpose(0, 1, 3, 2)
+    hk, Fk = rng.normal(size=(L + 1, p, n)) * 1e-2, rng.normal(size=(L + 1, p, n)) * 1e-2
+    q = np.cumsum(rng.normal(size=(L + 1, n)) * 1e-4, axis=0)
+    tau = rng.normal(size=(L, n)) * 0.3
+    amb = np.zeros((L, n), bool)
+    amb[60:72] = True                                   # 12 intervals, both joints
+    costs = []
+    for steps in (1, 4):
+        c_np, _, nn_np = window_fit(q, tau, M0, h0, F0, Mk, hk, Fk, amb, 1e-3, 2e-5, 0.06,
+                                    steps)
+        c_nb, nn_nb = OK.fit_window(q, tau, M0, h0, F0, Mk, hk, Fk, amb, 1e-3, 2e-5, 0.06,
+                                    steps)
+        assert nn_np == nn_nb == 2 * n + 24
+        np.testing.assert_allclose(c_nb, c_np, rtol=RTOL_TWIN)
+        costs.append(c_np)
+    assert costs[1] < costs[0]                    # the Gauss–Newton steps do something here
+
+
 def test_compiled_terms_and_fit_match_numpy(kernels):
     from pkmcross.model import mechanism_nb as mk
     from pkmcross.observer import observer_nb as OK

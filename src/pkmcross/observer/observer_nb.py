@@ -6,9 +6,12 @@ and the window fits behind the pairwise log-likelihood ratios
 
 Same arithmetic as the numpy reference, organised for speed: the positions are integrated by
 recursion instead of the integration matrices, the initial state of each joint is projected
-out in closed form and only the friction impulses are orthonormalised (modified
-Gram–Schmidt). Tests hold the two paths together. The bookkeeping (branches, continuity,
-merges) stays in Python, shared by both backends.
+out in closed form and the friction impulses through their normal equations, whose Gram
+matrix is a sum of polynomials in the sample index (closed form) — the reference
+orthonormalises them by QR. The per-record bookkeeping (the terms, continuity, merges, the
+decision) is one kernel, :func:`step`, twin of the Python bookkeeping the numpy backend
+runs (which stays the readable reference); the DGM branches are solved in Python, by the
+mechanism. Tests hold the paths together.
 """
 
 from __future__ import annotations
@@ -300,19 +303,6 @@ def _affine_project(v, L, n):
 
 
 @kernel
-def _project_all(v, Qc, K, L, n):
-    """Project v ((L+1)·n,) off the affine columns and the K orthonormal impulse columns."""
-    _affine_project(v, L, n)
-    N = v.shape[0]
-    for k in range(K):
-        acc = 0.0
-        for i in range(N):
-            acc += Qc[k, i] * v[i]
-        for i in range(N):
-            v[i] -= acc * Qc[k, i]
-
-
-@kernel
 def _predict(delta, sl, hy, TAU, M0, H0, F0, MK, HK, FK, AMB, T, sens, pred, predJ, Minv, h, F):
     """Integrated positions pred ((L+1)·n,) of the accelerations at δ along the chain
     (ring slots ``sl``, hypotheses ``hy``, L+1 each), from rest at the origin, and their
@@ -425,50 +415,154 @@ def _integrate(sl, hy, AS, AE, DAS, DAE, T, pred, predJ):
 
 
 @kernel
-def _fit(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, cached, AS, AE, DAS, DAE, T, sigma,
-         s_prior, steps):
-    """(cost, n_nuisance, max |δ|) of the chain (slots ``sl``, hypotheses ``hy``): see
-    :func:`pkmcross.observer.observer.window_fit`. With ``cached`` the δ = 0 pass integrates
-    the records' cached interval terms instead of recomputing them."""
-    L = sl.shape[0] - 1
-    n = TAU.shape[1]
-    p = MK.shape[2]
-    N = (L + 1) * n
+def _ramp_setup(sl, hy, M0, AMB, L, n):
+    """The window's friction-impulse columns in closed form: column k is ρ_k(m) u_k, with
+    ρ_k(m) = m − l_k − ½ from sample l_k + 1 on (0 before) and u_k the unit column c_k of
+    M0⁻¹ at the interval's start record (a column's scale does not change the projection).
+    Returns (K, l (K,), u (K, n), LU and pivots of C = R̃ᵀR̃ (K, K)), R̃ the columns with
+    the affine part of each joint removed; C's entries are sums of polynomials in m, in
+    closed form: O(K²) instead of Gram–Schmidt's O(K² L)."""
     K = 0
     for l in range(L):
         for c in range(n):
             if AMB[sl[l + 1], c]:
                 K += 1
-    # impulse columns, orthonormalised after removing the affine part
-    Qc = np.zeros((max(K, 1), N))
+    lk = np.empty(max(K, 1), np.int64)
+    u = np.empty((max(K, 1), n))
     Minv0 = np.empty((n, n))
     LUs = np.empty((n, n))
     pivs = np.empty(n, np.int64)
     kk = 0
     for l in range(L):
+        got = False
         for c in range(n):
             if not AMB[sl[l + 1], c]:
                 continue
-            _inverse(M0[sl[l], hy[l]], Minv0, LUs, pivs)
-            col = Qc[kk]
-            for m in range(l + 1, L + 1):
-                ramp = (m - l - 0.5) * T * T
-                for j in range(n):
-                    col[m * n + j] = ramp * Minv0[j, c]
-            _affine_project(col, L, n)
-            for k2 in range(kk):
-                acc = 0.0
-                for i in range(N):
-                    acc += Qc[k2, i] * col[i]
-                for i in range(N):
-                    col[i] -= acc * Qc[k2, i]
+            if not got:
+                _inverse(M0[sl[l], hy[l]], Minv0, LUs, pivs)
+                got = True
             nrm = 0.0
-            for i in range(N):
-                nrm += col[i] * col[i]
+            for j in range(n):
+                nrm += Minv0[j, c] * Minv0[j, c]
             nrm = math.sqrt(nrm)
-            for i in range(N):
-                col[i] /= nrm
+            for j in range(n):
+                u[kk, j] = Minv0[j, c] / nrm
+            lk[kk] = l
             kk += 1
+    # Σρ, Σ(m − m̄)ρ over the window m = 0 … L, then ⟨ρ_a, ρ_b⟩ less their affine parts
+    mbar = 0.5 * L
+    s2 = (L + 1) * (L + 2) * L / 12.0           # Σ (m − m̄)²
+    sr = np.empty(max(K, 1))
+    smr = np.empty(max(K, 1))
+    for k in range(K):
+        d = float(L - lk[k])
+        l = float(lk[k])
+        sr[k] = 0.5 * d * d
+        sm = d * (d + 1) * (2 * d + 1) / 6.0 + (l - 0.5) * d * (d + 1) / 2.0 - 0.5 * l * d
+        smr[k] = sm - mbar * sr[k]
+    C = np.empty((max(K, 1), max(K, 1)))
+    for a in range(K):
+        for b in range(a, K):
+            la, lb = lk[a], lk[b]
+            lo, hi = (la, lb) if la <= lb else (lb, la)
+            d = float(L - hi)
+            dl = float(hi - lo)
+            # Σ_{i=1}^{d} (i − ½)² + Δ Σ (i − ½)
+            pr = (d * (d + 1) * (2 * d + 1) / 6.0 - d * (d + 1) / 2.0 + d / 4.0
+                  + dl * 0.5 * d * d)
+            pr -= sr[a] * sr[b] / (L + 1) + smr[a] * smr[b] / s2
+            uu = 0.0
+            for j in range(n):
+                uu += u[a, j] * u[b, j]
+            C[a, b] = pr * uu
+            C[b, a] = C[a, b]
+    piv = np.empty(max(K, 1), np.int64)
+    if K:
+        lu_factor(C, piv)
+    return K, lk, u, C, piv
+
+
+@kernel
+def _ramp_dots(v, L, n, K, lk, u, S, SM, out):
+    """out[k] = ⟨column k, v⟩ for an affine-projected v ((L+1)·n,): by the suffix sums
+    S(a) = Σ_{m≥a} v_m and SM(a) = Σ_{m≥a} (m − a + ½) v_m = ½ v_a + SM(a+1) + S(a+1) (no
+    large index multiplies v: no cancellation), O(L + K)."""
+    for j in range(n):
+        S[L + 1, j] = 0.0
+        SM[L + 1, j] = 0.0
+    for m in range(L, -1, -1):
+        for j in range(n):
+            x = v[m * n + j]
+            SM[m, j] = 0.5 * x + SM[m + 1, j] + S[m + 1, j]
+            S[m, j] = S[m + 1, j] + x
+    for k in range(K):
+        a = lk[k] + 1
+        acc = 0.0
+        for j in range(n):
+            acc += u[k, j] * SM[a, j]
+        out[k] = acc
+
+
+#: passes of :func:`_project_ramps`: one holds the fits to the numpy reference's QR as
+#: closely as the Gram–Schmidt it replaced did (LLRs within 3.4e-10 relative on the
+#: recorded round trip); a second would remove what the rounding of the first left
+RAMP_PASSES = 1
+
+
+@kernel
+def _project_ramps(v, L, n, K, lk, u, CLU, cpiv, S, SM, y, w):
+    """In place: remove from an affine-projected v ((L+1)·n,) its least-squares fit by the K
+    affine-projected impulse columns, v ← v − R̃ C⁻¹ R̃ᵀ v (``RAMP_PASSES`` times). R̃ y is
+    applied by a recursion over the samples (each column rises by 1 per sample from ½ at
+    l + 1), O(L + K²)."""
+    for _ in range(RAMP_PASSES):
+        _ramp_dots(v, L, n, K, lk, u, S, SM, y)
+        lu_solve(CLU, cpiv, y)
+        # S, SM reused as scratch: S[0] the slope of the active columns, S[1] their sum,
+        # SM[0] the columns starting at this sample
+        for j in range(n):
+            S[0, j] = 0.0
+            S[1, j] = 0.0
+        k = 0
+        for m in range(L + 1):
+            for j in range(n):
+                SM[0, j] = 0.0
+            while k < K and lk[k] == m - 1:
+                for j in range(n):
+                    SM[0, j] += y[k] * u[k, j]
+                k += 1
+            for j in range(n):
+                S[1, j] += S[0, j] + 0.5 * SM[0, j]
+                S[0, j] += SM[0, j]
+                w[m * n + j] = S[1, j]
+        _affine_project(w, L, n)
+        for i in range(v.shape[0]):
+            v[i] -= w[i]
+
+
+@kernel
+def _fit(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, cached, AS, AE, DAS, DAE, T, sigma,
+         s_prior, steps):
+    """(cost, n_nuisance, max |δ|) of the chain (slots ``sl``, hypotheses ``hy``): see
+    :func:`pkmcross.observer.observer.window_fit`. With ``cached`` the δ = 0 pass integrates
+    the records' cached interval terms instead of recomputing them. The projection off the
+    nuisance columns: the affine part of each joint in closed form, then the K friction
+    impulses through their normal equations (:func:`_ramp_setup`, :func:`_project_ramps`):
+    O(L + K²) a vector instead of Gram–Schmidt's O(K² L) and O(K L)."""
+    L = sl.shape[0] - 1
+    n = TAU.shape[1]
+    p = MK.shape[2]
+    N = (L + 1) * n
+    K, lk, u, CLU, cpiv = _ramp_setup(sl, hy, M0, AMB, L, n)
+    if 2 * n + K >= N:
+        # as many nuisance columns as data (a short window at rest, every interval
+        # ambiguous): they explain any data, the residual is zero, δ stays at its prior mean
+        return 0.0, 2 * n + K, 0.0
+    Kc = max(K, 1)
+    S = np.empty((L + 2, n))
+    SM = np.empty((L + 2, n))
+    yK = np.empty(Kc)
+    w = np.empty(N)
     pred = np.empty(N)
     predJ = np.empty((p, N))
     Minv = np.empty((L + 1, n, n))
@@ -494,9 +588,13 @@ def _fit(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, cached, AS, AE, DAS, DAE, 
         for m in range(L + 1):
             for j in range(n):
                 r[m * n + j] = Q[sl[m], j] - pred[m * n + j]
-        _project_all(r, Qc, K, L, n)
+        _affine_project(r, L, n)
         for k in range(p):
-            _project_all(predJ[k], Qc, K, L, n)
+            _affine_project(predJ[k], L, n)
+        if K:
+            _project_ramps(r, L, n, K, lk, u, CLU, cpiv, S, SM, yK, w)
+            for k in range(p):
+                _project_ramps(predJ[k], L, n, K, lk, u, CLU, cpiv, S, SM, yK, w)
         for a in range(p):
             Ja = predJ[a]
             acc = 0.0
@@ -528,7 +626,9 @@ def _fit(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, cached, AS, AE, DAS, DAE, 
     for m in range(L + 1):
         for j in range(n):
             r[m * n + j] = Q[sl[m], j] - pred[m * n + j]
-    _project_all(r, Qc, K, L, n)
+    _affine_project(r, L, n)
+    if K:
+        _project_ramps(r, L, n, K, lk, u, CLU, cpiv, S, SM, yK, w)
     cost = 0.0
     for i in range(N):
         cost += r[i] * r[i]
