@@ -4,13 +4,20 @@ their ratio), for the paper's round trip (two DGM branches) and the LPJTS demo (
 modes on the five-bar's branch; the hypotheses counted at the timed samples are printed).
 
 Run: python benchmarks/bench_observer.py [--repeat N] [--samples N] [--json FILE]
+     python benchmarks/bench_observer.py --against OTHER_CHECKOUT [--rounds N]
+
+Measured (issue 25 item 3; ``--against`` a checkout of the code before the compiled record
+kernel, 3 alternating rounds, two shared and loaded cores): compiled 400 µs/sample on the
+five-bar (603 µs before, ×1.51) and 558 µs on the dyad (806 µs, ×1.44); numpy 5.4 and
+4.6 ms. Not yet the ≤ 50 / 150 µs of a 1 kHz loop: see docs/explanation/observer.md.
 
 A stream is recorded once per case (compiled closed loop, ±10 % plant error, 17-bit
-encoders with 2e-5 rad noise, velocity by differencing); the observer (study settings:
-window 0.25 s) is then fed ``--samples`` samples of it from the start of the first crossing's
-approach, where its windows are full. The time per sample includes the Python bookkeeping
-(branches, continuity) and the window fits. The compiled kernels are compiled (or loaded
-from the cache) before any timing.
+encoders with 2e-5 rad noise, velocity by differencing); the observer (window 0.25 s: the
+dyad's study setting; the five-bar's study uses 0.15 s) is then fed ``--samples`` samples of it from the start of the first crossing's
+approach (the windows restart where the branches meet: on the five-bar a median of 67
+intervals in the fits made over the timed samples). The time per sample includes the DGM
+branches (Python), the record kernel (terms, continuity, decision) and the window fits. The
+compiled kernels are compiled (or loaded from the cache) before any timing.
 """
 
 from __future__ import annotations
