@@ -28,7 +28,7 @@ from pkmcross.model import mechanism_nb as mk
 GN_TOL = 1e-3
 
 __all__ = ["hypothesis_terms", "record_terms", "record_intervals", "fit_window", "pairwise_llr",
-           "chain_fit"]
+           "chain_fit", "step"]
 
 
 @kernel
