@@ -6,9 +6,12 @@ and the window fits behind the pairwise log-likelihood ratios
 
 Same arithmetic as the numpy reference, organised for speed: the positions are integrated by
 recursion instead of the integration matrices, the initial state of each joint is projected
-out in closed form and only the friction impulses are orthonormalised (modified
-Gram–Schmidt). Tests hold the two paths together. The bookkeeping (branches, continuity,
-merges) stays in Python, shared by both backends.
+out in closed form and the friction impulses through their normal equations, whose Gram
+matrix is a sum of polynomials in the sample index (closed form) — the reference
+orthonormalises them by QR. The per-record bookkeeping (the terms, continuity, merges, the
+decision) is one kernel, :func:`step`, twin of the Python bookkeeping the numpy backend
+runs (which stays the readable reference); the DGM branches are solved in Python, by the
+mechanism. Tests hold the paths together.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from pkmcross.model import mechanism_nb as mk
 GN_TOL = 1e-3
 
 __all__ = ["hypothesis_terms", "record_terms", "record_intervals", "fit_window", "pairwise_llr",
-           "chain_fit"]
+           "chain_fit", "step"]
 
 
 @kernel
@@ -300,19 +303,6 @@ def _affine_project(v, L, n):
 
 
 @kernel
-def _project_all(v, Qc, K, L, n):
-    """Project v ((L+1)·n,) off the affine columns and the K orthonormal impulse columns."""
-    _affine_project(v, L, n)
-    N = v.shape[0]
-    for k in range(K):
-        acc = 0.0
-        for i in range(N):
-            acc += Qc[k, i] * v[i]
-        for i in range(N):
-            v[i] -= acc * Qc[k, i]
-
-
-@kernel
 def _predict(delta, sl, hy, TAU, M0, H0, F0, MK, HK, FK, AMB, T, sens, pred, predJ, Minv, h, F):
     """Integrated positions pred ((L+1)·n,) of the accelerations at δ along the chain
     (ring slots ``sl``, hypotheses ``hy``, L+1 each), from rest at the origin, and their
@@ -425,50 +415,154 @@ def _integrate(sl, hy, AS, AE, DAS, DAE, T, pred, predJ):
 
 
 @kernel
-def _fit(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, cached, AS, AE, DAS, DAE, T, sigma,
-         s_prior, steps):
-    """(cost, n_nuisance, max |δ|) of the chain (slots ``sl``, hypotheses ``hy``): see
-    :func:`pkmcross.observer.observer.window_fit`. With ``cached`` the δ = 0 pass integrates
-    the records' cached interval terms instead of recomputing them."""
-    L = sl.shape[0] - 1
-    n = TAU.shape[1]
-    p = MK.shape[2]
-    N = (L + 1) * n
+def _ramp_setup(sl, hy, M0, AMB, L, n):
+    """The window's friction-impulse columns in closed form: column k is ρ_k(m) u_k, with
+    ρ_k(m) = m − l_k − ½ from sample l_k + 1 on (0 before) and u_k the unit column c_k of
+    M0⁻¹ at the interval's start record (a column's scale does not change the projection).
+    Returns (K, l (K,), u (K, n), LU and pivots of C = R̃ᵀR̃ (K, K)), R̃ the columns with
+    the affine part of each joint removed; C's entries are sums of polynomials in m, in
+    closed form: O(K²) instead of Gram–Schmidt's O(K² L)."""
     K = 0
     for l in range(L):
         for c in range(n):
             if AMB[sl[l + 1], c]:
                 K += 1
-    # impulse columns, orthonormalised after removing the affine part
-    Qc = np.zeros((max(K, 1), N))
+    lk = np.empty(max(K, 1), np.int64)
+    u = np.empty((max(K, 1), n))
     Minv0 = np.empty((n, n))
     LUs = np.empty((n, n))
     pivs = np.empty(n, np.int64)
     kk = 0
     for l in range(L):
+        got = False
         for c in range(n):
             if not AMB[sl[l + 1], c]:
                 continue
-            _inverse(M0[sl[l], hy[l]], Minv0, LUs, pivs)
-            col = Qc[kk]
-            for m in range(l + 1, L + 1):
-                ramp = (m - l - 0.5) * T * T
-                for j in range(n):
-                    col[m * n + j] = ramp * Minv0[j, c]
-            _affine_project(col, L, n)
-            for k2 in range(kk):
-                acc = 0.0
-                for i in range(N):
-                    acc += Qc[k2, i] * col[i]
-                for i in range(N):
-                    col[i] -= acc * Qc[k2, i]
+            if not got:
+                _inverse(M0[sl[l], hy[l]], Minv0, LUs, pivs)
+                got = True
             nrm = 0.0
-            for i in range(N):
-                nrm += col[i] * col[i]
+            for j in range(n):
+                nrm += Minv0[j, c] * Minv0[j, c]
             nrm = math.sqrt(nrm)
-            for i in range(N):
-                col[i] /= nrm
+            for j in range(n):
+                u[kk, j] = Minv0[j, c] / nrm
+            lk[kk] = l
             kk += 1
+    # Σρ, Σ(m − m̄)ρ over the window m = 0 … L, then ⟨ρ_a, ρ_b⟩ less their affine parts
+    mbar = 0.5 * L
+    s2 = (L + 1) * (L + 2) * L / 12.0           # Σ (m − m̄)²
+    sr = np.empty(max(K, 1))
+    smr = np.empty(max(K, 1))
+    for k in range(K):
+        d = float(L - lk[k])
+        l = float(lk[k])
+        sr[k] = 0.5 * d * d
+        sm = d * (d + 1) * (2 * d + 1) / 6.0 + (l - 0.5) * d * (d + 1) / 2.0 - 0.5 * l * d
+        smr[k] = sm - mbar * sr[k]
+    C = np.empty((max(K, 1), max(K, 1)))
+    for a in range(K):
+        for b in range(a, K):
+            la, lb = lk[a], lk[b]
+            lo, hi = (la, lb) if la <= lb else (lb, la)
+            d = float(L - hi)
+            dl = float(hi - lo)
+            # Σ_{i=1}^{d} (i − ½)² + Δ Σ (i − ½)
+            pr = (d * (d + 1) * (2 * d + 1) / 6.0 - d * (d + 1) / 2.0 + d / 4.0
+                  + dl * 0.5 * d * d)
+            pr -= sr[a] * sr[b] / (L + 1) + smr[a] * smr[b] / s2
+            uu = 0.0
+            for j in range(n):
+                uu += u[a, j] * u[b, j]
+            C[a, b] = pr * uu
+            C[b, a] = C[a, b]
+    piv = np.empty(max(K, 1), np.int64)
+    if K:
+        lu_factor(C, piv)
+    return K, lk, u, C, piv
+
+
+@kernel
+def _ramp_dots(v, L, n, K, lk, u, S, SM, out):
+    """out[k] = ⟨column k, v⟩ for an affine-projected v ((L+1)·n,): by the suffix sums
+    S(a) = Σ_{m≥a} v_m and SM(a) = Σ_{m≥a} (m − a + ½) v_m = ½ v_a + SM(a+1) + S(a+1) (no
+    large index multiplies v: no cancellation), O(L + K)."""
+    for j in range(n):
+        S[L + 1, j] = 0.0
+        SM[L + 1, j] = 0.0
+    for m in range(L, -1, -1):
+        for j in range(n):
+            x = v[m * n + j]
+            SM[m, j] = 0.5 * x + SM[m + 1, j] + S[m + 1, j]
+            S[m, j] = S[m + 1, j] + x
+    for k in range(K):
+        a = lk[k] + 1
+        acc = 0.0
+        for j in range(n):
+            acc += u[k, j] * SM[a, j]
+        out[k] = acc
+
+
+#: passes of :func:`_project_ramps`: one holds the fits to the numpy reference's QR as
+#: closely as the Gram–Schmidt it replaced did (LLRs within 3.4e-10 relative on the
+#: recorded round trip); a second would remove what the rounding of the first left
+RAMP_PASSES = 1
+
+
+@kernel
+def _project_ramps(v, L, n, K, lk, u, CLU, cpiv, S, SM, y, w):
+    """In place: remove from an affine-projected v ((L+1)·n,) its least-squares fit by the K
+    affine-projected impulse columns, v ← v − R̃ C⁻¹ R̃ᵀ v (``RAMP_PASSES`` times). R̃ y is
+    applied by a recursion over the samples (each column rises by 1 per sample from ½ at
+    l + 1), O(L + K²)."""
+    for _ in range(RAMP_PASSES):
+        _ramp_dots(v, L, n, K, lk, u, S, SM, y)
+        lu_solve(CLU, cpiv, y)
+        # S, SM reused as scratch: S[0] the slope of the active columns, S[1] their sum,
+        # SM[0] the columns starting at this sample
+        for j in range(n):
+            S[0, j] = 0.0
+            S[1, j] = 0.0
+        k = 0
+        for m in range(L + 1):
+            for j in range(n):
+                SM[0, j] = 0.0
+            while k < K and lk[k] == m - 1:
+                for j in range(n):
+                    SM[0, j] += y[k] * u[k, j]
+                k += 1
+            for j in range(n):
+                S[1, j] += S[0, j] + 0.5 * SM[0, j]
+                S[0, j] += SM[0, j]
+                w[m * n + j] = S[1, j]
+        _affine_project(w, L, n)
+        for i in range(v.shape[0]):
+            v[i] -= w[i]
+
+
+@kernel
+def _fit(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, cached, AS, AE, DAS, DAE, T, sigma,
+         s_prior, steps):
+    """(cost, n_nuisance, max |δ|) of the chain (slots ``sl``, hypotheses ``hy``): see
+    :func:`pkmcross.observer.observer.window_fit`. With ``cached`` the δ = 0 pass integrates
+    the records' cached interval terms instead of recomputing them. The projection off the
+    nuisance columns: the affine part of each joint in closed form, then the K friction
+    impulses through their normal equations (:func:`_ramp_setup`, :func:`_project_ramps`):
+    O(L + K²) a vector instead of Gram–Schmidt's O(K² L) and O(K L)."""
+    L = sl.shape[0] - 1
+    n = TAU.shape[1]
+    p = MK.shape[2]
+    N = (L + 1) * n
+    K, lk, u, CLU, cpiv = _ramp_setup(sl, hy, M0, AMB, L, n)
+    if 2 * n + K >= N:
+        # as many nuisance columns as data (a short window at rest, every interval
+        # ambiguous): they explain any data, the residual is zero, δ stays at its prior mean
+        return 0.0, 2 * n + K, 0.0
+    Kc = max(K, 1)
+    S = np.empty((L + 2, n))
+    SM = np.empty((L + 2, n))
+    yK = np.empty(Kc)
+    w = np.empty(N)
     pred = np.empty(N)
     predJ = np.empty((p, N))
     Minv = np.empty((L + 1, n, n))
@@ -494,9 +588,13 @@ def _fit(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, cached, AS, AE, DAS, DAE, 
         for m in range(L + 1):
             for j in range(n):
                 r[m * n + j] = Q[sl[m], j] - pred[m * n + j]
-        _project_all(r, Qc, K, L, n)
+        _affine_project(r, L, n)
         for k in range(p):
-            _project_all(predJ[k], Qc, K, L, n)
+            _affine_project(predJ[k], L, n)
+        if K:
+            _project_ramps(r, L, n, K, lk, u, CLU, cpiv, S, SM, yK, w)
+            for k in range(p):
+                _project_ramps(predJ[k], L, n, K, lk, u, CLU, cpiv, S, SM, yK, w)
         for a in range(p):
             Ja = predJ[a]
             acc = 0.0
@@ -528,7 +626,9 @@ def _fit(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, cached, AS, AE, DAS, DAE, 
     for m in range(L + 1):
         for j in range(n):
             r[m * n + j] = Q[sl[m], j] - pred[m * n + j]
-    _project_all(r, Qc, K, L, n)
+    _affine_project(r, L, n)
+    if K:
+        _project_ramps(r, L, n, K, lk, u, CLU, cpiv, S, SM, yK, w)
     cost = 0.0
     for i in range(N):
         cost += r[i] * r[i]
@@ -707,3 +807,313 @@ def chain_fit(obs, a, L):
                         obs.MK, obs.HK, obs.FK, obs.AMB, obs.AS, obs.AE, obs.DAS, obs.DAE, a, L,
                         obs.T, obs.sigma, obs.s_prior, obs.steps)
     return float(c), int(nn)
+
+
+# ---- the per-sample bookkeeping (continuity, merges, the decision) -------------------------------
+
+#: layout of the compiled observer's integer state ``ist`` (see :func:`step`)
+IST_REC, IST_QUIET, IST_LAST, IST_LBEST, IST_LN, IST_LH, IST_LDEC, IST_LWIN, IST_LHELD = range(9)
+IST_SIZE = 9
+#: … of its float state ``fst``: the last full evaluation's LLR and posterior
+FST_LLR, FST_POST = range(2)
+#: … of its settings ``prm`` (floats) and ``iprm`` (integers)
+(PRM_MD, PRM_MA, PRM_MNOISE, PRM_SIGMA, PRM_VAMB, PRM_VC, PRM_T, PRM_SPRIOR, PRM_THR,
+ PRM_MAXDISP, PRM_MAXPE, PRM_RIK, PRM_SKIP) = range(13)
+(IPRM_MINWIN, IPRM_WINDOW, IPRM_MAXAMB, IPRM_STEPS, IPRM_CONFIRM, IPRM_REFIT, IPRM_LPJTS,
+ IPRM_MID) = range(8)
+#: what :func:`step` returns in ``out`` (floats): the case, then the decision's fields
+(OUT_CASE, OUT_BEST, OUT_DECIDED, OUT_HELD, OUT_LLR, OUT_POST, OUT_WINDOW, OUT_IK) = range(8)
+#: cases: no hypothesis / quiet (undecided, no branch), one hypothesis, a decision
+CASE_NONE, CASE_ONE, CASE_QUIET, CASE_DECIDE = range(4)
+
+
+@kernel
+def _xdist(xa, xb, W, xang):
+    """Mechanism.branch_distance: ‖W (xa − xb)‖, angle coordinates wrapped to (−π, π]."""
+    acc = 0.0
+    for i in range(xa.shape[0]):
+        d = xa[i] - xb[i]
+        if xang[i]:
+            d = np.remainder(d + np.pi, 2 * np.pi) - np.pi
+        d *= W[i]
+        acc += d * d
+    return math.sqrt(acc)
+
+
+@kernel
+def _qddist(a, b):
+    acc = 0.0
+    for i in range(a.shape[0]):
+        d = np.remainder(a[i] - b[i] + np.pi, 2 * np.pi) - np.pi
+        acc += d * d
+    return math.sqrt(acc)
+
+
+@kernel
+def _sgn(v):
+    return 1.0 if v > 0 else (-1.0 if v < 0 else 0.0)
+
+
+@kernel
+def _link(s, ps, r, NH, LINK, LAB, CERT, CONF, AMB, V, X, QD, SPREAD, W, xang, prm, iprm, ist):
+    """Twin of the bookkeeping of ``ModeObserver._add_record`` after the terms are stored:
+    the friction ambiguity of the interval, the quiet count, and the continuity links (each
+    hypothesis linked to the previous record's nearest, unless two coincide)."""
+    n = V.shape[1]
+    nd = QD.shape[2]
+    H = NH[s]
+    for a in range(LINK.shape[1]):
+        LINK[s, a] = -1
+        CERT[s, a] = False
+        CONF[s, a] = 0
+    prev = r - 1
+    if prev >= 0:
+        for i in range(n):
+            vp = V[ps, i]
+            v = V[s, i]
+            AMB[s, i] = min(abs(vp), abs(v)) < prm[PRM_VAMB] or _sgn(vp) != _sgn(v)
+    else:
+        for i in range(n):
+            AMB[s, i] = True
+    if prev >= 0 and H < NH[ps]:
+        ist[IST_QUIET] = iprm[IPRM_MINWIN]
+    elif ist[IST_QUIET]:
+        ist[IST_QUIET] -= 1
+    if prev < 0 or H < 2:
+        return False
+    Hp = NH[ps]
+    if Hp == 0:
+        return False
+    md = prm[PRM_MD]
+    ma = prm[PRM_MA]
+    dist = np.empty((H, Hp))
+    for a in range(H):
+        for b in range(Hp):
+            d = _xdist(X[s, a], X[ps, b], W, xang) / md
+            if nd:
+                d += _qddist(QD[s, a], QD[ps, b]) / ma
+            dist[a, b] = d
+    fwd = np.empty(H, np.int64)
+    back = np.empty(Hp, np.int64)
+    for a in range(H):
+        j = 0
+        for b in range(1, Hp):
+            if dist[a, b] < dist[a, j]:
+                j = b
+        fwd[a] = j
+    for b in range(Hp):
+        j = 0
+        for a in range(1, H):
+            if dist[a, b] < dist[j, b]:
+                j = a
+        back[b] = j
+    merged = np.zeros(H, np.bool_)
+    sig = prm[PRM_SIGMA]
+    for a in range(H):
+        for b in range(a + 1, H):
+            c_now = _xdist(X[s, a], X[s, b], W, xang) / md
+            if nd:
+                c_now = max(c_now, _qddist(QD[s, a], QD[s, b]) / ma)
+            c_prev = 0.0
+            fa, fb = fwd[a], fwd[b]
+            if fa != fb:
+                c_prev = _xdist(X[ps, fa], X[ps, fb], W, xang) / md
+                if nd:
+                    c_prev = max(c_prev, _qddist(QD[ps, fa], QD[ps, fb]) / ma)
+            spa = SPREAD[s, a, 0] * sig / md
+            spb = SPREAD[s, b, 0] * sig / md
+            if nd:
+                spa = max(spa, SPREAD[s, a, 1] * sig / ma)
+                spb = max(spb, SPREAD[s, b, 1] * sig / ma)
+            noise = prm[PRM_MNOISE] * math.hypot(spa, spb)
+            if min(c_now, c_prev) < 1.0 + noise + abs(c_now - c_prev):
+                merged[a] = True
+                merged[b] = True
+    for a in range(H):
+        b = fwd[a]
+        lo = np.inf
+        for c in range(Hp):
+            if c != b and dist[a, c] < lo:
+                lo = dist[a, c]
+        clear = Hp == 1 or dist[a, b] < 0.5 * lo
+        if not merged[a] and back[b] == a and clear and LAB[s, a] == LAB[ps, b]:
+            LINK[s, a] = b
+            CERT[s, a] = CERT[ps, b]
+            CONF[s, a] = CONF[ps, b]
+    return True
+
+
+@kernel
+def _compact(s, H, ok, X, QD, M0, H0, F0, MK, HK, FK, LAB, SPREAD):
+    """Move the regular hypotheses of slot s to the front (in order); return their count."""
+    new = 0
+    for old in range(H):
+        if not ok[old]:
+            continue
+        if new != old:
+            X[s, new] = X[s, old]
+            QD[s, new] = QD[s, old]
+            M0[s, new] = M0[s, old]
+            H0[s, new] = H0[s, old]
+            F0[s, new] = F0[s, old]
+            MK[s, new] = MK[s, old]
+            HK[s, new] = HK[s, old]
+            FK[s, new] = FK[s, old]
+            LAB[s, new] = LAB[s, old]
+            SPREAD[s, new] = SPREAD[s, old]
+        new += 1
+    return new
+
+
+@kernel
+def step(r, H, P, W, xang, NH, LINK, LAB, CERT, CONF, AMB, Q, V, TAU, X, QD, SPREAD, M0, H0, F0,
+         MK, HK, FK, AS, AE, DAS, DAE, ok, prm, iprm, ist, fst, out):
+    """One record of the compiled observer, after its H hypotheses (X[s], QD[s]) and its
+    joints, rates and torque (Q[s], V[s], TAU[s]) are stored at slot s = r mod R: their terms
+    (:func:`record_terms`, the singular ones dropped), the bookkeeping of
+    ``ModeObserver._add_record`` and the decision of ``ModeObserver._decide`` — the same
+    rules, written out for speed (tests hold them to the Python path). The decision's fields
+    go to ``out`` (see ``OUT_*``); the state to ``ist``/``fst``. Returns the kept H."""
+    R = NH.shape[0]
+    s = r % R
+    ps = (r - 1) % R
+    qa = Q[s]
+    record_terms(iprm[IPRM_MID], P, X[s], QD[s], H, qa, V[s], prm[PRM_VC],
+                 iprm[IPRM_LPJTS] != 0, W, M0[s], H0[s], F0[s], MK[s], HK[s], FK[s], ok, LAB[s],
+                 SPREAD[s])
+    H = _compact(s, H, ok, X, QD, M0, H0, F0, MK, HK, FK, LAB, SPREAD)
+    NH[s] = H
+    ist[IST_REC] = r
+    if _link(s, ps, r, NH, LINK, LAB, CERT, CONF, AMB, V, X, QD, SPREAD, W, xang, prm, iprm,
+             ist):
+        record_intervals(s, ps, NH, LINK, M0, H0, F0, MK, HK, FK, TAU, AMB, AS, AE, DAS, DAE)
+    _decide(s, H, NH, LINK, LAB, CERT, CONF, AMB, Q, TAU, SPREAD, M0, H0, F0, MK, HK, FK, AS,
+            AE, DAS, DAE, prm, iprm, ist, fst, out)
+    return H
+
+
+@kernel
+def _decide(s, H, NH, LINK, LAB, CERT, CONF, AMB, Q, TAU, SPREAD, M0, H0, F0, MK, HK, FK, AS, AE,
+            DAS, DAE, prm, iprm, ist, fst, out):
+    """Twin of ``ModeObserver._decide`` (the state of its ``_last`` in ist/fst)."""
+    for i in range(out.shape[0]):
+        out[i] = 0.0
+    out[OUT_BEST] = -1.0
+    if H < 2:
+        ist[IST_LAST] = 0
+    if H == 0:
+        out[OUT_CASE] = CASE_NONE
+        out[OUT_IK] = 0.0
+        return
+    if H == 1:
+        out[OUT_CASE] = CASE_ONE
+        out[OUT_BEST] = 0.0
+        out[OUT_POST] = 1.0
+        out[OUT_IK] = 0.0 if ist[IST_QUIET] else SPREAD[s, 0, 2]
+        return
+    if ist[IST_QUIET]:
+        for a in range(H):
+            CERT[s, a] = False
+        ist[IST_LAST] = 0
+        out[OUT_CASE] = CASE_QUIET
+        out[OUT_POST] = 1.0 / H
+        out[OUT_IK] = 0.0
+        return
+    out[OUT_CASE] = CASE_DECIDE
+    if (ist[IST_LAST] and fst[FST_LLR] >= prm[PRM_SKIP] and ist[IST_LN] < iprm[IPRM_REFIT]
+            and H == ist[IST_LH]):
+        unbroken = True
+        for a in range(H):
+            if LINK[s, a] < 0:
+                unbroken = False
+        if unbroken:
+            cur = -1
+            for a in range(H):
+                if LINK[s, a] == ist[IST_LBEST]:
+                    cur = a
+                    break
+            if cur >= 0:
+                ist[IST_LBEST] = cur
+                ist[IST_LN] += 1
+                out[OUT_BEST] = cur
+                out[OUT_DECIDED] = ist[IST_LDEC]
+                out[OUT_HELD] = ist[IST_LHELD]
+                out[OUT_LLR] = fst[FST_LLR]
+                out[OUT_POST] = fst[FST_POST]
+                out[OUT_WINDOW] = ist[IST_LWIN]
+                out[OUT_IK] = SPREAD[s, cur, 2]
+                return
+    n = Q.shape[1]
+    llr = np.zeros((H, H))
+    Lab = np.zeros((H, H), np.int64)
+    fit = np.full((H, H), np.inf)
+    dmax = np.full((H, H), np.inf)
+    _pairwise(ist[IST_REC], NH.shape[0], NH, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE,
+              DAS, DAE, iprm[IPRM_WINDOW], iprm[IPRM_MINWIN], iprm[IPRM_MAXAMB], prm[PRM_T],
+              prm[PRM_SIGMA], prm[PRM_SPRIOR], iprm[IPRM_STEPS], llr, Lab, fit, dmax)
+    worst = np.empty(H)
+    for a in range(H):
+        w = np.inf
+        for b in range(H):
+            if b != a and llr[a, b] < w:
+                w = llr[a, b]
+        worst[a] = w
+    best = 0
+    for a in range(1, H):
+        if worst[a] > worst[best]:
+            best = a
+    fmax = -np.inf
+    dm = -np.inf
+    for b in range(H):
+        if b != best:
+            fmax = max(fmax, fit[best, b])
+            dm = max(dm, dmax[best, b])
+    passing = (worst[best] >= prm[PRM_THR] and fmax <= prm[PRM_MAXDISP]
+               and dm <= prm[PRM_MAXPE] and SPREAD[s, best, 2] >= prm[PRM_RIK])
+    run = CONF[s, best] + 1 if passing else 0
+    for a in range(H):
+        CONF[s, a] = 0
+    CONF[s, best] = run
+    decided = run >= iprm[IPRM_CONFIRM]
+    held = False
+    if decided:
+        for a in range(H):
+            CERT[s, a] = False
+        CERT[s, best] = True
+    else:
+        for a in range(H):
+            if CERT[s, a]:
+                against = -np.inf
+                for b in range(H):
+                    if b != a:
+                        against = max(against, llr[b, a])
+                if against >= prm[PRM_THR]:
+                    CERT[s, a] = False
+                else:
+                    best = a
+                    decided = True
+                    held = True
+    lb = worst[best]
+    acc = 0.0
+    window = np.iinfo(np.int64).max
+    for b in range(H):
+        if b != best:
+            acc += math.exp(-min(llr[best, b], 700.0))
+            window = min(window, Lab[best, b])
+    post = 1.0 / (1.0 + acc)
+    ist[IST_LAST] = 1
+    ist[IST_LBEST] = best
+    ist[IST_LN] = 0
+    ist[IST_LH] = H
+    ist[IST_LDEC] = 1 if decided else 0
+    ist[IST_LWIN] = window
+    ist[IST_LHELD] = 1 if held else 0
+    fst[FST_LLR] = lb if decided and not held else 0.0
+    fst[FST_POST] = post
+    out[OUT_BEST] = best
+    out[OUT_DECIDED] = 1.0 if decided else 0.0
+    out[OUT_HELD] = 1.0 if held else 0.0
+    out[OUT_LLR] = lb
+    out[OUT_POST] = post
+    out[OUT_WINDOW] = window
+    out[OUT_IK] = SPREAD[s, best, 2]
