@@ -137,8 +137,10 @@ def _case_runs():
 # law and the model terms, then the step and the loop.
 
 #: what the first run's compilation takes, said on screen before it starts (measured with
-#: ``benchmarks/bench_first_run.py`` on a 2-core machine of the project's kind)
-FIRST_RUN_ESTIMATE = "about 45 s on 2 cores"
+#: ``benchmarks/bench_first_run.py`` on a 2-core machine of the project's kind: 41–49 s at
+#: quiet hours; a fresh clone's first ``pkmcross reproduce`` had its kernels ready in 95 s on
+#: a slow hour, when the whole suite took 1.8× its quiet-hour time)
+FIRST_RUN_ESTIMATE = "45–100 s on 2 cores, with the machine's load"
 
 
 def kernels_ready() -> bool:
