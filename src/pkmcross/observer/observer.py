@@ -645,21 +645,7 @@ class ModeObserver:
     def _step_compiled(self, i, t):
         """_add_record and _decide in one kernel (:func:`observer_nb.step`): the same rules."""
         D, T = self.D, self.T
-        lo, hi = max(0, i - D), i + D
-        ql = self._q[self._local(i)]
-        v = (self._q[self._local(hi)] - self._q[self._local(lo)]) / ((hi - lo) * T)
-        prev = self._rec
-        self._rec = r = prev + 1
-        s = r % self._R
-        hyps = None
-        if self.dgm_every > 1 and prev >= 0 and r % self.dgm_every and not self._quiet:
-            ps = prev % self._R
-            Hp = int(self.NH[ps])
-            if Hp >= 2:
-                hyps = self.hypotheses(ql, [(self.X[ps, j].copy(), self.QD[ps, j].copy())
-                                            for j in range(Hp)])
-        if hyps is None:
-            hyps = self.hypotheses(ql)
+        ql, v, r, s, hyps = self._next_record(i)
         for j, (x, qd) in enumerate(hyps):
             self.X[s, j], self.QD[s, j] = x, qd
         self.Q[s], self.V[s] = ql, v
@@ -695,7 +681,10 @@ class ModeObserver:
         """The stored stream entry of absolute sample i."""
         return len(self._q) - 1 - (self._k - i)
 
-    def _add_record(self, i):
+    def _next_record(self, i):
+        """The next record's inputs for absolute sample i: (qa, its central-difference
+        velocity, record number, ring slot, hypotheses — the DGM branches at qa, or the
+        previous record's followed when ``dgm_every`` skips the solve)."""
         D, T = self.D, self.T
         lo, hi = max(0, i - D), i + D
         ql = self._q[self._local(i)]
@@ -712,6 +701,11 @@ class ModeObserver:
                                             for j in range(Hp)])
         if hyps is None:
             hyps = self.hypotheses(ql)
+        return ql, v, r, s, hyps
+
+    def _add_record(self, i):
+        ql, v, r, s, hyps = self._next_record(i)
+        prev = r - 1
         if self.backend == "compiled":
             hyps = self._record_terms_compiled(s, hyps, ql, v)
         else:
