@@ -332,7 +332,8 @@ def _nearest_root(F, pred, W, mask, fold):
     if not ok:
         return z, False
     z = _wrap_near(z, pred, mask)
-    if _mirror_needed(dist(z), fold(z)):
+    d = dist(z)
+    if d > DGM_MIRROR_TOL and _mirror_needed(d, fold(z)):     # fold(z) only when it can matter
         z2, ok2 = _newton(F, 2 * pred - z, W)
         if ok2:
             z2 = _wrap_near(z2, pred, mask)
