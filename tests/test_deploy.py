@@ -192,11 +192,18 @@ def _matrices(rng):
             yield rng.normal(size=(m, n)) * 10.0 ** rng.uniform(-3, 2)
         A = rng.normal(size=(m, n - 1))                   # exactly rank-deficient
         yield np.hstack([A, A @ rng.normal(size=(n - 1, 1))])
+    # the five-bar's A at an exact type 2 point (rows opposite): Jacobi leaves a column at
+    # 3e-162, whose squares are denormal; U's second column once came out zero there, and
+    # the classical law's floored inverse lost its huge null part (τ −0.56 against 1.3e22)
+    yield np.array([[0.08990180622136537, 0.004203003466102848],
+                    [-0.08990180622136537, -0.004203003466102848]])
 
 
 def test_c_svd_pinv_solve_match_numpy(lib):
     """Singular values to 1e-13·e_max, pseudo-inverse (rcond 1e-13) and floored inverse
-    (rcond 1e-12) to 1e-10 (κ-scaled), solve to 1e-12·κ, on 105 seeded matrices."""
+    (rcond 1e-12) to 1e-10 (κ-scaled; at rank-deficient matrices up to the null pair's sign,
+    1e-6 relative: that part is 1/floor large), solve to 1e-12·κ, on 105 seeded matrices and
+    an exactly singular one of the five-bar."""
     L = _la(lib)
     rng = np.random.default_rng(7)
     for A in _matrices(rng):
@@ -224,9 +231,13 @@ def test_c_svd_pinv_solve_match_numpy(lib):
             Uu, ee, Vt = np.linalg.svd(A)
             ef = np.maximum(ee, 1e-12 * ee[0])
             Fn = (Vt.T / ef) @ Uu.T
-            if e_np[-1] > 1e-12 * e_np[0]:         # else the null pair's sign is rounding's
+            if e_np[-1] > 1e-12 * e_np[0]:
                 assert np.linalg.norm(Fi - Fn) <= max(1e-10, 100 * U * ee[0] / ef[-1]) * \
                     np.linalg.norm(Fn)
+            else:                                   # the null pair's sign is rounding's
+                null = np.outer(Vt[-1], Uu[:, -1]) / ef[-1]
+                err = min(np.linalg.norm(Fi - Fn), np.linalg.norm(Fi - Fn + 2 * null))
+                assert err <= 1e-6 * np.linalg.norm(Fn), (A, Fi, Fn)
 
 
 # ------------------------------------------------------------------ C = numpy oracle

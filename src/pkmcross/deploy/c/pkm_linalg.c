@@ -144,8 +144,14 @@ void pkm_svd(int m, int n, const double *A, double *U, double *e, double *V) {
             for (int i = 0; i < m; i++) U[i * n + j] /= e[j];
             continue;
         }
-        double col[PKM_LA_MAX], best[PKM_LA_MAX], before = 0.0, after, bn = -1.0;
-        for (int i = 0; i < m; i++) { col[i] = U[i * n + j]; before += col[i] * col[i]; }
+        double col[PKM_LA_MAX], best[PKM_LA_MAX], before = 0.0, after, bn = -1.0, cmax = 0.0;
+        /* scaled to a largest entry of 1 first: a column at 1e-162 would square to denormals
+           (and its residual to 0), which left U_j zero at an exactly singular A */
+        for (int i = 0; i < m; i++) if (fabs(U[i * n + j]) > cmax) cmax = fabs(U[i * n + j]);
+        for (int i = 0; i < m; i++) {
+            col[i] = cmax > 0.0 ? U[i * n + j] / cmax : 0.0;
+            before += col[i] * col[i];
+        }
         after = gram_schmidt(m, n, j, U, col);
         if (!(before > 0.0) || after < 0.25 * before) {
             for (int c = 0; c < m; c++) {
