@@ -52,6 +52,7 @@ class Library:
                 ("pkm_t_start", ctypes.c_double, [vp]), ("pkm_t_end", ctypes.c_double, [vp]),
                 ("pkm_rate", ctypes.c_double, [vp]), ("pkm_diagnostics", None, [vp, _D]),
                 ("pkm_estimate", None, [vp, _D, _D]),
+                ("pkm_auxiliary", None, [vp, _D]),
                 ("pkm_strerror", cp, [ctypes.c_int])):
             f = getattr(lib, name)
             f.restype, f.argtypes = res, args
@@ -158,6 +159,13 @@ class CController:
         x, xd = (ctypes.c_double * self.n)(), (ctypes.c_double * self.n)()
         self._lib.pkm_estimate(self._h, x, xd)
         return np.array(x[:]), np.array(xd[:])
+
+    def auxiliary(self) -> np.ndarray:
+        """u (n,) the last computed step used (pkm_auxiliary): eq. (55)'s auxiliary control,
+        zeros for pd, the LQR's feedback torque −K y."""
+        u = (ctypes.c_double * self.n)()
+        self._lib.pkm_auxiliary(self._h, u)
+        return np.array(u[:])
 
     def close(self):
         """``pkm_close``: free the controller (idempotent)."""

@@ -41,7 +41,7 @@ struct pkm_controller {
     double W[N_], Kp[N_ * N_], Kd[N_ * N_], limit[N_], v[N_];
     const double *p, *rows, *lqr;        /* into the block allocated by pkm_open */
     /* state */
-    double last_tau[N_], diag[PKM_N_DIAG], last_x[N_], last_xd[N_];
+    double last_tau[N_], diag[PKM_N_DIAG], last_x[N_], last_xd[N_], last_u[N_];
     int have_est;
     double est_x[N_], est_xd[N_], est_t, est_qd[ND_], est_qdd[ND_];
     double est_x_prev[N_], est_t_prev;   /* the estimate before (have_est == 2) */
@@ -256,11 +256,16 @@ void pkm_reset(pkm_controller *c) {
     if (!c) return;
     memset(c->last_tau, 0, sizeof c->last_tau);
     memset(c->diag, 0, sizeof c->diag);
+    memset(c->last_u, 0, sizeof c->last_u);
     c->have_est = 0;
 }
 
 void pkm_diagnostics(const pkm_controller *c, double *out) {
     if (c && out) memcpy(out, c->diag, sizeof c->diag);
+}
+
+void pkm_auxiliary(const pkm_controller *c, double *u) {
+    if (c && u) memcpy(u, c->last_u, sizeof(double) * (size_t)c->n);
 }
 
 void pkm_estimate(const pkm_controller *c, double *x, double *x_dot) {
@@ -827,6 +832,19 @@ static int lqr_torque(pkm_controller *c, double t, const double *qa, const doubl
         double s2 = 0.0;
         for (int j = 0; j < r; j++) s2 += K[i * r + j] * y[j];
         tau[i] = ubar[i] - s2;
+        c->last_u[i] = -s2;
+    }
+    {   /* diagnostics as SingularityLQR's: no blend (sigma's 1), 1/kappa(A W^-1) at z*_k */
+        double xk[N_], qk[N_], qdk[ND_ > 0 ? ND_ : 1], zero[N_ + ND_] = {0}, AW[N_ * N_];
+        pkm_kin kk;
+        memcpy(qk, zt, sizeof(double) * (size_t)n);
+        memcpy(qdk, zt + n, sizeof(double) * (size_t)nd);
+        memcpy(xk, zt + n + nd, sizeof(double) * (size_t)n);
+        c->m->kinematics(xk, qk, qdk, zero, zero, zero, c->p, &kk);
+        for (int i = 0; i < n; i++)
+            for (int j = 0; j < n; j++) AW[i * n + j] = kk.A[i * n + j] / c->W[j];
+        c->diag[0] = c->diag[1] = c->diag[2] = c->diag[3] = c->diag[5] = 1.0;
+        c->diag[4] = pkm_inv_cond(n, n, AW, NULL);
     }
     c->diag[6] = BR_LQR;
     return all_finite(n, tau) ? PKM_OK : PKM_NUMERICAL;
@@ -844,6 +862,7 @@ static int compute(pkm_controller *c, double t, const double *qa, const double *
     for (int i = 0; i < n; i++) { e[i] = des.qa[i] - qa[i]; ed[i] = des.qa_dot[i] - qa_dot[i]; }
     double *dg = c->diag;
     for (int i = 0; i < PKM_N_DIAG; i++) dg[i] = 0.0;
+    memset(c->last_u, 0, sizeof c->last_u);
     if (c->law == LAW_LQR) return lqr_torque(c, t, qa, qa_dot, &des, tau);
     if (c->law == LAW_PD) {
         c->m->dynamics(des.x, des.qa, des.qd, des.x_dot, des.qa_dot, des.qd_dot, c->p, c->vc, &d);
@@ -861,6 +880,7 @@ static int compute(pkm_controller *c, double t, const double *qa, const double *
     pkm_mv(n, n, c->Kd, ed, u);
     pkm_mv(n, n, c->Kp, e, h);
     for (int i = 0; i < n; i++) u[i] += qtdd[i] + h[i];
+    memcpy(c->last_u, u, sizeof(double) * (size_t)n);
     if (c->est == EST_DGM) {
         if (estimate_dgm(c, t, qa, qa_dot, &des, &s)) dg[7] = 1;
     } else {

@@ -62,6 +62,9 @@ void pkm_diagnostics(const pkm_controller *c, double *out);
 /* The platform pose x and velocity x_dot (n_dof each) the last computed step used: the
    reference's (desired estimator) or the DGM estimate. */
 void pkm_estimate(const pkm_controller *c, double *x, double *x_dot);
+/* The auxiliary control the last computed step used (n_dof): u of eq. (55) for the singular
+   and classic laws (rad/s^2 or m/s^2), zeros for pd, the LQR's feedback torque -K y (N m). */
+void pkm_auxiliary(const pkm_controller *c, double *u);
 
 #ifdef __cplusplus
 }
