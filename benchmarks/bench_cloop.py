@@ -1,36 +1,27 @@
-"""Can the compiled (numba) loop call the C step at the speed of the numba controller
-kernels? (issue 23, item 5.) Medians in one run.
+"""The compiled (numba) loop calling the C step (issue 23, item 5): what it costs, per step
+and per sample of the whole loop, and a first run's cost. Medians in one run.
 
-Run: python benchmarks/bench_cloop.py [--repeat N] [--passes P] [--json FILE]
+Run: python benchmarks/bench_cloop.py [--repeat N] [--passes P] [--first-run R] [--json FILE]
+
+Until the retirement of the numba controller kernels (issue 23) this benchmark measured them
+beside the C step, in the same run: that was the retirement's condition (the figures are in
+docs/deploy.md). The kernels are gone; a before/after comparison runs this script of an
+earlier commit (e.g. b59f734) beside this one.
 
 * per step inside a numba loop, on the 1 kHz grid of each preset (paper-table2 five-bar,
   lpjts-demo dyad, rpr-crossing 3-RPR), SingularityCTC (900, 60), estimators desired and
   dgm, readings = the reference's joints + seeded noise (1e-4 rad, 1e-3 rad/s):
-  - "C": ``pkm_step_desired`` + ``pkm_diagnostics`` + ``pkm_estimate`` called through their
-    addresses (:mod:`pkmcross.deploy.call_nb`) with the reference sample of the row;
-  - "numba, tabulated": ``controllers_nb.control_step`` on the rows the loop reads today
-    (with ``desired``: the model terms M, h tabulated beforehand, not counted);
-  - "numba, untabulated": the same kernel computing its model terms (what tabulating costs
-    per sample, or a step without a table);
-  each a median of ``--repeat`` runs of ``--passes`` passes over the grid, per step. The
-  largest relative torque difference C vs numba is printed beside (a sanity check; tests
-  hold each to numpy).
-* the whole compiled closed loop (``simulate``: plant, sensor, controller), µs per sample,
-  with the C step (``backend="c"``, called by the loop through its address) and with the numba
-  controller kernels (``backend="compiled"``): the retirement's condition;
-* first-run cost (fresh processes): compiling the numba controller kernels
-  (control_step, tabulate_terms, dgm_estimate and their model callees, through the
-  controllers' compiled backend: singular desired + dgm, classic, pd — prepared at 1 kHz,
-  one step_diag each) with an empty ``NUMBA_CACHE_DIR``, against the same four with
-  backend="c" (building the C library, five-bar model, with an empty ``PKMCROSS_C_DIR``);
-  wall and CPU (the process's and its children's: the C compiler) of each, median of
-  ``--first-run`` runs; the reference's own kernels are
-  compiled before the clock starts. The LQR is left out: its offline design steps a
-  SingularityCTC of the default backend (numba) whatever its own backend.
-* the estimators against the numpy oracle on those noisy readings (every sample, the
-  controllers' ``step`` after ``prepare``): max relative torque difference of the compiled
-  (numba) and the C backends — one DGM rule in the three (estimators.dgm_platform), readings
-  that cannot be assembled included.
+  ``pkm_step_desired`` + ``pkm_diagnostics`` + ``pkm_estimate`` called through their
+  addresses (:mod:`pkmcross.deploy.call_nb`) with the reference sample of the row; a median
+  of ``--repeat`` runs of ``--passes`` passes over the grid, per step;
+* the whole compiled closed loop (``simulate``: plant, sensor, controller), µs per sample;
+* first-run cost (fresh processes): the first steps of four controllers (singular desired +
+  dgm, classic, pd — prepared at 1 kHz, one step_diag each) with empty ``NUMBA_CACHE_DIR``
+  and ``PKMCROSS_C_DIR`` (building the C library, five-bar model); wall and CPU (the
+  process's and its children's: the C compiler), median of ``--first-run`` runs; the
+  reference's own kernels are compiled before the clock starts;
+* the C step against the numpy oracle on those noisy readings (every sample, the
+  controllers' ``step`` after ``prepare``): max relative torque difference;
 * the diagnostics the loop records, and which ``pkm_diagnostics`` / ``pkm_estimate`` give.
 """
 
@@ -52,11 +43,9 @@ import numpy as np
 
 from pkmcross import robots
 from pkmcross.control import SingularityCTC
-from pkmcross.control import controllers_nb as CK
 from pkmcross.deploy import file as F
 from pkmcross.deploy.binding import N_DIAG
 from pkmcross.deploy.call_nb import addresses, c_diagnostics, c_estimate, c_step
-from pkmcross.reference import crossing_nb as RK
 from pkmcross.simulation.loop import control_grid
 
 from bench_speed import median  # noqa: E402  (beside this script: one timing helper)
@@ -76,23 +65,6 @@ def _c_loop(fs, fd, fe, h, rows, qa, qad, t, reps, taus):
             c_diagnostics(fd, h, dg)
             c_estimate(fe, h, x, xd)
             acc += tau[0] + dg[0] + x[0]
-            for i in range(n):
-                taus[k, i] = tau[i]
-    return acc
-
-
-@nb.njit(cache=False)
-def _nb_loop(I, Fa, tab, width, use_tab, qa, qad, t, reps, taus):
-    n = qa.shape[1]
-    tau = np.empty(n)
-    dg = np.zeros(CK.diag_size(n))
-    empty = np.zeros(0)
-    acc = 0.0
-    for _ in range(reps):
-        for k in range(t.shape[0]):
-            CK.control_step(I, Fa, t[k], qa[k], qad[k], tab[k, 0:width], tab[k, width:],
-                            use_tab, tau, dg, empty)
-            acc += tau[0] + dg[0] + dg[CK.D_VEC]
             for i in range(n):
                 taus[k, i] = tau[i]
     return acc
@@ -120,29 +92,13 @@ def per_step(case, est, repeat, passes):
     crows = np.ascontiguousarray(F.table_rows(tab))
     fs, fd, fe = addresses(cc.lib.lib)
     h = cc.c._h.value
-    tau_c, tau_n = np.zeros((N, n)), np.zeros((N, n))
+    tau_c = np.zeros((N, n))
 
     def c_run(reps):
         cc.reset()
         return _c_loop(fs, fd, fe, h, crows, qa, qad, grid, reps, tau_c)
     c_run(1)
     out["C"] = median(lambda: c_run(passes), repeat) / (passes * N) * 1e6
-    k = SingularityCTC(m, ref, 900, 60, estimator=est, backend="compiled")._fast
-    rows = k.tabulate(tab, 1000.0)
-    width = RK.sample_size(k.n, k.nd)
-    plain = np.ascontiguousarray(rows[:, :width])
-    for label, r, use in (("numba, tabulated", rows, rows.shape[1] > width),
-                          ("numba, untabulated", plain, False)):
-        def n_run(reps, r=r, use=use):
-            k.reset()
-            return _nb_loop(k.I, k.F, r, width, use, qa, qad, grid, reps, tau_n)
-        n_run(1)
-        out[label] = median(lambda: n_run(passes), repeat) / (passes * N) * 1e6
-    c_run(1)
-    k.reset()
-    _nb_loop(k.I, k.F, rows, width, rows.shape[1] > width, qa, qad, grid, 1, tau_n)
-    out["max |tau_C - tau_numba| / max |tau|"] = float(np.abs(tau_c - tau_n).max()
-                                                       / np.abs(tau_n).max())
     return out
 
 
@@ -172,22 +128,22 @@ print(json.dumps({{"setup_wall_s": t1 - t0, "wall_s": t2 - t1,
 
 
 def oracle(case, est):
-    """max |τ_b − τ_numpy| / max |τ_numpy| over the grid, b = compiled, c (noisy readings)."""
+    """max |τ_c − τ_numpy| / max |τ_numpy| over the grid (noisy readings)."""
     m, ref, grid, tab, qa, qad = _noisy_case(case)
     taus = {}
-    for b in ("numpy", "compiled", "c"):
+    for b in ("numpy", "c"):
         c = SingularityCTC(m, ref, 900, 60, estimator=est, backend=b)
         c.prepare(1000.0)
         c.reset()
         taus[b] = np.array([c.step(float(grid[k]), qa[k], qad[k]) for k in range(len(grid))])
     sc = np.abs(taus["numpy"]).max()
-    return {b: float(np.abs(taus[b] - taus["numpy"]).max() / sc) for b in ("compiled", "c")}
+    return {"c": float(np.abs(taus["c"] - taus["numpy"]).max() / sc)}
 
 
 def whole_loop(case, est, repeat):
     """µs per sample of the whole compiled closed loop (KKT plant, 17-bit encoders with noise,
-    velocity by differencing: the trials' sensor, seed 3) with the C step and with the numba
-    controller kernels (each simulate() tabulates what it needs, as a run does): medians."""
+    velocity by differencing: the trials' sensor, seed 3) with the C step (each simulate()
+    tabulates what it needs, as a run does): medians."""
     from pkmcross.experiments.cases import TRIAL_SENSOR
     from pkmcross.simulation import simulate
     entry = robots.by_case(case)
@@ -195,7 +151,7 @@ def whole_loop(case, est, repeat):
     ref = entry.preset(m)
     plant = entry.plant("kkt", m)
     out = {}
-    for b in ("c", "compiled"):
+    for b in ("c",):
         c = SingularityCTC(m, ref, 900, 60, estimator=est, backend=b)
         r = simulate(plant, c, ref, sensor=TRIAL_SENSOR, rng=3)
         assert r.config["loop"] == "compiled" and r.config["backend"] == b, r.config
@@ -242,27 +198,22 @@ def main(argv=None):
         for est in ("desired", "dgm"):
             r = per_step(case, est, a.repeat, a.passes)
             out["per_step_us"][f"{case}, {est}"] = r
-            print(f"  {case:13s} {est:8s} C {r['C']:7.3f}   numba tabulated "
-                  f"{r['numba, tabulated']:7.3f}   numba untabulated {r['numba, untabulated']:7.3f}"
-                  f"   C / numba tabulated {r['C'] / r['numba, tabulated']:5.2f}"
-                  f"   max rel. dtau {r['max |tau_C - tau_numba| / max |tau|']:.1e}")
+            print(f"  {case:13s} {est:8s} C {r['C']:7.3f}")
     out["whole_loop_us"] = {}
     print(f"the whole compiled closed loop per sample [us] (plant included), medians of {a.repeat}")
     for case in ("paper-table2", "lpjts-demo", "rpr-crossing"):
         for est in ("desired", "dgm"):
             r = whole_loop(case, est, a.repeat)
             out["whole_loop_us"][f"{case}, {est}"] = r
-            print(f"  {case:13s} {est:8s} C step {r['c']:7.1f}   numba kernels "
-                  f"{r['compiled']:7.1f}   C / numba {r['c'] / r['compiled']:5.2f}")
+            print(f"  {case:13s} {est:8s} C step {r['c']:7.1f}")
     out["oracle"] = {}
     for case in ("paper-table2", "lpjts-demo", "rpr-crossing"):
         for est in ("desired", "dgm"):
             r = oracle(case, est)
             out["oracle"][f"{case}, {est}"] = r
-            print(f"  vs numpy, {case:13s} {est:8s} max rel. dtau: compiled {r['compiled']:.1e}"
-                  f"   c {r['c']:.1e}")
+            print(f"  vs numpy, {case:13s} {est:8s} max rel. dtau: c {r['c']:.1e}")
     if a.first_run:
-        out["first_run"] = {b: first_run(b, a.first_run) for b in ("compiled", "c")}
+        out["first_run"] = {b: first_run(b, a.first_run) for b in ("c",)}
         for b, r in out["first_run"].items():
             print(f"first steps of 4 controllers, empty caches, backend={b!r}: wall "
                   f"{r['wall_s']:.2f} s, CPU {r['cpu_s']:.2f} s (median of {a.first_run})")

@@ -1,6 +1,6 @@
 """Cost of the encoder-only (``dgm``) estimator's reading rule on every preset: the numpy
-estimate, the compiled controller step and the C step called from Python, in one run; and
-how often the rule's second Newton start fires.
+estimate and the C step called from Python, in one run; and how often the rule's second
+Newton start fires.
 
 Run: python benchmarks/bench_dgm.py [--repeat N] [--stride K] [--json FILE] [CASE ...]
 
@@ -9,11 +9,11 @@ are the reference's joints plus seeded noise (1e-4 rad or m, 1e-3 per s on the v
 * numpy: ``DGMEstimator.estimate`` on every ``--stride``-th sample (the estimator fed the
   reference's state as its prediction source), ms per call, with the Newton solves per
   sample counted (1 platform + 1 passive when no second start fires);
-* compiled and C: ``SingularityCTC(..., estimator="dgm", backend=b).step`` after
-  ``prepare(1000)``, µs per step, the median of ``--repeat`` passes over all the samples
-  (the C one includes the binding's call from Python; ``benchmarks/bench_c.py`` times
-  ``pkm_step`` from C).
-A backend a robot lacks is reported as such (the 3-RRR has no hand-written numba kernels).
+* C: ``SingularityCTC(..., estimator="dgm", backend="c").step`` after ``prepare(1000)``,
+  µs per step, the median of ``--repeat`` passes over all the samples (the binding's call
+  from Python included; ``benchmarks/bench_c.py`` times ``pkm_step`` from C). The numba
+  controller kernels this benchmark also timed until issue 23 retired them are gone (the
+  compiled step is the C one).
 """
 
 from __future__ import annotations
@@ -94,7 +94,7 @@ def main(argv=None):
         m, ref, ts, states, qa, qad = readings(case)
         ms, solves = numpy_estimate(m, ts, states, qa, qad, a.stride)
         row = {"numpy_ms": ms, "newton_solves_per_sample": solves}
-        for b in ("compiled", "c"):
+        for b in ("c",):
             try:
                 row[f"{b}_us"] = step_us(m, ref, ts, qa, qad, b, a.repeat)
             except InputError as e:
@@ -103,7 +103,7 @@ def main(argv=None):
         out["cases"][case] = row
         fmt = lambda v: "–" if v is None else f"{v:.1f} µs"  # noqa: E731
         print(f"{case:14s} numpy {ms:6.2f} ms ({solves:.2f} solves/sample) | "
-              f"compiled {fmt(row['compiled_us'])} | C from Python {fmt(row['c_us'])}",
+              f"C from Python {fmt(row['c_us'])}",
               flush=True)
     if a.json:
         with open(a.json, "w") as f:

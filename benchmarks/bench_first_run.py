@@ -12,7 +12,7 @@ compilation of every kernel, for the four declared robots (one at a time, then i
 and the same again with both caches warm.
 
 Each run gets a new, empty ``NUMBA_CACHE_DIR`` (numba then neither reads nor writes the
-cache beside the sources) and a new output directory; the command is the README's main job
+cache beside the sources) and a new, empty ``PKMCROSS_C_DIR`` (the C library built again) and a new output directory; the command is the README's main job
 (``pkmcross reproduce --out DIR``, the GIF included).
 """
 
@@ -30,7 +30,9 @@ import time
 
 
 def run(cache_dir, out_dir, prepare=True):
-    env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir, MPLBACKEND="Agg")
+    # an empty numba cache and an empty C library cache (the controllers' compiled step)
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir, MPLBACKEND="Agg",
+               PKMCROSS_C_DIR=os.path.join(cache_dir, "c"))
     if not prepare:
         env["PKMCROSS_NO_PREPARE"] = "1"
     before = resource.getrusage(resource.RUSAGE_CHILDREN)

@@ -19,8 +19,8 @@ Columns: crossings that succeeded; peak |τ|; largest torque step within ±50 ms
 crossing; peak and RMS joint errors (rad for the five-bar, m for the 3-RPR); final platform
 position error; RMS torque increment per period (noise in the command); trials give the
 median and [min, max]. Step time: median over the 1,401 (1,601) grid samples of one call
-with perturbed readings, the real-time case (LQR: the numpy lean path; CTCs: the compiled
-backend with the model tabulated on the grid). Offline: the LQR's table build.
+with perturbed readings, the real-time case (LQR: the numpy lean path; CTCs: the C step
+with the reference tabulated on the grid). Offline: the LQR's table build.
 """
 
 from __future__ import annotations
@@ -108,7 +108,7 @@ def _row(res):
 
 def step_time_us(ctrl, table, rng):
     """Median µs of one step on the grid with readings 1e-3 rad / 1e-2 rad/s off."""
-    if ctrl.backend == "compiled":
+    if ctrl._fast is not None:
         ctrl._fast.tabulate(table, RATE)
     ctrl.reset()
     qa = table.qa + rng.normal(size=table.qa.shape) * 1e-3

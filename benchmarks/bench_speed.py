@@ -15,13 +15,14 @@ the dyad (lpjts-demo) and the 3-RPR (rpr-crossing); ratios hand-written / genera
 
 Each figure is the median over ``--repeat`` repetitions; a step time is the mean over the
 1,401 Table 2 samples of one repetition, through the public ``ctrl.step(t, qa, qa_dot)``.
-"on the grid" is a step at a control instant after ``ctrl.prepare(1000.0)`` (the
-real-time case: the reference sample, and M and h for the desired estimator, come from the
-table); "on the grid, not prepared" is the same instants without ``prepare`` (the reference
-sampled and the whole model evaluated at each step); "off the grid" the same at instants
-between control samples. "control step inside the compiled loop" is the kernel the compiled
-simulation loop calls, timed on its own (internal interface: no public API runs it without
-a plant). The compiled kernels are compiled (or loaded from the cache) before any timing.
+The compiled controller step is the C library's (``backend="compiled"`` = ``"c"``). "on the
+grid" is a step at a control instant after ``ctrl.prepare(1000.0)`` (the real-time case: the
+reference sample comes from the C table); "on the grid, not prepared" is the same instants
+without ``prepare`` (the reference sampled in Python and passed at each step); "off the grid"
+the same at instants between control samples. "control step inside the compiled loop" is the
+C step as the compiled simulation loop calls it (through its address, with the reference
+row), timed on its own. The kernels and the C library are compiled (or loaded from their
+caches) before any timing.
 """
 
 from __future__ import annotations
@@ -37,10 +38,11 @@ import numpy as np
 
 from pkmcross import FiveBar
 from pkmcross.control import ClassicalCTC, PDFriction, SingularityCTC
-from pkmcross.control import controllers_nb as CK
 from pkmcross.experiments.cases import ExperimentConfig, run_trials
 from pkmcross.plants import KKTFiveBar, PinocchioFiveBar
-from pkmcross.reference import crossing_nb as RK
+from pkmcross.deploy import file as DF
+from pkmcross.deploy.binding import N_DIAG
+from pkmcross.deploy.call_nb import addresses, c_diagnostics, c_step
 from pkmcross.reference import paper_table2
 from pkmcross.simulation import SensorModel, simulate
 from pkmcross.simulation.loop import control_grid
@@ -56,17 +58,17 @@ def median(fn, repeat):
 
 
 @nb.njit(cache=False)
-def _steps_in_loop(I, F, tab, width, use_tab, qa, qad, t, reps):
+def _steps_in_loop(fs, fd, h, rows, qa, qad, t, reps):
+    """The C step (pkm_step_desired + pkm_diagnostics) as the compiled loop calls it."""
     n = qa.shape[1]
     tau = np.empty(n)
-    dg = np.zeros(CK.diag_size(n))
-    empty = np.zeros(0)
+    dg = np.zeros(N_DIAG)
     acc = 0.0
     for _ in range(reps):
         for k in range(t.shape[0]):
-            CK.control_step(I, F, t[k], qa[k], qad[k], tab[k, 0:width], tab[k, width:], use_tab,
-                            tau, dg, empty)
-            acc += tau[0]
+            c_step(fs, h, t[k], qa[k], qad[k], rows[k], tau)
+            c_diagnostics(fd, h, dg)
+            acc += tau[0] + dg[0]
     return acc
 
 
@@ -216,14 +218,13 @@ def main(argv=None):
     rows["SingularityLQR.step, desired [us], compiled, on the grid"] = per_step(lq_c, grid, True)
     rows["SingularityLQR offline tables, paper round trip [s]"] = median(
         lambda: SingularityLQR(robot, ref, backend="numpy", table=tab), max(1, args.repeat // 3))
+    crows = np.ascontiguousarray(DF.table_rows(tab))
     for est in ("desired", "dgm"):
-        c = SingularityCTC(robot, ref, 900, 60, estimator=est)
-        rows_t = c._fast.tabulate(tab, 1000.0)
-        width = RK.sample_size(2, 2)
-        use_tab = rows_t.shape[1] > width
-        _steps_in_loop(c._fast.I, c._fast.F, rows_t, width, use_tab, qa, qad, grid, 1)
-        sec = median(lambda: _steps_in_loop(c._fast.I, c._fast.F, rows_t, width, use_tab, qa,
-                                            qad, grid, 10), args.repeat)
+        cc = SingularityCTC(robot, ref, 900, 60, estimator=est)._fast
+        fs, fd, _ = addresses(cc.lib.lib)
+        h = cc.c._h.value
+        _steps_in_loop(fs, fd, h, crows, qa, qad, grid, 1)
+        sec = median(lambda: _steps_in_loop(fs, fd, h, crows, qa, qad, grid, 10), args.repeat)
         rows[f"control step inside the compiled loop, {est} [us]"] = sec / (10 * len(grid)) * 1e6
 
     if not args.steps_only:

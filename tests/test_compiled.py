@@ -1,6 +1,7 @@
 """The compiled twins held to the numpy path (issue 9): the small linear algebra, the
-mechanism kernels, every controller over both estimators and four state sets, the KKT
-plants against Pinocchio, the compiled loop against the interpreted one, batches.
+mechanism kernels, every controller's compiled step (the C library's, since the numba
+controller kernels were retired) over both estimators and five state sets, the KKT plants
+against Pinocchio, the compiled loop against the interpreted one, batches.
 
 Tolerances: the kernels perform the same operations as the numpy path in a different
 order (partial-pivot LU, Jacobi SVD against LAPACK), so results differ by rounding
@@ -405,9 +406,8 @@ def test_compiled_controllers_equal_numpy(states, estimator, kernels):
 
 
 def test_tabulated_grid_path_equals_numpy(kernels):
-    """With the desired estimator, steps on the tabulated control grid use M, h tabulated
-    along the reference (valid: they depend on time only); they equal the numpy path, and
-    steps off the grid are computed in full and equal it too."""
+    """Steps on the prepared control grid read the C table's reference row; they equal the
+    numpy path, and steps off the grid (their sample passed) equal it too."""
     a = SingularityCTC(ROBOT, _ref(), 900, 60, backend="numpy")
     b = SingularityCTC(ROBOT, _ref(), 900, 60, backend="compiled")
     grid = control_grid(_ref(), 1000.0)
@@ -418,28 +418,6 @@ def test_tabulated_grid_path_equals_numpy(kernels):
         qa, qad = q + rng.normal(size=2) * 1e-3, qd + rng.normal(size=2) * 1e-2
         ta, tb = a.step(t, qa, qad), b.step(t, qa, qad)
         assert_close(tb, ta, rtol=0, atol=CTRL_RTOL * max(1, np.abs(ta).max()))
-
-
-def test_tabulated_terms_are_shared_only_between_identical_controllers(kernels):
-    """The model terms along a table are computed once per (table, rate, configuration):
-    a second identical controller gets the same rows; another ε, or another table, does
-    not, and each still equals the numpy controller on the grid."""
-    grid = control_grid(_ref(), 1000.0)
-    tab = _ref().tabulate(grid)
-    r1 = SingularityCTC(ROBOT, _ref(), 900, 60)._fast.tabulate(tab, 1000.0)
-    r2 = SingularityCTC(ROBOT, _ref(), 900, 60)._fast.tabulate(tab, 1000.0)
-    c3 = SingularityCTC(ROBOT, _ref(), 900, 60, eps=0.05, eps_s=0.05)
-    r3 = c3._fast.tabulate(tab, 1000.0)
-    r4 = SingularityCTC(ROBOT, _ref(), 900, 60)._fast.tabulate(_ref().tabulate(grid), 1000.0)
-    assert r2 is r1 and r3 is not r1 and r4 is not r1
-    np.testing.assert_array_equal(r4, r1)
-    assert np.abs(r3 - r1).max() > 1e-3              # σ differs between ε = 0.1 and 0.05
-    a = SingularityCTC(ROBOT, _ref(), 900, 60, eps=0.05, eps_s=0.05, backend="numpy")
-    for k in range(0, grid.size, 50):
-        q, qd, _ = _ref().joint(grid[k])
-        t = float(grid[k])
-        assert_close(c3.step(t, q + 1e-3, qd), a.step(t, q + 1e-3, qd), rtol=0,
-                                   atol=CTRL_RTOL * max(1, np.abs(a.step(t, q + 1e-3, qd)).max()))
 
 
 def test_reference_tabulation_kernel_equals_generic(kernels):

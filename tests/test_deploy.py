@@ -637,10 +637,25 @@ def test_ctypes_and_cffi_bindings_give_the_same_steps(lib):
 
 
 def test_no_compiler_is_said_clearly(monkeypatch):
+    """No C compiler: find_compiler says what to install; a controller asked for the compiled
+    step refuses with that message, and the default falls back to numpy, said once in a
+    RuntimeWarning (and runs: the numpy torques)."""
+    import pkmcross.control.compiled as CC
     monkeypatch.delenv("CC", raising=False)
     monkeypatch.setattr(B.shutil, "which", lambda name: None)
     with pytest.raises(B.CompilerMissing, match="C99 compiler"):
         B.find_compiler()
+    entry, m, ref, t, tab = case("paper-table2")
+    for b in ("c", "compiled"):
+        with pytest.raises(B.CompilerMissing, match="C99 compiler"):
+            make("singular", m, ref, b)
+    monkeypatch.setattr(CC, "_warned", [])
+    with pytest.warns(RuntimeWarning, match="C99 compiler.*run on numpy"):
+        ctrl = make("singular", m, ref, None)
+    assert ctrl.backend == "numpy" and ctrl._fast is None
+    q, qd, _ = ref.joint(0.3)
+    np.testing.assert_array_equal(ctrl.step(0.3, q, qd),
+                                  make("singular", m, ref, "numpy").step(0.3, q, qd))
 
 
 # ------------------------------------------------------------------ export, make, malloc
@@ -763,10 +778,9 @@ def test_cli_refuses_bad_flags_before_writing(tmp_path):
 def test_the_compiled_loop_runs_the_c_step(lib, kernels, preset, est):
     """simulate() with a backend="c" controller and a compiled plant runs the compiled loop,
     which calls the C step through its address (it used to fail there): the same run as the
-    interpreted loop with the same C step (every record, to 1e-12), and, on the five-bar and
-    the dyad, as the numba controller kernels' compiled loop (1e-9 relative; measured
-    7.5e-14 and 5.0e-16 — the 3-RPR's exactly singular sample at 0.4 s, 1/κ = 6.6e-12, lets
-    the closed loops drift apart by 2.4e-7 there, so it is held to its interpreted twin only)."""
+    interpreted loop with the same C step (every record, to 1e-12); ``backend="compiled"``
+    and the default run the same step. (The compiled loop against the interpreted loop with
+    the numpy controller: tests/test_compiled.py::test_compiled_loop_equals_python_loop.)"""
     from pkmcross.experiments.cases import TRIAL_SENSOR
     from pkmcross.simulation import simulate
     entry, m, ref, t, tab = case(preset)
@@ -782,12 +796,13 @@ def test_the_compiled_loop_runs_the_c_step(lib, kernels, preset, est):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * max(np.abs(b).max(), 1e-300),
                                    err_msg=name)
     np.testing.assert_array_equal(rc.ctrl_flags, rp.ctrl_flags)
-    if preset != "rpr-crossing":
-        rn = simulate(plant, make("singular", m, ref, "compiled", estimator=est), ref,
+    # backend="compiled" and the default are the same C step (the numba controller kernels
+    # were retired): the same run, bit for bit
+    for b in ("compiled", None):
+        rn = simulate(plant, make("singular", m, ref, b, estimator=est), ref,
                       sensor=TRIAL_SENSOR, rng=3)
-        assert rn.config["backend"] == "compiled"
-        rel = np.abs(rc.tau_cmd - rn.tau_cmd).max() / np.abs(rn.tau_cmd).max()
-        assert rel < 1e-9, rel
+        assert rn.config["backend"] == "c"
+        np.testing.assert_array_equal(rn.tau_cmd, rc.tau_cmd)
         np.testing.assert_array_equal(rc.ctrl_flags, rn.ctrl_flags)
 
 

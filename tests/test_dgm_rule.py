@@ -1,8 +1,8 @@
 """The DGM rule for a reading (control/estimators.py: dgm_platform, dgm_passive), its second
 start and the fold criterion that decides when a second start is needed.
 
-* One rule: the constants of the numpy rule, its numba twin and the C library are the same
-  numbers (three files; a drift would make the implementations disagree only near a fold).
+* One rule: the constants of the numpy rule and of the C library are the same numbers (two
+  files; a drift would make the implementations disagree only near a fold).
 * Near a fold (pairs of DGM branches a few mm apart at perturbed type 2 readings of the 3-RPR
   and the 3-RRR), the rule with the fold criterion returns exactly what the rule that starts a
   second time whenever the root is more than DGM_MIRROR_TOL away returns; and the second start
@@ -23,7 +23,6 @@ import pytest
 
 from pkmcross import robots
 from pkmcross.control import estimators as E
-from pkmcross.control import estimators_nb as EN
 
 C_SOURCE = Path(E.__file__).resolve().parents[1] / "deploy" / "c" / "pkm_control.c"
 
@@ -35,13 +34,10 @@ def _c_define(name):
     return float(eval(m.group(1), {}))          # numbers and products of numbers only
 
 
-def test_the_three_implementations_share_the_rule_s_constants():
-    pairs = {"DGM_ITERS": EN._ITERS, "DGM_HALVINGS": EN._HALVINGS, "DGM_ROOT_TOL": EN._ROOT_TOL,
-             "DGM_MIRROR_TOL": EN._MIRROR_TOL, "DGM_PROJ_X": EN._PROJ_X,
-             "DGM_FOLD_RADIUS": EN._FOLD_RADIUS, "DGM_FLOOR": EN._FLOOR}
-    for name, nb in pairs.items():
-        assert getattr(E, name) == nb == _c_define(name), name
-    assert E.DGM_ACCEPT_TOL == EN._ACCEPT_TOL and E._FD_STEP == EN._FD
+def test_the_two_implementations_share_the_rule_s_constants():
+    for name in ("DGM_ITERS", "DGM_HALVINGS", "DGM_ROOT_TOL", "DGM_MIRROR_TOL", "DGM_PROJ_X",
+                 "DGM_FOLD_RADIUS", "DGM_FLOOR", "DGM_ACCEPT_TOL"):
+        assert getattr(E, name) == _c_define(name), name
 
 
 def _fold_pairs(m, ref, rng, n_pairs):

@@ -261,14 +261,14 @@ def _ref_joints(ref, t):
     return np.concatenate([s.qa, s.qa_dot])
 
 
-@pytest.mark.parametrize("backend", ["numpy", "compiled"])
+@pytest.mark.parametrize("backend", ["numpy", "c"])
 def test_off_grid_step_holds_the_preceding_samples_gain(lqr, ref, backend):
     """A step between two control instants holds the gain K_c,k and feedforward ū_k of the
     sample before it (zero-order hold) and takes the error to the reference at t:
     τ(t) = τ(t_k) + K_c,k (z*(t) − z*(t_k)) for the same reading, with z* from
     ``ref.sample`` (not the controller's tables). At zero tracking error τ(t) = ū_k.
     Before the start and after the last sample the end samples are held."""
-    c = lqr if backend == "compiled" else SingularityLQR(ROBOT, ref, rate_hz=RATE,
+    c = lqr if backend == "c" else SingularityLQR(ROBOT, ref, rate_hz=RATE,
                                                           backend="numpy", table=lqr.table)
     assert c.backend == backend
     u, Kc, _ = c.actuated_law()
@@ -343,25 +343,27 @@ def test_three_rpr_crosses(kernels):
 
 
 def test_compiled_twin_and_loop_match_the_numpy_law(lqr, ref):
-    """backend="compiled" (the default with the desired estimator) reads the same tables as
-    the numpy law: steps agree to 1e-12 at random readings; the compiled closed loop on the
-    compiled KKT five-bar gives the interpreted loop's record with the numpy controller
+    """The C step (the default with the desired estimator; "compiled" names it too) reads the
+    same tables as the numpy law: steps agree to 1e-10 relative at random readings (measured
+    7e-12: the C step's arithmetic in another order; y, from the same tables, to 1e-12); the
+    compiled closed loop on the compiled KKT five-bar gives the interpreted loop's record with the numpy controller
     (same seed, encoder noise) to 1e-9 rad. Both loops step the compiled plant: what is
     compared is the law and the loop (the numpy plant's stepping against the compiled one
     is test_compiled's test_compiled_plant_stepping_equals_numpy_plant; here it cost 90 %
     of the test, 56 000 interpreted KKT solves)."""
     from pkmcross.simulation import SensorModel
     slow = SingularityLQR(ROBOT, ref, rate_hz=RATE, backend="numpy", table=lqr.table)
-    assert lqr.backend == "compiled" and slow.backend == "numpy"
+    assert lqr.backend == "c" and slow.backend == "numpy"
     rng = np.random.default_rng(5)
     for k in rng.integers(0, lqr.N, 40):
         t = float(lqr.times()[k])
         z = lqr.gains(k)[3]
         qa, w = z[:2] + rng.normal(size=2) * 2e-3, z[6:8] + rng.normal(size=2) * 2e-2
-        np.testing.assert_allclose(lqr.step(t, qa, w), slow.step(t, qa, w), rtol=0, atol=1e-12)
+        tol = 1e-10 * max(1.0, np.abs(slow.step(t, qa, w)).max())     # the C step's (1e-10)
+        np.testing.assert_allclose(lqr.step(t, qa, w), slow.step(t, qa, w), rtol=0, atol=tol)
         (ta, da), (tb, db) = lqr.step_diag(t, qa, w), slow.step_diag(t, qa, w)
-        np.testing.assert_allclose(ta, tb, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(da.u, db.u, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(ta, tb, rtol=0, atol=tol)
+        np.testing.assert_allclose(da.u, db.u, rtol=0, atol=tol)
         np.testing.assert_allclose(da.y, db.y, rtol=0, atol=1e-12)
         assert da.branch == db.branch == "lqr" and da.inv_kappa_A == db.inv_kappa_A
     sensor = SensorModel(counts_per_rev=2**17, noise_std=2e-5, velocity="difference")
@@ -370,4 +372,8 @@ def test_compiled_twin_and_loop_match_the_numpy_law(lqr, ref):
     assert a.config["loop"] == "compiled" and b.config["loop"] == "python"
     np.testing.assert_allclose(a.qa, b.qa, rtol=0, atol=1e-9)
     np.testing.assert_allclose(a.tau, b.tau, rtol=0, atol=1e-6)
+    # the record's diagnostics: the C step's 1/κ(A W⁻¹) at z*_k is the table's
+    np.testing.assert_allclose(a.inv_kappa_A, b.inv_kappa_A, rtol=0, atol=1e-9)
+    for f in ("sigma", "sigma_s", "sigma_p", "sigma_sp", "inv_kappa_Jd"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
     assert a.metrics["all_crossings_succeeded"] and b.metrics["all_crossings_succeeded"]

@@ -36,7 +36,7 @@ TYPE, VALUE = InputTypeError, InputError
     (dict(torque_limit=-1.0), VALUE, r"torque_limit must be > 0"),
     (dict(torque_limit="5"), TYPE, r"torque_limit must be an array of real numbers"),
     (dict(estimator=None), VALUE, r"estimator must be 'desired', 'dgm' or an estimator object"),
-    (dict(backend="gpu"), VALUE, r"backend must be 'numpy', 'compiled' or None"),
+    (dict(backend="gpu"), VALUE, r"backend must be 'numpy', 'compiled', 'c' or None"),
     (dict(on_bad_input="ignore"), VALUE, r"on_bad_input must be 'raise' or 'hold'"),
 ])
 def test_controller_construction_names_the_bad_parameter(kwargs, kind, match):

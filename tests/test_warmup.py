@@ -13,18 +13,16 @@ import sys
 
 import pytest
 
-from pkmcross.control import controllers_nb as CK
+from pkmcross.model import forward_nb as PK
 from pkmcross.model import idm_nb as IK
 from pkmcross.observer import observer_nb as OK
+from pkmcross.reference import crossing_nb as RK
 from pkmcross.simulation import loop_nb as SK
 
-#: the kernels the two-process preparation calls directly or relies on being shared
-SHARED = {"control_step": CK.control_step, "lqr_step": CK.lqr_step,
-          "model_terms": CK.model_terms, "dgm_estimate": CK.dgm_estimate,
-          "joint_space_type2": IK.joint_space_type2,
-          "joint_space_lpjts": IK.joint_space_lpjts,
-          "joint_space_lpjts_lambda": IK.joint_space_lpjts_lambda,
-          "tabulate_terms": CK.tabulate_terms, "run_loop": SK.run_loop,
+#: the kernels the two-process preparation calls directly or relies on being shared (the
+#: controllers' step is the C library's: no numba kernel of its own)
+SHARED = {"run_loop": SK.run_loop, "rk4": PK.rk4, "sample_rows": RK.sample_rows,
+          "joint_space_classical": IK.joint_space_classical,
           "observer _predict": OK._predict, "observer _fit": OK._fit}
 
 
@@ -39,9 +37,9 @@ def signatures(dispatcher):
 
 def test_each_shared_kernel_is_compiled_once(kernels):
     """After the suite's warm-up (every mechanism, controller, loop and the observer): one
-    signature each. Before issue 20, ``control_step`` and ``lqr_step`` had two (tabulation
-    passed ``use_tab`` as the constant False, a literal type: 19 s more of a first run), and
-    the observer's ``_predict`` two."""
+    signature each. Before issue 20, the retired controller kernels ``control_step`` and
+    ``lqr_step`` had two (tabulation passed ``use_tab`` as the constant False, a literal
+    type: 19 s more of a first run), and the observer's ``_predict`` two."""
     counts = {name: len(signatures(d)) for name, d in SHARED.items()}
     assert all(c == 1 for c in counts.values()), counts
 

@@ -32,7 +32,6 @@ MOVED = {
     "mechanisms.three_rpr": "model.robots.three_rpr.model",
     "mechanisms.kernels.three_rpr": "model.robots.three_rpr.model_nb",
     "control.idm": "model.idm",
-    "control.kernels": "control.controllers_nb",
     "workspace": "model.workspace",
     "trajectory": "reference",
     "trajectory.base": "reference.base",

@@ -15,18 +15,17 @@ called without it, the controller samples its reference itself. Diagnostics are 
 (:meth:`~JointController.step_diag`), never read back from the controller.
 
 Every controller has two backends with the same constructor arguments and the same
-results: ``"numpy"`` (the readable path, one function per equation, the oracle) and
-``"compiled"`` (numba kernels of :mod:`pkmcross.control.compiled`, for the mechanisms that
-provide kernels). The default is ``"compiled"`` where available. ``backend="c"`` runs the
-step in the C library of :mod:`pkmcross.deploy` (compiled with the system C compiler at
-first use; the laws singular, classic and pd, the estimators desired and dgm).
+results: ``"numpy"`` (the readable path, one function per equation, the oracle) and the
+compiled step, ``"c"`` (also spelt ``"compiled"``): the C library of :mod:`pkmcross.deploy`,
+compiled with the system C compiler at first use, for the robots of the registry (the laws
+singular, classic, pd and the LQR's online step; the estimators desired and dgm). The
+default is the C step where it can run (:func:`pkmcross.control.compiled.choose_backend`).
 
 A real-time loop calls :meth:`JointController.prepare` once with its rate (and its start
-time): the compiled backend then tabulates the reference on that grid (and, for
-:class:`SingularityCTC` with the ``desired`` estimator, the model terms M, h, which depend
-on time only), so a ``step`` at t0 + k/rate_hz reads one row instead of sampling the
-reference and evaluating the model. A step at any other time is computed in full, as
-without ``prepare``; the torques are the same either way (to 1e-10 relative).
+time): the C step then loads the reference sampled on that grid, so a ``step`` at
+t0 + k/rate_hz reads its row instead of sampling the reference in Python. A step at any
+other time passes its own sample, as without ``prepare``; the torques are the same either
+way (to 1e-10 relative).
 """
 
 from __future__ import annotations
@@ -121,13 +120,11 @@ class JointController:
         self.torque_limit = _torque_limit(torque_limit, self.n)
         self._W = np.asarray(mechanism.x_weights, float)
         self._weighted = not np.all(self._W == 1.0)
-        if backend == "c":          # the C library (pkmcross.deploy), built on first use
-            self.backend = "c"
-            self._fast = CStep(self, Diagnostics, (FLAG_HELD, FLAG_ESTIMATE_PROJECTED,
-                                                   FLAG_TORQUE_LIMIT))
-        else:
-            self.backend = compiled.choose_backend(self, backend)
-            self._fast = compiled.make_impl(self) if self.backend == "compiled" else None
+        # the compiled step is the C library's (pkmcross.deploy), built on first use
+        self.backend = compiled.choose_backend(self, backend)
+        self._fast = (CStep(self, Diagnostics, (FLAG_HELD, FLAG_ESTIMATE_PROJECTED,
+                                                FLAG_TORQUE_LIMIT))
+                      if self.backend == "c" else None)
         self.reset()
 
     @property
@@ -149,12 +146,11 @@ class JointController:
 
         ``rate_hz`` > 0 Hz; ``t0`` the first control instant (default the reference's
         start); ``t_end`` ≥ t0 the last one (default the reference's end). With the
-        ``"compiled"`` backend the reference is sampled once on that grid and, for
-        :class:`SingularityCTC` with the ``desired`` estimator, M and h along it: a
+        C backend (``"c"``, ``"compiled"``) the reference is sampled once on that grid: a
         :meth:`step` on the grid (within 1e-6 of a period, without ``desired``) then reads
-        its row. A step at any other time, or with ``desired``, is computed in full, as
-        before; the torques are the same (to 1e-10 relative to max(1, |τ|), the
-        tolerance the compiled backend is held to). The ``"numpy"`` backend checks the
+        its row. A step at any other time, or with ``desired``, passes its own sample; the
+        torques are the same (to 1e-10 relative to max(1, |τ|), the tolerance the C
+        backend is held to). The ``"numpy"`` backend checks the
         arguments and tabulates nothing (it stays the readable oracle). A later call, or a
         :func:`~pkmcross.simulation.simulate` run (which tabulates its own grid), replaces
         the table; :meth:`reset` keeps it. A reference without ``tabulate`` is not
@@ -292,8 +288,9 @@ class SingularityCTC(JointController):
     on_bad_input : ``"raise"`` or ``"hold"`` (see :meth:`step`).
     torque_limit : optional actuator limit (scalar or (n,)), applied by the controller
         itself and flagged (FLAG_TORQUE_LIMIT) when it clips.
-    backend : ``"numpy"``, ``"compiled"``, ``"c"`` (the C library) or None (compiled where
-        the model has kernels).
+    backend : ``"numpy"``, ``"c"`` (the C library's step; ``"compiled"`` is the same) or
+        None (the C step where it can run, see
+        :func:`~pkmcross.control.compiled.choose_backend`).
 
     Real time: ``ctrl.prepare(rate_hz, t0=...)`` once, then ``ctrl.step(t, qa, qa_dot)`` at
     t = t0 + k/rate_hz reads the reference sample and, with the ``desired`` estimator, M

@@ -30,6 +30,8 @@ import numpy as np
 
 from pkmcross.core.deprecation import renamed_kwargs
 from pkmcross.core.errors import InputError
+from pkmcross.model.declaration import Robot
+from pkmcross.model.declared import DeclaredMechanism
 from pkmcross.model.idm import sigma_blend
 from pkmcross.model.mechanism import Mechanism, State, inv_cond, kernel_direction
 
@@ -183,8 +185,8 @@ class DGMEstimator:
         return State(qa, qd, x, np.asarray(qa_dot, float), qdd, xd)
 
 
-# ---- the DGM rule for a reading (one rule: mirrored in control/estimators_nb.py and in the C
-# library, src/pkmcross/deploy/c/pkm_control.c, estimate_dgm) ------------------------------
+# ---- the DGM rule for a reading (one rule: mirrored in the C library,
+# src/pkmcross/deploy/c/pkm_control.c, estimate_dgm) ----------------------------------------
 #: iteration bounds of the rule's Newton solves and projection (a step's worst case stays
 #: bounded) and the halvings of a damped Newton step
 DGM_ITERS, DGM_HALVINGS = 60, 12
@@ -233,6 +235,34 @@ def _angle_mask(m) -> np.ndarray:
 def _wrap_near(x, ref, mask):
     """x with its angles moved by whole turns to within π of ref."""
     return np.where(mask, x - 2 * np.pi * np.floor((x - ref + np.pi) / (2 * np.pi)), x)
+
+
+#: the rule's mechanisms (see _rule_model): id(mechanism) -> (mechanism, its declared twin)
+_TWINS: dict = {}
+_TWINS_MAX = 64
+
+
+def _rule_model(m):
+    """The mechanism whose closures (h, h_a) and first-order matrices (A, J_d) the DGM rule
+    uses: a hand-written robot's declared twin (its declaration at its values: the very
+    functions the C library is generated from), else ``m`` itself. The closures' zero set is
+    the robot's either way; their parametrisation is not (the five-bar's hand-written h is
+    |r| − l, the declared one quadratic), and the rule's iterations — which root a Newton
+    start reaches, where a projection lands — follow the parametrisation: with one h the
+    numpy rule and the C one land on the same point."""
+    if isinstance(m, DeclaredMechanism):
+        return m
+    hit = _TWINS.get(id(m))
+    if hit is not None and hit[0] is m:
+        return hit[1]
+    robot = getattr(type(m), "declaration", None)
+    twin = m
+    if isinstance(robot, Robot) and hasattr(m, "declared_values"):
+        twin = DeclaredMechanism(robot, m.declared_values())
+    if len(_TWINS) >= _TWINS_MAX:
+        _TWINS.pop(next(iter(_TWINS)))
+    _TWINS[id(m)] = (m, twin)
+    return twin
 
 
 class _Closures:
@@ -439,9 +469,10 @@ def dgm_platform(mechanism, qa, pred):
        flag FLAG_ESTIMATE_PROJECTED: the estimate stays on the prediction's side, never on
        another assembly mode reached by a far jump.
     3. Neither converges: the prediction with qa as read, flagged."""
+    mask = _angle_mask(mechanism)
+    mechanism = _rule_model(mechanism)
     c = _Closures(mechanism)
     qa, pred = np.asarray(qa, float), np.asarray(pred, float)
-    mask = _angle_mask(mechanism)
     qd0 = np.zeros(mechanism.n_d)
     x, ok = _nearest_root(lambda v: c.h(v, qa), pred, c.W, mask,
                           lambda v: mechanism.first_order(v, qa, qd0)[0] / c.W)
@@ -460,6 +491,7 @@ def dgm_passive(mechanism, x, qa, pred_d):
     pred_d = np.asarray(pred_d, float)
     if mechanism.n_d == 0:
         return pred_d.copy(), 0
+    mechanism = _rule_model(mechanism)
     qd, ok = _nearest_root(lambda v: np.asarray(mechanism.closures(x, qa, v)[1], float),
                            pred_d, np.ones(mechanism.n_d), np.zeros(mechanism.n_d, bool),
                            lambda v: mechanism.first_order(x, qa, v)[4])

@@ -106,7 +106,7 @@ import warnings
 
 import numpy as np
 
-from pkmcross.control.compiled import CompiledLQR
+from pkmcross.control.compiled import choose_backend
 from pkmcross.control.controllers import JointController, SingularityCTC, gain_matrix
 from pkmcross.control.diagnostics import (FLAG_ESTIMATE_PROJECTED, FLAG_HELD, FLAG_TORQUE_LIMIT,
                                           Diagnostics)
@@ -258,10 +258,9 @@ class SingularityLQR(JointController):
 
     Real time: the online tables exist from construction on, so every step on the grid
     already costs one row; :meth:`prepare` only checks its arguments.
-    backend : ``"numpy"``, ``"compiled"``, ``"c"`` or None (compiled with the ``desired``
-        estimator: :class:`~pkmcross.control.compiled.CompiledLQR` reads the same tables; the
-        ``dgm`` estimator runs in numpy). ``"c"``: the C library's online step
-        (:class:`~pkmcross.deploy.backend.CStep`) on the same tables, either estimator.
+    backend : ``"numpy"``, ``"c"`` (``"compiled"`` is the same) or None (the C step where
+        it can run): the C library's online step (:class:`~pkmcross.deploy.backend.CStep`)
+        on the same tables, either estimator.
 
     Raises
     ------
@@ -304,22 +303,16 @@ class SingularityLQR(JointController):
         self.nd = nd
         self.mq = mq = 2 * n + nd
         self.m = 2 * mq
-        if backend not in (None, "numpy", "compiled", "c"):
-            raise InputError(f"backend must be 'numpy', 'compiled', 'c' or None, got "
-                             f"{backend!r}")
+        # None: the C step with the desired estimator (the dgm estimator's LQR stays on
+        # numpy unless asked: its diagnostics' y needs the estimated passive joints)
         can = isinstance(self.estimator, DesiredEstimator)
-        if backend == "compiled" and not can:
-            raise InputError("backend='compiled' of the LQR needs estimator='desired' (its DGM "
-                            "estimator runs in numpy); use backend='numpy'")
-        # the offline design's SingularityCTC steps in C too with backend="c" (the C library
-        # is then all the design needs: no numba controller kernel is compiled for it)
-        self._design_backend = "c" if backend == "c" else None
+        chosen = choose_backend(self, backend if backend is not None or can else "numpy")
+        # the offline design's SingularityCTC steps on the same backend
+        self._design_backend = chosen
         self._build(table, horizon, position_errors, rate_errors, torque_scale, Q, R, terminal)
-        if backend == "c":          # the C library's online step (pkmcross.deploy)
+        if chosen == "c":          # the C library's online step (pkmcross.deploy)
             self._fast, self.backend = CStep(self, Diagnostics, (
                 FLAG_HELD, FLAG_ESTIMATE_PROJECTED, FLAG_TORQUE_LIMIT)), "c"
-        elif (backend or ("compiled" if can else "numpy")) == "compiled":
-            self._fast, self.backend = CompiledLQR(self), "compiled"
 
     # ------------------------------------------------------------------ offline
     def _scales(self, position_errors, rate_errors):
@@ -604,10 +597,8 @@ class SingularityLQR(JointController):
             new.estimator = DGMEstimator(self.model, eps=est.eps)
         else:
             new.estimator = _copy.deepcopy(est)
-        if self._fast is not None:       # its own buffers, the same rows
-            fast = _copy.copy(self._fast)
-            fast.owner, fast._tau, fast._dg = new, np.zeros(self.n), np.zeros_like(fast._dg)
-            new._fast = fast
+        if self._fast is not None:       # its own C controller, the same rows
+            new._fast = self._fast.copy_for(new)
         new.reset()
         return new
 
@@ -722,8 +713,8 @@ class SingularityLQR(JointController):
         rate runs; its gains are still the ones designed for a period of 1/rate_hz.
 
         With the ``desired`` estimator and float arrays of the right shape this is the
-        lean path τ = ū_k − K_k U_kᵀ e (U_kᵀ e read on the measured rows only; compiled with
-        ``backend="compiled"``); otherwise, and for invalid input, :meth:`step_diag`."""
+        lean path τ = ū_k − K_k U_kᵀ e (U_kᵀ e read on the measured rows only; the C step
+        with ``backend="c"``); otherwise, and for invalid input, :meth:`step_diag`."""
         if self._fast is not None:
             return self._fast.step(t, qa, qa_dot, desired)
         return self._step_numpy(t, qa, qa_dot, desired)
@@ -750,7 +741,28 @@ class SingularityLQR(JointController):
         """``(τ, Diagnostics)`` of :meth:`step` (with the LQR's ``k`` and ``y``). On the
         grid the reference sample comes from the controller's own table; off it from
         ``desired`` (the loop's sample at t) when given, else from the reference."""
-        return super().step_diag(t, qa, qa_dot, (None, None) if desired is None else desired)
+        tau, d = super().step_diag(t, qa, qa_dot, (None, None) if desired is None else desired)
+        if self._fast is not None and not d.held and isinstance(self.estimator, DesiredEstimator):
+            # the C step's diagnostics have no k, y, u: the same tables give them
+            k, zs = self._reference_state(d.t, desired)
+            n, mq = self.n, self.mq
+            e = np.zeros(self.m)
+            e[:n] = np.asarray(qa, float) - zs[:n]
+            e[mq:mq + n] = np.asarray(qa_dot, float) - zs[mq:mq + n]
+            d.k, d.y = k, self._U[k].T @ e
+            d.u = -self.K[k] @ d.y
+            d.inv_kappa_A = float(self._ikA[k])    # the table's (C: the same, to rounding)
+        return tau, d
+
+    def _reference_state(self, t, desired):
+        """(k, z*): the control sample whose gains act at t and the reference state there
+        (the table's on the grid, else ``desired``'s or the reference's sample at t)."""
+        k, on = self.hold_index(t)
+        if on:
+            return k, self._z[k]
+        ds = self.reference.sample(t)[0] if desired is None or desired[0] is None \
+            else desired[0]
+        return k, _state_vector(ds)
 
     def _step_diag_numpy(self, t, qa, qa_dot, desired=None):
         return super()._step_diag_numpy(t, qa, qa_dot,

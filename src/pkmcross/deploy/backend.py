@@ -12,6 +12,8 @@ C backend gives the numpy torques at every time, not only on the grid.
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 
 from pkmcross.core.errors import NumericalError, refusal
@@ -51,8 +53,16 @@ class CStep:
         self._nan_row = np.full(6 * self.n + 3 * self.nd, np.nan)
 
     def _open(self, rate, t0, rows):
-        self.c = CController(self.lib, data=F.encode(self.data, rate, t0,
-                                                     np.atleast_2d(rows)))
+        self._bytes = F.encode(self.data, rate, t0, np.atleast_2d(rows))
+        self.c = CController(self.lib, data=self._bytes)
+
+    def copy_for(self, owner):
+        """A twin for ``owner`` (a copy of this one's controller): the same library, data and
+        table, its own C controller (its own estimator state and last torque)."""
+        new = copy.copy(self)
+        new.owner = owner
+        new.c = CController(self.lib, data=self._bytes)
+        return new
 
     def _row(self, s, qa_ddot):
         n, nd = self.n, self.nd
@@ -75,7 +85,23 @@ class CStep:
         """Reset the C controller (estimator state, last torque)."""
         self.c.reset()
 
+    def _readings(self, t, qa, qa_dot):
+        """(t, qa, q̇a): as given when they are a real time and float arrays (n,), else
+        checked by the owner; NaN for what it refuses (the C step then holds, and
+        :meth:`_refused` names the problem)."""
+        shape = (self.n,)
+        if (type(t) in (float, int, np.float64) and type(qa) is np.ndarray
+                and type(qa_dot) is np.ndarray and qa.dtype == np.float64
+                and qa_dot.dtype == np.float64 and qa.shape == shape and qa_dot.shape == shape):
+            return t, qa, qa_dot
+        t_, q, qd, problems = self.owner._check(t, qa, qa_dot)
+        nan = self._nan_row[:self.n]
+        if problems:
+            return float("nan"), nan, nan
+        return t_, q, qd
+
     def _call(self, t, qa, qa_dot, desired):
+        t, qa, qa_dot = self._readings(t, qa, qa_dot)
         if desired is not None and desired[0] is None:       # the LQR's "no sample given"
             desired = None
         try:
@@ -121,4 +147,4 @@ class CStep:
         return tau, self.make_diag(t=float(t), sigma=g[0], sigma_s=g[1], sigma_p=g[2],
                                    sigma_sp=g[3], inv_kappa_A=g[4], inv_kappa_Jd=g[5],
                                    branch=BRANCH_NAMES[int(g[6])], flags=flags, x_est=x,
-                                   x_dot_est=xd, criterion_residual=g[9])
+                                   x_dot_est=xd, u=self.c.auxiliary(), criterion_residual=g[9])

@@ -1,10 +1,11 @@
-"""Compile every numba kernel once: ``python -m pkmcross.experiments.warmup``.
+"""Compile every kernel once: ``python -m pkmcross.experiments.warmup``.
 
-The kernels are cached on disk (next to the sources, or in ``NUMBA_CACHE_DIR``), so the
-JIT cost is paid by the first process that needs them; this module pays it up front, for
-every mechanism, controller, estimator, plant and loop, through the public API (so the
-compiled signatures are exactly the ones later calls use). The test suite runs it in the
-background on the second core while the numpy-only tests run.
+The numba kernels are cached on disk (next to the sources, or in ``NUMBA_CACHE_DIR``) and the
+controllers' C library in its own cache (:mod:`pkmcross.deploy.build`), so the compilation
+is paid by the first process that needs them; this module pays it up front, for every
+mechanism, controller, estimator, plant and loop, through the public API (so the compiled
+signatures are exactly the ones later calls use). The test suite runs it in the background
+on the second core while the numpy-only tests run.
 """
 
 from __future__ import annotations
@@ -16,13 +17,11 @@ import time
 import numpy as np
 
 from pkmcross.control import ClassicalCTC, PDFriction, SingularityCTC
-from pkmcross.control import controllers_nb as CK
 from pkmcross.core import linalg_nb as la
 from pkmcross.core.kernel_cache import STAMP_DIR, sources_hash
 from pkmcross.experiments.cases import CASES, ExperimentConfig, run_case
 from pkmcross.model import FiveBar, FiveBarDyad
 from pkmcross.model import forward_nb as PK
-from pkmcross.model import idm_nb as IK
 from pkmcross.model import mechanism_nb as mk
 from pkmcross.observer.observer import ModeObserver
 from pkmcross.plants import KKTFiveBar, KKTPlant
@@ -129,12 +128,11 @@ def _case_runs():
 #
 # numba compiles a kernel the first time it is called and caches it on disk; a kernel that
 # another kernel calls is looked up in that cache before it is compiled. So a second process
-# can compile some of the callees of the loop's big kernels while this one compiles others:
-# when this process reaches them they are loaded, not compiled again. The split below is by
-# measured compile times (five-bar round trip, the four controllers and the observer; numba
-# compile events, 2 cores): the side process takes the LPJTS laws, the encoder-only
-# estimator, the plant's RK4 and the observer; this one the reference sampling, the type 2
-# law and the model terms, then the step and the loop.
+# can compile some of the callees of the loop's kernel while this one compiles others: when
+# this process reaches them they are loaded, not compiled again. The controllers' step is the
+# C library's (built by the system C compiler in its own process, a few seconds). The split:
+# the side process takes the plant's RK4 and the observer; this one the C library, the
+# reference sampling, then the loop.
 
 #: what the first run's compilation takes, said on screen before it starts (measured with
 #: ``benchmarks/bench_first_run.py`` on a 2-core machine of the project's kind: 41–49 s at
@@ -147,7 +145,7 @@ def kernels_ready() -> bool:
     """Whether the kernels of a five-bar run are in numba's on-disk cache (cheap: looks for
     their index files; False when that cannot be told)."""
     try:
-        for d in (SK.run_loop, CK.tabulate_terms, RK.sample_rows):
+        for d in (SK.run_loop, RK.sample_rows):
             path = d._cache._cache_file._index_path          # numba's index of the entries
             if not os.path.exists(path):
                 return False
@@ -163,37 +161,12 @@ def _five_bar_state():
     return fb, ref, mid, p
 
 
-def _terms(n, nd, seed=0):
-    """Well-conditioned stand-ins for the model terms (A, B, Jx, Ja, Jd, b, d, Ma, ca, Md,
-    cd, Mx, cx): only their types matter here (the compiled signature)."""
-    rng = np.random.default_rng(seed)
-    sq = [np.eye(k) + 0.1 * rng.standard_normal((k, k)) for k in (n, n)]
-    return (sq[0], sq[1], rng.standard_normal((nd, n)), rng.standard_normal((nd, n)),
-            np.eye(nd), rng.standard_normal(n), rng.standard_normal(nd),
-            rng.standard_normal((n, n + nd)), rng.standard_normal(n),
-            rng.standard_normal((nd, n + nd)), rng.standard_normal(nd), np.eye(n),
-            rng.standard_normal(n))
-
-
 def _side_part(stage_done=lambda: None):
-    """In the second process: the LPJTS laws (callees of the model terms), then the DGM
-    estimator and the plant's RK4 (callees of the step and the loop), then the observer."""
-    fb, ref, mid, p = _five_bar_state()
-    n, nd = fb.n_dof, fb.n_d
-    T = _terms(n, nd)
-    for law in (IK.joint_space_lpjts_lambda, IK.joint_space_lpjts):
-        law(n, nd, *T, 0.5, 0.5, 1e-13, 0, np.ones(nd) / np.sqrt(nd), 1.0, np.empty((n, n)),
-            np.empty(n))
-    stage_done()
-    x, xd, _ = ref.cartesian(0.3)
-    q, qv, _ = ref.joint(0.3)
-    des = np.zeros(RK.sample_size(n, nd))
-    des[0:n], des[n:2 * n], des[2 * n:3 * n], des[3 * n:4 * n] = x, xd, q, qv
-    des[5 * n:5 * n + nd] = fb.passive(x, q)
-    W = np.asarray(fb.x_weights, float)
-    out = [np.empty(k) for k in (n, n, nd, n, nd)]
-    CK.dgm_estimate(mid, p, n, nd, W, 0.1, 0.3, q.copy(), qv.copy(), des,
-                    np.zeros(CK.est_size(n, nd)), *out)
+    """In the second process: the plant's RK4 (a callee of the loop), then the observer."""
+    fb, ref, _, _ = _five_bar_state()
+    n = fb.n_dof
+    x, _, _ = ref.cartesian(0.3)
+    q, _, _ = ref.joint(0.3)
     plant = KKTFiveBar(fb)
     z = plant.initial_state(x, q)
     plant.step(z, np.zeros(n), 1e-3)
@@ -205,22 +178,12 @@ def _side_part(stage_done=lambda: None):
 
 
 def _main_first(wait=lambda: None):
-    """In this process, while the side part runs: the reference sampling, the type 2 law,
-    then (once the side has the LPJTS laws) the model terms — the largest callee."""
-    fb, ref, mid, p = _five_bar_state()
-    n, nd = fb.n_dof, fb.n_d
+    """In this process, while the side part runs: the controllers' C library (built once,
+    by the C compiler), the reference sampling; then the side's RK4."""
+    fb, ref, _, _ = _five_bar_state()
+    SingularityCTC(fb, ref, 900, 60)          # builds the C library (a no-op once cached)
     ref.tabulate(np.linspace(0.0, 0.01, 11))
-    IK.joint_space_type2(n, nd, *_terms(n, nd), 0.5, 0.5, 1e-13, 0, np.ones(n) / np.sqrt(n),
-                         1.0, np.empty((n, n)), np.empty(n), np.zeros((n, n)), np.zeros(n))
     wait()
-    x, xd, _ = ref.cartesian(0.3)
-    q, qv, _ = ref.joint(0.3)
-    qd = fb.passive(x, q)
-    W = np.asarray(fb.x_weights, float)
-    CK.model_terms(mid, p, n, nd, W, 0, 0, 0, 0.1, 0.1, 0.1, 0.1, 1e-13, x.copy(), q.copy(),
-                   qd.copy(), xd.copy(), qv.copy(), np.zeros(nd), np.empty((n, n)),
-                   np.empty(n), np.zeros((n, n)), np.zeros(n), np.zeros(n),
-                   np.zeros(CK.diag_size(n)))
 
 
 def _main_rest():
@@ -251,7 +214,6 @@ def prepare_first_run(timeout_s: float = 600.0) -> float:
 
     try:
         _main_first(wait)
-        wait()                               # the estimator, before the step calls it
         _main_rest()
         if side is not None:
             side.wait(timeout=timeout_s)

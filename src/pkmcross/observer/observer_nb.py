@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from pkmcross.control import controllers_nb as CK
+from pkmcross.model import idm_nb as CK
 from pkmcross.core.linalg_nb import kernel, lu_factor, lu_solve, lu_solve_mat, pinv_from_svd, svd
 from pkmcross.model import mechanism_nb as mk
 

@@ -280,7 +280,8 @@ class CrossingTrajectory(Reference):
         rows = np.empty((t.size, RK.sample_size(n, nd)))
         qdd = np.empty((t.size, nd))
         bad = RK.sample_rows(sp[0], sp[1], n, nd, np.asarray(self.working_mode, float), br, co,
-                             rest, np.ascontiguousarray(t), rows, qdd)
+                             rest, np.array(t, dtype=float, order="C"), rows, qdd)
+        # (a writable copy: a read-only t, e.g. a cached grid, would compile a second kernel)
         if bad >= 0:
             return super().tabulate(t)          # raises the generic path's clear error
         c = np.cumsum([0, n, n, n, n, n, nd, nd])

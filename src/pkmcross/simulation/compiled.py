@@ -1,18 +1,15 @@
 """The compiled closed loop: :func:`pkmcross.simulation.simulate` runs here when the plant
-and the controller both have compiled twins — the numba controller kernels
-(``backend="compiled"``) or the C library's step (``backend="c"``, called from the loop through
-its address). Same inputs, same record, same Result as the interpreted loop (tests hold the
-two together on the same seeds)."""
+has a compiled twin and the controller runs the C library's step (``backend="c"``, the
+default where it can; called from the loop through its address). Same inputs, same record,
+same Result as the interpreted loop (tests hold the two together on the same seeds)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from pkmcross.control import controllers_nb as CK
 from pkmcross.core.errors import InputError
 from pkmcross.deploy import file as DF
 from pkmcross.deploy.call_nb import addresses
-from pkmcross.reference import crossing_nb as RK
 from pkmcross.simulation import loop_nb as SK
 from pkmcross.simulation.record import empty_record, finish_result
 
@@ -29,11 +26,10 @@ def can_run(plant, controller) -> bool:
 
 
 def _c_calls(cc):
-    """(I, F, cfn) of a controller's C step (deploy.backend.CStep) for the loop kernel: empty
-    kernel arrays and the library's function addresses with the controller's handle."""
+    """cfn of a controller's C step (deploy.backend.CStep) for the loop kernel: the library's
+    function addresses with the controller's handle."""
     fs, fd, fe = addresses(cc.lib.lib)
-    return (np.zeros(1, np.int64), np.zeros(1),
-            np.array([fs, fd, fe, cc.c._h.value], np.int64))
+    return np.array([fs, fd, fe, cc.c._h.value], np.int64)
 
 
 def simulate_compiled(plant, controller, reference, run, near_crossing_s, initial_state, progress):
@@ -53,19 +49,11 @@ def simulate_compiled(plant, controller, reference, run, near_crossing_s, initia
     t, tab = run["t"], run["table"]
     N, n = t.size, plant.n_dof
     controller.reset()
-    is_c = not hasattr(cc, "I")                 # the C step (deploy.backend.CStep)
-    if is_c:
-        cc.tabulate(tab, run["rate_hz"])        # the C table (the grid's steps pass their row)
-        cc.reset()
-        rows = np.ascontiguousarray(DF.table_rows(tab), dtype=float)
-        width, use_tab, qcol = rows.shape[1], False, 0
-        I, Fk, cfn = _c_calls(cc)
-    else:
-        rows = cc.tabulate(tab, run["rate_hz"])
-        width = RK.sample_size(cc.n, cc.nd)
-        use_tab = rows.shape[1] > width
-        qcol = 2 * cc.n
-        I, Fk, cfn = cc.I, cc.F, np.zeros(4, np.int64)
+    cc.tabulate(tab, run["rate_hz"])            # the C table (the grid's steps pass their row)
+    cc.reset()
+    rows = np.ascontiguousarray(DF.table_rows(tab), dtype=float)
+    qcol = 0                                    # qa: the rows' first columns
+    cfn = _c_calls(cc)
     if initial_state is None:
         z = plant.initial_state(tab.x[0], tab.qa[0], qd=tab.qd[0] if tab.qd.size else None)
     else:
@@ -75,7 +63,7 @@ def simulate_compiled(plant, controller, reference, run, near_crossing_s, initia
     n_d = 0 if pj is None else len(pj[0])
     n_loops = len(plant.loop_drifts(z))
     rec = empty_record(N, n, n_d, n_loops)
-    diag = np.full((N, CK.diag_size(n)), np.nan)
+    diag = np.full((N, SK.R_SIZE), np.nan)
     hit = np.zeros((N, n), np.int64)
     qd_rec = rec["qd"] if rec["qd"] is not None else np.zeros((N, 0))
     sensor = run["sensor"]
@@ -85,7 +73,7 @@ def simulate_compiled(plant, controller, reference, run, near_crossing_s, initia
     kind_l = getattr(reference, "kind", "type2") == "lpjts"
     if progress is not None:
         progress(0.0)
-    status, filled = SK.run_loop(I, Fk, rows, width, use_tab, kind, pp, z, t, sv,
+    status, filled = SK.run_loop(rows, kind, pp, z, t, sv,
                                  np.ascontiguousarray(run["offset"], dtype=float), run["nq"],
                                  run["nv"], lim, run["divergence_bound"], kind_l, n_loops,
                                  rec["qa"], rec["qa_dot"], rec["x"], rec["x_est"], rec["tau_cmd"],
@@ -94,10 +82,10 @@ def simulate_compiled(plant, controller, reference, run, near_crossing_s, initia
     if progress is not None:
         progress(1.0)
     f = filled
-    for name, j in (("sigma", CK.D_SIGMA), ("sigma_s", CK.D_SIGMA_S), ("sigma_p", CK.D_SIGMA_P),
-                    ("sigma_sp", CK.D_SIGMA_SP), ("inv_kappa_A", CK.D_IKA),
-                    ("inv_kappa_Jd", CK.D_IKJ), ("criterion_residual", CK.D_CRIT),
-                    ("ctrl_flags", CK.D_FLAGS)):
+    for name, j in (("sigma", SK.R_SIGMA), ("sigma_s", SK.R_SIGMA_S), ("sigma_p", SK.R_SIGMA_P),
+                    ("sigma_sp", SK.R_SIGMA_SP), ("inv_kappa_A", SK.R_IKA),
+                    ("inv_kappa_Jd", SK.R_IKJ), ("criterion_residual", SK.R_CRIT),
+                    ("ctrl_flags", SK.R_FLAGS)):
         rec[name][:f] = diag[:f, j]
     rec["loop_drift"][:f] = np.max(rec["loop_drifts"][:f], axis=1)
     hits = [{"t": float(t[k]), "joints": np.flatnonzero(hit[k]).tolist()}
@@ -107,4 +95,4 @@ def simulate_compiled(plant, controller, reference, run, near_crossing_s, initia
         status = "saturated"
     name = getattr(controller, "name", type(controller).__name__)
     return finish_result(name, status, f, rec, hits, run, plant, reference, near_crossing_s,
-                         {"loop": "compiled", "backend": "c" if is_c else "compiled"})
+                         {"loop": "compiled", "backend": "c"})

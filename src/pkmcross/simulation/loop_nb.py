@@ -1,7 +1,7 @@
-"""The closed loop compiled (numba): sensor, control step, actuator limit, divergence check
-and RK4 plant integration for every control sample, in one call — the twin of
-:func:`pkmcross.simulation.loop._simulate_python`, step for step, so that the same inputs
-(the same pre-drawn sensor noise) give the same run.
+"""The closed loop compiled (numba): sensor, the controller's C step (called through its
+address), actuator limit, divergence check and RK4 plant integration for every control
+sample, in one call — the twin of :func:`pkmcross.simulation.loop._simulate_python`, step for
+step, so that the same inputs (the same pre-drawn sensor noise) give the same run.
 """
 
 from __future__ import annotations
@@ -10,42 +10,39 @@ import math
 
 import numpy as np
 
-from pkmcross.control import controllers_nb as CK
 from pkmcross.core.linalg_nb import kernel
 from pkmcross.deploy.call_nb import c_diagnostics, c_estimate, c_step
 from pkmcross.model import forward_nb as PK
-from pkmcross.model import idm_nb as IK
 
-__all__ = ["run_loop", "STATUS"]
+__all__ = ["run_loop", "STATUS", "R_SIGMA", "R_SIGMA_S", "R_SIGMA_P", "R_SIGMA_SP", "R_IKA",
+           "R_IKJ", "R_CRIT", "R_FLAGS", "R_SIZE"]
 
 #: status codes of :func:`run_loop`
 STATUS = {0: "ok", 1: "diverged", 2: "plant_failure"}
 
-
-#: pkm_diagnostics' branch codes (deploy.backend.BRANCH_NAMES) → the kernels' (idm_nb.BR_*)
-_C_BRANCH = (IK.BR_TYPE2, IK.BR_LPJTS, IK.BR_CLASSICAL, IK.BR_PD, IK.BR_HOLD, IK.BR_LQR)
+#: the columns of the loop's diagnostics record ``r_diag``: σ, σ_s, σ_p, σ_sp, 1/κ(A),
+#: 1/κ(J_d), criterion residual, flags (control.diagnostics' FLAG_* bits)
+R_SIGMA, R_SIGMA_S, R_SIGMA_P, R_SIGMA_SP, R_IKA, R_IKJ, R_CRIT, R_FLAGS, R_SIZE = range(9)
+#: control.diagnostics' FLAG_HELD, FLAG_ESTIMATE_PROJECTED, FLAG_TORQUE_LIMIT
+_FL_HELD, _FL_ESTIMATE, _FL_LIMIT = 1, 2, 4
 #: the C library's PKM_N_DIAG
 _C_N_DIAG = 10
 
 
 @kernel
-def run_loop(I, F, tab, width, use_tab, kind, pp, z0, t, sensor, offset, nq, nv, lim, bound,
-             lpjts, n_loops, r_qa, r_qad, r_x, r_xest, r_taucmd, r_tau, r_diag, r_ind, r_drift,
-             r_qd, r_hit, cfn, qcol):
-    """Run the loop over the control instants ``t`` (N,). ``tab`` (N, ·): the reference
-    samples (``width`` columns) and, with ``use_tab``, the tabulated model terms. ``sensor``:
+def run_loop(tab, kind, pp, z0, t, sensor, offset, nq, nv, lim, bound, lpjts, n_loops, r_qa,
+             r_qad, r_x, r_xest, r_taucmd, r_tau, r_diag, r_ind, r_drift, r_qd, r_hit, cfn,
+             qcol):
+    """Run the loop over the control instants ``t`` (N,). ``tab`` (N, ·): the C library's
+    reference rows (deploy.file.table_rows), one per instant, passed to each step. ``sensor``:
     (quantisation step, velocity by differencing 0/1, delay 0/1, plant step dt, control
-    period T). ``lim``: actuator limits
-    (empty for none). Records into the ``r_*`` arrays; returns (status, samples filled).
-
-    ``cfn`` (int64 (4,)): zeros for the numba controller kernels (``I``, ``F``); else the
+    period T). ``lim``: actuator limits (empty for none). ``cfn`` (int64 (4,)): the
     addresses of the C library's pkm_step_desired, pkm_diagnostics, pkm_estimate and the
-    controller's handle — the C step then runs each sample (``tab``: the C library's reference
-    rows, deploy.file.table_rows), its diagnostics recorded in the kernels' layout. ``qcol``:
-    the column of the reference's qa in ``tab`` (the divergence check)."""
+    controller's handle. ``qcol``: the column of the reference's qa in ``tab`` (the
+    divergence check). Records into the ``r_*`` arrays (``r_diag``: the R_* columns);
+    returns (status, samples filled)."""
     N = t.shape[0]
     n = offset.shape[0]
-    use_c = cfn[0] != 0
     cdg = np.zeros(_C_N_DIAG)
     xe = np.zeros(n)
     xde = np.zeros(n)
@@ -73,8 +70,7 @@ def run_loop(I, F, tab, width, use_tab, kind, pp, z0, t, sensor, offset, nq, nv,
     tau_cmd = np.empty(n)
     tau = np.empty(n)
     last_tau = np.zeros(n)
-    dg = np.zeros(CK.diag_size(n))
-    no_out = np.zeros(0)
+    dg = np.zeros(R_SIZE)
     status = 0
     filled = 0
     has_lim = lim.shape[0] > 0
@@ -120,44 +116,31 @@ def run_loop(I, F, tab, width, use_tab, kind, pp, z0, t, sensor, offset, nq, nv,
         else:
             for i in range(n):
                 mq[i], mv[i] = q_m[i], v_m[i]
-        if use_c:
-            st = c_step(cfn[0], cfn[3], t[k], mq, mv, tab[k], tau_cmd)
-            if st == 0:
-                c_diagnostics(cfn[1], cfn[3], cdg)
-                c_estimate(cfn[2], cfn[3], xe, xde)
-                for j in range(6):
-                    dg[j] = cdg[j]                    # σ, σ_s, σ_p, σ_sp, 1/κ(A), 1/κ(Jd)
-                dg[CK.D_CRIT] = cdg[9]
-                fl = int(cdg[7])
-                dg[CK.D_FLAGS] = ((IK.FL_ESTIMATE if fl & 1 else 0)
-                                  + (IK.FL_LIMIT if fl & 2 else 0))
-                dg[CK.D_BRANCH] = _C_BRANCH[int(cdg[6])]
-                for i in range(n):
-                    dg[CK.D_VEC + i] = xe[i]
-                    dg[CK.D_VEC + n + i] = xde[i]
-                    dg[CK.D_VEC + 2 * n + i] = 0.0
-        else:
-            st = CK.control_step(I, F, t[k], mq, mv, tab[k, 0:width], tab[k, width:], use_tab,
-                                 tau_cmd, dg, no_out)
-        if st != 0:                                  # hold the previous torque, flagged
-            for i in range(n):
-                tau_cmd[i] = last_tau[i]
-            for i in range(dg.shape[0]):
-                dg[i] = 0.0
-            for j in (CK.D_SIGMA, CK.D_SIGMA_S, CK.D_SIGMA_P, CK.D_SIGMA_SP, CK.D_IKA, CK.D_IKJ):
-                dg[j] = 1.0
-            for i in range(n):
-                dg[CK.D_VEC + i] = np.nan
-            dg[CK.D_FLAGS] = IK.FL_HELD
-        else:
+        st = c_step(cfn[0], cfn[3], t[k], mq, mv, tab[k], tau_cmd)
+        if st == 0:
+            c_diagnostics(cfn[1], cfn[3], cdg)
+            c_estimate(cfn[2], cfn[3], xe, xde)
+            for j in range(6):
+                dg[j] = cdg[j]                    # σ, σ_s, σ_p, σ_sp, 1/κ(A), 1/κ(J_d)
+            dg[R_CRIT] = cdg[9]
+            fl = int(cdg[7])
+            dg[R_FLAGS] = (_FL_ESTIMATE if fl & 1 else 0) + (_FL_LIMIT if fl & 2 else 0)
             for i in range(n):
                 last_tau[i] = tau_cmd[i]
+        else:                                     # hold the previous torque, flagged
+            for i in range(n):
+                tau_cmd[i] = last_tau[i]
+                xe[i] = np.nan
+            for j in range(6):
+                dg[j] = 1.0
+            dg[R_CRIT] = 0.0
+            dg[R_FLAGS] = _FL_HELD
         for i in range(n):
             r_taucmd[k, i] = tau_cmd[i]
         for j in range(r_diag.shape[1]):
             r_diag[k, j] = dg[j]
         for i in range(n):
-            r_xest[k, i] = dg[CK.D_VEC + i]
+            r_xest[k, i] = xe[i]
         for i in range(n):
             tau[i] = tau_cmd[i]
             if has_lim and abs(tau_cmd[i]) > lim[i]:
