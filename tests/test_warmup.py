@@ -84,7 +84,8 @@ def test_reproduce_says_it_compiles_on_a_cold_cache(tmp_path, capsys, monkeypatc
     assert main(["reproduce", "--rate", "100", "--no-gif", "--out", str(d)]) == 130
     err = capsys.readouterr().err
     assert calls == [1]
-    assert f"compiling the numba kernels on two processes ({W.FIRST_RUN_ESTIMATE}" in err
+    assert ("compiling the numba kernels on two processes and the controllers' C library "
+            f"({W.FIRST_RUN_ESTIMATE}") in err
     assert "kernels ready in 61 s" in err
     assert err.index("kernels ready") < err.index("interrupted")
     # a warm cache: not a word about it

@@ -481,8 +481,8 @@ def prepare_kernels(bar, rd=None):
         return
     if rd is not None:
         rd.stage("compiling")
-    bar.note(f"first run on this machine: compiling the numba kernels on two processes "
-             f"({FIRST_RUN_ESTIMATE}; cached for every later run)")
+    bar.note(f"first run on this machine: compiling the numba kernels on two processes and "
+             f"the controllers' C library ({FIRST_RUN_ESTIMATE}; cached for every later run)")
     bar.note(f"kernels ready in {prepare_first_run():.0f} s")
 
 

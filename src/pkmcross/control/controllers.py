@@ -122,9 +122,12 @@ class JointController:
         self._weighted = not np.all(self._W == 1.0)
         # the compiled step is the C library's (pkmcross.deploy), built on first use
         self.backend = compiled.choose_backend(self, backend)
-        self._fast = (CStep(self, Diagnostics, (FLAG_HELD, FLAG_ESTIMATE_PROJECTED,
-                                                FLAG_TORQUE_LIMIT))
-                      if self.backend == "c" else None)
+        self._fast = None
+        if self.backend == "c":
+            self._fast = CStep(self, Diagnostics, (FLAG_HELD, FLAG_ESTIMATE_PROJECTED,
+                                                   FLAG_TORQUE_LIMIT))
+            smp = compiled.ReferenceSampler.make(reference)
+            self._fast.sampler = None if smp is None else smp.row
         self.reset()
 
     @property

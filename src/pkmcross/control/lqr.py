@@ -307,8 +307,9 @@ class SingularityLQR(JointController):
         # numpy unless asked: its diagnostics' y needs the estimated passive joints)
         can = isinstance(self.estimator, DesiredEstimator)
         chosen = choose_backend(self, backend if backend is not None or can else "numpy")
-        # the offline design's SingularityCTC steps on the same backend
-        self._design_backend = chosen
+        # the offline design's SingularityCTC steps in C wherever it can, whatever the
+        # online law's backend (its feedforward is the same to 1e-10; numpy: 0.5 s more)
+        self._design_backend = None
         self._build(table, horizon, position_errors, rate_errors, torque_scale, Q, R, terminal)
         if chosen == "c":          # the C library's online step (pkmcross.deploy)
             self._fast, self.backend = CStep(self, Diagnostics, (

@@ -41,27 +41,36 @@ class CStep:
         self.data = controller_data(owner)
         self.lib = Library.load(build_library([self.data.robot]))
         self.n, self.nd = owner.model.n_dof, owner.model.n_d
-        ref = owner.reference
-        t0 = float(getattr(ref, "t_start", 0.0))
-        self._grid = None
+        self._grid = self._table = self._c = None
         if self.data.lqr_grid is not None:
             # SingularityLQR: its online tables and its reference rows on its own grid
             self.tabulate(owner.table, self.data.lqr_grid[0])
-        else:
-            # without prepare(): a one-row table; every step passes its sample
-            self._open(1.0, t0, self._row(*ref.sample(t0)))
         self._nan_row = np.full(6 * self.n + 3 * self.nd, np.nan)
+        #: t -> the reference's C row at t or None (set by the owner: a compiled sampler of
+        #: its reference; None: the reference sampled in Python)
+        self.sampler = None
+
+    @property
+    def c(self) -> CController:
+        """The C controller: the loaded table's, else (no ``prepare`` or run yet; opened at
+        first use, which a run that loads its own table skips) a one-row table of the
+        reference's start — every step then passes its sample."""
+        if self._c is None:
+            t0 = float(getattr(self.owner.reference, "t_start", 0.0))
+            self._open(1.0, t0, self._row(*self.owner.reference.sample(t0)))
+        return self._c
 
     def _open(self, rate, t0, rows):
         self._bytes = F.encode(self.data, rate, t0, np.atleast_2d(rows))
-        self.c = CController(self.lib, data=self._bytes)
+        self._c = CController(self.lib, data=self._bytes)
 
     def copy_for(self, owner):
         """A twin for ``owner`` (a copy of this one's controller): the same library, data and
         table, its own C controller (its own estimator state and last torque)."""
         new = copy.copy(self)
         new.owner = owner
-        new.c = CController(self.lib, data=self._bytes)
+        if self._c is not None:
+            new._c = CController(self.lib, data=self._bytes)
         return new
 
     def _row(self, s, qa_ddot):
@@ -78,12 +87,17 @@ class CStep:
         there pass their reference sample, as off any grid)."""
         if self.data.lqr_grid is not None and self._grid is not None:
             return
-        self._open(rate_hz, float(table.t[0]), F.table_rows(table))
-        self._grid = (float(table.t[0]), float(rate_hz), len(table.t))
+        grid = (float(table.t[0]), float(rate_hz), len(table.t))
+        if self._grid == grid and self._table is table:     # loaded already (a batch's
+            self._c.reset()                                 # trials share one table)
+            return
+        self._open(rate_hz, grid[0], F.table_rows(table))
+        self._grid, self._table = grid, table
 
     def reset(self):
         """Reset the C controller (estimator state, last torque)."""
-        self.c.reset()
+        if self._c is not None:
+            self._c.reset()
 
     def _readings(self, t, qa, qa_dot):
         """(t, qa, q̇a): as given when they are a real time and float arrays (n,), else
@@ -114,9 +128,13 @@ class CStep:
             k = round(s) if s == s and abs(s) < 1e15 else -1
             if 0 <= k < g[2] and abs(s - k) <= GRID_TOL:       # on the grid: the C table
                 return self.c.step(tf, qa, qa_dot)
-        if desired is None and np.isfinite(tf):
-            desired = self.owner.reference.sample(tf)
-        row = self._row(*desired) if desired is not None else self._nan_row
+        row = None
+        if desired is None and self.sampler is not None:      # compiled reference sampling
+            row = self.sampler(tf)
+        if row is None:
+            if desired is None and np.isfinite(tf):
+                desired = self.owner.reference.sample(tf)
+            row = self._row(*desired) if desired is not None else self._nan_row
         return self.c.step_desired(tf, np.ravel(qa), np.ravel(qa_dot), row)
 
     def step(self, t, qa, qa_dot, desired=None):

@@ -59,9 +59,25 @@ def write_tree(root: Path, files: dict) -> None:
         p.write_text(text)
 
 
+#: (robots, flags, compiler, cache location) -> the built library, within this process (the
+#: sources' text and hash took 0.8 ms, paid at every controller built)
+_BUILT: dict = {}
+
+
 def build_library(robots, extra_flags=()) -> Path:
     """The shared library with the models of ``robots`` compiled in (built on first use)."""
     cc = find_compiler()
+    robots = list(robots)
+    memo = (tuple(id(r) for r in robots), tuple(extra_flags), cc, os.environ.get(CACHE_ENV))
+    hit = _BUILT.get(memo)
+    if hit is not None and all(a is b for a, b in zip(hit[0], robots)) and hit[1].exists():
+        return hit[1]
+    lib = _build(robots, extra_flags, cc)
+    _BUILT[memo] = (robots, lib)
+    return lib
+
+
+def _build(robots, extra_flags, cc) -> Path:
     src = library_sources(robots)
     key = sources_hash(src, " ".join((cc,) + CFLAGS + tuple(extra_flags)))
     for d in _cache_dirs():

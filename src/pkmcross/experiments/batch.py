@@ -10,6 +10,7 @@ workers are threads sharing the reference table.
 from __future__ import annotations
 
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -48,7 +49,8 @@ def run_batch(reference, specs, build_controller, build_plant, *, rate_hz: float
     Results with ``keep_results``).
 
     ``build_controller()`` makes a fresh controller (one is built first; if it has a
-    ``copy()`` — offline tables, the LQR — the others are its copies), ``build_plant(params)``
+    ``copy()`` — offline tables, the LQR — the others are its copies; one per thread, reused
+    for its trials: simulate resets it), ``build_plant(params)``
     the plant of a spec's true parameters; every trial runs at ``rate_hz`` with ``sensor``
     and the loop's ``torque_limit``. ``table`` is the reference tabulated on the control
     grid (made here when None) — shared by all trials; ``workers`` threads (default: one
@@ -61,12 +63,17 @@ def run_batch(reference, specs, build_controller, build_plant, *, rate_hz: float
     if workers < 1:
         raise InputError(f"workers must be >= 1, got {workers}")
     done = [0]
-    # a controller with offline tables (the LQR) is built once and copied for each trial
+    # a controller with offline tables (the LQR) is built once and copied; each thread keeps
+    # its own controller for all its trials (simulate resets it; the C step then keeps the
+    # shared table loaded: a fresh controller per trial cost about 1 ms of a 25 ms trial)
     proto = build_controller()
     shared = callable(getattr(proto, "copy", None))
+    local = threading.local()
 
     def one(spec):
-        ctrl = proto.copy() if shared else build_controller()
+        ctrl = getattr(local, "ctrl", None)
+        if ctrl is None:
+            ctrl = local.ctrl = proto.copy() if shared else build_controller()
         res = simulate(build_plant(spec.params), ctrl, reference, rate_hz=rate_hz,
                        sensor=sensor, torque_limit=torque_limit, rng=spec.rng, table=table)
         done[0] += 1

@@ -135,10 +135,11 @@ def _case_runs():
 # reference sampling, then the loop.
 
 #: what the first run's compilation takes, said on screen before it starts (measured with
-#: ``benchmarks/bench_first_run.py`` on a 2-core machine of the project's kind: 41–49 s at
-#: quiet hours; a fresh clone's first ``pkmcross reproduce`` had its kernels ready in 95 s on
-#: a slow hour, when the whole suite took 1.8× its quiet-hour time)
-FIRST_RUN_ESTIMATE = "45–100 s on 2 cores, with the machine's load"
+#: ``benchmarks/bench_first_run.py`` on a 2-core machine of the project's kind: 60.8 s for the
+#: whole first ``pkmcross reproduce`` on an hour when the release before the numba controller
+#: kernels' retirement took 92.8 s; that release's fresh clone had had its kernels ready in
+#: 41–49 s at quiet hours and 95 s on a slow one)
+FIRST_RUN_ESTIMATE = "about a minute on 2 cores, more on a loaded machine"
 
 
 def kernels_ready() -> bool:

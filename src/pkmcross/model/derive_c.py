@@ -228,11 +228,21 @@ def _named_params(robot, symbols):
     return _P()
 
 
+#: id(robot) -> (robot, its c_key): computed once per declaration and process (hashing its
+#: fingerprint and the generators' sources took 3.4 ms, paid at every controller file made)
+_C_KEYS: dict = {}
+
+
 def c_key(robot: Robot) -> str:
     """The cache key of a declaration's C source: the numpy module's key and this file."""
+    hit = _C_KEYS.get(id(robot))
+    if hit is not None and hit[0] is robot:
+        return hit[1]
     h = hashlib.sha256(cache_key(robot).encode())
     h.update(Path(__file__).read_bytes())
-    return h.hexdigest()[:16]
+    key = h.hexdigest()[:16]
+    _C_KEYS[id(robot)] = (robot, key)
+    return key
 
 
 def _cache_dirs():

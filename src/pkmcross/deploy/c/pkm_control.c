@@ -50,11 +50,15 @@ struct pkm_controller {
 
 /* ------------------------------------------------------------------ file */
 static uint32_t crc32_bytes(const unsigned char *b, size_t n) {
-    uint32_t c = 0xFFFFFFFFu;
-    for (size_t i = 0; i < n; i++) {
-        c ^= b[i];
-        for (int k = 0; k < 8; k++) c = (c >> 1) ^ (0xEDB88320u & (0u - (c & 1u)));
+    /* table-driven (the table made here, on the stack: no global state); bit by bit it took
+       2.5 ms for a 200 kB controller file, a third of a simulated run's overhead */
+    uint32_t tab[256], c = 0xFFFFFFFFu;
+    for (uint32_t v = 0; v < 256; v++) {
+        uint32_t r = v;
+        for (int k = 0; k < 8; k++) r = (r >> 1) ^ (0xEDB88320u & (0u - (r & 1u)));
+        tab[v] = r;
     }
+    for (size_t i = 0; i < n; i++) c = tab[(c ^ b[i]) & 0xFFu] ^ (c >> 8);
     return c ^ 0xFFFFFFFFu;
 }
 
