@@ -23,7 +23,8 @@ from pkmcross.simulation import loop_nb as SK
 #: controllers' step is the C library's: no numba kernel of its own)
 SHARED = {"run_loop": SK.run_loop, "rk4": PK.rk4, "sample_rows": RK.sample_rows,
           "joint_space_classical": IK.joint_space_classical,
-          "observer _predict": OK._predict, "observer _fit": OK._fit}
+          "observer _predict": OK._predict, "observer _fit": OK._fit,
+          "observer _pairwise": OK._pairwise}
 
 
 def signatures(dispatcher):

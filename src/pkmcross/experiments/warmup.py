@@ -130,9 +130,11 @@ def _case_runs():
 # another kernel calls is looked up in that cache before it is compiled. So a second process
 # can compile some of the callees of the loop's kernel while this one compiles others: when
 # this process reaches them they are loaded, not compiled again. The controllers' step is the
-# C library's (built by the system C compiler in its own process, a few seconds). The split:
-# the side process takes the plant's RK4 and the observer; this one the C library, the
-# reference sampling, then the loop.
+# C library's (built by the system C compiler in its own process, a few seconds). The split,
+# by measured compile times (a fresh cache, 2 cores): the observer is the longest part, its
+# pairwise fits a third of it; this process compiles the C library and those fits, then the
+# reference sampling and the loop; the side process the plant's RK4, then — once the fits
+# are cached — the rest of the observer.
 
 #: what the first run's compilation takes, said on screen before it starts (measured with
 #: ``benchmarks/bench_first_run.py`` on a 2-core machine of the project's kind: 60.8 s for the
@@ -162,8 +164,9 @@ def _five_bar_state():
     return fb, ref, mid, p
 
 
-def _side_part(stage_done=lambda: None):
-    """In the second process: the plant's RK4 (a callee of the loop), then the observer."""
+def _side_part(stage_done=lambda: None, wait_main=lambda: None):
+    """In the second process: the plant's RK4 (a callee of the loop); then, once this one has
+    compiled the observer's fits (``wait_main``), the rest of the observer."""
     fb, ref, _, _ = _five_bar_state()
     n = fb.n_dof
     x, _, _ = ref.cartesian(0.3)
@@ -172,17 +175,22 @@ def _side_part(stage_done=lambda: None):
     z = plant.initial_state(x, q)
     plant.step(z, np.zeros(n), 1e-3)
     stage_done()
+    wait_main()
     obs = ModeObserver(fb, 1000.0, kind="type2", noise_std=3e-5)
     for k in range(60):
         qa, qad, _ = ref.joint(k * 1e-3)
         obs.update(k * 1e-3, qa, qad, np.zeros(n))
 
 
-def _main_first(wait=lambda: None):
+def _main_first(wait=lambda: None, release=lambda: None):
     """In this process, while the side part runs: the controllers' C library (built once,
-    by the C compiler), the reference sampling; then the side's RK4."""
+    by the C compiler), the observer's fits (its pairwise comparison and the Gauss–Newton fit
+    under it; then ``release`` lets the side compile the rest of the observer, which calls
+    them), the reference sampling; then the side's RK4."""
     fb, ref, _, _ = _five_bar_state()
     SingularityCTC(fb, ref, 900, 60)          # builds the C library (a no-op once cached)
+    ModeObserver(fb, 1000.0, kind="type2", noise_std=3e-5).pairwise_llr()
+    release()
     ref.tabulate(np.linspace(0.0, 0.01, 11))
     wait()
 
@@ -205,7 +213,7 @@ def prepare_first_run(timeout_s: float = 600.0) -> float:
     try:
         side = subprocess.Popen([sys.executable, "-c", "from pkmcross.experiments.warmup import _side_main; "
                                  "_side_main()"], stdout=subprocess.PIPE,
-                                stderr=subprocess.DEVNULL, text=True)
+                                stdin=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     except OSError:                          # pragma: no cover - no second process here
         side = None
 
@@ -213,8 +221,16 @@ def prepare_first_run(timeout_s: float = 600.0) -> float:
         if side is not None:
             side.stdout.readline()
 
+    def release():                           # the side may go on (the fits are cached)
+        if side is not None:
+            try:
+                side.stdin.write("go\n")
+                side.stdin.flush()
+            except OSError:                  # pragma: no cover - the side has gone
+                pass
+
     try:
-        _main_first(wait)
+        _main_first(wait, release)
         _main_rest()
         if side is not None:
             side.wait(timeout=timeout_s)
@@ -224,12 +240,13 @@ def prepare_first_run(timeout_s: float = 600.0) -> float:
                 side.kill()
                 side.wait()
             side.stdout.close()
+            side.stdin.close()
     return time.perf_counter() - t0
 
 
 def _side_main():                            # pragma: no cover - runs in the side process
     np.seterr(all="ignore")
-    _side_part(lambda: print("stage", flush=True))
+    _side_part(lambda: print("stage", flush=True), sys.stdin.readline)
     print("done", flush=True)
 
 
