@@ -604,6 +604,26 @@ def test_compiled_plant_stepping_equals_numpy_plant(kernels):
     assert_close(a.tau, b.tau, rtol=0, atol=1e-9)
 
 
+def test_a_batch_s_reused_controller_gives_each_trial_its_fresh_run(kernels):
+    """run_batch keeps one controller per thread for all its trials: the third trial run
+    after two others equals the same trial run alone on a fresh controller (the rows, bit
+    for bit), with the desired and the dgm estimators."""
+    from pkmcross.experiments.batch import TrialSpec, run_batch
+    from pkmcross.experiments.cases import TRIAL_SENSOR
+    ref = _ref()
+
+    def specs(idx):
+        return [TrialSpec(index=i, params=ROBOT, rng=np.random.default_rng(40 + i)) for i in idx]
+    for est in ("desired", "dgm"):
+        make = lambda: SingularityCTC(ROBOT, ref, 900, 60, estimator=est)  # noqa: E731
+        plant = lambda params: KKTFiveBar(params)  # noqa: E731
+        kw = dict(rate_hz=1000.0, sensor=TRIAL_SENSOR, workers=1)
+        rows = run_batch(ref, specs([0, 1, 2]), make, plant, **kw)
+        alone = run_batch(ref, specs([2]), make, plant, **kw)
+        assert rows[2] == alone[0], est
+        assert rows[0] != rows[2]                          # other noise: another run
+
+
 def test_batches_give_the_same_rows_whatever_the_workers(kernels):
     from pkmcross.experiments.cases import ExperimentConfig, run_trials
     one = run_trials(ExperimentConfig(seed=5), 4, workers=1)
