@@ -34,30 +34,13 @@ import time
 
 import numpy as np
 
-from pkmcross.experiments.cases import (CASES, TRIAL_SENSOR, ExperimentConfig,
-                                        case_model_and_reference, make_controller, make_plant,
-                                        perturbed_plant_params, plant_params)
+from pkmcross.experiments.cases import TRIAL_SENSOR, recorded_stream
 from pkmcross.observer.observer import ModeObserver
-from pkmcross.simulation import simulate
-from pkmcross.simulation.loop import measured_stream, prepare_run
 
 
 def stream(case, seed=0):
-    cfg = ExperimentConfig(case=case)
-    model, ref = case_model_and_reference(cfg)
-    names = CASES[case].trial_parameters
-    rng = np.random.default_rng(seed)
-    pert, _ = perturbed_plant_params(model, rng, 0.1, names)
-    params = plant_params(model, cfg, base=pert)
-    res = simulate(make_plant(params, cfg), make_controller("singular", model, ref, cfg), ref,
-                   sensor=TRIAL_SENSOR, rng=rng)
-    rng = np.random.default_rng(seed)
-    perturbed_plant_params(model, rng, 0.1, names)
-    run = prepare_run(make_plant(params, cfg), ref, rate_hz=cfg.rate_hz, t_end=None,
-                      sensor=TRIAL_SENSOR, torque_limit=None, rng=rng, divergence_bound=0.5,
-                      table=None)
-    qm, vm, tp = measured_stream(res.qa, res.qa_dot, res.tau, run, res.n_valid)
-    return model, ref, names, res.t, qm, vm, tp
+    """The recorded stream of ``case`` (experiments.cases.recorded_stream, the tests' too)."""
+    return recorded_stream(case, seed)
 
 
 def per_sample(obs, t, qm, vm, tp, k0, n):

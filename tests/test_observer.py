@@ -10,7 +10,7 @@ import pytest
 from pkmcross.control import SingularityCTC
 from pkmcross.experiments.cases import (CASES, TRIAL_SENSOR, ExperimentConfig,
                                         case_model_and_reference, make_controller, make_plant,
-                                        perturbed_plant_params, plant_params)
+                                        perturbed_plant_params, plant_params, recorded_stream)
 from pkmcross.model import FiveBar, FiveBarDyad
 from pkmcross.observer.observer import ModeObserver, brake_torque, hypothesis_terms, window_fit
 from pkmcross.plants import KKTFiveBar
@@ -380,22 +380,8 @@ def test_numpy_and_compiled_observers_agree(kernels):
 def _recorded_stream(case, seed, t_end):
     """(model, names, kind, t, measured qa, q̇a, τ_prev) of a closed-loop run of ``case`` with
     ±10 % plant error and the trial sensor (the benchmark's stream, shortened)."""
-    from pkmcross.simulation.loop import measured_stream, prepare_run
-    cfg = ExperimentConfig(case=case)
-    model, ref = case_model_and_reference(cfg)
-    names = CASES[case].trial_parameters
-    rng = np.random.default_rng(seed)
-    pert, _ = perturbed_plant_params(model, rng, 0.1, names)
-    params = plant_params(model, cfg, base=pert)
-    res = simulate(make_plant(params, cfg), make_controller("singular", model, ref, cfg), ref,
-                   sensor=TRIAL_SENSOR, rng=rng, t_end=t_end)
-    rng = np.random.default_rng(seed)
-    perturbed_plant_params(model, rng, 0.1, names)
-    run = prepare_run(make_plant(params, cfg), ref, rate_hz=cfg.rate_hz, t_end=t_end,
-                      sensor=TRIAL_SENSOR, torque_limit=None, rng=rng, divergence_bound=0.5,
-                      table=None)
-    qm, vm, tp = measured_stream(res.qa, res.qa_dot, res.tau, run, res.n_valid)
-    return model, names, getattr(ref, "kind", "type2"), res.t[:res.n_valid], qm, vm, tp
+    model, ref, names, t, qm, vm, tp = recorded_stream(case, seed, t_end)
+    return model, names, getattr(ref, "kind", "type2"), t, qm, vm, tp
 
 
 @pytest.mark.parametrize("case, window_s, t_end", [("paper-table2", 0.1, 0.6),
@@ -425,6 +411,18 @@ def test_compiled_record_step_is_the_python_bookkeeping(kernels, case, window_s,
     assert any(d.held for d in out[True]) or kind == "lpjts"
 
 
+def _random_window(rng, L, n, p, q_step):
+    """Random but consistent terms of a window of L intervals (h0, F0, M_k, h_k, F_k, q, τ, no
+    ambiguous interval yet), drawn in this order from ``rng``; q a walk of ``q_step``."""
+    h0, F0 = rng.normal(size=(L + 1, n)) * 0.05, rng.normal(size=(L + 1, n)) * 0.3
+    Mk = rng.normal(size=(L + 1, p, n, n)) * 1e-3
+    Mk = Mk + Mk.transpose(0, 1, 3, 2)
+    hk, Fk = rng.normal(size=(L + 1, p, n)) * 1e-2, rng.normal(size=(L + 1, p, n)) * 1e-2
+    q = np.cumsum(rng.normal(size=(L + 1, n)) * q_step, axis=0)
+    tau = rng.normal(size=(L, n)) * 0.3
+    return h0, F0, Mk, hk, Fk, q, tau, np.zeros((L, n), bool)
+
+
 def test_window_fit_impulses_in_closed_form_match_numpy_at_rest(kernels):
     """The compiled fit projects the friction impulses through their normal equations (the
     columns' Gram matrix in closed form); the numpy reference orthonormalises them (QR). A
@@ -435,13 +433,7 @@ def test_window_fit_impulses_in_closed_form_match_numpy_at_rest(kernels):
     L, n, p = 150, 2, len(NAMES)
     M0 = np.array([np.array([[0.02, 0.003], [0.003, 0.015]]) + 0.004 * np.sin(0.05 * i)
                    for i in range(L + 1)])
-    h0, F0 = rng.normal(size=(L + 1, n)) * 0.05, rng.normal(size=(L + 1, n)) * 0.3
-    Mk = rng.normal(size=(L + 1, p, n, n)) * 1e-3
-    Mk = Mk + Mk.transpose(0, 1, 3, 2)
-    hk, Fk = rng.normal(size=(L + 1, p, n)) * 1e-2, rng.normal(size=(L + 1, p, n)) * 1e-2
-    q = np.cumsum(rng.normal(size=(L + 1, n)) * 1e-4, axis=0)
-    tau = rng.normal(size=(L, n)) * 0.3
-    amb = np.zeros((L, n), bool)
+    h0, F0, Mk, hk, Fk, q, tau, amb = _random_window(rng, L, n, p, 1e-4)
     amb[60:72] = True                                   # 12 intervals, both joints
     costs = []
     for steps in (1, 4):
@@ -471,13 +463,7 @@ def test_compiled_terms_and_fit_match_numpy(kernels):
     # one window of random but consistent terms, with ambiguous intervals
     L, n, p = 40, 2, len(NAMES)
     M0 = np.array([np.eye(2) * 0.02 + 0.004 * np.sin(0.1 * i) for i in range(L + 1)])
-    h0, F0 = rng.normal(size=(L + 1, n)) * 0.05, rng.normal(size=(L + 1, n)) * 0.3
-    Mk = rng.normal(size=(L + 1, p, n, n)) * 1e-3
-    Mk = Mk + Mk.transpose(0, 1, 3, 2)
-    hk, Fk = rng.normal(size=(L + 1, p, n)) * 1e-2, rng.normal(size=(L + 1, p, n)) * 1e-2
-    q = np.cumsum(rng.normal(size=(L + 1, n)) * 1e-3, axis=0)
-    tau = rng.normal(size=(L, n)) * 0.3
-    amb = np.zeros((L, n), bool)
+    h0, F0, Mk, hk, Fk, q, tau, amb = _random_window(rng, L, n, p, 1e-3)
     amb[7, 0] = amb[8, 1] = amb[30, 0] = True
     from pkmcross.observer.observer import GN_TOL
     assert OK.GN_TOL == GN_TOL

@@ -19,10 +19,11 @@ from pkmcross.experiments.batch import TrialSpec, run_batch
 from pkmcross.model.idm import joint_space_classical
 from pkmcross.observer.observer import ModeObserver, position_noise
 from pkmcross.simulation import SensorModel, simulate
-from pkmcross.simulation.loop import control_grid
+from pkmcross.simulation.loop import control_grid, measured_stream, prepare_run
 from pkmcross.simulation.metrics import Metrics
 
 __all__ = ["ExperimentConfig", "Case", "CASES", "make_controller", "make_plant", "run_case",
+           "recorded_stream",
            "run_trials", "case_model_and_reference", "plant_params", "TRIAL_PARAMETERS",
            "TRIAL_SENSOR", "LINEAR_TRIAL_SENSOR", "trial_sensor", "observer_window"]
 
@@ -320,6 +321,28 @@ def run_case(cfg: ExperimentConfig, controllers=None, progress=None, observe=Fal
         res.config["experiment"] = cfg.to_json()
         results[name] = res
     return model, ref, results
+
+
+def recorded_stream(case: str, seed: int = 0, t_end=None, rel: float = 0.1):
+    """``(model, reference, parameter names, t, qa, q̇a, τ_prev)``: what the encoders of one
+    closed-loop run of ``case`` measured (the singular CTC, every trial parameter off by up
+    to ``rel``, the trial sensor, ``seed``), as an observer is fed it — the stream the
+    observer's benchmark and its tests replay (one definition for both)."""
+    cfg = ExperimentConfig(case=case)
+    model, ref = case_model_and_reference(cfg)
+    names = CASES[case].trial_parameters
+    rng = np.random.default_rng(seed)
+    pert, _ = perturbed_plant_params(model, rng, rel, names)
+    params = plant_params(model, cfg, base=pert)
+    res = simulate(make_plant(params, cfg), make_controller("singular", model, ref, cfg), ref,
+                   sensor=TRIAL_SENSOR, rng=rng, t_end=t_end)
+    rng = np.random.default_rng(seed)                  # the run's noise, drawn again
+    perturbed_plant_params(model, rng, rel, names)
+    run = prepare_run(make_plant(params, cfg), ref, rate_hz=cfg.rate_hz, t_end=t_end,
+                      sensor=TRIAL_SENSOR, torque_limit=None, rng=rng, divergence_bound=0.5,
+                      table=None)
+    qm, vm, tp = measured_stream(res.qa, res.qa_dot, res.tau, run, res.n_valid)
+    return model, ref, names, res.t[:res.n_valid], qm, vm, tp
 
 
 def run_trials(cfg: ExperimentConfig, n: int, rel: float = 0.1, sensor: SensorModel | None = None,
