@@ -307,9 +307,6 @@ class SingularityLQR(JointController):
         # numpy unless asked: its diagnostics' y needs the estimated passive joints)
         can = isinstance(self.estimator, DesiredEstimator)
         chosen = choose_backend(self, backend if backend is not None or can else "numpy")
-        # the offline design's SingularityCTC steps in C wherever it can, whatever the
-        # online law's backend (its feedforward is the same to 1e-10; numpy: 0.5 s more)
-        self._design_backend = None
         self._build(table, horizon, position_errors, rate_errors, torque_scale, Q, R, terminal)
         if chosen == "c":          # the C library's online step (pkmcross.deploy)
             self._fast, self.backend = CStep(self, Diagnostics, (
@@ -385,9 +382,10 @@ class SingularityLQR(JointController):
 
         # ---- feedforward: the degeneracy-free model at zero tracking error
         t1 = time.perf_counter()
+        # (the default backend: the C step wherever it can, whatever the online law's; its
+        # feedforward is the same to 1e-10, and on numpy the design takes 0.5 s more)
         ctc = SingularityCTC(model, ref, kp=self.omega**2, kd=2 * self.omega, eps=self.eps,
-                             eps_s=self.eps_s, estimator="desired",
-                             backend=getattr(self, "_design_backend", None))
+                             eps_s=self.eps_s, estimator="desired")
         uff = np.empty((N, n))
         for k in range(N):
             uff[k] = ctc.step(float(tgrid[k]), table.qa[k], table.qa_dot[k],

@@ -118,10 +118,7 @@ class CStep:
         t, qa, qa_dot = self._readings(t, qa, qa_dot)
         if desired is not None and desired[0] is None:       # the LQR's "no sample given"
             desired = None
-        try:
-            tf = float(t)
-        except (TypeError, ValueError):
-            tf = float("nan")
+        tf = float(t)                               # a real number or NaN by now
         g = self._grid
         if desired is None and g is not None:
             s = (tf - g[0]) * g[1]

@@ -52,7 +52,6 @@ def simulate_compiled(plant, controller, reference, run, near_crossing_s, initia
     cc.tabulate(tab, run["rate_hz"])            # the C table (the grid's steps pass their row)
     cc.reset()
     rows = np.ascontiguousarray(DF.table_rows(tab), dtype=float)
-    qcol = 0                                    # qa: the rows' first columns
     cfn = _c_calls(cc)
     if initial_state is None:
         z = plant.initial_state(tab.x[0], tab.qa[0], qd=tab.qd[0] if tab.qd.size else None)
@@ -78,7 +77,7 @@ def simulate_compiled(plant, controller, reference, run, near_crossing_s, initia
                                  run["nv"], lim, run["divergence_bound"], kind_l, n_loops,
                                  rec["qa"], rec["qa_dot"], rec["x"], rec["x_est"], rec["tau_cmd"],
                                  rec["tau"], diag, rec["crossing_indicator"], rec["loop_drifts"],
-                                 qd_rec, hit, cfn, qcol)
+                                 qd_rec, hit, cfn)
     if progress is not None:
         progress(1.0)
     f = filled

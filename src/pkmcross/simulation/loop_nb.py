@@ -31,15 +31,14 @@ _C_N_DIAG = 10
 
 @kernel
 def run_loop(tab, kind, pp, z0, t, sensor, offset, nq, nv, lim, bound, lpjts, n_loops, r_qa,
-             r_qad, r_x, r_xest, r_taucmd, r_tau, r_diag, r_ind, r_drift, r_qd, r_hit, cfn,
-             qcol):
+             r_qad, r_x, r_xest, r_taucmd, r_tau, r_diag, r_ind, r_drift, r_qd, r_hit, cfn):
     """Run the loop over the control instants ``t`` (N,). ``tab`` (N, ·): the C library's
     reference rows (deploy.file.table_rows), one per instant, passed to each step. ``sensor``:
     (quantisation step, velocity by differencing 0/1, delay 0/1, plant step dt, control
     period T). ``lim``: actuator limits (empty for none). ``cfn`` (int64 (4,)): the
     addresses of the C library's pkm_step_desired, pkm_diagnostics, pkm_estimate and the
-    controller's handle. ``qcol``: the column of the reference's qa in ``tab`` (the
-    divergence check). Records into the ``r_*`` arrays (``r_diag``: the R_* columns);
+    controller's handle. The rows' first n columns, the reference's qa, are what the
+    divergence check compares the joints with. Records into the ``r_*`` arrays (``r_diag``: the R_* columns);
     returns (status, samples filled)."""
     N = t.shape[0]
     n = offset.shape[0]
@@ -150,7 +149,7 @@ def run_loop(tab, kind, pp, z0, t, sensor, offset, nq, nv, lim, bound, lpjts, n_
         filled = k + 1
         worst = 0.0
         for i in range(n):
-            worst = max(worst, abs(tab[k, qcol + i] - qa[i]))
+            worst = max(worst, abs(tab[k, i] - qa[i]))
         if worst > bound:
             status = 1
             break
