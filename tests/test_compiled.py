@@ -159,6 +159,8 @@ def test_mechanism_kernels_against_numpy(name, mech, kernels):
     mid, p = mk.spec(mech)
     states = _dyad_states(rng, 150) if mech is DYAD else _random_states(mech, rng, 150)
     n, nd = mech.n_dof, mech.n_d
+    rad = np.array([u == "rad" for u in mech.joint_units])
+    twin = _declared_twin(mech)
     for s in states:
         qdd = s.qd_dot + rng.normal(size=nd)         # rates off the manifold: exact partials
         kin = mech.kinematics(State(s.qa, s.qd, s.x, s.qa_dot, qdd, s.x_dot))
@@ -176,7 +178,8 @@ def test_mechanism_kernels_against_numpy(name, mech, kernels):
         assert_close(fr, mech.friction(s.qa_dot, 0.01), rtol=0, atol=KERNEL_ATOL)
         q = np.empty(n)
         assert mk.igm(mid, p, s.x, np.asarray(mech.working_mode(s.x, s.qa), float), q)
-        assert_close(q, s.qa, rtol=0, atol=1e-12)
+        assert_close(_turns_to(q, s.qa, mech.joint_units), s.qa, rtol=0, atol=1e-12)
+        assert np.all(np.abs(q[rad]) <= np.pi)          # the kernels' angles: (−π, π]
         h, ha = np.empty(n), np.empty(nd)
         mk.closures(mid, p, s.x, s.qa, s.qd, h, ha)
         hn, han = mech.closures(s.x, s.qa, s.qd)
@@ -188,40 +191,103 @@ def test_mechanism_kernels_against_numpy(name, mech, kernels):
             mech.lpjts_indicator(s.x, s.qa, s.qd), abs=KERNEL_ATOL)
         qd = np.empty(nd)
         assert mk.passive_nearest(mid, p, s.x, s.qa, s.qd + 0.01, qd)
-        assert_close(qd, mech.passive_nearest(s.x, s.qa, s.qd + 0.01), atol=1e-12)
+        want = mech.passive_nearest(s.x, s.qa, s.qd + 0.01)
+        assert_close(_turns_to(qd, want, ("rad",) * nd), want, atol=1e-12)
         # consistent DGM: assemblable readings, and readings pushed off the assembly (the
         # 3-RPR follows its branch from a prediction close to the pose, as an estimator)
         prev = s.x + (rng.normal(size=n) * 1e-3 if n == 3 else 0.0)
+        regular = abs(mech.type2_indicator(s.x, s.qa)) > DGM_REGULAR
         for dq in (np.zeros(n), rng.normal(size=n) * (1e-4 if n == 3 else 0.05)):
             xk, qk = np.empty(n), np.empty(n)
+            st = mk.dgm_consistent(mid, p, s.qa + dq, prev, xk, qk)
             try:
                 xn, qn = mech.dgm_consistent(s.qa + dq, prev)
             except ValueError:
-                assert mk.dgm_consistent(mid, p, s.qa + dq, prev, xk, qk) == 2
+                assert st == 2
                 continue
-            st = mk.dgm_consistent(mid, p, s.qa + dq, prev, xk, qk)
-            assert st == (0 if np.array_equal(qn, s.qa + dq) else 1)
-            assert_close(xk, xn, rtol=0, atol=1e-12)
-            assert_close(qk, qn, rtol=0, atol=1e-12)
+            assembled = np.array_equal(qn, s.qa + dq)
+            if st == 0 or (assembled and regular):
+                # as measured: the same branch as the hand-written model, never a false
+                # "assembled" (next to the locus a reading the model assembles may be
+                # reported projected: the observer then solves every branch)
+                assert st == 0 and assembled
+                assert_close(xk, xn, rtol=0, atol=1e-12)
+                assert np.array_equal(qk, s.qa + dq)
+            else:
+                _assert_projection(twin, s.qa + dq, xk, qk, compare=not assembled)
+
+
+#: a projection's residual |h(x*, qa)| against the numpy Levenberg–Marquardt's: the kernels'
+#: damped Gauss–Newton stops earlier on the flat minimum next to the locus (measured worst
+#: 1.11 on these states)
+LSQ_FACTOR = 1.2
+#: |type 2 indicator| above which a reading the hand-written model assembles must be
+#: assembled by the kernels too (from a prediction 1e-3 away)
+DGM_REGULAR = 0.05
+
+
+def _turns_to(q, want, units):
+    """q with its angles (unit "rad") moved by the multiples of 2π nearest ``want``."""
+    q = np.array(q, float)
+    rad = np.array([u == "rad" for u in units])
+    q[rad] += 2 * np.pi * np.round((np.asarray(want, float)[rad] - q[rad]) / (2 * np.pi))
+    return q
+
+
+def _declared_twin(mech):
+    """The declared robot at the hand-written model's values: the closures the kernels
+    solve (their parametrisation decides where a least-squares projection lands)."""
+    from pkmcross.model.declared import DeclaredMechanism
+    return DeclaredMechanism(type(mech).declaration, mech.declared_values())
+
+
+def _closure_norm(twin, x, qa):
+    """|h(x, qa)| of the declared closures h (the platform's; h_a is solved by qd)."""
+    return float(np.linalg.norm(twin._h(np.asarray(x, float), np.asarray(qa, float))))
+
+
+def _assert_projection(twin, qa, x, q_used, compare=True):
+    """A projected reading (status 1): q_used is a configuration of x (the declared loops
+    close at (x, q_used)); with ``compare``, x is a least-squares pose of h(·, qa) nearly as
+    good as the declared numpy model's projection from it (DeclaredMechanism.dgm_consistent,
+    Levenberg–Marquardt): residual within :data:`LSQ_FACTOR` of it."""
+    assert not np.array_equal(q_used, qa)
+    S2 = twin._S ** 2
+    assert _closure_norm(twin, x, q_used) <= 1e-9 * S2
+    if not compare:
+        return
+    xt, _ = twin.dgm_consistent(qa, x)
+    want = _closure_norm(twin, xt, qa)
+    assert _closure_norm(twin, x, qa) <= want * LSQ_FACTOR + 1e-12 * S2
 
 
 def test_consistent_dgm_at_coincident_elbows_and_beyond_reach(kernels):
     """The readings the encoder-only estimator could not use (issue 16): both elbows at
-    one point, and elbows too far apart; the kernel and numpy agree."""
+    one point, and elbows too far apart; the hand-written model projects them onto a
+    configuration, and so do the kernels — onto a least-squares pose of the declared
+    closures (their parametrisation decides where: see _assert_projection)."""
     from pkmcross.model import mechanism_nb as mk
     mid, p = mk.spec(ROBOT)
     # both elbows at one point: q11, q21 with A11 + l11 u(q11) = A21 + l21 u(q21)
     q = np.array([np.arccos(0.059 / 0.09), np.pi - np.arccos(0.059 / 0.09)])
     P = ROBOT.elbows(q)
     assert np.linalg.norm(P[0] - P[1]) < 1e-12
+    twin = _declared_twin(ROBOT)
+    results = []
     for qa, prev in ((q, np.array([0.0, 0.12])), (np.array([2.6, 0.5]), np.array([0.0, 0.1]))):
         xn, qn = ROBOT.dgm_consistent(qa, prev)
-        xk, qk = np.empty(2), np.empty(2)
-        mk.dgm_consistent(mid, p, qa, prev, xk, qk)
-        assert_close(xk, xn, atol=1e-12)
-        assert_close(qk, qn, atol=1e-12)
         h, _ = ROBOT.closures(xn, qn, ROBOT.passive(xn, qn))
         assert_close(h, 0.0, atol=1e-9)       # a configuration of the model
+        xk, qk = np.empty(2), np.empty(2)
+        st = mk.dgm_consistent(mid, p, qa, prev, xk, qk)
+        if st == 0:      # coincident elbows: the circle of poses is assembled (not projected)
+            assert np.array_equal(qk, qa)
+            assert _closure_norm(twin, xk, qa) <= 1e-11 * twin._S ** 2
+        else:
+            assert st == 1
+            _assert_projection(twin, qa, xk, qk)
+        results.append(st)
+    assert results == [0, 1]
 
 
 # ---------------------------------------------------------------- controllers
@@ -427,8 +493,15 @@ def test_reference_tabulation_kernel_equals_generic(kernels):
     fast, slow = _ref().tabulate(t), Reference.tabulate(_ref(), t)
     for f in ("x", "x_dot", "x_ddot", "qa", "qa_dot", "qa_ddot", "qd", "qd_dot", "qd_ddot"):
         a, b = getattr(fast, f), getattr(slow, f)
+        if f == "qd":     # angles: the hand-written passive model's cut is elsewhere
+            a = _turns_to(a.T, b.T, ("rad",) * a.shape[1]).T
         assert_close(a, b, rtol=0, atol=1e-11 * max(1, np.abs(b).max()), err_msg=f)
     np.testing.assert_array_equal(fast.planned_mode, slow.planned_mode)
+    # the compiled table's passive joints are continuous in time (unwrapped) and start on
+    # the generic path's branch
+    order = np.argsort(t)
+    assert np.max(np.abs(np.diff(fast.qd[order], axis=0))) < 0.1
+    assert_close(fast.qd[order[0]], slow.qd[order[0]], rtol=0, atol=1e-11)
 
 
 # ---------------------------------------------------------------- plants

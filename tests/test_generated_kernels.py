@@ -1,6 +1,6 @@
 """The numba kernels generated from each declaration (issue 22 item 2b,
-:mod:`pkmcross.model.derive_nb`) held to the hand-written kernels (the five-bar, the dyad,
-the 3-RPR) and to the numpy oracle (the 3-RRR's DeclaredMechanism, whose geometric models
+:mod:`pkmcross.model.derive_nb`: the kernels the compiled code runs) held to the hand-written
+numpy models (the five-bar, the dyad, the 3-RPR) and to the numpy oracle (the 3-RRR's DeclaredMechanism, whose geometric models
 and indicators are computed numerically from the declared closures by complex step).
 
 States: the seeded random consistent states of tests/test_declarations.py (every optional
@@ -67,32 +67,21 @@ def gen_terms(mod, p, s: State, v_c=0.0):
 
 
 def hand_terms(mech, s: State, v_c=0.0):
-    """The hand-written kernels' terms at s (through mechanism_nb's dispatch)."""
-    from pkmcross.model import mechanism_nb as mk
-    mid, p = mk.spec(mech)
-    n, nd = mech.n_dof, mech.n_d
-    kin, dyn = _arrays(n, nd)
-    args = (s.x, s.qa, s.qd, s.x_dot, s.qa_dot, s.qd_dot)
-    mk.kin(mid, p, *args, *kin)
-    mk.dyn(mid, p, *args, v_c, *dyn)
-    out = dict(zip(KIN, kin)) | dict(zip(DYN, dyn))
-    h, ha, fr = np.empty(n), np.empty(nd), np.empty(n)
-    mk.closures(mid, p, s.x, s.qa, s.qd, h, ha)
-    mk.friction(mid, p, s.qa_dot, v_c, fr)
-    out.update(h=h, ha=ha, friction=fr, type2=mk.type2_indicator(mid, p, s.x, s.qa),
-               lpjts=mk.lpjts_indicator(mid, p, s.x, s.qa, s.qd))
+    """The hand-written numpy model's terms at s (Coulomb friction as tanh(q̇/v_c) in ca
+    when v_c > 0, as the kernels)."""
+    kin, dyn = mech.kinematics(s), mech.dynamics(s)
+    out = {k: getattr(kin, k) for k in KIN} | {k: getattr(dyn, k) for k in DYN}
+    fr = mech.friction(s.qa_dot, v_c)
+    out["ca"] = dyn.ca - mech.friction(s.qa_dot, 0.0) + fr
+    h, ha = mech.closures(s.x, s.qa, s.qd)
+    out.update(h=h, ha=ha, friction=fr, type2=mech.type2_indicator(s.x, s.qa),
+               lpjts=mech.lpjts_indicator(s.x, s.qa, s.qd))
     return out
 
 
 def _off_manifold(s: State, rng):
     """The state with passive rates off the manifold (every partial exercised)."""
     return State(s.qa, s.qd, s.x, s.qa_dot, s.qd_dot + rng.normal(size=len(s.qd)), s.x_dot)
-
-
-def _lpjts_oracle(Jd):
-    """det J_d over the product of its column norms, numpy (DeclaredMechanism's definition)."""
-    nc = np.prod(np.linalg.norm(Jd, axis=0))
-    return float(np.linalg.det(Jd) / nc) if nc > 0 else 0.0
 
 
 def _states(name, robot, seed):
@@ -114,21 +103,13 @@ def compare_with_hand_written(name, robot, states, worst):
             # the type 2 indicators: det(A W⁻¹)/Π‖row‖ here, the hand-written five-bar's
             # (r1 × r2)/(l12 l22) — the same on the manifold, where |r_i| = l_i2
             worst["type2"] = max(worst.get("type2", 0.0), abs(g["type2"] - w["type2"]))
-            if name == "five_bar_dyad":
-                # the hand-written dyad's is sin q32; the declared one det Jd/Π‖column‖
-                # (DeclaredMechanism's): the same sign and zeros, another magnitude
-                want = _lpjts_oracle(w["Jd"])
-                if abs(w["lpjts"]) > 1e-12:
-                    assert np.sign(g["lpjts"]) == np.sign(w["lpjts"]), (name, kind, g["lpjts"])
-            else:
-                want = w["lpjts"]
-            worst["lpjts"] = max(worst.get("lpjts", 0.0), abs(g["lpjts"] - want))
+            worst["lpjts"] = max(worst.get("lpjts", 0.0), abs(g["lpjts"] - w["lpjts"]))
             if kind == "lpjts":
                 assert g["lpjts"] == 0.0 or abs(g["lpjts"]) < 1e-15
 
 
 @pytest.mark.parametrize("name", HAND)
-def test_generated_kernels_equal_the_hand_written_kernels(name, kernels):
+def test_generated_kernels_equal_the_hand_written_models(name, kernels):
     """Random (every optional mass) and exactly singular states, the presets' robots and
     the massive ones; the presets' samples: every kinematic and dynamic term (Coulomb as
     sign and as tanh), friction, h_a and both indicators to 1e-12."""
@@ -139,7 +120,7 @@ def test_generated_kernels_equal_the_hand_written_kernels(name, kernels):
                               [("preset", s) for s in preset_states(name)], worst)
     print(name, {k: f"{v:.1e}" for k, v in worst.items()})
     bad = {k: v for k, v in worst.items() if not v <= RTOL}
-    assert not bad, f"{name}: generated kernels ≠ hand-written (> {RTOL}): {bad}"
+    assert not bad, f"{name}: generated kernels ≠ hand-written models (> {RTOL}): {bad}"
 
 
 @pytest.mark.parametrize("name", HAND)
@@ -257,39 +238,50 @@ def _same_angles(got, want, units, atol):
     return float(np.max(np.abs(d))) <= atol
 
 
+def _hand_dgm(robot):
+    """The hand-written model's consistent DGM as the kernels' call: status 0 as measured,
+    1 projected, 2 failed."""
+    def call(qa, prev, x, q_used):
+        try:
+            xn, qn = robot.dgm_consistent(qa, prev)
+        except ValueError:
+            return 2
+        x[:], q_used[:] = xn, qn
+        return 0 if np.array_equal(qn, qa) else 1
+    return call
+
+
 @pytest.mark.parametrize("name", HAND)
-def test_generated_geometric_models_equal_the_hand_written_kernels(name, kernels):
+def test_generated_geometric_models_equal_the_hand_written_models(name, kernels):
     """igm in the state's working mode, passive_default, passive_nearest (from the branch
     moved by 0.01 rad) and dgm_consistent (readings that assemble, from a prediction 1e-3
-    away) against the hand-written kernels on random, singular and preset states; angles
-    modulo 2π (the generated models return (−π, π], the hand-written five-bar's IGM and
-    passive joints atan2 ± acos)."""
-    from pkmcross.model import mechanism_nb as mk
+    away) against the hand-written numpy models on random, singular and preset states;
+    angles modulo 2π (the generated models return (−π, π], the hand-written five-bar's IGM
+    and passive joints atan2 ± acos)."""
     rng = np.random.default_rng(5)
     for robot in (MASSIVE[name], DEFAULT[name]):
         mod, p = generated(name), params(robot)
-        mid, ph = mk.spec(robot)
+        hand_dgm = _hand_dgm(robot)
         n, nd = robot.n_dof, robot.n_d
         ja, jd = robot.joint_units, ("rad",) * nd
         states = [s for _, s in _states(name, robot, 9)[:40]]
         states += preset_states(name) if robot is DEFAULT[name] else []
         for s in states:
             wm = np.asarray(robot.working_mode(s.x, s.qa), float)
-            qg, qh = np.empty(n), np.empty(n)
-            okg, okh = mod.igm(p, s.x, wm, qg), mk.igm(mid, ph, s.x, wm, qh)
-            assert okg == okh, (name, s.x)
-            if okh:
-                assert _same_angles(qg, qh, ja, 1e-12), (name, "igm", qg, qh)
-            dg, dh = np.empty(nd), np.empty(nd)
-            assert mod.passive_default(p, s.x, s.qa, dg) == mk.passive_default(
-                mid, ph, s.x, s.qa, dh)
+            qg = np.empty(n)
+            assert mod.igm(p, s.x, wm, qg), (name, s.x)
+            assert _same_angles(qg, robot.igm(s.x, robot.working_mode(s.x, s.qa)), ja,
+                                1e-12), (name, "igm", qg, s.qa)
+            dg = np.empty(nd)
+            assert mod.passive_default(p, s.x, s.qa, dg)
+            dh = robot.passive(s.x, s.qa)
             if name == "five_bar_dyad" and abs(np.sin(dh[1])) < 1e-6:
                 pass       # the stretched dyad: both elbow modes are the same configuration
             else:
                 assert _same_angles(dg, dh, jd, 1e-10), (name, "passive", dg, dh)
             prev = s.qd + 0.01
             assert mod.passive_nearest(p, s.x, s.qa, prev, dg)
-            assert mk.passive_nearest(mid, ph, s.x, s.qa, prev, dh)
+            dh = robot.passive_nearest(s.x, s.qa, prev)
             # at the dyad's exact LPJTS contact h_a has a double root: Newton stops where
             # |h_a| ≤ 1e-14 of the lengths, i.e. ~√ of that in q32 (the closed form: acos(1))
             tol = 1e-6 if abs(robot.lpjts_indicator(s.x, s.qa, s.qd)) < 1e-6 else 1e-9
@@ -298,7 +290,7 @@ def test_generated_geometric_models_equal_the_hand_written_kernels(name, kernels
             guess = s.x + rng.normal(size=n) * 1e-3
             xg, ug, xh, uh = (np.empty(n) for _ in range(4))
             stg = mod.dgm_consistent(p, s.qa, guess, xg, ug)
-            sth = mk.dgm_consistent(mid, ph, s.qa, guess, xh, uh)
+            sth = hand_dgm(s.qa, guess, xh, uh)
             if abs(robot.type2_indicator(s.x, s.qa)) > 1e-3:
                 assert stg == sth == 0, (name, stg, sth)
                 assert np.max(np.abs(xg - xh)) <= 1e-12, (name, "dgm", xg, xh)
@@ -321,9 +313,8 @@ def _dgm_track(call, qa_rows, x0):
 @pytest.mark.parametrize("name", HAND)
 def test_generated_dgm_follows_the_same_branch_along_the_presets(name, kernels):
     """The presets' runs at 1 kHz, readings quantised as a 17-bit encoder: the generated
-    dgm_consistent takes the hand-written one's branch at every sample (poses within 1e-9
-    m/rad where both assemble the reading)."""
-    from pkmcross.model import mechanism_nb as mk
+    dgm_consistent takes the hand-written numpy model's branch at every sample (poses within
+    1e-9 m/rad where both assemble the reading)."""
     from pkmcross.reference import lpjts_demo, paper_table2, rpr_crossing
     robot = DEFAULT[name]
     ref = {"five_bar": paper_table2, "five_bar_dyad": lpjts_demo,
@@ -333,10 +324,8 @@ def test_generated_dgm_follows_the_same_branch_along_the_presets(name, kernels):
     lsb = 2 * np.pi / 2**17 if robot.joint_units[0] == "rad" else 1e-6
     qa = [np.round(s.qa / lsb) * lsb for s in states]
     mod, p = generated(name), params(robot)
-    mid, ph = mk.spec(robot)
     xg, sg = _dgm_track(lambda q, pr, x, u: mod.dgm_consistent(p, q, pr, x, u), qa, states[0].x)
-    xh, sh = _dgm_track(lambda q, pr, x, u: mk.dgm_consistent(mid, ph, q, pr, x, u), qa,
-                        states[0].x)
+    xh, sh = _dgm_track(_hand_dgm(robot), qa, states[0].x)
     both = (sg == 0) & (sh == 0)
     print(name, "samples", len(t), "assembled by both", int(both.sum()),
           "projected gen/hand", int((sg == 1).sum()), int((sh == 1).sum()))

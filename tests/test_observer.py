@@ -457,7 +457,7 @@ def test_compiled_terms_and_fit_match_numpy(kernels):
         for x in ROBOT.dgm_branches(qa):
             qd = ROBOT.passive(x, qa)
             a = hypothesis_terms(copies, x, qa, v, qd, 0.01)
-            b = OK.hypothesis_terms(mk.MID_FIVE_BAR, P, x, qa, qd, v, 0.01)
+            b = OK.hypothesis_terms(mk.MIDS["five_bar"], P, x, qa, qd, v, 0.01)
             for u, w in zip(a, b):
                 np.testing.assert_allclose(w, u, rtol=1e-10, atol=1e-12)
     # one window of random but consistent terms, with ambiguous intervals

@@ -89,14 +89,20 @@ def test_workspace_3rrr_refuses_an_empty_slice_in_one_line(tmp_path, capsys):
     assert len(err.strip().splitlines()) == 1
 
 
-def test_plan_says_before_a_slow_search_on_a_robot_without_kernels():
-    """The automatic planner on the 3-RRR runs on the numpy path (488 s measured for a round
-    trip): the command says so before it starts; on the five-bar (compiled) it says nothing."""
+def test_plan_says_before_a_slow_search_on_a_robot_without_kernels(monkeypatch):
+    """Every registered robot, the 3-RRR too, has compiled kernels (generated from its
+    declaration): the planner says nothing. A robot without them runs on the numpy path
+    (488 s measured for the 3-RRR's round trip there): the command says so before it
+    starts."""
     from pkmcross import robots
     from pkmcross.cli.plan import slow_note
+    from pkmcross.model import mechanism_nb
+    for r in robots.entries():
+        assert mechanism_nb.spec(r.build()) is not None, r.name
+        assert slow_note(r.build()) is None, r.name
+    monkeypatch.setattr(mechanism_nb, "spec", lambda m: None)
     note = slow_note(robots.get("3rrr").build())
     assert note is not None and "3-RRR has no compiled kernels" in note and "minutes" in note
-    assert slow_note(robots.get("five-bar").build()) is None
 
 
 _RRR_CAMPAIGN = """
@@ -118,20 +124,21 @@ all = 0.05
 """
 
 
-def test_a_campaign_trial_on_the_3rrr_runs_its_numpy_path_and_crosses():
-    """The 3-RRR has no compiled kernels: a campaign's loop.backend defaults to numpy for it
-    (it defaulted to "compiled", so that every trial raised), "compiled" is refused when the
-    file is read, naming the robot; one trial with ±5 % plant error crosses both times."""
+def test_a_campaign_trial_on_the_3rrr_runs_compiled_and_equals_its_numpy_path():
+    """The 3-RRR's kernels are generated from its declaration: a campaign's loop.backend
+    defaults to "compiled" for it; one trial with ±5 % plant error crosses both times, and
+    the same trial on the numpy path gives the same run (peak error and torque to 1e-6)."""
     from pkmcross.experiments.campaigns.config import parse_config
     from pkmcross.experiments.campaigns.trial import run_trial
-    with pytest.raises(ValueError, match="loop.backend") as e:
-        parse_config(_RRR_CAMPAIGN.format(backend='backend = "compiled"'))
-    assert "numpy" in str(e.value)
     cfg = parse_config(_RRR_CAMPAIGN.format(backend=""))
     row = run_trial(cfg, 0, 0)
-    assert row["loop.backend"] == "numpy"
+    assert row["loop.backend"] == "compiled"
     assert row["status"] == "ok", row["error"]
     assert row["crossings_ok"] and row["crossings_ok_count"] == 2
+    slow = run_trial(parse_config(_RRR_CAMPAIGN.format(backend='backend = "numpy"\n')), 0, 0)
+    assert slow["loop.backend"] == "numpy" and slow["status"] == "ok"
+    for k in ("peak_error_max", "peak_abs_effort_max", "crossing1.t", "crossing2.t"):
+        assert row[k] == pytest.approx(slow[k], rel=1e-6), k
 
 
 def test_the_observer_study_has_a_3rrr_family_out_of_the_default_mix():

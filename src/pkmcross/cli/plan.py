@@ -160,11 +160,11 @@ def closed_loop_verifier(mechanism, *, eps=0.1, eps_s=None, kp=900.0, kd=60.0, t
 
 
 def slow_note(mechanism):
-    """What to say before planning on a robot without compiled kernels (a declared robot:
-    its models are solved numerically and its closed-loop checks run on the numpy path),
-    else None."""
-    from pkmcross.model.mechanism_nb import spec
-    if spec(mechanism) is not None:
+    """What to say before planning on a robot without compiled kernels (a declaration not
+    among :data:`pkmcross.model.robots.declared.ALL`: its models are solved numerically and
+    its closed-loop checks run on the numpy path), else None."""
+    from pkmcross.model import mechanism_nb
+    if mechanism_nb.spec(mechanism) is not None:
         return None
     return (f"note: the {robots.for_mechanism(mechanism).label} has no compiled kernels yet: its "
             "plan is searched on the numpy path and takes minutes (a round trip: about 8 "

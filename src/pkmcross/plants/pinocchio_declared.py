@@ -37,9 +37,9 @@ platform keeps at least half of its rotational inertia).
 The indicators are read from the declaration's own closures at the state's (x, qa, qd),
 differentiated by complex step (exact to rounding): ``type2_indicator`` = det A / Π‖row‖
 with A = ∂h/∂x, the angle columns scaled by L_c, the RMS distance of the legs' platform
-points from their centroid (1 m if they coincide); ``lpjts_indicator`` = det Jd / Π‖row‖,
-Jd = −∂h_a/∂qd (1 when n_d = 0) — Mechanism's definitions, which the hand-written plants
-match in sign (the five-bar with dyad's is sin q32 there, the same sign, another scale).
+points from their centroid (1 m if they coincide); ``lpjts_indicator`` = det Jd / Π‖column‖,
+Jd = −∂h_a/∂qd (1 when n_d = 0) — DeclaredMechanism's definitions, which the hand-written
+plants compute in closed form.
 """
 
 from __future__ import annotations
@@ -503,14 +503,15 @@ class PinocchioDeclared(Plant):
         return float(np.linalg.det(A) / nr) if nr > 0 else 0.0
 
     def lpjts_indicator(self, z) -> float:
-        """det Jd / Π‖row‖ of Jd = −∂h_a/∂qd at the state; 1 when n_d = 0."""
+        """det Jd / Π‖column‖ of Jd = −∂h_a/∂qd at the state; 1 when n_d = 0 (columns: a
+        row can vanish with det Jd, see DeclaredMechanism.lpjts_indicator)."""
         if not self.n_d:
             return 1.0
         q, _ = self._split(z)
         x, qa, qd = self._coordinates(q)
         Jd = -self._jacobian("h_a", x, qa, qd)
-        nr = np.prod(np.linalg.norm(Jd, axis=1))
-        return float(np.linalg.det(Jd) / nr) if nr > 0 else 0.0
+        nc = np.prod(np.linalg.norm(Jd, axis=0))
+        return float(np.linalg.det(Jd) / nc) if nc > 0 else 0.0
 
     # --------------------------------------------------------------- dynamics
     def generalized_force(self, z, tau):

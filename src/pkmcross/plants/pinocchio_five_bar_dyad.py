@@ -19,7 +19,8 @@ class PinocchioFiveBarDyad(PinocchioFiveBar):
     Tree: the five-bar chain of :class:`PinocchioFiveBar` plus the dyad C → elbow 3 → tip,
     joints q31 (absolute) and q32 (relative); the dyad tip is pinned to A13 (the origin of
     the five-bar's A13 joint). State z = (q11, q12, q13, q22', q31, q32, velocities).
-    ``lpjts_indicator`` is sin q32 (the dyad elbow the LPJTS reference flips).
+    ``lpjts_indicator`` is det J_d / Π‖column‖ (sign: the dyad elbow the LPJTS reference
+    flips).
     Parameters as :class:`PinocchioFiveBar`; ``mechanism`` gives the true dyad too.
     """
 
@@ -78,8 +79,12 @@ class PinocchioFiveBarDyad(PinocchioFiveBar):
         return z[4:6].copy(), z[10:12].copy()
 
     def lpjts_indicator(self, z) -> float:
-        """sin q32: the dyad's elbow (its sign flips at a contact)."""
-        return float(np.sin(z[5]))
+        """det J_d over J_d's column norms, in closed form from the dyad's joints:
+        l31 sin q32 / √(l31² + l32² + 2 l31 l32 cos q32) — the dyad's elbow (its sign flips at
+        a contact), the declared robots' definition."""
+        l31, l32, q32 = self.mech.l31, self.mech.l32, float(z[5])
+        nc = np.sqrt(l31 * l31 + l32 * l32 + 2 * l31 * l32 * np.cos(q32))
+        return float(l31 * np.sin(q32) / nc) if nc > 0 else 0.0
 
     def loop_drifts(self, z) -> tuple:
         q, _ = self._qv(z)

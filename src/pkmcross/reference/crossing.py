@@ -286,10 +286,29 @@ class CrossingTrajectory(Reference):
             return super().tabulate(t)          # raises the generic path's clear error
         c = np.cumsum([0, n, n, n, n, n, nd, nd])
         x, xd, qa, qad, qadd, qd, qdv = (rows[:, c[i]:c[i + 1]] for i in range(7))
-        return ReferenceTable(self, t, x.copy(), xd.copy(), self.cartesian(t)[2],
-                              self.unwrap_joints(t, qa),
-                              qad.copy(), qadd.copy(), qd.copy(), qdv.copy(), qdd,
+        qa = self.unwrap_joints(t, qa)
+        return ReferenceTable(self, t, x.copy(), xd.copy(), self.cartesian(t)[2], qa,
+                              qad.copy(), qadd.copy(), self._passive_branch(t, qd, x, qa),
+                              qdv.copy(), qdd,
                               np.asarray(self.planned_mode(t), int))
+
+    def _passive_branch(self, t, qd, x, qa):
+        """The compiled passive joints (N, n_d) at times t, angles in (−π, π], made
+        continuous in time and moved by the multiple of 2π that puts the earliest sample on
+        the generic path's value there (``mechanism.passive``)."""
+        qd = np.array(qd, float, copy=True)
+        if qd.size == 0:
+            return qd
+        order = np.argsort(t, kind="stable")
+        k0 = order[0]
+        want = np.asarray(self.mechanism.passive(x[k0], qa[k0]), float)
+        for j in range(qd.shape[1]):
+            turns = (want[j] - qd[k0, j]) / (2 * np.pi)
+            if abs(turns - round(turns)) > 1e-6:
+                continue                 # not an angle's wrap (a prismatic joint): as is
+            col = np.unwrap(qd[order, j])
+            qd[order, j] = col + 2 * np.pi * round((want[j] - col[0]) / (2 * np.pi))
+        return qd
 
     def piecewise_polynomial(self):
         """``(breaks (P+1,), coefs (P, 6, n), rest (P+1, n+1))``: x(t) = Σ_k coefs[p, k]

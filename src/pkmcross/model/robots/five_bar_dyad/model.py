@@ -266,9 +266,15 @@ class FiveBarDyad(Mechanism):
         return 1 if np.sin(qd[1]) >= 0 else -1
 
     def lpjts_indicator(self, x, qa, qd) -> float:
-        """sin q32 (det J_d = l31 l32 sin q32): zero at the LPJTS singularity (stretched or
-        folded dyad), its sign the elbow mode."""
-        return float(np.sin(np.asarray(qd, float)[1]))
+        """det J_d over the product of J_d's column norms (the declared robots' definition,
+        :meth:`DeclaredMechanism.lpjts_indicator
+        <pkmcross.model.declared.DeclaredMechanism.lpjts_indicator>`, which the compiled and C
+        paths compute): l31 sin q32 / |l31 u⊥(q31) + l32 u⊥(q31 + q32)|, zero at the LPJTS
+        singularity (stretched or folded dyad), its sign the elbow mode sign(sin q32)."""
+        qd = check_finite("qd", qd, (2,))
+        # det J_d = l31 l32 sin q32 exactly (0.0 at the contact, not a rounded 2×2 det)
+        nc = float(np.prod(np.linalg.norm(self._Jd(qd), axis=0)))
+        return float(self.l31 * self.l32 * np.sin(qd[1]) / nc) if nc > 0 else 0.0
 
     def _Jd(self, qd):
         th = qd[0] + qd[1]
