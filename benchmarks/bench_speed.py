@@ -4,14 +4,15 @@ path and the compiled one measured in the same run (medians of repeated timings,
 Run: python benchmarks/bench_speed.py [--repeat N] [--trials N] [--json FILE] [--steps-only]
      python benchmarks/bench_speed.py --kernels [--repeat N] [--json FILE]
 
-``--kernels``: the mechanism kernels one call at a time, the hand-written ones (through
-:mod:`pkmcross.model.mechanism_nb`'s dispatch on the mechanism id, as the compiled code calls
-them) against the ones generated from the declarations (:mod:`pkmcross.model.derive_nb`,
-behind the same one-branch dispatch), in the same run — the terms and the geometric models
-(the IGM in the state's working mode, the passive joints, the consistent DGM from the true
-pose): ns per call, the median over
-``--repeat`` repetitions of 200 preset states × 50 sweeps, for the five-bar (paper-table2),
-the dyad (lpjts-demo) and the 3-RPR (rpr-crossing); ratios hand-written / generated.
+``--kernels``: the mechanism kernels one call at a time — the ones generated from the
+declarations (:mod:`pkmcross.model.derive_nb`; no kernel is hand-written since issue 22) —
+through :mod:`pkmcross.model.mechanism_nb`'s dispatch on the mechanism id over every declared
+robot, as the compiled code calls them, and from the robot's own module behind a one-branch
+dispatch (the cost of the dispatch): the terms and the geometric models (the IGM in the
+state's working mode, the passive joints, the consistent DGM from the true pose): ns per
+call, the median over ``--repeat`` repetitions of 200 preset states × 50 sweeps, for every
+robot of the registry on its preset. (The hand-written kernels they replaced: run this at
+d08ed6b or before, which timed them beside the generated ones.)
 
 Each figure is the median over ``--repeat`` repetitions; a step time is the mean over the
 1,401 Table 2 samples of one repetition, through the public ``ctrl.step(t, qa, qa_dot)``.
@@ -117,18 +118,17 @@ def _generated_dispatch(mod, kind):
 
 
 def kernel_rows(repeat):
-    """ns per call of each mechanism kernel, hand-written and generated (see --kernels)."""
-    from pkmcross.model import FiveBarDyad, ThreeRPR
+    """ns per call of each mechanism kernel, through the dispatch and from the robot's
+    generated module (see --kernels)."""
+    from pkmcross import robots
     from pkmcross.model import mechanism_nb as mk
     from pkmcross.model.derive_nb import nb_module, params
-    from pkmcross.reference import lpjts_demo, rpr_crossing
-    cases = (("five_bar", FiveBar.ls2n(), paper_table2),
-             ("five_bar_dyad", FiveBarDyad.lpjts_demo(), lpjts_demo),
-             ("three_rpr", ThreeRPR.ipc(), rpr_crossing))
     rows = {}
     sweeps = 50
-    for name, mech, preset in cases:
-        ref = preset(mech)
+    for entry in robots.entries():
+        mech = entry.build()
+        ref = entry.preset(mech, False)
+        name = mk._declaration(mech).name
         states = [ref.state(float(t)) for t in np.linspace(ref.t_start, ref.t_end, 200)]
         n, nd = mech.n_dof, mech.n_d
         arr = {a: np.ascontiguousarray([getattr(s, f) for s in states], dtype=float)
@@ -139,31 +139,31 @@ def kernel_rows(repeat):
         shapes = dict(A=(n, n), B=(n, n), Jx=(nd, n), Ja=(nd, n), Jd=(nd, nd), b=(n,),
                       d=(nd,), Ma=(n, n + nd), ca=(n,), Md=(nd, n + nd), cd=(nd,), Mx=(n, n),
                       cx=(n,), h=(n,), ha=(nd,), fr=(n,), qo=(n,), qdo=(nd,), xo=(n,))
-        mid_h, p_h = mk.spec(mech)
-        mod = nb_module(mech.declaration).module
-        p_g = params(mech)
+        mid, p = mk.spec(mech)
+        mod = nb_module(mk._declaration(mech)).module
+        assert np.array_equal(p, params(mech))
         for kind in _SIG:
             ins, outs = _SIG[kind]
             outs_a = [np.empty(shapes[o]) for o in outs.split()]
             ins_a = [arr[a] if a != "v_c" else 0.0 for a in ins.split()]
-            for label, call, mid, p in (("hand-written", getattr(mk, kind), mid_h, p_h),
-                                        ("generated", _generated_dispatch(mod, kind), 0, p_g)):
+            for label, call, m in (("dispatch", getattr(mk, kind), mid),
+                                   ("module", _generated_dispatch(mod, kind), 0)):
                 sweep = _sweep(call, kind)
-                sweep(mid, p, *ins_a, *outs_a, 1)
-                sec = median(lambda: sweep(mid, p, *ins_a, *outs_a, sweeps), repeat)
+                sweep(m, p, *ins_a, *outs_a, 1)
+                sec = median(lambda: sweep(m, p, *ins_a, *outs_a, sweeps), repeat)
                 rows[f"{name} {kind} [ns], {label}"] = sec / (sweeps * len(states)) * 1e9
     ratios = {}
     for key in list(rows):
-        if key.endswith(", hand-written"):
-            base = key[:-len(", hand-written")]
-            ratios[f"{base}: hand-written / generated"] = rows[key] / rows[f"{base}, generated"]
+        if key.endswith(", dispatch"):
+            base = key[:-len(", dispatch")]
+            ratios[f"{base}: dispatch / module"] = rows[key] / rows[f"{base}, module"]
     return rows, ratios
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--kernels", action="store_true",
-                    help="only the mechanism kernels, hand-written against generated")
+                    help="only the mechanism kernels (generated), through the dispatch")
     ap.add_argument("--repeat", type=int, default=7)
     ap.add_argument("--trials", type=int, default=400, help="trials of the throughput figure")
     ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")

@@ -127,7 +127,7 @@ def test_generated_kernels_equal_the_hand_written_models(name, kernels):
 def test_generated_closures_equal_the_generated_numpy_module(name, kernels):
     """h as declared (the hand-written five-bar and 3-RPR write |r| − l, the declarations
     ½(|r|² − l²): the same zeros), held to derive's numpy module at points off the
-    manifold; h_a to the hand-written kernels there too."""
+    manifold; h_a to the hand-written numpy models there too."""
     from pkmcross.model.derive import derive
     from test_declarations import PARAMS
     robot = MASSIVE[name]
@@ -493,3 +493,61 @@ def test_the_two_link_chain_closed_form_is_traced_only_where_it_holds():
     absolute = [x - cx - l1 * sp.cos(q1) - l2 * sp.cos(q2),
                 y - cy - l1 * sp.sin(q1) - l2 * sp.sin(q2)]
     assert _chain(absolute, (0, 1), (q1, q2), [l1, l2, cx, cy], sp) is None
+
+
+# ----------------------------------------------------- the source-level flattening itself
+_FLAT_SRC = '''
+import math
+
+
+def _h(a, b):
+    c = a * b
+    return c + 1.0
+
+
+def f(x, y, out):
+    if x[0] > 0.0:
+        out[0] = _h(x[0], x[1])
+    elif _h(x[1], 2.0) > 3.0:
+        out[0] = -1.0
+    else:
+        u = math.cos(x[0])
+        v = math.cos(x[0])
+        out[0] = u + v * _h(x[0] + 1.0, x[1])
+    y[0] = out[0]
+    out[1] = y[0] + y[1]
+    return out[1]
+'''
+
+
+def test_flatten_inlines_lazily_loads_read_only_entries_once_and_keeps_the_results():
+    """derive_nb.flatten on a small module: the helper's calls are gone (the one in the
+    elif inlined inside the else branch, not before the if: the chain stays lazy), x (only
+    read) is loaded once at the top, y (written) is read where it was, and the results are
+    the original's on inputs through every branch."""
+    import ast
+
+    from pkmcross.model.derive_nb import flatten
+    flat = flatten(_FLAT_SRC)
+    f = next(n for n in ast.parse(flat).body if isinstance(n, ast.FunctionDef) and n.name == "f")
+    calls = [n.func.id for n in ast.walk(f) if isinstance(n, ast.Call)
+             and isinstance(n.func, ast.Name)]
+    assert "_h" not in calls
+    top = [st for st in f.body if not isinstance(st, ast.If)]
+    assert {st.targets[0].id for st in top[:2]} == {"_u_x_0", "_u_x_1"}
+    assert not any(isinstance(st, ast.Assign) and isinstance(st.targets[0], ast.Name)
+                   and st.targets[0].id.startswith("_i") for st in f.body), \
+        "a helper inlined outside its branch"
+    reads_y = [n for n in ast.walk(f) if isinstance(n, ast.Subscript)
+               and getattr(n.value, "id", None) == "y" and isinstance(n.ctx, ast.Load)]
+    assert len(reads_y) == 2
+    # one cos(x[0]) left (the repeated pure statement computed once)
+    assert flat.count("math.cos(") == 1
+    a, b = {}, {}
+    exec(_FLAT_SRC, a)
+    exec(flat, b)
+    for x in ([0.5, 0.3], [-0.5, 1.5], [-0.5, 0.2], [-2.0, -3.0]):
+        ya, yb = np.array([0.0, 0.7]), np.array([0.0, 0.7])
+        oa, ob = np.zeros(2), np.zeros(2)
+        assert a["f"](np.array(x), ya, oa) == b["f"](np.array(x), yb, ob)
+        assert np.array_equal(oa, ob) and np.array_equal(ya, yb)

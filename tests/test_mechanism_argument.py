@@ -191,8 +191,6 @@ OLD_NAMES = {"mech", "robot", "model"}
 #: name on purpose — each is not the mechanism, or cannot be renamed cheaply
 EXCEPTIONS = {
     ("robots/registry.py", "register", "robot"): "a Robot registry entry, not a Mechanism",
-    ("model/robots/five_bar_dyad/model_nb.py", "params", "mech"):
-        "beside the compiled kernels: editing an *_nb.py file invalidates their cache",
     # a robot *declaration* (pkmcross.model.declaration.Robot) — what a Mechanism is made
     # from — not a Mechanism
     **{("model/derive.py", f, "robot"): "a declaration, not a Mechanism"

@@ -153,10 +153,9 @@ def test_the_cli_choices_are_the_registry():
 #: the robots' classes and their hand-written plants
 ROBOT_NAMES = {"FiveBar", "FiveBarDyad", "ThreeRPR", "KKTFiveBar", "PinocchioFiveBar",
                "PinocchioFiveBarDyad", "PinocchioThreeRPR"}
-#: the modules that still name robots, each for a reason; the issue "Declare a robot once"
-#: (generated kernels, plants from the declaration) removes the first five
+#: the modules that still name robots, each for a reason (the compiled kernels' dispatch no
+#: longer does: it reads the list of declarations, model/robots/declared.py)
 STILL_NAMED = {
-    "model/mechanism_nb.py": "the compiled kernels' dispatch on the robot (hand-written twins)",
     "plants/kkt.py": "KKTFiveBar, the smaller (qa, x) plant of the massless-distal five-bar",
     "plants/pinocchio_five_bar.py": "the Pinocchio plants, written per robot",
     "plants/pinocchio_five_bar_dyad.py": "the Pinocchio plants, written per robot",
@@ -178,7 +177,8 @@ def _names_a_robot(path: Path) -> set:
         elif isinstance(n, ast.Attribute) and n.attr in ROBOT_NAMES:
             hits.add(n.attr)
         elif isinstance(n, ast.ImportFrom) and n.module and (
-                ".model.robots" in n.module or n.module.startswith("pkmcross.plants.pinocchio_")):
+                (".model.robots" in n.module and n.module != "pkmcross.model.robots.declared")
+                or n.module.startswith("pkmcross.plants.pinocchio_")):
             hits.add(n.module)
     return hits
 

@@ -32,7 +32,10 @@ key: numba's ``cache=True`` keys its compiled code to that path. Never committed
 
 from __future__ import annotations
 
+import ast
+import copy
 import hashlib
+import itertools
 import time
 from pathlib import Path
 
@@ -45,7 +48,7 @@ from pkmcross.model.derive import (cache_key, cached_module, cse_terms, regenera
 from pkmcross.model.derive_c import _named_params
 
 __all__ = ["generate_nb", "nb_key", "nb_module", "params", "DerivedKernels", "regenerate_nb",
-           "compile_kernels", "dispatch_module", "DISPATCHED"]
+           "compile_kernels", "dispatch_module", "DISPATCHED", "flatten"]
 
 #: the kernels a dispatch module routes on the mechanism id: name → (arguments after p,
 #: whether it returns a value) — the signatures of :mod:`pkmcross.model.mechanism_nb`
@@ -83,10 +86,9 @@ KEY = {key!r}
 
 @kernel
 def _coulomb(v, v_c):
-    """The Coulomb shape of eq. (58): sign(v), or tanh(v/v_c) when v_c > 0 (plants)."""
-    if v_c > 0.0:
-        return math.tanh(v / v_c)
-    return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
+    """The Coulomb shape of eq. (58): sign(v), or tanh(v/v_c) when v_c > 0 (plants); one
+    expression, so that flatten() inlines it."""
+    return math.tanh(v / v_c) if v_c > 0.0 else (1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0))
 '''
 
 
@@ -247,7 +249,7 @@ def generate_nb(declaration: Robot, key: str = "", terms=None, fast: bool = True
                        "det J_d over the product of its column norms: zero at an LPJTS "
                        "singularity, in [-1, 1] (1 without passive joints).", lines))
     src.append(_geometry_source(robot, t, fast))
-    return "".join(src)
+    return flatten("".join(src)) if fast else "".join(src)
 
 
 def nb_key(declaration: Robot) -> str:
@@ -374,15 +376,235 @@ def regenerate_nb(robots: dict, names=(), out=None, err=None) -> int:
     return regenerate(robots, names, out, err, load=nb_module)
 
 
+# ------------------------------------------------------------ source-level flattening
+# Measured (five-bar IGM, one process, alternating): numba neither inlines the generated
+# helper kernels nor keeps array entries in registers across a call it cannot see through
+# (atan2, _wrap): every helper re-reads p[k], x[k] after one, and the scalar geometric
+# models cost 2x a flat function with the same arithmetic. flatten() rewrites the source:
+# straight-line helpers are inlined where called, and the entries of the arrays a function
+# only reads are loaded once, at its top.
+
+def _straight_line(fn: ast.FunctionDef):
+    """(parameters, body) of a helper made of assignments to names and one final return
+    (no branch, no loop, positional parameters only), else None."""
+    body = list(fn.body)
+    if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+        body = body[1:]
+    a = fn.args
+    if (not body or not isinstance(body[-1], ast.Return) or body[-1].value is None
+            or a.vararg or a.kwarg or a.kwonlyargs or a.defaults or a.posonlyargs):
+        return None
+    if not all(isinstance(st, ast.Assign) and len(st.targets) == 1
+               and isinstance(st.targets[0], ast.Name) for st in body[:-1]):
+        return None
+    return [x.arg for x in a.args], body
+
+
+class _Rename(ast.NodeTransformer):
+    def __init__(self, mapping):
+        self.m = mapping
+
+    def visit_Name(self, node):
+        new = self.m.get(node.id)
+        if new is None:
+            return node
+        out = ast.Name(new, node.ctx) if isinstance(new, str) else copy.deepcopy(new)
+        return ast.copy_location(out, node)
+
+
+def _inline(tree, helpers):
+    """Replace every call of a straight-line helper by its body (renamed ``_iK_name``),
+    placed before the statement that makes the call — inside the branch where an ``elif``
+    or ``else`` makes it, so the laziness of a chain of tests is kept; a ``while`` test is
+    left as it is."""
+    counter = itertools.count()
+
+    class Calls(ast.NodeTransformer):
+        def __init__(self):
+            self.pre = []
+
+        def visit_Call(self, node):
+            self.generic_visit(node)
+            h = helpers.get(getattr(node.func, "id", None))
+            if h is None or node.keywords or len(node.args) != len(h[0]):
+                return node
+            params, body = h
+            k = next(counter)
+            mapping = {}
+            for prm, arg in zip(params, node.args):
+                if isinstance(arg, (ast.Name, ast.Constant)):
+                    mapping[prm] = arg
+                else:
+                    mapping[prm] = f"_i{k}_{prm}"
+                    self.pre.append(ast.Assign([ast.Name(mapping[prm], ast.Store())], arg))
+            mapping.update({st.targets[0].id: f"_i{k}_{st.targets[0].id}"
+                            for st in body[:-1]})
+            ren = _Rename(mapping)
+            self.pre += [ren.visit(copy.deepcopy(st)) for st in body[:-1]]
+            return ren.visit(copy.deepcopy(body[-1].value))
+
+    def block(stmts):
+        out = []
+        for st in stmts:
+            if isinstance(st, (ast.If, ast.For, ast.While)):
+                st.body, st.orelse = block(st.body), block(st.orelse)
+            c = Calls()
+            if isinstance(st, ast.If):
+                st.test = c.visit(st.test)
+            elif isinstance(st, ast.For):
+                st.iter = c.visit(st.iter)
+            elif isinstance(st, (ast.Assign, ast.AugAssign, ast.Return, ast.Expr)) \
+                    and st.value is not None:
+                st.value = c.visit(st.value)
+            out += c.pre + [st]
+        return out
+
+    for node in tree.body:
+        if isinstance(node, ast.FunctionDef):
+            node.body = block(node.body)
+
+
+def _hoist_loads(fn: ast.FunctionDef):
+    """Load ``arr[k]`` (k an integer constant) once, at the top, for every parameter the
+    function only reads: never stored into, never passed to a call (which could write
+    it)."""
+    params = [a.arg for a in fn.args.args]
+    written = set()
+    for n in ast.walk(fn):
+        if isinstance(n, ast.Subscript) and isinstance(n.ctx, ast.Store) \
+                and isinstance(n.value, ast.Name):
+            written.add(n.value.id)
+        elif isinstance(n, ast.Call):
+            written |= {a.id for a in n.args if isinstance(a, ast.Name)}
+        elif isinstance(n, (ast.Assign, ast.AugAssign)):
+            for t in (n.targets if isinstance(n, ast.Assign) else [n.target]):
+                if isinstance(t, ast.Name):
+                    written.add(t.id)                  # rebound: not the parameter any more
+    ro = [p for p in params if p not in written]
+    loads = {}
+
+    class Loads(ast.NodeTransformer):
+        def visit_Subscript(self, node):
+            self.generic_visit(node)
+            if (isinstance(node.value, ast.Name) and node.value.id in ro
+                    and isinstance(node.ctx, ast.Load) and isinstance(node.slice, ast.Constant)
+                    and type(node.slice.value) is int and node.slice.value >= 0):
+                key = (node.value.id, node.slice.value)
+                loads.setdefault(key, f"_u_{key[0]}_{key[1]}")
+                return ast.copy_location(ast.Name(loads[key], ast.Load()), node)
+            return node
+
+    body = [Loads().visit(st) for st in fn.body]
+    doc = body[:1] if (body and isinstance(body[0], ast.Expr)
+                       and isinstance(body[0].value, ast.Constant)) else []
+    head = [ast.Assign([ast.Name(nm, ast.Store())],
+                       ast.Subscript(ast.Name(a, ast.Load()), ast.Constant(i), ast.Load()))
+            for (a, i), nm in sorted(loads.items())]
+    fn.body = doc + head + body[len(doc):]
+
+
+def _single_assigned(fn: ast.FunctionDef) -> set:
+    """Names bound exactly once in the function (a parameter never rebound counts)."""
+    count: dict = {}
+    for n in ast.walk(fn):
+        if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Store):
+            count[n.id] = count.get(n.id, 0) + 1
+        elif isinstance(n, ast.AugAssign) and isinstance(n.target, ast.Name):
+            count[n.target.id] = count.get(n.target.id, 0) + 2
+    params = {a.arg for a in fn.args.args}
+    return {k for k, v in count.items() if v == 1 and k not in params} | \
+        {p for p in params if p not in count}
+
+
+def _pure(expr, stable) -> bool:
+    """Whether ``expr`` reads only names in ``stable`` and calls only math functions."""
+    for n in ast.walk(expr):
+        if isinstance(n, ast.Name) and n.id not in stable and n.id != "math":
+            return False
+        if isinstance(n, ast.Call) and not (isinstance(n.func, ast.Attribute)
+                                            and getattr(n.func.value, "id", None) == "math"):
+            return False
+        if isinstance(n, (ast.Subscript, ast.Starred, ast.Lambda, ast.NamedExpr)):
+            return False
+    return True
+
+
+def _cse(fn: ast.FunctionDef):
+    """Copy propagation and common subexpressions across the inlined bodies: ``a = b`` with
+    both bound once makes every ``a`` a ``b``; ``a = e`` with e computed before in a
+    statement that dominates it (the same block or an enclosing one) becomes ``a = b``."""
+    stable = _single_assigned(fn)
+    alias: dict = {}
+
+    class Sub(ast.NodeTransformer):
+        def visit_Name(self, node):
+            if isinstance(node.ctx, ast.Load) and node.id in alias:
+                return ast.copy_location(ast.Name(alias[node.id], ast.Load()), node)
+            return node
+
+    def block(stmts, avail):
+        avail = dict(avail)
+        out = []
+        for st in stmts:
+            if isinstance(st, (ast.If, ast.For, ast.While)):
+                if isinstance(st, ast.If):
+                    st.test = Sub().visit(st.test)
+                elif isinstance(st, ast.For):
+                    st.iter = Sub().visit(st.iter)
+                else:
+                    st.test = Sub().visit(st.test)
+                st.body = block(st.body, avail)
+                st.orelse = block(st.orelse, avail)
+                out.append(st)
+                continue
+            st = Sub().visit(st)
+            if (isinstance(st, ast.Assign) and len(st.targets) == 1
+                    and isinstance(st.targets[0], ast.Name) and st.targets[0].id in stable):
+                tgt, val = st.targets[0].id, st.value
+                if isinstance(val, ast.Name) and val.id in stable:
+                    alias[tgt] = val.id            # a copy: dropped, its uses renamed
+                    continue
+                if _pure(val, stable):
+                    key = ast.dump(val)
+                    if key in avail:
+                        alias[tgt] = avail[key]
+                        continue
+                    avail[key] = tgt
+            out.append(st)
+        return out
+
+    fn.body = block(fn.body, {})
+
+
+def flatten(src: str) -> str:
+    """The generated module ``src`` with its straight-line helper kernels inlined where
+    called, each read-only array entry loaded once per function, copies propagated and
+    repeated pure expressions computed once where the first dominates (see above); the same
+    arithmetic in the same order (tests: the scalar geometric models = the generic ones,
+    the kernels = the hand-written numpy models)."""
+    tree = ast.parse(src)
+    helpers = {}
+    for node in tree.body:
+        if isinstance(node, ast.FunctionDef) and node.name.startswith("_"):
+            h = _straight_line(node)
+            if h is not None:
+                helpers[node.name] = h
+    _inline(tree, helpers)
+    for node in tree.body:
+        if isinstance(node, ast.FunctionDef):
+            _hoist_loads(node)
+            _cse(node)
+    return ast.unparse(ast.fix_missing_locations(tree)) + "\n"
+
+
 # ---------------------------------------------------------------------- geometric models
 _GEOMETRY = '''
 
 @kernel
 def _wrap(a):
-    """a wrapped to (-pi, pi] (as it is when already there)."""
-    if -math.pi < a <= math.pi:
-        return a
-    return math.pi - ((math.pi - a) % (2.0 * math.pi))
+    """a wrapped to (-pi, pi] (as it is when already there); one expression, so that
+    flatten() inlines it."""
+    return a if -math.pi < a <= math.pi else math.pi - ((math.pi - a) % (2.0 * math.pi))
 
 
 @kernel
@@ -940,10 +1162,16 @@ def _as_cs(exprs, q, sp):
     return out
 
 
-def _root_cs_lines(o):
+def _root_cs_lines(o, zero_c=False):
     """Lines of the two roots of a cos q + b sin q + c = 0 (a, b, c = co[o:o+3]) as
     (cos q, sin q) scaled by R2 = a² + b²: (C1, S1) the root atan2(b, a) + acos(-c/R) of
-    _roots2, (C2, S2) the other; ``w2 < 0`` (or R2 = 0) when there is none."""
+    _roots2, (C2, S2) the other; ``w2 < 0`` (or R2 = 0) when there is none. ``zero_c``: c
+    is identically zero and no check reads the scale R (the roots are ±(−b, a)/‖(a, b)‖:
+    no sqrt, (C, S) scaled by 1/‖(a, b)‖ instead)."""
+    if zero_c:
+        return [f"k_a = co[{o}]", f"k_b = co[{o + 1}]", "R2 = k_a * k_a + k_b * k_b",
+                "w2 = R2 if R2 > 0.0 else -1.0",
+                "C1 = -k_b", "S1 = k_a", "C2 = k_b", "S2 = -k_a"]
     return [f"k_a = co[{o}]", f"k_b = co[{o + 1}]", f"k_c = co[{o + 2}]",
             "R2 = k_a * k_a + k_b * k_b", "w2 = R2 - k_c * k_c if R2 > 0.0 else -1.0",
             "w = math.sqrt(w2) if w2 >= 0.0 else 0.0",
@@ -951,13 +1179,13 @@ def _root_cs_lines(o):
             "C2 = -k_a * k_c + k_b * w", "S2 = -k_b * k_c - k_a * w"]
 
 
-def _lazy_root_lines(o, test, q, fail="return False"):
+def _lazy_root_lines(o, test, q, fail="return False", zero_c=False):
     """Lines choosing the root of co[o] cos q + co[o+1] sin q + co[o+2] = 0 whose
     ``test(C, S, R)`` (code of the check on R (cos q, sin q), R > 0) holds, the root
     atan2(b, a) + acos(-c/R) first (the order of _roots2), into ``q``: one sqrt, the checks
     on the scaled cosine and sine, one atan2 for the chosen root (no hypot, acos, sin,
     cos)."""
-    L = _root_cs_lines(o) + ["if w2 < 0.0:", f"    {fail}"]
+    L = _root_cs_lines(o, zero_c) + ["if w2 < 0.0:", f"    {fail}"]
     if test is None:
         L.append(f"{q} = _wrap(math.atan2(S1, C1))")
         return L
@@ -1085,13 +1313,18 @@ def _fast_geometry(robot, t, wm, pv, pm, igm_b, pas_blocks, limits, sp) -> str:
             okn = (f"_pas_okn{b}" if [k for k in per[b] if checks_d[k][2] == "+"] else None)
             # the candidates: (condition, {col: value expr}) in the generic order
             lk = {}
+            zero_c = False
             if blk[0] == "1d" and blk[2] == 0:
+                # c ≡ 0 and no check reading the scale: the roots need no sqrt
+                zero_c = sp.simplify(sp.sympify(blk[3][2])) == 0
                 for mode, ks in (("d", per[b]),
                                  ("n", [k for k in per[b] if checks_d[k][2] == "+"])):
                     tl = _as_cs([allx[k] for k in ks], t.qd[cs[0]], sp) if ks else []
                     if tl is None:
                         lk = None
                         break
+                    Rq = sp.Symbol("Rq")
+                    zero_c = zero_c and all(sp.expand(e).coeff(Rq) == 0 for e in tl)
                     if tl:
                         out.append(_check_kernel(
                             f"_pas_lk{mode}{b}(p, x, qa, Cq, Sq, Rq)", "The checks of this "
@@ -1101,11 +1334,19 @@ def _fast_geometry(robot, t, wm, pv, pm, igm_b, pas_blocks, limits, sp) -> str:
             if blk[0] == "1d" and blk[2] == 0 and lk is not None:
                 test = (None if "d" not in lk else
                         lambda C, S, R, f=lk["d"]: f"{f}(p, x, qa, {C}, {S}, {R})")
-                dl += _lazy_root_lines(off, test, f"q{cs[0]}")
+                dl += _lazy_root_lines(off, test, f"q{cs[0]}", zero_c=zero_c)
                 c = cs[0]
                 e = lambda r: (f"_wrap({r} - prev[{c}])"  # noqa: E731
                                if robot.qd[c].type == "revolute" else f"{r} - prev[{c}]")
-                nl += _root_cs_lines(off) + ["if w2 < 0.0:", "    return False",
+                if zero_c and "n" in lk:
+                    # antipodal roots, checks odd in (C, S): a strict "> 0" check passes at
+                    # one root at most — the first that passes is the only one
+                    nl += _lazy_root_lines(
+                        off, lambda C, S, R, f=lk["n"]: f"{f}(p, x, qa, {C}, {S}, {R})",
+                        f"q{c}", zero_c=True)
+                    off += 3
+                    continue
+                nl += _root_cs_lines(off, zero_c) + ["if w2 < 0.0:", "    return False",
                                              "best = 1e300", f"q{c} = 0.0"]
                 for C, S in (("C1", "S1"), ("C2", "S2")):
                     cond = f"{lk['n']}(p, x, qa, {C}, {S}, R2)" if "n" in lk else "True"
