@@ -12,7 +12,10 @@ compilation of every kernel, for the four declared robots (one at a time, then i
 and the same again with both caches warm.
 
 Each run gets a new, empty ``NUMBA_CACHE_DIR`` (numba then neither reads nor writes the
-cache beside the sources) and a new, empty ``PKMCROSS_C_DIR`` (the C library built again) and a new output directory; the command is the README's main job
+cache beside the sources), a new, empty ``PKMCROSS_C_DIR`` (the C library built again), a
+new, empty ``PKMCROSS_DERIVED_DIR`` (the numpy and numba modules derived from the
+declarations again, as in a fresh clone) and a new output directory; the command is the
+README's main job
 (``pkmcross reproduce --out DIR``, the GIF included).
 """
 
@@ -30,9 +33,12 @@ import time
 
 
 def run(cache_dir, out_dir, prepare=True):
-    # an empty numba cache and an empty C library cache (the controllers' compiled step)
+    # an empty numba cache, an empty C library cache (the controllers' compiled step) and
+    # an empty cache of the code derived from the declarations (numpy and numba modules), as
+    # in a fresh clone
     env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir, MPLBACKEND="Agg",
-               PKMCROSS_C_DIR=os.path.join(cache_dir, "c"))
+               PKMCROSS_C_DIR=os.path.join(cache_dir, "c"),
+               PKMCROSS_DERIVED_DIR=os.path.join(cache_dir, "derived"))
     if not prepare:
         env["PKMCROSS_NO_PREPARE"] = "1"
     before = resource.getrusage(resource.RUSAGE_CHILDREN)

@@ -520,3 +520,40 @@ def test_h_that_depends_on_the_passive_joints_is_refused():
     with pytest.raises(DeclarationError, match=r"h depends on \['qd.q12'\]; expected a "
                                                r"function of the parameters, x, qa only"):
         symbolic_terms(dataclasses.replace(FB, h=h_bad))
+
+
+def test_every_robot_folder_with_a_declaration_is_discovered(tmp_path, monkeypatch):
+    """declared.ALL is the folders of model/robots/ that hold a declaration.py (no list to
+    edit: the 3-RRR is there by its folder alone); in another package a folder without one
+    is skipped and a declaration not named after its folder is refused, naming both."""
+    import sys
+    from pathlib import Path
+
+    import pkmcross.model.robots as pkg
+    from pkmcross.model.declaration import DeclarationError
+    from pkmcross.model.robots.declared import ALL, discover
+    folders = sorted(p.name for p in Path(pkg.__file__).parent.iterdir()
+                     if (p / "declaration.py").is_file())
+    assert list(ALL) == folders and "three_rrr" in ALL
+    root = tmp_path / "myrobots"
+    for name, decl_name in (("robo_a", "robo_a"), ("robo_b", None)):
+        (root / name).mkdir(parents=True)
+        (root / name / "__init__.py").write_text("")
+        if decl_name:
+            (root / name / "declaration.py").write_text(
+                "import dataclasses\nfrom pkmcross.model.robots.declared import ALL\n"
+                f"DECLARATION = dataclasses.replace(ALL['three_rrr'], name={decl_name!r})\n")
+    (root / "__init__.py").write_text("")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    found = discover(root, "myrobots")
+    assert list(found) == ["robo_a"]
+    assert found["robo_a"].h is ALL["three_rrr"].h
+    (root / "robo_c").mkdir()
+    (root / "robo_c" / "__init__.py").write_text("")
+    (root / "robo_c" / "declaration.py").write_text(
+        "import dataclasses\nfrom pkmcross.model.robots.declared import ALL\n"
+        "DECLARATION = dataclasses.replace(ALL['three_rrr'], name='other')\n")
+    for k in [k for k in sys.modules if k.startswith("myrobots")]:
+        monkeypatch.delitem(sys.modules, k)
+    with pytest.raises(DeclarationError, match="robo_c.*'other'"):
+        discover(root, "myrobots")

@@ -64,3 +64,33 @@ def test_a_changed_source_purges_the_package_folders_in_numba_cache_dir_only(tmp
     (ours / "a_nb.f-1.py311.nbi").write_text("x")
     kc.ensure_consistent()
     assert (ours / "a_nb.f-1.py311.nbi").exists()
+
+
+def test_other_generated_kernels_purge_the_callers_cached_kernels(tmp_path, monkeypatch):
+    """ensure_generated (called by mechanism_nb with its generated dispatch's name): a new
+    name — new generated modules, which the callers' cached code does not call — drops the
+    package's cached kernels; the same name again keeps them. (A caller cached against the
+    previous dispatch raised ModuleNotFoundError on loading, or ran the old kernels while
+    their file was still there.)"""
+    root = tmp_path / "pkg"
+    (root / "sim").mkdir(parents=True)
+    (root / "sim" / "loop_nb.py").write_text("# kernels\n")
+    monkeypatch.setattr(kc, "_ROOT", root)
+    monkeypatch.setattr(kc, "KERNEL_SOURCES", ("sim/loop_nb.py",))
+    monkeypatch.setattr(kc, "STAMP_DIR", tmp_path / "stamp")
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    cached = root / "sim" / "__pycache__" / "loop_nb.run-1.py311.nbi"
+    cached.parent.mkdir(parents=True)
+    kc.ensure_generated("pkmcross_derived_dispatch_nb_aaaa")
+    cached.write_text("x")
+    kc.ensure_generated("pkmcross_derived_dispatch_nb_aaaa")
+    assert cached.exists()
+    kc.ensure_generated("pkmcross_derived_dispatch_nb_bbbb")
+    assert not cached.exists(), "kernels compiled against the old generated dispatch kept"
+    # the sources' own stamp is another file: both checks hold independently
+    assert (tmp_path / "stamp" / "pkmcross-generated.stamp").read_text().endswith("bbbb")
+
+
+def test_mechanism_nb_stamps_its_generated_dispatch():
+    from pkmcross.model import mechanism_nb as mk
+    assert (kc.STAMP_DIR / "pkmcross-generated.stamp").read_text() == mk._D.__name__

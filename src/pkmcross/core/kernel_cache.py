@@ -63,10 +63,8 @@ def sources_hash() -> str:
     return h.hexdigest()[:16]
 
 
-def ensure_consistent() -> None:
-    """Drop every cached kernel of this package when a kernel source changed."""
-    digest = sources_hash()
-    stamp = STAMP_DIR / "pkmcross-kernels.stamp"
+def _purge(stamp: Path, digest: str) -> None:
+    """Delete the package's cached kernels unless ``stamp`` holds ``digest``; then write it."""
     try:
         if stamp.exists() and stamp.read_text() == digest:
             return
@@ -92,3 +90,17 @@ def ensure_consistent() -> None:
         stamp.write_text(digest)
     except OSError:          # a read-only install: numba falls back to its user cache dir
         pass
+
+
+def ensure_consistent() -> None:
+    """Drop every cached kernel of this package when a kernel source changed."""
+    _purge(STAMP_DIR / "pkmcross-kernels.stamp", sources_hash())
+
+
+def ensure_generated(key: str) -> None:
+    """Drop every cached kernel of this package when the generated kernels the compiled
+    code dispatches to changed: ``key`` names them (the generated dispatch's module, whose
+    key covers every declared robot's module — its declaration, the generators, sympy).
+    A declaration edited, or the generator upgraded, gives new modules under new names that
+    the callers' cached code (keyed to their own unchanged files) would still refer to."""
+    _purge(STAMP_DIR / "pkmcross-generated.stamp", str(key))

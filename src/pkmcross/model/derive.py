@@ -118,17 +118,33 @@ def _kinetic(bodies, q, dq):
     return sp.trigsimp(sp.expand(T)) if T != 0 else T
 
 
+#: the terms derived in this process, by declaration (identity: id → (declaration, terms)):
+#: the numpy, numba and C emitters of one robot share one derivation (the 3-RRR's takes
+#: 9–10 s)
+_TERMS: dict = {}
+
+
 def symbolic_terms(robot: Robot) -> Terms:
-    """Validate the declaration's functions and derive every term symbolically.
+    """Validate the declaration's functions and derive every term symbolically (once per
+    process and declaration: the emitters only read the result).
 
     Refuses (:class:`~pkmcross.model.declaration.DeclarationError`) what
     :func:`~pkmcross.model.declaration.evaluate` refuses, and: a closure h that depends on qd,
     a tree body that depends on x, a platform body that depends on qa or qd, a mass or an
     inertia that is not a function of the parameters alone.
     """
-    sp = _sympy()
     if not isinstance(robot, Robot):
         raise InputError(f"expected a Robot declaration, got {type(robot).__name__}")
+    hit = _TERMS.get(id(robot))
+    if hit is None or hit[0] is not robot:
+        if len(_TERMS) >= 32:
+            _TERMS.pop(next(iter(_TERMS)))
+        hit = _TERMS[id(robot)] = (robot, _derive_terms(robot))
+    return hit[1]
+
+
+def _derive_terms(robot: Robot) -> Terms:
+    sp = _sympy()
     t = Terms(robot)
     ops = Ops(sp.sin, sp.cos, sp.sqrt)
     h, ha, bodies = evaluate(robot, ops, t.p, t.x, t.qa, t.qd)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pkmcross.core.kernel_cache import ensure_generated
 from pkmcross.core.linalg_nb import kernel
 from pkmcross.model.declared import DeclaredMechanism
 from pkmcross.model.derive_nb import dispatch_module
@@ -34,6 +35,9 @@ __all__ = ["spec", "MIDS", "kin", "dyn", "kin_new", "dyn_new", "igm", "passive_d
 
 _D, MIDS = dispatch_module(ALL)
 #: MIDS: declared robot name → its mechanism id
+# the callers' cached kernels were compiled against one set of generated modules: another
+# set (a declaration edited, the generator changed) drops them before any is loaded
+ensure_generated(_D.__name__)
 
 closures = _D.closures
 kin = _D.kin
