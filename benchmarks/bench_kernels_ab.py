@@ -26,7 +26,7 @@ from pathlib import Path
 import numba as nb
 import numpy as np
 
-from bench_speed import _SIG, _sweep
+from bench_speed import _SIG, _sweep, kernel_inputs
 
 _OLD = ("five_bar", "five_bar_dyad", "three_rpr")
 
@@ -69,16 +69,7 @@ def rows(before, repeat):
     sweeps = 50
     for name, mech, preset in cases:
         ref = preset(mech)
-        states = [ref.state(float(t)) for t in np.linspace(ref.t_start, ref.t_end, 200)]
-        n, nd = mech.n_dof, mech.n_d
-        arr = {a: np.ascontiguousarray([getattr(s, f) for s in states], dtype=float)
-               for a, f in (("x", "x"), ("qa", "qa"), ("qd", "qd"), ("xd", "x_dot"),
-                            ("qad", "qa_dot"), ("qdd", "qd_dot"))}
-        arr["wm"] = np.ascontiguousarray([mech.working_mode(s.x, s.qa) for s in states],
-                                         dtype=float)
-        shapes = dict(A=(n, n), B=(n, n), Jx=(nd, n), Ja=(nd, n), Jd=(nd, nd), b=(n,),
-                      d=(nd,), Ma=(n, n + nd), ca=(n,), Md=(nd, n + nd), cd=(nd,), Mx=(n, n),
-                      cx=(n,), h=(n,), ha=(nd,), fr=(n,), qo=(n,), qdo=(nd,), xo=(n,))
+        states, arr, shapes = kernel_inputs(mech, ref)
         sides = []
         for mk in (before, after):
             mid, p = mk.spec(mech)

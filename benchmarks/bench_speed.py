@@ -117,6 +117,22 @@ def _generated_dispatch(mod, kind):
     return nb.njit(cache=False)(env["g"])
 
 
+def kernel_inputs(mech, ref, count=200):
+    """The kernels' inputs at ``count`` states along ``ref``: (states, {argument: (count, …)
+    rows}, {output: shape})."""
+    states = [ref.state(float(t)) for t in np.linspace(ref.t_start, ref.t_end, count)]
+    n, nd = mech.n_dof, mech.n_d
+    arr = {a: np.ascontiguousarray([getattr(s, f) for s in states], dtype=float)
+           for a, f in (("x", "x"), ("qa", "qa"), ("qd", "qd"), ("xd", "x_dot"),
+                        ("qad", "qa_dot"), ("qdd", "qd_dot"))}
+    arr["wm"] = np.ascontiguousarray([mech.working_mode(s.x, s.qa) for s in states],
+                                     dtype=float)
+    shapes = dict(A=(n, n), B=(n, n), Jx=(nd, n), Ja=(nd, n), Jd=(nd, nd), b=(n,),
+                  d=(nd,), Ma=(n, n + nd), ca=(n,), Md=(nd, n + nd), cd=(nd,), Mx=(n, n),
+                  cx=(n,), h=(n,), ha=(nd,), fr=(n,), qo=(n,), qdo=(nd,), xo=(n,))
+    return states, arr, shapes
+
+
 def kernel_rows(repeat):
     """ns per call of each mechanism kernel, through the dispatch and from the robot's
     generated module (see --kernels)."""
@@ -129,16 +145,7 @@ def kernel_rows(repeat):
         mech = entry.build()
         ref = entry.preset(mech, False)
         name = mk._declaration(mech).name
-        states = [ref.state(float(t)) for t in np.linspace(ref.t_start, ref.t_end, 200)]
-        n, nd = mech.n_dof, mech.n_d
-        arr = {a: np.ascontiguousarray([getattr(s, f) for s in states], dtype=float)
-               for a, f in (("x", "x"), ("qa", "qa"), ("qd", "qd"), ("xd", "x_dot"),
-                            ("qad", "qa_dot"), ("qdd", "qd_dot"))}
-        arr["wm"] = np.ascontiguousarray([mech.working_mode(s.x, s.qa) for s in states],
-                                         dtype=float)
-        shapes = dict(A=(n, n), B=(n, n), Jx=(nd, n), Ja=(nd, n), Jd=(nd, nd), b=(n,),
-                      d=(nd,), Ma=(n, n + nd), ca=(n,), Md=(nd, n + nd), cd=(nd,), Mx=(n, n),
-                      cx=(n,), h=(n,), ha=(nd,), fr=(n,), qo=(n,), qdo=(nd,), xo=(n,))
+        states, arr, shapes = kernel_inputs(mech, ref)
         mid, p = mk.spec(mech)
         mod = nb_module(mk._declaration(mech)).module
         assert np.array_equal(p, params(mech))
