@@ -59,6 +59,8 @@ HEAVY_MODULES = ("pkmcross.plants.pinocchio_", "pkmcross.viz.")
 def _modules() -> dict[str, Path]:
     out = {}
     for f in sorted((SRC / PKG).rglob("*.py")):
+        if "__pycache__" in f.parts:       # generated modules (rewritten while tests run)
+            continue
         parts = list(f.relative_to(SRC).with_suffix("").parts)
         if parts[-1] == "__init__":
             parts = parts[:-1]

@@ -206,6 +206,8 @@ def test_every_module_with_a_public_api_is_in_the_reference():
     src = ROOT / "src"
     missing = []
     for f in sorted((src / "pkmcross").rglob("*.py")):
+        if "__pycache__" in f.parts:       # generated modules (rewritten while tests run)
+            continue
         mod = f.relative_to(src).with_suffix("").as_posix().replace("/", ".")
         mod = mod[:-len(".__init__")] if mod.endswith(".__init__") else mod
         if (mod.endswith("_nb") or mod.endswith(".declaration")

@@ -207,6 +207,8 @@ def _public_signatures():
     (neither it nor its class starts with '_'; __init__ counts), nested functions aside."""
     out = []
     for f in sorted((SRC / "pkmcross").rglob("*.py")):
+        if "__pycache__" in f.parts:       # generated modules (rewritten while tests run)
+            continue
         rel = f.relative_to(SRC / "pkmcross").as_posix()
 
         def visit(node, prefix):

@@ -186,6 +186,8 @@ def _names_a_robot(path: Path) -> set:
 def _naming_modules() -> dict:
     out = {}
     for f in sorted(SRC.rglob("*.py")):
+        if "__pycache__" in f.parts:       # generated modules (rewritten while tests run)
+            continue
         rel = f.relative_to(SRC).as_posix()
         if rel.startswith(("model/robots/", "robots/")):
             continue

@@ -115,12 +115,19 @@ def _kinetic(bodies, q, dq):
         vy = sum(sp.diff(b.com[1], v) * w for v, w in zip(q, dq))
         om = sum(sp.diff(b.angle, v) * w for v, w in zip(q, dq))
         T += sp.Rational(1, 2) * b.mass * (vx**2 + vy**2) + sp.Rational(1, 2) * b.inertia * om**2
-    return sp.trigsimp(sp.expand(T)) if T != 0 else T
+    if T == 0:
+        return T
+    # trigsimp per coefficient of the velocities' monomials (T is a quadratic form in dq):
+    # the same simplified terms as trigsimp on the whole of T (the mass matrices' entries
+    # are these coefficients) at a fraction of the cost — the 3-RRR's derivation 9.6 -> 1.1 s
+    P = sp.Poly(sp.expand(T), *dq)
+    return sp.Add(*[sp.trigsimp(c) * sp.Mul(*[v**k for v, k in zip(dq, mon)])
+                    for mon, c in P.terms()])
 
 
 #: the terms derived in this process, by declaration (identity: id → (declaration, terms)):
 #: the numpy, numba and C emitters of one robot share one derivation (the 3-RRR's takes
-#: 9–10 s)
+#: 1.1 s, 9.6 s before _kinetic's trigsimp per coefficient)
 _TERMS: dict = {}
 
 
