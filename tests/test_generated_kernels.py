@@ -517,6 +517,17 @@ def f(x, y, out):
     y[0] = out[0]
     out[1] = y[0] + y[1]
     return out[1]
+
+
+def g(x, out):
+    acc = 0.0
+    for k in range(3):
+        if k > 0:
+            acc += prev
+        t = x[0] * k
+        prev = t
+    out[0] = acc
+    return acc
 '''
 
 
@@ -551,3 +562,5 @@ def test_flatten_inlines_lazily_loads_read_only_entries_once_and_keeps_the_resul
         oa, ob = np.zeros(2), np.zeros(2)
         assert a["f"](np.array(x), ya, oa) == b["f"](np.array(x), yb, ob)
         assert np.array_equal(oa, ob) and np.array_equal(ya, yb)
+        # a name bound once in a loop, read from the previous iteration: kept
+        assert a["g"](np.array(x), oa) == b["g"](np.array(x), ob)

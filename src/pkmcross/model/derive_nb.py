@@ -542,7 +542,9 @@ def _cse(fn: ast.FunctionDef):
                 return ast.copy_location(ast.Name(alias[node.id], ast.Load()), node)
             return node
 
-    def block(stmts, avail):
+    def block(stmts, avail, in_loop=False):
+        # in a loop body nothing is dropped: a name bound once there takes a value per
+        # iteration, and may be read (from the last iteration) before its binding
         avail = dict(avail)
         out = []
         for st in stmts:
@@ -553,12 +555,13 @@ def _cse(fn: ast.FunctionDef):
                     st.iter = Sub().visit(st.iter)
                 else:
                     st.test = Sub().visit(st.test)
-                st.body = block(st.body, avail)
-                st.orelse = block(st.orelse, avail)
+                loop = in_loop or not isinstance(st, ast.If)
+                st.body = block(st.body, avail, loop)
+                st.orelse = block(st.orelse, avail, loop)
                 out.append(st)
                 continue
             st = Sub().visit(st)
-            if (isinstance(st, ast.Assign) and len(st.targets) == 1
+            if (not in_loop and isinstance(st, ast.Assign) and len(st.targets) == 1
                     and isinstance(st.targets[0], ast.Name) and st.targets[0].id in stable):
                 tgt, val = st.targets[0].id, st.value
                 if isinstance(val, ast.Name) and val.id in stable:
