@@ -37,14 +37,21 @@ def test_numba_subdir_is_where_numba_caches_a_folders_sources(tmp_path, monkeypa
     assert made == {kc.numba_subdir(src)}, made
 
 
+def _package(tmp_path, monkeypatch, source):
+    """A package under tmp_path/pkg with one kernel source (``source``, relative), its stamp
+    folder tmp_path/stamp: kernel_cache pointed at it."""
+    root = tmp_path / "pkg"
+    (root / source).parent.mkdir(parents=True)
+    (root / source).write_text("# kernels\n")
+    monkeypatch.setattr(kc, "_ROOT", root)
+    monkeypatch.setattr(kc, "KERNEL_SOURCES", (source,))
+    monkeypatch.setattr(kc, "STAMP_DIR", tmp_path / "stamp")
+    return root
+
+
 def test_a_changed_source_purges_the_package_folders_in_numba_cache_dir_only(tmp_path,
                                                                               monkeypatch):
-    root = tmp_path / "pkg"
-    (root / "control").mkdir(parents=True)
-    (root / "control" / "a_nb.py").write_text("# kernels\n")
-    monkeypatch.setattr(kc, "_ROOT", root)
-    monkeypatch.setattr(kc, "KERNEL_SOURCES", ("control/a_nb.py",))
-    monkeypatch.setattr(kc, "STAMP_DIR", tmp_path / "stamp")
+    root = _package(tmp_path, monkeypatch, "control/a_nb.py")
     cache = tmp_path / "cache"
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(cache))
     ours = cache / kc.numba_subdir(root / "control")
@@ -72,12 +79,7 @@ def test_other_generated_kernels_purge_the_callers_cached_kernels(tmp_path, monk
     package's cached kernels; the same name again keeps them. (A caller cached against the
     previous dispatch raised ModuleNotFoundError on loading, or ran the old kernels while
     their file was still there.)"""
-    root = tmp_path / "pkg"
-    (root / "sim").mkdir(parents=True)
-    (root / "sim" / "loop_nb.py").write_text("# kernels\n")
-    monkeypatch.setattr(kc, "_ROOT", root)
-    monkeypatch.setattr(kc, "KERNEL_SOURCES", ("sim/loop_nb.py",))
-    monkeypatch.setattr(kc, "STAMP_DIR", tmp_path / "stamp")
+    root = _package(tmp_path, monkeypatch, "sim/loop_nb.py")
     monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
     cached = root / "sim" / "__pycache__" / "loop_nb.run-1.py311.nbi"
     cached.parent.mkdir(parents=True)

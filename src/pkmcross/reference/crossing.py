@@ -295,17 +295,16 @@ class CrossingTrajectory(Reference):
     def _passive_branch(self, t, qd, x, qa):
         """The compiled passive joints (N, n_d) at times t, angles in (−π, π], made
         continuous in time and moved by the multiple of 2π that puts the earliest sample on
-        the generic path's value there (``mechanism.passive``)."""
+        the generic path's value there (``mechanism.passive``); prismatic joints as they are."""
         qd = np.array(qd, float, copy=True)
         if qd.size == 0:
             return qd
         order = np.argsort(t, kind="stable")
         k0 = order[0]
         want = np.asarray(self.mechanism.passive(x[k0], qa[k0]), float)
-        for j in range(qd.shape[1]):
-            turns = (want[j] - qd[k0, j]) / (2 * np.pi)
-            if abs(turns - round(turns)) > 1e-6:
-                continue                 # not an angle's wrap (a prismatic joint): as is
+        for j, joint in enumerate(mk._declaration(self.mechanism).qd):
+            if joint.type != "revolute":
+                continue
             col = np.unwrap(qd[order, j])
             qd[order, j] = col + 2 * np.pi * round((want[j] - col[0]) / (2 * np.pi))
         return qd
