@@ -36,7 +36,7 @@ PUBLIC_MODULES = (
     "pkmcross.control", "pkmcross.control.controllers", "pkmcross.control.estimators",
     "pkmcross.control.diagnostics", "pkmcross.control.lqr", "pkmcross.control.thresholds",
     "pkmcross.control.compiled",
-    "pkmcross.planning", "pkmcross.planning.planner",
+    "pkmcross.planning", "pkmcross.planning.planner", "pkmcross.planning.preset",
     "pkmcross.observer.observer",
     "pkmcross.plants", "pkmcross.plants.base", "pkmcross.plants.kkt",
     "pkmcross.plants.pinocchio_five_bar", "pkmcross.plants.pinocchio_five_bar_dyad",

@@ -32,6 +32,7 @@ import os
 import sys
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -322,12 +323,28 @@ def cache_key(robot: Robot) -> str:
     return h.hexdigest()[:16]
 
 
+@contextmanager
+def _locked(path: Path):
+    """An exclusive lock on ``path`` (created), released on exit: two processes missing the
+    same module (the test suite's two workers, two first runs) make it once — the second
+    waits, then finds it written."""
+    import fcntl
+    with open(path, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
 def cached_module(name: str, key: str, make_source, force: bool = False):
     """The generated module ``name`` of ``key``: imported from the cache directory
     (``$PKMCROSS_DERIVED_DIR``, else the package's ``model/__pycache__/derived``, else a
     temporary directory when that is not writable), written there first from
     ``make_source()`` when missing or when ``force`` (the same robot's modules of other keys
-    are then removed). Returns ``(module, path, written)``. The only I/O of the derivation."""
+    are then removed); one process at a time makes a missing module (a lock file beside it,
+the others wait and read what it wrote). Returns ``(module, path, written)``. The only I/O
+of the derivation."""
     dirs = [Path(os.environ[CACHE_ENV])] if os.environ.get(CACHE_ENV) else []
     dirs += [Path(__file__).resolve().parent / "__pycache__" / "derived",
              Path(tempfile.gettempdir()) / f"pkmcross-derived-{os.getuid()}"]
@@ -338,16 +355,20 @@ def cached_module(name: str, key: str, make_source, force: bool = False):
             break
         try:
             d.mkdir(parents=True, exist_ok=True)
-            src = make_source()
-            tmp = d / f".{path.name}.{os.getpid()}.tmp"
-            tmp.write_text(src)
-            os.replace(tmp, path)
-            written = True
-            for old in d.glob(f"{name}_*.py"):      # the same robot's stale keys
-                stale = old.stem[len(name) + 1:]
-                if old != path and len(stale) == 16 and all(c in "0123456789abcdef"
-                                                            for c in stale):
-                    old.unlink(missing_ok=True)
+            with _locked(d / f".{name}.lock"):
+                # another process may have written it while this one waited for the lock
+                if path.exists() and not force:
+                    break
+                src = make_source()
+                tmp = d / f".{path.name}.{os.getpid()}.tmp"
+                tmp.write_text(src)
+                os.replace(tmp, path)
+                written = True
+                for old in d.glob(f"{name}_*.py"):      # the same robot's stale keys
+                    stale = old.stem[len(name) + 1:]
+                    if old != path and len(stale) == 16 and all(c in "0123456789abcdef"
+                                                                for c in stale):
+                        old.unlink(missing_ok=True)
             break
         except OSError:
             continue

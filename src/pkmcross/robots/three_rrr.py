@@ -19,7 +19,7 @@ from pkmcross.core.errors import InputError
 from pkmcross.core.sensors import SensorModel
 from pkmcross.model.robots.three_rrr.declaration import DECLARATION, ThreeRRR
 from pkmcross.plants.kkt import kkt_plant
-from pkmcross.reference.crossing import plan_crossing
+from pkmcross.planning.preset import planned_preset
 from pkmcross.reference.presets import type2_normal
 from pkmcross.robots.registry import Robot, register
 
@@ -32,23 +32,21 @@ GUESS = (0.0, 0.05, 0.0)
 
 @lru_cache(maxsize=8)
 def rrr_crossing(mechanism: ThreeRRR | None = None, *, guess=GUESS, span: float = 0.05,
-                 speed: float = 0.25, accel: float = 0.2):
-    """Preset ``rrr-crossing``: a round trip between the two assembly modes through the
-    type 2 surface, crossing it twice. As ``rpr-crossing``: x_s the type 2 pose nearest
-    ``guess``; along the surface's normal d (weighted coordinates) from x_s − span·d to
-    x_s + span·d and back, at rest at the ends, through x_s at ±``speed``·d with a
-    criterion-respecting acceleration designed there (Table 1). Out on [0, 0.7] s crossing at
-    0.35 s, back on [0.7, 1.4] s crossing at 1.05 s (Table 2's pace)."""
+                 duration: float = 1.4, seed: int = 0):
+    """Preset ``rrr-crossing``, made by the automatic planner: a round trip between the two
+    assembly modes through the type 2 surface, crossing it twice. Its two poses straddle the
+    surface as ``rpr-crossing``'s do: x_s the type 2 pose nearest ``guess``, d its normal
+    (weighted coordinates), the poses x_s ∓ span·d; from them
+    :func:`~pkmcross.planning.planner.plan_crossing_auto` (``round_trip``, ``duration`` s —
+    Table 2's pace —, ``seed``, ε = 0.1) chooses where and how each leg crosses, minimising
+    the predicted peak torque. Planned once per machine and code, then read from the cache
+    (:func:`~pkmcross.planning.preset.planned_preset`)."""
     mechanism = ThreeRRR() if mechanism is None else mechanism
     wm = mechanism.working_mode_default
     x_s, _ = mechanism.nearest_singular(np.asarray(guess, float), wm)
     d = type2_normal(mechanism, x_s, wm)
-    a, b = x_s - span * d, x_s + span * d
-    specs = [dict(x_start=a, x_end=b, x_s=x_s, xd_s=speed * d, xdd_s=accel * d, t0=0.0,
-                  t_si=0.25, t_s=0.35, t_so=0.45, tf=0.7),
-             dict(x_start=b, x_end=a, x_s=x_s, xd_s=-speed * d, xdd_s=-accel * d, t0=0.7,
-                  t_si=0.95, t_s=1.05, t_so=1.15, tf=1.4)]
-    return plan_crossing(mechanism, specs, design=True, name="rrr-crossing")
+    return planned_preset(mechanism, "rrr-crossing", x_s - span * d, x_s + span * d,
+                          round_trip=True, duration=duration, seed=seed, eps=0.1)
 
 
 def true_params(mechanism: ThreeRRR, scales: dict) -> ThreeRRR:
