@@ -12,7 +12,8 @@ from pkmcross.experiments.cases import (CASES, TRIAL_SENSOR, ExperimentConfig,
                                         case_model_and_reference, make_controller, make_plant,
                                         perturbed_plant_params, plant_params, recorded_stream)
 from pkmcross.model import FiveBar, FiveBarDyad
-from pkmcross.observer.observer import ModeObserver, brake_torque, hypothesis_terms, window_fit
+from pkmcross.observer.observer import (GN_TOL, ModeObserver, brake_torque, hypothesis_terms,
+                                       window_fit)
 from pkmcross.plants import KKTFiveBar
 from pkmcross.reference import paper_table2
 from pkmcross.simulation import simulate
@@ -948,3 +949,32 @@ def test_summary_counts_the_three_verdicts_and_the_strict_score():
     assert (v["correct"], v["strict_correct"], v["of"]) == (3, 2, 4)
     assert (v["still_singular"], v["still_singular_then_succeeded"], v["undecided"]) == (2, 1, 1)
     assert (v["succeeded"], v["failed"]) == (2, 2)
+
+
+def test_a_fit_started_at_its_solution_stays_there_in_both_paths(kernels):
+    """window_fit's delta0 (the observer starts each fit from its chain's previous estimate),
+    on a window of a recorded closed-loop stream (±10 % plant error) through the first
+    crossing's approach: from the converged δ* one step keeps the converged cost, where one
+    step from δ = 0 does not reach it; the compiled twin starts where it is told, too."""
+    from pkmcross.observer import observer_nb as OK
+    model, names, kind, t, qm, vm, tp = _recorded_stream("paper-table2", 0, 0.3)
+    obs = ModeObserver(model, 1000.0, sensor=TRIAL_SENSOR, parameters=names, backend="compiled",
+                       window_s=0.1)
+    for k in range(len(t)):
+        obs.update(t[k], qm[k], vm[k], tp[k])
+    L = int(obs._chain_lengths()[0])
+    assert L >= 40
+    q, tau, M0, h0, F0, Mk, hk, Fk, amb = obs._gather(0, L)
+    args = (q, tau, M0, h0, F0, Mk, hk, Fk, amb, obs.T, obs.sigma, obs.s_prior)
+    c_conv, d_conv, _ = window_fit(*args, steps=12)
+    assert np.max(np.abs(d_conv)) > 0.01                     # a fit that moves δ
+    c_one, _, _ = window_fit(*args, steps=1)
+    c_warm, d_warm, _ = window_fit(*args, steps=1, delta0=d_conv)
+    assert c_one > c_conv + 1.0                              # one step from 0 falls short
+    np.testing.assert_allclose(c_warm, c_conv, rtol=1e-9)
+    np.testing.assert_allclose(d_warm, d_conv, atol=GN_TOL)      # one step that stops there
+    for d0 in (d_conv, 0.5 * d_conv):
+        for steps in (1, 4):
+            c_np, _, _ = window_fit(*args, steps=steps, delta0=d0)
+            c_nb, _ = OK.fit_window(*args, steps=steps, delta0=d0)
+            np.testing.assert_allclose(c_nb, c_np, rtol=RTOL_TWIN)

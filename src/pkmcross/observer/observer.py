@@ -21,7 +21,9 @@ positions. The window is a regression per hypothesis,
 
 with nuisance parameters profiled out: the initial joint state (q0, v0); the relative
 errors δ of the model's dynamic parameters (prior N(0, s²), s = rel/√3 for a uniform error
-of ±rel, one Gauss–Newton step from δ = 0; the dynamics is linear in them, so
+of ±rel, Gauss–Newton steps from the estimate the hypothesis' chain had at the previous
+sample — δ = 0 where a chain starts — until no δ_k moves by more than ``GN_TOL``, at most
+``gauss_newton_steps``; the dynamics is linear in them, so
 ``M(δ) = M0 + Σ δ_k M_k``, ``h(δ) = h0 + Σ δ_k h_k``, exact); and a free impulse for every
 sample interval in which a joint's Coulomb friction is ambiguous (its velocity within
 ``ambiguous_velocity`` of zero or changing sign: the friction there depends on a reversal
@@ -231,7 +233,8 @@ def _accelerations(delta, tau, M0, h0, F0, Mk, hk, Fk, keep, sens):
 GN_TOL = 1e-3
 
 
-def window_fit(q, tau, M0, h0, F0, Mk, hk, Fk, amb, T, sigma, s_prior, steps=4):
+def window_fit(q, tau, M0, h0, F0, Mk, hk, Fk, amb, T, sigma, s_prior, steps=4,
+               delta0=None):
     """Penalised least-squares fit of one hypothesis over one window (numpy reference).
 
     Parameters
@@ -241,10 +244,13 @@ def window_fit(q, tau, M0, h0, F0, Mk, hk, Fk, amb, T, sigma, s_prior, steps=4):
     M0, h0, F0, Mk, hk, Fk : :func:`hypothesis_terms` at each of the L+1 samples.
     amb (L, n) bool : intervals in which a joint's friction is ambiguous (a free impulse).
     T : sample period, s; sigma : position noise std; s_prior : prior std of δ.
-    steps : most Gauss–Newton steps from δ = 0 (the acceleration is not linear in δ:
-        M(δ)⁻¹; one step leaves errors of order δ² |q̈a|, above the noise at 10 % errors);
-        they stop once a step moves no δ_k by more than ``GN_TOL`` (two at ±10 %, three or
-        four at ±30 %).
+    steps : most Gauss–Newton steps (the acceleration is not linear in δ: M(δ)⁻¹; one
+        step from δ = 0 leaves errors of order δ² |q̈a|, above the noise at 10 % errors);
+        they stop once a step moves no δ_k by more than ``GN_TOL`` (from δ = 0: two at
+        ±10 %, three or four at ±30 %).
+    delta0 (p,) : where the steps start (default δ = 0). The observer starts each fit from
+        its chain's estimate at the previous sample, which a window one sample longer
+        barely moves: one step then usually meets ``GN_TOL``.
 
     Returns
     -------
@@ -274,7 +280,7 @@ def window_fit(q, tau, M0, h0, F0, Mk, hk, Fk, amb, T, sigma, s_prior, steps=4):
         return v - Q @ (Q.T @ v)
 
     qv = proj(q.ravel())
-    delta = np.zeros(p)
+    delta = np.zeros(p) if delta0 is None else np.array(delta0, dtype=float).reshape(p)
     for it in range(steps):
         a_s, a_e, da_s, da_e = _accelerations(delta, tau, M0, h0, F0, Mk, hk, Fk, keep, True)
         r = qv - proj((Ps @ a_s + Pe @ a_e).ravel())
@@ -487,6 +493,9 @@ class ModeObserver:
         self.MK = np.zeros((R, H, p, n, n))
         self.HK = np.zeros((R, H, p, n))
         self.FK = np.zeros((R, H, p, n))
+        # each chain's latest estimate of the parameter errors δ: a record inherits its
+        # predecessor's, a fit there starts from it and writes its own (see window_fit)
+        self.EST = np.zeros((R, H, p))
         if self.backend == "compiled":         # the compiled fits' cache (observer_kernels)
             self.AS = np.zeros((R, H, n))
             self.AE = np.zeros((R, H, n))
@@ -654,8 +663,8 @@ class ModeObserver:
         H = OK.step(r, len(hyps), self._P, self._W, self._xang, self.NH, self.LINK, self.LAB,
                     self.CERT, self.CONF, self.AMB, self.Q, self.V, self.TAU, self.X, self.QD,
                     self.SPREAD, self.M0, self.H0, self.F0, self.MK, self.HK, self.FK, self.AS,
-                    self.AE, self.DAS, self.DAE, self._ok, self._prm, self._iprm, self._ist,
-                    self._fst, out)
+                    self.AE, self.DAS, self.DAE, self.EST, self._ok, self._prm, self._iprm,
+                    self._ist, self._fst, out)
         self._quiet = int(self._ist[OK.IST_QUIET])
         te = t - D * T
         case = int(out[OK.OUT_CASE])
@@ -717,6 +726,7 @@ class ModeObserver:
         self.LINK[s] = -1
         self.CERT[s] = False
         self.CONF[s] = 0
+        self.EST[s] = 0.0
         if self.backend == "numpy":          # the compiled path labels in its kernel
             for j, (x, qd) in enumerate(hyps):
                 self.LAB[s, j] = self.label(x, qd, ql)
@@ -772,6 +782,7 @@ class ModeObserver:
                 self.LINK[s, a] = fwd[a]
                 self.CERT[s, a] = self.CERT[ps, fwd[a]]
                 self.CONF[s, a] = self.CONF[ps, fwd[a]]
+                self.EST[s, a] = self.EST[ps, fwd[a]]
         if self.backend == "compiled":
             OK.record_intervals(s, ps, self.NH, self.LINK, self.M0, self.H0, self.F0, self.MK,
                                 self.HK, self.FK, self.TAU, self.AMB, self.AS, self.AE,
@@ -852,8 +863,12 @@ class ModeObserver:
         if self.backend == "compiled":
             return OK.chain_fit(self, a, L)
         q, tau, M0, h0, F0, Mk, hk, Fk, amb = self._gather(a, L)
+        s = self._rec % self._R
+        b = int(self.LINK[s, a])
+        start = self.EST[(self._rec - 1) % self._R, b] if b >= 0 else None
         cost, delta, nn = window_fit(q, tau, M0, h0, F0, Mk, hk, Fk, amb, self.T, self.sigma,
-                                     self.s_prior, self.steps)
+                                     self.s_prior, self.steps, delta0=start)
+        self.EST[s, a] = delta
         return cost, nn, float(np.max(np.abs(delta)))
 
     def pairwise_llr(self):

@@ -542,9 +542,10 @@ def _project_ramps(v, L, n, K, lk, u, CLU, cpiv, S, SM, y, w):
 
 @kernel
 def _fit(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, cached, AS, AE, DAS, DAE, T, sigma,
-         s_prior, steps):
+         s_prior, steps, delta0, est):
     """(cost, n_nuisance, max |δ|) of the chain (slots ``sl``, hypotheses ``hy``): see
-    :func:`pkmcross.observer.observer.window_fit`. With ``cached`` the δ = 0 pass integrates
+    :func:`pkmcross.observer.observer.window_fit`; the Gauss–Newton steps start at
+    ``delta0`` and the last δ goes to ``est``. With ``cached`` a pass at δ = 0 integrates
     the records' cached interval terms instead of recomputing them. The projection off the
     nuisance columns: the affine part of each joint in closed form, then the K friction
     impulses through their normal equations (:func:`_ramp_setup`, :func:`_project_ramps`):
@@ -557,6 +558,8 @@ def _fit(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, cached, AS, AE, DAS, DAE, 
     if 2 * n + K >= N:
         # as many nuisance columns as data (a short window at rest, every interval
         # ambiguous): they explain any data, the residual is zero, δ stays at its prior mean
+        for k in range(p):
+            est[k] = 0.0
         return 0.0, 2 * n + K, 0.0
     Kc = max(K, 1)
     S = np.empty((L + 2, n))
@@ -568,7 +571,12 @@ def _fit(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, cached, AS, AE, DAS, DAE, 
     Minv = np.empty((L + 1, n, n))
     hs = np.empty((L + 1, n))
     Fs = np.empty((L + 1, n))
-    delta = np.zeros(p)
+    delta = np.empty(p)
+    at_zero = True
+    for k in range(p):
+        delta[k] = delta0[k]
+        if delta0[k] != 0.0:
+            at_zero = False
     r = np.empty(N)
     A = np.empty((p, p))
     g = np.empty(p)
@@ -579,7 +587,7 @@ def _fit(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, cached, AS, AE, DAS, DAE, 
     is2 = 1.0 / (s_prior * s_prior)
     gn_tol = GN_TOL
     for it in range(steps):
-        if it == 0 and cached:
+        if it == 0 and cached and at_zero:
             _integrate(sl, hy, AS, AE, DAS, DAE, T, pred, predJ)
         else:
             # np.bool_: a literal would compile one specialization per value (numba)
@@ -637,11 +645,12 @@ def _fit(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, cached, AS, AE, DAS, DAE, 
     for a in range(p):
         cost += delta[a] * delta[a] * is2
         dmax = max(dmax, abs(delta[a]))
+        est[a] = delta[a]
     return cost, 2 * n + K, dmax
 
 
 @kernel
-def _fit_arrays(q, tau, M0, h0, F0, Mk, hk, Fk, amb, T, sigma, s_prior, steps):
+def _fit_arrays(q, tau, M0, h0, F0, Mk, hk, Fk, amb, T, sigma, s_prior, steps, delta0):
     L = tau.shape[0]
     n = tau.shape[1]
     p = Mk.shape[1]
@@ -661,17 +670,20 @@ def _fit_arrays(q, tau, M0, h0, F0, Mk, hk, Fk, amb, T, sigma, s_prior, steps):
     z2 = np.zeros((1, 1, n))
     z3 = np.zeros((1, 1, p, n))
     return _fit(sl, hy, q, TAU, M0r, H0r, F0r, MKr, HKr, FKr, AMB, np.bool_(False), z2, z2, z3,
-                z3, T, sigma, s_prior, steps)
+                z3, T, sigma, s_prior, steps, delta0, np.empty(p))
 
 
-def fit_window(q, tau, M0, h0, F0, Mk, hk, Fk, amb, T, sigma, s_prior, steps=4):
+def fit_window(q, tau, M0, h0, F0, Mk, hk, Fk, amb, T, sigma, s_prior, steps=4,
+               delta0=None):
     """(cost, n_nuisance) — twin of :func:`pkmcross.observer.observer.window_fit` on the
     same gathered arrays (no cache)."""
     c = np.ascontiguousarray
+    p = np.shape(Mk)[1]
+    d0 = np.zeros(p) if delta0 is None else c(delta0, dtype=float).reshape(p)
     cost, nn, _ = _fit_arrays(c(q, dtype=float), c(tau, dtype=float), c(M0, dtype=float),
                            c(h0, dtype=float), c(F0, dtype=float), c(Mk, dtype=float),
                            c(hk, dtype=float), c(Fk, dtype=float), c(amb, dtype=np.bool_),
-                           float(T), float(sigma), float(s_prior), int(steps))
+                           float(T), float(sigma), float(s_prior), int(steps), d0)
     return float(cost), int(nn)
 
 
@@ -716,17 +728,21 @@ def _chain(rec, R, LINK, a, L, sl, hy):
 
 
 @kernel
-def _chain_cost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS, DAE, a, L, T,
-                sigma, s_prior, steps):
+def _chain_cost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS, DAE, EST, a, L,
+                T, sigma, s_prior, steps):
+    """The fit of hypothesis a of record ``rec`` over its last L intervals (L ≥ 1), started
+    from the estimate of the record it is linked to; its δ goes to EST[rec mod R, a]."""
     sl = np.empty(L + 1, np.int64)
     hy = np.empty(L + 1, np.int64)
     _chain(rec, R, LINK, a, L, sl, hy)
+    s = rec % R
     return _fit(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, np.bool_(True), AS, AE, DAS, DAE, T,
-                sigma, s_prior, steps)
+                sigma, s_prior, steps, EST[(rec - 1) % R, LINK[s, a]], EST[s, a])
 
 
 @kernel
-def _pairwise(rec, R, NH, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS, DAE, window,
+def _pairwise(rec, R, NH, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS, DAE, EST,
+              window,
               min_window, max_amb, T, sigma, s_prior, steps, llr, Lab, fit, dmax):
     s = rec % R
     H = NH[s]
@@ -768,7 +784,8 @@ def _pairwise(rec, R, NH, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS
                             found = c
                             break
                     cst, nn, dm = _chain_cost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB,
-                                              AS, AE, DAS, DAE, hh, L, T, sigma, s_prior, steps)
+                                              AS, AE, DAS, DAE, EST, hh, L, T, sigma, s_prior,
+                                              steps)
                     cL[hh, found] = L
                     cC[hh, found] = cst
                     cN[hh, found] = nn
@@ -795,7 +812,8 @@ def pairwise_llr(obs):
     fit = np.full((H, H), np.inf)
     dmax = np.full((H, H), np.inf)
     _pairwise(obs._rec, obs._R, obs.NH, obs.LINK, obs.Q, obs.TAU, obs.M0, obs.H0, obs.F0,
-              obs.MK, obs.HK, obs.FK, obs.AMB, obs.AS, obs.AE, obs.DAS, obs.DAE, obs.window,
+              obs.MK, obs.HK, obs.FK, obs.AMB, obs.AS, obs.AE, obs.DAS, obs.DAE, obs.EST,
+              obs.window,
               obs.min_window, obs.max_amb, obs.T, obs.sigma, obs.s_prior, obs.steps, llr, Lab,
               fit, dmax)
     return llr, Lab, fit, dmax
@@ -804,8 +822,8 @@ def pairwise_llr(obs):
 def chain_fit(obs, a, L):
     """(cost, n_nuisance) of hypothesis a of the newest record over its last L intervals."""
     c, nn, _ = _chain_cost(obs._rec, obs._R, obs.LINK, obs.Q, obs.TAU, obs.M0, obs.H0, obs.F0,
-                        obs.MK, obs.HK, obs.FK, obs.AMB, obs.AS, obs.AE, obs.DAS, obs.DAE, a, L,
-                        obs.T, obs.sigma, obs.s_prior, obs.steps)
+                           obs.MK, obs.HK, obs.FK, obs.AMB, obs.AS, obs.AE, obs.DAS, obs.DAE,
+                           obs.EST, a, L, obs.T, obs.sigma, obs.s_prior, obs.steps)
     return float(c), int(nn)
 
 
@@ -855,7 +873,8 @@ def _sgn(v):
 
 
 @kernel
-def _link(s, ps, r, NH, LINK, LAB, CERT, CONF, AMB, V, X, QD, SPREAD, W, xang, prm, iprm, ist):
+def _link(s, ps, r, NH, LINK, LAB, CERT, CONF, AMB, V, X, QD, SPREAD, EST, W, xang, prm, iprm,
+          ist):
     """Twin of the bookkeeping of ``ModeObserver._add_record`` after the terms are stored:
     the friction ambiguity of the interval, the quiet count, and the continuity links (each
     hypothesis linked to the previous record's nearest, unless two coincide)."""
@@ -866,6 +885,8 @@ def _link(s, ps, r, NH, LINK, LAB, CERT, CONF, AMB, V, X, QD, SPREAD, W, xang, p
         LINK[s, a] = -1
         CERT[s, a] = False
         CONF[s, a] = 0
+        for k in range(EST.shape[2]):
+            EST[s, a, k] = 0.0
     prev = r - 1
     if prev >= 0:
         for i in range(n):
@@ -940,6 +961,8 @@ def _link(s, ps, r, NH, LINK, LAB, CERT, CONF, AMB, V, X, QD, SPREAD, W, xang, p
             LINK[s, a] = b
             CERT[s, a] = CERT[ps, b]
             CONF[s, a] = CONF[ps, b]
+            for k in range(EST.shape[2]):
+                EST[s, a, k] = EST[ps, b, k]
     return True
 
 
@@ -967,7 +990,7 @@ def _compact(s, H, ok, X, QD, M0, H0, F0, MK, HK, FK, LAB, SPREAD):
 
 @kernel
 def step(r, H, P, W, xang, NH, LINK, LAB, CERT, CONF, AMB, Q, V, TAU, X, QD, SPREAD, M0, H0, F0,
-         MK, HK, FK, AS, AE, DAS, DAE, ok, prm, iprm, ist, fst, out):
+         MK, HK, FK, AS, AE, DAS, DAE, EST, ok, prm, iprm, ist, fst, out):
     """One record of the compiled observer, after its H hypotheses (X[s], QD[s]) and its
     joints, rates and torque (Q[s], V[s], TAU[s]) are stored at slot s = r mod R: their terms
     (:func:`record_terms`, the singular ones dropped), the bookkeeping of
@@ -984,17 +1007,17 @@ def step(r, H, P, W, xang, NH, LINK, LAB, CERT, CONF, AMB, Q, V, TAU, X, QD, SPR
     H = _compact(s, H, ok, X, QD, M0, H0, F0, MK, HK, FK, LAB, SPREAD)
     NH[s] = H
     ist[IST_REC] = r
-    if _link(s, ps, r, NH, LINK, LAB, CERT, CONF, AMB, V, X, QD, SPREAD, W, xang, prm, iprm,
+    if _link(s, ps, r, NH, LINK, LAB, CERT, CONF, AMB, V, X, QD, SPREAD, EST, W, xang, prm, iprm,
              ist):
         record_intervals(s, ps, NH, LINK, M0, H0, F0, MK, HK, FK, TAU, AMB, AS, AE, DAS, DAE)
     _decide(s, H, NH, LINK, LAB, CERT, CONF, AMB, Q, TAU, SPREAD, M0, H0, F0, MK, HK, FK, AS,
-            AE, DAS, DAE, prm, iprm, ist, fst, out)
+            AE, DAS, DAE, EST, prm, iprm, ist, fst, out)
     return H
 
 
 @kernel
 def _decide(s, H, NH, LINK, LAB, CERT, CONF, AMB, Q, TAU, SPREAD, M0, H0, F0, MK, HK, FK, AS, AE,
-            DAS, DAE, prm, iprm, ist, fst, out):
+            DAS, DAE, EST, prm, iprm, ist, fst, out):
     """Twin of ``ModeObserver._decide`` (the state of its ``_last`` in ist/fst)."""
     for i in range(out.shape[0]):
         out[i] = 0.0
@@ -1049,8 +1072,8 @@ def _decide(s, H, NH, LINK, LAB, CERT, CONF, AMB, Q, TAU, SPREAD, M0, H0, F0, MK
     fit = np.full((H, H), np.inf)
     dmax = np.full((H, H), np.inf)
     _pairwise(ist[IST_REC], NH.shape[0], NH, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE,
-              DAS, DAE, iprm[IPRM_WINDOW], iprm[IPRM_MINWIN], iprm[IPRM_MAXAMB], prm[PRM_T],
-              prm[PRM_SIGMA], prm[PRM_SPRIOR], iprm[IPRM_STEPS], llr, Lab, fit, dmax)
+              DAS, DAE, EST, iprm[IPRM_WINDOW], iprm[IPRM_MINWIN], iprm[IPRM_MAXAMB],
+              prm[PRM_T], prm[PRM_SIGMA], prm[PRM_SPRIOR], iprm[IPRM_STEPS], llr, Lab, fit, dmax)
     worst = np.empty(H)
     for a in range(H):
         w = np.inf
