@@ -9,9 +9,10 @@ Run: python benchmarks/bench_observer.py [--repeat N] [--samples N] [--json FILE
 Measured (issue 25 item 3; ``--against`` a checkout of the code before the compiled record
 kernel, 3 alternating rounds, two shared and loaded cores): compiled 400 µs/sample on the
 five-bar (603 µs before, ×1.51) and 558 µs on the dyad (806 µs, ×1.44); numpy 5.4 and
-4.6 ms. Fits started from each chain's previous estimate (``--against`` the code before,
-3 rounds): ×1.13 on the five-bar, ×1.27 on the dyad. Not yet the ≤ 50 / 150 µs of a 1 kHz
-loop: see docs/explanation/observer.md.
+4.6 ms. Fits started from each chain's previous estimate and stopped at 1 % steps
+(``--against`` d15782b, 3 rounds): 280 → 227 µs on the five-bar (×1.23), 384 → 237 µs on
+the dyad (×1.62). Not yet the ≤ 50 / 150 µs of a 1 kHz loop: see
+docs/explanation/observer.md.
 
 A stream is recorded once per case (compiled closed loop, ±10 % plant error, 17-bit
 encoders with 2e-5 rad noise, velocity by differencing); the observer (window 0.25 s: the
