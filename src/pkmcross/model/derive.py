@@ -343,8 +343,8 @@ def cached_module(name: str, key: str, make_source, force: bool = False):
     temporary directory when that is not writable), written there first from
     ``make_source()`` when missing or when ``force`` (the same robot's modules of other keys
     are then removed); one process at a time makes a missing module (a lock file beside it,
-the others wait and read what it wrote). Returns ``(module, path, written)``. The only I/O
-of the derivation."""
+    the others wait and read what it wrote). Returns ``(module, path, written)``. The only
+    I/O of the derivation."""
     dirs = [Path(os.environ[CACHE_ENV])] if os.environ.get(CACHE_ENV) else []
     dirs += [Path(__file__).resolve().parent / "__pycache__" / "derived",
              Path(tempfile.gettempdir()) / f"pkmcross-derived-{os.getuid()}"]
