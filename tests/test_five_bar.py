@@ -79,6 +79,10 @@ def test_igm_dgm_identities_every_mode(name):
             assert robot.working_mode(x, qa) == wm
             mu = robot.assembly_mode(x, qa)
             np.testing.assert_allclose(robot.dgm(qa, mu), x, rtol=0, atol=1e-12)
+            # both branches, ordered (+1, −1) by their assembly mode, x among them
+            br = robot.dgm_branches(qa)
+            assert [robot.assembly_mode(b, qa) for b in br] == [1, -1]
+            np.testing.assert_allclose(br[0 if mu == 1 else 1], x, rtol=0, atol=1e-12)
             # the other assembly mode is another point with the same qa
             other = robot.dgm(qa, -mu)
             assert robot.assembly_mode(other, qa) == -mu or np.allclose(other, x, atol=1e-9)

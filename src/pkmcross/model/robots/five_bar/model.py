@@ -421,7 +421,9 @@ class FiveBar(Mechanism):
         h = np.sqrt(h2)
         eperp = np.array([-e[1], e[0]])
         cands = np.array([base + h * eperp, base - h * eperp])
-        modes = [self.assembly_mode(c, qa) for c in cands]
+        # assembly_mode of each candidate, on the elbows already computed (the same arithmetic)
+        r = cands[:, None, :] - P
+        modes = np.where(_cross(r[:, 0], r[:, 1]) >= 0, 1, -1)
         return cands if modes[0] >= modes[1] else cands[::-1]
 
     def type2_indicator(self, x, qa) -> float:
