@@ -576,3 +576,14 @@ def test_old_named_store_reports_replays_and_resumes(kernels, tmp_path, capsys, 
     assert len(store.legacy_chunks) == 3
     for tid in rows_new:
         same_row(rows[tid], rows_new[tid])
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).parents[1] / "campaigns").glob("*.toml")),
+                         ids=lambda p: p.name)
+def test_every_shipped_campaign_is_accepted_as_written(path):
+    """The campaign files the README lists load and validate (the checks a run makes before
+    anything is written), each with at least one trial planned."""
+    from pkmcross.experiments.campaigns.config import load_config
+    cfg, _ = load_config(path)
+    assert cfg.n_trials == cfg.n_cells * cfg.trials_per_cell > 0
+    assert cfg.name == path.stem                   # the file is named after its campaign
