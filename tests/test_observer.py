@@ -12,8 +12,8 @@ from pkmcross.experiments.cases import (CASES, TRIAL_SENSOR, ExperimentConfig,
                                         case_model_and_reference, make_controller, make_plant,
                                         perturbed_plant_params, plant_params, recorded_stream)
 from pkmcross.model import FiveBar, FiveBarDyad
-from pkmcross.observer.observer import (GN_DECREASE, GN_TOL, ModeObserver, brake_torque,
-                                       hypothesis_terms, window_fit)
+from pkmcross.observer.observer import (GN_TOL, ModeObserver, brake_torque, hypothesis_terms,
+                                       window_fit)
 from pkmcross.plants import KKTFiveBar
 from pkmcross.reference import paper_table2
 from pkmcross.simulation import simulate
@@ -466,7 +466,7 @@ def test_compiled_terms_and_fit_match_numpy(kernels):
     M0 = np.array([np.eye(2) * 0.02 + 0.004 * np.sin(0.1 * i) for i in range(L + 1)])
     h0, F0, Mk, hk, Fk, q, tau, amb = _random_window(rng, L, n, p, 1e-3)
     amb[7, 0] = amb[8, 1] = amb[30, 0] = True
-    assert (OK.GN_TOL, OK.GN_DECREASE) == (GN_TOL, GN_DECREASE)
+    assert OK.GN_TOL == GN_TOL
     c_np, _, nn_np = window_fit(q, tau, M0, h0, F0, Mk, hk, Fk, amb, 1e-3, 2e-5, 0.06)
     c_nb, nn_nb = OK.fit_window(q, tau, M0, h0, F0, Mk, hk, Fk, amb, 1e-3, 2e-5, 0.06)
     assert nn_np == nn_nb == 4 + 3
@@ -970,11 +970,35 @@ def test_a_fit_started_at_its_solution_stays_there_in_both_paths(kernels):
     c_one, _, _ = window_fit(*args, steps=1)
     c_warm, d_warm, _ = window_fit(*args, steps=1, delta0=d_conv)
     assert c_one > c_conv + 1.0                              # one step from 0 falls short
-    # the stopping rule's own tolerances: a cost within GN_DECREASE, δ within GN_TOL
-    assert abs(c_warm - c_conv) < GN_DECREASE
+    # within the stopping rule's tolerance: δ within GN_TOL, the cost within 0.01
+    assert abs(c_warm - c_conv) < 0.01
     np.testing.assert_allclose(d_warm, d_conv, atol=GN_TOL)
     for d0 in (d_conv, 0.5 * d_conv):
         for steps in (1, 4):
             c_np, _, _ = window_fit(*args, steps=steps, delta0=d0)
             c_nb, _ = OK.fit_window(*args, steps=steps, delta0=d0)
+            np.testing.assert_allclose(c_nb, c_np, rtol=RTOL_TWIN)
+
+
+def test_both_paths_stop_their_steps_by_the_same_rules(kernels):
+    """From starts scattered about the converged δ of a recorded window (some steps end on
+    GN_TOL, some on the step count), the numpy and compiled fits take
+    the same steps: equal costs."""
+    from pkmcross.observer import observer_nb as OK
+    model, names, kind, t, qm, vm, tp = _recorded_stream("paper-table2", 0, 0.3)
+    obs = ModeObserver(model, 1000.0, sensor=TRIAL_SENSOR, parameters=names, backend="compiled",
+                       window_s=0.1)
+    for k in range(len(t)):
+        obs.update(t[k], qm[k], vm[k], tp[k])
+    L = int(obs._chain_lengths()[0])
+    q, tau, M0, h0, F0, Mk, hk, Fk, amb = obs._gather(0, L)
+    args = (q, tau, M0, h0, F0, Mk, hk, Fk, amb, obs.T, obs.sigma, obs.s_prior)
+    _, d_conv, _ = window_fit(*args, steps=12)
+    rng = np.random.default_rng(5)
+    p = len(d_conv)
+    for scale in (0.005, 0.02, 0.05, 0.1, 0.2):
+        for _ in range(4):
+            d0 = d_conv + scale * rng.normal(size=p)
+            c_np, _, _ = window_fit(*args, steps=4, delta0=d0)
+            c_nb, _ = OK.fit_window(*args, steps=4, delta0=d0)
             np.testing.assert_allclose(c_nb, c_np, rtol=RTOL_TWIN)

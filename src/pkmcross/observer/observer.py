@@ -22,8 +22,7 @@ positions. The window is a regression per hypothesis,
 with nuisance parameters profiled out: the initial joint state (q0, v0); the relative
 errors δ of the model's dynamic parameters (prior N(0, s²), s = rel/√3 for a uniform error
 of ±rel, Gauss–Newton steps from the estimate the hypothesis' chain had at the previous
-sample — δ = 0 where a chain starts — until no δ_k moves by more than ``GN_TOL`` or a
-step would lower the cost by less than ``GN_DECREASE``, at most
+sample — δ = 0 where a chain starts — until no δ_k moves by more than ``GN_TOL``, at most
 ``gauss_newton_steps``; the dynamics is linear in them, so
 ``M(δ) = M0 + Σ δ_k M_k``, ``h(δ) = h0 + Σ δ_k h_k``, exact); and a free impulse for every
 sample interval in which a joint's Coulomb friction is ambiguous (its velocity within
@@ -85,7 +84,7 @@ __all__ = ["ModeObserver", "ModeDecision", "hypothesis_terms", "window_fit", "re
            "brake_torque", "branch_at", "branch_sigma", "branch_spread", "branch_inv_kappa",
            "stop_outcome",
            "ObserverDGMEstimator", "has_passive_branches",
-           "position_noise", "BACKENDS", "BRAKE_GAIN", "STOP_GRACE_S", "GN_TOL", "GN_DECREASE"]
+           "position_noise", "BACKENDS", "BRAKE_GAIN", "STOP_GRACE_S", "GN_TOL"]
 
 #: the observer's backends: the readable numpy path and its compiled twin
 BACKENDS = ("numpy", "compiled")
@@ -235,9 +234,6 @@ def _accelerations(delta, tau, M0, h0, F0, Mk, hk, Fk, keep, sens):
 #: square; measured on the benchmark's two streams against 1e-3: every decision the same,
 #: LLRs below 100 within 0.0035)
 GN_TOL = 1e-2
-#: … or once a step is predicted to lower the fit's cost by less than this (the cost is in
-#: units of the noise variance; a decision needs an LLR of 10: this moves it by < 0.005)
-GN_DECREASE = 1e-2
 
 
 def window_fit(q, tau, M0, h0, F0, Mk, hk, Fk, amb, T, sigma, s_prior, steps=4,
@@ -253,8 +249,7 @@ def window_fit(q, tau, M0, h0, F0, Mk, hk, Fk, amb, T, sigma, s_prior, steps=4,
     T : sample period, s; sigma : position noise std; s_prior : prior std of δ.
     steps : most Gauss–Newton steps (the acceleration is not linear in δ: M(δ)⁻¹; one
         step from δ = 0 leaves errors of order δ² |q̈a|, above the noise at 10 % errors);
-        they stop once a step moves no δ_k by more than ``GN_TOL`` or is predicted to
-        lower the cost by less than ``GN_DECREASE``.
+        they stop once a step moves no δ_k by more than ``GN_TOL``.
     delta0 (p,) : where the steps start (default δ = 0). The observer starts each fit from
         its chain's estimate at the previous sample, which a window one sample longer
         barely moves: one step then usually meets ``GN_TOL`` (in 315 of 526 fits on the
@@ -295,11 +290,9 @@ def window_fit(q, tau, M0, h0, F0, Mk, hk, Fk, amb, T, sigma, s_prior, steps=4,
         J = (Ps @ da_s.reshape(L, n * p) + Pe @ da_e.reshape(L, n * p)).reshape((L + 1) * n, p)
         J = J - Q @ (Q.T @ J)
         A = J.T @ J / sigma**2 + np.eye(p) / s_prior**2
-        rhs = J.T @ r / sigma**2 - delta / s_prior**2
-        step = np.linalg.solve(A, rhs)
+        step = np.linalg.solve(A, J.T @ r / sigma**2 - delta / s_prior**2)
         delta = delta + step
-        # the step's predicted decrease of the cost: stepᵀ A step = stepᵀ rhs
-        if np.max(np.abs(step)) < GN_TOL or float(step @ rhs) < GN_DECREASE:
+        if np.max(np.abs(step)) < GN_TOL:
             break
     a_s, a_e, _, _ = _accelerations(delta, tau, M0, h0, F0, Mk, hk, Fk, keep, False)
     r = qv - proj((Ps @ a_s + Pe @ a_e).ravel())

@@ -24,9 +24,8 @@ from pkmcross.model import idm_nb as CK
 from pkmcross.core.linalg_nb import kernel, lu_factor, lu_solve, lu_solve_mat, pinv_from_svd, svd
 from pkmcross.model import mechanism_nb as mk
 
-#: see :data:`pkmcross.observer.observer.GN_TOL` and ``GN_DECREASE`` (kept equal by a test)
+#: see :data:`pkmcross.observer.observer.GN_TOL` (kept equal by a test)
 GN_TOL = 1e-2
-GN_DECREASE = 1e-2
 
 __all__ = ["hypothesis_terms", "record_terms", "record_intervals", "fit_window", "pairwise_llr",
            "chain_fit", "step"]
@@ -625,12 +624,10 @@ def _fit(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, cached, AS, AE, DAS, DAE, 
         lu_factor(LU, piv)
         lu_solve(LU, piv, step)
         big = 0.0
-        dec = 0.0                           # the step's predicted cost decrease, stepᵀ g
         for a in range(p):
             delta[a] += step[a]
             big = max(big, abs(step[a]))
-            dec += step[a] * g[a]
-        if big < gn_tol or dec < GN_DECREASE:
+        if big < gn_tol:
             break
     _predict(delta, sl, hy, TAU, M0, H0, F0, MK, HK, FK, AMB, T, np.bool_(False), pred, predJ,
              Minv, hs, Fs)
