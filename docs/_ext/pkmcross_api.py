@@ -35,7 +35,7 @@ PUBLIC_MODULES = (
     "pkmcross.deploy.sources", "pkmcross.deploy.export",
     "pkmcross.control", "pkmcross.control.controllers", "pkmcross.control.estimators",
     "pkmcross.control.diagnostics", "pkmcross.control.lqr", "pkmcross.control.thresholds",
-    "pkmcross.control.compiled",
+    "pkmcross.control.compiled", "pkmcross.control.crossing",
     "pkmcross.planning", "pkmcross.planning.planner", "pkmcross.planning.preset",
     "pkmcross.observer.observer",
     "pkmcross.plants", "pkmcross.plants.base", "pkmcross.plants.kkt",

@@ -53,6 +53,7 @@ class Library:
                 ("pkm_rate", ctypes.c_double, [vp]), ("pkm_diagnostics", None, [vp, _D]),
                 ("pkm_estimate", None, [vp, _D, _D]),
                 ("pkm_auxiliary", None, [vp, _D]),
+                ("pkm_offset_estimate", None, [vp, _D]),
                 ("pkm_strerror", cp, [ctypes.c_int])):
             f = getattr(lib, name)
             f.restype, f.argtypes = res, args
@@ -166,6 +167,13 @@ class CController:
         u = (ctypes.c_double * self.n)()
         self._lib.pkm_auxiliary(self._h, u)
         return np.array(u[:])
+
+    def offset_estimate(self) -> np.ndarray:
+        """b (n,): the calibration offsets the crossing law corrects its readings by
+        (pkm_offset_estimate); the file's known offsets (zeros) for the other laws."""
+        b = (ctypes.c_double * self.n)()
+        self._lib.pkm_offset_estimate(self._h, b)
+        return np.array(b[:])
 
     def close(self):
         """``pkm_close``: free the controller (idempotent)."""

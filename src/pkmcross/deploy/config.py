@@ -19,7 +19,7 @@ from pkmcross.model.declaration import Robot
 __all__ = ["ControllerData", "model_of", "controller_data", "angle_mask", "LAWS", "ESTIMATORS"]
 
 #: law codes of the file
-LAWS = {"singular": 0, "classic": 1, "pd": 2, "lqr": 3}
+LAWS = {"singular": 0, "classic": 1, "pd": 2, "lqr": 3, "crossing": 4}
 #: estimator codes of the file
 ESTIMATORS = {"desired": 0, "dgm": 1}
 
@@ -53,6 +53,10 @@ class ControllerData:
     #: bit i set: the platform coordinate x_i is an angle (unit rad), its DGM estimate
     #: followed modulo 2π
     angles: int = 0
+    #: the crossing law's block (docs/deploy.md): n_cross, press_time, margin_after (< 0: the
+    #: default), blend_s, estimate, offsets (n), then per crossing t_s, q_s, normal, margin,
+    #: the boundary's curvature Q (n, n)
+    crossing: np.ndarray | None = None
 
 
 def angle_mask(robot: Robot) -> int:
@@ -82,9 +86,24 @@ def model_of(mechanism, parameters: dict | None = None):
     return robot, np.array([float(vals[n]) for n in robot.parameter_names])
 
 
+def crossing_block(ctrl) -> np.ndarray:
+    """The crossing law's block of a CrossingCTC (its layout: :class:`ControllerData`)."""
+    cr = ctrl._crossings
+    if len(cr) > 16:
+        raise InputError(f"the C library's crossing law takes at most 16 crossings; the "
+                         f"reference has {len(cr)}")
+    ma = -1.0 if ctrl.margin_after is None else float(ctrl.margin_after)
+    parts = [[float(len(cr)), float(ctrl.press_time), ma, float(ctrl.blend_s),
+              float(ctrl.estimate_offsets)], np.asarray(ctrl.offsets, float)]
+    for t_s, q_s, nrm, first, Q in cr:
+        parts += [[t_s], q_s, nrm, [first], Q]
+    return np.concatenate([np.asarray(p, float).ravel() for p in parts])
+
+
 def controller_data(ctrl, parameters: dict | None = None) -> ControllerData:
     """The file data of a configured controller (SingularityCTC, ClassicalCTC, PDFriction)."""
-    law = {"singular": "singular", "classical": "classic", "pd": "pd"}.get(
+    law = {"singular": "singular", "classical": "classic", "pd": "pd",
+           "crossing": "crossing"}.get(
         getattr(ctrl, "compiled_kind", None))
     if law is None and hasattr(ctrl, "row_layout") and hasattr(ctrl, "table_rows"):
         law = "lqr"                                    # SingularityLQR: its online step
@@ -103,7 +122,9 @@ def controller_data(ctrl, parameters: dict | None = None) -> ControllerData:
                        eps_dgm=float(getattr(ctrl.estimator, "eps", 0.1)),
                        torque_limit=None if ctrl.torque_limit is None else
                        np.asarray(ctrl.torque_limit, float), angles=angle_mask(robot))
-    if law == "singular":
+    if law == "crossing":
+        d.crossing = crossing_block(ctrl)
+    if law in ("singular", "crossing"):
         d.eps, d.eps_s, d.eps_p, d.eps_sp = ctrl.eps, ctrl.eps_s, ctrl.eps_p, ctrl.eps_sp
         d.lpjts_form, d.row_scale = ctrl.lpjts_form, ctrl.row_scale
         d.v = None if ctrl.v is None else np.asarray(ctrl.v, float).reshape(n)

@@ -61,6 +61,12 @@ def encode(d: ControllerData, rate_hz: float, t0: float, rows: np.ndarray) -> by
     if len(name) > 31:
         raise InputError(f"robot name {r.name!r} is longer than 31 bytes")
     lqr = np.zeros((rows.shape[0], 0)) if d.lqr_rows is None else np.asarray(d.lqr_rows, float)
+    width = lqr.shape[1]
+    if d.law == "crossing":              # its block, once (not per row): width = its length
+        lqr = np.asarray(d.crossing, float).reshape(1, -1)
+        width = lqr.shape[1]
+        if not np.all(np.isfinite(lqr)):
+            raise InputError("the crossing law's block holds NaN or Inf")
     if d.law == "lqr":
         if d.lqr_rows is None or lqr.shape[0] != rows.shape[0] or not np.allclose(
                 d.lqr_grid, (rate_hz, t0), rtol=1e-12, atol=1e-12):
@@ -81,7 +87,7 @@ def encode(d: ControllerData, rate_hz: float, t0: float, rows: np.ndarray) -> by
     struct.pack_into("<12i", head, 80, LAWS[d.law], ESTIMATORS[d.estimator],
                      FORMS[d.lpjts_form], ROW_SCALES[d.row_scale], n, nd, npar,
                      int(d.torque_limit is not None), int(d.v is not None), rows.shape[0], ss,
-                     lqr.shape[1])
+                     width)
     struct.pack_into("<10d", head, 128, float(rate_hz), float(t0), d.eps, d.eps_s, d.eps_p,
                      d.eps_sp, d.eps_dgm, d.rcond, d.coulomb_velocity, float(d.angles))
     body = bytes(head) + data.astype("<f8").tobytes()
@@ -122,10 +128,15 @@ def decode(b: bytes) -> dict:
            "law": ints[0], "estimator": ints[1], "lpjts_form": ints[2], "row_scale": ints[3],
            "n_dof": n, "n_d": nd, "rate": dbl[0], "t0": dbl[1], "angles": int(dbl[9])}
     lw = ints[11]
+    crossing = ints[0] == LAWS["crossing"]
     for nm, size in (("p", npar), ("W", n), ("Kp", n * n), ("Kd", n * n), ("torque_limit", n),
-                     ("v", n), ("rows", n_rows * ss), ("lqr_rows", n_rows * lw)):
+                     ("v", n), ("rows", n_rows * ss),
+                     ("crossing" if crossing else "lqr_rows", lw if crossing else n_rows * lw)):
         out[nm] = data[k:k + size].copy()
         k += size
     out["rows"] = out["rows"].reshape(n_rows, ss)
-    out["lqr_rows"] = out["lqr_rows"].reshape(n_rows, lw)
+    if crossing:
+        out["lqr_rows"] = np.zeros((n_rows, 0))
+    else:
+        out["lqr_rows"] = out["lqr_rows"].reshape(n_rows, lw)
     return out

@@ -12,6 +12,7 @@ import numpy as np
 
 from pkmcross import robots
 from pkmcross.control import ClassicalCTC, PDFriction, SingularityCTC
+from pkmcross.control.crossing import CrossingCTC
 from pkmcross.control.lqr import SingularityLQR
 from pkmcross.core.checks import real
 from pkmcross.core.deprecation import renamed_kwargs
@@ -96,6 +97,8 @@ class ExperimentConfig:
     sensor: SensorModel = field(default_factory=SensorModel)
     seed: int = 0
     backend: str | None = None     # controllers' backend (None: compiled where available)
+    #: the crossing controller's calibration accuracy β (joint units): |offset_i| ≤ β
+    offset_bound: float = 0.0
 
     def __post_init__(self):
         if self.case not in CASES:
@@ -115,6 +118,7 @@ class ExperimentConfig:
         for n in ("rate_hz", "omega", "zeta", "plant_dt", "true_m3_scale", "true_zz_scale"):
             real(n, getattr(self, n), lo=0.0, lo_open=True)
         real("true_distal_mass", self.true_distal_mass, lo=0.0, what=" >= 0 kg")
+        real("offset_bound", self.offset_bound, lo=0.0, what=" >= 0 (joint units)")
         real("torque_limit", self.torque_limit, lo=0.0, lo_open=True, allow_none=True,
              what=" > 0 N·m")
         for n in ("eps", "eps_s", "eps_p"):
@@ -240,6 +244,11 @@ def _make_controller(name, mechanism, reference, cfg):
                               eps_p=cfg.eps_p, eps_sp=cfg.eps_p, estimator=cfg.estimator,
                               row_scale=cfg.row_scale, backend=cfg.backend,
                               lpjts_form="eq24" if name == "singular-eq24" else "eq20")
+    if name == "crossing":
+        return CrossingCTC(mechanism, reference, kp, kd, offset_bound=cfg.offset_bound,
+                           eps=cfg.eps, eps_s=cfg.eps_s, eps_p=cfg.eps_p, eps_sp=cfg.eps_p,
+                           estimator=cfg.estimator, row_scale=cfg.row_scale,
+                           backend=cfg.backend)
     if name == "classic":
         return ClassicalCTC(mechanism, reference, kp, kd, estimator=cfg.estimator,
                             backend=cfg.backend)

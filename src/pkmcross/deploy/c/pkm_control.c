@@ -21,7 +21,13 @@
 /* the models compiled into this library (pkm_models.c, generated), NULL-terminated */
 extern const pkm_model *const pkm_models[];
 
-enum { LAW_SINGULAR = 0, LAW_CLASSIC = 1, LAW_PD = 2, LAW_LQR = 3 };
+enum { LAW_SINGULAR = 0, LAW_CLASSIC = 1, LAW_PD = 2, LAW_LQR = 3, LAW_CROSSING = 4 };
+/* the crossing law's (pkmcross.control.crossing.CrossingCTC) crossings at most */
+#define PKM_MAX_CROSS 16
+/* two boundary normals are the same measurement when |n_j . n_k| >= this (SAME_NORMAL) */
+#define SAME_NORMAL 0.99
+/* the press lets go over this fraction of T after the touch (RELEASE) */
+#define RELEASE 0.25
 enum { EST_DESIRED = 0, EST_DGM = 1 };
 enum { FORM_EQ20 = 0, FORM_EQ24 = 1 };
 enum { BR_TYPE2 = 0, BR_LPJTS = 1, BR_CLASSICAL = 2, BR_PD = 3, BR_HOLD = 4, BR_LQR = 5 };
@@ -45,6 +51,14 @@ struct pkm_controller {
     int have_est;
     double est_x[N_], est_xd[N_], est_t, est_qd[ND_], est_qdd[ND_];
     double est_x_prev[N_], est_t_prev;   /* the estimate before (have_est == 2) */
+    /* the crossing law: settings (file) */
+    int n_cross, cr_estimate;
+    double press_time, margin_after, blend_s, offsets[N_];
+    double cr_t[PKM_MAX_CROSS], cr_q[PKM_MAX_CROSS * N_], cr_n[PKM_MAX_CROSS * N_],
+           cr_m[PKM_MAX_CROSS], cr_Q[PKM_MAX_CROSS * N_ * N_];
+    /* ... and state: b-hat, its blend, the normals measured, the open window */
+    double bhat[N_], bl_t1, bl_old[N_], bl_new[N_], meas[PKM_MAX_CROSS * N_], win_g, win_t;
+    int bl_on, n_meas, win_on, win_k;
     unsigned char *block;
 };
 
@@ -84,6 +98,34 @@ static int all_finite(int n, const double *v) {
 }
 
 /* parse and check the file in b (len bytes, owned by the caller); NULL + err on failure */
+/* The crossing law's block: n_cross, press_time (s), margin_after (< 0: a quarter of each
+   crossing's first margin), blend_s, estimate (0/1), offsets (n), then per crossing t_s,
+   q_s (n), its outward normal (n), its first margin and the boundary's curvature Q (n, n).
+   NULL, or what is wrong. */
+static const char *crossing_block(pkm_controller *c, const double *b, int lw) {
+    int n = c->n;
+    double nc = b[0];
+    if (!(nc >= 0 && nc <= PKM_MAX_CROSS && nc == floor(nc))) return "the number of crossings is not an integer in [0, 16]";
+    c->n_cross = (int)nc;
+    if (lw != 5 + n + c->n_cross * (2 * n + 2 + n * n)) return "the crossing block's length does not match its crossings";
+    c->press_time = b[1]; c->margin_after = b[2]; c->blend_s = b[3];
+    if (!(c->press_time > 0)) return "the press time is not > 0";
+    if (!(c->blend_s >= 0)) return "the blend time is negative";
+    if (b[4] != 0.0 && b[4] != 1.0) return "the estimate flag is not 0 or 1";
+    c->cr_estimate = (int)b[4];
+    memcpy(c->offsets, b + 5, sizeof(double) * (size_t)n);
+    const double *q = b + 5 + n;
+    for (int k = 0; k < c->n_cross; k++, q += 2 * n + 2 + n * n) {
+        c->cr_t[k] = q[0];
+        memcpy(c->cr_q + k * n, q + 1, sizeof(double) * (size_t)n);
+        memcpy(c->cr_n + k * n, q + 1 + n, sizeof(double) * (size_t)n);
+        c->cr_m[k] = q[1 + 2 * n];
+        memcpy(c->cr_Q + k * n * n, q + 2 + 2 * n, sizeof(double) * (size_t)(n * n));
+        if (!(c->cr_m[k] >= 0)) return "a press margin is negative";
+    }
+    return NULL;
+}
+
 static pkm_controller *parse(const unsigned char *b, size_t len, char *err, size_t err_len,
                              const char *path) {
     char msg[256];
@@ -143,7 +185,7 @@ static pkm_controller *parse(const unsigned char *b, size_t len, char *err, size
         set_err(err, err_len, msg, path);
         return NULL;
     }
-    if (law < 0 || law > 3 || est < 0 || est > 1 || form < 0 || form > 1 || rs < 0 || rs > 1
+    if (law < 0 || law > 4 || est < 0 || est > 1 || form < 0 || form > 1 || rs < 0 || rs > 1
         || (has_limit != 0 && has_limit != 1) || (has_v != 0 && has_v != 1)) {
         snprintf(msg, sizeof msg, "unknown option codes law=%d estimator=%d form=%d row_scale=%d",
                  law, est, form, rs);
@@ -157,17 +199,19 @@ static pkm_controller *parse(const unsigned char *b, size_t len, char *err, size
         return NULL;
     }
     int m_lqr = 2 * (2 * n + nd), lw_want = n + 2 * n * n + 2 * n * m_lqr + m_lqr;
-    if ((law == LAW_LQR) ? lw != lw_want : lw != 0) {
+    /* the crossing law: lw is the length of its block (5 + n + n_cross (2 n + 2 + n^2)) */
+    if (law == LAW_CROSSING ? lw < 5 + n : (law == LAW_LQR) ? lw != lw_want : lw != 0) {
         snprintf(msg, sizeof msg, "LQR table rows of %d values; expected %d for law %d", lw,
                  law == LAW_LQR ? lw_want : 0, law);
         set_err(err, err_len, msg, path);
         return NULL;
     }
-    if (law == LAW_SINGULAR && nd != n) {
+    if ((law == LAW_SINGULAR || law == LAW_CROSSING) && nd != n) {
         set_err(err, err_len, "the singularity-crossing law needs n_d = n_dof (eq. 40)", path);
         return NULL;
     }
-    size_t n_data = (size_t)np + (size_t)(3 * n + 2 * n * n) + (size_t)n_rows * (size_t)(ss + lw);
+    size_t n_data = (size_t)np + (size_t)(3 * n + 2 * n * n) + (size_t)n_rows * (size_t)ss
+                    + (law == LAW_CROSSING ? (size_t)lw : (size_t)n_rows * (size_t)lw);
     if ((uint64_t)len != (uint64_t)HEADER_BYTES + 8u * n_data + 4u) {
         snprintf(msg, sizeof msg, "%zu bytes; its sizes need %llu", len,
                  (unsigned long long)(HEADER_BYTES + 8u * n_data + 4u));
@@ -202,7 +246,9 @@ static pkm_controller *parse(const unsigned char *b, size_t len, char *err, size
     else if (!all_finite(n, c->W) || !all_finite(n * n, c->Kp) || !all_finite(n * n, c->Kd)
              || !all_finite(n, c->limit) || !all_finite(n, c->v)) bad = "a gain, weight, limit or v is not finite";
     else if (!all_finite(n_rows * ss, c->rows)) bad = "the reference holds NaN or Inf";
-    else if (!all_finite(n_rows * lw, c->lqr)) bad = "the LQR table holds NaN or Inf";
+    else if (law == LAW_LQR && !all_finite(n_rows * lw, c->lqr)) bad = "the LQR table holds NaN or Inf";
+    else if (law == LAW_CROSSING && !all_finite(lw, c->lqr)) bad = "the crossing block holds NaN or Inf";
+    else if (law == LAW_CROSSING) bad = crossing_block(c, c->lqr, lw);
     else {
         for (int i = 0; i < n; i++) if (!(c->W[i] > 0)) bad = "a platform weight is <= 0";
         double th[4] = {c->eps, c->eps_s, c->eps_p, c->eps_sp};
@@ -262,6 +308,13 @@ void pkm_reset(pkm_controller *c) {
     memset(c->diag, 0, sizeof c->diag);
     memset(c->last_u, 0, sizeof c->last_u);
     c->have_est = 0;
+    memcpy(c->bhat, c->offsets, sizeof c->bhat);
+    c->bl_on = c->n_meas = c->win_on = 0;
+}
+
+void pkm_offset_estimate(const pkm_controller *c, double *b) {
+    if (!c || !b) return;
+    memcpy(b, c->bl_on ? c->bl_new : c->bhat, sizeof(double) * (size_t)c->n);
 }
 
 void pkm_diagnostics(const pkm_controller *c, double *out) {
@@ -854,6 +907,97 @@ static int lqr_torque(pkm_controller *c, double t, const double *qa, const doubl
     return all_finite(n, tau) ? PKM_OK : PKM_NUMERICAL;
 }
 
+/* ---- the crossing law (pkmcross.control.crossing.CrossingCTC, docs/crossing.md) ---- */
+/* b-hat at t: the last estimate, blended in over blend_s (CrossingCTC._correction) */
+static void cr_correction(pkm_controller *c, double t, double *out) {
+    int n = c->n;
+    if (!c->bl_on) { memcpy(out, c->bhat, sizeof(double) * (size_t)n); return; }
+    double f = c->blend_s == 0 ? 1.0 : (t - c->bl_t1) / c->blend_s;
+    if (f < 0) f = 0;
+    if (f >= 1.0) {
+        memcpy(c->bhat, c->bl_new, sizeof c->bhat);
+        c->bl_on = 0;
+        memcpy(out, c->bhat, sizeof(double) * (size_t)n);
+        return;
+    }
+    for (int i = 0; i < n; i++) out[i] = c->bl_old[i] + f * (c->bl_new[i] - c->bl_old[i]);
+}
+
+static double cr_margin(const pkm_controller *c, int k) {
+    int n = c->n;
+    for (int j = 0; j < c->n_meas; j++) {
+        double d = 0.0;
+        for (int i = 0; i < n; i++) d += c->cr_n[k * n + i] * c->meas[j * n + i];
+        if (fabs(d) >= SAME_NORMAL) return c->margin_after < 0 ? 0.25 * c->cr_m[k] : c->margin_after;
+    }
+    return c->cr_m[k];
+}
+
+/* the window of crossing win_k ended: b-hat += clip(gamma) n (eq. C6), blended in */
+static void cr_close(pkm_controller *c, double t) {
+    int n = c->n, k = c->win_k;
+    c->win_on = 0;
+    if (!c->cr_estimate || !isfinite(c->win_g)) return;
+    double first = c->cr_m[k], g = c->win_g, old[N_];
+    if (first > 0) g = g < -first ? -first : (g > first ? first : g);
+    cr_correction(c, t, old);
+    c->bl_t1 = t;
+    for (int i = 0; i < n; i++) { c->bl_old[i] = old[i]; c->bl_new[i] = old[i] + g * c->cr_n[k * n + i]; }
+    c->bl_on = 1;
+    if (c->n_meas < PKM_MAX_CROSS) {
+        memcpy(c->meas + c->n_meas * n, c->cr_n + k * n, sizeof(double) * (size_t)n);
+        c->n_meas++;
+    }
+}
+
+/* the corrected readings qc and the press's shift of the target (eq. C5; zeros outside the
+   windows); 0, or PKM_NUMERICAL (CrossingCTC._torque and _press) */
+static int cr_press(pkm_controller *c, double t, const double *qa, const state *des,
+                    double *qc, double *shift) {
+    int n = c->n;
+    double b[N_];
+    cr_correction(c, t, b);
+    for (int i = 0; i < n; i++) { qc[i] = qa[i] - b[i]; shift[i] = 0.0; }
+    if (c->n_cross == 0) return PKM_OK;
+    int kn = 0;
+    for (int j = 1; j < c->n_cross; j++)
+        if (fabs(t - c->cr_t[j]) < fabs(t - c->cr_t[kn])) kn = j;
+    /* phi of eq. (C5), press_window: 1 for -T/2 <= t - t_s <= 0, 0 for t - t_s <= -T and
+       >= RELEASE T, smoothsteps between */
+    double T = c->press_time, dt = t - c->cr_t[kn];
+    double u = dt <= 0.0 ? (-dt - 0.5 * T) / (0.5 * T) : dt / (RELEASE * T);
+    if (u < 0) u = 0;
+    if (u > 1) u = 1;
+    double phi = 1.0 - u * u * (3.0 - 2.0 * u);
+    if (c->win_on && (phi == 0.0 || c->win_k != kn)) cr_close(c, c->win_t);
+    if (phi == 0.0) return PKM_OK;
+    pkm_kin k;
+    eval_kin(c, des, &k);
+    double AWt[N_ * N_], w[N_];
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < n; j++) AWt[j * n + i] = k.A[i * n + j] / c->W[j];
+    if (!all_finite(n * n, AWt) || !all_finite(n * n, k.B)) return PKM_NUMERICAL;
+    pkm_inv_cond(n, n, AWt, w);                      /* w: A W^-1's last left singular vector */
+    const double *nrm = c->cr_n + kn * n, *qs = c->cr_q + kn * n;
+    double nt[N_], nn = 0.0, dot = 0.0, gamma = 0.0;
+    pkm_mtv(n, n, k.B, w, nt);                        /* B^T w */
+    for (int i = 0; i < n; i++) { nn += nt[i] * nt[i]; dot += nt[i] * nrm[i]; }
+    nn = sqrt(nn);
+    const double *Q = c->cr_Q + kn * n * n;
+    for (int i = 0; i < n; i++) {                     /* eq. (C6'): n.dq - dq^T Q dq / 2 */
+        nt[i] = nn == 0 ? nrm[i] : (dot >= 0 ? nt[i] / nn : -nt[i] / nn);
+        double di = qc[i] - qs[i], qd = 0.0;
+        for (int j = 0; j < n; j++) qd += Q[i * n + j] * (qc[j] - qs[j]);
+        gamma += nrm[i] * di - 0.5 * di * qd;
+    }
+    if (!c->win_on) { c->win_on = 1; c->win_k = kn; c->win_g = gamma; }
+    else if (gamma > c->win_g) c->win_g = gamma;
+    c->win_t = t;
+    double m = cr_margin(c, kn) * phi;
+    for (int i = 0; i < n; i++) shift[i] = m * nt[i];
+    return PKM_OK;
+}
+
 /* tau of the law at the reference sample r; 0, or PKM_NUMERICAL */
 static int compute(pkm_controller *c, double t, const double *qa, const double *qa_dot,
                    const double *r, double *tau) {
@@ -863,7 +1007,15 @@ static int compute(pkm_controller *c, double t, const double *qa, const double *
     pkm_kin k;
     pkm_dyn d;
     desired_state(c, r, &des, qtdd);
+    double qc[N_], shift[N_];
+    if (c->law == LAW_CROSSING) {              /* corrected readings, the press's target */
+        if (cr_press(c, t, qa, &des, qc, shift)) return PKM_NUMERICAL;
+        qa = qc;
+        for (int i = 0; i < n; i++) des.qa[i] += shift[i];
+    }
     for (int i = 0; i < n; i++) { e[i] = des.qa[i] - qa[i]; ed[i] = des.qa_dot[i] - qa_dot[i]; }
+    if (c->law == LAW_CROSSING)                /* the model's terms at the planned state */
+        for (int i = 0; i < n; i++) des.qa[i] -= shift[i];
     double *dg = c->diag;
     for (int i = 0; i < PKM_N_DIAG; i++) dg[i] = 0.0;
     memset(c->last_u, 0, sizeof c->last_u);

@@ -65,6 +65,10 @@ void pkm_estimate(const pkm_controller *c, double *x, double *x_dot);
 /* The auxiliary control the last computed step used (n_dof): u of eq. (55) for the singular
    and classic laws (rad/s^2 or m/s^2), zeros for pd, the LQR's feedback torque -K y (N m). */
 void pkm_auxiliary(const pkm_controller *c, double *u);
+/* The crossing law: the calibration offsets b (n_dof) its readings are corrected by, the
+   known ones plus those measured at the crossings so far (docs/crossing.md); the file's
+   known offsets (zeros) for the other laws. */
+void pkm_offset_estimate(const pkm_controller *c, double *b);
 
 #ifdef __cplusplus
 }
