@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 import time
@@ -10,7 +11,7 @@ from pkmcross import robots
 from pkmcross.cli.common import UsageError, add_model_option, integer, model_from_file, real
 
 PRESETS = robots.case_names()
-CONTROLLERS = ("singular", "singular-eq24", "classic", "pd", "lqr")
+CONTROLLERS = ("singular", "singular-eq24", "classic", "pd", "lqr", "crossing")
 ESTIMATORS = ("desired", "dgm")
 #: export rate range, Hz: the reference table holds (t_end − t0)·rate + 1 rows
 RATE_RANGE = (1.0, 100_000.0)
@@ -38,6 +39,9 @@ def add_parser(sub):
                    help="singular (eqs. 18, 20–21; default), singular-eq24 (LPJTS form of "
                    "eq. 24), classic (eq. 12), pd or lqr (the singularity-robust LQR's online "
                    "step, its tables designed at --rate)")
+    p.add_argument("--offset-bound", type=float, default=0.0, metavar="B",
+                   help="crossing controller: the encoders' calibration accuracy β (|offset| ≤ "
+                   "β per joint), degrees on rotary joints, mm on prismatic ones (default 0)")
     p.add_argument("--estimator", choices=ESTIMATORS, default="desired",
                    help="platform and passive state from the reference (desired, default) or "
                    "from the encoders through the DGM (dgm)")
@@ -69,6 +73,8 @@ def check(args):
         if not args.rt_check:
             raise UsageError("--cycles needs --rt-check")
     entry = robots.by_case(args.preset)
+    bound = real("--offset-bound", args.offset_bound, lo=0.0)
+    args._offset_bound = bound * (1e-3 if entry.prismatic else math.pi / 180)
     # --model: the controller's parameters (the file's, by declared name); refused here
     args._parameters = None
     if getattr(args, "model", None) is not None:
@@ -92,13 +98,14 @@ def check(args):
 
 def export(preset: str, out, controller: str = "singular", estimator: str = "desired",
            rate_hz: float = 1000.0, eps: float | None = None, parameters: dict | None = None,
-           record_run: bool = True, progress=None):
+           record_run: bool = True, progress=None, offset_bound: float = 0.0):
     """Export the ``controller`` of ``preset`` to ``out`` (library API of the command).
 
     ``parameters``: overrides (name → SI value, declared names) of the controller's model
     parameters (e.g. from a model file, ``--model``): in the controller file, and the
     controller of the recorded run; the reference is planned, and the recorded run's plant
-    built, on the preset's default model (the robot's own). Returns ``(path, info)``."""
+    built, on the preset's default model (the robot's own). ``offset_bound``: the crossing
+    controller's calibration accuracy β, joint units. Returns ``(path, info)``."""
     from pkmcross.deploy.config import controller_data
     from pkmcross.deploy.export import reference_rows, run_text, write_export
     from pkmcross.experiments.cases import ExperimentConfig, make_controller
@@ -109,7 +116,7 @@ def export(preset: str, out, controller: str = "singular", estimator: str = "des
     mechanism = entry.build()
     reference = entry.preset(mechanism)
     cfg = ExperimentConfig(case=preset, rate_hz=rate_hz, eps=eps, estimator=estimator,
-                           backend="numpy")
+                           backend="numpy", offset_bound=offset_bound)
     cmodel = mechanism
     if parameters:
         from pkmcross.identification.params import with_values
@@ -121,6 +128,8 @@ def export(preset: str, out, controller: str = "singular", estimator: str = "des
     run = None
     info = {"preset": preset, "controller": controller, "eps": cfg.eps, "parameters":
             dict(parameters or {})}
+    if controller == "crossing":
+        info["offset_bound"] = offset_bound
     if record_run:
         say("recording a closed-loop run on the KKT plant (trial encoders, seed 0)")
         rec = _Recorder(ctrl)
@@ -178,6 +187,7 @@ def run(args) -> int:
     t0 = time.perf_counter()
     path, info = export(args.preset, args.out, args.controller, args.estimator, args.rate,
                         args.eps, parameters=getattr(args, "_parameters", None),
+                        offset_bound=getattr(args, "_offset_bound", 0.0),
                         progress=lambda s: print(f"  {s}", file=sys.stderr))
     run_info = info.get("recorded_run", {})
     print(f"wrote {path}/ (include/pkmcross.h, src/, Makefile, CMakeLists.txt, controller.pkm, "

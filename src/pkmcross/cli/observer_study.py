@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import time
 
-from pkmcross.cli.common import OUT_HELP, Progress, UsageError, integer, run_directory
+import math
+
+from pkmcross.cli.common import OUT_HELP, Progress, UsageError, integer, real, run_directory
 
 __all__ = ["add_parser", "run", "check", "FILES", "MAX_TRIALS"]
 
@@ -48,10 +50,23 @@ def add_parser(sub):
                    "paper-strong-error): " + ", ".join(FAMILIES))
     p.add_argument("--workers", type=int, default=None, metavar="K",
                    help="worker processes, in [1, 64] (default one per core)")
+    p.add_argument("--controller", default="singular", choices=["singular", "crossing"],
+                   help="the controller the observer watches: singular (the case's "
+                   "singularity-crossing CTC, default) or crossing (the same with the press "
+                   "and offset measurement of docs/crossing.md)")
+    p.add_argument("--offset-bound", type=float, default=0.0, metavar="B",
+                   help="crossing controller: the encoders' calibration accuracy, degrees on "
+                   "rotary joints and mm on prismatic ones (default 0)")
     p.add_argument("--no-stop", action="store_true",
                    help="skip the on_failed_crossing='stop' runs")
     p.set_defaults(func=run)
     return p
+
+
+def _joint_unit(case) -> str:
+    """``"m"`` for a case whose actuated joints are prismatic, else ``"rad"``."""
+    from pkmcross import robots
+    return "m" if robots.by_case(case).prismatic else "rad"
 
 
 def check(args):
@@ -70,8 +85,15 @@ def check(args):
         if bad or not fams:
             raise UsageError(f"--families must be a comma-separated list of {', '.join(FAMILIES)}"
                              f", got {args.families!r}")
+    bound = real("--offset-bound", args.offset_bound, lo=0.0)
+    units = {_joint_unit(FAMILIES[f].case) for f in fams}
+    if bound and len(units) > 1:
+        raise UsageError("--offset-bound is in degrees on rotary joints and mm on prismatic "
+                         "ones; pick --families of one kind of joint")
+    scale = 1e-3 if units == {"m"} else math.pi / 180
     return StudyConfig(trials=args.trials, seed=args.seed, families=fams,
-                       stop=not args.no_stop, workers=args.workers)
+                       stop=not args.no_stop, workers=args.workers, controller=args.controller,
+                       offset_bound=bound * scale)
 
 
 def run(args) -> int:

@@ -11,6 +11,7 @@ import numpy as np
 from pkmcross import robots
 from pkmcross.cli.common import (OUT_HELP, Progress, UsageError, add_model_option, integer,
                                  model_from_file, real, run_directory)
+from pkmcross.core.sensors import SensorModel
 from pkmcross.simulation.loop import MAX_OBSERVER_WORK
 
 __all__ = ["add_parser", "run", "Progress", "comparison_md", "RATE_RANGE", "MAX_TRIALS",
@@ -73,10 +74,22 @@ def add_parser(sub):
                    "twice (preset lpjts-demo); 3rpr: the IPC 3-RPR crossing a type 2 "
                    "singularity twice (preset rpr-crossing; controllers singular, classic, pd, lqr)")
     p.add_argument("--controller", default="all",
-                   choices=["singular", "singular-eq24", "classic", "pd", "lqr", "all"],
+                   choices=["singular", "singular-eq24", "classic", "pd", "lqr", "crossing",
+                            "all"],
                    help="singular-eq24 (the paper's LPJTS form) is run with --case lpjts only; "
                    "lqr (the singularity-robust LQR peer of Bordalba, Porta, Ros 2018) with "
-                   "--case type2 or 3rpr")
+                   "--case type2, 3rpr or 3rrr; crossing (the singular CTC that presses through "
+                   "the type 2 boundary and measures the encoders' offsets there, "
+                   "docs/crossing.md) with the type 2 cases. all: the case's comparison, and "
+                   "crossing too when --encoder-offset is given")
+    p.add_argument("--encoder-offset", default=None, metavar="LIST",
+                   help="simulate encoders with this calibration offset (reading = true joint "
+                   "+ offset): one value for every joint or one per joint, comma-separated, "
+                   "degrees (mm on prismatic joints); default none")
+    p.add_argument("--offset-bound", type=float, default=None, metavar="B",
+                   help="the crossing controller's calibration accuracy β (|offset| ≤ β per "
+                   "joint), degrees (mm on prismatic joints); default the largest "
+                   "--encoder-offset, else 0")
     p.add_argument("--eps-p", type=float, default=None, metavar="E",
                    help="five-bar cases: LPJTS threshold ε_p of eq. (42), also used for its "
                    f"projection, in (0, 0.5) (default {DEFAULT_EPS_P})")
@@ -317,14 +330,24 @@ def check(args):
         lpjts = [r.case_alias for r in robots.entries() if r.kind == "lpjts"]
         raise UsageError(f"--study sweeps ε_p of the LPJTS case; use it with --case "
                          f"{' or '.join(lpjts)}")
+    offset, bound = _offsets(args, entry)
+    if args.controller == "crossing" and entry.kind == "lpjts":
+        raise UsageError(f"--controller crossing presses through type 2 singularities; the "
+                         f"{args.case} case crosses an LPJTS one (use singular)")
     cfg = ExperimentConfig(case=case, rate_hz=rate, omega=args.omega,
-                           estimator=args.estimator, snap=args.snap,
+                           estimator=args.estimator, snap=args.snap, offset_bound=bound,
+                           sensor=SensorModel(offset=offset) if offset is not None
+                           else SensorModel(),
                            torque_limit=args.torque_limit, plant=args.plant,
                            true_m3_scale=args.true_m3_scale, true_zz_scale=args.true_zz_scale,
                            true_distal_mass=args.true_distal_mass or 0.0, seed=args.seed,
                            eps_p=DEFAULT_EPS_P if args.eps_p is None else args.eps_p,
                            row_scale=args.row_scale)
-    names = CASES[case].controllers if args.controller == "all" else (args.controller,)
+    if args.controller == "all":
+        names = tuple(c for c in CASES[case].controllers
+                      if c != "crossing" or offset is not None)
+    else:
+        names = (args.controller,)
     if args.model is not None:         # the model file is refused before any work
         model_from_file(args, entry.build(), (entry.name,))
     if args.on_failed_crossing == "stop" and args.no_observer:
@@ -484,6 +507,30 @@ def prepare_kernels(bar, rd=None):
     bar.note(f"first run on this machine: compiling the numba kernels on two processes and "
              f"the controllers' C library ({FIRST_RUN_ESTIMATE}; cached for every later run)")
     bar.note(f"kernels ready in {prepare_first_run():.0f} s")
+
+
+def _offsets(args, entry):
+    """(offset tuple in joint units or None, the crossing controller's β in joint units)
+    from --encoder-offset and --offset-bound (degrees, or mm on prismatic joints)."""
+    n = len(entry.joint_units)
+    scale, name = (1e-3, "mm") if entry.prismatic else (math.pi / 180, "degrees")
+    offset = None
+    if args.encoder_offset is not None:
+        try:
+            vals = [float(v) for v in str(args.encoder_offset).split(",")]
+        except ValueError:
+            raise UsageError(f"--encoder-offset must be one number or {n} comma-separated "
+                             f"numbers ({name}), got {args.encoder_offset!r}") from None
+        if len(vals) not in (1, n) or not all(math.isfinite(v) for v in vals):
+            raise UsageError(f"--encoder-offset must be one finite number or {n} "
+                             f"comma-separated ones ({name}), got {args.encoder_offset!r}")
+        offset = tuple(v * scale for v in (vals * n if len(vals) == 1 else vals))
+    bound = real("--offset-bound", args.offset_bound, lo=0.0, unit=f" {name}")
+    if bound is None:
+        bound = max((abs(o) for o in offset), default=0.0) if offset else 0.0
+    else:
+        bound *= scale
+    return offset, bound
 
 
 def run(args) -> int:

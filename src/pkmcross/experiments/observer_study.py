@@ -62,6 +62,8 @@ __all__ = ["FAMILIES", "StudyConfig", "plan_trials", "run_trial", "run_study", "
            "example_result", "simulate_trial",
            "DIVERGENCE_BOUND", "OBSERVER_SETTINGS"]
 
+#: the controllers a study can watch
+STUDY_CONTROLLERS = ("singular", "crossing")
 #: tracking error (rad) above which a study run ends: large, so that failed crossings run on
 #: and the observer can be scored after them (the default 0.5 rad would end most of them)
 DIVERGENCE_BOUND = math.pi
@@ -78,7 +80,9 @@ class StudyConfig:
     trials : number of runs (each has two planned crossings). seed : root of every draw.
     families : names of :data:`FAMILIES` to mix (weights renormalised). stop : re-run the
     trials with a failed crossing with ``on_failed_crossing="stop"``. workers : processes
-    (None: one per core).
+    (None: one per core). controller : the controller the observer watches, ``singular``
+    (the case's SingularityCTC) or ``crossing`` (:class:`~pkmcross.control.crossing.
+    CrossingCTC`, with ``offset_bound`` in joint units).
     """
 
     trials: int = 220
@@ -87,8 +91,17 @@ class StudyConfig:
     stop: bool = True
     workers: int | None = None
     observer: dict = field(default_factory=lambda: dict(OBSERVER_SETTINGS))
+    controller: str = "singular"
+    offset_bound: float = 0.0
 
     def __post_init__(self):
+        if self.controller not in STUDY_CONTROLLERS:
+            raise InputError(f"controller must be one of {list(STUDY_CONTROLLERS)}, got "
+                             f"{self.controller!r}")
+        if not (isinstance(self.offset_bound, (int, float)) and self.offset_bound >= 0
+                and math.isfinite(self.offset_bound)):
+            raise InputError(f"offset_bound must be a finite number >= 0 (joint units), got "
+                             f"{self.offset_bound!r}")
         positive_int("trials", self.trials)
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) \
                 or self.seed < 0:
@@ -125,6 +138,7 @@ def plan_trials(cfg: StudyConfig) -> list:
             ss = children[i]
             rng = np.random.default_rng(ss.spawn(1)[0])
             specs.append({"index": i, "family": fam, "case": FAMILIES[fam].case,
+                          "controller": cfg.controller, "offset_bound": cfg.offset_bound,
                           "seed_entropy": ss.entropy, "spawn_key": list(ss.spawn_key),
                           "settings": _draw_settings(fam, rng)})
             i += 1
@@ -183,7 +197,8 @@ def _trial_parts(spec):
     ss = np.random.SeedSequence(spec["seed_entropy"], spawn_key=tuple(spec["spawn_key"]))
     s_set, s_par, s_sim = ss.spawn(3)
     st = spec["settings"]
-    cfg = ExperimentConfig(case=spec["case"], torque_limit=st.get("torque_limit"))
+    cfg = ExperimentConfig(case=spec["case"], torque_limit=st.get("torque_limit"),
+                           offset_bound=float(spec.get("offset_bound", 0.0)))
     model, ref = _reference(spec["case"], st)
     names = CASES[spec["case"]].trial_parameters
     pert, deltas = perturbed_plant_params(model, np.random.default_rng(s_par), st["rel"], names)
@@ -195,7 +210,7 @@ def simulate_trial(spec, on_failed_crossing="continue", observer_settings=None):
     cfg, model, ref, params, deltas, s_sim = _trial_parts(spec)
     sensor = trial_sensor(spec["case"])
     obs = make_observer(model, ref, cfg, sensor, observer_settings)
-    ctrl = make_controller("singular", model, ref, cfg)
+    ctrl = make_controller(spec.get("controller", "singular"), model, ref, cfg)
     res = simulate(make_plant(params, cfg), ctrl, ref, rate_hz=cfg.rate_hz, sensor=sensor,
                    t_end=ref.t_end + (0.0 if getattr(ref, "kind", "type2") == "lpjts"
                                       else SETTLE_S),
@@ -452,7 +467,10 @@ def summarise(rows, cfg: StudyConfig | None = None) -> dict:
                                  "regular_inv_kappa 0.1 (see make_observer)",
             "settle_s_after_reference": SETTLE_S,
             "divergence_bound": DIVERGENCE_BOUND, "deadline": OBSERVER_DEADLINE_S,
-            "controller": "singular (the case's SingularityCTC, estimator 'desired')",
+            "controller": ("singular (the case's SingularityCTC, estimator 'desired')"
+                           if cfg.controller == "singular" else
+                           f"crossing (CrossingCTC, estimator 'desired', offset bound "
+                           f"{cfg.offset_bound:g} in joint units)"),
             "truth": "the plant's assembly mode (type 2) or dyad elbow mode (LPJTS) at the "
                      "sample the decision is about; 'succeeded' is the project's crossing "
                      "metric (metrics.crossing_success)"},

@@ -38,7 +38,7 @@ ROBOT = register(Robot(
     build=FiveBar.ls2n, build_name="FiveBar.ls2n()",
     case="paper-table2", preset=lambda m, snap=False: paper_table2(m, snap=snap),
     case_alias="type2", cli_name="five-bar",
-    controllers=("singular", "classic", "pd", "lqr"), plants=("kkt", "pinocchio"),
+    controllers=("singular", "classic", "pd", "lqr", "crossing"), plants=("kkt", "pinocchio"),
     trial_parameters=IDENTIFIED, eps=0.1, trial_sensor=ENCODERS,
     # the two assembly modes differ strongly: a 0.15 s window is plenty
     observer=dict(window_s=0.15),

@@ -140,6 +140,11 @@ class Robot:
         return len(self._names("coordinate_names")) > 2
 
     @property
+    def joint_units(self) -> tuple:
+        """The units of its actuated joints (rad or m), in joint order."""
+        return self._names("joint_units")
+
+    @property
     def prismatic(self) -> bool:
         """Whether its actuated joints are prismatic (lengths in m)."""
         return all(j == "m" for j in self._names("joint_units"))

@@ -34,7 +34,7 @@ ROBOT = register(Robot(
     build=ThreeRPR.ipc, build_name="ThreeRPR.ipc()",
     case="rpr-crossing", preset=lambda m, snap=False: rpr_crossing(m), case_alias="3rpr",
     cli_name="3rpr",
-    controllers=("singular", "classic", "pd", "lqr"), plants=("kkt", "pinocchio"),
+    controllers=("singular", "classic", "pd", "lqr", "crossing"), plants=("kkt", "pinocchio"),
     trial_parameters=("m", "Izz", "fs1", "fs2", "fs3", "fv1", "fv2", "fv3"),
     # 1/κ(A) ≤ 0.25 along the whole path (see rpr_crossing), so ε = 0.05
     eps=0.05, trial_sensor=LINEAR_SCALES,

@@ -68,7 +68,7 @@ ROBOT = register(Robot(
     build=ThreeRRR, build_name="ThreeRRR()",
     case="rrr-crossing", preset=lambda m, snap=False: rrr_crossing(m), case_alias="3rrr",
     cli_name="3rrr",
-    controllers=("singular", "classic", "pd", "lqr"), plants=("kkt", "pinocchio"),
+    controllers=("singular", "classic", "pd", "lqr", "crossing"), plants=("kkt", "pinocchio"),
     trial_parameters=("zz11", "zz21", "zz31", "m", "Izz", "fs1", "fs2", "fs3"),
     eps=0.1, trial_sensor=ENCODERS,
     # its DGM is solved numerically (≈ 25 ms): the observer continues the branches in between

@@ -219,6 +219,11 @@ def _case_units(case: str):
 _SCHEMAS: dict = {}
 
 
+#: keys added after campaigns were run: at their default they are left out of the hash, so
+#: an earlier campaign's output still resumes
+_ADDED_KEYS = ("controller.offset_bound_rad", "controller.offset_bound_m")
+
+
 def schema(case: str) -> dict:
     """The factors of ``case``: ``{path: Key}`` in schema order (the order of the cells'
     cartesian product and of the per-trial draws)."""
@@ -260,6 +265,10 @@ def schema(case: str) -> dict:
             doc="platform state from the reference (paper) or from the DGM"),
         Key("controller", "row_scale", "str", "paper", choices=("paper", "matched"),
             doc="weight of the criterion row of eqs. (35)/(40)"),
+        Key("controller", f"offset_bound_{J}", "float", None, lo=0.0, hi=1.0, optional=True,
+            unit=J, doc="the crossing controller's calibration accuracy β: |offset| ≤ β per "
+                        "joint (none: the sensor's offset_level, the bound the trial's offsets "
+                        "are drawn within); the other controllers ignore it"),
         Key("loop", "rate_hz", "float", 1000.0, lo=RATE_RANGE[0], hi=RATE_RANGE[1], unit="Hz",
             doc="control rate"),
         # a robot without compiled kernels (a declared one, the 3-RRR) runs the numpy path:
@@ -547,6 +556,9 @@ class CampaignConfig:
         empty text, so that a campaign without one keeps the hash earlier versions gave it)
         and without ``given`` (a default written out gives the same rows)."""
         d = self.to_dict()
+        for k in _ADDED_KEYS:            # keys added later: at their default, hashed as before
+            if d["factors"].get(k) == {"value": None}:
+                del d["factors"][k]
         del d["campaign"]["chunk_size"]
         d["campaign"]["description"] = ""
         del d["given"]

@@ -83,7 +83,7 @@ class TrialContext:
         """A controller for a trial. One with offline tables (the LQR: ~1 s to build) is
         built once per configuration on this worker and copied for each trial."""
         key = (name, ecfg.rate_hz, ecfg.omega, ecfg.zeta, ecfg.eps, ecfg.eps_s, ecfg.eps_p,
-               ecfg.estimator, ecfg.row_scale, ecfg.backend)
+               ecfg.estimator, ecfg.row_scale, ecfg.backend, ecfg.offset_bound)
         proto = self._controllers.get(key)
         if proto is not None:
             return proto.copy()
@@ -186,9 +186,11 @@ def _effective(values: dict, ctx: TrialContext) -> dict:
         counts = 2 ** int(v["sensor.encoder_bits"])
     res = v.get(f"sensor.resolution_{J}")
     quantum = res if res is not None else (2 * math.pi / counts if counts else 0.0)
+    bound = v.get(f"controller.offset_bound_{J}")
+    bound = v[f"sensor.offset_level_{J}"] if bound is None else bound
     return {"omega": float(omega), "zeta": float(zeta), "kp": float(kp), "kd": float(kd),
             "eps_s": float(eps_s), "counts_per_rev": counts, "resolution": res,
-            "quantum": float(quantum)}
+            "quantum": float(quantum), "offset_bound": float(bound)}
 
 
 def _true_mechanism(mechanism, draw: TrialDraw, distal_mass: float):
@@ -239,7 +241,8 @@ def simulate_trial(cfg: CampaignConfig, cell: int, trial: int, ctx: TrialContext
                                     estimator=v["controller.estimator"], torque_limit=lim,
                                     plant=v["plant.model"], plant_dt=v["plant.dt_s"],
                                     sensor=sensor, seed=cfg.seed,
-                                    backend=v.get("loop.backend", "compiled"))
+                                    backend=v.get("loop.backend", "compiled"),
+                                    offset_bound=eff["offset_bound"])
             true = _true_mechanism(ctx.model, draw, v.get("plant.distal_mass_kg", 0.0))
             plant = make_plant(true, ecfg)
             tab = ctx.table(rate)
