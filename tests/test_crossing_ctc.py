@@ -277,3 +277,72 @@ def test_the_c_library_refuses_a_damaged_crossing_block():
     with pytest.raises(Exception) as e:
         CController(cc._fast.lib, data=F.encode(d, 1000.0, 0.0, row))
     assert "press time" in str(e.value)
+
+
+# ------------------------------------------------------------------ the tools
+
+def test_reproduce_with_offsets_compares_the_crossing_controller(tmp_path, capsys):
+    """Offsets (0.5°, −2.8°) hold the robot 2.6° inside S: only the crossing controller
+    crosses on the nominal plant."""
+    import json
+    from pkmcross.cli import main
+    out = tmp_path / "rep"
+    rc = main(["reproduce", "--encoder-offset", "0.5,-2.8", "--no-gif", "--no-observer",
+               "--controller", "all", "--out", str(out)])
+    assert rc in (0, 1)
+    m = json.loads((out / "metrics.json").read_text())
+    ctrl = m["controllers"]
+    assert set(ctrl) == {"singular", "classic", "pd", "lqr", "crossing"}
+    assert ctrl["crossing"]["all_crossings_succeeded"]
+    assert not ctrl["singular"]["all_crossings_succeeded"]
+    assert m["config"]["offset_bound"] == pytest.approx(2.8 * DEG)
+    assert m["config"]["sensor"]["offset"] == pytest.approx([0.5 * DEG, -2.8 * DEG])
+
+
+@pytest.mark.parametrize("flags, text", [
+    (["--encoder-offset", "1,2,3"], "--encoder-offset must be one finite number or 2"),
+    (["--encoder-offset", "a"], "--encoder-offset must be one number or 2"),
+    (["--offset-bound", "-1"], "--offset-bound must be >= 0"),
+    (["--case", "lpjts", "--controller", "crossing"], "--controller crossing is not run with "
+                                                      "--case lpjts"),
+])
+def test_reproduce_refuses_bad_offset_flags_by_name(tmp_path, capsys, flags, text):
+    from pkmcross.cli import main
+    rc = main(["reproduce", *flags, "--out", str(tmp_path / "r")])
+    err = capsys.readouterr().err
+    assert rc == 2 and text in err and "Traceback" not in err
+    assert not (tmp_path / "r").exists()
+
+
+def test_export_writes_the_crossing_law_the_c_library_opens(tmp_path, capsys):
+    from pkmcross.cli import main
+    from pkmcross.deploy import file as F
+    out = tmp_path / "exp"
+    assert main(["export", "--preset", "paper-table2", "--controller", "crossing",
+                 "--offset-bound", "3", "--out", str(out)]) == 0
+    d = F.decode((out / "controller.pkm").read_bytes())
+    assert d["law"] == 4
+    m, ref = _five_bar()
+    nrm = outward_normal(m, ref.state(ref.crossings[0].t_s))
+    n = 2
+    first = d["crossing"][5 + n + 2 * n + 1]        # crossing 0: t_s, q_s, normal, margin
+    assert first == pytest.approx(3 * DEG * np.abs(nrm).sum(), rel=1e-9)
+
+
+def test_observer_study_watches_the_crossing_controller(tmp_path, capsys):
+    import json
+    from pkmcross.cli import main
+    out = tmp_path / "obs"
+    assert main(["observer-study", "--controller", "crossing", "--offset-bound", "1",
+                 "--families", "paper-nominal", "--trials", "1", "--workers", "1",
+                 "--no-stop", "--out", str(out)]) == 0
+    cfg = json.loads((out / "observer_study.json").read_text())["config"]
+    assert cfg["controller"].startswith("crossing") and cfg["offset_bound"] == pytest.approx(DEG)
+
+
+def test_the_offset_bound_key_leaves_earlier_campaign_hashes_alone():
+    base = parse_config(CAMPAIGN)
+    same = parse_config(CAMPAIGN.replace("[controller]", '[controller]\noffset_bound_rad = "none"'))
+    other = parse_config(CAMPAIGN.replace("[controller]", "[controller]\noffset_bound_rad = 0.01"))
+    assert base.config_hash == same.config_hash != other.config_hash
+    assert "controller.offset_bound_rad" not in base.hashed_dict()["factors"]

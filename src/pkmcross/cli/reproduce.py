@@ -331,9 +331,6 @@ def check(args):
         raise UsageError(f"--study sweeps ε_p of the LPJTS case; use it with --case "
                          f"{' or '.join(lpjts)}")
     offset, bound = _offsets(args, entry)
-    if args.controller == "crossing" and entry.kind == "lpjts":
-        raise UsageError(f"--controller crossing presses through type 2 singularities; the "
-                         f"{args.case} case crosses an LPJTS one (use singular)")
     cfg = ExperimentConfig(case=case, rate_hz=rate, omega=args.omega,
                            estimator=args.estimator, snap=args.snap, offset_bound=bound,
                            sensor=SensorModel(offset=offset) if offset is not None
