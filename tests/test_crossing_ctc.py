@@ -252,6 +252,7 @@ def test_with_no_bound_and_nothing_to_measure_it_is_the_singular_ctc():
     (dict(press_time=0.0), "press_time"),
     (dict(margin_after=-1.0), "margin_after"),
     (dict(blend_s=-0.1), "blend_s"),
+    (dict(allowance=-0.1), "allowance"),
 ])
 def test_bad_settings_are_refused_by_name(kw, text):
     m, ref = _five_bar()
@@ -326,7 +327,7 @@ def test_export_writes_the_crossing_law_the_c_library_opens(tmp_path, capsys):
     nrm = outward_normal(m, ref.state(ref.crossings[0].t_s))
     n = 2
     first = d["crossing"][5 + n + 2 * n + 1]        # crossing 0: t_s, q_s, normal, margin
-    assert first == pytest.approx(3 * DEG * np.abs(nrm).sum(), rel=1e-9)
+    assert first == pytest.approx(1.25 * 3 * DEG * np.abs(nrm).sum(), rel=1e-9)   # eq. (C4)
 
 
 def test_observer_study_watches_the_crossing_controller(tmp_path, capsys):

@@ -50,6 +50,8 @@ __all__ = ["CrossingCTC", "outward_normal", "press_margin", "press_window", "bou
 SAME_NORMAL = 0.99
 #: the press lets go over this fraction of T after the touch (press_window)
 RELEASE = 0.25
+#: the margin's allowance for the loop's lag: m = (1 + allowance) Σ β_i |n̂_i| (eq. C4)
+ALLOWANCE = 0.25
 
 
 def outward_normal(mechanism: Mechanism, state, weights=None) -> np.ndarray:
@@ -177,6 +179,9 @@ class CrossingCTC(SingularityCTC):
         units (rad or m), scalar or (n,), ≥ 0 (default 0: no press before a measurement).
     offsets : the calibration offsets already known (n,), subtracted from every reading
         (default 0).
+    allowance : the margin over the largest normal offset, m = (1 + allowance) Σ β_i |n̂_i|
+        (eq. C4): the robot lags the moved target, and a worst-case offset met with the bare
+        margin leaves it short of S (default 0.25).
     margin_after : the press margin at a crossing whose boundary normal has been measured
         (joint units, ≥ 0); default a quarter of that crossing's first margin.
     press_time : T, s: the press acts for −T < t − t_s < T/4, fully from t_s − T/2 to
@@ -197,7 +202,7 @@ class CrossingCTC(SingularityCTC):
     @renamed_kwargs(model="mechanism")
     def __init__(self, mechanism, reference, kp, kd, offset_bound=0.0, offsets=None,
                  margin_after=None, press_time=None, estimate_offsets=True, blend_s=0.05,
-                 **singular):
+                 allowance=ALLOWANCE, **singular):
         if not isinstance(mechanism, Mechanism):
             raise InputTypeError(f"mechanism must be a Mechanism (e.g. FiveBar.ls2n()), got "
                                  f"{type(mechanism).__name__}")
@@ -216,6 +221,7 @@ class CrossingCTC(SingularityCTC):
         self.margin_after = (None if margin_after is None else
                              real("margin_after", margin_after, lo=0.0, what=" >= 0 (joint units)"))
         self.blend_s = real("blend_s", blend_s, lo=0.0, what=" >= 0 s")
+        self.allowance = real("allowance", allowance, lo=0.0, hi=10.0, what=" in [0, 10]")
         if not isinstance(estimate_offsets, (bool, np.bool_)):
             raise InputTypeError(f"estimate_offsets must be True or False, got {estimate_offsets!r}")
         self.estimate_offsets = bool(estimate_offsets)
@@ -238,7 +244,7 @@ class CrossingCTC(SingularityCTC):
         for c in getattr(self.reference, "crossings", ()):
             s = self.reference.state(c.t_s)
             nrm = outward_normal(self.model, s, W)
-            first = press_margin(nrm, self.offset_bound)
+            first = (1.0 + self.allowance) * press_margin(nrm, self.offset_bound)
             # the points S is fitted at: about the offsets' size (a few mrad / mm at least)
             scale = max(2.0 * float(np.max(self.offset_bound)), 3e-3)
             Q = boundary_curvature(self.model, s.x, wm, nrm, scale)
