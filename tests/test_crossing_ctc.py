@@ -274,7 +274,7 @@ def test_the_c_library_refuses_a_damaged_crossing_block():
     back = F.decode(F.encode(d, 1000.0, 0.0, row))
     np.testing.assert_array_equal(back["crossing"], d.crossing)
     d.crossing = d.crossing.copy()
-    d.crossing[1] = -1.0                               # press time
+    d.crossing[5 + 2 + 2 * 2 + 2 + 4] = -1.0          # crossing 0's press time
     with pytest.raises(Exception) as e:
         CController(cc._fast.lib, data=F.encode(d, 1000.0, 0.0, row))
     assert "press time" in str(e.value)

@@ -44,7 +44,7 @@ from pkmcross.core.errors import InputError, InputTypeError, NumericalError
 from pkmcross.model.mechanism import Mechanism
 
 __all__ = ["CrossingCTC", "outward_normal", "press_margin", "press_window", "boundary_curvature",
-           "boundary_excursion", "SAME_NORMAL"]
+           "boundary_excursion", "approach_acceleration", "SAME_NORMAL"]
 
 #: two boundary normals are the same measurement when |n̂_j · n̂_k| is at least this
 SAME_NORMAL = 0.99
@@ -52,6 +52,10 @@ SAME_NORMAL = 0.99
 RELEASE = 0.25
 #: the margin's allowance for the loop's lag: m = (1 + allowance) Σ β_i |n̂_i| (eq. C4)
 ALLOWANCE = 0.25
+#: the press time's share of the interval the target moved by m stays beyond S (eq. C8)
+SPAN = 0.75
+#: s on either side of t_s the reference's approach to S is measured over (eq. C8)
+APPROACH_H = 0.02
 
 
 def outward_normal(mechanism: Mechanism, state, weights=None) -> np.ndarray:
@@ -158,6 +162,18 @@ def press_margin(normal, offset_bound) -> float:
     return float(np.abs(np.asarray(normal, float)) @ np.asarray(offset_bound, float))
 
 
+def approach_acceleration(reference, t_s, q_s, normal, Q, h=APPROACH_H) -> float:
+    """a of eq. (C8): the reference's distance inside S, d(t) = −(eq. C6')(q_ref(t) − q_s),
+    grows as ½ a (t − t_s)² about its touch; a from d at t_s ± h (joint units/s²), the
+    mean of the sides the reference has."""
+    a = []
+    for t in (t_s - h, t_s + h):
+        if getattr(reference, "t_start", -np.inf) <= t <= getattr(reference, "t_end", np.inf):
+            d = -boundary_excursion(reference.state(t).qa - q_s, normal, Q)
+            a.append(2.0 * d / h**2)
+    return float(np.mean(a)) if a else 0.0
+
+
 def press_window(dt: float, T: float) -> float:
     """Eq. (C5)'s φ at dt = t − t_s (T > 0, s): 1 for −T/2 ≤ dt ≤ 0, 0 for dt ≤ −T and for
     dt ≥ T/4, C¹ smoothsteps between. The press builds up before the touch and lets go
@@ -185,7 +201,11 @@ class CrossingCTC(SingularityCTC):
     margin_after : the press margin at a crossing whose boundary normal has been measured
         (joint units, ≥ 0); default a quarter of that crossing's first margin.
     press_time : T, s: the press acts for −T < t − t_s < T/4, fully from t_s − T/2 to
-        t_s (eq. C5, :func:`press_window`); default 2/√λ_min(K_p), two time constants of the slowest PD mode: the
+        t_s (eq. C5, :func:`press_window`); default, per crossing, eq. (C8):
+        T = max(2/√λ_min(K_p), SPAN·√(2m/a)), a the reference's normal acceleration away
+        from S at t_s: the longer of two time constants of the slowest PD mode (what the loop
+        needs to carry the robot the margin) and a share of the time the target moved by m
+        stays beyond S. Given, every crossing uses it. Before eq. (C8): 2/√λ_min(K_p), two time constants of the slowest PD mode: the
         time the loop needs to carry the robot the margin before t_s.
     estimate_offsets : measure and correct the normal offset at each crossing (default
         True); False keeps the press only.
@@ -225,9 +245,10 @@ class CrossingCTC(SingularityCTC):
         if not isinstance(estimate_offsets, (bool, np.bool_)):
             raise InputTypeError(f"estimate_offsets must be True or False, got {estimate_offsets!r}")
         self.estimate_offsets = bool(estimate_offsets)
-        if press_time is None:      # two time constants of the slowest PD mode: 2/√λmin(Kp)
-            press_time = 2.0 / np.sqrt(np.linalg.eigvalsh(gain_matrix("kp", kp, n)).min())
-        self.press_time = real("press_time", press_time, lo=0.0, lo_open=True, what=" > 0 s")
+        #: the loop's floor of eq. (C8): two time constants of the slowest PD mode
+        self.loop_time = 2.0 / np.sqrt(np.linalg.eigvalsh(gain_matrix("kp", kp, n)).min())
+        self.press_time = (None if press_time is None else
+                           real("press_time", press_time, lo=0.0, lo_open=True, what=" > 0 s"))
         # the crossings before the base constructor: the C twin it builds reads them
         self.model, self.reference = mechanism, reference
         self._crossings = (self._type2_crossings(np.asarray(mechanism.x_weights, float))
@@ -235,7 +256,7 @@ class CrossingCTC(SingularityCTC):
         super().__init__(mechanism, reference, kp, kd, **singular)
 
     def _type2_crossings(self, W):
-        """[(t_s, q_s, n̂, first margin, Q)] of the reference's type 2 crossings."""
+        """[(t_s, q_s, n̂, first margin, Q, T)] of the reference's type 2 crossings."""
         out = []
         kind = getattr(self.reference, "kind", "type2")
         if kind != "type2":
@@ -248,7 +269,11 @@ class CrossingCTC(SingularityCTC):
             # the points S is fitted at: about the offsets' size (a few mrad / mm at least)
             scale = max(2.0 * float(np.max(self.offset_bound)), 3e-3)
             Q = boundary_curvature(self.model, s.x, wm, nrm, scale)
-            out.append((float(c.t_s), np.asarray(s.qa, float).copy(), nrm, first, Q))
+            T = self.press_time
+            if T is None:
+                a = approach_acceleration(self.reference, c.t_s, s.qa, nrm, Q)
+                T = max(self.loop_time, SPAN * np.sqrt(2 * first / a) if a > 0 else 0.0)
+            out.append((float(c.t_s), np.asarray(s.qa, float).copy(), nrm, first, Q, float(T)))
         return out
 
     def reset(self):
@@ -282,7 +307,7 @@ class CrossingCTC(SingularityCTC):
         return min(range(len(self._crossings)), key=lambda k: abs(t - self._crossings[k][0]))
 
     def _margin(self, k):
-        _, _, nrm, first, _ = self._crossings[k]
+        _, _, nrm, first, _, _ = self._crossings[k]
         if any(abs(nrm @ m) >= SAME_NORMAL for m in self._measured):
             return 0.25 * first if self.margin_after is None else self.margin_after
         return first
@@ -290,7 +315,7 @@ class CrossingCTC(SingularityCTC):
     def _close_window(self, t):
         k, gmax, _ = self._window
         self._window = None
-        _, _, nrm, first, _ = self._crossings[k]
+        _, _, nrm, first, _, _ = self._crossings[k]
         record = {"crossing": k, "t": float(t), "gamma": float(gmax), "normal": nrm.tolist()}
         if self.estimate_offsets and np.isfinite(gmax):
             # the robot cannot stand outside S: γ beyond the whole offset range is not a
@@ -314,8 +339,8 @@ class CrossingCTC(SingularityCTC):
         """The target's shift m φ n̂ (eq. C5) at t, or None outside every crossing window;
         keeps the window's largest excursion γ (eq. C6) and closes a window that ended."""
         k = self._nearest(t)
-        t_s, q_s, nrm, _, Q = self._crossings[k]
-        phi = press_window(t - t_s, self.press_time)
+        t_s, q_s, nrm, _, Q, T = self._crossings[k]
+        phi = press_window(t - t_s, T)
         if self._window is not None and (phi == 0.0 or self._window[0] != k):
             self._close_window(self._window[2])
         if phi == 0.0:

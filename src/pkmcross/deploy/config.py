@@ -53,9 +53,9 @@ class ControllerData:
     #: bit i set: the platform coordinate x_i is an angle (unit rad), its DGM estimate
     #: followed modulo 2π
     angles: int = 0
-    #: the crossing law's block (docs/deploy.md): n_cross, press_time, margin_after (< 0: the
+    #: the crossing law's block (docs/deploy.md): n_cross, loop_time, margin_after (< 0: the
     #: default), blend_s, estimate, offsets (n), then per crossing t_s, q_s, normal, margin,
-    #: the boundary's curvature Q (n, n)
+    #: the boundary's curvature Q (n, n) and its press time T
     crossing: np.ndarray | None = None
 
 
@@ -93,10 +93,10 @@ def crossing_block(ctrl) -> np.ndarray:
         raise InputError(f"the C library's crossing law takes at most 16 crossings; the "
                          f"reference has {len(cr)}")
     ma = -1.0 if ctrl.margin_after is None else float(ctrl.margin_after)
-    parts = [[float(len(cr)), float(ctrl.press_time), ma, float(ctrl.blend_s),
+    parts = [[float(len(cr)), float(ctrl.loop_time), ma, float(ctrl.blend_s),
               float(ctrl.estimate_offsets)], np.asarray(ctrl.offsets, float)]
-    for t_s, q_s, nrm, first, Q in cr:
-        parts += [[t_s], q_s, nrm, [first], Q]
+    for t_s, q_s, nrm, first, Q, T in cr:
+        parts += [[t_s], q_s, nrm, [first], Q, [T]]
     return np.concatenate([np.asarray(p, float).ravel() for p in parts])
 
 

@@ -55,7 +55,7 @@ struct pkm_controller {
     int n_cross, cr_estimate;
     double press_time, margin_after, blend_s, offsets[N_];
     double cr_t[PKM_MAX_CROSS], cr_q[PKM_MAX_CROSS * N_], cr_n[PKM_MAX_CROSS * N_],
-           cr_m[PKM_MAX_CROSS], cr_Q[PKM_MAX_CROSS * N_ * N_];
+           cr_m[PKM_MAX_CROSS], cr_Q[PKM_MAX_CROSS * N_ * N_], cr_T[PKM_MAX_CROSS];
     /* ... and state: b-hat, its blend, the normals measured, the open window */
     double bhat[N_], bl_t1, bl_old[N_], bl_new[N_], meas[PKM_MAX_CROSS * N_], win_g, win_t;
     int bl_on, n_meas, win_on, win_k;
@@ -98,16 +98,16 @@ static int all_finite(int n, const double *v) {
 }
 
 /* parse and check the file in b (len bytes, owned by the caller); NULL + err on failure */
-/* The crossing law's block: n_cross, press_time (s), margin_after (< 0: a quarter of each
+/* The crossing law's block: n_cross, loop_time (s, the press time's floor), margin_after (< 0: a quarter of each
    crossing's first margin), blend_s, estimate (0/1), offsets (n), then per crossing t_s,
-   q_s (n), its outward normal (n), its first margin and the boundary's curvature Q (n, n).
-   NULL, or what is wrong. */
+   q_s (n), its outward normal (n), its first margin, the boundary's curvature Q (n, n) and
+   its press time T (s). NULL, or what is wrong. */
 static const char *crossing_block(pkm_controller *c, const double *b, int lw) {
     int n = c->n;
     double nc = b[0];
     if (!(nc >= 0 && nc <= PKM_MAX_CROSS && nc == floor(nc))) return "the number of crossings is not an integer in [0, 16]";
     c->n_cross = (int)nc;
-    if (lw != 5 + n + c->n_cross * (2 * n + 2 + n * n)) return "the crossing block's length does not match its crossings";
+    if (lw != 5 + n + c->n_cross * (2 * n + 3 + n * n)) return "the crossing block's length does not match its crossings";
     c->press_time = b[1]; c->margin_after = b[2]; c->blend_s = b[3];
     if (!(c->press_time > 0)) return "the press time is not > 0";
     if (!(c->blend_s >= 0)) return "the blend time is negative";
@@ -115,12 +115,14 @@ static const char *crossing_block(pkm_controller *c, const double *b, int lw) {
     c->cr_estimate = (int)b[4];
     memcpy(c->offsets, b + 5, sizeof(double) * (size_t)n);
     const double *q = b + 5 + n;
-    for (int k = 0; k < c->n_cross; k++, q += 2 * n + 2 + n * n) {
+    for (int k = 0; k < c->n_cross; k++, q += 2 * n + 3 + n * n) {
         c->cr_t[k] = q[0];
         memcpy(c->cr_q + k * n, q + 1, sizeof(double) * (size_t)n);
         memcpy(c->cr_n + k * n, q + 1 + n, sizeof(double) * (size_t)n);
         c->cr_m[k] = q[1 + 2 * n];
         memcpy(c->cr_Q + k * n * n, q + 2 + 2 * n, sizeof(double) * (size_t)(n * n));
+        c->cr_T[k] = q[2 + 2 * n + n * n];
+        if (!(c->cr_T[k] > 0)) return "a press time is not > 0";
         if (!(c->cr_m[k] >= 0)) return "a press margin is negative";
     }
     return NULL;
@@ -199,7 +201,7 @@ static pkm_controller *parse(const unsigned char *b, size_t len, char *err, size
         return NULL;
     }
     int m_lqr = 2 * (2 * n + nd), lw_want = n + 2 * n * n + 2 * n * m_lqr + m_lqr;
-    /* the crossing law: lw is the length of its block (5 + n + n_cross (2 n + 2 + n^2)) */
+    /* the crossing law: lw is the length of its block (5 + n + n_cross (2 n + 3 + n^2)) */
     if (law == LAW_CROSSING ? lw < 5 + n : (law == LAW_LQR) ? lw != lw_want : lw != 0) {
         snprintf(msg, sizeof msg, "LQR table rows of %d values; expected %d for law %d", lw,
                  law == LAW_LQR ? lw_want : 0, law);
@@ -964,7 +966,7 @@ static int cr_press(pkm_controller *c, double t, const double *qa, const state *
         if (fabs(t - c->cr_t[j]) < fabs(t - c->cr_t[kn])) kn = j;
     /* phi of eq. (C5), press_window: 1 for -T/2 <= t - t_s <= 0, 0 for t - t_s <= -T and
        >= RELEASE T, smoothsteps between */
-    double T = c->press_time, dt = t - c->cr_t[kn];
+    double T = c->cr_T[kn], dt = t - c->cr_t[kn];
     double u = dt <= 0.0 ? (-dt - 0.5 * T) / (0.5 * T) : dt / (RELEASE * T);
     if (u < 0) u = 0;
     if (u > 1) u = 1;
