@@ -37,11 +37,13 @@ def add_parser(sub):
                    help="the reference (default paper-table2); its robot is the preset's")
     p.add_argument("--controller", choices=CONTROLLERS, default="singular",
                    help="singular (eqs. 18, 20–21; default), singular-eq24 (LPJTS form of "
-                   "eq. 24), classic (eq. 12), pd or lqr (the singularity-robust LQR's online "
-                   "step, its tables designed at --rate)")
+                   "eq. 24), classic (eq. 12), pd, lqr (the singularity-robust LQR's online "
+                   "step, its tables designed at --rate) or crossing (the singular CTC that "
+                   "presses through the type 2 boundary and measures the encoders' offset there, "
+                   "docs/crossing.md; see --offset-bound)")
     p.add_argument("--offset-bound", type=float, default=0.0, metavar="B",
-                   help="crossing controller: the encoders' calibration accuracy β (|offset| ≤ "
-                   "β per joint), degrees on rotary joints, mm on prismatic ones (default 0)")
+                   help="crossing controller: the encoders' calibration accuracy β (every "
+                   "offset within ±β), degrees on rotary joints, mm on prismatic ones (default 0)")
     p.add_argument("--estimator", choices=ESTIMATORS, default="desired",
                    help="platform and passive state from the reference (desired, default) or "
                    "from the encoders through the DGM (dgm)")

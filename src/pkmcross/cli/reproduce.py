@@ -87,8 +87,8 @@ def add_parser(sub):
                    "+ offset): one value for every joint or one per joint, comma-separated, "
                    "degrees (mm on prismatic joints); default none")
     p.add_argument("--offset-bound", type=float, default=None, metavar="B",
-                   help="the crossing controller's calibration accuracy β (|offset| ≤ β per "
-                   "joint), degrees (mm on prismatic joints); default the largest "
+                   help="the crossing controller's calibration accuracy β (every offset within "
+                   "±β), degrees (mm on prismatic joints); default the largest "
                    "--encoder-offset, else 0")
     p.add_argument("--eps-p", type=float, default=None, metavar="E",
                    help="five-bar cases: LPJTS threshold ε_p of eq. (42), also used for its "

@@ -189,7 +189,9 @@ def press_window(dt: float, T: float) -> float:
 class CrossingCTC(SingularityCTC):
     """The singular CTC with the crossing layer of this module (docs/crossing.md).
 
-    Parameters (beyond :class:`~pkmcross.control.SingularityCTC`'s)
+    Takes :class:`~pkmcross.control.SingularityCTC`'s arguments, and:
+
+    Parameters
     ----------
     offset_bound : β, the calibration accuracy of the encoders: |offset_i| ≤ β_i, joint
         units (rad or m), scalar or (n,), ≥ 0 (default 0: no press before a measurement).
@@ -292,6 +294,17 @@ class CrossingCTC(SingularityCTC):
         if self._fast is not None:
             return self._fast.c.offset_estimate()
         return (self._blend[2] if self._blend is not None else self._bhat).copy()
+
+    @property
+    def crossing_normals(self) -> np.ndarray:
+        """(K, n): the outward normal n̂ of S at each of the reference's K type 2 crossings
+        (eq. C3), in their order."""
+        return np.array([c[2] for c in self._crossings]).reshape(len(self._crossings), self.n)
+
+    @property
+    def press_margins(self) -> np.ndarray:
+        """(K,): each crossing's first press margin m (eq. C4), joint units."""
+        return np.array([c[3] for c in self._crossings])
 
     def _correction(self, t):
         if self._blend is None:

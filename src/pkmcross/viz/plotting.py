@@ -561,7 +561,8 @@ CTRL_STYLE = {"singular": ("tab:green", "singularity-robust CTC (eqs. 18, 38, 52
               "singular-eq24": ("tab:olive", "singularity-robust CTC, paper's LPJTS form (eqs. 24, 41, 46–48)"),
               "classic": ("tab:red", "classical CTC (eq. 12)"),
               "pd": ("tab:purple", "PD + friction compensation"),
-              "lqr": ("tab:blue", "singularity-robust LQR (Bordalba et al. 2018)")}
+              "lqr": ("tab:blue", "singularity-robust LQR (Bordalba et al. 2018)"),
+              "crossing": ("tab:orange", "crossing CTC: press through S, offset measured there")}
 LPJTS_STYLE = dict(CTRL_STYLE, singular=("tab:green", "singularity-robust CTC, eqs. 20–21 form (41, projection on τ_d)"))
 
 
@@ -739,7 +740,7 @@ def fig5(res, path, title=None):
         ax.plot(t, res.inv_kappa_A[:n], color="0.5", lw=0.9, label="1/κ(A) (estimate)")
     ax.set_ylim(-0.05, 1.1)
     ax.set_ylabel("blend / proximity")
-    if not res.controller.startswith("singular"):
+    if not res.controller.startswith("singular") and res.controller != "crossing":
         ax.text(0.01, 0.5, ("σ_p, σ_sp" if kind == "lpjts" else "σ, σ_s") +
                 " not used by this controller", transform=ax.transAxes,
                 fontsize=8, color="0.3")

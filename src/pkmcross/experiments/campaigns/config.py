@@ -266,8 +266,8 @@ def schema(case: str) -> dict:
         Key("controller", "row_scale", "str", "paper", choices=("paper", "matched"),
             doc="weight of the criterion row of eqs. (35)/(40)"),
         Key("controller", f"offset_bound_{J}", "float", None, lo=0.0, hi=1.0, optional=True,
-            unit=J, doc="the crossing controller's calibration accuracy β: |offset| ≤ β per "
-                        "joint (none: the sensor's offset_level, the bound the trial's offsets "
+            unit=J, doc="the crossing controller's calibration accuracy β: every offset within ±β "
+                        "(none: the sensor's offset_level, the bound the trial's offsets "
                         "are drawn within); the other controllers ignore it"),
         Key("loop", "rate_hz", "float", 1000.0, lo=RATE_RANGE[0], hi=RATE_RANGE[1], unit="Hz",
             doc="control rate"),
