@@ -8,7 +8,8 @@ Run: python benchmarks/bench_c.py [--repeat N] [--json FILE] [--rt-cycles N]
   reference's joints plus seeded noise (1e-4 rad, 1e-3 rad/s), ``--repeat`` passes; each
   call is timed alone (clock_gettime CLOCK_MONOTONIC around it; the timer's own cost,
   measured on an empty pair, is printed and not subtracted); median, p99, p99.9 and max.
-  Estimators desired and dgm; the dgm run is reset at the start of each pass.
+  Estimators desired and dgm; the dgm run is reset at the start of each pass; and the
+  crossing law (CrossingCTC, offset bound 3°, desired estimator: docs/crossing.md).
 * "from Python": ``ctrl.step(t, qa, qa_dot)`` of SingularityCTC(backend="c") after
   ``ctrl.prepare(1000)``: each call timed alone (perf_counter_ns; median and p99, the
   statistic of the C figure), and the mean per step over the 1,401 instants (median of
@@ -32,6 +33,7 @@ import numpy as np
 
 from pkmcross import robots
 from pkmcross.control import SingularityCTC
+from pkmcross.control.crossing import CrossingCTC
 from pkmcross.deploy.build import find_compiler
 from pkmcross.deploy.config import controller_data
 from pkmcross.deploy.export import reference_rows, run_text, write_export
@@ -111,8 +113,10 @@ def main(argv=None):
            "repeat": a.repeat, "samples": len(t)}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        for est in ("desired", "dgm"):
-            ctrl = SingularityCTC(m, ref, 900.0, 60.0, estimator=est, backend="numpy")
+        for est in ("desired", "dgm", "crossing"):
+            ctrl = (CrossingCTC(m, ref, 900.0, 60.0, offset_bound=np.radians(3.0),
+                                backend="numpy") if est == "crossing" else
+                    SingularityCTC(m, ref, 900.0, 60.0, estimator=est, backend="numpy"))
             d = write_export(tmp / est, controller_data(ctrl), rate, t0, rows,
                              run=run_text(t, qa, qd))
             subprocess.run(["make", "-C", str(d), f"CC={cc}"], check=True, capture_output=True)
@@ -162,7 +166,7 @@ def main(argv=None):
             for k in range(len(t)):
                 h.step(t[k], qa[k], qd[k])
         out[f"python_binding_{est}_us"] = median(raw, a.repeat) / len(t) * 1e6
-    for est in ("desired", "dgm"):
+    for est in ("desired", "dgm", "crossing"):
         c = out[f"c_step_{est}"]
         print(f"pkm_step from C, {est:7s}: median {c['median_us']:.3f} µs, p99 {c['p99_us']:.3f}, "
               f"p99.9 {c['p999_us']:.3f}, max {c['max_us']:.1f} µs over {c['calls']} calls "
