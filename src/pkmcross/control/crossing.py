@@ -12,22 +12,25 @@ singular pose and returns): the campaigns' failed crossings are these.
 
 The layer does three things, on top of :class:`~pkmcross.control.SingularityCTC`:
 
-1. **Press through** (eq. C5): in the crossing window (σ_w < 1, eq. (39)'s blend on the
-   desired state's 1/κ(A) with threshold ``eps_press``) the PD target is moved outward
-   along n̂ by a margin m = Σ_i β_i |n̂_i| (eq. C4), the largest n̂·b an offset with
-   |b_i| ≤ β_i (``offset_bound``, the calibration accuracy) can have. The robot then
+1. **Press through** (eqs. C4, C5, C8): from t_s − T to t_s + T/4 (:func:`press_window`)
+   the PD target is moved outward along n̂ by the margin m = (1 + α) Σ_i β_i |n̂_i|, the
+   largest n̂·b an offset with |b_i| ≤ β_i (``offset_bound``, the calibration accuracy)
+   can have plus an allowance α = 0.25 for the loop's lag; T = max(2/√λ_min(K_p),
+   0.75 √(2m/a)), a the reference's normal acceleration away from S. The robot then
    reaches S; the mechanism itself stops it there (the target lies outside what the
    chain can reach, so only an internal force results; the model part of the torque
-   is the singular CTC's, at the planned state).
-2. **Measure** (eq. C6): while the robot is pressed onto S the true joints lie on S, so
-   the largest outward excursion of the corrected readings over the window,
-   γ = max n̂·(q_m − b̂ − q_s), is n̂·(b − b̂): the gap constraint at the singularity is
-   an exact measurement of the offset's normal component (to S's curvature over the
-   contact and the encoder noise).
+   is the singular CTC's, at the planned state). The press lets go right after the
+   touch, so that the platform's momentum carries it across.
+2. **Measure** (eqs. C6, C7): while the robot is pressed onto S the true joints lie on
+   S, so the largest excursion of the corrected readings beyond S over the window,
+   γ = max [n̂·Δq − ½ Δqᵀ Q Δq] with Δq = q_m − b̂ − q_s and Q the boundary's curvature
+   (:func:`boundary_curvature`), is n̂·(b − b̂): the gap constraint at the singularity is
+   an exact measurement of the offset's normal component (to third order in the contact's
+   distance from q_s, and the encoder noise).
 3. **Correct**: b̂ ← b̂ + γ n̂ at the end of the window (blended in over ``blend_s``), the
    readings are used as q_m − b̂ from then on, and the margin of every later crossing
    whose boundary normal is the measured one (|n̂_j · n̂_k| ≥ 0.99) drops to
-   ``margin_after``.
+   ``margin_after`` (default m/4).
 
 The tangential part of b (along S) leaves no trace in the encoders and stays
 uncorrected; so does all of b before the first crossing.
@@ -207,8 +210,7 @@ class CrossingCTC(SingularityCTC):
         T = max(2/√λ_min(K_p), SPAN·√(2m/a)), a the reference's normal acceleration away
         from S at t_s: the longer of two time constants of the slowest PD mode (what the loop
         needs to carry the robot the margin) and a share of the time the target moved by m
-        stays beyond S. Given, every crossing uses it. Before eq. (C8): 2/√λ_min(K_p), two time constants of the slowest PD mode: the
-        time the loop needs to carry the robot the margin before t_s.
+        stays beyond S. Given, every crossing uses it.
     estimate_offsets : measure and correct the normal offset at each crossing (default
         True); False keeps the press only.
     blend_s : s over which a new estimate is blended into the readings (≥ 0; default 0.05).
