@@ -347,3 +347,54 @@ def test_the_offset_bound_key_leaves_earlier_campaign_hashes_alone():
     other = parse_config(CAMPAIGN.replace("[controller]", "[controller]\noffset_bound_rad = 0.01"))
     assert base.config_hash == same.config_hash != other.config_hash
     assert "controller.offset_bound_rad" not in base.hashed_dict()["factors"]
+
+
+@pytest.mark.parametrize("case, est, bound, stride", [("paper-table2", "desired", 3 * DEG, 2),
+                                                      ("paper-table2", "dgm", 3 * DEG, 4),
+                                                      ("rpr-crossing", "desired", 3e-3, 4),
+                                                      ("rrr-crossing", "desired", 3 * DEG, 8)])
+def test_every_step_of_the_c_twin_is_the_numpy_one(case, est, bound, stride):
+    """Step by step on every ``stride``-th control sample (test-time budget) and at each
+    crossing's instant t_s itself (the reference exactly singular there), readings =
+    reference + a constant offset + seeded noise: the same torque and, at the end, the same
+    b̂."""
+    m, ref = case_model_and_reference(ExperimentConfig(case=case))
+    rng = np.random.default_rng(5)
+    off = rng.uniform(-1, 1, m.n_dof) * bound
+    a = CrossingCTC(m, ref, 900.0, 60.0, offset_bound=bound, estimator=est, backend="numpy")
+    b = CrossingCTC(m, ref, 900.0, 60.0, offset_bound=bound, estimator=est, backend="c")
+    # next to the singularity the law's M carries a κ-sized rounding error, which the press's
+    # larger u brings out: tests/test_deploy.py's tolerance, max(1e-10, 100 u κ) relative
+    t = np.unique(np.concatenate([np.arange(0.0, ref.t_end, stride * 1e-3),
+                                  [c.t_s for c in ref.crossings]]))
+    pressed = 0
+    for tk in t:
+        s, qdd = ref.sample(tk)
+        qa = s.qa + off + rng.normal(0, 1e-5, m.n_dof)
+        qd = s.qa_dot + rng.normal(0, 1e-4, m.n_dof)
+        ta, d = a.step_diag(tk, qa, qd, desired=(s, qdd))
+        tb = b.step(tk, qa, qd, desired=(s, qdd))
+        kappa = 1.0 / max(min(d.inv_kappa_A, d.inv_kappa_Jd), 1e-300)
+        tol = max(TWIN_TOL, 100.0 * np.finfo(float).eps * kappa)
+        assert np.linalg.norm(ta - tb) <= tol * max(np.linalg.norm(ta), 1.0), (tk, ta, tb, tol)
+        pressed += a._window is not None
+    np.testing.assert_allclose(b.offset_estimate, a.offset_estimate, rtol=0, atol=1e-10)
+    assert pressed > 10 and len(a.measurements) == len(ref.crossings)
+
+
+def test_extreme_readings_give_a_finite_torque_or_a_refusal():
+    """Readings from 1e-300 to 1e300 through the first press window: a finite torque, or
+    the previous one held (numpy's own overflow warnings on such readings are not the
+    point: the suite makes them errors)."""
+    import warnings
+    m, ref = _five_bar()
+    rng = np.random.default_rng(13)
+    for backend in ("numpy", "c"):
+        ctrl = CrossingCTC(m, ref, 900.0, 60.0, offset_bound=3 * DEG, backend=backend,
+                           on_bad_input="hold")
+        for tk in np.linspace(0.25, 0.45, 41):         # through the first press window
+            scale = 10.0 ** rng.uniform(-300, 300)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                tau = ctrl.step(tk, rng.normal(0, 1, 2) * scale, rng.normal(0, 1, 2) * scale)
+            assert np.all(np.isfinite(tau)), (backend, tk, scale, tau)
