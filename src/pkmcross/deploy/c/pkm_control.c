@@ -53,7 +53,7 @@ struct pkm_controller {
     double est_x_prev[N_], est_t_prev;   /* the estimate before (have_est == 2) */
     /* the crossing law: settings (file) */
     int n_cross, cr_estimate;
-    double press_time, margin_after, blend_s, offsets[N_];
+    double margin_after, blend_s, offsets[N_];
     double cr_t[PKM_MAX_CROSS], cr_q[PKM_MAX_CROSS * N_], cr_n[PKM_MAX_CROSS * N_],
            cr_m[PKM_MAX_CROSS], cr_Q[PKM_MAX_CROSS * N_ * N_], cr_T[PKM_MAX_CROSS];
     /* ... and state: b-hat, its blend, the normals measured, the open window */
@@ -108,8 +108,9 @@ static const char *crossing_block(pkm_controller *c, const double *b, int lw) {
     if (!(nc >= 0 && nc <= PKM_MAX_CROSS && nc == floor(nc))) return "the number of crossings is not an integer in [0, 16]";
     c->n_cross = (int)nc;
     if (lw != 5 + n + c->n_cross * (2 * n + 3 + n * n)) return "the crossing block's length does not match its crossings";
-    c->press_time = b[1]; c->margin_after = b[2]; c->blend_s = b[3];
-    if (!(c->press_time > 0)) return "the press time is not > 0";
+    c->margin_after = b[2]; c->blend_s = b[3];      /* b[1]: the press times' floor (the
+                                                       file's record; each crossing has its T) */
+    if (!(b[1] > 0)) return "the press time is not > 0";
     if (!(c->blend_s >= 0)) return "the blend time is negative";
     if (b[4] != 0.0 && b[4] != 1.0) return "the estimate flag is not 0 or 1";
     c->cr_estimate = (int)b[4];
