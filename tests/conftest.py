@@ -16,10 +16,16 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 # PYTHONDONTWRITEBYTECODE=1 (set on some machines of this kind) makes every xdist worker
 # parse and assertion-rewrite all test modules anew (~2.7 s of CPU per worker, issue 20);
 # the rewritten modules are then cached outside the source tree, which such a setting keeps
-# clean (Python's own sys.pycache_prefix, honoured by pytest's rewriting).
+# clean (Python's own sys.pycache_prefix, honoured by pytest's rewriting). The processes the
+# tests start (the CLI's signal tests, campaign drivers and their Dask workers, a second
+# planner) inherit the same cache through PYTHONPYCACHEPREFIX: each of them otherwise
+# compiled every pkmcross module it imports from source again (~0.3 s of CPU a process,
+# measured on `import pkmcross.experiments.warmup, pkmcross.cli.reproduce`).
 if sys.dont_write_bytecode and not sys.pycache_prefix:
     sys.pycache_prefix = os.path.join(tempfile.gettempdir(), "pkmcross-test-pycache")
     sys.dont_write_bytecode = False
+    os.environ["PYTHONPYCACHEPREFIX"] = sys.pycache_prefix
+    os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
 
 import matplotlib  # noqa: E402
 import pytest  # noqa: E402
