@@ -55,15 +55,22 @@ RATE = 1000.0
 @pytest.fixture(scope="session")
 def lib(tmp_path_factory):
     """The library with the three declared robots, compiled once per session into a
-    temporary directory ($PKMCROSS_C_DIR, which backend="c" then uses too)."""
+    temporary directory ($PKMCROSS_C_DIR while it is built, so the build itself runs every
+    session). The controllers' backend="c" then finds its per-robot libraries in the usual
+    cache, keyed by the hash of their sources, compiler and flags, as everywhere else in
+    the suite: the variable stayed set for the rest of the worker's session before, and
+    those libraries were compiled again at every run (~8 s of CPU, ``cc``)."""
     old = os.environ.get(B.CACHE_ENV)
     os.environ[B.CACHE_ENV] = str(tmp_path_factory.mktemp("pkmcross-c"))
-    yield Library.load(B.build_library([DECLARED[n] for n in
-                                        ("five_bar", "five_bar_dyad", "three_rpr")]))
-    if old is None:
-        os.environ.pop(B.CACHE_ENV, None)
-    else:
-        os.environ[B.CACHE_ENV] = old
+    try:
+        lib = Library.load(B.build_library([DECLARED[n] for n in
+                                            ("five_bar", "five_bar_dyad", "three_rpr")]))
+    finally:
+        if old is None:
+            os.environ.pop(B.CACHE_ENV, None)
+        else:
+            os.environ[B.CACHE_ENV] = old
+    return lib
 
 
 _CASES = {}
