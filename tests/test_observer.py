@@ -13,7 +13,7 @@ from pkmcross.experiments.cases import (CASES, TRIAL_SENSOR, ExperimentConfig,
                                         perturbed_plant_params, plant_params, recorded_stream)
 from pkmcross.model import FiveBar, FiveBarDyad
 from pkmcross.observer.observer import (GN_TOL, ModeObserver, brake_torque, hypothesis_terms,
-                                       window_fit)
+                                       linearised_window_fit, window_fit)
 from pkmcross.plants import KKTFiveBar
 from pkmcross.reference import paper_table2
 from pkmcross.simulation import simulate
@@ -370,7 +370,7 @@ def test_numpy_and_compiled_observers_agree(kernels):
     dec = {}
     for backend in ("numpy", "compiled"):
         obs = ModeObserver(model, 1000.0, sensor=TRIAL_SENSOR, parameters=NAMES,
-                           backend=backend, window_s=0.06)
+                           backend=backend, window_s=0.06, fit="exact")
         dec[backend] = [obs.update(res.t[k], qm[k], vm[k], tp[k]) for k in range(250, 420)]
     for a, b in zip(dec["numpy"], dec["compiled"]):
         assert (a.decided, a.mode, a.held) == (b.decided, b.mode, b.held)
@@ -385,18 +385,23 @@ def _recorded_stream(case, seed, t_end):
     return model, names, getattr(ref, "kind", "type2"), t, qm, vm, tp
 
 
-@pytest.mark.parametrize("case, window_s, t_end", [("paper-table2", 0.1, 0.6),
-                                                     ("lpjts-demo", 0.25, 1.0)])
-def test_compiled_record_step_is_the_python_bookkeeping(kernels, case, window_s, t_end):
+@pytest.mark.parametrize("case, window_s, t_end, fit, dgm_every", [
+    ("paper-table2", 0.1, 0.6, "exact", 1),
+    ("paper-table2", 0.15, 0.6, "recursive", 10),
+    ("lpjts-demo", 0.25, 1.0, "recursive", 10)])
+def test_compiled_record_step_is_the_python_bookkeeping(kernels, case, window_s, t_end, fit,
+                                                        dgm_every):
     """The compiled observer's per-record kernel (observer_nb.step: terms, continuity, merges,
     decision, refit skipping) against the Python bookkeeping driving the same compiled fits,
     on a recorded stream through the first crossing: every field of every decision the same,
-    bit for bit (the same rules, the same arithmetic)."""
+    bit for bit (the same rules, the same arithmetic) — with either fit, and with the
+    branches continued between full DGM solves (``dgm_every``: in the kernel on one side,
+    by ``ModeObserver._continue`` on the other)."""
     model, names, kind, t, qm, vm, tp = _recorded_stream(case, 0, t_end)
     out = {}
     for fast in (True, False):
         obs = ModeObserver(model, 1000.0, kind=kind, sensor=TRIAL_SENSOR, parameters=names,
-                           backend="compiled", window_s=window_s)
+                           backend="compiled", window_s=window_s, fit=fit, dgm_every=dgm_every)
         assert obs._fast                      # the kernel can follow this branch distance
         obs._fast = fast
         out[fast] = [obs.update(t[k], qm[k], vm[k], tp[k]) for k in range(len(t))]
@@ -584,6 +589,8 @@ def test_observed_mode_strip_and_study_figure(tmp_path, limited_run):
     (dict(rel=1.5), "rel"),
     (dict(threshold=-1.0), "threshold"),
     (dict(backend="gpu"), "backend"),
+    (dict(fit="fast"), "fit must be 'exact', 'recursive' or None, got 'fast'"),
+    (dict(backend="numpy", fit="recursive"), "fit='recursive' .* backend='compiled'"),
     (dict(sensor=TRIAL_SENSOR, noise_std=1e-5), "sensor or noise_std"),
 ])
 def test_bad_observer_settings_are_refused(kw, match):
@@ -1002,3 +1009,118 @@ def test_both_paths_stop_their_steps_by_the_same_rules(kernels):
             c_np, _, _ = window_fit(*args, steps=4, delta0=d0)
             c_nb, _ = OK.fit_window(*args, steps=4, delta0=d0)
             np.testing.assert_allclose(c_nb, c_np, rtol=RTOL_TWIN)
+
+
+# ---- the recursive fits (issue 25, item 3) ---------------------------------------------------
+
+#: the recursive fit's closed form (normal equations from running sums, Cholesky) against the
+#: numpy reference's QR of the same linearised window: rounding of sums over ≤ 2 windows,
+#: squared by the normal equations (2e-7 of a wrong branch's cost of 2·10⁵ on this stream)
+RTOL_RECURSIVE = 1e-6
+#: … and its parameter errors (relative errors, dimensionless; 3e-7 on a wrong branch fitted
+#: at δ = −2.9)
+ATOL_RECURSIVE_DELTA = 1e-6
+#: the linearised statistic against the exact Gauss–Newton one where the hypothesis explains
+#: the data: the intervals are relinearised within GN_TOL of the fitted δ, so the model
+#: error is of order GN_TOL² (cost units: twice the LLR's)
+ATOL_LINEARISED_COST = 0.1
+
+
+def _recursive_window(obs, a, L):
+    """(cost, δ, n_nuisance) of the compiled recursive fit of hypothesis a over L intervals
+    (recursive_nb._solve on the observer's running sums, no relinearisation), and the
+    numpy reference's linearised_window_fit on the same intervals' terms."""
+    from pkmcross.observer import recursive_nb as RK
+    sl, hy = np.empty(L + 2, np.int64), np.empty(L + 2, np.int64)
+    RK.chain_slots(obs._rec, obs._R, obs.LINK, a, L, sl, hy)
+    c = RK._pick(obs._rec, obs._R, obs.ORG, sl[L], hy[L], obs._rec - L)
+    est = np.empty(len(obs.parameters))
+    cost, nn, _ = RK._solve(obs._rec, L, sl, hy, c, obs.AMB, obs.M0, obs.ACC, obs.ORG,
+                            obs.sigma, obs.s_prior, est)
+    w, h = sl[:L + 1], hy[:L + 1]
+    ref = linearised_window_fit(obs.Q[w], obs.AS[w[1:], h[1:]], obs.AE[w[1:], h[1:]],
+                                obs.DAS[w[1:], h[1:]], obs.DAE[w[1:], h[1:]],
+                                obs.LIN[w[1:], h[1:]], obs.M0[w, h], obs.AMB[w[1:]], obs.T,
+                                obs.sigma, obs.s_prior)
+    return (cost, est, nn), ref
+
+
+def test_recursive_fit_is_the_linearised_window_fit_and_the_exact_one_to_gn_tol(kernels):
+    """On a recorded round trip (±10 % plant error), at samples before, between and after the
+    crossings — windows of 150 intervals with and without friction impulses, and one
+    restarted after the crossing — the compiled fit from running sums equals the numpy
+    reference fitted from the window's columns (QR), cost and δ; and where the hypothesis
+    explains the data, the exact Gauss–Newton fit of the model itself (window_fit run to
+    convergence: an independent computation of the dynamics at δ) to GN_TOL²."""
+    model, names, kind, t, qm, vm, tp = _recorded_stream("paper-table2", 0, 0.6)
+    obs = ModeObserver(model, 1000.0, sensor=TRIAL_SENSOR, parameters=names,
+                       backend="compiled", window_s=0.15, fit="recursive")
+    checked, impulses, explained = 0, 0, 0
+    for k in range(len(t)):
+        obs.update(t[k], qm[k], vm[k], tp[k])
+        if k not in (200, 330, 420, 560):
+            continue
+        L = int(min(obs._chain_lengths()))
+        assert L >= 40
+        for a in range(int(obs.NH[obs._rec % obs._R])):
+            (cost, delta, nn), (c_ref, d_ref, nn_ref) = _recursive_window(obs, a, L)
+            assert nn == nn_ref
+            np.testing.assert_allclose(cost, c_ref, rtol=RTOL_RECURSIVE)
+            np.testing.assert_allclose(delta, d_ref, atol=ATOL_RECURSIVE_DELTA)
+            checked += 1
+            impulses += nn > 2 * model.n_dof
+            dof = model.n_dof * (L + 1) - nn - len(names)
+            if cost / dof < 2.0:
+                c_ex, d_ex, _ = window_fit(*obs._gather(a, L), obs.T, obs.sigma, obs.s_prior,
+                                           steps=12)
+                assert abs(cost - c_ex) < ATOL_LINEARISED_COST
+                np.testing.assert_allclose(delta, d_ex, atol=GN_TOL)
+                explained += 1
+    assert checked == 8 and impulses >= 2 and explained == 4
+
+
+def test_recursive_observer_decides_as_the_exact_one(kernels):
+    """The compiled observer with its recursive fits against the exact Gauss–Newton fits on
+    the benchmark's two recorded streams (the round trip, the LPJTS demo): every decision the
+    same, and every LLR below 100 within 0.05 (the order of GN_TOL² the relinearisation
+    leaves; the decisions need 10)."""
+    for case, window_s, t_end in (("paper-table2", 0.15, 0.9), ("lpjts-demo", 0.25, 1.2)):
+        model, names, kind, t, qm, vm, tp = _recorded_stream(case, 0, t_end)
+        out = {}
+        for fit in ("exact", "recursive"):
+            obs = ModeObserver(model, 1000.0, kind=kind, sensor=TRIAL_SENSOR,
+                               parameters=names, backend="compiled", window_s=window_s,
+                               fit=fit)
+            out[fit] = [obs.update(t[k], qm[k], vm[k], tp[k]) for k in range(len(t))]
+        ex, rc = out["exact"], out["recursive"]
+        assert [(d.decided, d.mode) for d in ex] == [(d.decided, d.mode) for d in rc]
+        # whether a decision is carried (held) or fresh may differ where the refits are
+        # skipped on one side only (a wrong branch's LLR above skip_llr on one side)
+        assert sum(a.held != b.held for a, b in zip(ex, rc)) <= 0.01 * len(t)
+        la, lb = np.array([d.llr for d in ex]), np.array([d.llr for d in rc])
+        low = (np.abs(la) < 100) & (la != 0)
+        assert low.sum() > 50
+        assert np.max(np.abs(la - lb)[low]) < 0.05
+        assert sum(d.decided for d in ex) > 100
+
+
+def test_a_window_at_rest_is_fitted_the_exact_way_and_keeps_the_exact_verdicts(kernels):
+    """A torque-limited round trip of the type 2 study (seed 31, trial 64) that comes to rest
+    next to the locus: there a window holds a friction impulse in every interval, whose
+    columns are so nearly collinear that the closed form cannot resolve the residual (it
+    returned 0 where the QR reference gives 28); such windows are fitted the exact way, and
+    the observer's mode sequence is the exact observer's, sample for sample (with the
+    residual trusted regardless: 111 confidently wrong samples)."""
+    from pkmcross.experiments.cases import OBSERVER_SETTINGS
+    from pkmcross.experiments.observer_study import StudyConfig, plan_trials, simulate_trial
+    spec = plan_trials(StudyConfig(
+        trials=280, seed=31, families=("paper-nominal", "paper-torque-limit", "paper-slow",
+                                       "paper-criterion", "rpr-crossing")))[64]
+    assert spec["family"] == "paper-torque-limit"
+    modes = {fit: simulate_trial(spec, observer_settings=dict(OBSERVER_SETTINGS, fit=fit))
+             for fit in ("exact", "recursive")}
+    ex, rc = modes["exact"], modes["recursive"]
+    n = ex.n_valid
+    assert rc.n_valid == n
+    np.testing.assert_array_equal(rc.observed_mode[:n], ex.observed_mode[:n])
+    assert np.any(ex.observed_mode[:n] != 0)

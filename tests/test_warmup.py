@@ -22,7 +22,7 @@ from pkmcross.simulation import loop_nb as SK
 #: the kernels the two-process preparation calls directly or relies on being shared (the
 #: controllers' step is the C library's: no numba kernel of its own)
 SHARED = {"run_loop": SK.run_loop, "rk4": PK.rk4, "sample_rows": RK.sample_rows,
-          "joint_space_classical": IK.joint_space_classical,
+          "classical_factors": IK.classical_factors, "classical_apply": IK.classical_apply,
           "observer _predict": OK._predict, "observer _fit": OK._fit,
           "observer _pairwise": OK._pairwise}
 

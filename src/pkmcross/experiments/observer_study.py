@@ -463,7 +463,8 @@ def summarise(rows, cfg: StudyConfig | None = None) -> dict:
                                           "noise_floor": OBSERVER_NOISE_FLOOR},
             "families": {f: FAMILIES[f].description for f in cfg.families},
             "observer_window_s_by_case": dict(CASE_WINDOW_S),
-            "observer_per_case": "3-RPR: dgm_every 10, regular_inv_kappa 0.1; LPJTS demo: "
+            "observer_per_case": "five-bar: dgm_every 10; 3-RPR: dgm_every 10, "
+                                 "regular_inv_kappa 0.1; LPJTS demo: dgm_every 10, "
                                  "regular_inv_kappa 0.1 (see make_observer)",
             "settle_s_after_reference": SETTLE_S,
             "divergence_bound": DIVERGENCE_BOUND, "deadline": OBSERVER_DEADLINE_S,

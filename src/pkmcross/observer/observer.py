@@ -57,7 +57,13 @@ only. It lags by ``velocity_halfwidth`` samples: velocities for the predictions 
 differences of the positions over ±that many samples.
 
 Two backends compute the same thing: ``"numpy"`` (the readable reference) and
-``"compiled"`` (numba, for mechanisms with kernels); tests hold them together. Math only:
+``"compiled"`` (numba, for mechanisms with kernels); tests hold them together. The compiled
+observer fits its windows recursively by default (``fit="recursive"``,
+:mod:`pkmcross.observer.recursive_nb`): each interval's accelerations linearised once about
+its chain's estimate, the window fitted in closed form from running sums — O(1) in the
+window's length — and relinearised where the fitted δ moves more than ``GN_TOL``, the
+Gauss–Newton path's own tolerance; :func:`linearised_window_fit` is its numpy reference and
+``fit="exact"`` the Gauss–Newton fits of both backends. Math only:
 no I/O. Also here: :func:`brake_torque`, the law that brings the robot to rest in the
 observed branch after a failed crossing, and :class:`ObserverDGMEstimator`, the DGM
 estimator that follows the observer's branch.
@@ -79,8 +85,10 @@ from pkmcross.model import mechanism_nb as mk
 from pkmcross.model.idm import joint_space_classical, sigma_blend
 from pkmcross.model.mechanism import Mechanism, inv_cond
 from pkmcross.observer import observer_nb as OK
+from pkmcross.observer import recursive_nb as RK
 
-__all__ = ["ModeObserver", "ModeDecision", "hypothesis_terms", "window_fit", "replay",
+__all__ = ["ModeObserver", "ModeDecision", "hypothesis_terms", "window_fit",
+           "linearised_window_fit", "replay",
            "brake_torque", "branch_at", "branch_sigma", "branch_spread", "branch_inv_kappa",
            "stop_outcome",
            "ObserverDGMEstimator", "has_passive_branches",
@@ -300,6 +308,58 @@ def window_fit(q, tau, M0, h0, F0, Mk, hk, Fk, amb, T, sigma, s_prior, steps=4,
     return cost, delta, N.shape[1]
 
 
+def linearised_window_fit(q, a_s, a_e, da_s, da_e, lin, M0, amb, T, sigma, s_prior):
+    """The fit of :func:`window_fit` with each interval's accelerations linearised about a
+    point of its own — the statistic the recursive fits compute from running sums
+    (:mod:`pkmcross.observer.recursive_nb`), here from the window's columns directly
+    (numpy reference).
+
+    Parameters
+    ----------
+    q (L+1, n) : measured positions. a_s, a_e (L, n) : each interval's start and end
+    accelerations at its linearisation point lin (L, p); da_s, da_e (L, p, n) : their
+    δ-sensitivities there, so that a(δ) = a(lin) + ∂a/∂δ (δ − lin). M0 (L+1, n, n) : the
+    records' inertia (the directions of the friction impulses). amb (L, n) bool, T, sigma,
+    s_prior : as in :func:`window_fit`.
+
+    Returns
+    -------
+    (cost, delta, n_nuisance) : the minimum over δ and the nuisance of
+    |q − q̂(δ) − N β|²/σ² + |δ|²/s² — linear least squares, solved by QR.
+    """
+    L, n = a_s.shape
+    p = da_s.shape[1]
+    Ps, Pe = integration_matrices(L, T)
+    base_s = a_s - np.einsum("lki,lk->li", da_s, lin)
+    base_e = a_e - np.einsum("lki,lk->li", da_e, lin)
+    y = (q - Ps @ base_s - Pe @ base_e).ravel()
+    X = (np.einsum("ml,lki->mik", Ps, da_s) + np.einsum("ml,lki->mik", Pe, da_e))
+    X = X.reshape((L + 1) * n, p)
+    idx = np.arange(L + 1, dtype=float)
+    cols = []
+    for j in range(n):
+        for c in (np.ones(L + 1), idx):
+            col = np.zeros((L + 1, n))
+            col[:, j] = c
+            cols.append(col.ravel())
+    for l, c in zip(*np.nonzero(np.asarray(amb, bool))):
+        ramp = np.where(idx >= l + 1, idx - l - 0.5, 0.0)
+        cols.append(np.outer(ramp, np.linalg.inv(M0[l])[:, c]).ravel())
+    N = np.array(cols).T
+    if N.shape[1] >= N.shape[0]:
+        return 0.0, np.zeros(p), N.shape[1]
+    # the prior as p extra rows: |δ|²/s² = |(σ/s) δ|²/σ²
+    Ab = np.zeros(((L + 1) * n + p, N.shape[1] + p))
+    Ab[: (L + 1) * n, : N.shape[1]] = N
+    Ab[: (L + 1) * n, N.shape[1]:] = X
+    Ab[(L + 1) * n:, N.shape[1]:] = np.eye(p) * sigma / s_prior
+    rhs = np.concatenate([y, np.zeros(p)])
+    Qf, Rf = np.linalg.qr(Ab)
+    theta = np.linalg.solve(Rf, Qf.T @ rhs)
+    r = rhs - Ab @ theta
+    return float(r @ r / sigma**2), theta[N.shape[1]:], N.shape[1]
+
+
 # ---- the observer ------------------------------------------------------------------------
 
 def _angle_distance(a, b) -> float:
@@ -336,8 +396,12 @@ class ModeObserver:
     gauss_newton_steps : most iterations of each window fit (see :func:`window_fit`).
     dgm_every : solve the full DGM (every branch) every this many samples, and in between
         continue each branch from the previous sample with ``Mechanism.dgm_consistent``
-        (for mechanisms whose DGM is costly, e.g. the 3-RPR's polynomial); a full solve is
-        also made whenever two branches come within twice the merge distance. Default 1.
+        (for mechanisms whose DGM is costly, e.g. the 3-RPR's polynomial, or solved in Python:
+        the compiled fast path continues them in its kernel, ``continue_branches``); a full
+        solve is also made whenever two branches come within twice the merge distance or one
+        cannot be continued as measured. Default 1; the shipped robots' observers use 10
+        (``Robot.observer``): their branches appear or vanish only where two of them meet or
+        at the workspace's boundary, where the continuation fails and a full solve is made.
     max_dispersion : a branch whose fit exceeds this many times the noise variance
         (cost/dof) is never decided (the data are not explained by it). Default 4.
     max_parameter_error : nor one whose fit needs a relative parameter error above this
@@ -357,6 +421,13 @@ class ModeObserver:
         robot can change branch) breaks the chains and refits at once.
     backend : ``"numpy"`` (reference), ``"compiled"`` (numba) or None (compiled where the
         model has kernels).
+    fit : how the windows are fitted: ``"exact"`` — Gauss–Newton on the model itself, every
+        window's dynamics evaluated anew at each step (:func:`window_fit`; both backends) —
+        or ``"recursive"`` — each interval's accelerations linearised once about its chain's
+        estimate and the window fitted in closed form from running sums, relinearised where
+        the fitted δ moves more than ``GN_TOL`` (:mod:`pkmcross.observer.recursive_nb`;
+        compiled backend, O(1) in the window's length). None: ``"recursive"`` where it can
+        run, else ``"exact"``.
 
     Raises ``ValueError`` naming the value at construction.
     """
@@ -368,7 +439,7 @@ class ModeObserver:
                  ambiguous_velocity=0.04, max_ambiguous=24, coulomb_velocity=0.01,
                  max_hypotheses=8, gauss_newton_steps=4, dgm_every=1, max_dispersion=4.0,
                  max_parameter_error=None, merge_noise=3.0, regular_inv_kappa=0.2,
-                 confirm_samples=5, refit_every=10, skip_llr=None, backend=None):
+                 confirm_samples=5, refit_every=10, skip_llr=None, backend=None, fit=None):
         if not isinstance(mechanism, Mechanism):
             raise InputTypeError(f"mechanism must be a Mechanism (e.g. FiveBar.ls2n()), got "
                                  f"{type(mechanism).__name__}")
@@ -454,10 +525,23 @@ class ModeObserver:
             self._prm = np.array([self.merge_distance, self.merge_angle, self.merge_noise,
                                   self.sigma, self.v_amb, self.v_c, self.T, self.s_prior,
                                   self.threshold, self.max_dispersion, self.max_parameter_error,
-                                  self.regular_inv_kappa, self.skip_llr], dtype=float)
+                                  self.regular_inv_kappa, self.skip_llr,
+                                  RK.GN_TOL],
+                                 dtype=float)
+        if fit not in (None, "exact", "recursive"):
+            raise InputError(f"fit must be 'exact', 'recursive' or None, got {fit!r}")
+        can_recurse = self.backend == "compiled" and self._fast
+        if fit == "recursive" and not can_recurse:
+            raise InputError(
+                "fit='recursive' runs in the compiled observer's record kernel: it needs "
+                "backend='compiled' and a mechanism whose branch distance is the weighted "
+                f"Euclidean one (got backend={self.backend!r} for {type(mechanism).__name__}); "
+                "use fit='exact'")
+        self.fit = fit or ("recursive" if can_recurse else "exact")
+        if self.backend == "compiled":
             self._iprm = np.array([self.min_window, self.window, self.max_amb, self.steps,
                                    self.confirm, self.refit_every, int(kind == "lpjts"),
-                                   self._mid], dtype=np.int64)
+                                   self._mid, int(self.fit == "recursive")], dtype=np.int64)
         self.reset()
 
     @property
@@ -476,35 +560,37 @@ class ModeObserver:
         self._t = []
         self._tau = []
         self._rec = -1                     # index of the newest record (= evaluated sample)
-        self.NH = np.zeros(R, np.int64)
-        self.LINK = np.full((R, H), -1, np.int64)
-        self.AMB = np.zeros((R, n), np.bool_)     # the interval ending at this record
-        self.Q = np.zeros((R, n))
-        self.V = np.zeros((R, n))
-        self.TAU = np.zeros((R, n))               # torque over the interval ending here
-        self.X = np.full((R, H, n), np.nan)
-        self.QD = np.full((R, H, nd), np.nan)
-        self.LAB = np.zeros((R, H), np.int64)
-        self.CERT = np.zeros((R, H), np.bool_)    # the branch was confidently decided
-        self.CONF = np.zeros((R, H), np.int64)    # consecutive records it passed every test
-        self.SPREAD = np.zeros((R, H, 3))         # branch_spread and 1/κ of each hypothesis
+        # the record state: views of three flat buffers (observer_nb.FLOAT_STATE, …), which
+        # the compiled record kernel takes whole
+        F = RK.acc_size(n, p)
+        shapes = OK.state_shapes(R, H, n, nd, p, F)
+        self._dims = np.array([R, H, n, nd, p, F], np.int64)
+        for table, dtype, attr in ((OK.FLOAT_STATE, np.float64, "_fb"),
+                                   (OK.INT_STATE, np.int64, "_ib"),
+                                   (OK.BOOL_STATE, np.bool_, "_bb")):
+            buf = np.zeros(sum(math.prod(shapes[k]) for k, _ in table), dtype)
+            setattr(self, attr, buf)
+            o = 0
+            for k, _ in table:
+                size = math.prod(shapes[k])
+                setattr(self, k, buf[o:o + size].reshape(shapes[k]))
+                o += size
+        self._ok = self.ok
+        self.LINK[:] = -1                  # (R, H): the previous record's hypothesis, or -1
+        self.X[:] = np.nan                 # (R, H, n), QD (R, H, nd): each hypothesis' pose
+        self.QD[:] = np.nan
+        # AMB (R, n): the interval ending at this record; TAU (R, n): torque over it; CERT
+        # (R, H): the branch was confidently decided; CONF (R, H): consecutive records it
+        # passed every test; SPREAD (R, H, 3): branch_spread and 1/κ of each hypothesis
         self._quiet = 0            # records left during which no decision is made
         self._last = None          # the last full evaluation (see refit_every)
-        self.M0 = np.zeros((R, H, n, n))
-        self.H0 = np.zeros((R, H, n))
-        self.F0 = np.zeros((R, H, n))
-        self.MK = np.zeros((R, H, p, n, n))
-        self.HK = np.zeros((R, H, p, n))
-        self.FK = np.zeros((R, H, p, n))
-        # each chain's latest estimate of the parameter errors δ: a record inherits its
-        # predecessor's, a fit there starts from it and writes its own (see window_fit)
-        self.EST = np.zeros((R, H, p))
-        if self.backend == "compiled":         # the compiled fits' cache (observer_kernels)
-            self.AS = np.zeros((R, H, n))
-            self.AE = np.zeros((R, H, n))
-            self.DAS = np.zeros((R, H, p, n))
-            self.DAE = np.zeros((R, H, p, n))
-            self._ok = np.zeros(H, np.bool_)
+        # EST (R, H, p): each chain's latest estimate of the parameter errors δ: a record
+        # inherits its predecessor's, a fit there starts from it and writes its own (see
+        # window_fit). The compiled fits' cache: AS, AE, DAS, DAE; the recursive fits' state
+        # (recursive_nb): LIN, each interval's linearisation point, ACC, each chain's two
+        # accumulators, ORG their origins
+        self.ORG[:] = -1
+        if self.backend == "compiled":
             self._ist = np.zeros(OK.IST_SIZE, np.int64)
             self._ist[OK.IST_REC] = -1
             self._fst = np.zeros(2)
@@ -550,7 +636,15 @@ class ModeObserver:
                 return None
             if not np.allclose(q_used, qa, rtol=0.0, atol=1e-12):
                 return None                  # the reading cannot be assembled as measured
-            qd = m.passive_nearest(x, qa, qd0) if m.n_d else np.asarray(qd0, float)
+            if not m.n_d:
+                qd = np.asarray(qd0, float)
+            elif self.backend == "compiled":
+                qd = np.empty(m.n_d)
+                if not mk.passive_nearest(self._mid, self._P[0], x, np.asarray(qa, float),
+                                          np.ascontiguousarray(qd0, dtype=float), qd):
+                    return None              # the passive legs cannot reach x
+            else:
+                qd = m.passive_nearest(x, qa, qd0)
             out.append((np.asarray(x, float), np.asarray(qd, float)))
         for a in range(len(out)):
             for b in range(a + 1, len(out)):
@@ -658,16 +752,17 @@ class ModeObserver:
         """_add_record and _decide in one kernel (:func:`observer_nb.step`): the same rules."""
         D, T = self.D, self.T
         ql, v, r, s, hyps = self._next_record(i)
-        for j, (x, qd) in enumerate(hyps):
-            self.X[s, j], self.QD[s, j] = x, qd
+        if isinstance(hyps, int):            # continued into X[s], QD[s] by the kernel
+            H0 = hyps
+        else:
+            for j, (x, qd) in enumerate(hyps):
+                self.X[s, j], self.QD[s, j] = x, qd
+            H0 = len(hyps)
         self.Q[s], self.V[s] = ql, v
         self.TAU[s] = self._tau[self._local(i)]
         out = self._out
-        H = OK.step(r, len(hyps), self._P, self._W, self._xang, self.NH, self.LINK, self.LAB,
-                    self.CERT, self.CONF, self.AMB, self.Q, self.V, self.TAU, self.X, self.QD,
-                    self.SPREAD, self.M0, self.H0, self.F0, self.MK, self.HK, self.FK, self.AS,
-                    self.AE, self.DAS, self.DAE, self.EST, self._ok, self._prm, self._iprm,
-                    self._ist, self._fst, out)
+        H = OK.step_packed(r, H0, self._P, self._W, self._xang, self._fb, self._ib, self._bb,
+                           self._dims, self._prm, self._iprm, self._ist, self._fst, out)
         self._quiet = int(self._ist[OK.IST_QUIET])
         te = t - D * T
         case = int(out[OK.OUT_CASE])
@@ -708,7 +803,13 @@ class ModeObserver:
         if self.dgm_every > 1 and prev >= 0 and r % self.dgm_every and not self._quiet:
             ps = prev % self._R
             Hp = int(self.NH[ps])
-            if Hp >= 2:
+            if Hp >= 2 and self.backend == "compiled" and self._fast:
+                # continued in one kernel, into the record's rows (the count for the caller)
+                if OK.continue_branches(self._mid, self._P[0], ql, self.X[ps], self.QD[ps], Hp,
+                                        self._W, self._xang, self.merge_distance, self.X[s],
+                                        self.QD[s]):
+                    hyps = Hp
+            elif Hp >= 2:
                 hyps = self.hypotheses(ql, [(self.X[ps, j].copy(), self.QD[ps, j].copy())
                                             for j in range(Hp)])
         if hyps is None:
@@ -749,12 +850,28 @@ class ModeObserver:
             self._quiet = self.min_window
         elif self._quiet:
             self._quiet -= 1
-        if prev < 0 or H < 2:
-            return
-        ps = prev % self._R
+        if prev >= 0 and H >= 2 and int(self.NH[prev % self._R]):
+            self._link_records(s, prev % self._R, hyps, H)
+        if self.backend == "compiled" and self.fit == "recursive":
+            ps = (r - 1) % self._R
+            for a in range(H):
+                b = int(self.LINK[s, a])
+                if b >= 0:
+                    RK.interval_at(s, a, ps, b, self.EST[s, a], self.M0, self.H0, self.F0,
+                                   self.MK, self.HK, self.FK, self.TAU, self.AMB, self.AS,
+                                   self.AE, self.DAS, self.DAE, self.LIN)
+                RK.accumulate(s, a, ps, b, r, self.window, False, self.Q, self.V, self.AS,
+                              self.AE, self.DAS, self.DAE, self.LIN, self.ACC, self.ORG, self.T)
+        elif self.backend == "compiled" and prev >= 0 and H >= 2 and \
+                int(self.NH[prev % self._R]):
+            ps = prev % self._R
+            OK.record_intervals(s, ps, self.NH, self.LINK, self.M0, self.H0, self.F0, self.MK,
+                                self.HK, self.FK, self.TAU, self.AMB, self.AS, self.AE,
+                                self.DAS, self.DAE)
+
+    def _link_records(self, s, ps, hyps, H):
+        """The continuity links of slot s's H hypotheses to those of slot ps."""
         Hp = int(self.NH[ps])
-        if Hp == 0:
-            return
         prevh = [(self.X[ps, j], self.QD[ps, j]) for j in range(Hp)]
         dist = self._near_matrix(hyps, prevh)
         fwd = np.argmin(dist, axis=1)
@@ -786,10 +903,6 @@ class ModeObserver:
                 self.CERT[s, a] = self.CERT[ps, fwd[a]]
                 self.CONF[s, a] = self.CONF[ps, fwd[a]]
                 self.EST[s, a] = self.EST[ps, fwd[a]]
-        if self.backend == "compiled":
-            OK.record_intervals(s, ps, self.NH, self.LINK, self.M0, self.H0, self.F0, self.MK,
-                                self.HK, self.FK, self.TAU, self.AMB, self.AS, self.AE,
-                                self.DAS, self.DAE)
 
     def _record_terms_numpy(self, s, hyps, qa, v):
         """Store the terms of every regular hypothesis in slot s; return those kept."""
@@ -1084,7 +1197,8 @@ def _param_value(mechanism, name):
 
 def _vec(name, v, n):
     arr = np.asarray(v, dtype=float)
-    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+    # (math.isfinite on the elements: a tenth of np.isfinite's cost on a few joints)
+    if arr.shape != (n,) or not all(map(math.isfinite, arr.tolist())):
         raise InputError(f"{name} must be a finite ({n},) array, got {v!r}")
     return arr
 

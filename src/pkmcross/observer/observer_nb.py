@@ -10,8 +10,10 @@ out in closed form and the friction impulses through their normal equations, who
 matrix is a sum of polynomials in the sample index (closed form) — the reference
 orthonormalises them by QR. The per-record bookkeeping (the terms, continuity, merges, the
 decision) is one kernel, :func:`step`, twin of the Python bookkeeping the numpy backend
-runs (which stays the readable reference); the DGM branches are solved in Python, by the
-mechanism. Tests hold the paths together.
+runs (which stays the readable reference); with ``fit="recursive"`` it carries each chain's
+running sums and fits the windows in closed form (:mod:`pkmcross.observer.recursive_nb`).
+Between full DGM solves (``dgm_every``, solved in Python by the mechanism) the branches are
+continued in one kernel, :func:`continue_branches`. Tests hold the paths together.
 """
 
 from __future__ import annotations
@@ -23,12 +25,13 @@ import numpy as np
 from pkmcross.model import idm_nb as CK
 from pkmcross.core.linalg_nb import kernel, lu_factor, lu_solve, lu_solve_mat, pinv_from_svd, svd
 from pkmcross.model import mechanism_nb as mk
+from pkmcross.observer import recursive_nb as RK
 
 #: see :data:`pkmcross.observer.observer.GN_TOL` (kept equal by a test)
 GN_TOL = 1e-2
 
 __all__ = ["hypothesis_terms", "record_terms", "record_intervals", "fit_window", "pairwise_llr",
-           "chain_fit", "step"]
+           "chain_fit", "step", "step_packed", "state_shapes", "continue_branches"]
 
 
 @kernel
@@ -82,11 +85,18 @@ def _terms(mid, P, n, nd, x, qa, qd, qad, v_c, M0, h0, F0, Mk, hk, Fk):
     M = np.empty((n, n))
     h = np.empty(n)
     F = np.empty(n)
+    # the kinematics' part of eq. (12) once, the dynamics of each copy through it
+    Phi = np.empty((n, n))
+    phi = np.empty(n)
+    Jdinv = np.empty((nd, nd))
+    J = np.zeros((n + nd, n))
+    nvv = np.zeros(n + nd)
+    C = np.empty((n, nd))
+    CK.classical_factors(n, nd, A, B, Jx, Ja, Jd, b, d, 1e-12, Phi, phi, Jdinv, J, nvv, C)
     for c in range(nc):
         if c:                          # the copies' dynamics into the same arrays
             mk.dyn(mid, P[c], x, qa, qd, xd, qad, qdd, v_c, Ma, ca, Md, cd, Mx, cx)
-        CK.joint_space_classical(n, nd, A, B, Jx, Ja, Jd, b, d, Ma, ca, Md, cd, Mx, cx, 1e-12,
-                                 M, h)
+        CK.classical_apply(n, nd, Phi, phi, J, nvv, C, Ma, ca, Md, cd, Mx, cx, M, h)
         mk.friction(mid, P[c], qad, v_c, F)
         if c == 0:
             for i in range(n):
@@ -729,21 +739,22 @@ def _chain(rec, R, LINK, a, L, sl, hy):
 
 @kernel
 def _chain_cost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS, DAE, EST, a, L,
-                T, sigma, s_prior, steps):
+                T, sigma, s_prior, steps, cached):
     """The fit of hypothesis a of record ``rec`` over its last L intervals (L ≥ 1), started
     from the estimate of the record it is linked to; its δ goes to EST[rec mod R, a]."""
     sl = np.empty(L + 1, np.int64)
     hy = np.empty(L + 1, np.int64)
     _chain(rec, R, LINK, a, L, sl, hy)
     s = rec % R
-    return _fit(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, np.bool_(True), AS, AE, DAS, DAE, T,
+    return _fit(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, cached, AS, AE, DAS, DAE, T,
                 sigma, s_prior, steps, EST[(rec - 1) % R, LINK[s, a]], EST[s, a])
 
 
 @kernel
 def _pairwise(rec, R, NH, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS, DAE, EST,
               window,
-              min_window, max_amb, T, sigma, s_prior, steps, llr, Lab, fit, dmax):
+              min_window, max_amb, T, sigma, s_prior, steps, llr, Lab, fit, dmax, recursive, V,
+              LIN, ACC, ORG, relin_tol):
     s = rec % R
     H = NH[s]
     n = Q.shape[1]
@@ -783,9 +794,23 @@ def _pairwise(rec, R, NH, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS
                         if cL[hh, c] < 0:
                             found = c
                             break
-                    cst, nn, dm = _chain_cost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB,
-                                              AS, AE, DAS, DAE, EST, hh, L, T, sigma, s_prior,
-                                              steps)
+                    if recursive:
+                        cst, nn, dm = RK.rfit(rec, R, LINK, AMB, Q, V, TAU, M0, H0, F0, MK, HK,
+                                              FK, AS, AE, DAS, DAE, LIN, ACC, ORG, hh, L, T,
+                                              sigma, s_prior, steps, relin_tol,
+                                              EST[s, hh])
+                        if cst < 0.0:
+                            # a window the closed form cannot resolve (nearly at rest: the
+                            # impulses' columns nearly collinear) is fitted the exact way;
+                            # its cached terms are not at δ = 0 here
+                            cst, nn, dm = _chain_cost(rec, R, LINK, Q, TAU, M0, H0, F0, MK,
+                                                      HK, FK, AMB, AS, AE, DAS, DAE, EST, hh,
+                                                      L, T, sigma, s_prior, steps,
+                                                      np.bool_(False))
+                    else:
+                        cst, nn, dm = _chain_cost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK, FK,
+                                                  AMB, AS, AE, DAS, DAE, EST, hh, L, T, sigma,
+                                                  s_prior, steps, np.bool_(True))
                     cL[hh, found] = L
                     cC[hh, found] = cst
                     cN[hh, found] = nn
@@ -815,7 +840,8 @@ def pairwise_llr(obs):
               obs.MK, obs.HK, obs.FK, obs.AMB, obs.AS, obs.AE, obs.DAS, obs.DAE, obs.EST,
               obs.window,
               obs.min_window, obs.max_amb, obs.T, obs.sigma, obs.s_prior, obs.steps, llr, Lab,
-              fit, dmax)
+              fit, dmax, np.bool_(obs.fit == "recursive"), obs.V, obs.LIN, obs.ACC, obs.ORG,
+              obs._prm[PRM_RELTOL])
     return llr, Lab, fit, dmax
 
 
@@ -823,7 +849,8 @@ def chain_fit(obs, a, L):
     """(cost, n_nuisance) of hypothesis a of the newest record over its last L intervals."""
     c, nn, _ = _chain_cost(obs._rec, obs._R, obs.LINK, obs.Q, obs.TAU, obs.M0, obs.H0, obs.F0,
                            obs.MK, obs.HK, obs.FK, obs.AMB, obs.AS, obs.AE, obs.DAS, obs.DAE,
-                           obs.EST, a, L, obs.T, obs.sigma, obs.s_prior, obs.steps)
+                           obs.EST, a, L, obs.T, obs.sigma, obs.s_prior, obs.steps,
+                           np.bool_(obs.fit == "exact"))        # (the cache is at δ = 0)
     return float(c), int(nn)
 
 
@@ -836,9 +863,9 @@ IST_SIZE = 9
 FST_LLR, FST_POST = range(2)
 #: … of its settings ``prm`` (floats) and ``iprm`` (integers)
 (PRM_MD, PRM_MA, PRM_MNOISE, PRM_SIGMA, PRM_VAMB, PRM_VC, PRM_T, PRM_SPRIOR, PRM_THR,
- PRM_MAXDISP, PRM_MAXPE, PRM_RIK, PRM_SKIP) = range(13)
+ PRM_MAXDISP, PRM_MAXPE, PRM_RIK, PRM_SKIP, PRM_RELTOL) = range(14)
 (IPRM_MINWIN, IPRM_WINDOW, IPRM_MAXAMB, IPRM_STEPS, IPRM_CONFIRM, IPRM_REFIT, IPRM_LPJTS,
- IPRM_MID) = range(8)
+ IPRM_MID, IPRM_RECURSIVE) = range(9)
 #: what :func:`step` returns in ``out`` (floats): the case, then the decision's fields
 (OUT_CASE, OUT_BEST, OUT_DECIDED, OUT_HELD, OUT_LLR, OUT_POST, OUT_WINDOW, OUT_IK) = range(8)
 #: cases: no hypothesis / quiet (undecided, no branch), one hypothesis, a decision
@@ -967,6 +994,40 @@ def _link(s, ps, r, NH, LINK, LAB, CERT, CONF, AMB, V, X, QD, SPREAD, EST, W, xa
 
 
 @kernel
+def continue_branches(mid, P0, qa, Xp, QDp, Hp, W, xang, md, X, QD):
+    """Twin of ``ModeObserver._continue``: each of the previous record's Hp hypotheses
+    (Xp, QDp) continued to the reading qa (``dgm_consistent``, ``passive_nearest``) into X,
+    QD; False — solve for every branch instead — when one cannot be continued as measured
+    or two come within twice the merge distance ``md``."""
+    n = qa.shape[0]
+    nd = QDp.shape[1]
+    x = np.empty(n)
+    qu = np.empty(n)
+    qd = np.empty(nd)
+    for j in range(Hp):
+        if mk.dgm_consistent(mid, P0, qa, Xp[j], x, qu) != 0:
+            return False
+        for i in range(n):
+            if abs(qu[i] - qa[i]) > 1e-12:
+                return False
+        if nd:
+            if not mk.passive_nearest(mid, P0, x, qa, QDp[j], qd):
+                return False
+        else:
+            for i in range(nd):
+                qd[i] = QDp[j, i]
+        for i in range(n):
+            X[j, i] = x[i]
+        for i in range(nd):
+            QD[j, i] = qd[i]
+    for a in range(Hp):
+        for b in range(a + 1, Hp):
+            if _xdist(X[a], X[b], W, xang) < 2.0 * md:
+                return False
+    return True
+
+
+@kernel
 def _compact(s, H, ok, X, QD, M0, H0, F0, MK, HK, FK, LAB, SPREAD):
     """Move the regular hypotheses of slot s to the front (in order); return their count."""
     new = 0
@@ -988,9 +1049,93 @@ def _compact(s, H, ok, X, QD, M0, H0, F0, MK, HK, FK, LAB, SPREAD):
     return new
 
 
+#: the compiled observer's record state in three flat buffers (floats, integers, flags), in
+#: this order: (name, shape in terms of R, H, n, nd, p, F). One call of :func:`step_packed`
+#: passes 14 arguments instead of 38 — numba checks the type of every argument at each call
+#: (≈ 0.2 µs an array here); ``ModeObserver.reset`` holds its arrays as views of them.
+FLOAT_STATE = (("Q", "Rn"), ("V", "Rn"), ("TAU", "Rn"), ("X", "RHn"), ("QD", "RHd"),
+               ("SPREAD", "RH3"), ("M0", "RHnn"), ("H0", "RHn"), ("F0", "RHn"),
+               ("MK", "RHpnn"), ("HK", "RHpn"), ("FK", "RHpn"), ("AS", "RHn"), ("AE", "RHn"),
+               ("DAS", "RHpn"), ("DAE", "RHpn"), ("EST", "RHp"), ("LIN", "RHp"),
+               ("ACC", "RH2F"))
+INT_STATE = (("NH", "R"), ("LINK", "RH"), ("LAB", "RH"), ("CONF", "RH"), ("ORG", "RH2"))
+BOOL_STATE = (("CERT", "RH"), ("AMB", "Rn"), ("ok", "H"))
+
+
+def state_shapes(R, H, n, nd, p, F):
+    """{name: shape} of the packed state (see FLOAT_STATE)."""
+    dims = {"R": R, "H": H, "n": n, "d": nd, "p": p, "F": F, "2": 2, "3": 3}
+    return {name: tuple(dims[c] for c in code)
+            for name, code in FLOAT_STATE + INT_STATE + BOOL_STATE}
+
+
+@kernel
+def step_packed(r, H, P, W, xang, fb, ib, bb, dims, prm, iprm, ist, fst, out):
+    """:func:`step` on the packed state (fb floats, ib integers, bb flags; ``dims`` = R, H, n,
+    nd, p, F): the views are cut here in the order of FLOAT_STATE, INT_STATE, BOOL_STATE."""
+    R, Hm, n, nd, p, F = dims[0], dims[1], dims[2], dims[3], dims[4], dims[5]
+    o = 0
+    Q = fb[o:o + R * n].reshape((R, n))
+    o += R * n
+    V = fb[o:o + R * n].reshape((R, n))
+    o += R * n
+    TAU = fb[o:o + R * n].reshape((R, n))
+    o += R * n
+    X = fb[o:o + R * Hm * n].reshape((R, Hm, n))
+    o += R * Hm * n
+    QD = fb[o:o + R * Hm * nd].reshape((R, Hm, nd))
+    o += R * Hm * nd
+    SPREAD = fb[o:o + R * Hm * 3].reshape((R, Hm, 3))
+    o += R * Hm * 3
+    M0 = fb[o:o + R * Hm * n * n].reshape((R, Hm, n, n))
+    o += R * Hm * n * n
+    H0 = fb[o:o + R * Hm * n].reshape((R, Hm, n))
+    o += R * Hm * n
+    F0 = fb[o:o + R * Hm * n].reshape((R, Hm, n))
+    o += R * Hm * n
+    MK = fb[o:o + R * Hm * p * n * n].reshape((R, Hm, p, n, n))
+    o += R * Hm * p * n * n
+    HK = fb[o:o + R * Hm * p * n].reshape((R, Hm, p, n))
+    o += R * Hm * p * n
+    FK = fb[o:o + R * Hm * p * n].reshape((R, Hm, p, n))
+    o += R * Hm * p * n
+    AS = fb[o:o + R * Hm * n].reshape((R, Hm, n))
+    o += R * Hm * n
+    AE = fb[o:o + R * Hm * n].reshape((R, Hm, n))
+    o += R * Hm * n
+    DAS = fb[o:o + R * Hm * p * n].reshape((R, Hm, p, n))
+    o += R * Hm * p * n
+    DAE = fb[o:o + R * Hm * p * n].reshape((R, Hm, p, n))
+    o += R * Hm * p * n
+    EST = fb[o:o + R * Hm * p].reshape((R, Hm, p))
+    o += R * Hm * p
+    LIN = fb[o:o + R * Hm * p].reshape((R, Hm, p))
+    o += R * Hm * p
+    ACC = fb[o:o + R * Hm * 2 * F].reshape((R, Hm, 2, F))
+    o = 0
+    NH = ib[o:o + R]
+    o += R
+    LINK = ib[o:o + R * Hm].reshape((R, Hm))
+    o += R * Hm
+    LAB = ib[o:o + R * Hm].reshape((R, Hm))
+    o += R * Hm
+    CONF = ib[o:o + R * Hm].reshape((R, Hm))
+    o += R * Hm
+    ORG = ib[o:o + R * Hm * 2].reshape((R, Hm, 2))
+    o = 0
+    CERT = bb[o:o + R * Hm].reshape((R, Hm))
+    o += R * Hm
+    AMB = bb[o:o + R * n].reshape((R, n))
+    o += R * n
+    ok = bb[o:o + Hm]
+    return step(r, H, P, W, xang, NH, LINK, LAB, CERT, CONF, AMB, Q, V, TAU, X, QD, SPREAD, M0,
+                H0, F0, MK, HK, FK, AS, AE, DAS, DAE, EST, LIN, ACC, ORG, ok, prm, iprm, ist,
+                fst, out)
+
+
 @kernel
 def step(r, H, P, W, xang, NH, LINK, LAB, CERT, CONF, AMB, Q, V, TAU, X, QD, SPREAD, M0, H0, F0,
-         MK, HK, FK, AS, AE, DAS, DAE, EST, ok, prm, iprm, ist, fst, out):
+         MK, HK, FK, AS, AE, DAS, DAE, EST, LIN, ACC, ORG, ok, prm, iprm, ist, fst, out):
     """One record of the compiled observer, after its H hypotheses (X[s], QD[s]) and its
     joints, rates and torque (Q[s], V[s], TAU[s]) are stored at slot s = r mod R: their terms
     (:func:`record_terms`, the singular ones dropped), the bookkeeping of
@@ -1007,17 +1152,27 @@ def step(r, H, P, W, xang, NH, LINK, LAB, CERT, CONF, AMB, Q, V, TAU, X, QD, SPR
     H = _compact(s, H, ok, X, QD, M0, H0, F0, MK, HK, FK, LAB, SPREAD)
     NH[s] = H
     ist[IST_REC] = r
-    if _link(s, ps, r, NH, LINK, LAB, CERT, CONF, AMB, V, X, QD, SPREAD, EST, W, xang, prm, iprm,
-             ist):
+    linked = _link(s, ps, r, NH, LINK, LAB, CERT, CONF, AMB, V, X, QD, SPREAD, EST, W, xang,
+                   prm, iprm, ist)
+    if iprm[IPRM_RECURSIVE]:
+        # each interval linearised at its chain's estimate, then the chain's running sums
+        for a in range(H):
+            b = LINK[s, a]
+            if b >= 0:
+                RK.interval_at(s, a, ps, b, EST[s, a], M0, H0, F0, MK, HK, FK, TAU, AMB, AS,
+                               AE, DAS, DAE, LIN)
+            RK.accumulate(s, a, ps, b, r, iprm[IPRM_WINDOW], False, Q, V, AS, AE, DAS, DAE,
+                          LIN, ACC, ORG, prm[PRM_T])
+    elif linked:
         record_intervals(s, ps, NH, LINK, M0, H0, F0, MK, HK, FK, TAU, AMB, AS, AE, DAS, DAE)
-    _decide(s, H, NH, LINK, LAB, CERT, CONF, AMB, Q, TAU, SPREAD, M0, H0, F0, MK, HK, FK, AS,
-            AE, DAS, DAE, EST, prm, iprm, ist, fst, out)
+    _decide(s, H, NH, LINK, LAB, CERT, CONF, AMB, Q, V, TAU, SPREAD, M0, H0, F0, MK, HK, FK, AS,
+            AE, DAS, DAE, EST, LIN, ACC, ORG, prm, iprm, ist, fst, out)
     return H
 
 
 @kernel
-def _decide(s, H, NH, LINK, LAB, CERT, CONF, AMB, Q, TAU, SPREAD, M0, H0, F0, MK, HK, FK, AS, AE,
-            DAS, DAE, EST, prm, iprm, ist, fst, out):
+def _decide(s, H, NH, LINK, LAB, CERT, CONF, AMB, Q, V, TAU, SPREAD, M0, H0, F0, MK, HK, FK, AS,
+            AE, DAS, DAE, EST, LIN, ACC, ORG, prm, iprm, ist, fst, out):
     """Twin of ``ModeObserver._decide`` (the state of its ``_last`` in ist/fst)."""
     for i in range(out.shape[0]):
         out[i] = 0.0
@@ -1073,7 +1228,9 @@ def _decide(s, H, NH, LINK, LAB, CERT, CONF, AMB, Q, TAU, SPREAD, M0, H0, F0, MK
     dmax = np.full((H, H), np.inf)
     _pairwise(ist[IST_REC], NH.shape[0], NH, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE,
               DAS, DAE, EST, iprm[IPRM_WINDOW], iprm[IPRM_MINWIN], iprm[IPRM_MAXAMB],
-              prm[PRM_T], prm[PRM_SIGMA], prm[PRM_SPRIOR], iprm[IPRM_STEPS], llr, Lab, fit, dmax)
+              prm[PRM_T], prm[PRM_SIGMA], prm[PRM_SPRIOR], iprm[IPRM_STEPS], llr, Lab, fit, dmax,
+              iprm[IPRM_RECURSIVE] != 0, V, LIN, ACC, ORG,
+              prm[PRM_RELTOL])
     worst = np.empty(H)
     for a in range(H):
         w = np.inf

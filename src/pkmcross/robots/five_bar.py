@@ -41,7 +41,7 @@ ROBOT = register(Robot(
     controllers=("singular", "classic", "pd", "lqr", "crossing"), plants=("kkt", "pinocchio"),
     trial_parameters=IDENTIFIED, eps=0.1, trial_sensor=ENCODERS,
     # the two assembly modes differ strongly: a 0.15 s window is plenty
-    observer=dict(window_s=0.15),
+    observer=dict(window_s=0.15, dgm_every=10),
     plant_builders={"kkt": lambda p, dt, backend: kkt_plant(p, dt=dt, backend=backend),
                     "pinocchio": _pinocchio},
     true_params=true_params, distal_mass=True, snap=True, lost_friction=0.04,
