@@ -417,6 +417,48 @@ def test_compiled_record_step_is_the_python_bookkeeping(kernels, case, window_s,
     assert any(d.held for d in out[True]) or kind == "lpjts"
 
 
+def test_the_dyads_elbow_branches_are_continued_between_full_dgm_solves(kernels):
+    """The dyad's two elbow modes share the five-bar's pose, so a near-merge test on the pose
+    alone solved the full DGM at every sample (dgm_every=10 had no effect there): with the
+    passive joints in the test, about one sample in ten is solved in full on the LPJTS demo's
+    stream — and two branches continued to elbows within twice the merge angle of each other
+    still ask for a full solve."""
+    from pkmcross.observer import observer_nb as OK
+    model, names, kind, t, qm, vm, tp = _recorded_stream("lpjts-demo", 0, 1.0)
+    obs = ModeObserver(model, 1000.0, kind=kind, sensor=TRIAL_SENSOR, parameters=names,
+                       backend="compiled", window_s=0.25, dgm_every=10)
+    solve = obs.hypotheses
+    full = []
+
+    def counting(qa, previous=None):
+        full.append(previous is None)
+        return solve(qa, previous)
+
+    obs.hypotheses = counting
+    pair = None
+    for k in range(len(t)):
+        obs.update(t[k], qm[k], vm[k], tp[k])
+        s = obs._rec % obs._R
+        if pair is None and obs._rec > 0 and int(obs.NH[s]) == 2:
+            pair = (qm[k - obs.D], obs.X[s].copy(), obs.QD[s].copy())
+    records = obs._rec + 1
+    assert 0.1 * records <= sum(full) <= 0.2 * records
+    qa, X, QD = pair
+    assert np.allclose(X[0], X[1]) and _angle(QD[0], QD[1]) > 4 * obs.merge_angle
+    Xo, QDo = np.empty_like(X), np.empty_like(QD)
+    args = (obs._mid, obs._P[0], qa)
+    tail = (obs._W, obs._xang, obs.merge_distance, obs.merge_angle, Xo, QDo)
+    assert OK.continue_branches(*args, X, QD, 2, *tail)
+    near = QD.copy()
+    near[1] = QD[0] + 0.5 * obs.merge_angle
+    assert not OK.continue_branches(*args, X, near, 2, *tail)
+
+
+def _angle(a, b):
+    d = np.remainder(np.asarray(a) - np.asarray(b) + np.pi, 2 * np.pi) - np.pi
+    return float(np.sqrt(d @ d))
+
+
 def _random_window(rng, L, n, p, q_step):
     """Random but consistent terms of a window of L intervals (h0, F0, M_k, h_k, F_k, q, τ, no
     ambiguous interval yet), drawn in this order from ``rng``; q a walk of ``q_step``."""

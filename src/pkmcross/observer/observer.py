@@ -398,8 +398,9 @@ class ModeObserver:
         continue each branch from the previous sample with ``Mechanism.dgm_consistent``
         (for mechanisms whose DGM is costly, e.g. the 3-RPR's polynomial, or solved in Python:
         the compiled fast path continues them in its kernel, ``continue_branches``); a full
-        solve is also made whenever two branches come within twice the merge distance or one
-        cannot be continued as measured. Default 1; the shipped robots' observers use 10
+        solve is also made whenever two branches come within twice the merge distance in
+        pose and (with passive joints) twice the merge angle in those, or one cannot be
+        continued as measured. Default 1; the shipped robots' observers use 10
         (``Robot.observer``): their branches appear or vanish only where two of them meet or
         at the workspace's boundary, where the continuation fails and a full solve is made.
     max_dispersion : a branch whose fit exceeds this many times the noise variance
@@ -648,8 +649,12 @@ class ModeObserver:
             out.append((np.asarray(x, float), np.asarray(qd, float)))
         for a in range(len(out)):
             for b in range(a + 1, len(out)):
-                if self.model.branch_distance(out[a][0], out[b][0]) < 2 * self.merge_distance:
-                    return None              # near a merge: solve for every branch
+                # near a merge — in the pose and, with passive joints, in them too (the
+                # dyad's two elbow modes share the five-bar's pose): solve for every branch
+                if self.model.branch_distance(out[a][0], out[b][0]) < 2 * self.merge_distance \
+                        and (not m.n_d or _angle_distance(out[a][1], out[b][1])
+                             < 2 * self.merge_angle):
+                    return None
         return out
 
     def label(self, x, qd, qa) -> int:
@@ -806,8 +811,8 @@ class ModeObserver:
             if Hp >= 2 and self.backend == "compiled" and self._fast:
                 # continued in one kernel, into the record's rows (the count for the caller)
                 if OK.continue_branches(self._mid, self._P[0], ql, self.X[ps], self.QD[ps], Hp,
-                                        self._W, self._xang, self.merge_distance, self.X[s],
-                                        self.QD[s]):
+                                        self._W, self._xang, self.merge_distance,
+                                        self.merge_angle, self.X[s], self.QD[s]):
                     hyps = Hp
             elif Hp >= 2:
                 hyps = self.hypotheses(ql, [(self.X[ps, j].copy(), self.QD[ps, j].copy())

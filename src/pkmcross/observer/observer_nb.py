@@ -994,11 +994,12 @@ def _link(s, ps, r, NH, LINK, LAB, CERT, CONF, AMB, V, X, QD, SPREAD, EST, W, xa
 
 
 @kernel
-def continue_branches(mid, P0, qa, Xp, QDp, Hp, W, xang, md, X, QD):
+def continue_branches(mid, P0, qa, Xp, QDp, Hp, W, xang, md, ma, X, QD):
     """Twin of ``ModeObserver._continue``: each of the previous record's Hp hypotheses
     (Xp, QDp) continued to the reading qa (``dgm_consistent``, ``passive_nearest``) into X,
     QD; False — solve for every branch instead — when one cannot be continued as measured
-    or two come within twice the merge distance ``md``."""
+    or two come within twice the merge distance ``md`` in platform pose and, with passive
+    joints, within twice the merge angle ``ma`` in them."""
     n = qa.shape[0]
     nd = QDp.shape[1]
     x = np.empty(n)
@@ -1022,7 +1023,8 @@ def continue_branches(mid, P0, qa, Xp, QDp, Hp, W, xang, md, X, QD):
             QD[j, i] = qd[i]
     for a in range(Hp):
         for b in range(a + 1, Hp):
-            if _xdist(X[a], X[b], W, xang) < 2.0 * md:
+            if _xdist(X[a], X[b], W, xang) < 2.0 * md and (
+                    nd == 0 or _qddist(QD[a], QD[b]) < 2.0 * ma):
                 return False
     return True
 
