@@ -633,11 +633,18 @@ def test_observed_mode_strip_and_study_figure(tmp_path, limited_run):
     (dict(backend="gpu"), "backend"),
     (dict(fit="fast"), "fit must be 'exact', 'recursive' or None, got 'fast'"),
     (dict(backend="numpy", fit="recursive"), "fit='recursive' .* backend='compiled'"),
+    (dict(threshold=10.0, relinearize_llr=5.0),
+     r"relinearize_llr must be ≥ the threshold \(10\) or inf, got 5.0"),
     (dict(sensor=TRIAL_SENSOR, noise_std=1e-5), "sensor or noise_std"),
 ])
 def test_bad_observer_settings_are_refused(kw, match):
     with pytest.raises(ValueError, match=match):
         ModeObserver(ROBOT, kw.pop("rate_hz", 1000.0), **kw)
+
+
+def test_a_relinearize_llr_that_is_not_a_number_is_refused():
+    with pytest.raises(TypeError, match="relinearize_llr must be a real number ≥ the threshold"):
+        ModeObserver(ROBOT, 1000.0, relinearize_llr="all")
 
 
 def test_bad_stream_and_simulate_options_are_refused():
@@ -1144,6 +1151,67 @@ def test_recursive_observer_decides_as_the_exact_one(kernels):
         assert low.sum() > 50
         assert np.max(np.abs(la - lb)[low]) < 0.05
         assert sum(d.decided for d in ex) > 100
+
+
+def test_a_pairs_worse_fit_is_left_unrelinearised_only_when_it_trails_by_relinearize_llr(
+        kernels):
+    """The pairwise statistic with relinearize_llr = 1000 against the same state evaluated with
+    every fit relinearised (inf) and with each fit's first closed-form solve alone (rfit
+    lazy): the better fit is the fully relinearised one, bit for bit; the worse one is its
+    first solve where that trails the better by an LLR of at least 1000 and the fully
+    relinearised one otherwise — at samples across a recorded round trip, both cases met."""
+    from pkmcross.observer import observer_nb as OK, recursive_nb as RK
+    model, names, kind, t, qm, vm, tp = _recorded_stream("paper-table2", 0, 0.9)
+    lazy = 1000.0             # (the default's 100 is not reached by a fit to relinearise here)
+    obs = ModeObserver(model, 1000.0, sensor=TRIAL_SENSOR, parameters=names,
+                       backend="compiled", window_s=0.15, fit="recursive",
+                       relinearize_llr=lazy)
+    n, p = model.n_dof, len(names)
+    kept = relinearised = 0
+    for k in range(len(t)):
+        obs.update(t[k], qm[k], vm[k], tp[k])
+        if k < 150 or int(obs.NH[obs._rec % obs._R]) != 2:
+            continue
+        snap = [b.copy() for b in (obs._fb, obs._ib, obs._bb)]
+
+        def restore():
+            for b, v in zip((obs._fb, obs._ib, obs._bb), snap):
+                b[:] = v
+
+        out = {}
+        for value in (np.inf, lazy):
+            restore()
+            obs._prm[OK.PRM_LAZY] = value
+            out[value] = OK.pairwise_llr(obs)
+        restore()
+        obs._prm[OK.PRM_LAZY] = lazy
+        L = int(out[lazy][1][0, 1])
+        if L < obs.min_window:
+            continue
+        first = []
+        for a in range(2):
+            c, nn, _, _ = RK.rfit(obs._rec, obs._R, obs.LINK, obs.AMB, obs.Q, obs.V, obs.TAU,
+                                  obs.M0, obs.H0, obs.F0, obs.MK, obs.HK, obs.FK, obs.AS,
+                                  obs.AE, obs.DAS, obs.DAE, obs.LIN, obs.ACC, obs.ORG, a, L,
+                                  obs.T, obs.sigma, obs.s_prior, obs.steps, OK.GN_TOL,
+                                  np.empty(p), True, False)
+            first.append((c, nn))
+        restore()
+        if min(first[0][0], first[1][0]) < 0:
+            continue                          # fitted the exact way: nothing to exempt
+        dof = max(1, n * (L + 1) - max(first[0][1], first[1][1]) - p)
+        fit_inf, fit_lazy = out[np.inf][2], out[lazy][2]
+        lo = 0 if first[0][0] <= first[1][0] else 1
+        hi = 1 - lo
+        assert fit_lazy[lo, hi] == fit_inf[lo, hi]
+        phi = max(1.0, fit_lazy[lo, hi])
+        if 0.5 * (first[hi][0] - fit_lazy[lo, hi] * dof) / phi >= lazy:
+            assert fit_lazy[hi, lo] == first[hi][0] / dof
+            kept += fit_lazy[hi, lo] != fit_inf[hi, lo]
+        else:
+            assert fit_lazy[hi, lo] == fit_inf[hi, lo]
+            relinearised += first[hi][0] / dof != fit_inf[hi, lo]
+    assert kept >= 100 and relinearised >= 5
 
 
 def test_a_window_at_rest_is_fitted_the_exact_way_and_keeps_the_exact_verdicts(kernels):

@@ -242,6 +242,8 @@ def _accelerations(delta, tau, M0, h0, F0, Mk, hk, Fk, keep, sens):
 #: square; measured on the benchmark's two streams against 1e-3: every decision the same,
 #: LLRs below 100 within 0.0035)
 GN_TOL = 1e-2
+#: default ``relinearize_llr`` of the recursive fits, in units of the decision threshold
+RELINEARIZE_LLR_FACTOR = 10.0
 
 
 def window_fit(q, tau, M0, h0, F0, Mk, hk, Fk, amb, T, sigma, s_prior, steps=4,
@@ -429,6 +431,13 @@ class ModeObserver:
         the fitted δ moves more than ``GN_TOL`` (:mod:`pkmcross.observer.recursive_nb`;
         compiled backend, O(1) in the window's length). None: ``"recursive"`` where it can
         run, else ``"exact"``.
+    relinearize_llr : recursive fits only — a pair's worse fit is not relinearised when,
+        fitted on its chain's linearisation, it already trails the better (relinearised) one
+        by at least this LLR (default 10 × threshold; ``inf``: every fit relinearised where
+        it needs it). Relinearisation moves such a cost by a few per cent: on the five-bar's
+        bench stream it changed those LLRs by a factor 0.13–1.7, which leaves the pair far
+        past the threshold and its posterior 1 to rounding; and it is the worse fits whose
+        δ moves most from sample to sample (70 % of the relinearisations there).
 
     Raises ``ValueError`` naming the value at construction.
     """
@@ -440,7 +449,8 @@ class ModeObserver:
                  ambiguous_velocity=0.04, max_ambiguous=24, coulomb_velocity=0.01,
                  max_hypotheses=8, gauss_newton_steps=4, dgm_every=1, max_dispersion=4.0,
                  max_parameter_error=None, merge_noise=3.0, regular_inv_kappa=0.2,
-                 confirm_samples=5, refit_every=10, skip_llr=None, backend=None, fit=None):
+                 confirm_samples=5, refit_every=10, skip_llr=None, backend=None, fit=None,
+                 relinearize_llr=None):
         if not isinstance(mechanism, Mechanism):
             raise InputTypeError(f"mechanism must be a Mechanism (e.g. FiveBar.ls2n()), got "
                                  f"{type(mechanism).__name__}")
@@ -505,6 +515,13 @@ class ModeObserver:
         self.refit_every = positive_int("refit_every", refit_every)
         self.skip_llr = (100.0 * self.threshold if skip_llr is None else
                          real("skip_llr", skip_llr, lo=0.0, lo_open=True))
+        if relinearize_llr is None:
+            self.relinearize_llr = RELINEARIZE_LLR_FACTOR * self.threshold
+        elif relinearize_llr == np.inf:
+            self.relinearize_llr = np.inf
+        else:
+            self.relinearize_llr = real("relinearize_llr", relinearize_llr, lo=self.threshold,
+                                        what=f" ≥ the threshold ({self.threshold:g}) or inf")
         self.max_parameter_error = (1.5 * self.rel if max_parameter_error is None else
                                     real("max_parameter_error", max_parameter_error, lo=0.0,
                                          lo_open=True))
@@ -527,7 +544,7 @@ class ModeObserver:
                                   self.sigma, self.v_amb, self.v_c, self.T, self.s_prior,
                                   self.threshold, self.max_dispersion, self.max_parameter_error,
                                   self.regular_inv_kappa, self.skip_llr,
-                                  RK.GN_TOL],
+                                  RK.GN_TOL, self.relinearize_llr],
                                  dtype=float)
         if fit not in (None, "exact", "recursive"):
             raise InputError(f"fit must be 'exact', 'recursive' or None, got {fit!r}")
@@ -1165,7 +1182,9 @@ class ModeObserver:
                 "max_parameter_error": self.max_parameter_error, "merge_noise": self.merge_noise,
                 "regular_inv_kappa": self.regular_inv_kappa, "confirm_samples": self.confirm,
                 "refit_every": self.refit_every, "skip_llr": self.skip_llr,
-                "backend": self.backend}
+                "backend": self.backend, "fit": self.fit,
+                "relinearize_llr": (self.relinearize_llr if math.isfinite(self.relinearize_llr)
+                                    else "inf")}
 
 
 def _angle_mask(mechanism):

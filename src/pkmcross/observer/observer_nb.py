@@ -751,27 +751,55 @@ def _chain_cost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS, 
 
 
 @kernel
+def _rcost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS, DAE, EST, hh, L, T,
+           sigma, s_prior, steps, V, LIN, ACC, ORG, relin_tol, lazy, resume):
+    """:func:`recursive_nb.rfit` of hypothesis hh, a window the closed form cannot resolve
+    (nearly at rest: the impulses' columns nearly collinear) fitted the exact way (its cached
+    terms are not at δ = 0 here): (cost, n_nuisance, max |δ|, pending)."""
+    s = rec % R
+    cst, nn, dm, pend = RK.rfit(rec, R, LINK, AMB, Q, V, TAU, M0, H0, F0, MK, HK, FK, AS, AE,
+                                DAS, DAE, LIN, ACC, ORG, hh, L, T, sigma, s_prior, steps,
+                                relin_tol, EST[s, hh], lazy, resume)
+    if cst < 0.0:
+        cst, nn, dm = _chain_cost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE,
+                                  DAS, DAE, EST, hh, L, T, sigma, s_prior, steps,
+                                  np.bool_(False))
+        pend = False
+    return cst, nn, dm, pend
+
+
+@kernel
 def _pairwise(rec, R, NH, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS, DAE, EST,
               window,
               min_window, max_amb, T, sigma, s_prior, steps, llr, Lab, fit, dmax, recursive, V,
-              LIN, ACC, ORG, relin_tol):
+              LIN, ACC, ORG, relin_tol, lazy_llr):
+    """The LLR, window, fit and δ of every pair of the newest record's hypotheses (see
+    ``ModeObserver.pairwise_llr``). With recursive fits, each hypothesis is first fitted on
+    its chain's linearisation; the pair's better fit is then relinearised as
+    :func:`recursive_nb.rfit` does, and the worse one too unless it trails by an LLR of at
+    least ``lazy_llr`` with the better one final (``ModeObserver(relinearize_llr=)``; inf:
+    every fit relinearised where it needs it)."""
     s = rec % R
     H = NH[s]
     n = Q.shape[1]
     p = MK.shape[2]
     lens = np.empty(H, np.int64)
     _chain_lengths(rec, R, NH, LINK, AMB, window, max_amb, lens)
-    # cache of (hypothesis, L) → cost: at most H distinct L per hypothesis
+    # cache of (hypothesis, L) → cost: at most H distinct L per hypothesis; cP: the fit is
+    # pending (not relinearised yet); last: the L whose fit EST[s, a] holds
     cL = np.full((H, H), -1, np.int64)
     cC = np.zeros((H, H))
     cN = np.zeros((H, H), np.int64)
     cD = np.zeros((H, H))
+    cP = np.zeros((H, H), np.bool_)
+    last = np.full(H, -1, np.int64)
     for a in range(H):
         for b in range(H):
             llr[a, b] = 0.0
             Lab[a, b] = 0
             fit[a, b] = np.inf
             dmax[a, b] = np.inf
+    slot = np.empty(2, np.int64)
     for a in range(H):
         for b in range(a + 1, H):
             L = min(lens[a], lens[b])
@@ -779,9 +807,6 @@ def _pairwise(rec, R, NH, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS
             Lab[b, a] = L
             if L < min_window:
                 continue
-            costs = np.empty(2)
-            nns = np.empty(2, np.int64)
-            dms = np.empty(2)
             for w in range(2):
                 hh = a if w == 0 else b
                 found = -1
@@ -795,37 +820,54 @@ def _pairwise(rec, R, NH, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS
                             found = c
                             break
                     if recursive:
-                        cst, nn, dm = RK.rfit(rec, R, LINK, AMB, Q, V, TAU, M0, H0, F0, MK, HK,
-                                              FK, AS, AE, DAS, DAE, LIN, ACC, ORG, hh, L, T,
-                                              sigma, s_prior, steps, relin_tol,
-                                              EST[s, hh])
-                        if cst < 0.0:
-                            # a window the closed form cannot resolve (nearly at rest: the
-                            # impulses' columns nearly collinear) is fitted the exact way;
-                            # its cached terms are not at δ = 0 here
-                            cst, nn, dm = _chain_cost(rec, R, LINK, Q, TAU, M0, H0, F0, MK,
-                                                      HK, FK, AMB, AS, AE, DAS, DAE, EST, hh,
-                                                      L, T, sigma, s_prior, steps,
-                                                      np.bool_(False))
+                        cst, nn, dm, pend = _rcost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK,
+                                                   FK, AMB, AS, AE, DAS, DAE, EST, hh, L, T,
+                                                   sigma, s_prior, steps, V, LIN, ACC, ORG,
+                                                   relin_tol, True, False)
+                        last[hh] = L
                     else:
                         cst, nn, dm = _chain_cost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK, FK,
                                                   AMB, AS, AE, DAS, DAE, EST, hh, L, T, sigma,
                                                   s_prior, steps, np.bool_(True))
+                        pend = False
                     cL[hh, found] = L
                     cC[hh, found] = cst
                     cN[hh, found] = nn
                     cD[hh, found] = dm
-                costs[w] = cC[hh, found]
-                nns[w] = cN[hh, found]
-                dms[w] = cD[hh, found]
-            dof = max(1, n * (L + 1) - max(nns[0], nns[1]) - p)
-            phi = max(1.0, min(costs[0], costs[1]) / dof)
-            llr[a, b] = 0.5 * (costs[1] - costs[0]) / phi
+                    cP[hh, found] = pend
+                slot[w] = found
+            # the better fit final, then the worse one unless it trails by far (the
+            # better one cannot change sides then: it stays below the worse one)
+            lo = 0 if cC[a, slot[0]] <= cC[b, slot[1]] else 1
+            for w in (lo, 1 - lo):
+                hh = a if w == 0 else b
+                c = slot[w]
+                if not cP[hh, c]:
+                    continue
+                if w != lo and not cP[a if lo == 0 else b, slot[lo]]:
+                    ho = a if lo == 0 else b
+                    dof = max(1, n * (L + 1) - max(cN[a, slot[0]], cN[b, slot[1]]) - p)
+                    phi = max(1.0, cC[ho, slot[lo]] / dof)
+                    if 0.5 * (cC[hh, c] - cC[ho, slot[lo]]) / phi >= lazy_llr:
+                        continue
+                cst, nn, dm, pend = _rcost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK, FK,
+                                           AMB, AS, AE, DAS, DAE, EST, hh, L, T, sigma,
+                                           s_prior, steps, V, LIN, ACC, ORG, relin_tol,
+                                           False, last[hh] == L)
+                last[hh] = L
+                cC[hh, c] = cst
+                cN[hh, c] = nn
+                cD[hh, c] = dm
+                cP[hh, c] = False
+            ca, cb = cC[a, slot[0]], cC[b, slot[1]]
+            dof = max(1, n * (L + 1) - max(cN[a, slot[0]], cN[b, slot[1]]) - p)
+            phi = max(1.0, min(ca, cb) / dof)
+            llr[a, b] = 0.5 * (cb - ca) / phi
             llr[b, a] = -llr[a, b]
-            fit[a, b] = costs[0] / dof
-            fit[b, a] = costs[1] / dof
-            dmax[a, b] = dms[0]
-            dmax[b, a] = dms[1]
+            fit[a, b] = ca / dof
+            fit[b, a] = cb / dof
+            dmax[a, b] = cD[a, slot[0]]
+            dmax[b, a] = cD[b, slot[1]]
 
 
 def pairwise_llr(obs):
@@ -841,7 +883,7 @@ def pairwise_llr(obs):
               obs.window,
               obs.min_window, obs.max_amb, obs.T, obs.sigma, obs.s_prior, obs.steps, llr, Lab,
               fit, dmax, np.bool_(obs.fit == "recursive"), obs.V, obs.LIN, obs.ACC, obs.ORG,
-              obs._prm[PRM_RELTOL])
+              obs._prm[PRM_RELTOL], obs._prm[PRM_LAZY])
     return llr, Lab, fit, dmax
 
 
@@ -863,7 +905,7 @@ IST_SIZE = 9
 FST_LLR, FST_POST = range(2)
 #: … of its settings ``prm`` (floats) and ``iprm`` (integers)
 (PRM_MD, PRM_MA, PRM_MNOISE, PRM_SIGMA, PRM_VAMB, PRM_VC, PRM_T, PRM_SPRIOR, PRM_THR,
- PRM_MAXDISP, PRM_MAXPE, PRM_RIK, PRM_SKIP, PRM_RELTOL) = range(14)
+ PRM_MAXDISP, PRM_MAXPE, PRM_RIK, PRM_SKIP, PRM_RELTOL, PRM_LAZY) = range(15)
 (IPRM_MINWIN, IPRM_WINDOW, IPRM_MAXAMB, IPRM_STEPS, IPRM_CONFIRM, IPRM_REFIT, IPRM_LPJTS,
  IPRM_MID, IPRM_RECURSIVE) = range(9)
 #: what :func:`step` returns in ``out`` (floats): the case, then the decision's fields
@@ -1232,7 +1274,7 @@ def _decide(s, H, NH, LINK, LAB, CERT, CONF, AMB, Q, V, TAU, SPREAD, M0, H0, F0,
               DAS, DAE, EST, iprm[IPRM_WINDOW], iprm[IPRM_MINWIN], iprm[IPRM_MAXAMB],
               prm[PRM_T], prm[PRM_SIGMA], prm[PRM_SPRIOR], iprm[IPRM_STEPS], llr, Lab, fit, dmax,
               iprm[IPRM_RECURSIVE] != 0, V, LIN, ACC, ORG,
-              prm[PRM_RELTOL])
+              prm[PRM_RELTOL], prm[PRM_LAZY])
     worst = np.empty(H)
     for a in range(H):
         w = np.inf

@@ -76,12 +76,6 @@ def _offsets(n, p):
 
 
 @kernel
-def _inv(M, out):
-    n = M.shape[0]
-    _inv_into(M, out, np.empty((n, n)), np.empty(n, np.int64))
-
-
-@kernel
 def _inv_into(M, out, LU, piv):
     """out = M⁻¹ (LU, piv: scratch)."""
     n = M.shape[0]
@@ -318,6 +312,8 @@ def _solve(rec, L, sl, hy, c, AMB, M0, ACC, ORG, sigma, s_prior, est):
     rs = np.empty(max(K, 1), np.int64)
     rh = np.empty(max(K, 1), np.int64)
     Minv0 = np.empty((n, n))
+    LU0 = np.empty((n, n))
+    piv0 = np.empty(n, np.int64)
     kk = 0
     for l in range(L):
         got = False
@@ -325,7 +321,7 @@ def _solve(rec, L, sl, hy, c, AMB, M0, ACC, ORG, sigma, s_prior, est):
             if not AMB[sl[l + 1], cj]:
                 continue
             if not got:
-                _inv(M0[sl[l], hy[l]], Minv0)
+                _inv_into(M0[sl[l], hy[l]], Minv0, LU0, piv0)
                 got = True
             nrm = 0.0
             for j in range(n):
@@ -507,18 +503,31 @@ def relinearize(sl, hy, L, delta, M0, H0, F0, MK, HK, FK, TAU, AMB, AS, AE, DAS,
 
 
 @kernel
+def _worst(L, sl, hy, LIN, est):
+    """The window's largest distance (any component) from ``est`` to a linearisation point."""
+    p = est.shape[0]
+    worst = 0.0
+    for l in range(1, L + 1):
+        for k in range(p):
+            worst = max(worst, abs(est[k] - LIN[sl[l], hy[l], k]))
+    return worst
+
+
+@kernel
 def rfit(rec, R, LINK, AMB, Q, V, TAU, M0, H0, F0, MK, HK, FK, AS, AE, DAS, DAE, LIN, ACC, ORG,
-         a, L, T, sigma, s_prior, steps, relin_tol, est):
+         a, L, T, sigma, s_prior, steps, relin_tol, est, lazy=False, resume=False):
     """The fit of hypothesis a of record ``rec`` over its last L intervals in closed form
-    (see the module docstring): (cost, n_nuisance, max |δ|), the fitted δ into ``est``; a
-    negative cost where the closed form cannot resolve the residual (``RESOLVE_TOL``).
-    When an interval of the window is linearised more than ``relin_tol`` (``GN_TOL``) from the
-    fitted δ, the whole window is relinearised there and the fit made again, at most
-    ``steps`` fits in all — whatever the hypothesis' cost: a wrong branch's fit is the other
-    side of every comparison. (Exempting the fits that do not explain the data would save
-    relinearisations; it was tried only before the residual's resolution was checked
-    (``RESOLVE_TOL``), when the two observer studies lost verdicts for another reason, and
-    is not measured on its own.)"""
+    (see the module docstring): (cost, n_nuisance, max |δ|, pending), the fitted δ into
+    ``est``; a negative cost where the closed form cannot resolve the residual
+    (``RESOLVE_TOL``). When an interval of the window is linearised more than ``relin_tol``
+    (``GN_TOL``) from the fitted δ, the whole window is relinearised there and the fit made
+    again, at most ``steps`` fits in all.
+
+    With ``lazy`` the first fit is returned as it is, ``pending`` True when it would have
+    been relinearised; ``resume`` then carries such a fit on (relinearised at ``est``, which
+    must still hold its δ) as if it had not stopped: the caller decides whether a fit that
+    does not explain the data as well as another by far is worth its relinearisation
+    (``observer_nb._pairwise``)."""
     sl = np.empty(L + 2, np.int64)
     hy = np.empty(L + 2, np.int64)
     chain_slots(rec, R, LINK, a, L, sl, hy)
@@ -527,18 +536,19 @@ def rfit(rec, R, LINK, AMB, Q, V, TAU, M0, H0, F0, MK, HK, FK, AS, AE, DAS, DAE,
     if c < 0:       # cannot happen for L ≤ the window; a cost nobody decides on
         for k in range(p):
             est[k] = 0.0
-        return np.inf, 0, np.inf
+        return np.inf, 0, np.inf, False
     cost, nn, dmax = 0.0, 0, 0.0
-    for it in range(steps):
+    if not resume:
         cost, nn, dmax = _solve(rec, L, sl, hy, c, AMB, M0, ACC, ORG, sigma, s_prior, est)
-        if cost < 0.0 or it == steps - 1:     # (not resolved: the caller fits it exactly)
-            break
-        worst = 0.0                 # the window's largest distance to a linearisation point
-        for l in range(1, L + 1):
-            for k in range(p):
-                worst = max(worst, abs(est[k] - LIN[sl[l], hy[l], k]))
-        if worst <= relin_tol:
-            break
+        # (not resolved: the caller fits it exactly)
+        if cost < 0.0 or steps <= 1 or _worst(L, sl, hy, LIN, est) <= relin_tol:
+            return cost, nn, dmax, False
+        if lazy:
+            return cost, nn, dmax, True
+    for it in range(1, steps):
         relinearize(sl, hy, L, est, M0, H0, F0, MK, HK, FK, TAU, AMB, AS, AE, DAS, DAE, LIN)
         reaccumulate(sl, hy, L, rec, Q, V, AS, AE, DAS, DAE, LIN, ACC, ORG, T)
-    return cost, nn, dmax
+        cost, nn, dmax = _solve(rec, L, sl, hy, c, AMB, M0, ACC, ORG, sigma, s_prior, est)
+        if cost < 0.0 or it == steps - 1 or _worst(L, sl, hy, LIN, est) <= relin_tol:
+            break
+    return cost, nn, dmax, False
