@@ -5,6 +5,13 @@ and optionally the numpy path, on the same recorded stream, measured in the same
 
 Run: python benchmarks/bench_observer.py [--repeat N] [--json FILE] [--fits exact,recursive]
      [--numpy]
+     python benchmarks/bench_observer.py --against CHECKOUT [CHECKOUT ...] [--rounds N]
+
+``--against``: the study's own observer of each checkout (its ``src`` on PYTHONPATH, its
+defaults: ``make_observer`` with rel 0.1, threshold 10) and of this one, timed the same way
+on the same streams (recorded once by this checkout and saved), one fresh process each, the
+versions taking turns for ``--rounds`` rounds; prints each version's medians over the rounds
+and the ratios of the means to this one.
 
 Every sample of the stream is timed on its own (``time.thread_time``: CPU time of this
 thread, so that the other processes of a shared machine weigh less than in wall time); per
@@ -25,8 +32,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
@@ -71,13 +82,82 @@ def summary(times):
             "crossing_mean": float(us[CROSSING].mean())}
 
 
+def time_saved_streams(npz, out_json, repeat=3):
+    """(``--against``'s worker: runs under any checkout's src) the study's own observer of
+    the checkout on PYTHONPATH with its defaults, timed on the streams saved in ``npz``."""
+    saved = np.load(npz)
+    res = {}
+    for case in CASES:
+        t, qm, vm, tp = (saved[f"{case}/{k}"] for k in ("t", "qm", "vm", "tp"))
+        cfg = ExperimentConfig(case=case)
+        model, ref = case_model_and_reference(cfg)
+        obs = make_observer(model, ref, cfg, settings=dict(rel=0.1, threshold=10.0))
+        per_sample(obs, t, qm, vm, tp, 500)            # compile / load the kernels
+        passes = [summary(per_sample(obs, t, qm, vm, tp)) for _ in range(repeat)]
+        res[case] = {k: statistics.median(p[k] for p in passes) for k in passes[0]}
+    with open(out_json, "w") as f:
+        json.dump(res, f)
+
+
+def against(checkouts, rounds, repeat):
+    """Each checkout and this one on the same saved streams, taking turns (see the module
+    docstring)."""
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    versions = [("this", os.path.join(here, "src"))] + [
+        (c, os.path.join(os.path.abspath(c), "src")) for c in checkouts]
+    for name, src in versions[1:]:
+        if not os.path.isdir(os.path.join(src, "pkmcross")):
+            raise SystemExit(f"--against {name}: no src/pkmcross there")
+    with tempfile.TemporaryDirectory() as tmp:
+        npz = os.path.join(tmp, "streams.npz")
+        arrays = {}
+        for case in CASES:
+            _, _, _, t, qm, vm, tp = stream(case)
+            arrays.update({f"{case}/t": t, f"{case}/qm": qm, f"{case}/vm": vm,
+                           f"{case}/tp": tp})
+        np.savez(npz, **arrays)
+        runs = {name: [] for name, _ in versions}
+        for r in range(rounds):
+            for name, src in versions:
+                out = os.path.join(tmp, f"{r}-{len(runs[name])}-{abs(hash(name))}.json")
+                env = dict(os.environ, PYTHONPATH=src)
+                subprocess.run([sys.executable, os.path.abspath(__file__), "--_worker", npz,
+                                out, "--repeat", str(repeat)], env=env, check=True)
+                with open(out) as f:
+                    runs[name].append(json.load(f))
+    table = {}
+    for case in CASES:
+        table[case] = {}
+        for name, _ in versions:
+            med = {k: statistics.median(run[case][k] for run in runs[name])
+                   for k in ("mean", "median", "p99")}
+            table[case][name] = med
+            print(f"{case} {name}: µs/sample mean {med['mean']:.0f}, median "
+                  f"{med['median']:.0f}, p99 {med['p99']:.0f} (medians of {rounds} rounds)")
+        for name, _ in versions[1:]:
+            print(f"{case} {name} / this (means): "
+                  f"×{table[case][name]['mean'] / table[case]['this']['mean']:.2f}")
+    return table
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--against", nargs="+", default=None, metavar="CHECKOUT")
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--_worker", nargs=2, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--fits", default="exact,recursive")
     ap.add_argument("--numpy", action="store_true", help="also time the numpy path (slow)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
+    if args._worker:
+        return time_saved_streams(*args._worker, repeat=args.repeat)
+    if args.against:
+        table = against(args.against, args.rounds, args.repeat)
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(table, f, indent=2)
+        return table
     out = {"machine": platform.processor() or platform.machine(), "python":
            platform.python_version(), "repeat": args.repeat, "clock": "thread_time",
            "cases": {}}

@@ -19,10 +19,13 @@ polynomial in the sample index in closed form (the affine and impulse columns). 
 O((2n + K + p)³) for K friction impulses, whatever L.
 
 The linearisation is kept exact to the tolerance of the Gauss–Newton path (``GN_TOL``): after
-a fit, every interval of its window whose δ̄ is more than ``GN_TOL`` from the fitted δ (in any
-component) is relinearised there and the running sums after it rebuilt, and the fit is made
-again (at most ``steps`` fits, like the Gauss–Newton steps): a model error of order
+a fit, when an interval of its window has its δ̄ more than ``GN_TOL`` from the fitted δ (in any
+component), the whole window is relinearised there and its running sums rebuilt, and the fit
+is made again (at most ``steps`` fits, like the Gauss–Newton steps): a model error of order
 ``GN_TOL``², where the Gauss–Newton path stops after a step of at most ``GN_TOL``.
+The observer's pairwise statistic (``observer_nb._pairwise``) leaves a pair's worse fit at its
+first linearisation when it already trails the better, relinearised one by far
+(``ModeObserver(relinearize_llr=)``): ``rfit``'s ``lazy`` and ``resume``.
 
 Numerical care: the sums of each chain run from an origin at most two windows back (two
 accumulators, restarted a window apart, so one always starts at or before any window), the
