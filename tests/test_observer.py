@@ -417,6 +417,39 @@ def test_compiled_record_step_is_the_python_bookkeeping(kernels, case, window_s,
     assert any(d.held for d in out[True]) or kind == "lpjts"
 
 
+def test_a_refused_reading_leaves_the_compiled_observer_as_it_was(kernels):
+    """The compiled observer's one-kernel update (observer_nb.feed) refuses a reading that is
+    not finite, of another length or too soon after the last, by name and before it changes
+    anything: a stream with refused readings slipped in decides exactly as the same stream
+    without them; readings given as lists or strided views are taken as the arrays."""
+    model, names, kind, t, qm, vm, tp = _recorded_stream("paper-table2", 0, 0.3)
+    make = lambda: ModeObserver(model, 1000.0, kind=kind, sensor=TRIAL_SENSOR,  # noqa: E731
+                                parameters=names, backend="compiled", window_s=0.1,
+                                dgm_every=10)
+    clean, dirty = make(), make()
+    assert clean._fast
+    wide = np.repeat(qm, 2, axis=1)                   # qm[k] as a strided view: wide[k, ::2]
+    refused = decided = 0
+    for k in range(len(t)):
+        a = clean.update(t[k], qm[k], vm[k], tp[k])
+        decided += a.decided
+        if k % 37 == 5:
+            bad_q = qm[k].copy()
+            bad_q[1] = np.nan
+            for args, match in (((t[k], bad_q, vm[k], tp[k]), r"qa must be a finite \(2,\)"),
+                                ((t[k], qm[k], vm[k], [0.0, np.inf]), "tau must be a finite"),
+                                ((t[k], qm[k], [0.0], tp[k]), r"qa_dot must be a finite \(2,\)"),
+                                ((float("nan"), qm[k], vm[k], tp[k]), "t must be a finite"),
+                                ((t[k] + 0.4e-3, qm[k], vm[k], tp[k]), "1/rate_hz")):
+                with pytest.raises(ValueError, match=match):
+                    dirty.update(*args)
+                refused += 1
+        b = dirty.update(t[k], list(qm[k]) if k % 2 else wide[k, ::2], vm[k], tp[k])
+        for f, va in a.__dict__.items():
+            np.testing.assert_array_equal(va, b.__dict__[f], err_msg=f"{f} at t={a.t}")
+    assert refused >= 40 and decided > 0
+
+
 def test_the_dyads_elbow_branches_are_continued_between_full_dgm_solves(kernels):
     """The dyad's two elbow modes share the five-bar's pose, so a near-merge test on the pose
     alone solved the full DGM at every sample (dgm_every=10 had no effect there): with the

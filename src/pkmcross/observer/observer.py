@@ -71,6 +71,7 @@ estimator that follows the observer's branch.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -544,7 +545,7 @@ class ModeObserver:
                                   self.sigma, self.v_amb, self.v_c, self.T, self.s_prior,
                                   self.threshold, self.max_dispersion, self.max_parameter_error,
                                   self.regular_inv_kappa, self.skip_llr,
-                                  RK.GN_TOL, self.relinearize_llr],
+                                  RK.GN_TOL, self.relinearize_llr, self.rate_hz],
                                  dtype=float)
         if fit not in (None, "exact", "recursive"):
             raise InputError(f"fit must be 'exact', 'recursive' or None, got {fit!r}")
@@ -559,7 +560,8 @@ class ModeObserver:
         if self.backend == "compiled":
             self._iprm = np.array([self.min_window, self.window, self.max_amb, self.steps,
                                    self.confirm, self.refit_every, int(kind == "lpjts"),
-                                   self._mid, int(self.fit == "recursive")], dtype=np.int64)
+                                   self._mid, int(self.fit == "recursive"), self.D,
+                                   self.dgm_every], dtype=np.int64)
         self.reset()
 
     @property
@@ -611,8 +613,11 @@ class ModeObserver:
         if self.backend == "compiled":
             self._ist = np.zeros(OK.IST_SIZE, np.int64)
             self._ist[OK.IST_REC] = -1
-            self._fst = np.zeros(2)
-            self._out = np.zeros(8)
+            self._fst = np.zeros(OK.FST_SIZE)
+            self._out = np.zeros(OK.OUT_SIZE)
+            # the readings the velocities need, for OK.feed: (joints, torques) of the last
+            # 2D + 3 samples (what the lists of the other path keep)
+            self._hist = np.zeros((2, 2 * self.D + 3, n))
         self.last = None
 
     # ---- hypotheses at one sample ---------------------------------------------------------
@@ -740,6 +745,8 @@ class ModeObserver:
         tau (n,) : the torque applied over the last sample period (t − 1/rate, t] — what
         moved the robot to this reading (zeros at the first sample).
         """
+        if self.backend == "compiled" and self._fast:
+            return self._feed(t, qa, qa_dot, tau)
         n = self.model.n_dof
         t = real("t", t)
         qa = _vec("qa", qa, n)
@@ -770,41 +777,70 @@ class ModeObserver:
         self.last = dec
         return dec
 
-    def _step_compiled(self, i, t):
-        """_add_record and _decide in one kernel (:func:`observer_nb.step`): the same rules."""
-        D, T = self.D, self.T
-        ql, v, r, s, hyps = self._next_record(i)
-        if isinstance(hyps, int):            # continued into X[s], QD[s] by the kernel
-            H0 = hyps
-        else:
+    def _feed(self, t, qa, qa_dot, tau):
+        """:meth:`update` in one kernel (:func:`observer_nb.feed`: the checks, the stream, the
+        velocity, the DGM continued, the record and its decision), the full DGM in Python
+        where it cannot be continued. Readings that are not contiguous float arrays of the
+        right length are converted (and checked) first; a refused reading changes nothing."""
+        n = self.model.n_dof
+        if not (type(t) is float and _is_vec(qa, n) and _is_vec(qa_dot, n)
+                and _is_vec(tau, n)):
+            t = real("t", t)
+            qa = np.ascontiguousarray(_vec("qa", qa, n))
+            qa_dot = np.ascontiguousarray(_vec("qa_dot", qa_dot, n))
+            tau = np.ascontiguousarray(_vec("tau", tau, n))
+        out, ist = self._out, self._ist
+        code = OK.feed(t, qa, qa_dot, tau, self._hist, self._P, self._W, self._xang, self._fb,
+                       self._ib, self._bb, self._dims, self._prm, self._iprm, ist, self._fst,
+                       out)
+        if code == OK.FEED_BAD:
+            real("t", t)
+            for name, v in (("qa", qa), ("qa_dot", qa_dot), ("tau", tau)):
+                _vec(name, v, n)
+            raise InputError("t, qa, qa_dot and tau must be finite")   # (not reached)
+        if code == OK.FEED_SPACING:
+            raise InputError(f"samples must be 1/rate_hz = {self.T:g} s apart; got t={t!r} "
+                            f"after t={float(self._fst[OK.FST_T])!r}")
+        self._k = int(ist[OK.IST_K]) - 1
+        if code == OK.FEED_WAIT:
+            dec = self._undecided(t, t - self.D * self.T, 0)
+            self.last = dec
+            return dec
+        self._rec = r = int(ist[OK.IST_REC])
+        s = r % self._R
+        if code == OK.FEED_DGM:
+            hyps = self.hypotheses(self.Q[s].copy())
             for j, (x, qd) in enumerate(hyps):
                 self.X[s, j], self.QD[s, j] = x, qd
-            H0 = len(hyps)
-        self.Q[s], self.V[s] = ql, v
-        self.TAU[s] = self._tau[self._local(i)]
+            out[OK.OUT_H] = OK.step_packed(r, len(hyps), self._P, self._W, self._xang,
+                                           self._fb, self._ib, self._bb, self._dims,
+                                           self._prm, self._iprm, ist, self._fst, out)
+        self._quiet = int(ist[OK.IST_QUIET])
+        dec = self._decision(t, s, int(out[OK.OUT_H]))
+        self.last = dec
+        return dec
+
+    def _decision(self, t, s, H):
+        """The ModeDecision of record slot s from the kernel's ``out``."""
         out = self._out
-        H = OK.step_packed(r, H0, self._P, self._W, self._xang, self._fb, self._ib, self._bb,
-                           self._dims, self._prm, self._iprm, self._ist, self._fst, out)
-        self._quiet = int(self._ist[OK.IST_QUIET])
-        te = t - D * T
+        te = t - self.D * self.T
         case = int(out[OK.OUT_CASE])
         if case == OK.CASE_DECIDE:
             best = int(out[OK.OUT_BEST])
             decided = bool(out[OK.OUT_DECIDED])
             lab = int(self.LAB[s, best])
-            return ModeDecision(t=t, t_evaluated=te, decided=decided, mode=lab if decided else 0,
-                                x=self.X[s, best].copy(), qd=self.QD[s, best].copy(),
-                                llr=float(out[OK.OUT_LLR]), posterior=float(out[OK.OUT_POST]),
-                                n_hypotheses=H, window=int(out[OK.OUT_WINDOW]), best_label=lab,
-                                held=bool(out[OK.OUT_HELD]), inv_kappa=float(out[OK.OUT_IK]))
-        nd = self.model.n_d
+            return _decision(t, te, decided, lab if decided else 0, self.X[s, best].copy(),
+                             self.QD[s, best].copy(), float(out[OK.OUT_LLR]),
+                             float(out[OK.OUT_POST]), H, int(out[OK.OUT_WINDOW]), lab,
+                             bool(out[OK.OUT_HELD]), float(out[OK.OUT_IK]))
         if case == OK.CASE_ONE:
             x, qd, lab = self.X[s, 0].copy(), self.QD[s, 0].copy(), int(self.LAB[s, 0])
         else:
-            x, qd, lab = np.full(self.model.n_dof, np.nan), np.full(nd, np.nan), 0
-        return ModeDecision(t=t, t_evaluated=te, decided=False, mode=0, x=x, qd=qd, llr=0.0,
-                            posterior=float(out[OK.OUT_POST]), n_hypotheses=H, window=0,
-                            best_label=lab, inv_kappa=float(out[OK.OUT_IK]))
+            x = np.full(self.model.n_dof, np.nan)
+            qd = np.full(self.model.n_d, np.nan)
+            lab = 0
+        return _decision(t, te, False, 0, x, qd, 0.0, float(out[OK.OUT_POST]), H, 0, lab,
+                         False, float(out[OK.OUT_IK]))
 
     def _local(self, i):
         """The stored stream entry of absolute sample i."""
@@ -825,13 +861,7 @@ class ModeObserver:
         if self.dgm_every > 1 and prev >= 0 and r % self.dgm_every and not self._quiet:
             ps = prev % self._R
             Hp = int(self.NH[ps])
-            if Hp >= 2 and self.backend == "compiled" and self._fast:
-                # continued in one kernel, into the record's rows (the count for the caller)
-                if OK.continue_branches(self._mid, self._P[0], ql, self.X[ps], self.QD[ps], Hp,
-                                        self._W, self._xang, self.merge_distance,
-                                        self.merge_angle, self.X[s], self.QD[s]):
-                    hyps = Hp
-            elif Hp >= 2:
+            if Hp >= 2:
                 hyps = self.hypotheses(ql, [(self.X[ps, j].copy(), self.QD[ps, j].copy())
                                             for j in range(Hp)])
         if hyps is None:
@@ -1217,6 +1247,24 @@ def _param_value(mechanism, name):
     if sa is not None:
         return float(np.max(np.abs(sa[1] - sb[1])))
     return 1.0 if a != mechanism else 0.0
+
+
+def _is_vec(v, n):
+    """v is already what the kernels take: a contiguous (n,) float64 array."""
+    return (type(v) is np.ndarray and v.dtype == np.float64 and v.shape == (n,)
+            and v.flags.c_contiguous)
+
+
+_FIELDS = tuple(f.name for f in dataclasses.fields(ModeDecision))
+
+
+def _decision(*values):
+    """A ModeDecision of its fields in order, the instance the dataclass' own __init__ makes
+    (which, the class being frozen, sets each field through object.__setattr__: 2.8 µs
+    against 1.0 µs here, per sample); the class has no __post_init__ to run."""
+    d = object.__new__(ModeDecision)
+    d.__dict__.update(zip(_FIELDS, values))
+    return d
 
 
 def _vec(name, v, n):

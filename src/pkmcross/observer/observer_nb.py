@@ -31,7 +31,7 @@ from pkmcross.observer import recursive_nb as RK
 GN_TOL = 1e-2
 
 __all__ = ["hypothesis_terms", "record_terms", "record_intervals", "fit_window", "pairwise_llr",
-           "chain_fit", "step", "step_packed", "state_shapes", "continue_branches"]
+           "chain_fit", "step", "step_packed", "feed", "state_shapes", "continue_branches"]
 
 
 @kernel
@@ -899,17 +899,27 @@ def chain_fit(obs, a, L):
 # ---- the per-sample bookkeeping (continuity, merges, the decision) -------------------------------
 
 #: layout of the compiled observer's integer state ``ist`` (see :func:`step`)
-IST_REC, IST_QUIET, IST_LAST, IST_LBEST, IST_LN, IST_LH, IST_LDEC, IST_LWIN, IST_LHELD = range(9)
-IST_SIZE = 9
-#: … of its float state ``fst``: the last full evaluation's LLR and posterior
-FST_LLR, FST_POST = range(2)
+(IST_REC, IST_QUIET, IST_LAST, IST_LBEST, IST_LN, IST_LH, IST_LDEC, IST_LWIN, IST_LHELD,
+ IST_K) = range(10)
+IST_SIZE = 10
+#: … of its float state ``fst``: the last full evaluation's LLR and posterior, the time of the
+#: last sample fed (:func:`feed`)
+FST_LLR, FST_POST, FST_T = range(3)
+FST_SIZE = 3
 #: … of its settings ``prm`` (floats) and ``iprm`` (integers)
 (PRM_MD, PRM_MA, PRM_MNOISE, PRM_SIGMA, PRM_VAMB, PRM_VC, PRM_T, PRM_SPRIOR, PRM_THR,
- PRM_MAXDISP, PRM_MAXPE, PRM_RIK, PRM_SKIP, PRM_RELTOL, PRM_LAZY) = range(15)
+ PRM_MAXDISP, PRM_MAXPE, PRM_RIK, PRM_SKIP, PRM_RELTOL, PRM_LAZY, PRM_RATE) = range(16)
 (IPRM_MINWIN, IPRM_WINDOW, IPRM_MAXAMB, IPRM_STEPS, IPRM_CONFIRM, IPRM_REFIT, IPRM_LPJTS,
- IPRM_MID, IPRM_RECURSIVE) = range(9)
-#: what :func:`step` returns in ``out`` (floats): the case, then the decision's fields
-(OUT_CASE, OUT_BEST, OUT_DECIDED, OUT_HELD, OUT_LLR, OUT_POST, OUT_WINDOW, OUT_IK) = range(8)
+ IPRM_MID, IPRM_RECURSIVE, IPRM_D, IPRM_DGMEVERY) = range(11)
+#: what :func:`step` returns in ``out`` (floats): the case, then the decision's fields, then
+#: the kept number of hypotheses (:func:`feed`)
+(OUT_CASE, OUT_BEST, OUT_DECIDED, OUT_HELD, OUT_LLR, OUT_POST, OUT_WINDOW, OUT_IK,
+ OUT_H) = range(9)
+OUT_SIZE = 9
+#: what :func:`feed` returns: a reading that is not finite, one not 1/rate after the last,
+#: too few samples for a velocity yet, a record made and decided, a record whose
+#: hypotheses the caller must solve for (the full DGM) before :func:`step_packed`
+FEED_BAD, FEED_SPACING, FEED_WAIT, FEED_DONE, FEED_DGM = -2, -1, 0, 1, 2
 #: cases: no hypothesis / quiet (undecided, no branch), one hypothesis, a decision
 CASE_NONE, CASE_ONE, CASE_QUIET, CASE_DECIDE = range(4)
 
@@ -1175,6 +1185,69 @@ def step_packed(r, H, P, W, xang, fb, ib, bb, dims, prm, iprm, ist, fst, out):
     return step(r, H, P, W, xang, NH, LINK, LAB, CERT, CONF, AMB, Q, V, TAU, X, QD, SPREAD, M0,
                 H0, F0, MK, HK, FK, AS, AE, DAS, DAE, EST, LIN, ACC, ORG, ok, prm, iprm, ist,
                 fst, out)
+
+
+@kernel
+def feed(t, qa, qa_dot, tau, hist, P, W, xang, fb, ib, bb, dims, prm, iprm, ist, fst, out):
+    """One sample into the compiled observer, the whole of ``ModeObserver.update`` when the
+    DGM can be continued (the same arithmetic, in the same order): the readings checked
+    (nothing is changed when they are refused), stored in the ring ``hist`` ((2, B, n): the
+    joints and the torques of the last B ≥ 2D + 1 samples), the record of the sample D back
+    made — its joints, their central-difference rate over ±D samples, the torque over the
+    interval ending there — and its hypotheses continued from the previous record's
+    (:func:`continue_branches`, every record but each ``dgm_every``-th, unless the count is
+    quiet or fewer than two branches were there), then :func:`step_packed`. Returns a
+    ``FEED_*`` code; with ``FEED_DGM`` the record's slot holds its readings and the caller
+    stores the hypotheses the full DGM gives there and calls :func:`step_packed`."""
+    n = qa.shape[0]
+    if not math.isfinite(t):
+        return FEED_BAD
+    for j in range(n):
+        if not (math.isfinite(qa[j]) and math.isfinite(qa_dot[j]) and math.isfinite(tau[j])):
+            return FEED_BAD
+    k = ist[IST_K]
+    if k > 0 and abs((t - fst[FST_T]) * prm[PRM_RATE] - 1.0) > 1e-6:
+        return FEED_SPACING
+    B = hist.shape[1]
+    for j in range(n):
+        hist[0, k % B, j] = qa[j]
+        hist[1, k % B, j] = tau[j]
+    fst[FST_T] = t
+    ist[IST_K] = k + 1
+    D = iprm[IPRM_D]
+    i = k - D
+    if i < 0:
+        return FEED_WAIT
+    R, Hm, nd = dims[0], dims[1], dims[3]
+    lo = max(0, i - D)
+    hi = i + D
+    prev = ist[IST_REC]
+    r = prev + 1
+    s = r % R
+    o_v = R * n
+    o_tau = 2 * R * n
+    o_x = 3 * R * n
+    o_qd = o_x + R * Hm * n
+    dt = (hi - lo) * prm[PRM_T]
+    for j in range(n):
+        fb[s * n + j] = hist[0, i % B, j]
+        fb[o_v + s * n + j] = (hist[0, hi % B, j] - hist[0, lo % B, j]) / dt
+        fb[o_tau + s * n + j] = hist[1, i % B, j]
+    dgm_every = iprm[IPRM_DGMEVERY]
+    if dgm_every > 1 and prev >= 0 and r % dgm_every != 0 and ist[IST_QUIET] == 0:
+        ps = prev % R
+        Hp = ib[ps]                                 # NH[ps]
+        if Hp >= 2:
+            X = fb[o_x:o_qd].reshape((R, Hm, n))
+            QD = fb[o_qd:o_qd + R * Hm * nd].reshape((R, Hm, nd))
+            Q = fb[0:R * n].reshape((R, n))
+            if continue_branches(iprm[IPRM_MID], P[0], Q[s], X[ps], QD[ps], Hp, W, xang,
+                                 prm[PRM_MD], prm[PRM_MA], X[s], QD[s]):
+                out[OUT_H] = step_packed(r, Hp, P, W, xang, fb, ib, bb, dims, prm, iprm, ist,
+                                         fst, out)
+                return FEED_DONE
+    ist[IST_REC] = r                 # (step sets it too) the record the caller completes
+    return FEED_DGM
 
 
 @kernel
