@@ -450,6 +450,26 @@ def test_a_refused_reading_leaves_the_compiled_observer_as_it_was(kernels):
     assert refused >= 40 and decided > 0
 
 
+def test_readings_taken_from_arrays_go_straight_to_the_compiled_update(kernels, monkeypatch):
+    """A stream's own elements — t[k] a numpy float64, qm[k] a row — are what the kernel takes:
+    the compiled update passes them on unconverted (its kernel checks them), instead of
+    checking and converting each in Python first (~2 µs of a ~60 µs sample)."""
+    import pkmcross.observer.observer as O
+    model, names, kind, t, qm, vm, tp = _recorded_stream("paper-table2", 0, 0.05)
+    obs = ModeObserver(model, 1000.0, kind=kind, sensor=TRIAL_SENSOR, parameters=names,
+                       backend="compiled", window_s=0.1, dgm_every=10)
+    assert obs._fast and type(t[0]) is np.float64
+
+    def refuse(name, *args, **kwargs):
+        raise AssertionError(f"{name} was checked in Python")
+
+    monkeypatch.setattr(O, "_vec", refuse)
+    monkeypatch.setattr(O, "real", refuse)
+    for k in range(len(t)):
+        obs.update(float(t[k]) if k % 2 else t[k], qm[k], vm[k], tp[k])   # python floats too
+    assert obs.last.n_hypotheses == 2
+
+
 def test_the_dyads_elbow_branches_are_continued_between_full_dgm_solves(kernels):
     """The dyad's two elbow modes share the five-bar's pose, so a near-merge test on the pose
     alone solved the full DGM at every sample (dgm_every=10 had no effect there): with the

@@ -783,8 +783,8 @@ class ModeObserver:
         where it cannot be continued. Readings that are not contiguous float arrays of the
         right length are converted (and checked) first; a refused reading changes nothing."""
         n = self.model.n_dof
-        if not (type(t) is float and _is_vec(qa, n) and _is_vec(qa_dot, n)
-                and _is_vec(tau, n)):
+        if not ((type(t) is float or type(t) is np.float64) and _is_vec(qa, n)
+                and _is_vec(qa_dot, n) and _is_vec(tau, n)):
             t = real("t", t)
             qa = np.ascontiguousarray(_vec("qa", qa, n))
             qa_dot = np.ascontiguousarray(_vec("qa_dot", qa_dot, n))
