@@ -618,6 +618,10 @@ class ModeObserver:
             # the readings the velocities need, for OK.feed: (joints, torques) of the last
             # 2D + 3 samples (what the lists of the other path keep)
             self._hist = np.zeros((2, 2 * self.D + 3, n))
+            # what observer_nb.feed (after the history) and step_packed take, in order
+            self._kernel_args = (self._P, self._W, self._xang, self._fb, self._ib, self._bb,
+                                 self._dims, self._prm, self._iprm, self._ist, self._fst,
+                                 self._out)
         self.last = None
 
     # ---- hypotheses at one sample ---------------------------------------------------------
@@ -783,16 +787,15 @@ class ModeObserver:
         where it cannot be continued. Readings that are not contiguous float arrays of the
         right length are converted (and checked) first; a refused reading changes nothing."""
         n = self.model.n_dof
-        if not ((type(t) is float or type(t) is np.float64) and _is_vec(qa, n)
-                and _is_vec(qa_dot, n) and _is_vec(tau, n)):
+        if (type(t) is float or type(t) is np.float64) and _is_vec(qa, n) \
+                and _is_vec(qa_dot, n) and _is_vec(tau, n):
+            t = float(t)
+        else:
             t = real("t", t)
             qa = np.ascontiguousarray(_vec("qa", qa, n))
             qa_dot = np.ascontiguousarray(_vec("qa_dot", qa_dot, n))
             tau = np.ascontiguousarray(_vec("tau", tau, n))
-        out, ist = self._out, self._ist
-        code = OK.feed(t, qa, qa_dot, tau, self._hist, self._P, self._W, self._xang, self._fb,
-                       self._ib, self._bb, self._dims, self._prm, self._iprm, ist, self._fst,
-                       out)
+        code = OK.feed(t, qa, qa_dot, tau, self._hist, *self._kernel_args)
         if code == OK.FEED_BAD:
             real("t", t)
             for name, v in (("qa", qa), ("qa_dot", qa_dot), ("tau", tau)):
@@ -801,46 +804,46 @@ class ModeObserver:
         if code == OK.FEED_SPACING:
             raise InputError(f"samples must be 1/rate_hz = {self.T:g} s apart; got t={t!r} "
                             f"after t={float(self._fst[OK.FST_T])!r}")
-        self._k = int(ist[OK.IST_K]) - 1
+        ist = self._ist.tolist()
+        self._k = ist[OK.IST_K] - 1
         if code == OK.FEED_WAIT:
             dec = self._undecided(t, t - self.D * self.T, 0)
             self.last = dec
             return dec
-        self._rec = r = int(ist[OK.IST_REC])
+        self._rec = r = ist[OK.IST_REC]
         s = r % self._R
         if code == OK.FEED_DGM:
             hyps = self.hypotheses(self.Q[s].copy())
             for j, (x, qd) in enumerate(hyps):
                 self.X[s, j], self.QD[s, j] = x, qd
-            out[OK.OUT_H] = OK.step_packed(r, len(hyps), self._P, self._W, self._xang,
-                                           self._fb, self._ib, self._bb, self._dims,
-                                           self._prm, self._iprm, ist, self._fst, out)
-        self._quiet = int(ist[OK.IST_QUIET])
-        dec = self._decision(t, s, int(out[OK.OUT_H]))
+            self._out[OK.OUT_H] = OK.step_packed(r, len(hyps), *self._kernel_args)
+            ist = self._ist.tolist()
+        self._quiet = ist[OK.IST_QUIET]
+        dec = self._decision(t, s)
         self.last = dec
         return dec
 
-    def _decision(self, t, s, H):
+    def _decision(self, t, s):
         """The ModeDecision of record slot s from the kernel's ``out``."""
-        out = self._out
+        o = self._out.tolist()              # (python floats: a tenth of numpy's scalars)
         te = t - self.D * self.T
-        case = int(out[OK.OUT_CASE])
+        H = int(o[OK.OUT_H])
+        post, ik = o[OK.OUT_POST], o[OK.OUT_IK]
+        case = o[OK.OUT_CASE]
         if case == OK.CASE_DECIDE:
-            best = int(out[OK.OUT_BEST])
-            decided = bool(out[OK.OUT_DECIDED])
+            best = int(o[OK.OUT_BEST])
+            decided = bool(o[OK.OUT_DECIDED])
             lab = int(self.LAB[s, best])
             return _decision(t, te, decided, lab if decided else 0, self.X[s, best].copy(),
-                             self.QD[s, best].copy(), float(out[OK.OUT_LLR]),
-                             float(out[OK.OUT_POST]), H, int(out[OK.OUT_WINDOW]), lab,
-                             bool(out[OK.OUT_HELD]), float(out[OK.OUT_IK]))
+                             self.QD[s, best].copy(), o[OK.OUT_LLR], post, H,
+                             int(o[OK.OUT_WINDOW]), lab, bool(o[OK.OUT_HELD]), ik)
         if case == OK.CASE_ONE:
             x, qd, lab = self.X[s, 0].copy(), self.QD[s, 0].copy(), int(self.LAB[s, 0])
         else:
             x = np.full(self.model.n_dof, np.nan)
             qd = np.full(self.model.n_d, np.nan)
             lab = 0
-        return _decision(t, te, False, 0, x, qd, 0.0, float(out[OK.OUT_POST]), H, 0, lab,
-                         False, float(out[OK.OUT_IK]))
+        return _decision(t, te, False, 0, x, qd, 0.0, post, H, 0, lab, False, ik)
 
     def _local(self, i):
         """The stored stream entry of absolute sample i."""
