@@ -1137,7 +1137,7 @@ def _recursive_window(obs, a, L):
     RK.chain_slots(obs._rec, obs._R, obs.LINK, a, L, sl, hy)
     c = RK._pick(obs._rec, obs._R, obs.ORG, sl[L], hy[L], obs._rec - L)
     est = np.empty(len(obs.parameters))
-    cost, nn, _ = RK._solve(obs._rec, L, sl, hy, c, obs.AMB, obs.M0, obs.ACC, obs.ORG,
+    cost, nn, _ = RK._solve(obs._rec, L, sl, hy, c, obs.AMB, obs.UI, obs.ACC, obs.ORG,
                             obs.sigma, obs.s_prior, est)
     w, h = sl[:L + 1], hy[:L + 1]
     ref = linearised_window_fit(obs.Q[w], obs.AS[w[1:], h[1:]], obs.AE[w[1:], h[1:]],
@@ -1245,7 +1245,8 @@ def test_a_pairs_worse_fit_is_left_unrelinearised_only_when_it_trails_by_relinea
         for a in range(2):
             c, nn, _, _ = RK.rfit(obs._rec, obs._R, obs.LINK, obs.AMB, obs.Q, obs.V, obs.TAU,
                                   obs.M0, obs.H0, obs.F0, obs.MK, obs.HK, obs.FK, obs.AS,
-                                  obs.AE, obs.DAS, obs.DAE, obs.LIN, obs.ACC, obs.ORG, a, L,
+                                  obs.AE, obs.DAS, obs.DAE, obs.LIN, obs.ACC, obs.ORG, obs.UI,
+                                  a, L,
                                   obs.T, obs.sigma, obs.s_prior, obs.steps, OK.GN_TOL,
                                   np.empty(p), True, False)
             first.append((c, nn))

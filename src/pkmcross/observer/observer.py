@@ -608,7 +608,7 @@ class ModeObserver:
         # inherits its predecessor's, a fit there starts from it and writes its own (see
         # window_fit). The compiled fits' cache: AS, AE, DAS, DAE; the recursive fits' state
         # (recursive_nb): LIN, each interval's linearisation point, ACC, each chain's two
-        # accumulators, ORG their origins
+        # accumulators, ORG their origins, UI (R, H, n, n) each record's impulse directions
         self.ORG[:] = -1
         if self.backend == "compiled":
             self._ist = np.zeros(OK.IST_SIZE, np.int64)
@@ -992,6 +992,8 @@ class ModeObserver:
                 for arr in (self.X, self.QD, self.M0, self.H0, self.F0, self.MK, self.HK,
                             self.FK, self.LAB, self.SPREAD):
                     arr[s, new] = arr[s, old]
+        if self.fit == "recursive":
+            RK.impulse_directions(self.M0[s], len(keep), self.UI[s])
         return [hyps[j] for j in keep]
 
     def _chain_lengths(self):

@@ -752,13 +752,13 @@ def _chain_cost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS, 
 
 @kernel
 def _rcost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS, DAE, EST, hh, L, T,
-           sigma, s_prior, steps, V, LIN, ACC, ORG, relin_tol, lazy, resume):
+           sigma, s_prior, steps, V, LIN, ACC, ORG, UI, relin_tol, lazy, resume):
     """:func:`recursive_nb.rfit` of hypothesis hh, a window the closed form cannot resolve
     (nearly at rest: the impulses' columns nearly collinear) fitted the exact way (its cached
     terms are not at δ = 0 here): (cost, n_nuisance, max |δ|, pending)."""
     s = rec % R
     cst, nn, dm, pend = RK.rfit(rec, R, LINK, AMB, Q, V, TAU, M0, H0, F0, MK, HK, FK, AS, AE,
-                                DAS, DAE, LIN, ACC, ORG, hh, L, T, sigma, s_prior, steps,
+                                DAS, DAE, LIN, ACC, ORG, UI, hh, L, T, sigma, s_prior, steps,
                                 relin_tol, EST[s, hh], lazy, resume)
     if cst < 0.0:
         cst, nn, dm = _chain_cost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE,
@@ -772,7 +772,7 @@ def _rcost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS, DAE, 
 def _pairwise(rec, R, NH, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS, DAE, EST,
               window,
               min_window, max_amb, T, sigma, s_prior, steps, llr, Lab, fit, dmax, recursive, V,
-              LIN, ACC, ORG, relin_tol, lazy_llr):
+              LIN, ACC, ORG, UI, relin_tol, lazy_llr):
     """The LLR, window, fit and δ of every pair of the newest record's hypotheses (see
     ``ModeObserver.pairwise_llr``). With recursive fits, each hypothesis is first fitted on
     its chain's linearisation; the pair's better fit is then relinearised as
@@ -823,7 +823,7 @@ def _pairwise(rec, R, NH, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS
                         cst, nn, dm, pend = _rcost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK,
                                                    FK, AMB, AS, AE, DAS, DAE, EST, hh, L, T,
                                                    sigma, s_prior, steps, V, LIN, ACC, ORG,
-                                                   relin_tol, True, False)
+                                                   UI, relin_tol, True, False)
                         last[hh] = L
                     else:
                         cst, nn, dm = _chain_cost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK, FK,
@@ -852,7 +852,7 @@ def _pairwise(rec, R, NH, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE, DAS
                         continue
                 cst, nn, dm, pend = _rcost(rec, R, LINK, Q, TAU, M0, H0, F0, MK, HK, FK,
                                            AMB, AS, AE, DAS, DAE, EST, hh, L, T, sigma,
-                                           s_prior, steps, V, LIN, ACC, ORG, relin_tol,
+                                           s_prior, steps, V, LIN, ACC, ORG, UI, relin_tol,
                                            False, last[hh] == L)
                 last[hh] = L
                 cC[hh, c] = cst
@@ -883,7 +883,7 @@ def pairwise_llr(obs):
               obs.window,
               obs.min_window, obs.max_amb, obs.T, obs.sigma, obs.s_prior, obs.steps, llr, Lab,
               fit, dmax, np.bool_(obs.fit == "recursive"), obs.V, obs.LIN, obs.ACC, obs.ORG,
-              obs._prm[PRM_RELTOL], obs._prm[PRM_LAZY])
+              obs.UI, obs._prm[PRM_RELTOL], obs._prm[PRM_LAZY])
     return llr, Lab, fit, dmax
 
 
@@ -1111,7 +1111,7 @@ FLOAT_STATE = (("Q", "Rn"), ("V", "Rn"), ("TAU", "Rn"), ("X", "RHn"), ("QD", "RH
                ("SPREAD", "RH3"), ("M0", "RHnn"), ("H0", "RHn"), ("F0", "RHn"),
                ("MK", "RHpnn"), ("HK", "RHpn"), ("FK", "RHpn"), ("AS", "RHn"), ("AE", "RHn"),
                ("DAS", "RHpn"), ("DAE", "RHpn"), ("EST", "RHp"), ("LIN", "RHp"),
-               ("ACC", "RH2F"))
+               ("ACC", "RH2F"), ("UI", "RHnn"))
 INT_STATE = (("NH", "R"), ("LINK", "RH"), ("LAB", "RH"), ("CONF", "RH"), ("ORG", "RH2"))
 BOOL_STATE = (("CERT", "RH"), ("AMB", "Rn"), ("ok", "H"))
 
@@ -1166,6 +1166,8 @@ def step_packed(r, H, P, W, xang, fb, ib, bb, dims, prm, iprm, ist, fst, out):
     LIN = fb[o:o + R * Hm * p].reshape((R, Hm, p))
     o += R * Hm * p
     ACC = fb[o:o + R * Hm * 2 * F].reshape((R, Hm, 2, F))
+    o += R * Hm * 2 * F
+    UI = fb[o:o + R * Hm * n * n].reshape((R, Hm, n, n))
     o = 0
     NH = ib[o:o + R]
     o += R
@@ -1183,8 +1185,8 @@ def step_packed(r, H, P, W, xang, fb, ib, bb, dims, prm, iprm, ist, fst, out):
     o += R * n
     ok = bb[o:o + Hm]
     return step(r, H, P, W, xang, NH, LINK, LAB, CERT, CONF, AMB, Q, V, TAU, X, QD, SPREAD, M0,
-                H0, F0, MK, HK, FK, AS, AE, DAS, DAE, EST, LIN, ACC, ORG, ok, prm, iprm, ist,
-                fst, out)
+                H0, F0, MK, HK, FK, AS, AE, DAS, DAE, EST, LIN, ACC, ORG, UI, ok, prm, iprm,
+                ist, fst, out)
 
 
 @kernel
@@ -1252,7 +1254,7 @@ def feed(t, qa, qa_dot, tau, hist, P, W, xang, fb, ib, bb, dims, prm, iprm, ist,
 
 @kernel
 def step(r, H, P, W, xang, NH, LINK, LAB, CERT, CONF, AMB, Q, V, TAU, X, QD, SPREAD, M0, H0, F0,
-         MK, HK, FK, AS, AE, DAS, DAE, EST, LIN, ACC, ORG, ok, prm, iprm, ist, fst, out):
+         MK, HK, FK, AS, AE, DAS, DAE, EST, LIN, ACC, ORG, UI, ok, prm, iprm, ist, fst, out):
     """One record of the compiled observer, after its H hypotheses (X[s], QD[s]) and its
     joints, rates and torque (Q[s], V[s], TAU[s]) are stored at slot s = r mod R: their terms
     (:func:`record_terms`, the singular ones dropped), the bookkeeping of
@@ -1268,6 +1270,8 @@ def step(r, H, P, W, xang, NH, LINK, LAB, CERT, CONF, AMB, Q, V, TAU, X, QD, SPR
                  SPREAD[s])
     H = _compact(s, H, ok, X, QD, M0, H0, F0, MK, HK, FK, LAB, SPREAD)
     NH[s] = H
+    if iprm[IPRM_RECURSIVE]:
+        RK.impulse_directions(M0[s], H, UI[s])
     ist[IST_REC] = r
     linked = _link(s, ps, r, NH, LINK, LAB, CERT, CONF, AMB, V, X, QD, SPREAD, EST, W, xang,
                    prm, iprm, ist)
@@ -1283,13 +1287,13 @@ def step(r, H, P, W, xang, NH, LINK, LAB, CERT, CONF, AMB, Q, V, TAU, X, QD, SPR
     elif linked:
         record_intervals(s, ps, NH, LINK, M0, H0, F0, MK, HK, FK, TAU, AMB, AS, AE, DAS, DAE)
     _decide(s, H, NH, LINK, LAB, CERT, CONF, AMB, Q, V, TAU, SPREAD, M0, H0, F0, MK, HK, FK, AS,
-            AE, DAS, DAE, EST, LIN, ACC, ORG, prm, iprm, ist, fst, out)
+            AE, DAS, DAE, EST, LIN, ACC, ORG, UI, prm, iprm, ist, fst, out)
     return H
 
 
 @kernel
 def _decide(s, H, NH, LINK, LAB, CERT, CONF, AMB, Q, V, TAU, SPREAD, M0, H0, F0, MK, HK, FK, AS,
-            AE, DAS, DAE, EST, LIN, ACC, ORG, prm, iprm, ist, fst, out):
+            AE, DAS, DAE, EST, LIN, ACC, ORG, UI, prm, iprm, ist, fst, out):
     """Twin of ``ModeObserver._decide`` (the state of its ``_last`` in ist/fst)."""
     for i in range(out.shape[0]):
         out[i] = 0.0
@@ -1346,7 +1350,7 @@ def _decide(s, H, NH, LINK, LAB, CERT, CONF, AMB, Q, V, TAU, SPREAD, M0, H0, F0,
     _pairwise(ist[IST_REC], NH.shape[0], NH, LINK, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, AS, AE,
               DAS, DAE, EST, iprm[IPRM_WINDOW], iprm[IPRM_MINWIN], iprm[IPRM_MAXAMB],
               prm[PRM_T], prm[PRM_SIGMA], prm[PRM_SPRIOR], iprm[IPRM_STEPS], llr, Lab, fit, dmax,
-              iprm[IPRM_RECURSIVE] != 0, V, LIN, ACC, ORG,
+              iprm[IPRM_RECURSIVE] != 0, V, LIN, ACC, ORG, UI,
               prm[PRM_RELTOL], prm[PRM_LAZY])
     worst = np.empty(H)
     for a in range(H):

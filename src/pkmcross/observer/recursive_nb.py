@@ -51,7 +51,7 @@ PIVOT_TOL = 1e-13
 #: returns a negative cost) to be fitted the exact way
 RESOLVE_TOL = 2.2e-13
 
-__all__ = ["acc_size", "interval_at", "accumulate", "reaccumulate", "chain_slots", "relinearize",
+__all__ = ["acc_size", "impulse_directions", "interval_at", "accumulate", "reaccumulate", "chain_slots", "relinearize",
            "rfit", "GN_TOL", "RESOLVE_TOL"]
 
 
@@ -90,6 +90,26 @@ def _inv_into(M, out, LU, piv):
         for j in range(n):
             out[i, j] = 1.0 if i == j else 0.0
     lu_solve_mat(LU, piv, out)
+
+
+@kernel
+def impulse_directions(M0, H, UI):
+    """UI[h][:, j] = the unit vector along column j of M0[h]⁻¹, for h < H: the direction a
+    friction impulse at joint j moves the accelerations (the impulse columns of
+    :func:`_solve`), once per record instead of at every fit of every window holding it."""
+    n = M0.shape[1]
+    Minv = np.empty((n, n))
+    LU = np.empty((n, n))
+    piv = np.empty(n, np.int64)
+    for h in range(H):
+        _inv_into(M0[h], Minv, LU, piv)
+        for cj in range(n):
+            nrm = 0.0
+            for j in range(n):
+                nrm += Minv[j, cj] * Minv[j, cj]
+            nrm = math.sqrt(nrm)
+            for j in range(n):
+                UI[h, j, cj] = Minv[j, cj] / nrm
 
 
 @kernel
@@ -262,9 +282,10 @@ def _pick(rec, R, ORG, s1, a, r0):
 
 
 @kernel
-def _solve(rec, L, sl, hy, c, AMB, M0, ACC, ORG, sigma, s_prior, est):
+def _solve(rec, L, sl, hy, c, AMB, UI, ACC, ORG, sigma, s_prior, est):
     """One closed-form fit of the chain (slots sl, hypotheses hy) with accumulator c:
-    (cost, n_nuisance, max |δ|), δ into est."""
+    (cost, n_nuisance, max |δ|), δ into est. UI: each record's impulse directions
+    (:func:`impulse_directions`)."""
     n = AMB.shape[1]
     p = est.shape[0]
     o_pp, o_pv, o_xp, o_xv, o_sy, o_smy, o_syy, o_sx, o_smx, o_sxx, o_sxy = _offsets(n, p)
@@ -314,24 +335,14 @@ def _solve(rec, L, sl, hy, c, AMB, M0, ACC, ORG, sigma, s_prior, est):
     u = np.empty((max(K, 1), n))
     rs = np.empty(max(K, 1), np.int64)
     rh = np.empty(max(K, 1), np.int64)
-    Minv0 = np.empty((n, n))
-    LU0 = np.empty((n, n))
-    piv0 = np.empty(n, np.int64)
     kk = 0
     for l in range(L):
-        got = False
         for cj in range(n):
             if not AMB[sl[l + 1], cj]:
                 continue
-            if not got:
-                _inv_into(M0[sl[l], hy[l]], Minv0, LU0, piv0)
-                got = True
-            nrm = 0.0
+            ui = UI[sl[l], hy[l]]
             for j in range(n):
-                nrm += Minv0[j, cj] * Minv0[j, cj]
-            nrm = math.sqrt(nrm)
-            for j in range(n):
-                u[kk, j] = Minv0[j, cj] / nrm
+                u[kk, j] = ui[j, cj]
             ml[kk] = m0 + l
             rs[kk] = sl[l]
             rh[kk] = hy[l]
@@ -518,13 +529,14 @@ def _worst(L, sl, hy, LIN, est):
 
 @kernel
 def rfit(rec, R, LINK, AMB, Q, V, TAU, M0, H0, F0, MK, HK, FK, AS, AE, DAS, DAE, LIN, ACC, ORG,
-         a, L, T, sigma, s_prior, steps, relin_tol, est, lazy=False, resume=False):
+         UI, a, L, T, sigma, s_prior, steps, relin_tol, est, lazy=False, resume=False):
     """The fit of hypothesis a of record ``rec`` over its last L intervals in closed form
     (see the module docstring): (cost, n_nuisance, max |δ|, pending), the fitted δ into
     ``est``; a negative cost where the closed form cannot resolve the residual
     (``RESOLVE_TOL``). When an interval of the window is linearised more than ``relin_tol``
     (``GN_TOL``) from the fitted δ, the whole window is relinearised there and the fit made
-    again, at most ``steps`` fits in all.
+    again, at most ``steps`` fits in all. UI: the records' impulse directions
+    (:func:`impulse_directions` of their M0).
 
     With ``lazy`` the first fit is returned as it is, ``pending`` True when it would have
     been relinearised; ``resume`` then carries such a fit on (relinearised at ``est``, which
@@ -542,7 +554,7 @@ def rfit(rec, R, LINK, AMB, Q, V, TAU, M0, H0, F0, MK, HK, FK, AS, AE, DAS, DAE,
         return np.inf, 0, np.inf, False
     cost, nn, dmax = 0.0, 0, 0.0
     if not resume:
-        cost, nn, dmax = _solve(rec, L, sl, hy, c, AMB, M0, ACC, ORG, sigma, s_prior, est)
+        cost, nn, dmax = _solve(rec, L, sl, hy, c, AMB, UI, ACC, ORG, sigma, s_prior, est)
         # (not resolved: the caller fits it exactly)
         if cost < 0.0 or steps <= 1 or _worst(L, sl, hy, LIN, est) <= relin_tol:
             return cost, nn, dmax, False
@@ -551,7 +563,7 @@ def rfit(rec, R, LINK, AMB, Q, V, TAU, M0, H0, F0, MK, HK, FK, AS, AE, DAS, DAE,
     for it in range(1, steps):
         relinearize(sl, hy, L, est, M0, H0, F0, MK, HK, FK, TAU, AMB, AS, AE, DAS, DAE, LIN)
         reaccumulate(sl, hy, L, rec, Q, V, AS, AE, DAS, DAE, LIN, ACC, ORG, T)
-        cost, nn, dmax = _solve(rec, L, sl, hy, c, AMB, M0, ACC, ORG, sigma, s_prior, est)
+        cost, nn, dmax = _solve(rec, L, sl, hy, c, AMB, UI, ACC, ORG, sigma, s_prior, est)
         if cost < 0.0 or it == steps - 1 or _worst(L, sl, hy, LIN, est) <= relin_tol:
             break
     return cost, nn, dmax, False
