@@ -470,6 +470,36 @@ def test_readings_taken_from_arrays_go_straight_to_the_compiled_update(kernels, 
     assert obs.last.n_hypotheses == 2
 
 
+@pytest.mark.parametrize("case", ["paper-table2", "lpjts-demo"])
+def test_the_robots_own_settings_decide_as_a_full_dgm_at_every_sample(kernels, case):
+    """The five-bar's and the dyad's observers solve the full DGM only every 100th sample
+    (``Robot.observer``), continuing the branches in between: on a recorded stream through
+    both crossings they decide as the observer that solves it at every sample — the same
+    decision, mode, hypotheses and window at every sample, the LLRs to the rounding of the
+    continued poses (1e-4 relative, 1e-3 absolute — a ten-thousandth of the threshold;
+    measured: 7e-6 relative where |LLR| > 1, 3e-4 absolute)."""
+    from pkmcross.experiments.cases import case_model_and_reference, make_observer
+    cfg = ExperimentConfig(case=case)
+    model, ref = case_model_and_reference(cfg)
+    _, _, _, t, qm, vm, tp = recorded_stream(case, 0)
+    shipped = make_observer(model, ref, cfg)
+    full = make_observer(model, ref, cfg, settings=dict(dgm_every=1))
+    assert shipped.dgm_every == 100 and full.dgm_every == 1
+    solves = []
+    solve = shipped.hypotheses
+    shipped.hypotheses = lambda qa, previous=None: (solves.append(1), solve(qa, previous))[1]
+    decided = 0
+    for k in range(len(t)):
+        a = shipped.update(t[k], qm[k], vm[k], tp[k])
+        b = full.update(t[k], qm[k], vm[k], tp[k])
+        for f in ("decided", "mode", "n_hypotheses", "window", "held", "best_label"):
+            assert getattr(a, f) == getattr(b, f), (f, a.t)
+        np.testing.assert_allclose(a.llr, b.llr, rtol=1e-4, atol=1e-3, err_msg=f"t={a.t}")
+        decided += a.decided
+    assert decided > len(t) // 2
+    assert len(solves) < len(t) // 10           # the full solves are few: near the merges
+
+
 def test_the_dyads_elbow_branches_are_continued_between_full_dgm_solves(kernels):
     """The dyad's two elbow modes share the five-bar's pose, so a near-merge test on the pose
     alone solved the full DGM at every sample (dgm_every=10 had no effect there): with the

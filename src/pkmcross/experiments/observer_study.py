@@ -463,9 +463,8 @@ def summarise(rows, cfg: StudyConfig | None = None) -> dict:
                                           "noise_floor": OBSERVER_NOISE_FLOOR},
             "families": {f: FAMILIES[f].description for f in cfg.families},
             "observer_window_s_by_case": dict(CASE_WINDOW_S),
-            "observer_per_case": "five-bar: dgm_every 10; 3-RPR: dgm_every 10, "
-                                 "regular_inv_kappa 0.1; LPJTS demo: dgm_every 10, "
-                                 "regular_inv_kappa 0.1 (see make_observer)",
+            # the robots' own observer settings (make_observer), as they are
+            "observer_per_case": {c: dict(CASES[c].robot.observer) for c in CASE_WINDOW_S},
             "settle_s_after_reference": SETTLE_S,
             "divergence_bound": DIVERGENCE_BOUND, "deadline": OBSERVER_DEADLINE_S,
             "controller": ("singular (the case's SingularityCTC, estimator 'desired')"

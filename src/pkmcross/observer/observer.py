@@ -403,9 +403,10 @@ class ModeObserver:
         the compiled fast path continues them in its kernel, ``continue_branches``); a full
         solve is also made whenever two branches come within twice the merge distance in
         pose and (with passive joints) twice the merge angle in those, or one cannot be
-        continued as measured. Default 1; the shipped robots' observers use 10
-        (``Robot.observer``): their branches appear or vanish only where two of them meet or
-        at the workspace's boundary, where the continuation fails and a full solve is made.
+        continued as measured. Default 1; the shipped robots' observers use 100 (five-bar,
+        dyad) or 10 (3-RPR, 3-RRR; ``Robot.observer``): their branches appear or vanish only
+        where two of them meet or at the workspace's boundary, where the continuation fails
+        and a full solve is made.
     max_dispersion : a branch whose fit exceeds this many times the noise variance
         (cost/dof) is never decided (the data are not explained by it). Default 4.
     max_parameter_error : nor one whose fit needs a relative parameter error above this

@@ -40,8 +40,10 @@ ROBOT = register(Robot(
     case_alias="type2", cli_name="five-bar",
     controllers=("singular", "classic", "pd", "lqr", "crossing"), plants=("kkt", "pinocchio"),
     trial_parameters=IDENTIFIED, eps=0.1, trial_sensor=ENCODERS,
-    # the two assembly modes differ strongly: a 0.15 s window is plenty
-    observer=dict(window_s=0.15, dgm_every=10),
+    # the two assembly modes differ strongly: a 0.15 s window is plenty. Its two DGM
+    # branches exist wherever qa can be assembled and meet only on the type 2 locus, where
+    # the continuation asks for a full solve itself: the periodic one (0.1 s) is a safety net
+    observer=dict(window_s=0.15, dgm_every=100),
     plant_builders={"kkt": lambda p, dt, backend: kkt_plant(p, dt=dt, backend=backend),
                     "pinocchio": _pinocchio},
     true_params=true_params, distal_mass=True, snap=True, lost_friction=0.04,

@@ -37,7 +37,9 @@ ROBOT = register(Robot(
     trial_parameters=IDENTIFIED, eps=0.1, trial_sensor=ENCODERS,
     # the dyad's elbow modes barely differ (the LLR grows by about 10 per 0.1 s), and their
     # evidence peaks inside the σ_p zone (1/κ(J_d) < 0.2): decide from 1/κ(J_d) = ε_p = 0.1
-    observer=dict(window_s=0.25, dgm_every=10, regular_inv_kappa=0.1),
+    # (dgm_every: as the five-bar's; its elbow branches meet on the LPJTS locus, where the
+    # continuation asks for a full solve)
+    observer=dict(window_s=0.25, dgm_every=100, regular_inv_kappa=0.1),
     plant_builders={"kkt": lambda p, dt, backend: kkt_plant(p, dt=dt, backend=backend),
                     "pinocchio": _pinocchio},
     true_params=true_params, zoom_half=0.030, map_zoom_half=0.032,
