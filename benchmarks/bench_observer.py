@@ -24,8 +24,9 @@ Measured (issue 25 item 3): see docs/explanation/observer.md ("What it costs").
 A stream is recorded once per case (compiled closed loop, ±10 % plant error, 17-bit
 encoders with 2e-5 rad noise, velocity by differencing: ``experiments.cases.recorded_stream``,
 the tests' too). The time per sample is all of ``ModeObserver.update``: the checks, the DGM
-(continued in the kernel, solved in full by the mechanism in Python every 10th sample or
-where two branches near), the record kernel (terms, continuity, fits, decision).
+(continued in the kernel, solved in full by the mechanism in Python every ``dgm_every``-th
+sample — the robot's setting, printed — or where two branches near), the record kernel
+(terms, continuity, fits, decision).
 """
 
 from __future__ import annotations
