@@ -476,8 +476,8 @@ def test_the_robots_own_settings_decide_as_a_full_dgm_at_every_sample(kernels, c
     (``Robot.observer``), continuing the branches in between: on a recorded stream through
     both crossings they decide as the observer that solves it at every sample — the same
     decision, mode, hypotheses and window at every sample, the LLRs to the rounding of the
-    continued poses (1e-4 relative, 1e-3 absolute — a ten-thousandth of the threshold;
-    measured: 7e-6 relative where |LLR| > 1, 3e-4 absolute)."""
+    continued poses (1e-4 relative, 1e-2 absolute — a thousandth of the threshold;
+    measured: 4e-6 relative where |LLR| > 1, 4.4e-3 absolute)."""
     from pkmcross.experiments.cases import case_model_and_reference, make_observer
     cfg = ExperimentConfig(case=case)
     model, ref = case_model_and_reference(cfg)
@@ -494,7 +494,7 @@ def test_the_robots_own_settings_decide_as_a_full_dgm_at_every_sample(kernels, c
         b = full.update(t[k], qm[k], vm[k], tp[k])
         for f in ("decided", "mode", "n_hypotheses", "window", "held", "best_label"):
             assert getattr(a, f) == getattr(b, f), (f, a.t)
-        np.testing.assert_allclose(a.llr, b.llr, rtol=1e-4, atol=1e-3, err_msg=f"t={a.t}")
+        np.testing.assert_allclose(a.llr, b.llr, rtol=1e-4, atol=1e-2, err_msg=f"t={a.t}")
         decided += a.decided
     assert decided > len(t) // 2
     assert len(solves) < len(t) // 10           # the full solves are few: near the merges
@@ -718,6 +718,7 @@ def test_observed_mode_strip_and_study_figure(tmp_path, limited_run):
     (dict(backend="numpy", fit="recursive"), "fit='recursive' .* backend='compiled'"),
     (dict(threshold=10.0, relinearize_llr=5.0),
      r"relinearize_llr must be ≥ the threshold \(10\) or inf, got 5.0"),
+    (dict(relinearize_tol=0.0), r"relinearize_tol must be > 0, got 0.0"),
     (dict(sensor=TRIAL_SENSOR, noise_std=1e-5), "sensor or noise_std"),
 ])
 def test_bad_observer_settings_are_refused(kw, match):
@@ -1234,6 +1235,35 @@ def test_recursive_observer_decides_as_the_exact_one(kernels):
         assert low.sum() > 50
         assert np.max(np.abs(la - lb)[low]) < 0.05
         assert sum(d.decided for d in ex) > 100
+
+
+@pytest.mark.parametrize("case", ["paper-table2", "lpjts-demo"])
+def test_the_default_relinearisation_tolerance_decides_as_the_exact_fits_tolerance(kernels,
+                                                                                   case):
+    """The recursive fits relinearise a window where an interval is more than
+    relinearize_tol (default 2 × GN_TOL) from the fitted δ: on both bench streams the
+    observer decides as with GN_TOL itself — the same decision and mode at every sample,
+    LLRs within 5 % where above 1 (measured 1.5 % and 4.3 %) — and the tolerance reaches
+    the kernel (the LLRs are not the same bit for bit)."""
+    from pkmcross.experiments.cases import case_model_and_reference, make_observer
+    cfg = ExperimentConfig(case=case)
+    model, ref = case_model_and_reference(cfg)
+    _, _, _, t, qm, vm, tp = recorded_stream(case, 0)
+    default = make_observer(model, ref, cfg)
+    tight = make_observer(model, ref, cfg, settings=dict(relinearize_tol=GN_TOL))
+    assert default.relinearize_tol == 2 * GN_TOL and default.fit == "recursive"
+    la, lb = [], []
+    for k in range(len(t)):
+        a = default.update(t[k], qm[k], vm[k], tp[k])
+        b = tight.update(t[k], qm[k], vm[k], tp[k])
+        assert (a.decided, a.mode) == (b.decided, b.mode), a.t
+        la.append(a.llr)
+        lb.append(b.llr)
+    la, lb = np.array(la), np.array(lb)
+    big = np.abs(lb) > 1
+    assert big.sum() > len(t) // 2
+    np.testing.assert_allclose(la[big], lb[big], rtol=0.05)
+    assert np.any(la != lb)
 
 
 def test_a_pairs_worse_fit_is_left_unrelinearised_only_when_it_trails_by_relinearize_llr(

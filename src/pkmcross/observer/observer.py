@@ -245,6 +245,8 @@ def _accelerations(delta, tau, M0, h0, F0, Mk, hk, Fk, keep, sens):
 GN_TOL = 1e-2
 #: default ``relinearize_llr`` of the recursive fits, in units of the decision threshold
 RELINEARIZE_LLR_FACTOR = 10.0
+#: default ``relinearize_tol`` of the recursive fits: twice GN_TOL (see ModeObserver)
+RELINEARIZE_TOL = 2e-2
 
 
 def window_fit(q, tau, M0, h0, F0, Mk, hk, Fk, amb, T, sigma, s_prior, steps=4,
@@ -440,6 +442,12 @@ class ModeObserver:
         bench stream it changed those LLRs by a factor 0.13–1.7, which leaves the pair far
         past the threshold and its posterior 1 to rounding; and it is the worse fits whose
         δ moves most from sample to sample (70 % of the relinearisations there).
+    relinearize_tol : recursive fits only — a window is relinearised where an interval's
+        linearisation point is more than this from the fitted δ (any component; default
+        ``RELINEARIZE_TOL`` = 2 × ``GN_TOL``, the exact fits' step tolerance): the model error
+        left is of order its square. Against GN_TOL on the bench streams: every decision
+        the same, LLRs within 1.5 % (five-bar) and 4.3 % (dyad) where above 1, and 12–17 %
+        less time a sample.
 
     Raises ``ValueError`` naming the value at construction.
     """
@@ -452,7 +460,7 @@ class ModeObserver:
                  max_hypotheses=8, gauss_newton_steps=4, dgm_every=1, max_dispersion=4.0,
                  max_parameter_error=None, merge_noise=3.0, regular_inv_kappa=0.2,
                  confirm_samples=5, refit_every=10, skip_llr=None, backend=None, fit=None,
-                 relinearize_llr=None):
+                 relinearize_llr=None, relinearize_tol=RELINEARIZE_TOL):
         if not isinstance(mechanism, Mechanism):
             raise InputTypeError(f"mechanism must be a Mechanism (e.g. FiveBar.ls2n()), got "
                                  f"{type(mechanism).__name__}")
@@ -524,6 +532,7 @@ class ModeObserver:
         else:
             self.relinearize_llr = real("relinearize_llr", relinearize_llr, lo=self.threshold,
                                         what=f" ≥ the threshold ({self.threshold:g}) or inf")
+        self.relinearize_tol = real("relinearize_tol", relinearize_tol, lo=0.0, lo_open=True)
         self.max_parameter_error = (1.5 * self.rel if max_parameter_error is None else
                                     real("max_parameter_error", max_parameter_error, lo=0.0,
                                          lo_open=True))
@@ -546,7 +555,7 @@ class ModeObserver:
                                   self.sigma, self.v_amb, self.v_c, self.T, self.s_prior,
                                   self.threshold, self.max_dispersion, self.max_parameter_error,
                                   self.regular_inv_kappa, self.skip_llr,
-                                  RK.GN_TOL, self.relinearize_llr, self.rate_hz],
+                                  self.relinearize_tol, self.relinearize_llr, self.rate_hz],
                                  dtype=float)
         if fit not in (None, "exact", "recursive"):
             raise InputError(f"fit must be 'exact', 'recursive' or None, got {fit!r}")
@@ -1220,7 +1229,8 @@ class ModeObserver:
                 "refit_every": self.refit_every, "skip_llr": self.skip_llr,
                 "backend": self.backend, "fit": self.fit,
                 "relinearize_llr": (self.relinearize_llr if math.isfinite(self.relinearize_llr)
-                                    else "inf")}
+                                    else "inf"),
+                "relinearize_tol": self.relinearize_tol}
 
 
 def _angle_mask(mechanism):

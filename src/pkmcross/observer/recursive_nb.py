@@ -18,11 +18,13 @@ measured positions less the integrated intercepts and X the integrated sensitivi
 polynomial in the sample index in closed form (the affine and impulse columns). A fit costs
 O((2n + K + p)³) for K friction impulses, whatever L.
 
-The linearisation is kept exact to the tolerance of the Gauss–Newton path (``GN_TOL``): after
-a fit, when an interval of its window has its δ̄ more than ``GN_TOL`` from the fitted δ (in any
-component), the whole window is relinearised there and its running sums rebuilt, and the fit
-is made again (at most ``steps`` fits, like the Gauss–Newton steps): a model error of order
-``GN_TOL``², where the Gauss–Newton path stops after a step of at most ``GN_TOL``.
+The linearisation is kept exact to a tolerance ``relin_tol`` (the observer's
+``relinearize_tol``, 2 × ``GN_TOL`` by default; ``GN_TOL`` is the Gauss–Newton path's own):
+after a fit, when an interval of its window has its δ̄ more than ``relin_tol`` from the fitted
+δ (in any component), the whole window is relinearised there and its running sums rebuilt,
+and the fit is made again (at most ``steps`` fits, like the Gauss–Newton steps): a model error
+of order ``relin_tol``², where the Gauss–Newton path stops after a step of at most
+``GN_TOL``.
 The observer's pairwise statistic (``observer_nb._pairwise``) leaves a pair's worse fit at its
 first linearisation when it already trails the better, relinearised one by far
 (``ModeObserver(relinearize_llr=)``): ``rfit``'s ``lazy`` and ``resume``.
