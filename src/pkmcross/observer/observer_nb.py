@@ -37,10 +37,19 @@ __all__ = ["hypothesis_terms", "record_terms", "record_intervals", "fit_window",
 @kernel
 def _terms(mid, P, n, nd, x, qa, qd, qad, v_c, M0, h0, F0, Mk, hk, Fk):
     """Fill the outputs for one branch; False where the branch is singular for the rates."""
-    nc = P.shape[0]
     zn = np.zeros(n)
     zd = np.zeros(nd)
     A, B, Jx, Ja, Jd, b, d = mk.kin_new(mid, P[0], x, qa, qd, zn, zn, zd)
+    return _terms_of(mid, P, n, nd, x, qa, qd, qad, v_c, M0, h0, F0, Mk, hk, Fk, A, B, Jx, Ja,
+                     Jd, b, d)
+
+
+@kernel
+def _terms_of(mid, P, n, nd, x, qa, qd, qad, v_c, M0, h0, F0, Mk, hk, Fk, A, B, Jx, Ja, Jd, b,
+              d):
+    """:func:`_terms` given the branch's kinematics (A, B, Jx, Ja, Jd, which do not depend on
+    the rates; b, d are overwritten with the rates' terms, as the others with the same)."""
+    nc = P.shape[0]
     # ẋ = −A⁻¹ B q̇a (Mechanism.state), q̇d from eq. (2)
     xd = np.empty(n)
     for i in range(n):
@@ -141,6 +150,14 @@ def _spread(mid, p, W, x, qa, qd, lpjts, out):
     zn = np.zeros(n)
     zd = np.zeros(nd)
     A, B, Jx, Ja, Jd, b, d = mk.kin_new(mid, p, x, qa, qd, zn, zn, zd)
+    _spread_of(W, A, B, Jx, Ja, Jd, lpjts, out)
+
+
+@kernel
+def _spread_of(W, A, B, Jx, Ja, Jd, lpjts, out):
+    """:func:`_spread` given the branch's kinematics (read only)."""
+    n = A.shape[0]
+    nd = Jd.shape[0]
     if lpjts:
         M = Jd.copy()
     else:
@@ -198,13 +215,17 @@ def record_terms(mid, P, X, QD, H, qa, qad, v_c, lpjts, W, M0, h0, F0, Mk, hk, F
     the branch's sensitivity to the readings (:func:`_spread`)."""
     n = qa.shape[0]
     nd = QD.shape[1]
+    zn = np.zeros(n)
+    zd = np.zeros(nd)
     for j in range(H):
-        _spread(mid, P[0], W, X[j], qa, QD[j], lpjts, spread[j])
+        # the branch's kinematics once, for its spread and its terms
+        A, B, Jx, Ja, Jd, b, d = mk.kin_new(mid, P[0], X[j], qa, QD[j], zn, zn, zd)
+        _spread_of(W, A, B, Jx, Ja, Jd, lpjts, spread[j])
         ind = (mk.lpjts_indicator(mid, P[0], X[j], qa, QD[j]) if lpjts
                else mk.type2_indicator(mid, P[0], X[j], qa))
         lab[j] = 1 if ind >= 0 else -1
-        good = _terms(mid, P, n, nd, X[j], qa, QD[j], qad, v_c, M0[j], h0[j], F0[j], Mk[j],
-                      hk[j], Fk[j])
+        good = _terms_of(mid, P, n, nd, X[j], qa, QD[j], qad, v_c, M0[j], h0[j], F0[j], Mk[j],
+                         hk[j], Fk[j], A, B, Jx, Ja, Jd, b, d)
         if good:
             for i in range(n):
                 if not (math.isfinite(h0[j, i]) and math.isfinite(F0[j, i])):
