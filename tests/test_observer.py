@@ -578,6 +578,41 @@ def test_window_fit_impulses_in_closed_form_match_numpy_at_rest(kernels):
     assert costs[1] < costs[0]                    # the Gauss–Newton steps do something here
 
 
+@pytest.mark.parametrize("case", ["paper-table2", "lpjts-demo"])
+def test_the_record_kernels_spreads_labels_and_terms_are_the_numpy_ones(kernels, case):
+    """What the compiled record step stores for each hypothesis of a record — its spread
+    under the reading's noise and 1/κ (SPREAD), its mode label (LAB) and its eq. (12) terms
+    (M0, H0, F0, MK) — against the numpy functions of the same branch (branch_spread,
+    branch_inv_kappa, ModeObserver.label, hypothesis_terms), at records across a recorded
+    stream through the crossing, on the five-bar and on the dyad (whose passive spread
+    matters)."""
+    from pkmcross.observer.observer import branch_inv_kappa, branch_spread
+    model, names, kind, t, qm, vm, tp = _recorded_stream(case, 0, 0.9)
+    obs = ModeObserver(model, 1000.0, kind=kind, sensor=TRIAL_SENSOR, parameters=names,
+                       backend="compiled", window_s=0.1, dgm_every=10)
+    assert obs._fast
+    checked = 0
+    for k in range(len(t)):
+        obs.update(t[k], qm[k], vm[k], tp[k])
+        if k % 97 != 50:
+            continue
+        s = obs._rec % obs._R
+        qa, v = obs.Q[s], obs.V[s]
+        for j in range(int(obs.NH[s])):
+            x, qd = obs.X[s, j], obs.QD[s, j]
+            np.testing.assert_allclose(obs.SPREAD[s, j, :2], branch_spread(model, x, qa, qd),
+                                       rtol=1e-9)
+            np.testing.assert_allclose(obs.SPREAD[s, j, 2],
+                                       branch_inv_kappa(model, x, qa, qd, kind), rtol=1e-9)
+            assert obs.LAB[s, j] == obs.label(x, qd, qa)
+            M0, h0, F0, Mk, *_ = hypothesis_terms(obs.copies, x, qa, v, qd, obs.v_c)
+            for got, want in ((obs.M0[s, j], M0), (obs.H0[s, j], h0), (obs.F0[s, j], F0),
+                              (obs.MK[s, j], Mk)):
+                np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+            checked += 1
+    assert checked >= 12
+
+
 def test_compiled_terms_and_fit_match_numpy(kernels):
     from pkmcross.model import mechanism_nb as mk
     from pkmcross.observer import observer_nb as OK
