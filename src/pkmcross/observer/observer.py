@@ -61,8 +61,9 @@ Two backends compute the same thing: ``"numpy"`` (the readable reference) and
 observer fits its windows recursively by default (``fit="recursive"``,
 :mod:`pkmcross.observer.recursive_nb`): each interval's accelerations linearised once about
 its chain's estimate, the window fitted in closed form from running sums — O(1) in the
-window's length — and relinearised where the fitted δ moves more than ``GN_TOL``, the
-Gauss–Newton path's own tolerance; :func:`linearised_window_fit` is its numpy reference and
+window's length — and relinearised where the fitted δ moves more than ``relinearize_tol``
+(twice ``GN_TOL``, the Gauss–Newton path's own tolerance); :func:`linearised_window_fit` is
+its numpy reference and
 ``fit="exact"`` the Gauss–Newton fits of both backends. Math only:
 no I/O. Also here: :func:`brake_torque`, the law that brings the robot to rest in the
 observed branch after a failed crossing, and :class:`ObserverDGMEstimator`, the DGM
@@ -245,8 +246,8 @@ def _accelerations(delta, tau, M0, h0, F0, Mk, hk, Fk, keep, sens):
 GN_TOL = 1e-2
 #: default ``relinearize_llr`` of the recursive fits, in units of the decision threshold
 RELINEARIZE_LLR_FACTOR = 10.0
-#: default ``relinearize_tol`` of the recursive fits: twice GN_TOL (see ModeObserver)
-RELINEARIZE_TOL = 2e-2
+#: default ``relinearize_tol`` of the recursive fits (see ModeObserver)
+RELINEARIZE_TOL = 2 * GN_TOL
 
 
 def window_fit(q, tau, M0, h0, F0, Mk, hk, Fk, amb, T, sigma, s_prior, steps=4,
@@ -432,7 +433,7 @@ class ModeObserver:
         window's dynamics evaluated anew at each step (:func:`window_fit`; both backends) —
         or ``"recursive"`` — each interval's accelerations linearised once about its chain's
         estimate and the window fitted in closed form from running sums, relinearised where
-        the fitted δ moves more than ``GN_TOL`` (:mod:`pkmcross.observer.recursive_nb`;
+        the fitted δ moves more than ``relinearize_tol`` (:mod:`pkmcross.observer.recursive_nb`;
         compiled backend, O(1) in the window's length). None: ``"recursive"`` where it can
         run, else ``"exact"``.
     relinearize_llr : recursive fits only — a pair's worse fit is not relinearised when,
@@ -783,11 +784,8 @@ class ModeObserver:
             dec = self._undecided(t, t - self.D * self.T, 0)
             self.last = dec
             return dec
-        if self.backend == "compiled" and self._fast:
-            dec = self._step_compiled(i, t)
-        else:
-            self._add_record(i)
-            dec = self._decide(t)
+        self._add_record(i)
+        dec = self._decide(t)
         self.last = dec
         return dec
 

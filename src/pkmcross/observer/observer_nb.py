@@ -140,22 +140,11 @@ def hypothesis_terms(mid, P, x, qa, qd, qad, v_c):
 
 
 @kernel
-def _spread(mid, p, W, x, qa, qd, lpjts, out):
-    """(‖W A⁻¹B‖_F, ‖J_d⁻¹(J_x A⁻¹B + J_a)‖_F, 1/κ) of a branch: how much a unit error of
-    the joint readings moves its platform (weighted) and passive joints, and 1/κ of A in
-    weighted coordinates (of J_d with ``lpjts``) — twin of
-    :func:`pkmcross.observer.observer.branch_spread` and ``branch_inv_kappa``."""
-    n = qa.shape[0]
-    nd = qd.shape[0]
-    zn = np.zeros(n)
-    zd = np.zeros(nd)
-    A, B, Jx, Ja, Jd, b, d = mk.kin_new(mid, p, x, qa, qd, zn, zn, zd)
-    _spread_of(W, A, B, Jx, Ja, Jd, lpjts, out)
-
-
-@kernel
 def _spread_of(W, A, B, Jx, Ja, Jd, lpjts, out):
-    """:func:`_spread` given the branch's kinematics (read only)."""
+    """(‖W A⁻¹B‖_F, ‖J_d⁻¹(J_x A⁻¹B + J_a)‖_F, 1/κ) of a branch from its kinematics (read
+    only): how much a unit error of the joint readings moves its platform (weighted) and
+    passive joints, and 1/κ of A in weighted coordinates (of J_d with ``lpjts``) — twin of
+    :func:`pkmcross.observer.observer.branch_spread` and ``branch_inv_kappa``."""
     n = A.shape[0]
     nd = Jd.shape[0]
     if lpjts:
@@ -212,7 +201,7 @@ def record_terms(mid, P, X, QD, H, qa, qad, v_c, lpjts, W, M0, h0, F0, Mk, hk, F
     """:func:`_terms` for the first H hypotheses (X (H, n), QD (H, n_d)) of one record,
     into that record's rows; ok[j] False where a branch is singular for the rates; lab[j]
     the mode label (sign of det A, or of det J_d with ``lpjts``; +1 on the locus); spread[j]
-    the branch's sensitivity to the readings (:func:`_spread`)."""
+    the branch's sensitivity to the readings (:func:`_spread_of`)."""
     n = qa.shape[0]
     nd = QD.shape[1]
     zn = np.zeros(n)

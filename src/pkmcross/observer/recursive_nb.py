@@ -53,8 +53,8 @@ PIVOT_TOL = 1e-13
 #: returns a negative cost) to be fitted the exact way
 RESOLVE_TOL = 2.2e-13
 
-__all__ = ["acc_size", "impulse_directions", "interval_at", "accumulate", "reaccumulate", "chain_slots", "relinearize",
-           "rfit", "GN_TOL", "RESOLVE_TOL"]
+__all__ = ["acc_size", "impulse_directions", "interval_at", "accumulate", "reaccumulate",
+           "chain_slots", "relinearize", "rfit", "GN_TOL", "RESOLVE_TOL"]
 
 
 @kernel
@@ -536,7 +536,7 @@ def rfit(rec, R, LINK, AMB, Q, V, TAU, M0, H0, F0, MK, HK, FK, AS, AE, DAS, DAE,
     (see the module docstring): (cost, n_nuisance, max |δ|, pending), the fitted δ into
     ``est``; a negative cost where the closed form cannot resolve the residual
     (``RESOLVE_TOL``). When an interval of the window is linearised more than ``relin_tol``
-    (``GN_TOL``) from the fitted δ, the whole window is relinearised there and the fit made
+    (the observer's ``relinearize_tol``) from the fitted δ, the whole window is relinearised there and the fit made
     again, at most ``steps`` fits in all. UI: the records' impulse directions
     (:func:`impulse_directions` of their M0).
 
