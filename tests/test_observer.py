@@ -4,6 +4,8 @@ replay of a compiled run against the interpreted loop, decisions on a crossing t
 succeeds and one that fails, the stop, the dgm estimator following it, the study's summary,
 refusals."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -611,6 +613,37 @@ def test_the_record_kernels_spreads_labels_and_terms_are_the_numpy_ones(kernels,
                 np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
             checked += 1
     assert checked >= 12
+
+
+def test_readings_through_the_exact_type2_locus_decide_alike_compiled_and_numpy(kernels):
+    """Joint readings moving through the type 2 locus — one of them exactly on it (the paper's
+    reference at its crossing: the distal links aligned to 3e-17 m, the two DGM branches one)
+    — fed to the compiled observer (one kernel), to its Python bookkeeping and to the numpy
+    observer: nothing raises, every decision is finite (posterior in [0, 1], 1/κ ≥ 0), and
+    the three agree on the hypotheses, the decision and the mode at every sample."""
+    ref = paper_table2(ROBOT)
+    qc = np.asarray(ref.state(ref.crossings[0].t_s).qa, float)
+    P = ROBOT.elbows(qc)
+    assert abs(np.linalg.norm(P[1] - P[0]) - (ROBOT.l12 + ROBOT.l22)) < 1e-15
+    K = 80
+    t = np.arange(K) * 1e-3
+    qm = qc + np.outer(np.arange(K) - 40, [0.0, 2e-4])
+    assert np.array_equal(qm[40], qc)
+    vm, tp = np.zeros((K, 2)), np.full((K, 2), 0.05)
+    make = lambda backend: ModeObserver(ROBOT, 1000.0, sensor=TRIAL_SENSOR,  # noqa: E731
+                                        parameters=NAMES, backend=backend, window_s=0.03,
+                                        dgm_every=10)
+    fast, slow, ref_np = make("compiled"), make("compiled"), make("numpy")
+    slow._fast = False
+    hyps = set()
+    for k in range(K):
+        ds = [o.update(t[k], qm[k], vm[k], tp[k]) for o in (fast, slow, ref_np)]
+        for d in ds:
+            assert math.isfinite(d.llr) and 0.0 <= d.posterior <= 1.0, (k, d)
+            assert math.isfinite(d.inv_kappa) and d.inv_kappa >= 0.0, (k, d)
+        assert len({(d.n_hypotheses, d.decided, d.mode) for d in ds}) == 1, (k, ds)
+        hyps.add(ds[0].n_hypotheses)
+    assert 2 in hyps and min(hyps) < 2          # two branches, and where they are one or none
 
 
 def test_compiled_terms_and_fit_match_numpy(kernels):
