@@ -113,6 +113,35 @@ def test_lu_reports_exactly_singular_matrices(kernels):
     assert la.lu_factor(np.array([[1.0, 2.0], [2.0, 4.0 + 1e-9]]), piv)
 
 
+def test_borrowed_arrays_are_the_callers_data(kernels):
+    """linalg_nb.borrowed drops the owner, not the data: a kernel factorising borrowed
+    views of a strided stack in place leaves exactly what the managed path leaves; a
+    non-array is refused at typing."""
+    import numba as nb
+    from pkmcross.core import linalg_nb as la
+
+    @nb.njit
+    def factor_all(stack, piv, use_borrowed):
+        if use_borrowed:
+            stack, piv = la.borrowed(stack), la.borrowed(piv)
+        ok = 0
+        for k in range(stack.shape[0]):
+            ok += la.lu_factor(stack[k], piv[k])
+        return ok
+
+    rng = np.random.default_rng(3)
+    base = rng.normal(size=(5, 3, 3, 2))
+    ours, theirs = base.copy(), base.copy()
+    piv_ours, piv_theirs = np.zeros((5, 3), np.int64), np.zeros((5, 3), np.int64)
+    # every other matrix column: views with strides that are not contiguous
+    assert factor_all(ours[:, :, :, 0], piv_ours, True) == 5
+    assert factor_all(theirs[:, :, :, 0], piv_theirs, False) == 5
+    assert np.array_equal(ours, theirs) and np.array_equal(piv_ours, piv_theirs)
+    assert not np.array_equal(ours, base)            # the factorisation did land
+    with pytest.raises(nb.core.errors.TypingError):
+        nb.njit(lambda v: la.borrowed(v))(1.0)
+
+
 # ---------------------------------------------------------------- mechanism kernels
 def _random_states(mech, rng, n, margin=0.01):
     if isinstance(mech, ThreeRPR):

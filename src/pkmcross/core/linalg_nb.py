@@ -15,17 +15,39 @@ import math
 
 import numba as nb
 import numpy as np
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from pkmcross.core.kernel_cache import ensure_consistent
 
 ensure_consistent()
 
-__all__ = ["kernel", "lu_factor", "lu_solve", "lu_solve_mat", "svd", "pinv_from_svd",
+__all__ = ["kernel", "borrowed", "lu_factor", "lu_solve", "lu_solve_mat", "svd", "pinv_from_svd",
            "floored_inverse", "matmul", "matmul_tn", "matvec", "matvec_t"]
 
 #: decorator of every compiled kernel: cached on disk, releases the GIL, numpy's error
 #: model (division by zero gives inf/nan as numpy does, no exception checks)
 kernel = nb.njit(cache=True, nogil=True, error_model="numpy")
+
+
+@intrinsic
+def borrowed(typingctx, arr):
+    """The array ``arr`` without its reference count: the same data, shape and strides, no
+    memory owner. Inside a kernel, for an argument the caller keeps alive for the whole
+    call: every view of it and every call taking it then skips numba's atomic reference
+    counting (NRT_incref/NRT_decref on a null owner return at once), which in the
+    observer's call chains cost more than the arithmetic. Never for an array the kernel
+    allocates, returns or stores beyond the call."""
+    if not isinstance(arr, types.Array):
+        return None
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(arr)(context, builder, value=args[0])
+        ary.meminfo = cgutils.get_null_value(ary.meminfo.type)
+        ary.parent = cgutils.get_null_value(ary.parent.type)
+        return ary._getvalue()
+    return arr(arr), codegen
 
 
 

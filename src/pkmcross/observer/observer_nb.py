@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from pkmcross.model import idm_nb as CK
-from pkmcross.core.linalg_nb import kernel, lu_factor, lu_solve, lu_solve_mat, pinv_from_svd, svd
+from pkmcross.core.linalg_nb import borrowed, kernel, lu_factor, lu_solve, lu_solve_mat, pinv_from_svd, svd
 from pkmcross.model import mechanism_nb as mk
 from pkmcross.observer import recursive_nb as RK
 
@@ -1136,7 +1136,13 @@ def state_shapes(R, H, n, nd, p, F):
 @kernel
 def step_packed(r, H, P, W, xang, fb, ib, bb, dims, prm, iprm, ist, fst, out):
     """:func:`step` on the packed state (fb floats, ib integers, bb flags; ``dims`` = R, H, n,
-    nd, p, F): the views are cut here in the order of FLOAT_STATE, INT_STATE, BOOL_STATE."""
+    nd, p, F): the views are cut here in the order of FLOAT_STATE, INT_STATE, BOOL_STATE.
+    The arrays are the caller's for the whole call: taken :func:`borrowed`, so that the
+    views and the calls through :func:`step` count no references."""
+    P, W, xang, fb, ib, bb = borrowed(P), borrowed(W), borrowed(xang), borrowed(fb), \
+        borrowed(ib), borrowed(bb)
+    dims, prm, iprm = borrowed(dims), borrowed(prm), borrowed(iprm)
+    ist, fst, out = borrowed(ist), borrowed(fst), borrowed(out)
     R, Hm, n, nd, p, F = dims[0], dims[1], dims[2], dims[3], dims[4], dims[5]
     o = 0
     Q = fb[o:o + R * n].reshape((R, n))
@@ -1210,7 +1216,13 @@ def feed(t, qa, qa_dot, tau, hist, P, W, xang, fb, ib, bb, dims, prm, iprm, ist,
     (:func:`continue_branches`, every record but each ``dgm_every``-th, unless the count is
     quiet or fewer than two branches were there), then :func:`step_packed`. Returns a
     ``FEED_*`` code; with ``FEED_DGM`` the record's slot holds its readings and the caller
-    stores the hypotheses the full DGM gives there and calls :func:`step_packed`."""
+    stores the hypotheses the full DGM gives there and calls :func:`step_packed`. The
+    arrays are taken :func:`borrowed` (the caller's for the whole call)."""
+    qa, qa_dot, tau, hist = borrowed(qa), borrowed(qa_dot), borrowed(tau), borrowed(hist)
+    P, W, xang, fb, ib, bb = borrowed(P), borrowed(W), borrowed(xang), borrowed(fb), \
+        borrowed(ib), borrowed(bb)
+    dims, prm, iprm = borrowed(dims), borrowed(prm), borrowed(iprm)
+    ist, fst, out = borrowed(ist), borrowed(fst), borrowed(out)
     n = qa.shape[0]
     if not math.isfinite(t):
         return FEED_BAD
