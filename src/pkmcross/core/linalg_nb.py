@@ -3,7 +3,8 @@ one-sided Jacobi SVD, pseudo-inverses, products.
 
 The matrices of a control step are at most a few rows by a few columns; LAPACK's call
 overhead dominates there, and these loops, compiled, cost tens of nanoseconds. Every
-routine writes into caller-provided arrays and allocates nothing. Accuracy: partial-pivot
+routine writes into caller-provided arrays, allocates nothing and takes its arrays
+:func:`borrowed` (a call counts no references). Accuracy: partial-pivot
 LU as LAPACK's getrf; one-sided Jacobi (Hestenes) is accurate to rounding in every
 singular value and converges in one sweep for two columns. Tests hold each routine to
 numpy.linalg on random and singular matrices.
@@ -34,11 +35,16 @@ kernel = nb.njit(cache=True, nogil=True, error_model="numpy")
 @intrinsic
 def borrowed(typingctx, arr):
     """The array ``arr`` without its reference count: the same data, shape and strides, no
-    memory owner. Inside a kernel, for an argument the caller keeps alive for the whole
-    call: every view of it and every call taking it then skips numba's atomic reference
-    counting (NRT_incref/NRT_decref on a null owner return at once), which in the
-    observer's call chains cost more than the arithmetic. Never for an array the kernel
-    allocates, returns or stores beyond the call."""
+    memory owner. For a kernel's own arguments, which its caller keeps alive for the whole
+    call: every view of them and every call taking them then skips numba's atomic
+    reference counting (NRT_incref/NRT_decref on a null owner return at once). numba
+    counts a reference for each array argument of a kernel that is not inlined and for
+    each view, and its pruning leaves many of them in long call chains: in the observer's
+    (feed → step → … → the fits → the LU of each record) they cost more than the
+    arithmetic. So the entry kernels (``observer_nb.feed``, ``step_packed``) and the
+    kernels that take their callers' scratch arrays (this module's routines, the fits'
+    helpers, the generated mechanism dispatch) start by borrowing their arrays. Never
+    for an array the kernel allocates itself, returns or stores beyond the call."""
     if not isinstance(arr, types.Array):
         return None
 
@@ -55,6 +61,7 @@ def borrowed(typingctx, arr):
 def lu_factor(M, piv):
     """In-place LU of square M with partial pivoting (M = P L U); returns False when a
     pivot is exactly zero (the matrix is singular, as numpy.linalg.solve would raise)."""
+    M, piv = borrowed(M), borrowed(piv)
     n = M.shape[0]
     ok = True
     for k in range(n):
@@ -86,6 +93,7 @@ def lu_factor(M, piv):
 @kernel
 def lu_solve(LU, piv, b):
     """Solve in place with the factors of :func:`lu_factor` (b (n,) overwritten)."""
+    LU, piv, b = borrowed(LU), borrowed(piv), borrowed(b)
     n = LU.shape[0]
     for k in range(n):
         p = piv[k]
@@ -108,6 +116,7 @@ def lu_solve(LU, piv, b):
 @kernel
 def lu_solve_mat(LU, piv, Bm):
     """Solve for every column of Bm (n, m) in place."""
+    LU, piv, Bm = borrowed(LU), borrowed(piv), borrowed(Bm)
     n = LU.shape[0]
     m = Bm.shape[1]
     for k in range(n):
@@ -134,6 +143,7 @@ def lu_solve_mat(LU, piv, Bm):
 def svd(M, U, s, V):
     """Thin SVD of M (m, n), m ≥ n: M = U diag(s) Vᵀ with U (m, n), s (n,) decreasing,
     V (n, n), by one-sided Jacobi rotations on the columns."""
+    M, U, s, V = borrowed(M), borrowed(U), borrowed(s), borrowed(V)
     m, n = M.shape
     for i in range(m):
         for j in range(n):
@@ -241,6 +251,7 @@ def _sort_svd(U, s, V):
 @kernel
 def pinv_from_svd(U, s, V, cut, out):
     """Pseudo-inverse V diag(1/s) Uᵀ (n, m) keeping singular values > cut."""
+    U, s, V, out = borrowed(U), borrowed(s), borrowed(V), borrowed(out)
     m, n = U.shape
     for i in range(n):
         for j in range(m):
@@ -254,6 +265,7 @@ def pinv_from_svd(U, s, V, cut, out):
 @kernel
 def floored_inverse(U, s, V, rcond, out):
     """M⁻¹ from its SVD with singular values floored at rcond·s_max (finite everywhere)."""
+    U, s, V, out = borrowed(U), borrowed(s), borrowed(V), borrowed(out)
     n = s.shape[0]
     floor = rcond * s[0] if s[0] > 0 else rcond
     for i in range(n):
@@ -270,6 +282,7 @@ def floored_inverse(U, s, V, rcond, out):
 @kernel
 def matmul(A, B, out):
     """out = A @ B."""
+    A, B, out = borrowed(A), borrowed(B), borrowed(out)
     m, k = A.shape
     n = B.shape[1]
     for i in range(m):
@@ -283,6 +296,7 @@ def matmul(A, B, out):
 @kernel
 def matmul_tn(A, B, out):
     """out = Aᵀ @ B."""
+    A, B, out = borrowed(A), borrowed(B), borrowed(out)
     k, m = A.shape
     n = B.shape[1]
     for i in range(m):
@@ -296,6 +310,7 @@ def matmul_tn(A, B, out):
 @kernel
 def matvec(A, x, out):
     """out = A @ x."""
+    A, x, out = borrowed(A), borrowed(x), borrowed(out)
     m, k = A.shape
     for i in range(m):
         acc = 0.0
@@ -307,6 +322,7 @@ def matvec(A, x, out):
 @kernel
 def matvec_t(A, x, out):
     """out = Aᵀ @ x."""
+    A, x, out = borrowed(A), borrowed(x), borrowed(out)
     k, m = A.shape
     for i in range(m):
         acc = 0.0

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pkmcross.core.linalg_nb import floored_inverse, kernel, matmul, matvec, svd
+from pkmcross.core.linalg_nb import borrowed, floored_inverse, kernel, matmul, matvec, svd
 
 __all__ = ["classical_factors", "classical_apply"]
 
@@ -22,6 +22,9 @@ def classical_factors(n, nd, A, B, Jx, Ja, Jd, b, d, rcond, Phi, phi, Jdinv, J, 
     set of dynamic parameters at one state: Φ = A⁻¹B, φ = A⁻¹b, J_d⁻¹ (floored inverses) and
     J, nvv (the passive rates J q̇a + nvv; both zeroed by the caller), and
     C = (J_a + J_x Φ)ᵀ J_d⁻ᵀ (n, nd): what :func:`classical_apply` needs of the kinematics."""
+    A, B, Jx, Ja, Jd = borrowed(A), borrowed(B), borrowed(Jx), borrowed(Ja), borrowed(Jd)
+    b, d, Phi, phi, Jdinv = borrowed(b), borrowed(d), borrowed(Phi), borrowed(phi), borrowed(Jdinv)
+    J, nvv, C = borrowed(J), borrowed(nvv), borrowed(C)
     U = np.empty((n, n))
     s = np.empty(n)
     V = np.empty((n, n))
@@ -77,6 +80,9 @@ def classical_apply(n, nd, Phi, phi, J, nvv, C, Ma, ca, Md, cd, Mx, cx, M, h):
 
     (eq. 12 with the passive rates of J, nvv; no allocation: it runs once per parameter
     copy in the observer)."""
+    Phi, phi, J, nvv, C = borrowed(Phi), borrowed(phi), borrowed(J), borrowed(nvv), borrowed(C)
+    Ma, ca, Md, cd, Mx = borrowed(Ma), borrowed(ca), borrowed(Md), borrowed(cd), borrowed(Mx)
+    cx, M, h = borrowed(cx), borrowed(M), borrowed(h)
     for i in range(n):
         for j in range(n):
             acc = 0.0

@@ -14,6 +14,8 @@ runs (which stays the readable reference); with ``fit="recursive"`` it carries e
 running sums and fits the windows in closed form (:mod:`pkmcross.observer.recursive_nb`).
 Between full DGM solves (``dgm_every``, solved in Python by the mechanism) the branches are
 continued in one kernel, :func:`continue_branches`. Tests hold the paths together.
+The entry kernels and those given their callers' scratch arrays take them
+:func:`~pkmcross.core.linalg_nb.borrowed` (no reference counting inside the call chains).
 """
 
 from __future__ import annotations
@@ -49,6 +51,10 @@ def _terms_of(mid, P, n, nd, x, qa, qd, qad, v_c, M0, h0, F0, Mk, hk, Fk, A, B, 
               d):
     """:func:`_terms` given the branch's kinematics (A, B, Jx, Ja, Jd, which do not depend on
     the rates; b, d are overwritten with the rates' terms, as the others with the same)."""
+    P, x, qa, qd, qad = borrowed(P), borrowed(x), borrowed(qa), borrowed(qd), borrowed(qad)
+    M0, h0, F0, Mk, hk = borrowed(M0), borrowed(h0), borrowed(F0), borrowed(Mk), borrowed(hk)
+    Fk, A, B, Jx, Ja = borrowed(Fk), borrowed(A), borrowed(B), borrowed(Jx), borrowed(Ja)
+    Jd, b, d = borrowed(Jd), borrowed(b), borrowed(d)
     nc = P.shape[0]
     # ẋ = −A⁻¹ B q̇a (Mechanism.state), q̇d from eq. (2)
     xd = np.empty(n)
@@ -145,6 +151,8 @@ def _spread_of(W, A, B, Jx, Ja, Jd, lpjts, out):
     only): how much a unit error of the joint readings moves its platform (weighted) and
     passive joints, and 1/κ of A in weighted coordinates (of J_d with ``lpjts``) — twin of
     :func:`pkmcross.observer.observer.branch_spread` and ``branch_inv_kappa``."""
+    W, A, B, Jx, Ja = borrowed(W), borrowed(A), borrowed(B), borrowed(Jx), borrowed(Ja)
+    Jd, out = borrowed(Jd), borrowed(out)
     n = A.shape[0]
     nd = Jd.shape[0]
     if lpjts:
@@ -285,6 +293,7 @@ def record_intervals(s, ps, NH, LINK, M0, H0, F0, MK, HK, FK, TAU, AMB, AS, AE, 
 @kernel
 def _inverse(M, out, LU, piv):
     """out = M⁻¹ (closed form for 2×2; LU with the caller's scratch otherwise)."""
+    M, out, LU, piv = borrowed(M), borrowed(out), borrowed(LU), borrowed(piv)
     n = M.shape[0]
     if n == 2:
         det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
@@ -305,6 +314,7 @@ def _inverse(M, out, LU, piv):
 def _affine_project(v, L, n):
     """In place: remove from each joint's positions in v ((L+1)·n,, sample-major) their best
     affine fit in the sample index m."""
+    v = borrowed(v)
     mbar = 0.5 * L
     s2 = 0.0
     for m in range(L + 1):
@@ -328,6 +338,10 @@ def _predict(delta, sl, hy, TAU, M0, H0, F0, MK, HK, FK, AMB, T, sens, pred, pre
     (ring slots ``sl``, hypotheses ``hy``, L+1 each), from rest at the origin, and their
     sensitivities predJ (p, (L+1)·n) when ``sens``. Minv, h, F: scratch. The interval l
     ends at record l+1: its torque and friction ambiguity are that record's."""
+    delta, sl, hy, TAU = borrowed(delta), borrowed(sl), borrowed(hy), borrowed(TAU)
+    M0, H0, F0, MK, HK = borrowed(M0), borrowed(H0), borrowed(F0), borrowed(MK), borrowed(HK)
+    FK, AMB, pred, predJ = borrowed(FK), borrowed(AMB), borrowed(pred), borrowed(predJ)
+    Minv, h, F = borrowed(Minv), borrowed(h), borrowed(F)
     L = sl.shape[0] - 1
     n = TAU.shape[1]
     p = MK.shape[2]
@@ -409,6 +423,8 @@ def _predict(delta, sl, hy, TAU, M0, H0, F0, MK, HK, FK, AMB, T, sens, pred, pre
 def _integrate(sl, hy, AS, AE, DAS, DAE, T, pred, predJ):
     """Positions (and sensitivities) of the cached interval accelerations of the chain
     (:func:`record_intervals`), from rest at the origin."""
+    sl, hy, AS, AE, DAS = borrowed(sl), borrowed(hy), borrowed(AS), borrowed(AE), borrowed(DAS)
+    DAE, pred, predJ = borrowed(DAE), borrowed(pred), borrowed(predJ)
     L = sl.shape[0] - 1
     n = AS.shape[2]
     p = DAS.shape[2]
@@ -442,6 +458,7 @@ def _ramp_setup(sl, hy, M0, AMB, L, n):
     Returns (K, l (K,), u (K, n), LU and pivots of C = R̃ᵀR̃ (K, K)), R̃ the columns with
     the affine part of each joint removed; C's entries are sums of polynomials in m, in
     closed form: O(K²) instead of Gram–Schmidt's O(K² L)."""
+    sl, hy, M0, AMB = borrowed(sl), borrowed(hy), borrowed(M0), borrowed(AMB)
     K = 0
     for l in range(L):
         for c in range(n):
@@ -507,6 +524,8 @@ def _ramp_dots(v, L, n, K, lk, u, S, SM, out):
     """out[k] = ⟨column k, v⟩ for an affine-projected v ((L+1)·n,): by the suffix sums
     S(a) = Σ_{m≥a} v_m and SM(a) = Σ_{m≥a} (m − a + ½) v_m = ½ v_a + SM(a+1) + S(a+1) (no
     large index multiplies v: no cancellation), O(L + K)."""
+    v, lk, u, S, SM = borrowed(v), borrowed(lk), borrowed(u), borrowed(S), borrowed(SM)
+    out = borrowed(out)
     for j in range(n):
         S[L + 1, j] = 0.0
         SM[L + 1, j] = 0.0
@@ -535,6 +554,8 @@ def _project_ramps(v, L, n, K, lk, u, CLU, cpiv, S, SM, y, w):
     affine-projected impulse columns, v ← v − R̃ C⁻¹ R̃ᵀ v (``RAMP_PASSES`` times). R̃ y is
     applied by a recursion over the samples (each column rises by 1 per sample from ½ at
     l + 1), O(L + K²)."""
+    v, lk, u, CLU, cpiv = borrowed(v), borrowed(lk), borrowed(u), borrowed(CLU), borrowed(cpiv)
+    S, SM, y, w = borrowed(S), borrowed(SM), borrowed(y), borrowed(w)
     for _ in range(RAMP_PASSES):
         _ramp_dots(v, L, n, K, lk, u, S, SM, y)
         lu_solve(CLU, cpiv, y)
@@ -570,6 +591,10 @@ def _fit(sl, hy, Q, TAU, M0, H0, F0, MK, HK, FK, AMB, cached, AS, AE, DAS, DAE, 
     nuisance columns: the affine part of each joint in closed form, then the K friction
     impulses through their normal equations (:func:`_ramp_setup`, :func:`_project_ramps`):
     O(L + K²) a vector instead of Gram–Schmidt's O(K² L) and O(K L)."""
+    sl, hy, Q, TAU, M0 = borrowed(sl), borrowed(hy), borrowed(Q), borrowed(TAU), borrowed(M0)
+    H0, F0, MK, HK, FK = borrowed(H0), borrowed(F0), borrowed(MK), borrowed(HK), borrowed(FK)
+    AMB, AS, AE, DAS, DAE = borrowed(AMB), borrowed(AS), borrowed(AE), borrowed(DAS), borrowed(DAE)
+    est = borrowed(est)
     L = sl.shape[0] - 1
     n = TAU.shape[1]
     p = MK.shape[2]
@@ -738,6 +763,7 @@ def _chain_lengths(rec, R, NH, LINK, AMB, window, max_amb, out):
 @kernel
 def _chain(rec, R, LINK, a, L, sl, hy):
     """Ring slots and hypothesis indices of hypothesis a's last L intervals, oldest first."""
+    LINK, sl, hy = borrowed(LINK), borrowed(sl), borrowed(hy)
     j = a
     for step in range(L + 1):
         ss = (rec - step) % R
@@ -937,6 +963,7 @@ CASE_NONE, CASE_ONE, CASE_QUIET, CASE_DECIDE = range(4)
 @kernel
 def _xdist(xa, xb, W, xang):
     """Mechanism.branch_distance: ‖W (xa − xb)‖, angle coordinates wrapped to (−π, π]."""
+    xa, xb, W, xang = borrowed(xa), borrowed(xb), borrowed(W), borrowed(xang)
     acc = 0.0
     for i in range(xa.shape[0]):
         d = xa[i] - xb[i]
@@ -949,6 +976,7 @@ def _xdist(xa, xb, W, xang):
 
 @kernel
 def _qddist(a, b):
+    b = borrowed(b)
     acc = 0.0
     for i in range(a.shape[0]):
         d = np.remainder(a[i] - b[i] + np.pi, 2 * np.pi) - np.pi

@@ -42,7 +42,7 @@ import math
 
 import numpy as np
 
-from pkmcross.core.linalg_nb import kernel, lu_factor, lu_solve_mat
+from pkmcross.core.linalg_nb import borrowed, kernel, lu_factor, lu_solve_mat
 
 #: see :data:`pkmcross.observer.observer.GN_TOL` (kept equal by a test)
 GN_TOL = 1e-2
@@ -83,6 +83,7 @@ def _offsets(n, p):
 @kernel
 def _inv_into(M, out, LU, piv):
     """out = M⁻¹ (LU, piv: scratch)."""
+    M, out, LU, piv = borrowed(M), borrowed(out), borrowed(LU), borrowed(piv)
     n = M.shape[0]
     for i in range(n):
         for j in range(n):
@@ -133,6 +134,8 @@ def _carry(ACC, s, a, ps, b, c, m, Q, bs, be, DAS, DAE, T, n, p, y):
     interval's intercepts bs, be (n,) and sensitivities DAS, DAE[s, a] (p, n) integrated,
     then the record's terms (index m from the origin, measured position Q[s]) added to the
     running sums (indices, not views: this runs over whole windows)."""
+    ACC, Q, bs, be, DAS = borrowed(ACC), borrowed(Q), borrowed(bs), borrowed(be), borrowed(DAS)
+    DAE, y = borrowed(DAE), borrowed(y)
     o_pp, o_pv, o_xp, o_xv, o_sy, o_smy, o_syy, o_sx, o_smx, o_sxx, o_sxy = _offsets(n, p)
     T2 = T * T
     yy = 0.0
@@ -174,6 +177,8 @@ def _carry(ACC, s, a, ps, b, c, m, Q, bs, be, DAS, DAE, T, n, p, y):
 
 @kernel
 def _intercepts(AS, AE, DAS, DAE, LIN, s, a, n, p, bs, be):
+    AS, AE, DAS, DAE, LIN = borrowed(AS), borrowed(AE), borrowed(DAS), borrowed(DAE), borrowed(LIN)
+    bs, be = borrowed(bs), borrowed(be)
     for i in range(n):
         vs = AS[s, a, i]
         ve = AE[s, a, i]
@@ -186,6 +191,7 @@ def _intercepts(AS, AE, DAS, DAE, LIN, s, a, n, p, bs, be):
 
 @kernel
 def _restart(acc, q, v, n):
+    acc, q, v = borrowed(acc), borrowed(q), borrowed(v)
     for i in range(acc.shape[0]):
         acc[i] = 0.0
     for i in range(n):                  # integration from the measured state; y = 0 here
@@ -237,6 +243,9 @@ def accumulate(s, a, ps, b, r, Wacc, keep_org, Q, V, AS, AE, DAS, DAE, LIN, ACC,
 def reaccumulate(sl, hy, L, rec, Q, V, AS, AE, DAS, DAE, LIN, ACC, ORG, T):
     """:func:`accumulate` (origins kept) over records 1 … L of the window (slots sl,
     hypotheses hy), oldest first: the running sums rebuilt after a relinearisation."""
+    sl, hy, Q, V, AS = borrowed(sl), borrowed(hy), borrowed(Q), borrowed(V), borrowed(AS)
+    AE, DAS, DAE, LIN = borrowed(AE), borrowed(DAS), borrowed(DAE), borrowed(LIN)
+    ACC, ORG = borrowed(ACC), borrowed(ORG)
     n = Q.shape[1]
     p = DAS.shape[2]
     y = np.empty(n)
@@ -261,6 +270,7 @@ def reaccumulate(sl, hy, L, rec, Q, V, AS, AE, DAS, DAE, LIN, ACC, ORG, T):
 def chain_slots(rec, R, LINK, a, L, sl, hy):
     """Ring slots and hypotheses of hypothesis a's last L + 1 records, oldest first, then
     (index L + 1) the record before them (-1 when the chain starts at the window)."""
+    LINK, sl, hy = borrowed(LINK), borrowed(sl), borrowed(hy)
     j = a
     for st in range(L + 1):
         ss = (rec - st) % R
@@ -274,6 +284,7 @@ def chain_slots(rec, R, LINK, a, L, sl, hy):
 @kernel
 def _pick(rec, R, ORG, s1, a, r0):
     """The accumulator whose origin is at or before r0 and latest (-1 if none)."""
+    ORG = borrowed(ORG)
     best = -1
     for c in range(2):
         org = ORG[s1, a, c]
@@ -288,6 +299,8 @@ def _solve(rec, L, sl, hy, c, AMB, UI, ACC, ORG, sigma, s_prior, est):
     """One closed-form fit of the chain (slots sl, hypotheses hy) with accumulator c:
     (cost, n_nuisance, max |δ|), δ into est. UI: each record's impulse directions
     (:func:`impulse_directions`)."""
+    sl, hy, AMB, UI, ACC = borrowed(sl), borrowed(hy), borrowed(AMB), borrowed(UI), borrowed(ACC)
+    ORG, est = borrowed(ORG), borrowed(est)
     n = AMB.shape[1]
     p = est.shape[0]
     o_pp, o_pv, o_xp, o_xv, o_sy, o_smy, o_syy, o_sx, o_smx, o_sxx, o_sxy = _offsets(n, p)
@@ -454,6 +467,10 @@ def relinearize(sl, hy, L, delta, M0, H0, F0, MK, HK, FK, TAU, AMB, AS, AE, DAS,
     ``delta`` (the arithmetic of ``observer_nb._predict`` with sensitivities), each record's
     M(δ)⁻¹, h(δ), F(δ) computed once for the two intervals it bounds; ``delta`` goes to
     LIN of every interval."""
+    sl, hy, delta, M0, H0 = borrowed(sl), borrowed(hy), borrowed(delta), borrowed(M0), borrowed(H0)
+    F0, MK, HK, FK, TAU = borrowed(F0), borrowed(MK), borrowed(HK), borrowed(FK), borrowed(TAU)
+    AMB, AS, AE, DAS, DAE = borrowed(AMB), borrowed(AS), borrowed(AE), borrowed(DAS), borrowed(DAE)
+    LIN = borrowed(LIN)
     n = TAU.shape[1]
     p = MK.shape[2]
     Minv = np.empty((L + 1, n, n))
@@ -521,6 +538,7 @@ def relinearize(sl, hy, L, delta, M0, H0, F0, MK, HK, FK, TAU, AMB, AS, AE, DAS,
 @kernel
 def _worst(L, sl, hy, LIN, est):
     """The window's largest distance (any component) from ``est`` to a linearisation point."""
+    sl, hy, LIN, est = borrowed(sl), borrowed(hy), borrowed(LIN), borrowed(est)
     p = est.shape[0]
     worst = 0.0
     for l in range(1, L + 1):
